@@ -1,0 +1,22 @@
+"""The `dtnt` command: a thin click layer over the stage functions."""
+
+from __future__ import annotations
+
+import click
+
+from dtnt_pipeline import __version__
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
+@click.version_option(__version__, prog_name="dtnt")
+def main() -> None:
+    """DenseTNT pipeline: preprocess -> sample-goals -> train-stage1 -> pseudo-label -> train-setpred -> predict."""
+
+
+def _register() -> None:
+    from dtnt_pipeline.cli import preprocess
+
+    main.add_command(preprocess.preprocess)
+
+
+_register()

@@ -1,0 +1,52 @@
+"""Options and reporting shared by the commands; no stage logic lives here."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+
+from dtnt_pipeline.io.stage import StageResult
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def run_options(func: F) -> F:
+    """--workers, --overwrite, --max-error-rate, --fail-fast, --executor, --scheduler, sharding, --shard-size."""
+    options = [
+        click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+                     help="Worker processes (joblib) for the local executor."),
+        click.option("--overwrite", is_flag=True, help="Replace an existing output instead of resuming it."),
+        click.option("--max-error-rate", type=click.FloatRange(0.0, 1.0), default=0.05, show_default=True,
+                     help="Exit 1 when the share of skipped inputs exceeds this."),
+        click.option("--fail-fast", is_flag=True, help="Stop at the first skipped input (exit 1)."),
+        click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
+                     help="Where shards run: local processes, or a dask.distributed cluster."),
+        click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask."),
+        click.option("--shard-index", type=click.IntRange(min=0), default=None,
+                     help="Run only shards with index %% num-shards == shard-index (array jobs)."),
+        click.option("--num-shards", type=click.IntRange(min=1), default=None,
+                     help="Number of independent jobs the stage is split into (with --shard-index)."),
+    ]
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
+def report(result: StageResult, max_error_rate: float, noun: str = "samples") -> None:
+    """Print the one-line summary; exit 1 when the skipped share exceeds `max_error_rate`."""
+    reused = f", {result.num_shards_reused} shards reused" if result.num_shards_reused else ""
+    warnings = f", {result.num_warnings} warnings" if result.num_warnings else ""
+    click.echo(
+        f"{result.out_dir}: {result.num_rows} {noun} written from {result.num_inputs} inputs, "
+        f"{result.num_skipped} skipped{warnings}{reused} in {result.elapsed_s:.1f} s"
+    )
+    if result.num_skipped:
+        click.echo(f"see {result.out_dir / 'errors.jsonl'} for the reasons", err=True)
+    if result.error_rate > max_error_rate:
+        click.echo(
+            f"error: {result.error_rate:.1%} of inputs were skipped, above --max-error-rate {max_error_rate:.1%}",
+            err=True,
+        )
+        raise SystemExit(1)

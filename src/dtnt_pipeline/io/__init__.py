@@ -1,0 +1,1 @@
+"""Shard writing, manifests, error logs, executors and the generic stage runner."""

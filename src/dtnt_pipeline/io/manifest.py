@@ -1,0 +1,69 @@
+"""Reading manifests and the shards of a finished stage."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.config import stable_hash
+from dtnt_pipeline.errors import StageError
+
+MANIFEST_FILE = "manifest.json"
+
+
+def read_manifest(stage_dir: Path) -> dict[str, Any] | None:
+    """The manifest of a stage directory, or None when there is none."""
+    path = Path(stage_dir) / MANIFEST_FILE
+    if not path.exists():
+        return None
+    return json.loads(path.read_text())
+
+
+def manifest_hash(manifest: dict[str, Any]) -> str:
+    """A stable hash of a manifest (used as downstream input fingerprint)."""
+    return stable_hash({k: v for k, v in manifest.items() if k != "created_at"})
+
+
+def require_stage(stage_dir: Path, stage: str, schema_version: int) -> dict[str, Any]:
+    """The manifest of a complete upstream stage, or a StageError saying what is wrong."""
+    stage_dir = Path(stage_dir)
+    manifest = read_manifest(stage_dir)
+    if manifest is None:
+        raise StageError(f"{stage_dir} has no {MANIFEST_FILE}: run the '{stage}' stage first")
+    if manifest.get("stage") != stage:
+        raise StageError(f"{stage_dir} holds '{manifest.get('stage')}' output, expected '{stage}'")
+    if manifest.get("schema_version") != schema_version:
+        raise StageError(
+            f"{stage_dir} has {stage} schema version {manifest.get('schema_version')}, this code reads "
+            f"version {schema_version}: re-run '{stage}' with --overwrite"
+        )
+    if not manifest.get("complete"):
+        raise StageError(f"{stage_dir} is incomplete (an interrupted run?): re-run '{stage}' to finish it")
+    return manifest
+
+
+def shard_files(stage_dir: Path) -> list[Path]:
+    """The committed shards of a stage directory, sorted by name."""
+    return sorted(Path(stage_dir).glob("part-*.parquet"))
+
+
+def iter_batches(
+    stage_dir: Path, columns: list[str] | None = None, batch_size: int = 256
+) -> Iterator[pa.RecordBatch]:
+    """Stream record batches over every shard (memory bounded by one batch)."""
+    for path in shard_files(stage_dir):
+        file = pq.ParquetFile(path)
+        yield from file.iter_batches(batch_size=batch_size, columns=columns)
+
+
+def read_table(stage_dir: Path, columns: list[str] | None = None) -> pa.Table:
+    """All shards of a stage as one table (for small data and tests)."""
+    files = shard_files(stage_dir)
+    if not files:
+        raise StageError(f"{stage_dir} has no shards")
+    return pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
