@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import click
 
+from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.stage import StageResult
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -50,3 +52,13 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
             err=True,
         )
         raise SystemExit(1)
+
+
+@contextlib.contextmanager
+def stage_errors() -> Iterator[None]:
+    """Turn a StageError into a one-line `error: ...` message and exit status 1 (no traceback)."""
+    try:
+        yield
+    except StageError as exc:
+        click.echo(f"error: {exc}", err=True)
+        raise SystemExit(1) from exc

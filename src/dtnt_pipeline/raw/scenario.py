@@ -149,8 +149,9 @@ class Scenario:
 
     target_indices: (S,) int64 rows of `tracks` to predict (one sample each);
     num_observed_steps: steps 0 .. num_observed_steps - 1 are the history (the last one is "now");
-    map_polylines: the map near the scenario (a whole-city reader may pass the full city here and let
-    vectorisation select the window).
+    map_polylines: the map of the scenario (a whole-city reader passes the shared city map and its cached
+    `map_index`; vectorisation selects each sample's window); extra["warnings"]: list of (kind, sentence)
+    for parts of the input that were dropped (a lane with one point, say) while the rest was kept.
     """
 
     scenario_id: str
@@ -162,3 +163,4 @@ class Scenario:
     num_observed_steps: int
     source_path: str
     extra: dict[str, object] = field(default_factory=dict)
+    map_index: object | None = None  # a prebuilt raw.map_index.MapIndex over map_polylines (whole-city maps)

@@ -1,0 +1,130 @@
+"""`dtnt preprocess`: raw inputs -> `WORK_DIR/vectors/` shards through the generic stage runner."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dtnt_pipeline.config import stable_hash
+from dtnt_pipeline.errors import InputError, StageError
+from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
+from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.raw import find_inputs, read_unit
+from dtnt_pipeline.raw.scenario import Scenario
+from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+
+STAGE_DIR = "vectors"
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Everything that decides the vectors output (hashed into the manifest)."""
+
+    format: str
+    inputs: tuple[str, ...]
+    map_dir: str | None = None
+    window_half_width_m: float = 50.0
+    shard_size: int = 256
+
+
+def city_maps_for(config: PreprocessConfig) -> dict[str, str]:
+    """City -> map file (Argoverse 1 only); StageError when --map-dir is needed but missing or empty."""
+    if config.format != "argoverse1":
+        return {}
+    from dtnt_pipeline.raw.argoverse1_map import find_city_maps
+
+    if not config.map_dir:
+        raise StageError("--map-dir is required for --format argoverse1 (the city vector-map XML files)")
+    if not Path(config.map_dir).is_dir():
+        raise StageError(f"--map-dir {config.map_dir} is not a directory")
+    maps = find_city_maps(Path(config.map_dir))
+    if not maps:
+        raise StageError(f"--map-dir {config.map_dir} holds no pruned_argoverse_<CITY>_<n>_vector_map.xml file")
+    return maps
+
+
+def _warnings(scenario: Scenario) -> list[ErrorRecord]:
+    found = scenario.extra.get("warnings", [])
+    assert isinstance(found, list)
+    return [
+        ErrorRecord(stage=STAGE_DIR, path=scenario.source_path, kind=kind, reason=reason,
+                    scenario_id=scenario.scenario_id, skipped=False)
+        for kind, reason in found
+    ]
+
+
+def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[str, Any]], list[ErrorRecord]]:
+    rows, errors = [], _warnings(scenario)
+    for target in scenario.target_indices:
+        track_id = str(scenario.tracks.track_ids[target])
+        try:
+            rows.append(vectorise_sample(scenario, int(target), vcfg))
+        except InputError as exc:
+            sid = sample_id(scenario.dataset, scenario.scenario_id, track_id)
+            errors.append(record_from_exception(STAGE_DIR, scenario.source_path, exc,
+                                                scenario_id=scenario.scenario_id, sample_id=sid))
+    return rows, errors
+
+
+def process_shard(task: ShardTask) -> ShardOutput:
+    """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it)."""
+    config: PreprocessConfig = task.config
+    city_maps = city_maps_for(config)
+    vcfg = VectorConfig(window_half_width_m=config.window_half_width_m)
+    rows: list[dict[str, Any]] = []
+    errors: list[ErrorRecord] = []
+    for unit in task.units:
+        try:
+            for item in read_unit(config.format, unit, city_maps):
+                if isinstance(item, InputError):
+                    errors.append(record_from_exception(STAGE_DIR, unit, item))
+                    continue
+                new_rows, new_errors = _scenario_rows(item, vcfg)
+                rows.extend(new_rows)
+                errors.extend(new_errors)
+        except Exception as exc:  # one bad input must never stop the others
+            errors.append(record_from_exception(STAGE_DIR, unit, exc, scenario_id=Path(unit).stem))
+    errors = list(dict.fromkeys(errors))  # a city map's warnings repeat for each of its scenarios
+    return ShardOutput(table=rows_to_table(rows, S.ARROW_SCHEMA), errors=errors, num_inputs=len(task.units))
+
+
+def input_fingerprint(units: list[str]) -> str:
+    """Hash of the input files' names and sizes (and the map files', for Argoverse 1)."""
+    return stable_hash([(u, os.path.getsize(u)) for u in units])
+
+
+def preprocess(
+    config: PreprocessConfig,
+    data_dir: Path,
+    *,
+    executor: Any = None,
+    overwrite: bool = False,
+    fail_fast: bool = False,
+    progress: bool | None = None,
+    shard_index: int | None = None,
+    num_shards: int | None = None,
+) -> StageResult:
+    """Run `dtnt preprocess` into `data_dir/vectors/` and return the counts."""
+    units = find_inputs(config.format, [Path(p) for p in config.inputs])
+    if not units:
+        raise StageError(f"no {config.format} input files found under {', '.join(config.inputs)}")
+    maps = city_maps_for(config)
+    fingerprint = input_fingerprint(units + sorted(maps.values()))
+    run = StageRun(
+        stage=S.STAGE,
+        schema_version=S.SCHEMA_VERSION,
+        out_dir=Path(data_dir) / STAGE_DIR,
+        units=units,
+        process=process_shard,
+        config=config,
+        schema=S.ARROW_SCHEMA,
+        shard_size=config.shard_size,
+        input_fingerprint=fingerprint,
+        shard_index=shard_index,
+        num_shards=num_shards,
+    )
+    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
