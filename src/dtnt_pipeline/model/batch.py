@@ -1,0 +1,208 @@
+"""A batch of stage-1 samples as flat tensors, built with numpy from Arrow columns (no per-vector loops).
+
+Layout for B samples with P polylines, V vectors and G goals in all:
+
+- vectors, flat and sorted by polyline: ``vector_features`` (V, F) float32 (see model.features),
+  ``vector_polyline`` (V,) int64 index in [0, P); ``polyline_lengths`` (P,) vectors per polyline.
+- polylines, flat and sample-major: sample b owns polylines ``polyline_offsets[b] : polyline_offsets[b + 1]``,
+  its agent polylines first (slot 0 is the target), then its map polylines in the vectors row's order.
+  ``polyline_sample`` (P,) and ``polyline_slot`` (P,) locate each one in a padded (B, max_polylines) grid;
+  ``polyline_is_lane`` (P,) marks lane centerlines (kind 0), the lane-scoring candidates.
+- goals, flat and sample-major: ``goals`` (G, 2) float32 metres, ``goal_sample`` (G,), ``goal_offsets`` (B + 1,),
+  ``goal_lane_slot`` (G,) padded-grid slot of each goal's nearest centerline (-1 none).
+- labels: ``goal_label`` (B,) index within the sample's goals, ``lane_label_slot`` (B,) slot, -1 unknown;
+  ``future`` (B, T, 2) float32 metres, ``future_valid`` (B, T) bool, ``endpoint`` (B, 2) (the last valid
+  future point), ``has_future`` (B,) bool.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+import torch
+
+from dtnt_pipeline.goals import schema as GS
+from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
+from dtnt_pipeline.vectors import schema as VS
+
+VECTOR_COLUMNS = [
+    VS.SAMPLE_ID,
+    VS.TARGET_FUTURE,
+    VS.TARGET_FUTURE_VALID,
+    VS.AGENT_VECTORS,
+    VS.AGENT_VECTOR_POLYLINE,
+    VS.AGENT_TYPE,
+    VS.AGENT_IS_TARGET,
+    VS.MAP_VECTORS,
+    VS.MAP_VECTOR_POLYLINE,
+    VS.MAP_POLYLINE_KIND,
+    VS.MAP_TURN_DIRECTION,
+    VS.MAP_IS_INTERSECTION,
+    VS.MAP_HAS_TRAFFIC_CONTROL,
+    VS.MAP_LANE_TYPE,
+]
+GOAL_COLUMNS = [GS.SAMPLE_ID, GS.GOALS, GS.GOAL_LANE, GS.GOAL_LABEL, GS.LANE_LABEL]
+
+
+@dataclass
+class Stage1Batch:
+    """Tensors of B samples (see the module docstring for the layout)."""
+
+    sample_ids: list[str]
+    vector_features: torch.Tensor
+    vector_polyline: torch.Tensor
+    polyline_lengths: torch.Tensor
+    polyline_sample: torch.Tensor
+    polyline_slot: torch.Tensor
+    polyline_offsets: torch.Tensor
+    polyline_is_lane: torch.Tensor
+    max_polylines: int
+    goals: torch.Tensor
+    goal_sample: torch.Tensor
+    goal_offsets: torch.Tensor
+    goal_lane_slot: torch.Tensor
+    goal_label: torch.Tensor
+    lane_label_slot: torch.Tensor
+    future: torch.Tensor
+    future_valid: torch.Tensor
+    endpoint: torch.Tensor
+    has_future: torch.Tensor
+
+    @property
+    def num_samples(self) -> int:
+        """B."""
+        return len(self.sample_ids)
+
+    def to(self, device: torch.device | str) -> Stage1Batch:
+        """A copy with every tensor on `device`."""
+        moved = {
+            f.name: (getattr(self, f.name).to(device) if isinstance(getattr(self, f.name), torch.Tensor) else
+                     getattr(self, f.name))
+            for f in dataclasses.fields(self)
+        }
+        return Stage1Batch(**moved)
+
+
+def _column(table: pa.Table, name: str) -> tuple[np.ndarray, np.ndarray]:
+    return ragged(table.column(name))
+
+
+def _values(table: pa.Table, name: str) -> np.ndarray:
+    return _column(table, name)[1]
+
+
+def _owner(offsets: np.ndarray) -> np.ndarray:
+    """(n,) row of each element of a ragged column with `offsets` (R + 1,)."""
+    return np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+
+
+def _vectors(vectors: pa.Table, layout: FeatureLayout, poly_off: np.ndarray, num_agents: np.ndarray,
+             agent_off: np.ndarray, map_off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(V, F) features and (V,) flat polyline index, sorted by polyline."""
+    av_off, av = _column(vectors, VS.AGENT_VECTORS)
+    a_local = _values(vectors, VS.AGENT_VECTOR_POLYLINE).astype(np.int64)
+    a_row = _owner(av_off)
+    a_attr = agent_off[a_row] + a_local  # index into the per-agent-polyline columns
+    a_feat = agent_features(layout, av, _values(vectors, VS.AGENT_TYPE)[a_attr],
+                            _values(vectors, VS.AGENT_IS_TARGET)[a_attr])
+    mv_off, mv = _column(vectors, VS.MAP_VECTORS)
+    m_local = _values(vectors, VS.MAP_VECTOR_POLYLINE).astype(np.int64)
+    m_row = _owner(mv_off)
+    m_attr = map_off[m_row] + m_local
+    m_feat = map_features(
+        layout, mv,
+        _values(vectors, VS.MAP_POLYLINE_KIND)[m_attr],
+        _values(vectors, VS.MAP_TURN_DIRECTION)[m_attr],
+        _values(vectors, VS.MAP_IS_INTERSECTION)[m_attr],
+        _values(vectors, VS.MAP_HAS_TRAFFIC_CONTROL)[m_attr],
+        _values(vectors, VS.MAP_LANE_TYPE)[m_attr],
+    )
+    a_poly = poly_off[a_row] + a_local
+    m_poly = poly_off[m_row] + num_agents[m_row] + m_local
+    poly = np.concatenate([a_poly, m_poly])
+    order = np.argsort(poly, kind="stable")
+    return np.concatenate([a_feat, m_feat])[order], poly[order]
+
+
+def _future(vectors: pa.Table, future_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(B, T, 2) future and (B, T) validity, padded with invalid steps up to T."""
+    off, points = _column(vectors, VS.TARGET_FUTURE)
+    _, valid = _column(vectors, VS.TARGET_FUTURE_VALID)
+    lengths = np.diff(off)
+    if len(lengths) and lengths.max() > future_steps:
+        raise ValueError(
+            f"a sample has {lengths.max()} future steps, the model predicts {future_steps}: "
+            "the data does not match the model's future length"
+        )
+    row = _owner(off)
+    step = np.arange(len(row)) - off[row]
+    future = np.zeros((len(lengths), future_steps, 2), dtype=np.float32)
+    mask = np.zeros((len(lengths), future_steps), dtype=bool)
+    good = valid.astype(bool) & np.isfinite(points).all(axis=1)
+    future[row[good], step[good]] = points[good]
+    mask[row[good], step[good]] = True
+    return future, mask
+
+
+def _endpoint(future: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(B, 2) last valid future point (zeros where there is none)."""
+    steps = mask.shape[1]
+    last = steps - 1 - np.argmax(mask[:, ::-1], axis=1)
+    return future[np.arange(len(future)), last] * mask.any(axis=1)[:, None]
+
+
+def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: FeatureLayout) -> Stage1Batch:
+    """A Stage1Batch from a vectors table and the goals table of the same samples in the same row order.
+
+    vectors needs VECTOR_COLUMNS, goals GOAL_COLUMNS. Raises ValueError when the rows do not line up or a
+    future is longer than `future_steps`.
+    """
+    sample_ids = vectors.column(VS.SAMPLE_ID).to_pylist()
+    if sample_ids != goals.column(GS.SAMPLE_ID).to_pylist():
+        raise ValueError("vectors and goals rows are not the same samples in the same order")
+    agent_off, _ = _column(vectors, VS.AGENT_TYPE)
+    map_off, kind = _column(vectors, VS.MAP_POLYLINE_KIND)
+    num_agents, num_map = np.diff(agent_off), np.diff(map_off)
+    num_poly = num_agents + num_map
+    poly_off = np.concatenate([[0], np.cumsum(num_poly)])
+    features, vector_poly = _vectors(vectors, layout, poly_off, num_agents, agent_off, map_off)
+    poly_sample = _owner(poly_off)
+    poly_slot = np.arange(poly_off[-1]) - poly_off[poly_sample]
+    is_lane = np.zeros(poly_off[-1], dtype=bool)
+    map_row = _owner(map_off)
+    is_lane[poly_off[map_row] + num_agents[map_row] + np.arange(len(kind)) - map_off[map_row]] = kind == 0
+    goal_off, goal_xy = _column(goals, GS.GOALS)
+    goal_sample = _owner(goal_off)
+    goal_lane = _values(goals, GS.GOAL_LANE).astype(np.int64)
+    goal_lane_slot = np.where(goal_lane >= 0, num_agents[goal_sample] + goal_lane, -1)
+    lane_label = goals.column(GS.LANE_LABEL).to_numpy().astype(np.int64)
+    future, future_mask = _future(vectors, future_steps)
+
+    def t(x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x))
+
+    return Stage1Batch(
+        sample_ids=sample_ids,
+        vector_features=t(features.astype(np.float32)),
+        vector_polyline=t(vector_poly.astype(np.int64)),
+        polyline_lengths=t(np.bincount(vector_poly, minlength=poly_off[-1]).astype(np.int64)),
+        polyline_sample=t(poly_sample.astype(np.int64)),
+        polyline_slot=t(poly_slot.astype(np.int64)),
+        polyline_offsets=t(poly_off.astype(np.int64)),
+        polyline_is_lane=t(is_lane),
+        max_polylines=int(num_poly.max()) if len(num_poly) else 0,
+        goals=t(goal_xy.astype(np.float32).reshape(-1, 2)),
+        goal_sample=t(goal_sample.astype(np.int64)),
+        goal_offsets=t(goal_off.astype(np.int64)),
+        goal_lane_slot=t(goal_lane_slot.astype(np.int64)),
+        goal_label=t(goals.column(GS.GOAL_LABEL).to_numpy().astype(np.int64)),
+        lane_label_slot=t(np.where(lane_label >= 0, num_agents + lane_label, -1)),
+        future=t(future),
+        future_valid=t(future_mask),
+        endpoint=t(_endpoint(future, future_mask).astype(np.float32)),
+        has_future=t(future_mask.any(axis=1)),
+    )

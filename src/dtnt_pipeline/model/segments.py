@@ -1,0 +1,59 @@
+"""Segment (ragged) tensor operations: per-polyline max-pool, per-sample softmax, padded and chunked views.
+
+A "segment" is a run of rows of a flat tensor that belong to one owner (a polyline, a sample); `segment` is
+the (N,) int64 owner index of each row. None of these functions loop over segments in Python.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def segment_max_nonneg(values: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """(S, D) max over consecutive runs of `lengths` (S,) rows of non-negative `values` (N, D).
+
+    The runs must tile `values` in order (sum(lengths) == N); an empty run gives 0, which is also the floor
+    of every max, so the values must be non-negative (they are post-ReLU features here). segment_reduce is
+    about ten times faster than scatter_reduce for this on CPU, forward and backward.
+    """
+    return torch.segment_reduce(values, "max", lengths=lengths, axis=0, unsafe=True, initial=0.0)
+
+
+def segment_log_softmax(logits: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
+    """(N,) log-softmax of `logits` (N,) within each segment; -inf logits get -inf."""
+    peak = logits.new_full((num_segments,), float("-inf"))
+    peak = peak.scatter_reduce(0, segment, logits.detach(), reduce="amax", include_self=True)
+    peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+    shifted = logits - peak[segment]
+    total = logits.new_zeros((num_segments,)).index_add(0, segment, shifted.exp())
+    return shifted - total.clamp_min(torch.finfo(logits.dtype).tiny).log()[segment]
+
+
+def to_padded(values: torch.Tensor, sample: torch.Tensor, slot: torch.Tensor, num_samples: int,
+              width: int) -> torch.Tensor:
+    """(B, width, D) zero-padded grid holding `values` (N, D) at [sample, slot]."""
+    out = values.new_zeros((num_samples * width, values.shape[1]))
+    out = out.index_copy(0, sample * width + slot, values)
+    return out.view(num_samples, width, values.shape[1])
+
+
+def padding_mask(counts: torch.Tensor, width: int) -> torch.Tensor:
+    """(B, width) bool, True for the first counts[b] slots of row b."""
+    return torch.arange(width, device=counts.device)[None, :] < counts[:, None]
+
+
+def chunk_layout(segment: torch.Tensor, num_segments: int, chunk: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Split each segment of a sorted `segment` (N,) into chunks of at most `chunk` rows.
+
+    Returns (position (N,) int64: row index in a flat (num_chunks * chunk) grid, chunk_segment (num_chunks,)
+    int64: the segment of each chunk). A segment of n rows takes ceil(n / chunk) chunks, so the grid wastes
+    fewer than `chunk` slots per segment, unlike padding every segment to the longest.
+    """
+    counts = torch.bincount(segment, minlength=num_segments)
+    chunks = (counts + chunk - 1) // chunk
+    chunk_start = torch.cumsum(chunks, 0) - chunks
+    row_start = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(len(segment), device=segment.device) - row_start[segment]
+    position = (chunk_start[segment] + rank // chunk) * chunk + rank % chunk
+    chunk_segment = torch.repeat_interleave(torch.arange(num_segments, device=segment.device), chunks)
+    return position, chunk_segment
