@@ -14,9 +14,10 @@ def main() -> None:
 
 
 def _register() -> None:
-    from dtnt_pipeline.cli import preprocess
+    from dtnt_pipeline.cli import preprocess, train
 
     main.add_command(preprocess.preprocess)
+    main.add_command(train.train_stage1_command)
 
 
 _register()

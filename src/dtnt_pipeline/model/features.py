@@ -5,6 +5,7 @@ own blocks and leaving the other's at zero. The layout does not depend on the mo
 
 Blocks (width):
     start (2), end (2): vector start/end point, normalised frame, divided by ``coord_scale_m``
+    delta (2): end - start in metres (unscaled: a step of an agent's track or a lane piece is metres long)
     time (2): agent t0, t1 in seconds relative to the last observed step (map: 0)
     agent_type (len(AgentType)): one-hot, map: 0
     is_target (1): agent vector of the prediction target
@@ -38,6 +39,7 @@ class FeatureLayout:
         return (
             ("start", 2),
             ("end", 2),
+            ("delta", 2),
             ("time", 2),
             ("agent_type", len(AgentType)),
             ("is_target", 1),
@@ -81,6 +83,7 @@ def agent_features(
     out = np.zeros((len(vectors), layout.width), dtype=np.float32)
     out[:, layout.columns("start")] = vectors[:, 0:2] / layout.coord_scale_m
     out[:, layout.columns("end")] = vectors[:, 2:4] / layout.coord_scale_m
+    out[:, layout.columns("delta")] = vectors[:, 2:4] - vectors[:, 0:2]
     out[:, layout.columns("time")] = vectors[:, 4:6]
     _one_hot(out, layout.columns("agent_type"), agent_type)
     out[:, layout.columns("is_target")] = is_target[:, None]
@@ -104,6 +107,7 @@ def map_features(
     out = np.zeros((len(vectors), layout.width), dtype=np.float32)
     out[:, layout.columns("start")] = vectors[:, 0:2] / layout.coord_scale_m
     out[:, layout.columns("end")] = vectors[:, 2:4] / layout.coord_scale_m
+    out[:, layout.columns("delta")] = vectors[:, 2:4] - vectors[:, 0:2]
     out[:, layout.columns("index")] = vectors[:, 4:5] / layout.index_scale
     _one_hot(out, layout.columns("kind"), kind)
     _one_hot(out, layout.columns("turn"), turn)

@@ -29,6 +29,17 @@ def segment_log_softmax(logits: torch.Tensor, segment: torch.Tensor, num_segment
     return shifted - total.clamp_min(torch.finfo(logits.dtype).tiny).log()[segment]
 
 
+def segment_argmax(values: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
+    """(S,) int64 row index of the largest of `values` (N,) in each segment (first on ties; -1 if empty)."""
+    peak = values.new_full((num_segments,), float("-inf"))
+    peak = peak.scatter_reduce(0, segment, values, reduce="amax", include_self=True)
+    rows = torch.arange(len(values), device=values.device)
+    candidate = torch.where(values == peak[segment], rows, torch.full_like(rows, len(values)))
+    first = torch.full((num_segments,), len(values), dtype=torch.long, device=values.device)
+    first = first.scatter_reduce(0, segment, candidate, reduce="amin", include_self=True)
+    return torch.where(first < len(values), first, torch.full_like(first, -1))
+
+
 def to_padded(values: torch.Tensor, sample: torch.Tensor, slot: torch.Tensor, num_samples: int,
               width: int) -> torch.Tensor:
     """(B, width, D) zero-padded grid holding `values` (N, D) at [sample, slot]."""

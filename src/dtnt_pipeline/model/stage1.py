@@ -42,10 +42,20 @@ class Stage1Config:
     coord_scale_m: float = 10.0
     index_scale: float = 10.0
     lane_type_classes: int = 8
-    goal_point_hidden: int = 64
-    goal_head_hidden: int = 64
+    goal_point_hidden: int | None = None  # None: hidden // 2
+    goal_head_hidden: int | None = None  # None: hidden // 2
     lane_keep_prob: float = 0.95
     goal_chunk: int = 256
+
+    @property
+    def point_width(self) -> int:
+        """Width Hp of the goal coordinate MLP's hidden layer."""
+        return self.goal_point_hidden or self.hidden // 2
+
+    @property
+    def head_width(self) -> int:
+        """Width Hg of the goal scorer's hidden layer."""
+        return self.goal_head_hidden or self.hidden // 2
 
     @property
     def layout(self) -> FeatureLayout:
@@ -105,9 +115,9 @@ class Stage1Model(nn.Module):
         h = config.hidden
         self.encoder = VectorNet(config.layout.width, h, config.subgraph_layers, config.global_heads)
         self.lane_head = nn.Sequential(mlp_block(2 * h, h), nn.Linear(h, 1))
-        self.goal_encoder = GoalEncoder(h, config.goal_point_hidden, config.coord_scale_m)
-        self.goal_hidden = nn.Linear(2 * h, config.goal_head_hidden)
-        self.goal_out = nn.Linear(config.goal_head_hidden, 1)
+        self.goal_encoder = GoalEncoder(h, config.point_width, config.coord_scale_m)
+        self.goal_hidden = nn.Linear(2 * h, config.head_width)
+        self.goal_out = nn.Linear(config.head_width, 1)
         self.completion = nn.Sequential(nn.Linear(2 * h, h), nn.ReLU(), nn.Linear(h, 2 * config.future_steps))
 
     def encode(self, batch: Stage1Batch) -> Context:
@@ -162,9 +172,12 @@ class Stage1Model(nn.Module):
         out = self.completion(torch.cat([feats, target], dim=-1)) * self.config.coord_scale_m
         return out.view(*goals_m.shape[:2], self.config.future_steps, 2)
 
-    def forward(self, batch: Stage1Batch) -> Stage1Output:
-        """Training pass: lane and goal logits, and the completion from the true endpoint (teacher forcing)."""
-        ctx = self.encode(batch)
+    def heads(self, ctx: Context, batch: Stage1Batch) -> Stage1Output:
+        """Lane logits, logits of every goal, and the completion from the true endpoint (teacher forcing)."""
         trajectory = self.complete(ctx, batch.endpoint[:, None])[:, 0]
         return Stage1Output(self.lane_logits(ctx), self.goal_logits(ctx, batch.goals, batch.goal_sample),
                             trajectory)
+
+    def forward(self, batch: Stage1Batch) -> Stage1Output:
+        """Training pass: `heads(encode(batch), batch)`."""
+        return self.heads(self.encode(batch), batch)

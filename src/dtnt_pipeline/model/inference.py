@@ -1,0 +1,124 @@
+"""Stage-1 inference: load a checkpoint, dense goal heatmaps with lane filtering, trajectory completion.
+
+Used by `dtnt train-stage1` (validation), pseudo-labelling and prediction. Every function is batched: one
+encoder pass per batch, no per-sample model calls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dtnt_pipeline.model.batch import Stage1Batch
+from dtnt_pipeline.model.segments import segment_log_softmax
+from dtnt_pipeline.model.stage1 import Context, Stage1Config, Stage1Model
+
+CHECKPOINT_FORMAT = "dtnt-stage1"
+CHECKPOINT_FORMAT_VERSION = 1
+
+
+def config_from_dict(values: dict[str, Any]) -> Stage1Config:
+    """A Stage1Config from a stored dict (unknown keys ignored, missing ones at their defaults)."""
+    known = {f.name for f in dataclasses.fields(Stage1Config)}
+    return Stage1Config(**{k: v for k, v in values.items() if k in known})
+
+
+def read_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> dict[str, Any]:
+    """The payload of a stage-1 checkpoint; ValueError when the file is not one."""
+    payload = torch.load(Path(path), map_location=device, weights_only=True)
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a stage-1 checkpoint (format {CHECKPOINT_FORMAT!r})")
+    if payload.get("format_version") != CHECKPOINT_FORMAT_VERSION:
+        raise ValueError(
+            f"{path} has checkpoint format version {payload.get('format_version')}, this code reads "
+            f"{CHECKPOINT_FORMAT_VERSION}"
+        )
+    return payload
+
+
+def load_stage1(path: Path | str, device: torch.device | str = "cpu") -> Stage1Model:
+    """The stage-1 model stored at `path` (model.pt or an epoch checkpoint), on `device`, in eval mode.
+
+    The checkpoint's metadata (schema versions, data manifest hashes, configs) is in
+    `read_checkpoint(path)`; check it against a dataset with `train.data.check_dataset`.
+    """
+    payload = read_checkpoint(path, device)
+    model = Stage1Model(config_from_dict(payload["model_config"]))
+    model.load_state_dict(payload["state_dict"])
+    return model.to(device).eval()
+
+
+def lane_keep_mask(lane_logits: torch.Tensor, lane_mask: torch.Tensor, keep_prob: float) -> torch.Tensor:
+    """(B, P) bool: lanes in descending probability until their cumulative probability reaches `keep_prob`.
+
+    lane_logits: (B, P); lane_mask: (B, P) bool real lanes. The lane that crosses `keep_prob` is kept.
+    """
+    if keep_prob >= 1.0:
+        return lane_mask.clone()
+    probs = torch.softmax(lane_logits, dim=1)
+    ordered, order = torch.sort(probs, dim=1, descending=True)
+    before = torch.cumsum(ordered, dim=1) - ordered
+    keep_sorted = (before < keep_prob) & lane_mask.gather(1, order)
+    return torch.zeros_like(lane_mask).scatter(1, order, keep_sorted)
+
+
+def goal_keep_mask(batch: Stage1Batch, lane_keep: torch.Tensor) -> torch.Tensor:
+    """(G,) bool: goals whose nearest lane is kept; a sample with no such goal keeps all its goals."""
+    slot = batch.goal_lane_slot
+    flat = batch.goal_sample * lane_keep.shape[1] + slot.clamp_min(0)
+    keep = (slot >= 0) & lane_keep.reshape(-1)[flat]
+    kept = torch.zeros(batch.num_samples, dtype=torch.long, device=keep.device)
+    kept = kept.index_add(0, batch.goal_sample, keep.long())
+    return keep | (kept == 0)[batch.goal_sample]
+
+
+@dataclasses.dataclass
+class Heatmaps:
+    """Flat heatmaps of a batch: probs (G,) (0 for filtered goals), kept (G,) bool, lane_keep (B, P) bool."""
+
+    probs: torch.Tensor
+    kept: torch.Tensor
+    lane_keep: torch.Tensor
+
+
+def heatmap_tensors(model: Stage1Model, batch: Stage1Batch, ctx: Context | None = None) -> Heatmaps:
+    """Lane-filtered goal probabilities of every candidate of `batch` (no grad; batch on the model's device)."""
+    with torch.no_grad():
+        ctx = ctx if ctx is not None else model.encode(batch)
+        lane_keep = lane_keep_mask(model.lane_logits(ctx), ctx.lane_mask, model.config.lane_keep_prob)
+        kept = goal_keep_mask(batch, lane_keep)
+        index = torch.nonzero(kept)[:, 0]
+        sample = batch.goal_sample.index_select(0, index)
+        logits = model.goal_logits(ctx, batch.goals.index_select(0, index), sample)
+        probs_kept = segment_log_softmax(logits, sample, batch.num_samples).exp()
+        probs = torch.zeros(len(kept), dtype=probs_kept.dtype, device=kept.device).index_copy(0, index, probs_kept)
+    return Heatmaps(probs, kept, lane_keep)
+
+
+def predict_heatmaps(model: Stage1Model, batch: Stage1Batch) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per sample (goals (N, 2) float32 metres, probs (N,) float32 summing to 1, 0 off the kept lanes).
+
+    The batch is moved to the model's device; the model is used as it is (call .eval() first).
+    """
+    device = next(model.parameters()).device
+    batch = batch.to(device)
+    probs = heatmap_tensors(model, batch).probs.cpu().numpy()
+    goals = batch.goals.cpu().numpy()
+    offsets = batch.goal_offsets.cpu().numpy()
+    return [(goals[a:b], probs[a:b]) for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
+
+
+def complete_trajectories(model: Stage1Model, batch: Stage1Batch, goals: torch.Tensor | np.ndarray) -> torch.Tensor:
+    """(B, K, T, 2) float32 trajectories (metres, normalised frame) ending near goals (B, K, 2) metres.
+
+    Returned on the model's device, without grad.
+    """
+    device = next(model.parameters()).device
+    goal_tensor = torch.as_tensor(np.asarray(goals) if not isinstance(goals, torch.Tensor) else goals)
+    with torch.no_grad():
+        ctx = model.encode(batch.to(device))
+        return model.complete(ctx, goal_tensor.to(device=device, dtype=torch.float32))

@@ -1,0 +1,198 @@
+"""Streaming stage-1 data: (vectors shard, goals shard) pairs joined by sample_id, shuffled, collated.
+
+Memory is bounded by the shuffle buffer (a few shards), never by the dataset: shards are read one at a time.
+Per epoch the shard order is permuted with numpy.random.default_rng((seed, epoch)); rows are permuted within
+a buffer of at least `buffer_rows` rows; each loader worker reads a disjoint share of the shards.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals import schema as GS
+from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
+from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
+from dtnt_pipeline.model.features import FeatureLayout
+from dtnt_pipeline.vectors import schema as VS
+
+VECTORS_DIR = "vectors"
+GOALS_DIR = "goals"
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """A work directory's stage-1 inputs: shard pairs, manifest hashes, row count and future length."""
+
+    data_dir: Path
+    pairs: tuple[tuple[Path, Path], ...]
+    hashes: dict[str, str]
+    num_rows: int
+    future_steps: int
+
+
+def _pairs(vectors_dir: Path, goals_dir: Path) -> tuple[tuple[Path, Path], ...]:
+    vectors = {p.name: p for p in shard_files(vectors_dir)}
+    goals = {p.name: p for p in shard_files(goals_dir)}
+    if set(vectors) != set(goals):
+        raise StageError(
+            f"{goals_dir} and {vectors_dir} hold different shards ({len(goals)} vs {len(vectors)}): "
+            "re-run 'sample-goals' on this vectors output"
+        )
+    if not vectors:
+        raise StageError(f"{vectors_dir} has no shards")
+    return tuple((vectors[name], goals[name]) for name in sorted(vectors))
+
+
+def future_steps_of(vectors_shard: Path) -> int:
+    """The longest target future (steps) among the rows of one vectors shard (0 when none has one)."""
+    column = pq.read_table(vectors_shard, columns=[VS.TARGET_FUTURE]).column(VS.TARGET_FUTURE)
+    lengths = pc.list_value_length(column).to_numpy(zero_copy_only=False)
+    return int(lengths.max()) if len(lengths) else 0
+
+
+def open_dataset(data_dir: Path) -> DatasetInfo:
+    """Check DATA/vectors and DATA/goals (complete, current schema versions, goals made from these vectors)."""
+    data_dir = Path(data_dir)
+    vectors_dir, goals_dir = data_dir / VECTORS_DIR, data_dir / GOALS_DIR
+    vectors = require_stage(vectors_dir, VS.STAGE, VS.SCHEMA_VERSION)
+    goals = require_stage(goals_dir, GS.STAGE, GS.SCHEMA_VERSION)
+    hashes = {VECTORS_DIR: manifest_hash(vectors), GOALS_DIR: manifest_hash(goals)}
+    upstream = goals.get("upstream", {}).get(VS.STAGE)
+    if upstream is not None and upstream != hashes[VECTORS_DIR]:
+        raise StageError(
+            f"{goals_dir} was sampled from a different vectors output (manifest {upstream}, "
+            f"{vectors_dir} is {hashes[VECTORS_DIR]}): re-run 'sample-goals' with --overwrite"
+        )
+    pairs = _pairs(vectors_dir, goals_dir)
+    rows = int(goals.get("counts", {}).get("rows", 0))
+    return DatasetInfo(data_dir, pairs, hashes, rows, future_steps_of(pairs[0][0]))
+
+
+def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = False) -> DatasetInfo:
+    """Refuse (StageError) a dataset a checkpoint cannot read; returns the dataset's info.
+
+    meta: a checkpoint payload (see model.inference.read_checkpoint). Schema versions must match the
+    checkpoint's; with `same_data` the manifests must be the ones it was trained on (resume, pseudo-labels).
+    """
+    stored = meta.get("schema_versions", {})
+    current = {VECTORS_DIR: VS.SCHEMA_VERSION, GOALS_DIR: GS.SCHEMA_VERSION}
+    for stage, version in current.items():
+        if stored.get(stage) != version:
+            raise StageError(
+                f"the checkpoint was trained on {stage} schema version {stored.get(stage)}, this code reads "
+                f"version {version}: re-run the stages and retrain"
+            )
+    info = open_dataset(data_dir)
+    future = int(meta["model_config"]["future_steps"])
+    if info.future_steps > future:
+        raise StageError(
+            f"{data_dir} has futures of {info.future_steps} steps, the model predicts {future}: "
+            "it was trained on another dataset"
+        )
+    trained = meta.get("data_hashes", {})
+    if same_data and trained != info.hashes:
+        raise StageError(
+            f"{data_dir} is not the dataset the checkpoint was trained on (manifest hashes {info.hashes} vs "
+            f"{trained})"
+        )
+    return info
+
+
+def read_pair(vectors_shard: Path, goals_shard: Path) -> tuple[pa.Table, pa.Table]:
+    """The rows of a shard pair present in both, in the vectors shard's order (goals joined by sample_id)."""
+    vectors = pq.read_table(vectors_shard, columns=VECTOR_COLUMNS)
+    goals = pq.read_table(goals_shard, columns=GOAL_COLUMNS)
+    where = pc.index_in(vectors.column(VS.SAMPLE_ID), value_set=goals.column(GS.SAMPLE_ID))
+    present = pc.is_valid(where)
+    vectors = vectors.filter(present)
+    return vectors, goals.take(pc.drop_null(where))
+
+
+class Stage1Stream(IterableDataset):
+    """Yields Stage1Batch objects; call `set_epoch` before iterating for a new shuffle."""
+
+    def __init__(self, pairs: tuple[tuple[Path, Path], ...], batch_size: int, future_steps: int,
+                 layout: FeatureLayout, *, seed: int = 0, shuffle: bool = True, buffer_rows: int = 1024) -> None:
+        super().__init__()
+        self.pairs, self.batch_size, self.future_steps = pairs, batch_size, future_steps
+        self.layout, self.seed, self.shuffle, self.buffer_rows = layout, seed, shuffle, buffer_rows
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the shuffle of epoch `epoch` (0-based)."""
+        self.epoch = epoch
+
+    def _my_pairs(self, rng: np.random.Generator) -> list[tuple[Path, Path]]:
+        order = rng.permutation(len(self.pairs)) if self.shuffle else np.arange(len(self.pairs))
+        info = get_worker_info()
+        share = order if info is None else order[info.id :: info.num_workers]
+        return [self.pairs[i] for i in share]
+
+    def __iter__(self) -> Iterator[Stage1Batch]:
+        info = get_worker_info()
+        worker = 0 if info is None else info.id
+        shard_rng = np.random.default_rng((self.seed, self.epoch))
+        row_rng = np.random.default_rng((self.seed, self.epoch, worker + 1))
+        tables = (read_pair(v, g) for v, g in self._my_pairs(shard_rng))
+        for vectors, goals in buffered_batches(tables, self.batch_size, self.buffer_rows,
+                                               row_rng if self.shuffle else None):
+            yield collate(vectors, goals, self.future_steps, self.layout)
+
+
+def _merge(held: list[tuple[pa.Table, pa.Table]]) -> tuple[pa.Table, pa.Table]:
+    return pa.concat_tables([v for v, _ in held]), pa.concat_tables([g for _, g in held])
+
+
+def buffered_batches(tables: Iterator[tuple[pa.Table, pa.Table]], batch_size: int, buffer_rows: int,
+                     rng: np.random.Generator | None) -> Iterator[tuple[pa.Table, pa.Table]]:
+    """Batches of row-aligned (vectors, goals) tables, rows permuted within buffers (in order if rng is None).
+
+    Leftover rows of a buffer (fewer than batch_size) join the next one; the last batch may be short.
+    """
+    held: list[tuple[pa.Table, pa.Table]] = []
+    rows = 0
+    for pair in tables:
+        held.append(pair)
+        rows += pair[0].num_rows
+        if rows < max(buffer_rows, batch_size):
+            continue
+        vectors, goals = _merge(held)
+        order = rng.permutation(rows) if rng is not None else np.arange(rows)
+        full = rows - rows % batch_size
+        for start in range(0, full, batch_size):
+            yield vectors.take(order[start : start + batch_size]), goals.take(order[start : start + batch_size])
+        held, rows = [(vectors.take(order[full:]), goals.take(order[full:]))], rows - full
+    if rows:
+        vectors, goals = _merge(held)
+        order = rng.permutation(rows) if rng is not None else np.arange(rows)
+        for start in range(0, rows, batch_size):
+            yield vectors.take(order[start : start + batch_size]), goals.take(order[start : start + batch_size])
+
+
+def _identity(batch: Stage1Batch) -> Stage1Batch:
+    return batch
+
+
+def make_loader(stream: Stage1Stream, workers: int = 0) -> DataLoader:
+    """A DataLoader over `stream` with `workers` processes (0: in the calling process)."""
+    return DataLoader(stream, batch_size=None, num_workers=workers, collate_fn=_identity,
+                      persistent_workers=False, prefetch_factor=2 if workers else None)
+
+
+def ordered_batches(info: DatasetInfo, batch_size: int, layout: FeatureLayout, future_steps: int,
+                    workers: int = 0) -> DataLoader:
+    """Every sample once (for validation, pseudo-labels and prediction); in shard and row order with 0 workers,
+    batches of different workers interleaved otherwise (use the batches' sample_ids)."""
+    stream = Stage1Stream(info.pairs, batch_size, future_steps, layout, shuffle=False, buffer_rows=batch_size)
+    return make_loader(stream, workers)
+
