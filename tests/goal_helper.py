@@ -8,11 +8,11 @@ import numpy as np
 import pyarrow.parquet as pq
 from scipy.spatial import cKDTree
 
-from dtnt_pipeline.goals import schema as GS
+from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
-from dtnt_pipeline.vectors import schema as VS
+from dtnt_pipeline.vectors import schema as vs
 
 
 def _densify(a: np.ndarray, b: np.ndarray, owner: np.ndarray, step_m: float = 0.2) -> tuple[np.ndarray, ...]:
@@ -23,8 +23,10 @@ def _densify(a: np.ndarray, b: np.ndarray, owner: np.ndarray, step_m: float = 0.
     return a[seg] + frac[:, None] * (b - a)[seg], owner[seg]
 
 
-def goals_row(sample_id: str, mv: np.ndarray, mpoly: np.ndarray, kind: np.ndarray, future: np.ndarray) -> dict:
-    """One goals row from a vectors row's map vectors (V, 5), their polyline (V,), kinds (M,), future (T, 2)."""
+def goals_row(
+    sample_id: str, mv: np.ndarray, mpoly: np.ndarray, kind: np.ndarray, future: np.ndarray
+) -> dict:
+    """A goals row from a vectors row: map vectors (V, 5), their polyline (V,), kinds (M,), future (T, 2)."""
     lane_vec = kind[mpoly] == 0
     a, b, owner = mv[lane_vec, :2], mv[lane_vec, 2:4], mpoly[lane_vec]
     lo, hi = np.floor(np.minimum(a.min(0), b.min(0)) - 3), np.ceil(np.maximum(a.max(0), b.max(0)) + 3)
@@ -45,35 +47,54 @@ def goals_row(sample_id: str, mv: np.ndarray, mpoly: np.ndarray, kind: np.ndarra
         pd = np.linalg.norm(pts - end, axis=1)
         lane, lane_d = int(pts_owner[pd.argmin()]), float(pd.min())
     return {
-        GS.SAMPLE_ID: sample_id, GS.NUM_GOALS: len(goals), GS.GOALS: goals.astype(np.float32),
-        GS.GOAL_LANE: goal_lane.astype(np.int32), GS.GOAL_LABEL: label, GS.GOAL_LABEL_DIST_M: label_d,
-        GS.LANE_LABEL: lane, GS.LANE_LABEL_DIST_M: lane_d, GS.ENDPOINT_IN_REGION: bool(label_d <= 3.0),
+        gs.SAMPLE_ID: sample_id,
+        gs.NUM_GOALS: len(goals),
+        gs.GOALS: goals.astype(np.float32),
+        gs.GOAL_LANE: goal_lane.astype(np.int32),
+        gs.GOAL_LABEL: label,
+        gs.GOAL_LABEL_DIST_M: label_d,
+        gs.LANE_LABEL: lane,
+        gs.LANE_LABEL_DIST_M: lane_d,
+        gs.ENDPOINT_IN_REGION: bool(label_d <= 3.0),
     }
 
 
 def process(task: ShardTask) -> ShardOutput:
     """Goals of one vectors shard."""
     table = pq.read_table(task.units[0])
-    mo, mv = ragged(table[VS.MAP_VECTORS])
-    _, mp = ragged(table[VS.MAP_VECTOR_POLYLINE])
-    ko, kind = ragged(table[VS.MAP_POLYLINE_KIND])
-    fo, fut = ragged(table[VS.TARGET_FUTURE])
-    ids = table[VS.SAMPLE_ID].to_pylist()
+    mo, mv = ragged(table[vs.MAP_VECTORS])
+    _, mp = ragged(table[vs.MAP_VECTOR_POLYLINE])
+    ko, kind = ragged(table[vs.MAP_POLYLINE_KIND])
+    fo, fut = ragged(table[vs.TARGET_FUTURE])
+    ids = table[vs.SAMPLE_ID].to_pylist()
     rows = [
-        goals_row(ids[i], mv[mo[i] : mo[i + 1]], mp[mo[i] : mo[i + 1]], kind[ko[i] : ko[i + 1]],
-                  fut[fo[i] : fo[i + 1]])
+        goals_row(
+            ids[i],
+            mv[mo[i] : mo[i + 1]],
+            mp[mo[i] : mo[i + 1]],
+            kind[ko[i] : ko[i + 1]],
+            fut[fo[i] : fo[i + 1]],
+        )
         for i in range(table.num_rows)
     ]
-    return ShardOutput(table=rows_to_table(rows, GS.ARROW_SCHEMA), num_inputs=1)
+    return ShardOutput(table=rows_to_table(rows, gs.ARROW_SCHEMA), num_inputs=1)
 
 
 def make_goals(data_dir: Path) -> Path:
     """Write DATA/goals/ for DATA/vectors/ (one goals shard per vectors shard); returns the goals dir."""
     vectors_dir = Path(data_dir) / "vectors"
-    manifest = require_stage(vectors_dir, VS.STAGE, VS.SCHEMA_VERSION)
-    run = StageRun(stage=GS.STAGE, schema_version=GS.SCHEMA_VERSION, out_dir=Path(data_dir) / "goals",
-                   units=[str(p) for p in shard_files(vectors_dir)], process=process,
-                   config={"helper": "tests.goal_helper"}, schema=GS.ARROW_SCHEMA, shard_size=1,
-                   upstream={"vectors": manifest_hash(manifest)}, input_fingerprint=manifest_hash(manifest))
+    manifest = require_stage(vectors_dir, vs.STAGE, vs.SCHEMA_VERSION)
+    run = StageRun(
+        stage=gs.STAGE,
+        schema_version=gs.SCHEMA_VERSION,
+        out_dir=Path(data_dir) / "goals",
+        units=[str(p) for p in shard_files(vectors_dir)],
+        process=process,
+        config={"helper": "tests.goal_helper"},
+        schema=gs.ARROW_SCHEMA,
+        shard_size=1,
+        upstream={"vectors": manifest_hash(manifest)},
+        input_fingerprint=manifest_hash(manifest),
+    )
     run_stage(run, progress=False)
     return Path(data_dir) / "goals"

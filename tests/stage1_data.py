@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from goal_helper import make_goals
-
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from goal_helper import make_goals
 
 
 def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None, shard_size: int = 8) -> Path:
@@ -18,8 +17,12 @@ def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None,
     if (work / "goals" / "manifest.json").exists():
         return work
     csvs = sorted(av1_dir.rglob("*.csv"))[:limit]
-    config = PreprocessConfig(format="argoverse1", inputs=tuple(str(p) for p in csvs),
-                              map_dir=str(av1_dir / "map_files"), shard_size=shard_size)
+    config = PreprocessConfig(
+        format="argoverse1",
+        inputs=tuple(str(p) for p in csvs),
+        map_dir=str(av1_dir / "map_files"),
+        shard_size=shard_size,
+    )
     preprocess(config, work, progress=False)
     make_goals(work)
     return work

@@ -1,4 +1,4 @@
-"""Stage-1 model: features, batching, masks, padding invariance, heads, inference, overfitting real samples."""
+"""Stage-1 model: features, batching, masks, padding invariance, heads, inference, overfitting."""
 
 from __future__ import annotations
 
@@ -9,23 +9,27 @@ import numpy as np
 import pyarrow as pa
 import pytest
 import torch
-from stage1_data import av1_work_dir
 
-from dtnt_pipeline.model.batch import Stage1Batch
+from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
-from dtnt_pipeline.model.inference import complete_trajectories, heatmap_tensors, lane_keep_mask, predict_heatmaps
+from dtnt_pipeline.model.inference import (
+    complete_trajectories,
+    heatmap_tensors,
+    lane_keep_mask,
+    predict_heatmaps,
+)
 from dtnt_pipeline.model.loss import goal_nll, stage1_loss
 from dtnt_pipeline.model.segments import chunk_layout, segment_argmax, segment_log_softmax, to_padded
 from dtnt_pipeline.model.stage1 import MASKED_LOGIT, Stage1Config, Stage1Model
 from dtnt_pipeline.train.data import open_dataset, read_pair
-from dtnt_pipeline.model.batch import collate
+from stage1_data import av1_work_dir
 
 SMALL = Stage1Config(hidden=32)
 
 
 @pytest.fixture(autouse=True)
 def one_thread() -> Iterator[None]:
-    """Run on one intra-op thread: on a shared 2-core machine a second thread mostly waits (and is restored)."""
+    """One intra-op thread (a second one mostly waits on a shared 2-core machine); restored afterwards."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -40,7 +44,9 @@ def tables(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> tuple[pa.
     return pa.concat_tables([v for v, _ in pairs]), pa.concat_tables([g for _, g in pairs])
 
 
-def make_batch(tables: tuple[pa.Table, pa.Table], rows: list[int], config: Stage1Config = SMALL) -> Stage1Batch:
+def make_batch(
+    tables: tuple[pa.Table, pa.Table], rows: list[int], config: Stage1Config = SMALL
+) -> Stage1Batch:
     vectors, goals = tables
     return collate(vectors.take(rows), goals.take(rows), config.future_steps, config.layout)
 
@@ -63,24 +69,34 @@ def test_feature_layout_blocks_are_disjoint_and_typed() -> None:
         assert cols.stop - cols.start == width
         covered[cols] += 1
     assert (covered == 1).all()
-    agent = agent_features(layout, np.array([[10.0, 20.0, 11.0, 22.0, -0.2, -0.1]], np.float32), np.array([1]),
-                           np.array([True]))
+    agent = agent_features(
+        layout, np.array([[10.0, 20.0, 11.0, 22.0, -0.2, -0.1]], np.float32), np.array([1]), np.array([True])
+    )
     assert agent[0, layout.columns("start")].tolist() == [1.0, 2.0]
     assert agent[0, layout.columns("delta")].tolist() == [1.0, 2.0]
     assert agent[0, layout.columns("agent_type")].tolist()[1] == 1.0
     assert agent[0, layout.columns("kind")].sum() == 0
-    lane = map_features(layout, np.array([[0, 0, 1, 0, 3]], np.float32), np.array([0]), np.array([2]),
-                        np.array([True]), np.array([False]), np.array([99]))
+    lane = map_features(
+        layout,
+        np.array([[0, 0, 1, 0, 3]], np.float32),
+        np.array([0]),
+        np.array([2]),
+        np.array([True]),
+        np.array([False]),
+        np.array([99]),
+    )
     assert lane[0, layout.columns("kind")].tolist()[0] == 1.0
     assert lane[0, layout.columns("turn")].tolist() == [0.0, 0.0, 1.0]
-    assert lane[0, layout.columns("lane_type")].tolist()[-1] == 1.0  # out-of-range codes clip to the last class
+    assert (
+        lane[0, layout.columns("lane_type")].tolist()[-1] == 1.0
+    )  # out-of-range codes clip to the last class
     assert lane[0, layout.columns("index")].tolist() == pytest.approx([0.3])
     assert FeatureLayout().width == Stage1Config(hidden=256).layout.width  # independent of the hidden width
 
 
 def test_collate_shapes_and_masks(tables: tuple[pa.Table, pa.Table]) -> None:
     batch = make_batch(tables, [0, 1, 2])
-    vectors, goals = tables
+    goals = tables[1]
     num_poly = batch.polyline_offsets.diff()
     assert batch.vector_features.shape == (len(batch.vector_polyline), SMALL.layout.width)
     assert int(batch.polyline_lengths.sum()) == len(batch.vector_polyline)
@@ -89,8 +105,16 @@ def test_collate_shapes_and_masks(tables: tuple[pa.Table, pa.Table]) -> None:
     assert bool((batch.polyline_slot < num_poly[batch.polyline_sample]).all())
     assert bool((batch.polyline_slot[batch.polyline_is_lane] > 0).all())  # slot 0 is the target agent
     assert batch.goals.shape == (int(_lengths(goals, "goals")[:3].sum()), 2)
-    lane_grid = to_padded(batch.polyline_is_lane[:, None].float(), batch.polyline_sample, batch.polyline_slot, 3,
-                          batch.max_polylines)[..., 0] > 0
+    lane_grid = (
+        to_padded(
+            batch.polyline_is_lane[:, None].float(),
+            batch.polyline_sample,
+            batch.polyline_slot,
+            3,
+            batch.max_polylines,
+        )[..., 0]
+        > 0
+    )
     assert bool(lane_grid[batch.goal_sample, batch.goal_lane_slot].all())  # goals point at lanes
     assert bool(lane_grid[torch.arange(3), batch.lane_label_slot].all())
     assert batch.future.shape == (3, 30, 2) and bool(batch.future_valid.all())
@@ -155,8 +179,9 @@ def test_segment_ops_match_per_segment_reference() -> None:
     for s in (0, 2, 3):
         torch.testing.assert_close(log_p[segment == s], torch.log_softmax(logits[segment == s], 0))
     best = segment_argmax(logits, segment, 4)
-    assert best[1] == -1 and all(int(best[s]) == int(torch.nonzero(segment == s)[0] + logits[segment == s].argmax())
-                                 for s in (0, 2, 3))
+    assert best[1] == -1 and all(
+        int(best[s]) == int(torch.nonzero(segment == s)[0] + logits[segment == s].argmax()) for s in (0, 2, 3)
+    )
     position, chunk_segment = chunk_layout(segment, 4, 2)
     assert chunk_segment.tolist() == [0, 0, 2, 3, 3, 3]
     assert position.tolist() == [0, 1, 2, 4, 5, 6, 7, 8, 9, 10]

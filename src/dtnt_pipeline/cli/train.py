@@ -16,47 +16,100 @@ _DIR = click.Path(file_okay=False, path_type=Path)
 
 def _describe(record: dict[str, Any]) -> str:
     t = record["train"]
-    text = (f"epoch {record['epoch']}: loss {t['loss']:.3f} (lane {t['lane']:.3f}, goal {t['goal']:.3f}, "
-            f"completion {t['completion']:.3f}), {t['samples_per_s']:.0f} samples/s")
+    text = (
+        f"epoch {record['epoch']}: loss {t['loss']:.3f} (lane {t['lane']:.3f}, goal {t['goal']:.3f}, "
+        f"completion {t['completion']:.3f}), {t['samples_per_s']:.0f} samples/s"
+    )
     if "val" in record:
         v = record["val"]
-        text += (f"; val goal NLL {v['goal_nll']:.3f}, top-1 FDE {v['top1_fde_m']:.2f} m, "
-                 f"lane-filter recall {v['lane_filter_recall']:.1%}")
+        text += (
+            f"; val goal NLL {v['goal_nll']:.3f}, top-1 FDE {v['top1_fde_m']:.2f} m, "
+            f"lane-filter recall {v['lane_filter_recall']:.1%}"
+        )
     return text
 
 
 @click.command("train-stage1")
 @click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with vectors/ and goals/.")
-@click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
-@click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory to validate on each epoch.")
+@click.option(
+    "--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics)."
+)
+@click.option(
+    "--val-data", "val_dir", type=_DIR, default=None, help="Work directory to validate on each epoch."
+)
 @click.option("--epochs", type=click.IntRange(min=1), default=16, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True)
-@click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,
-              help="Learning-rate factor applied every --lr-step epochs.")
+@click.option(
+    "--lr-decay",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.3,
+    show_default=True,
+    help="Learning-rate factor applied every --lr-step epochs.",
+)
 @click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True)
-@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even).")
-@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option(
+    "--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even)."
+)
+@click.option(
+    "--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N]."
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
-@click.option("--loader-workers", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Data-loading processes (0: load in the training process).")
-def train_stage1_command(data_dir: Path, run_dir: Path, val_dir: Path | None, epochs: int, batch_size: int,
-                         lr: float, lr_decay: float, lr_step: int, hidden: int, device: str, seed: int,
-                         resume: bool, overwrite: bool, loader_workers: int) -> None:
+@click.option(
+    "--loader-workers",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Data-loading processes (0: load in the training process).",
+)
+def train_stage1_command(
+    data_dir: Path,
+    run_dir: Path,
+    val_dir: Path | None,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    lr_decay: float,
+    lr_step: int,
+    hidden: int,
+    device: str,
+    seed: int,
+    resume: bool,
+    overwrite: bool,
+    loader_workers: int,
+) -> None:
     """Train the stage-1 model (encoder, lane scoring, dense goals, completion) on DATA/vectors + DATA/goals.
 
     \b
     Example:
       dtnt train-stage1 --data work/train --val-data work/val --out runs/stage1
     """
-    config = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, lr_step=lr_step,
-                         seed=seed, device=device, loader_workers=loader_workers)
+    config = TrainConfig(
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        lr_decay=lr_decay,
+        lr_step=lr_step,
+        seed=seed,
+        device=device,
+        loader_workers=loader_workers,
+    )
     with stage_errors():
         if hidden % 2:
             raise click.BadParameter("must be even", param_hint="--hidden")
-        result = train_stage1(data_dir, run_dir, config, Stage1Config(hidden=hidden), val_dir=val_dir,
-                              resume=resume, overwrite=overwrite, on_epoch=lambda r: click.echo(_describe(r)))
-    click.echo(f"{result.run_dir / 'model.pt'}: stage-1 model after {config.epochs} epochs "
-               f"({result.epochs_run} run now)")
+        result = train_stage1(
+            data_dir,
+            run_dir,
+            config,
+            Stage1Config(hidden=hidden),
+            val_dir=val_dir,
+            resume=resume,
+            overwrite=overwrite,
+            on_epoch=lambda r: click.echo(_describe(r)),
+        )
+    click.echo(
+        f"{result.run_dir / 'model.pt'}: stage-1 model after {config.epochs} epochs "
+        f"({result.epochs_run} run now)"
+    )

@@ -8,8 +8,9 @@ Layout for B samples with P polylines, V vectors and G goals in all:
   its agent polylines first (slot 0 is the target), then its map polylines in the vectors row's order.
   ``polyline_sample`` (P,) and ``polyline_slot`` (P,) locate each one in a padded (B, max_polylines) grid;
   ``polyline_is_lane`` (P,) marks lane centerlines (kind 0), the lane-scoring candidates.
-- goals, flat and sample-major: ``goals`` (G, 2) float32 metres, ``goal_sample`` (G,), ``goal_offsets`` (B + 1,),
-  ``goal_lane_slot`` (G,) padded-grid slot of each goal's nearest centerline (-1 none).
+- goals, flat and sample-major: ``goals`` (G, 2) float32 metres, ``goal_sample`` (G,),
+  ``goal_offsets`` (B + 1,), ``goal_lane_slot`` (G,) padded-grid slot of each goal's nearest centerline
+  (-1 none).
 - labels: ``goal_label`` (B,) index within the sample's goals, ``lane_label_slot`` (B,) slot, -1 unknown;
   ``future`` (B, T, 2) float32 metres, ``future_valid`` (B, T) bool, ``endpoint`` (B, 2) (the last valid
   future point), ``has_future`` (B,) bool.
@@ -24,28 +25,28 @@ import numpy as np
 import pyarrow as pa
 import torch
 
-from dtnt_pipeline.goals import schema as GS
+from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
-from dtnt_pipeline.vectors import schema as VS
+from dtnt_pipeline.vectors import schema as vs
 
 VECTOR_COLUMNS = [
-    VS.SAMPLE_ID,
-    VS.TARGET_FUTURE,
-    VS.TARGET_FUTURE_VALID,
-    VS.AGENT_VECTORS,
-    VS.AGENT_VECTOR_POLYLINE,
-    VS.AGENT_TYPE,
-    VS.AGENT_IS_TARGET,
-    VS.MAP_VECTORS,
-    VS.MAP_VECTOR_POLYLINE,
-    VS.MAP_POLYLINE_KIND,
-    VS.MAP_TURN_DIRECTION,
-    VS.MAP_IS_INTERSECTION,
-    VS.MAP_HAS_TRAFFIC_CONTROL,
-    VS.MAP_LANE_TYPE,
+    vs.SAMPLE_ID,
+    vs.TARGET_FUTURE,
+    vs.TARGET_FUTURE_VALID,
+    vs.AGENT_VECTORS,
+    vs.AGENT_VECTOR_POLYLINE,
+    vs.AGENT_TYPE,
+    vs.AGENT_IS_TARGET,
+    vs.MAP_VECTORS,
+    vs.MAP_VECTOR_POLYLINE,
+    vs.MAP_POLYLINE_KIND,
+    vs.MAP_TURN_DIRECTION,
+    vs.MAP_IS_INTERSECTION,
+    vs.MAP_HAS_TRAFFIC_CONTROL,
+    vs.MAP_LANE_TYPE,
 ]
-GOAL_COLUMNS = [GS.SAMPLE_ID, GS.GOALS, GS.GOAL_LANE, GS.GOAL_LABEL, GS.LANE_LABEL]
+GOAL_COLUMNS = [gs.SAMPLE_ID, gs.GOALS, gs.GOAL_LANE, gs.GOAL_LABEL, gs.LANE_LABEL]
 
 
 @dataclass
@@ -80,8 +81,11 @@ class Stage1Batch:
     def to(self, device: torch.device | str) -> Stage1Batch:
         """A copy with every tensor on `device`."""
         moved = {
-            f.name: (getattr(self, f.name).to(device) if isinstance(getattr(self, f.name), torch.Tensor) else
-                     getattr(self, f.name))
+            f.name: (
+                getattr(self, f.name).to(device)
+                if isinstance(getattr(self, f.name), torch.Tensor)
+                else getattr(self, f.name)
+            )
             for f in dataclasses.fields(self)
         }
         return Stage1Batch(**moved)
@@ -100,26 +104,34 @@ def _owner(offsets: np.ndarray) -> np.ndarray:
     return np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
 
 
-def _vectors(vectors: pa.Table, layout: FeatureLayout, poly_off: np.ndarray, num_agents: np.ndarray,
-             agent_off: np.ndarray, map_off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _vectors(
+    vectors: pa.Table,
+    layout: FeatureLayout,
+    poly_off: np.ndarray,
+    num_agents: np.ndarray,
+    agent_off: np.ndarray,
+    map_off: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """(V, F) features and (V,) flat polyline index, sorted by polyline."""
-    av_off, av = _column(vectors, VS.AGENT_VECTORS)
-    a_local = _values(vectors, VS.AGENT_VECTOR_POLYLINE).astype(np.int64)
+    av_off, av = _column(vectors, vs.AGENT_VECTORS)
+    a_local = _values(vectors, vs.AGENT_VECTOR_POLYLINE).astype(np.int64)
     a_row = _owner(av_off)
     a_attr = agent_off[a_row] + a_local  # index into the per-agent-polyline columns
-    a_feat = agent_features(layout, av, _values(vectors, VS.AGENT_TYPE)[a_attr],
-                            _values(vectors, VS.AGENT_IS_TARGET)[a_attr])
-    mv_off, mv = _column(vectors, VS.MAP_VECTORS)
-    m_local = _values(vectors, VS.MAP_VECTOR_POLYLINE).astype(np.int64)
+    a_feat = agent_features(
+        layout, av, _values(vectors, vs.AGENT_TYPE)[a_attr], _values(vectors, vs.AGENT_IS_TARGET)[a_attr]
+    )
+    mv_off, mv = _column(vectors, vs.MAP_VECTORS)
+    m_local = _values(vectors, vs.MAP_VECTOR_POLYLINE).astype(np.int64)
     m_row = _owner(mv_off)
     m_attr = map_off[m_row] + m_local
     m_feat = map_features(
-        layout, mv,
-        _values(vectors, VS.MAP_POLYLINE_KIND)[m_attr],
-        _values(vectors, VS.MAP_TURN_DIRECTION)[m_attr],
-        _values(vectors, VS.MAP_IS_INTERSECTION)[m_attr],
-        _values(vectors, VS.MAP_HAS_TRAFFIC_CONTROL)[m_attr],
-        _values(vectors, VS.MAP_LANE_TYPE)[m_attr],
+        layout,
+        mv,
+        _values(vectors, vs.MAP_POLYLINE_KIND)[m_attr],
+        _values(vectors, vs.MAP_TURN_DIRECTION)[m_attr],
+        _values(vectors, vs.MAP_IS_INTERSECTION)[m_attr],
+        _values(vectors, vs.MAP_HAS_TRAFFIC_CONTROL)[m_attr],
+        _values(vectors, vs.MAP_LANE_TYPE)[m_attr],
     )
     a_poly = poly_off[a_row] + a_local
     m_poly = poly_off[m_row] + num_agents[m_row] + m_local
@@ -130,8 +142,8 @@ def _vectors(vectors: pa.Table, layout: FeatureLayout, poly_off: np.ndarray, num
 
 def _future(vectors: pa.Table, future_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """(B, T, 2) future and (B, T) validity, padded with invalid steps up to T."""
-    off, points = _column(vectors, VS.TARGET_FUTURE)
-    _, valid = _column(vectors, VS.TARGET_FUTURE_VALID)
+    off, points = _column(vectors, vs.TARGET_FUTURE)
+    _, valid = _column(vectors, vs.TARGET_FUTURE_VALID)
     lengths = np.diff(off)
     if len(lengths) and lengths.max() > future_steps:
         raise ValueError(
@@ -152,7 +164,8 @@ def _endpoint(future: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(B, 2) last valid future point (zeros where there is none)."""
     steps = mask.shape[1]
     last = steps - 1 - np.argmax(mask[:, ::-1], axis=1)
-    return future[np.arange(len(future)), last] * mask.any(axis=1)[:, None]
+    has_any = np.any(mask, axis=1)
+    return future[np.arange(len(future)), last] * has_any[:, None]
 
 
 def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: FeatureLayout) -> Stage1Batch:
@@ -161,11 +174,11 @@ def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: Featu
     vectors needs VECTOR_COLUMNS, goals GOAL_COLUMNS. Raises ValueError when the rows do not line up or a
     future is longer than `future_steps`.
     """
-    sample_ids = vectors.column(VS.SAMPLE_ID).to_pylist()
-    if sample_ids != goals.column(GS.SAMPLE_ID).to_pylist():
+    sample_ids = vectors.column(vs.SAMPLE_ID).to_pylist()
+    if sample_ids != goals.column(gs.SAMPLE_ID).to_pylist():
         raise ValueError("vectors and goals rows are not the same samples in the same order")
-    agent_off, _ = _column(vectors, VS.AGENT_TYPE)
-    map_off, kind = _column(vectors, VS.MAP_POLYLINE_KIND)
+    agent_off, _ = _column(vectors, vs.AGENT_TYPE)
+    map_off, kind = _column(vectors, vs.MAP_POLYLINE_KIND)
     num_agents, num_map = np.diff(agent_off), np.diff(map_off)
     num_poly = num_agents + num_map
     poly_off = np.concatenate([[0], np.cumsum(num_poly)])
@@ -175,11 +188,11 @@ def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: Featu
     is_lane = np.zeros(poly_off[-1], dtype=bool)
     map_row = _owner(map_off)
     is_lane[poly_off[map_row] + num_agents[map_row] + np.arange(len(kind)) - map_off[map_row]] = kind == 0
-    goal_off, goal_xy = _column(goals, GS.GOALS)
+    goal_off, goal_xy = _column(goals, gs.GOALS)
     goal_sample = _owner(goal_off)
-    goal_lane = _values(goals, GS.GOAL_LANE).astype(np.int64)
+    goal_lane = _values(goals, gs.GOAL_LANE).astype(np.int64)
     goal_lane_slot = np.where(goal_lane >= 0, num_agents[goal_sample] + goal_lane, -1)
-    lane_label = goals.column(GS.LANE_LABEL).to_numpy().astype(np.int64)
+    lane_label = goals.column(gs.LANE_LABEL).to_numpy().astype(np.int64)
     future, future_mask = _future(vectors, future_steps)
 
     def t(x: np.ndarray) -> torch.Tensor:
@@ -199,10 +212,10 @@ def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: Featu
         goal_sample=t(goal_sample.astype(np.int64)),
         goal_offsets=t(goal_off.astype(np.int64)),
         goal_lane_slot=t(goal_lane_slot.astype(np.int64)),
-        goal_label=t(goals.column(GS.GOAL_LABEL).to_numpy().astype(np.int64)),
+        goal_label=t(goals.column(gs.GOAL_LABEL).to_numpy().astype(np.int64)),
         lane_label_slot=t(np.where(lane_label >= 0, num_agents + lane_label, -1)),
         future=t(future),
         future_valid=t(future_mask),
         endpoint=t(_endpoint(future, future_mask).astype(np.float32)),
-        has_future=t(future_mask.any(axis=1)),
+        has_future=t(np.asarray(np.any(future_mask, axis=1))),
     )

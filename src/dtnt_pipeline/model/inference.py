@@ -7,6 +7,7 @@ encoder pass per batch, no per-sample model calls.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +87,7 @@ class Heatmaps:
 
 
 def heatmap_tensors(model: Stage1Model, batch: Stage1Batch, ctx: Context | None = None) -> Heatmaps:
-    """Lane-filtered goal probabilities of every candidate of `batch` (no grad; batch on the model's device)."""
+    """Lane-filtered goal probabilities of every candidate (no grad; `batch` on the model's device)."""
     with torch.no_grad():
         ctx = ctx if ctx is not None else model.encode(batch)
         lane_keep = lane_keep_mask(model.lane_logits(ctx), ctx.lane_mask, model.config.lane_keep_prob)
@@ -95,7 +96,9 @@ def heatmap_tensors(model: Stage1Model, batch: Stage1Batch, ctx: Context | None 
         sample = batch.goal_sample.index_select(0, index)
         logits = model.goal_logits(ctx, batch.goals.index_select(0, index), sample)
         probs_kept = segment_log_softmax(logits, sample, batch.num_samples).exp()
-        probs = torch.zeros(len(kept), dtype=probs_kept.dtype, device=kept.device).index_copy(0, index, probs_kept)
+        probs = torch.zeros(len(kept), dtype=probs_kept.dtype, device=kept.device).index_copy(
+            0, index, probs_kept
+        )
     return Heatmaps(probs, kept, lane_keep)
 
 
@@ -109,10 +112,12 @@ def predict_heatmaps(model: Stage1Model, batch: Stage1Batch) -> list[tuple[np.nd
     probs = heatmap_tensors(model, batch).probs.cpu().numpy()
     goals = batch.goals.cpu().numpy()
     offsets = batch.goal_offsets.cpu().numpy()
-    return [(goals[a:b], probs[a:b]) for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
+    return [(goals[a:b], probs[a:b]) for a, b in itertools.pairwise(offsets)]
 
 
-def complete_trajectories(model: Stage1Model, batch: Stage1Batch, goals: torch.Tensor | np.ndarray) -> torch.Tensor:
+def complete_trajectories(
+    model: Stage1Model, batch: Stage1Batch, goals: torch.Tensor | np.ndarray
+) -> torch.Tensor:
     """(B, K, T, 2) float32 trajectories (metres, normalised frame) ending near goals (B, K, 2) metres.
 
     Returned on the model's device, without grad.

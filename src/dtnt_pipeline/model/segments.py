@@ -40,8 +40,9 @@ def segment_argmax(values: torch.Tensor, segment: torch.Tensor, num_segments: in
     return torch.where(first < len(values), first, torch.full_like(first, -1))
 
 
-def to_padded(values: torch.Tensor, sample: torch.Tensor, slot: torch.Tensor, num_samples: int,
-              width: int) -> torch.Tensor:
+def to_padded(
+    values: torch.Tensor, sample: torch.Tensor, slot: torch.Tensor, num_samples: int, width: int
+) -> torch.Tensor:
     """(B, width, D) zero-padded grid holding `values` (N, D) at [sample, slot]."""
     out = values.new_zeros((num_samples * width, values.shape[1]))
     out = out.index_copy(0, sample * width + slot, values)

@@ -4,7 +4,8 @@ Shapes: B samples, P = the batch's largest polyline count, H hidden, G goals in 
 
 - Lane scoring: a 2-layer MLP on [L_lane, L_target] gives one logit per lane centerline (other slots masked).
 - Goal encoder (shared by goal scoring and completion): F = MLP(xy) (Linear -> ReLU -> Linear), then one
-  attention from goals to all polylines, A = softmax((F W_Q)(L W_K)^T / sqrt(H)) (L W_V), goal feature E = F + A.
+  attention from goals to all polylines, A = softmax((F W_Q)(L W_K)^T / sqrt(H)) (L W_V); goal feature
+  E = F + A.
 - Goal scoring: g([E, L_target]), a 2-layer MLP, one logit per goal; softmax over the sample's goals.
 - Completion: a 2-layer MLP on [E, L_target] -> T points (metres, normalised frame).
 
@@ -21,7 +22,6 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
-from torch.nn import functional as fn
 
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.features import FeatureLayout
@@ -65,7 +65,7 @@ class Stage1Config:
 
 @dataclass
 class Context:
-    """Encoded scene: polylines (B, P, H) (zero where padded), mask (B, P), lane_mask (B, P), target (B, H)."""
+    """Encoded scene: polylines (B, P, H) (0 where padded), mask (B, P), lane_mask (B, P), target (B, H)."""
 
     polylines: torch.Tensor
     mask: torch.Tensor
@@ -122,11 +122,25 @@ class Stage1Model(nn.Module):
 
     def encode(self, batch: Stage1Batch) -> Context:
         """The context of a batch: L (B, P, H), masks and the target's feature L[:, 0]."""
-        polylines, mask = self.encoder(batch.vector_features, batch.vector_polyline, batch.polyline_lengths,
-                                       batch.polyline_sample,
-                                       batch.polyline_slot, batch.polyline_offsets, batch.max_polylines)
-        lanes = to_padded(batch.polyline_is_lane[:, None].to(polylines.dtype), batch.polyline_sample,
-                          batch.polyline_slot, batch.num_samples, batch.max_polylines)[..., 0] > 0
+        polylines, mask = self.encoder(
+            batch.vector_features,
+            batch.vector_polyline,
+            batch.polyline_lengths,
+            batch.polyline_sample,
+            batch.polyline_slot,
+            batch.polyline_offsets,
+            batch.max_polylines,
+        )
+        lanes = (
+            to_padded(
+                batch.polyline_is_lane[:, None].to(polylines.dtype),
+                batch.polyline_sample,
+                batch.polyline_slot,
+                batch.num_samples,
+                batch.max_polylines,
+            )[..., 0]
+            > 0
+        )
         return Context(polylines, mask, lanes, polylines[:, 0])
 
     def lane_logits(self, ctx: Context) -> torch.Tensor:
@@ -152,11 +166,13 @@ class Stage1Model(nn.Module):
         pos, chunk_sample = chunk_layout(goal_sample, ctx.polylines.shape[0], chunk)
         grid = goals_m.new_zeros((len(chunk_sample) * chunk, 2)).index_copy(0, pos, goals_m)
         h1 = enc.hidden_points(grid.view(-1, chunk, 2))  # (n, C, Hp)
-        scores = torch.baddbmm(key_bias.index_select(0, chunk_sample)[:, None, :], h1,
-                               key_table.index_select(0, chunk_sample))
+        scores = torch.baddbmm(
+            key_bias.index_select(0, chunk_sample)[:, None, :], h1, key_table.index_select(0, chunk_sample)
+        )
         direct = h1 @ (w_e @ enc.point_out.weight).T + sample_bias.index_select(0, chunk_sample)[:, None, :]
-        hidden = torch.relu(torch.baddbmm(direct, torch.softmax(scores, dim=-1),
-                                          value_table.index_select(0, chunk_sample)))
+        hidden = torch.relu(
+            torch.baddbmm(direct, torch.softmax(scores, dim=-1), value_table.index_select(0, chunk_sample))
+        )
         return self.goal_out(hidden).view(-1).index_select(0, pos)
 
     def goal_logits_plain(self, ctx: Context, goals_m: torch.Tensor) -> torch.Tensor:
@@ -175,8 +191,9 @@ class Stage1Model(nn.Module):
     def heads(self, ctx: Context, batch: Stage1Batch) -> Stage1Output:
         """Lane logits, logits of every goal, and the completion from the true endpoint (teacher forcing)."""
         trajectory = self.complete(ctx, batch.endpoint[:, None])[:, 0]
-        return Stage1Output(self.lane_logits(ctx), self.goal_logits(ctx, batch.goals, batch.goal_sample),
-                            trajectory)
+        return Stage1Output(
+            self.lane_logits(ctx), self.goal_logits(ctx, batch.goals, batch.goal_sample), trajectory
+        )
 
     def forward(self, batch: Stage1Batch) -> Stage1Output:
         """Training pass: `heads(encode(batch), batch)`."""

@@ -49,7 +49,8 @@ class SubGraph(nn.Module):
     """Polyline subgraph: (V, F) vector features -> (P, hidden) polyline features.
 
     Layers 1 .. n-1 give hidden/2 features per vector and see [own feature, polyline max-pool] of the layer
-    before (VectorNet's concatenation); the last layer is hidden wide and its max-pool is the polyline feature.
+    before (VectorNet's concatenation); the last layer is hidden wide and its max-pool is the polyline
+    feature.
     """
 
     def __init__(self, in_dim: int, hidden: int, layers: int) -> None:

@@ -31,8 +31,11 @@ def checkpoint_path(run_dir: Path, epoch: int) -> Path:
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
     """The epoch checkpoint with the highest epoch number, or None."""
-    found = [(int(m.group(1)), p) for p in (Path(run_dir) / CHECKPOINT_DIR).glob("epoch-*.pt")
-             if (m := _EPOCH_FILE.match(p.name))]
+    found = [
+        (int(m.group(1)), p)
+        for p in (Path(run_dir) / CHECKPOINT_DIR).glob("epoch-*.pt")
+        if (m := _EPOCH_FILE.match(p.name))
+    ]
     return max(found)[1] if found else None
 
 

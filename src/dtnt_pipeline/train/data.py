@@ -19,11 +19,11 @@ import pyarrow.parquet as pq
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals import schema as GS
+from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
-from dtnt_pipeline.vectors import schema as VS
+from dtnt_pipeline.vectors import schema as vs
 
 VECTORS_DIR = "vectors"
 GOALS_DIR = "goals"
@@ -55,19 +55,22 @@ def _pairs(vectors_dir: Path, goals_dir: Path) -> tuple[tuple[Path, Path], ...]:
 
 def future_steps_of(vectors_shard: Path) -> int:
     """The longest target future (steps) among the rows of one vectors shard (0 when none has one)."""
-    column = pq.read_table(vectors_shard, columns=[VS.TARGET_FUTURE]).column(VS.TARGET_FUTURE)
+    column = pq.read_table(vectors_shard, columns=[vs.TARGET_FUTURE]).column(vs.TARGET_FUTURE)
     lengths = pc.list_value_length(column).to_numpy(zero_copy_only=False)
     return int(lengths.max()) if len(lengths) else 0
 
 
 def open_dataset(data_dir: Path) -> DatasetInfo:
-    """Check DATA/vectors and DATA/goals (complete, current schema versions, goals made from these vectors)."""
+    """Check DATA/vectors and DATA/goals (complete, current schema versions, goals made from these vectors).
+
+    Raises StageError naming what is wrong.
+    """
     data_dir = Path(data_dir)
     vectors_dir, goals_dir = data_dir / VECTORS_DIR, data_dir / GOALS_DIR
-    vectors = require_stage(vectors_dir, VS.STAGE, VS.SCHEMA_VERSION)
-    goals = require_stage(goals_dir, GS.STAGE, GS.SCHEMA_VERSION)
+    vectors = require_stage(vectors_dir, vs.STAGE, vs.SCHEMA_VERSION)
+    goals = require_stage(goals_dir, gs.STAGE, gs.SCHEMA_VERSION)
     hashes = {VECTORS_DIR: manifest_hash(vectors), GOALS_DIR: manifest_hash(goals)}
-    upstream = goals.get("upstream", {}).get(VS.STAGE)
+    upstream = goals.get("upstream", {}).get(vs.STAGE)
     if upstream is not None and upstream != hashes[VECTORS_DIR]:
         raise StageError(
             f"{goals_dir} was sampled from a different vectors output (manifest {upstream}, "
@@ -85,7 +88,7 @@ def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = Fal
     checkpoint's; with `same_data` the manifests must be the ones it was trained on (resume, pseudo-labels).
     """
     stored = meta.get("schema_versions", {})
-    current = {VECTORS_DIR: VS.SCHEMA_VERSION, GOALS_DIR: GS.SCHEMA_VERSION}
+    current = {VECTORS_DIR: vs.SCHEMA_VERSION, GOALS_DIR: gs.SCHEMA_VERSION}
     for stage, version in current.items():
         if stored.get(stage) != version:
             raise StageError(
@@ -112,7 +115,7 @@ def read_pair(vectors_shard: Path, goals_shard: Path) -> tuple[pa.Table, pa.Tabl
     """The rows of a shard pair present in both, in the vectors shard's order (goals joined by sample_id)."""
     vectors = pq.read_table(vectors_shard, columns=VECTOR_COLUMNS)
     goals = pq.read_table(goals_shard, columns=GOAL_COLUMNS)
-    where = pc.index_in(vectors.column(VS.SAMPLE_ID), value_set=goals.column(GS.SAMPLE_ID))
+    where = pc.index_in(vectors.column(vs.SAMPLE_ID), value_set=goals.column(gs.SAMPLE_ID))
     present = pc.is_valid(where)
     vectors = vectors.filter(present)
     return vectors, goals.take(pc.drop_null(where))
@@ -121,8 +124,17 @@ def read_pair(vectors_shard: Path, goals_shard: Path) -> tuple[pa.Table, pa.Tabl
 class Stage1Stream(IterableDataset):
     """Yields Stage1Batch objects; call `set_epoch` before iterating for a new shuffle."""
 
-    def __init__(self, pairs: tuple[tuple[Path, Path], ...], batch_size: int, future_steps: int,
-                 layout: FeatureLayout, *, seed: int = 0, shuffle: bool = True, buffer_rows: int = 1024) -> None:
+    def __init__(
+        self,
+        pairs: tuple[tuple[Path, Path], ...],
+        batch_size: int,
+        future_steps: int,
+        layout: FeatureLayout,
+        *,
+        seed: int = 0,
+        shuffle: bool = True,
+        buffer_rows: int = 1024,
+    ) -> None:
         super().__init__()
         self.pairs, self.batch_size, self.future_steps = pairs, batch_size, future_steps
         self.layout, self.seed, self.shuffle, self.buffer_rows = layout, seed, shuffle, buffer_rows
@@ -144,8 +156,9 @@ class Stage1Stream(IterableDataset):
         shard_rng = np.random.default_rng((self.seed, self.epoch))
         row_rng = np.random.default_rng((self.seed, self.epoch, worker + 1))
         tables = (read_pair(v, g) for v, g in self._my_pairs(shard_rng))
-        for vectors, goals in buffered_batches(tables, self.batch_size, self.buffer_rows,
-                                               row_rng if self.shuffle else None):
+        for vectors, goals in buffered_batches(
+            tables, self.batch_size, self.buffer_rows, row_rng if self.shuffle else None
+        ):
             yield collate(vectors, goals, self.future_steps, self.layout)
 
 
@@ -153,8 +166,12 @@ def _merge(held: list[tuple[pa.Table, pa.Table]]) -> tuple[pa.Table, pa.Table]:
     return pa.concat_tables([v for v, _ in held]), pa.concat_tables([g for _, g in held])
 
 
-def buffered_batches(tables: Iterator[tuple[pa.Table, pa.Table]], batch_size: int, buffer_rows: int,
-                     rng: np.random.Generator | None) -> Iterator[tuple[pa.Table, pa.Table]]:
+def buffered_batches(
+    tables: Iterator[tuple[pa.Table, pa.Table]],
+    batch_size: int,
+    buffer_rows: int,
+    rng: np.random.Generator | None,
+) -> Iterator[tuple[pa.Table, pa.Table]]:
     """Batches of row-aligned (vectors, goals) tables, rows permuted within buffers (in order if rng is None).
 
     Leftover rows of a buffer (fewer than batch_size) join the next one; the last batch may be short.
@@ -170,29 +187,44 @@ def buffered_batches(tables: Iterator[tuple[pa.Table, pa.Table]], batch_size: in
         order = rng.permutation(rows) if rng is not None else np.arange(rows)
         full = rows - rows % batch_size
         for start in range(0, full, batch_size):
-            yield vectors.take(order[start : start + batch_size]), goals.take(order[start : start + batch_size])
+            yield (
+                vectors.take(order[start : start + batch_size]),
+                goals.take(order[start : start + batch_size]),
+            )
         held, rows = [(vectors.take(order[full:]), goals.take(order[full:]))], rows - full
     if rows:
         vectors, goals = _merge(held)
         order = rng.permutation(rows) if rng is not None else np.arange(rows)
         for start in range(0, rows, batch_size):
-            yield vectors.take(order[start : start + batch_size]), goals.take(order[start : start + batch_size])
+            yield (
+                vectors.take(order[start : start + batch_size]),
+                goals.take(order[start : start + batch_size]),
+            )
 
 
-def _identity(batch: Stage1Batch) -> Stage1Batch:
+def _identity(batch: Any) -> Any:
     return batch
 
 
 def make_loader(stream: Stage1Stream, workers: int = 0) -> DataLoader:
     """A DataLoader over `stream` with `workers` processes (0: in the calling process)."""
-    return DataLoader(stream, batch_size=None, num_workers=workers, collate_fn=_identity,
-                      persistent_workers=False, prefetch_factor=2 if workers else None)
+    return DataLoader(
+        stream,
+        batch_size=None,
+        num_workers=workers,
+        collate_fn=_identity,
+        persistent_workers=False,
+        prefetch_factor=2 if workers else None,
+    )
 
 
-def ordered_batches(info: DatasetInfo, batch_size: int, layout: FeatureLayout, future_steps: int,
-                    workers: int = 0) -> DataLoader:
-    """Every sample once (for validation, pseudo-labels and prediction); in shard and row order with 0 workers,
-    batches of different workers interleaved otherwise (use the batches' sample_ids)."""
+def ordered_batches(
+    info: DatasetInfo, batch_size: int, layout: FeatureLayout, future_steps: int, workers: int = 0
+) -> DataLoader:
+    """Every sample once (for validation, pseudo-labels and prediction).
+
+    In shard and row order with 0 workers; batches of different workers interleave otherwise (use the batches'
+    sample_ids).
+    """
     stream = Stage1Stream(info.pairs, batch_size, future_steps, layout, shuffle=False, buffer_rows=batch_size)
     return make_loader(stream, workers)
-

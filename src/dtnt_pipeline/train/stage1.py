@@ -15,17 +15,22 @@ import torch
 from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals import schema as GS
+from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import stage1_loss
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import (
-    CHECKPOINT_DIR, MODEL_FILE, checkpoint_path, latest_checkpoint, load_checkpoint, save_checkpoint,
+    CHECKPOINT_DIR,
+    MODEL_FILE,
+    checkpoint_path,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
 )
 from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 from dtnt_pipeline.train.validate import evaluate
-from dtnt_pipeline.vectors import schema as VS
+from dtnt_pipeline.vectors import schema as vs
 
 # Settings that may change when a run is resumed: they do not change the weights.
 _RESUMABLE = ("epochs", "device", "loader_workers")
@@ -81,12 +86,13 @@ def _new_state(model_config: Stage1Config, config: TrainConfig, device: torch.de
     return _State(model, optimizer, scheduler)
 
 
-def _meta(model_config: Stage1Config, config: TrainConfig, info: DatasetInfo,
-          val: DatasetInfo | None) -> dict[str, Any]:
+def _meta(
+    model_config: Stage1Config, config: TrainConfig, info: DatasetInfo, val: DatasetInfo | None
+) -> dict[str, Any]:
     return {
         "model_config": config_dict(model_config),
         "train_config": config_dict(config),
-        "schema_versions": {"vectors": VS.SCHEMA_VERSION, "goals": GS.SCHEMA_VERSION},
+        "schema_versions": {"vectors": vs.SCHEMA_VERSION, "goals": gs.SCHEMA_VERSION},
         "data_hashes": info.hashes,
         "val_data_hashes": val.hashes if val else None,
         "data_dir": str(info.data_dir),
@@ -100,8 +106,10 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
         return
     if not overwrite:
-        raise StageError(f"{run_dir} already holds a training run: pass --resume to continue it, "
-                         "--overwrite to start again, or choose another --out")
+        raise StageError(
+            f"{run_dir} already holds a training run: pass --resume to continue it, "
+            "--overwrite to start again, or choose another --out"
+        )
     for path in existing:
         if path.is_dir():
             for child in path.glob("*"):
@@ -119,9 +127,11 @@ def _restore(state: _State, run_dir: Path, meta: dict[str, Any], device: torch.d
     saved = load_checkpoint(path, device)
     same = {k: v for k, v in saved["train_config"].items() if k not in _RESUMABLE}
     want = {k: v for k, v in meta["train_config"].items() if k not in _RESUMABLE}
-    for name, a, b in [("training settings", same, want), ("model settings", saved["model_config"],
-                                                           meta["model_config"]),
-                       ("training data", saved["data_hashes"], meta["data_hashes"])]:
+    for name, a, b in [
+        ("training settings", same, want),
+        ("model settings", saved["model_config"], meta["model_config"]),
+        ("training data", saved["data_hashes"], meta["data_hashes"]),
+    ]:
         if a != b:
             raise StageError(f"cannot resume {run_dir}: its {name} differ ({a} vs {b})")
     state.model.load_state_dict(saved["state_dict"])
@@ -137,7 +147,9 @@ def _progress(total: int, epoch: int, epochs: int, enabled: bool | None) -> Any:
     return tqdm(total=total, desc=f"epoch {epoch}/{epochs}", unit="sample", disable=disable, leave=False)
 
 
-def train_epoch(state: _State, batches: Iterable[Stage1Batch], device: torch.device, bar: Any) -> dict[str, Any]:
+def train_epoch(
+    state: _State, batches: Iterable[Stage1Batch], device: torch.device, bar: Any
+) -> dict[str, Any]:
     """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion; returns the mean loss parts."""
     state.model.train()
     sums: dict[str, float] = {}
@@ -162,8 +174,8 @@ def train_epoch(state: _State, batches: Iterable[Stage1Batch], device: torch.dev
 def train_stage1(
     data_dir: Path,
     run_dir: Path,
-    config: TrainConfig = TrainConfig(),
-    model_config: Stage1Config = Stage1Config(),
+    config: TrainConfig | None = None,
+    model_config: Stage1Config | None = None,
     *,
     val_dir: Path | None = None,
     resume: bool = False,
@@ -176,13 +188,17 @@ def train_stage1(
     model_config.future_steps is replaced by the data's future length. Raises StageError on unusable data
     or a run directory that does not match.
     """
+    config = config or TrainConfig()
+    model_config = model_config or Stage1Config()
     run_dir = Path(run_dir)
     info = open_dataset(data_dir)
     val = open_dataset(val_dir) if val_dir is not None else None
     if info.future_steps == 0:
         raise StageError(f"{data_dir} has no future trajectories to train on (a test split?)")
     if val is not None and val.future_steps not in (0, info.future_steps):
-        raise StageError(f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}")
+        raise StageError(
+            f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}"
+        )
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
     device = resolve_device(config.device)
     _prepare_run_dir(run_dir, resume, overwrite)
@@ -191,24 +207,46 @@ def train_stage1(
     if resume:
         _restore(state, run_dir, meta, device)
     log = MetricsLog(run_dir, keep_epochs=state.epoch)
-    stream = Stage1Stream(info.pairs, config.batch_size, info.future_steps, model_config.layout,
-                          seed=config.seed, buffer_rows=config.shuffle_buffer)
+    stream = Stage1Stream(
+        info.pairs,
+        config.batch_size,
+        info.future_steps,
+        model_config.layout,
+        seed=config.seed,
+        buffer_rows=config.shuffle_buffer,
+    )
     start_epoch, record = state.epoch, (log.records[-1] if log.records else {})
     for epoch in range(start_epoch, config.epochs):
         record = _run_epoch(state, stream, epoch, config, device, val, progress, info.num_rows)
-        save_checkpoint(checkpoint_path(run_dir, epoch + 1), {
-            **meta, "state_dict": state.model.state_dict(), "optimizer": state.optimizer.state_dict(),
-            "scheduler": state.scheduler.state_dict(), "epoch": epoch + 1,
-        })
+        save_checkpoint(
+            checkpoint_path(run_dir, epoch + 1),
+            {
+                **meta,
+                "state_dict": state.model.state_dict(),
+                "optimizer": state.optimizer.state_dict(),
+                "scheduler": state.scheduler.state_dict(),
+                "epoch": epoch + 1,
+            },
+        )
         log.append(record)
         if on_epoch is not None:
             on_epoch(record)
-    save_checkpoint(run_dir / MODEL_FILE, {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch})
+    save_checkpoint(
+        run_dir / MODEL_FILE, {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch}
+    )
     return TrainResult(run_dir, config.epochs - start_epoch, record)
 
 
-def _run_epoch(state: _State, stream: Stage1Stream, epoch: int, config: TrainConfig, device: torch.device,
-               val: DatasetInfo | None, progress: bool | None, total_rows: int) -> dict[str, Any]:
+def _run_epoch(
+    state: _State,
+    stream: Stage1Stream,
+    epoch: int,
+    config: TrainConfig,
+    device: torch.device,
+    val: DatasetInfo | None,
+    progress: bool | None,
+    total_rows: int,
+) -> dict[str, Any]:
     stream.set_epoch(epoch)
     lr = state.optimizer.param_groups[0]["lr"]
     with _progress(total_rows, epoch + 1, config.epochs, progress) as bar:
@@ -217,7 +255,12 @@ def _run_epoch(state: _State, stream: Stage1Stream, epoch: int, config: TrainCon
     state.epoch = epoch + 1
     record: dict[str, Any] = {"epoch": epoch + 1, "lr": lr, "train": train}
     if val is not None:
-        batches = ordered_batches(val, config.batch_size, state.model.config.layout,
-                                  state.model.config.future_steps, config.loader_workers)
+        batches = ordered_batches(
+            val,
+            config.batch_size,
+            state.model.config.layout,
+            state.model.config.future_steps,
+            config.loader_workers,
+        )
         record["val"] = evaluate(state.model, batches, device)
     return record

@@ -1,0 +1,168 @@
+"""Stage-1 training: streaming data, determinism, checkpoints, resume, dataset checks, the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from dtnt_pipeline.cli import main
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.model.inference import load_stage1, read_checkpoint
+from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
+from dtnt_pipeline.train.data import Stage1Stream, check_dataset, make_loader, open_dataset
+from dtnt_pipeline.train.metrics import read_metrics
+from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from stage1_data import av1_work_dir
+
+TINY = Stage1Config(hidden=16)
+FAST = TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu", shuffle_buffer=8)
+
+
+@pytest.fixture(autouse=True)
+def one_thread() -> Iterator[None]:
+    """One intra-op thread (a second one mostly waits on a shared 2-core machine); restored afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def small_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
+    """16 real samples in two shards."""
+    return av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_16", limit=16)
+
+
+@pytest.fixture(scope="module")
+def all_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
+    """All 43 real samples in shards of 8."""
+    return av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_all")
+
+
+def _losses(run_dir: Path) -> list[dict[str, Any]]:
+    timing = {"samples_per_s"}
+    return [{k: v for k, v in r["train"].items() if k not in timing} for r in read_metrics(run_dir)]
+
+
+def test_stream_visits_every_sample_once_and_reshuffles(all_work: Path) -> None:
+    info = open_dataset(all_work)
+    assert len(info.pairs) == 6 and info.future_steps == 30
+    stream = Stage1Stream(info.pairs, 8, 30, TINY.layout, seed=1, buffer_rows=16)
+
+    def epoch_ids(epoch: int, workers: int = 0) -> list[str]:
+        stream.set_epoch(epoch)
+        return [s for batch in make_loader(stream, workers) for s in batch.sample_ids]
+
+    first, again, second = epoch_ids(0), epoch_ids(0), epoch_ids(1)
+    assert len(first) == 43 == len(set(first))
+    assert first == again and first != second and sorted(first) == sorted(second)
+    assert sorted(epoch_ids(0, workers=2)) == sorted(first)
+
+
+def test_fixed_seed_gives_identical_loss_curves(small_work: Path, tmp_path: Path) -> None:
+    train_stage1(small_work, tmp_path / "a", FAST, TINY)
+    train_stage1(small_work, tmp_path / "b", FAST, TINY)
+    a, b = _losses(tmp_path / "a"), _losses(tmp_path / "b")
+    assert len(a) == 2 and a == b
+    assert a[1]["loss"] < a[0]["loss"]
+
+
+def test_resume_equals_uninterrupted(small_work: Path, tmp_path: Path) -> None:
+    train_stage1(small_work, tmp_path / "full", FAST, TINY)
+    one = TrainConfig(**{**FAST.__dict__, "epochs": 1})
+    train_stage1(small_work, tmp_path / "cut", one, TINY)
+    result = train_stage1(small_work, tmp_path / "cut", FAST, TINY, resume=True)
+    assert result.epochs_run == 1
+    assert _losses(tmp_path / "cut") == _losses(tmp_path / "full")
+    full = read_checkpoint(tmp_path / "full" / "model.pt")["state_dict"]
+    cut = read_checkpoint(tmp_path / "cut" / "model.pt")["state_dict"]
+    assert all(torch.equal(full[k], cut[k]) for k in full)
+    with pytest.raises(StageError, match="training settings differ"):
+        train_stage1(
+            small_work, tmp_path / "cut", TrainConfig(**{**FAST.__dict__, "lr": 1e-2}), TINY, resume=True
+        )
+    with pytest.raises(StageError, match="already holds a training run"):
+        train_stage1(small_work, tmp_path / "cut", FAST, TINY)
+
+
+def test_checkpoint_round_trip_gives_the_same_outputs(small_work: Path, tmp_path: Path) -> None:
+    train_stage1(small_work, tmp_path / "run", TrainConfig(**{**FAST.__dict__, "epochs": 1}), TINY)
+    meta = read_checkpoint(tmp_path / "run" / "model.pt")
+    assert meta["model_config"]["future_steps"] == 30 and meta["schema_versions"] == {
+        "vectors": 1,
+        "goals": 1,
+    }
+    assert meta["data_hashes"] == open_dataset(small_work).hashes
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(5)
+        model = Stage1Model(TINY).eval()
+    save_checkpoint(tmp_path / "saved.pt", {"model_config": TINY.__dict__, "state_dict": model.state_dict()})
+    loaded = load_stage1(tmp_path / "saved.pt", "cpu")
+    info = open_dataset(small_work)
+    batch = next(iter(make_loader(Stage1Stream(info.pairs, 4, 30, TINY.layout, shuffle=False))))
+    with torch.no_grad():
+        a, b = model(batch), loaded(batch)
+    assert torch.equal(a.goal_logits, b.goal_logits) and torch.equal(a.trajectory, b.trajectory)
+    assert torch.equal(a.lane_logits, b.lane_logits)
+    epoch_one = read_checkpoint(checkpoint_path(tmp_path / "run", 1))
+    assert all(torch.equal(v, meta["state_dict"][k]) for k, v in epoch_one["state_dict"].items())
+
+
+def test_mismatched_schema_version_is_refused(small_work: Path, tmp_path: Path) -> None:
+    work = tmp_path / "work"
+    shutil.copytree(small_work, work)
+    manifest_path = work / "goals" / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest_path.write_text(json.dumps({**manifest, "schema_version": 99}))
+    with pytest.raises(StageError, match="goals schema version 99, this code reads version 1"):
+        train_stage1(work, tmp_path / "run", FAST, TINY)
+    result = CliRunner().invoke(main, ["train-stage1", "--data", str(work), "--out", str(tmp_path / "cli")])
+    assert result.exit_code == 1 and "schema version 99" in result.output
+    meta = {"schema_versions": {"vectors": 1, "goals": 0}, "model_config": {"future_steps": 30}}
+    with pytest.raises(StageError, match="trained on goals schema version 0"):
+        check_dataset(meta, small_work)
+    good = {**meta, "schema_versions": {"vectors": 1, "goals": 1}, "data_hashes": {"vectors": "x"}}
+    assert check_dataset(good, small_work).future_steps == 30
+    with pytest.raises(StageError, match="not the dataset the checkpoint was trained on"):
+        check_dataset(good, small_work, same_data=True)
+
+
+def test_cli_train_stage1_one_epoch_on_real_samples(all_work: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    args = [
+        "train-stage1",
+        "--data",
+        str(all_work),
+        "--val-data",
+        str(all_work),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--batch-size",
+        "16",
+        "--hidden",
+        "16",
+        "--device",
+        "cpu",
+        "--seed",
+        "1",
+    ]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    assert "epoch 1: loss" in result.output and "val goal NLL" in result.output
+    assert (out / "model.pt").exists() and (out / "checkpoints" / "epoch-001.pt").exists()
+    (record,) = read_metrics(out)
+    assert record["train"]["samples"] == 43 and record["val"]["samples"] == 43
+    assert {"goal_nll", "top1_fde_m", "lane_filter_recall"} <= set(record["val"])
+    assert 0.0 <= record["val"]["lane_filter_recall"] <= 1.0
+    model = load_stage1(out / "model.pt", "cpu")
+    assert model.config.future_steps == 30 and model.config.hidden == 16
