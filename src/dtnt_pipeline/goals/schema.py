@@ -1,11 +1,26 @@
 """Schema of `WORK_DIR/goals/`: one row per sample, dense goal candidates in the normalised frame.
 
-For a sample with N candidates and M map polylines (the same polylines, in the same order, as its vectors row):
-``goals``: (N, 2) float32 metres; ``goal_lane``: (N,) int32 index of the nearest lane-centerline polyline
-(used for lane filtering at inference); ``goal_label``: index of the candidate nearest the ground-truth endpoint
-(-1 when the future is unknown); ``goal_label_dist_m``: its distance (NaN when unknown); ``lane_label``: index of
-the map polyline (a lane centerline) minimising min_i ||l_i - y||^2 (-1 when unknown); ``endpoint_in_region``:
-whether the endpoint lies inside the candidate region (within radius of a centerline / inside a lane polygon).
+Made by `dtnt sample-goals` (goals/run.py): ``goals/part-0000k.parquet`` comes from
+``vectors/part-0000k.parquet`` and keeps its row order, but a sample with no lane or no candidate gets an error record in ``errors.jsonl``
+(kind ``no_lanes`` / ``no_goals``) and no row, so a goals shard may hold fewer rows than its vectors shard:
+loaders must join the two on ``sample_id``, never zip them by position.
+
+For a sample with N >= 1 candidates, its M map polylines indexed as in its vectors row:
+
+- ``num_goals``: N.
+- ``goals``: (N, 2) float32 metres, lattice points ``(i, j) * spacing_m`` (the manifest's config), sorted by
+  ``j`` then ``i``; within ``radius_m`` of a centerline (``--region centerline``) and/or inside lane polygons.
+- ``goal_lane``: (N,) int32 map-polyline index of the nearest lane centerline (ties: the lowest index); used
+  for lane filtering at inference.
+- ``goal_label``: index into ``goals`` of the candidate nearest the ground-truth endpoint (the last valid
+  point of ``target_future``); ``goal_label_dist_m``: its distance in metres.
+- ``lane_label``: map-polyline index of the centerline minimising the paper's d(l, y) = min_i ||l_i - y||^2
+  over its points; ``lane_label_dist_m``: sqrt of that minimum, metres.
+- ``endpoint_in_region``: whether the endpoint lies in the candidate region (within radius_m of a centerline /
+  inside a lane polygon, per --region).
+
+Without a known endpoint (no future, or no valid future point): labels -1, distances NaN, endpoint_in_region
+False.
 """
 
 from __future__ import annotations

@@ -1,0 +1,78 @@
+"""`dtnt sample-goals`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from dtnt_pipeline.cli.common import report, run_options, stage_errors
+from dtnt_pipeline.goals.lattice import REGIONS
+from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
+from dtnt_pipeline.io.executor import make_executor
+
+
+@click.command("sample-goals")
+@click.option(
+    "--data",
+    "data_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Work directory; reads DATA/vectors/, writes DATA/goals/.",
+)
+@click.option(
+    "--spacing-m",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Spacing of the goal lattice (aligned with the target's last observed position).",
+)
+@click.option(
+    "--radius-m",
+    type=click.FloatRange(min=0.0),
+    default=3.0,
+    show_default=True,
+    help="Keep lattice points within this distance of a lane centerline (ties kept).",
+)
+@click.option(
+    "--region",
+    type=click.Choice(REGIONS),
+    default="centerline",
+    show_default=True,
+    help="centerline: within --radius-m of a centerline (the paper); polygon: inside the lane polygon "
+    "(left boundary + reversed right boundary), centerline rule for lanes without boundaries; "
+    "both: the union.",
+)
+@run_options
+def sample_goals(
+    data_dir: Path,
+    spacing_m: float,
+    radius_m: float,
+    region: str,
+    workers: int,
+    overwrite: bool,
+    max_error_rate: float,
+    fail_fast: bool,
+    executor: str,
+    scheduler: str | None,
+    shard_index: int | None,
+    num_shards: int | None,
+) -> None:
+    """Dense goal candidates near the lanes of every sample, with goal and lane labels, to DATA/goals/.
+
+    \b
+    Example:
+      dtnt sample-goals --data work/ --workers 2
+    """
+    with stage_errors():
+        config = GoalConfig(spacing_m=spacing_m, radius_m=radius_m, region=region)
+        result = sample_goals_stage(
+            config,
+            data_dir,
+            executor=make_executor(executor, workers, scheduler),
+            overwrite=overwrite,
+            fail_fast=fail_fast,
+            shard_index=shard_index,
+            num_shards=num_shards,
+        )
+    report(result, max_error_rate)
