@@ -271,6 +271,8 @@ def near_pairs(segments: np.ndarray, spacing_m: float, radius_m: float) -> NearP
         pairs = _span_pairs(segments, spans, part, spacing_m)
         keep = pairs.d2 <= limit
         parts.append(NearPairs(pairs.col[keep], pairs.row[keep], pairs.seg[keep], pairs.d2[keep]))
+    if not parts:
+        return NearPairs(col=empty, row=empty, seg=empty, d2=np.zeros(0))
     if len(parts) == 1:
         return parts[0]
     return NearPairs(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("col", "row", "seg", "d2")))
@@ -463,6 +465,8 @@ def goal_candidates(
         raise ValueError(f"region must be one of {REGIONS}, got {region!r}")
     if not spacing_m > 0 or not radius_m >= 0:
         raise ValueError(f"need spacing_m > 0 and radius_m >= 0, got {spacing_m} and {radius_m}")
+    if not (np.isfinite(lanes.segments).all() and np.isfinite(lanes.ring_points).all()):
+        raise ValueError("lane coordinates must be finite")
     near = near_cells(lanes, spacing_m, radius_m)
     if region == "centerline" or not len(lanes.ring_lane):
         cells, lane = near.cells, near.lane
