@@ -10,7 +10,11 @@ from typing import Any
 
 def config_dict(config: Any) -> dict[str, Any]:
     """A JSON-ready dict of a (frozen) dataclass config; tuples become lists, paths strings."""
-    raw = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config)
+    raw = (
+        dataclasses.asdict(config)
+        if dataclasses.is_dataclass(config) and not isinstance(config, type)
+        else dict(config)
+    )
     return json.loads(json.dumps(raw, default=str, sort_keys=True))
 
 

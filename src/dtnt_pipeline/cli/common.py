@@ -17,19 +17,42 @@ F = TypeVar("F", bound=Callable[..., Any])
 def run_options(func: F) -> F:
     """--workers, --overwrite, --max-error-rate, --fail-fast, --executor, --scheduler, sharding, --shard-size."""
     options = [
-        click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-                     help="Worker processes (joblib) for the local executor."),
+        click.option(
+            "--workers",
+            type=click.IntRange(min=1),
+            default=1,
+            show_default=True,
+            help="Worker processes (joblib) for the local executor.",
+        ),
         click.option("--overwrite", is_flag=True, help="Replace an existing output instead of resuming it."),
-        click.option("--max-error-rate", type=click.FloatRange(0.0, 1.0), default=0.05, show_default=True,
-                     help="Exit 1 when the share of skipped inputs exceeds this."),
+        click.option(
+            "--max-error-rate",
+            type=click.FloatRange(0.0, 1.0),
+            default=0.05,
+            show_default=True,
+            help="Exit 1 when the share of skipped inputs exceeds this.",
+        ),
         click.option("--fail-fast", is_flag=True, help="Stop at the first skipped input (exit 1)."),
-        click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
-                     help="Where shards run: local processes, or a dask.distributed cluster."),
+        click.option(
+            "--executor",
+            type=click.Choice(["local", "dask"]),
+            default="local",
+            show_default=True,
+            help="Where shards run: local processes, or a dask.distributed cluster.",
+        ),
         click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask."),
-        click.option("--shard-index", type=click.IntRange(min=0), default=None,
-                     help="Run only shards with index %% num-shards == shard-index (array jobs)."),
-        click.option("--num-shards", type=click.IntRange(min=1), default=None,
-                     help="Number of independent jobs the stage is split into (with --shard-index)."),
+        click.option(
+            "--shard-index",
+            type=click.IntRange(min=0),
+            default=None,
+            help="Run only shards with index %% num-shards == shard-index (array jobs).",
+        ),
+        click.option(
+            "--num-shards",
+            type=click.IntRange(min=1),
+            default=None,
+            help="Number of independent jobs the stage is split into (with --shard-index).",
+        ),
     ]
     for option in reversed(options):
         func = option(func)

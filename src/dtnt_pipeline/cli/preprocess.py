@@ -9,25 +9,64 @@ import click
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.raw import FORMATS
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess as run_preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig
+from dtnt_pipeline.vectors.run import preprocess as run_preprocess
 
 
 @click.command()
 @click.option("--format", "fmt", type=click.Choice(FORMATS), required=True, help="Input dataset format.")
-@click.option("--input", "inputs", multiple=True, required=True, type=click.Path(exists=True, path_type=Path),
-              help="A file or a directory searched recursively; repeatable.")
-@click.option("--map-dir", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
-              help="Argoverse 1: directory of pruned_argoverse_<CITY>_<n>_vector_map.xml files.")
-@click.option("--data", "data_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Work directory; output goes to DATA/vectors/.")
-@click.option("--window-m", type=click.FloatRange(min=1.0), default=50.0, show_default=True,
-              help="Half-width of the square map window around the target (argoverse-api's Manhattan range).")
-@click.option("--shard-size", type=click.IntRange(min=1), default=256, show_default=True,
-              help="Input files per output shard.")
+@click.option(
+    "--input",
+    "inputs",
+    multiple=True,
+    required=True,
+    type=click.Path(exists=True, path_type=Path),
+    help="A file or a directory searched recursively; repeatable.",
+)
+@click.option(
+    "--map-dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Argoverse 1: directory of pruned_argoverse_<CITY>_<n>_vector_map.xml files.",
+)
+@click.option(
+    "--data",
+    "data_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Work directory; output goes to DATA/vectors/.",
+)
+@click.option(
+    "--window-m",
+    type=click.FloatRange(min=1.0),
+    default=50.0,
+    show_default=True,
+    help="Half-width of the square map window around the target (argoverse-api's Manhattan range).",
+)
+@click.option(
+    "--shard-size",
+    type=click.IntRange(min=1),
+    default=256,
+    show_default=True,
+    help="Input files per output shard.",
+)
 @run_options
-def preprocess(fmt: str, inputs: tuple[Path, ...], map_dir: Path | None, data_dir: Path, window_m: float,
-               shard_size: int, workers: int, overwrite: bool, max_error_rate: float, fail_fast: bool,
-               executor: str, scheduler: str | None, shard_index: int | None, num_shards: int | None) -> None:
+def preprocess(
+    fmt: str,
+    inputs: tuple[Path, ...],
+    map_dir: Path | None,
+    data_dir: Path,
+    window_m: float,
+    shard_size: int,
+    workers: int,
+    overwrite: bool,
+    max_error_rate: float,
+    fail_fast: bool,
+    executor: str,
+    scheduler: str | None,
+    shard_index: int | None,
+    num_shards: int | None,
+) -> None:
     """Read raw scenarios, normalise them and write VectorNet vectors to DATA/vectors/.
 
     \b
@@ -42,7 +81,13 @@ def preprocess(fmt: str, inputs: tuple[Path, ...], map_dir: Path | None, data_di
         shard_size=shard_size,
     )
     with stage_errors():
-        result = run_preprocess(config, data_dir, executor=make_executor(executor, workers, scheduler),
-                                overwrite=overwrite, fail_fast=fail_fast, shard_index=shard_index,
-                                num_shards=num_shards)
+        result = run_preprocess(
+            config,
+            data_dir,
+            executor=make_executor(executor, workers, scheduler),
+            overwrite=overwrite,
+            fail_fast=fail_fast,
+            shard_index=shard_index,
+            num_shards=num_shards,
+        )
     report(result, max_error_rate)

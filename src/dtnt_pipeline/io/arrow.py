@@ -29,15 +29,15 @@ def list_column(values: Sequence[Any], field_type: pa.DataType) -> pa.Array:
     if pa.types.is_fixed_size_list(inner):
         width = inner.list_size
         dtype = inner.value_type.to_pandas_dtype()
-        arrays = [np.asarray(v, dtype=dtype).reshape(-1, width) for v in values]
+        arrays: list[np.ndarray] = [np.asarray(v, dtype=dtype).reshape(-1, width) for v in values]
         flat = np.concatenate([a.ravel() for a in arrays]) if arrays else np.zeros(0, dtype=dtype)
         child = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=inner.value_type), width)
         return pa.ListArray.from_arrays(pa.array(_offsets([len(a) for a in arrays])), child, type=field_type)
     dtype = inner.to_pandas_dtype()
-    arrays = [np.asarray(v, dtype=dtype).ravel() for v in values]
-    flat = np.concatenate(arrays) if arrays else np.zeros(0, dtype=dtype)
+    arrays_1d: list[np.ndarray] = [np.asarray(v, dtype=dtype).ravel() for v in values]
+    flat = np.concatenate(arrays_1d) if arrays_1d else np.zeros(0, dtype=dtype)
     return pa.ListArray.from_arrays(
-        pa.array(_offsets([len(a) for a in arrays])), pa.array(flat, type=inner), type=field_type
+        pa.array(_offsets([len(a) for a in arrays_1d])), pa.array(flat, type=inner), type=field_type
     )
 
 

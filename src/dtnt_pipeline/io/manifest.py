@@ -52,9 +52,7 @@ def shard_files(stage_dir: Path) -> list[Path]:
     return sorted(Path(stage_dir).glob("part-*.parquet"))
 
 
-def iter_batches(
-    stage_dir: Path, columns: list[str] | None = None, batch_size: int = 256
-) -> Iterator[pa.RecordBatch]:
+def iter_batches(stage_dir: Path, columns: list[str] | None = None, batch_size: int = 256) -> Iterator[pa.RecordBatch]:
     """Stream record batches over every shard (memory bounded by one batch)."""
     for path in shard_files(stage_dir):
         file = pq.ParquetFile(path)

@@ -15,7 +15,6 @@ Layout of a stage directory::
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import shutil
 import sys
@@ -28,7 +27,7 @@ from typing import Any
 import pyarrow as pa
 
 from dtnt_pipeline import __version__
-from dtnt_pipeline.config import stable_hash
+from dtnt_pipeline.config import config_dict, stable_hash
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.atomic import write_json_atomic, write_jsonl_atomic, write_parquet_atomic
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, read_errors
@@ -141,8 +140,7 @@ def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, 
 
 
 def _config_payload(run: StageRun) -> dict[str, Any]:
-    cfg = dataclasses.asdict(run.config) if dataclasses.is_dataclass(run.config) else dict(run.config)
-    return {"stage": run.stage, "schema_version": run.schema_version, "config": cfg}
+    return {"stage": run.stage, "schema_version": run.schema_version, "config": config_dict(run.config)}
 
 
 def _prepare_out_dir(run: StageRun, overwrite: bool, config_hash: str) -> None:

@@ -22,8 +22,14 @@ NUM_OBSERVED_STEPS = 20
 NUM_FUTURE_STEPS = 30
 _TYPES = {"AGENT": AgentType.VEHICLE, "AV": AgentType.AV, "OTHERS": AgentType.OTHER}
 _CONVERT = pacsv.ConvertOptions(
-    column_types={"TIMESTAMP": pa.float64(), "X": pa.float64(), "Y": pa.float64(), "TRACK_ID": pa.string(),
-                  "OBJECT_TYPE": pa.string(), "CITY_NAME": pa.string()},
+    column_types={
+        "TIMESTAMP": pa.float64(),
+        "X": pa.float64(),
+        "Y": pa.float64(),
+        "TRACK_ID": pa.string(),
+        "OBJECT_TYPE": pa.string(),
+        "CITY_NAME": pa.string(),
+    },
     strings_can_be_null=False,
 )
 
@@ -55,8 +61,9 @@ def _read_csv(path: str, scenario_id: str) -> dict[str, np.ndarray]:
     except pa.ArrowInvalid as exc:
         text = str(exc)
         kind = "empty_file" if "Empty CSV file" in text else "bad_value"
-        raise InputError(kind, f"{path} could not be read as an Argoverse 1 CSV: {text}",
-                         scenario_id=scenario_id) from exc
+        raise InputError(
+            kind, f"{path} could not be read as an Argoverse 1 CSV: {text}", scenario_id=scenario_id
+        ) from exc
     missing = [c for c in COLUMNS if c not in table.column_names]
     if missing:
         raise InputError(
@@ -74,33 +81,55 @@ def _drop_rows(columns: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np
     return {k: v[keep] for k, v in columns.items()}
 
 
-def _check_finite(cols: dict[str, np.ndarray], is_target: np.ndarray, path: str, sid: str,
-                  warnings: list[tuple[str, str]]) -> dict[str, np.ndarray]:
+def _check_finite(
+    cols: dict[str, np.ndarray], is_target: np.ndarray, path: str, sid: str, warnings: list[tuple[str, str]]
+) -> dict[str, np.ndarray]:
     finite = np.isfinite(cols["X"]) & np.isfinite(cols["Y"]) & np.isfinite(cols["TIMESTAMP"])
     if finite.all():
         return cols
     if not finite[is_target].all():
         bad = int(np.flatnonzero(~finite & is_target)[0])
-        raise InputError("non_finite", f"{path}: the AGENT has a non-finite coordinate or timestamp in data row "
-                         f"{bad + 1} (X={cols['X'][bad]}, Y={cols['Y'][bad]})", scenario_id=sid)
-    warnings.append(("non_finite", f"{path}: {int((~finite).sum())} row(s) of other tracks with non-finite values "
-                     "were dropped"))
+        raise InputError(
+            "non_finite",
+            f"{path}: the AGENT has a non-finite coordinate or timestamp in data row "
+            f"{bad + 1} (X={cols['X'][bad]}, Y={cols['Y'][bad]})",
+            scenario_id=sid,
+        )
+    warnings.append(
+        (
+            "non_finite",
+            f"{path}: {int((~finite).sum())} row(s) of other tracks with non-finite values were dropped",
+        )
+    )
     return _drop_rows(cols, finite)
 
 
 def _target_track(cols: dict[str, np.ndarray], path: str, sid: str) -> str:
     agent_ids = np.unique(cols["TRACK_ID"][cols["OBJECT_TYPE"] == "AGENT"])
     if len(agent_ids) == 0:
-        raise InputError("no_target", f"{path} has no row with OBJECT_TYPE AGENT, so there is no target to "
-                         "predict", scenario_id=sid)
+        raise InputError(
+            "no_target",
+            f"{path} has no row with OBJECT_TYPE AGENT, so there is no target to predict",
+            scenario_id=sid,
+        )
     if len(agent_ids) > 1:
-        raise InputError("bad_value", f"{path} has {len(agent_ids)} AGENT tracks ({', '.join(agent_ids[:3])}...); "
-                         "Argoverse 1 has exactly one", scenario_id=sid)
+        raise InputError(
+            "bad_value",
+            f"{path} has {len(agent_ids)} AGENT tracks ({', '.join(agent_ids[:3])}...); Argoverse 1 has exactly one",
+            scenario_id=sid,
+        )
     return str(agent_ids[0])
 
 
-def _dedupe(cols: dict[str, np.ndarray], track_index: np.ndarray, step: np.ndarray, target: int, path: str,
-            sid: str, warnings: list[tuple[str, str]]) -> np.ndarray:
+def _dedupe(
+    cols: dict[str, np.ndarray],
+    track_index: np.ndarray,
+    step: np.ndarray,
+    target: int,
+    path: str,
+    sid: str,
+    warnings: list[tuple[str, str]],
+) -> np.ndarray:
     key = track_index.astype(np.int64) * 1_000_000 + step
     _, first, counts = np.unique(key, return_index=True, return_counts=True)
     if (counts == 1).all():
@@ -108,10 +137,18 @@ def _dedupe(cols: dict[str, np.ndarray], track_index: np.ndarray, step: np.ndarr
     dup_keys = np.unique(key)[counts > 1]
     if np.any(dup_keys // 1_000_000 == target):
         t = cols["TIMESTAMP"][np.isin(key, dup_keys[dup_keys // 1_000_000 == target])][0]
-        raise InputError("duplicate_timestamp", f"{path}: the AGENT has more than one row at TIMESTAMP {t!r}",
-                         scenario_id=sid)
-    warnings.append(("duplicate_timestamp", f"{path}: {int((counts - 1).sum())} duplicate row(s) of other tracks "
-                     "(same TRACK_ID and TIMESTAMP) were dropped, keeping the first"))
+        raise InputError(
+            "duplicate_timestamp",
+            f"{path}: the AGENT has more than one row at TIMESTAMP {t!r}",
+            scenario_id=sid,
+        )
+    warnings.append(
+        (
+            "duplicate_timestamp",
+            f"{path}: {int((counts - 1).sum())} duplicate row(s) of other tracks "
+            "(same TRACK_ID and TIMESTAMP) were dropped, keeping the first",
+        )
+    )
     keep = np.zeros(len(key), dtype=bool)
     keep[first] = True
     return keep
@@ -123,8 +160,12 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
     cols = _check_finite(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
     times = np.unique(cols["TIMESTAMP"])
     if len(times) < NUM_OBSERVED_STEPS:
-        raise InputError("too_few_observed", f"{path} has {len(times)} distinct timestamps, fewer than the "
-                         f"{NUM_OBSERVED_STEPS} observed steps of Argoverse 1", scenario_id=sid)
+        raise InputError(
+            "too_few_observed",
+            f"{path} has {len(times)} distinct timestamps, fewer than the "
+            f"{NUM_OBSERVED_STEPS} observed steps of Argoverse 1",
+            scenario_id=sid,
+        )
     step = np.searchsorted(times, cols["TIMESTAMP"])
     unique_ids, first_row, track_index = np.unique(cols["TRACK_ID"], return_index=True, return_inverse=True)
     order = np.argsort(first_row, kind="stable")  # tracks in order of first appearance
@@ -136,16 +177,22 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
     keep = _dedupe(cols, track_index, step, target, path, sid, warnings)
     tracks = _tracks(cols, keep, track_index, step, track_ids, times)
     if not tracks.valid[target, NUM_OBSERVED_STEPS - 1]:
-        raise InputError("too_few_observed", f"{path}: the AGENT has no position at the last observed timestamp "
-                         f"({times[NUM_OBSERVED_STEPS - 1]!r})", scenario_id=sid)
+        raise InputError(
+            "too_few_observed",
+            f"{path}: the AGENT has no position at the last observed timestamp ({times[NUM_OBSERVED_STEPS - 1]!r})",
+            scenario_id=sid,
+        )
     if tracks.valid[target, :NUM_OBSERVED_STEPS].sum() < 2:
-        raise InputError("too_few_observed", f"{path}: the AGENT has fewer than 2 observed positions",
-                         scenario_id=sid)
+        raise InputError("too_few_observed", f"{path}: the AGENT has fewer than 2 observed positions", scenario_id=sid)
     city = _city(cols, path, sid)
     if city not in city_maps:
-        raise InputError("unknown_city", f"{path} is in city {city!r}, which has no map file "
-                         f"pruned_argoverse_{city}_<number>_vector_map.xml in the map directory (cities with "
-                         f"maps: {', '.join(sorted(city_maps)) or 'none'})", scenario_id=sid)
+        raise InputError(
+            "unknown_city",
+            f"{path} is in city {city!r}, which has no map file "
+            f"pruned_argoverse_{city}_<number>_vector_map.xml in the map directory (cities with "
+            f"maps: {', '.join(sorted(city_maps)) or 'none'})",
+            scenario_id=sid,
+        )
     city_map = load_city_map(city_maps[city])
     warnings.extend(city_map.warnings)
     return Scenario(
@@ -162,8 +209,14 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
     )
 
 
-def _tracks(cols: dict[str, np.ndarray], keep: np.ndarray, track_index: np.ndarray, step: np.ndarray,
-            track_ids: np.ndarray, times: np.ndarray) -> Tracks:
+def _tracks(
+    cols: dict[str, np.ndarray],
+    keep: np.ndarray,
+    track_index: np.ndarray,
+    step: np.ndarray,
+    track_ids: np.ndarray,
+    times: np.ndarray,
+) -> Tracks:
     num_tracks, num_steps = len(track_ids), len(times)
     positions = np.full((num_tracks, num_steps, 2), np.nan)
     valid = np.zeros((num_tracks, num_steps), dtype=bool)
@@ -187,6 +240,9 @@ def _tracks(cols: dict[str, np.ndarray], keep: np.ndarray, track_index: np.ndarr
 def _city(cols: dict[str, np.ndarray], path: str, sid: str) -> str:
     cities = np.unique(cols["CITY_NAME"])
     if len(cities) != 1:
-        raise InputError("bad_value", f"{path} names {len(cities)} cities ({', '.join(map(str, cities[:3]))}); "
-                         "a sequence lies in one city", scenario_id=sid)
+        raise InputError(
+            "bad_value",
+            f"{path} names {len(cities)} cities ({', '.join(map(str, cities[:3]))}); a sequence lies in one city",
+            scenario_id=sid,
+        )
     return str(cities[0])

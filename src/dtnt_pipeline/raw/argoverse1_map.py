@@ -112,12 +112,21 @@ def _parse_ways(
         try:
             points = np.array([node_xy[r] for r in refs], dtype=np.float64).reshape(-1, 2)
         except (KeyError, ValueError):
-            warnings.append(("bad_lane", f"lane {lane_id} in {path} refers to a missing or non-numeric node; "
-                             "the lane was dropped"))
+            warnings.append(
+                (
+                    "bad_lane",
+                    f"lane {lane_id} in {path} refers to a missing or non-numeric node; the lane was dropped",
+                )
+            )
             continue
         if len(points) < 2 or not np.isfinite(points).all():
-            warnings.append(("bad_lane", f"lane {lane_id} in {path} has {len(points)} valid point(s), fewer than "
-                             "the two a centerline needs; the lane was dropped"))
+            warnings.append(
+                (
+                    "bad_lane",
+                    f"lane {lane_id} in {path} has {len(points)} valid point(s), fewer than "
+                    "the two a centerline needs; the lane was dropped",
+                )
+            )
             continue
         lanes.append(
             _Lane(

@@ -106,9 +106,7 @@ class MapPolylines:
         offsets = np.zeros(len(indices) + 1, dtype=np.int64)
         np.cumsum(lengths, out=offsets[1:])
         if len(indices):
-            point_index = np.concatenate(
-                [np.arange(self.offsets[i], self.offsets[i + 1]) for i in indices]
-            )
+            point_index = np.concatenate([np.arange(self.offsets[i], self.offsets[i + 1]) for i in indices])
         else:
             point_index = np.zeros(0, dtype=np.int64)
         remap = np.full(self.num_polylines, -1, dtype=np.int32)

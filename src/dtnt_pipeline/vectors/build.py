@@ -145,8 +145,11 @@ def vectorise_sample(scenario: Scenario, target: int, config: VectorConfig) -> d
     tracks, n_obs = scenario.tracks, scenario.num_observed_steps
     track_id = str(tracks.track_ids[target])
     if not tracks.valid[target, n_obs - 1]:
-        raise InputError("too_few_observed", f"target {track_id} has no position at the last observed step",
-                         scenario_id=scenario.scenario_id)
+        raise InputError(
+            "too_few_observed",
+            f"target {track_id} has no position at the last observed step",
+            scenario_id=scenario.scenario_id,
+        )
     origin = tracks.positions_m[target, n_obs - 1].astype(np.float64)
     theta = theta_for_heading(target_heading(scenario, target))
     times = tracks.timestamps_s - tracks.timestamps_s[n_obs - 1]

@@ -51,8 +51,14 @@ def _warnings(scenario: Scenario) -> list[ErrorRecord]:
     found = scenario.extra.get("warnings", [])
     assert isinstance(found, list)
     return [
-        ErrorRecord(stage=STAGE_DIR, path=scenario.source_path, kind=kind, reason=reason,
-                    scenario_id=scenario.scenario_id, skipped=False)
+        ErrorRecord(
+            stage=STAGE_DIR,
+            path=scenario.source_path,
+            kind=kind,
+            reason=reason,
+            scenario_id=scenario.scenario_id,
+            skipped=False,
+        )
         for kind, reason in found
     ]
 
@@ -65,8 +71,11 @@ def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[st
             rows.append(vectorise_sample(scenario, int(target), vcfg))
         except InputError as exc:
             sid = sample_id(scenario.dataset, scenario.scenario_id, track_id)
-            errors.append(record_from_exception(STAGE_DIR, scenario.source_path, exc,
-                                                scenario_id=scenario.scenario_id, sample_id=sid))
+            errors.append(
+                record_from_exception(
+                    STAGE_DIR, scenario.source_path, exc, scenario_id=scenario.scenario_id, sample_id=sid
+                )
+            )
     return rows, errors
 
 
