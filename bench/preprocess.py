@@ -1,0 +1,71 @@
+"""Preprocess throughput: scenarios per second per core, excluding the one-off city map load.
+
+Usage: python bench/preprocess.py [--real-samples ../shared/real_samples] [--repeat 20]
+Runs in one process on one core (the per-shard function the workers run), so the figure is per core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+from dtnt_pipeline.io.stage import ShardTask
+from dtnt_pipeline.raw.argoverse1_map import find_city_maps, parse_city_map
+from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard
+
+
+def _time_shard(config: PreprocessConfig, units: list[str], repeat: int) -> float:
+    task = ShardTask(index=0, units=tuple(units * repeat), config=config, out_dir="")
+    process_shard(ShardTask(index=0, units=tuple(units[:1]), config=config, out_dir=""))  # warm caches
+    start = time.perf_counter()
+    out = process_shard(task)
+    elapsed = time.perf_counter() - start
+    assert out.table.num_rows == len(task.units), out.errors[:3]
+    return len(task.units) / elapsed
+
+
+def bench_av1(real: Path, repeat: int) -> None:
+    """Argoverse 1: map load time per city and scenarios/s with the whole-city maps."""
+    maps = find_city_maps(real / "argoverse1" / "map_files")
+    for city, path in sorted(maps.items()):
+        start = time.perf_counter()
+        parsed = parse_city_map(path)
+        print(f"argoverse1 map {city}: {parsed.polylines.num_polylines} lanes loaded in "
+              f"{time.perf_counter() - start:.2f} s")
+    units = sorted(str(p) for p in (real / "argoverse1").rglob("*.csv"))
+    config = PreprocessConfig(format="argoverse1", inputs=(), map_dir=str(real / "argoverse1" / "map_files"))
+    print(f"argoverse1: {_time_shard(config, units, repeat):.0f} scenarios/s per core")
+
+
+def bench_other(real: Path, fmt: str, pattern: str, repeat: int) -> None:
+    """Argoverse 2 / Waymo: scenarios/s per core on the real sample (read repeatedly)."""
+    units = sorted(str(p) for p in real.rglob(pattern))
+    if not units:
+        print(f"{fmt}: no sample found")
+        return
+    config = PreprocessConfig(format=fmt, inputs=())
+    try:
+        rate = _time_shard(config, units, repeat)
+    except (ImportError, AssertionError) as exc:
+        print(f"{fmt}: not measured ({exc})")
+        return
+    print(f"{fmt}: {rate:.1f} samples/s per core")
+
+
+def main() -> None:
+    """Parse arguments and print the figures."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--real-samples", type=Path,
+                        default=Path(__file__).resolve().parents[2] / "shared" / "real_samples")
+    parser.add_argument("--repeat", type=int, default=20)
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    bench_av1(args.real_samples, args.repeat)
+    bench_other(args.real_samples / "argoverse2", "argoverse2", "scenario_*.parquet", args.repeat)
+    bench_other(args.real_samples / "waymo", "waymo", "*.tfrecord*", max(1, args.repeat // 4))
+
+
+if __name__ == "__main__":
+    main()
