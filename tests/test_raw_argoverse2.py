@@ -275,6 +275,27 @@ def test_bad_value_scenario_id_mismatch(tmp_path: Path, table: pa.Table, archive
     expect_error(path, "bad_value", "'other'", SCENARIO_ID)
 
 
+def test_bad_value_observed_not_a_prefix(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
+    observed = table.column("observed").to_numpy().copy()
+    observed[np.flatnonzero(table.column("timestep").to_numpy() == 10)[0]] = False
+    path = write_case(tmp_path, replace_column(table, "observed", observed), archive)
+    expect_error(path, "bad_value", "observed", "1 row(s)")
+
+
+def test_bad_value_timestep_outside_grid(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
+    steps = table.column("timestep").to_numpy().copy()
+    steps[np.argmax(steps)] = 110
+    path = write_case(tmp_path, replace_column(table, "timestep", steps), archive)
+    expect_error(path, "bad_value", "timestep outside 0..109")
+
+
+def test_timestamps_fallback_grid(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
+    trimmed = table.drop_columns(["start_timestamp", "end_timestamp", "num_timestamps"])
+    scenario = load_scenario(write_case(tmp_path, trimmed, archive))
+    np.testing.assert_allclose(scenario.tracks.timestamps_s, np.arange(NUM_STEPS) * 0.1)
+    assert scenario.extra["start_timestamp_ns"] is None
+
+
 def test_non_finite_focal_is_fatal(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
     x = table.column("position_x").to_numpy().copy()
     focal_rows = np.flatnonzero(np.array(table.column("track_id").to_pylist()) == focal_id(table))

@@ -46,6 +46,7 @@ AV_TRACK_ID = "AV"
 FOCAL_CATEGORY = 3
 SCORED_CATEGORY = 2
 STEP_S = 0.1
+MAX_STEPS = 10_000  # guards the (A, T) allocation against a corrupt timestep / num_timestamps
 
 FLOAT_COLUMNS = ("position_x", "position_y", "heading", "velocity_x", "velocity_y")
 INT_COLUMNS = ("timestep", "object_category")
@@ -151,21 +152,26 @@ def _read_table(file: Path) -> pa.Table:
     if file.stat().st_size == 0:
         raise InputError("empty_file", f"The scenario file {file.name} is empty (0 bytes).")
     try:
-        schema = pq.read_schema(file)
+        parquet = pq.ParquetFile(file)
     except (pa.ArrowInvalid, OSError) as exc:
         raise InputError("undecodable", f"{file.name} is not a readable Parquet file: {exc}.") from exc
-    missing = [name for name in REQUIRED_COLUMNS if name not in schema.names]
-    if missing:
-        raise InputError(
-            "missing_column",
-            f"The scenario file {file.name} lacks the column(s) {', '.join(missing)}.",
-        )
-    _check_types(schema, file)
-    names = [*REQUIRED_COLUMNS, *(n for n in OPTIONAL_COLUMNS if n in schema.names)]
-    table = pq.read_table(file, columns=names)
+    with parquet:
+        schema = parquet.schema_arrow
+        _check_columns(schema, file)
+        _check_types(schema, file)
+        table = parquet.read(columns=[*REQUIRED_COLUMNS, *(n for n in OPTIONAL_COLUMNS if n in schema.names)])
     if table.num_rows == 0:
         raise InputError("empty_file", f"The scenario file {file.name} has no rows.")
     return table
+
+
+def _check_columns(schema: pa.Schema, file: Path) -> None:
+    """InputError("missing_column") naming every required column the file lacks."""
+    missing = [name for name in REQUIRED_COLUMNS if name not in schema.names]
+    if missing:
+        raise InputError(
+            "missing_column", f"The scenario file {file.name} lacks the column(s) {', '.join(missing)}."
+        )
 
 
 def _check_types(schema: pa.Schema, file: Path) -> None:
@@ -268,18 +274,36 @@ def _rows(table: pa.Table, scenario_id: str) -> _Rows:
     )
 
 
+def _declared_steps(table: pa.Table, scenario_id: str) -> int | None:
+    """The num_timestamps value (None when the column is absent); InputError unless one whole number."""
+    if "num_timestamps" not in table.column_names:
+        return None
+    values = pc.unique(table.column("num_timestamps").drop_null()).to_pylist()
+    if len(values) != 1 or not float(values[0]).is_integer():
+        raise InputError(
+            "bad_value",
+            f"The column num_timestamps must hold one whole number, found {values[:5]}.",
+            scenario_id=scenario_id,
+        )
+    return int(values[0])
+
+
 def _num_steps(table: pa.Table, rows: _Rows, scenario_id: str) -> int:
     """T: the num_timestamps value, else max(timestep) + 1; every timestep must lie in [0, T)."""
-    if "num_timestamps" in table.column_names:
-        num_steps = int(_single_string(table, "num_timestamps", scenario_id))
-    else:
-        num_steps = int(rows.step.max()) + 1
+    declared = _declared_steps(table, scenario_id)
+    num_steps = int(rows.step.max()) + 1 if declared is None else declared
     outside = (rows.step < 0) | (rows.step >= num_steps)
     if outside.any():
         raise InputError(
             "bad_value",
             f"{int(outside.sum())} row(s) have a timestep outside 0..{num_steps - 1} "
             f"(e.g. {int(rows.step[outside][0])}).",
+            scenario_id=scenario_id,
+        )
+    if num_steps > MAX_STEPS:
+        raise InputError(
+            "bad_value",
+            f"The scenario has {num_steps} timesteps, more than the {MAX_STEPS} this reader accepts.",
             scenario_id=scenario_id,
         )
     return num_steps
