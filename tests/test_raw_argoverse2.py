@@ -100,6 +100,18 @@ def point_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     return np.asarray(np.linalg.norm(rel - t[..., None] * seg[None], axis=-1).min(axis=1))
 
 
+def warnings_of(scenario: Scenario) -> list[tuple[str, str]]:
+    """The reader's warnings list."""
+    warnings = scenario.extra["warnings"]
+    assert isinstance(warnings, list)
+    return warnings
+
+
+def indices(mask: np.ndarray) -> list[int]:
+    """Positions where `mask` is True, as ints."""
+    return [int(i) for i in np.flatnonzero(mask)]
+
+
 def xy(points: list[dict[str, float]]) -> np.ndarray:
     """JSON points -> (n, 2)."""
     return np.array([(p["x"], p["y"]) for p in points])
@@ -128,13 +140,14 @@ def test_shapes_and_metadata(scenario: Scenario, table: pa.Table) -> None:
     assert tracks.valid.shape == tracks.headings_rad.shape == (num_tracks, NUM_STEPS)
     assert tracks.track_ids.shape == tracks.object_types.shape == (num_tracks,)
     assert tracks.valid.sum() == table.num_rows
-    assert scenario.extra["warnings"] == []
+    assert warnings_of(scenario) == []
 
 
 def test_focal_track_and_observed(scenario: Scenario, table: pa.Table) -> None:
     (focal,) = scenario.target_indices
     assert scenario.tracks.track_ids[focal] == focal_id(table)
-    assert scenario.extra["object_categories"][focal] == 3
+    categories = scenario.extra["object_categories"]
+    assert isinstance(categories, np.ndarray) and categories[focal] == 3
     assert scenario.num_observed_steps == 50
     observed_steps = np.unique(table.column("timestep").to_numpy()[table.column("observed").to_numpy()])
     np.testing.assert_array_equal(observed_steps, np.arange(50))
@@ -178,11 +191,11 @@ def test_object_types(scenario: Scenario, table: pa.Table) -> None:
 
 def test_every_lane_with_boundary_children(scenario: Scenario, archive: dict[str, Any]) -> None:
     polylines = scenario.map_polylines
-    centers = np.flatnonzero(polylines.kinds == PolylineKind.LANE_CENTERLINE)
+    centers = indices(polylines.kinds == PolylineKind.LANE_CENTERLINE)
     assert sorted(polylines.ids[centers]) == sorted(archive["lane_segments"])
     for index in centers:
         segment = archive["lane_segments"][polylines.ids[index]]
-        children = np.flatnonzero(polylines.parent == index)
+        children = indices(polylines.parent == index)
         kinds = polylines.kinds[children].tolist()
         assert kinds == [PolylineKind.LANE_BOUNDARY_LEFT, PolylineKind.LANE_BOUNDARY_RIGHT]
         left, right = (polylines.polyline(c) for c in children)
@@ -196,8 +209,8 @@ def test_every_lane_with_boundary_children(scenario: Scenario, archive: dict[str
 
 def test_centerline_between_boundaries(scenario: Scenario) -> None:
     polylines = scenario.map_polylines
-    for index in np.flatnonzero(polylines.kinds == PolylineKind.LANE_CENTERLINE):
-        left, right = (polylines.polyline(c) for c in np.flatnonzero(polylines.parent == index))
+    for index in indices(polylines.kinds == PolylineKind.LANE_CENTERLINE):
+        left, right = (polylines.polyline(c) for c in indices(polylines.parent == index))
         center = polylines.polyline(index)
         to_left, to_right = point_to_polyline(center, left), point_to_polyline(center, right)
         assert np.abs(to_left - to_right).max() < 0.5  # the midpoint of the two boundaries
@@ -211,7 +224,7 @@ def test_computed_centerline_matches_explicit(
     for segment in stripped["lane_segments"].values():
         del segment["centerline"]
     computed = load_scenario(write_case(tmp_path, table, stripped)).map_polylines
-    for index in np.flatnonzero(computed.kinds == PolylineKind.LANE_CENTERLINE):
+    for index in indices(computed.kinds == PolylineKind.LANE_CENTERLINE):
         explicit = xy(archive["lane_segments"][computed.ids[index]]["centerline"])
         line = computed.polyline(index)
         assert line.shape == (10, 2)
@@ -227,7 +240,7 @@ def test_midpoint_line_straight() -> None:
 
 def test_crosswalks_and_lane_graph(scenario: Scenario, archive: dict[str, Any]) -> None:
     polylines = scenario.map_polylines
-    walks = np.flatnonzero(polylines.kinds == PolylineKind.CROSSWALK)
+    walks = indices(polylines.kinds == PolylineKind.CROSSWALK)
     assert sorted(polylines.ids[walks]) == sorted(archive["pedestrian_crossings"])
     for index in walks:
         ring = polylines.polyline(index)
@@ -241,7 +254,8 @@ def test_crosswalks_and_lane_graph(scenario: Scenario, archive: dict[str, Any]) 
         segment = archive["lane_segments"][lane_id]
         assert successors == [str(s) for s in segment["successors"]]
         assert left == (None if segment["left_neighbor_id"] is None else str(segment["left_neighbor_id"]))
-    assert len(scenario.extra["drivable_areas"]["ids"]) == len(archive["drivable_areas"])
+    areas = scenario.extra["drivable_areas"]
+    assert isinstance(areas, dict) and len(areas["ids"]) == len(archive["drivable_areas"])
 
 
 # ----------------------------------------------------------------------------- bad inputs
@@ -311,7 +325,7 @@ def test_non_finite_other_track_is_dropped(tmp_path: Path, table: pa.Table, arch
     bad = np.flatnonzero(track_ids == other)[:2]
     y[bad] = np.inf
     scenario = load_scenario(write_case(tmp_path, replace_column(table, "position_y", y), archive))
-    (warning,) = scenario.extra["warnings"]
+    (warning,) = warnings_of(scenario)
     assert warning[0] == "non_finite" and other in warning[1] and "2 row(s)" in warning[1]
     assert scenario.tracks.valid.sum() == table.num_rows - 2
     assert np.isfinite(scenario.tracks.positions_m[scenario.tracks.valid]).all()
@@ -365,9 +379,10 @@ def test_bad_lane_is_dropped_with_warning(tmp_path: Path, table: pa.Table, archi
         "right_lane_boundary"
     ][:1]
     scenario = load_scenario(write_case(tmp_path, table, broken))
-    (warning,) = scenario.extra["warnings"]
+    (warning,) = warnings_of(scenario)
     assert warning[0] == "bad_lane" and lane_id in warning[1] and "right_lane_boundary" in warning[1]
     polylines = scenario.map_polylines
     assert lane_id not in set(polylines.ids)
     assert (polylines.kinds == PolylineKind.LANE_CENTERLINE).sum() == len(archive["lane_segments"]) - 1
-    assert lane_id not in scenario.extra["lane_graph"]["lane_ids"]
+    graph = scenario.extra["lane_graph"]
+    assert isinstance(graph, dict) and lane_id not in graph["lane_ids"]
