@@ -342,6 +342,15 @@ def test_no_target_null_focal_id(tmp_path: Path, table: pa.Table, archive: dict[
     expect_error(path, "no_target", "focal_track_id")
 
 
+def test_focal_category_mismatch_warns(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
+    category = table.column("object_category").to_numpy().copy()
+    category[category == 3] = 2
+    path = write_case(tmp_path, replace_column(table, "object_category", category), archive)
+    scenario = load_scenario(path)
+    assert [kind for kind, _ in warnings_of(scenario)] == ["focal_category"]
+    assert scenario.tracks.track_ids[scenario.target_indices[0]] == focal_id(table)
+
+
 def test_too_few_observed_last_step_missing(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
     is_focal = pc.equal(table.column("track_id"), focal_id(table))
     at_49 = pc.equal(table.column("timestep"), 49)

@@ -37,7 +37,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import InputError, StageError
-from dtnt_pipeline.raw.argoverse2_map import find_map_file, read_av2_map
+from dtnt_pipeline.raw.argoverse2_map import Av2Map, find_map_file, read_av2_map
 from dtnt_pipeline.raw.scenario import AgentType, Scenario, Tracks
 
 DATASET = "argoverse2"
@@ -105,26 +105,11 @@ def load_scenario(path: str) -> Scenario:
     table = _read_table(file)
     scenario_id = _scenario_id(table, file)
     rows = _rows(table, scenario_id)
-    num_steps = _num_steps(table, rows, scenario_id)
-    _check_duplicates(rows, num_steps, scenario_id)
-    num_observed = _num_observed(rows, scenario_id)
-    focal = _focal_index(table, rows, scenario_id)
     warnings: list[tuple[str, str]] = []
-    keep = _finite_rows(rows, focal, scenario_id, warnings)
-    tracks = _tracks(rows, keep, num_steps, _timestamps(table, num_steps))
-    _check_observed(tracks, focal, num_observed, scenario_id)
+    tracks, focal, num_observed = _grid(table, rows, scenario_id, warnings)
     map_file = find_map_file(file, scenario_id)
     av2_map = read_av2_map(map_file, scenario_id)
     warnings.extend(av2_map.warnings)
-    categories = _per_track(rows, rows.category).astype(np.int8)
-    if categories[focal] != FOCAL_CATEGORY:
-        warnings.append(
-            (
-                "focal_category",
-                f"The focal track {rows.track_ids[focal]} has object_category {int(categories[focal])}, "
-                f"not {FOCAL_CATEGORY}; focal_track_id was used.",
-            )
-        )
     return Scenario(
         scenario_id=scenario_id,
         dataset=DATASET,
@@ -134,17 +119,52 @@ def load_scenario(path: str) -> Scenario:
         target_indices=np.array([focal], dtype=np.int64),
         num_observed_steps=num_observed,
         source_path=str(file),
-        extra={
-            "warnings": warnings,
-            "lane_graph": av2_map.lane_graph,
-            "drivable_areas": av2_map.drivable_areas,
-            "object_categories": categories,
-            "object_type_names": _per_track(rows, rows.type_names),
-            "scored_indices": np.flatnonzero(categories == SCORED_CATEGORY).astype(np.int64),
-            "map_path": str(map_file),
-            "start_timestamp_ns": _start_ns(table),
-        },
+        extra=_extra(table, rows, focal, av2_map, map_file, warnings),
     )
+
+
+def _grid(
+    table: pa.Table, rows: _Rows, scenario_id: str, warnings: list[tuple[str, str]]
+) -> tuple[Tracks, int, int]:
+    """Checked (A, T) tracks, the focal track's index and the number of observed steps."""
+    num_steps = _num_steps(table, rows, scenario_id)
+    _check_duplicates(rows, num_steps, scenario_id)
+    num_observed = _num_observed(rows, scenario_id)
+    focal = _focal_index(table, rows, scenario_id)
+    keep = _finite_rows(rows, focal, scenario_id, warnings)
+    tracks = _tracks(rows, keep, num_steps, _timestamps(table, num_steps))
+    _check_observed(tracks, focal, num_observed, scenario_id)
+    return tracks, focal, num_observed
+
+
+def _extra(
+    table: pa.Table,
+    rows: _Rows,
+    focal: int,
+    av2_map: Av2Map,
+    map_file: Path,
+    warnings: list[tuple[str, str]],
+) -> dict[str, object]:
+    """Scenario.extra: warnings, lane graph, drivable areas, per-track categories (see module docstring)."""
+    categories = _per_track(rows, rows.category).astype(np.int8)
+    if categories[focal] != FOCAL_CATEGORY:
+        warnings.append(
+            (
+                "focal_category",
+                f"The focal track {rows.track_ids[focal]} has object_category {int(categories[focal])}, "
+                f"not {FOCAL_CATEGORY}; focal_track_id was used.",
+            )
+        )
+    return {
+        "warnings": warnings,
+        "lane_graph": av2_map.lane_graph,
+        "drivable_areas": av2_map.drivable_areas,
+        "object_categories": categories,
+        "object_type_names": _per_track(rows, rows.type_names),
+        "scored_indices": np.flatnonzero(categories == SCORED_CATEGORY).astype(np.int64),
+        "map_path": str(map_file),
+        "start_timestamp_ns": _start_ns(table),
+    }
 
 
 def _read_table(file: Path) -> pa.Table:
