@@ -100,9 +100,7 @@ def test_invalid_gt_steps_ade_over_valid_fde_at_last_valid():
     assert m["minFDE"] == pytest.approx(2.0)
     # a valid flag set to False on a finite point also drops it: FDE now at step 0
     gt2 = np.array([[[0.0, 1.0], [0.0, 2.0], [0.0, 3.0]]])
-    m = _metrics(
-        [[[0.0, 2.0], [0.0, 4.0], [0.0, 9.0]]], None, k=6, gt=gt2, valid=np.array([[True, False, False]])
-    )
+    m = _metrics([[[0.0, 2.0], [0.0, 4.0], [0.0, 9.0]]], None, k=6, gt=gt2, valid=np.array([[True, False, False]]))
     assert (m["minADE"], m["minFDE"]) == pytest.approx((1.0, 1.0))
 
 
@@ -252,9 +250,7 @@ def test_waymo_lateral_vs_longitudinal():
 
 
 def test_waymo_speed_scaling():
-    assert waymo_speed_scale(np.array([0.0, 1.4, 6.2, 11.0, 20.0])) == pytest.approx(
-        [0.5, 0.5, 0.75, 1.0, 1.0]
-    )
+    assert waymo_speed_scale(np.array([0.0, 1.4, 6.2, 11.0, 20.0])) == pytest.approx([0.5, 0.5, 0.75, 1.0, 1.0])
     up = math.pi / 2
     assert _waymo([[0.6, 0.0]], up, 1.0)["miss_3s"] == 1.0  # threshold 0.5 * 1.0
     assert _waymo([[0.4, 0.0]], up, 1.0)["miss_3s"] == 0.0
@@ -310,9 +306,7 @@ def test_expected_goal_metrics_matches_brute_force():
     draws = [rng.normal(0, 4, (int(rng.integers(0, 30)), 2)) for _ in range(b)]
     draws[5] = np.zeros((0, 2))  # a sample without draws
     weights = [rng.random(len(d)) for d in draws]
-    out = expected_goal_metrics(
-        goals, RaggedPoints.from_list(draws), miss_threshold_m=2.0, draw_weights=weights
-    )
+    out = expected_goal_metrics(goals, RaggedPoints.from_list(draws), miss_threshold_m=2.0, draw_weights=weights)
     for i in range(b):
         g = goals[i][np.isfinite(goals[i]).all(1)]
         if len(g) == 0 or len(draws[i]) == 0:

@@ -217,9 +217,7 @@ def test_centerline_between_boundaries(scenario: Scenario) -> None:
         assert (to_left + to_right).min() > 0.5  # the lane has a width
 
 
-def test_computed_centerline_matches_explicit(
-    tmp_path: Path, table: pa.Table, archive: dict[str, Any]
-) -> None:
+def test_computed_centerline_matches_explicit(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
     stripped = copy.deepcopy(archive)
     for segment in stripped["lane_segments"].values():
         del segment["centerline"]
@@ -384,9 +382,9 @@ def test_undecodable_map(tmp_path: Path, table: pa.Table) -> None:
 def test_bad_lane_is_dropped_with_warning(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
     broken = copy.deepcopy(archive)
     lane_id = next(iter(broken["lane_segments"]))
-    broken["lane_segments"][lane_id]["right_lane_boundary"] = broken["lane_segments"][lane_id][
-        "right_lane_boundary"
-    ][:1]
+    broken["lane_segments"][lane_id]["right_lane_boundary"] = broken["lane_segments"][lane_id]["right_lane_boundary"][
+        :1
+    ]
     scenario = load_scenario(write_case(tmp_path, table, broken))
     (warning,) = warnings_of(scenario)
     assert warning[0] == "bad_lane" and lane_id in warning[1] and "right_lane_boundary" in warning[1]

@@ -14,9 +14,10 @@ def main() -> None:
 
 
 def _register() -> None:
-    from dtnt_pipeline.cli import preprocess
+    from dtnt_pipeline.cli import evaluate, preprocess
 
     main.add_command(preprocess.preprocess)
+    main.add_command(evaluate.evaluate)
 
 
 _register()

@@ -208,9 +208,7 @@ def metrics_report(
     ``ks`` lists the k values reported, each under the key ``f"k{k}"``.
     """
     return {
-        f"k{k}": summarise(
-            displacement_metrics(pred, probs, gt, gt_valid, k=k, miss_threshold_m=miss_threshold_m)
-        )
+        f"k{k}": summarise(displacement_metrics(pred, probs, gt, gt_valid, k=k, miss_threshold_m=miss_threshold_m))
         for k in ks
     }
 

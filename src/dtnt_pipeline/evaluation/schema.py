@@ -88,3 +88,29 @@ def padded_vectors(column: pa.Array | pa.ChunkedArray, width: int = 0) -> np.nda
     row_of = np.repeat(np.arange(len(array)), counts)
     out[row_of, np.arange(len(values)) - offsets[row_of]] = values
     return out
+
+
+def predictions_table(
+    sample_ids: Sequence[str],
+    scenario_ids: Sequence[str],
+    track_ids: Sequence[str],
+    trajectories: Sequence[np.ndarray],
+    probabilities: Sequence[np.ndarray],
+    goals: Sequence[np.ndarray],
+    selector: str,
+) -> pa.Table:
+    """A predictions table; trajectories (K, T, 2), probabilities (K,), goals (K, 2) per row, world frame."""
+    goal_arrays = [np.asarray(g, dtype=np.float64).reshape(-1, 2) for g in goals]
+    goal_offsets = np.concatenate([[0], np.cumsum([len(g) for g in goal_arrays])]).astype(np.int32)
+    goal_flat = np.concatenate([g.ravel() for g in goal_arrays]) if goal_arrays else np.zeros(0)
+    goal_points = pa.FixedSizeListArray.from_arrays(pa.array(goal_flat, type=pa.float64()), 2)
+    columns = [
+        pa.array(list(sample_ids), pa.string()),
+        pa.array(list(scenario_ids), pa.string()),
+        pa.array(list(track_ids), pa.string()),
+        trajectories_column(trajectories),
+        pa.array([np.asarray(p, dtype=np.float64) for p in probabilities], ARROW_SCHEMA.field(PROBABILITIES).type),
+        pa.ListArray.from_arrays(pa.array(goal_offsets), goal_points, type=ARROW_SCHEMA.field(GOALS).type),
+        pa.array([selector] * len(sample_ids), pa.string()),
+    ]
+    return pa.Table.from_arrays(columns, schema=ARROW_SCHEMA)

@@ -48,7 +48,7 @@ def rows_to_table(rows: Sequence[dict[str, Any]], schema: pa.Schema) -> pa.Table
 
 
 def ragged(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
-    """(offsets (R + 1,), values) of a list column; values are (n, w) for fixed-size-list children."""
+    """(offsets (R + 1,), values) of a list column; values are (n, w) for (fixed-size) list children."""
     array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
     offsets = array.offsets.to_numpy().astype(np.int64)
     offsets -= offsets[0]
@@ -56,6 +56,9 @@ def ragged(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
     if pa.types.is_fixed_size_list(flat.type):
         width = flat.type.list_size
         return offsets, flat.flatten().to_numpy(zero_copy_only=False).reshape(-1, width)
+    if pa.types.is_list(flat.type) or pa.types.is_large_list(flat.type):  # list<list<T>> of uniform width
+        inner = flat.flatten().to_numpy(zero_copy_only=False)
+        return offsets, inner.reshape(len(flat), -1) if len(flat) else inner.reshape(0, 0)
     return offsets, flat.to_numpy(zero_copy_only=False)
 
 

@@ -123,9 +123,7 @@ def load_scenario(path: str) -> Scenario:
     )
 
 
-def _grid(
-    table: pa.Table, rows: _Rows, scenario_id: str, warnings: list[tuple[str, str]]
-) -> tuple[Tracks, int, int]:
+def _grid(table: pa.Table, rows: _Rows, scenario_id: str, warnings: list[tuple[str, str]]) -> tuple[Tracks, int, int]:
     """Checked (A, T) tracks, the focal track's index and the number of observed steps."""
     num_steps = _num_steps(table, rows, scenario_id)
     _check_duplicates(rows, num_steps, scenario_id)
@@ -189,9 +187,7 @@ def _check_columns(schema: pa.Schema, file: Path) -> None:
     """InputError("missing_column") naming every required column the file lacks."""
     missing = [name for name in REQUIRED_COLUMNS if name not in schema.names]
     if missing:
-        raise InputError(
-            "missing_column", f"The scenario file {file.name} lacks the column(s) {', '.join(missing)}."
-        )
+        raise InputError("missing_column", f"The scenario file {file.name} lacks the column(s) {', '.join(missing)}.")
 
 
 def _check_types(schema: pa.Schema, file: Path) -> None:
@@ -284,9 +280,7 @@ def _rows(table: pa.Table, scenario_id: str) -> _Rows:
         step=_numpy(table, "timestep", np.int64),
         xy=np.stack([_numpy(table, "position_x", np.float64), _numpy(table, "position_y", np.float64)], 1),
         heading=_numpy(table, "heading", np.float64),
-        velocity=np.stack(
-            [_numpy(table, "velocity_x", np.float64), _numpy(table, "velocity_y", np.float64)], 1
-        ),
+        velocity=np.stack([_numpy(table, "velocity_x", np.float64), _numpy(table, "velocity_y", np.float64)], 1),
         observed=_numpy(table, "observed", np.bool_),
         category=_numpy(table, "object_category", np.int64),
         type_names=type_values[type_codes],
@@ -402,8 +396,7 @@ def _finite_rows(rows: _Rows, focal: int, scenario_id: str, warnings: list[tuple
     warnings.append(
         (
             "non_finite",
-            f"Dropped {int((~finite).sum())} row(s) with NaN/inf positions from {len(bad_tracks)} "
-            f"track(s): {names}.",
+            f"Dropped {int((~finite).sum())} row(s) with NaN/inf positions from {len(bad_tracks)} track(s): {names}.",
         )
     )
     return finite

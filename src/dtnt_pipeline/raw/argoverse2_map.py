@@ -99,8 +99,7 @@ def find_map_file(scenario_path: Path, scenario_id: str | None = None) -> Path:
     if not found:
         raise InputError(
             "missing_map",
-            f"No map archive (log_map_archive_*.json) was found beside {scenario_path.name} "
-            f"in {scenario_path.parent}.",
+            f"No map archive (log_map_archive_*.json) was found beside {scenario_path.name} in {scenario_path.parent}.",
             scenario_id=scenario_id,
         )
     if len(found) > 1:

@@ -1,0 +1,50 @@
+"""`dtnt evaluate`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.io.atomic import write_json_atomic
+
+
+@click.command()
+@click.option(
+    "--data",
+    "data_dir",
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Work directory holding vectors/ (the ground truth).",
+)
+@click.option("--predictions", required=True, type=click.Path(path_type=Path), help="predictions.parquet.")
+@click.option(
+    "--truth",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="truth.parquet from `dtnt synth`: adds expected MR / minFDE over the true future distribution.",
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the report here as JSON (it is always printed).",
+)
+@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
+def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float) -> None:
+    """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); Waymo MR for Waymo data.
+
+    \b
+    Example:
+      dtnt evaluate --data work/ --predictions predictions.parquet --truth synth/truth.parquet --out metrics.json
+    """
+    from dtnt_pipeline.evaluation.evaluate import evaluate as run_evaluate
+
+    with stage_errors():
+        report = run_evaluate(data_dir / "vectors", predictions, truth, miss_threshold_m=miss_threshold_m)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out, report)
+    click.echo(json.dumps(report, indent=2, sort_keys=True))

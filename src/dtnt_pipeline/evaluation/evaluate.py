@@ -1,0 +1,157 @@
+"""`dtnt evaluate`: predictions.parquet + WORK_DIR/vectors/ (+ truth.parquet) -> metrics.json.
+
+Predictions are in the world frame; they are rotated into each sample's normalised frame (metrics are
+invariant to that rigid motion) so that the Waymo heading frame and the truth draws line up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.metrics import (
+    RaggedPoints,
+    displacement_metrics,
+    expected_goal_metrics,
+    summarise,
+    waymo_miss,
+    waymo_report,
+)
+from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.manifest import read_table, require_stage
+from dtnt_pipeline.vectors import schema as S
+
+GT_COLUMNS = [
+    S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
+    S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD,
+]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground truth of every sample, normalised frame; (B, T) padded with invalid steps."""
+
+    sample_ids: np.ndarray
+    scenario_ids: np.ndarray
+    datasets: np.ndarray
+    origin_m: np.ndarray  # (B, 2) world
+    theta_rad: np.ndarray  # (B,)
+    dt_s: np.ndarray
+    speed_mps: np.ndarray
+    future_m: np.ndarray  # (B, T, 2)
+    valid: np.ndarray  # (B, T)
+    heading_rad: np.ndarray  # (B, T)
+
+
+def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.float64) -> np.ndarray:
+    offsets, values = ragged(column)
+    counts = np.diff(offsets)
+    shape = (len(counts), int(counts.max(initial=0))) + ((width,) if width else ())
+    out: np.ndarray = np.full(shape, fill, dtype=dtype)
+    row = np.repeat(np.arange(len(counts)), counts)
+    out[row, np.arange(len(values)) - offsets[row]] = values
+    return out
+
+
+def load_ground_truth(vectors_dir: Path) -> GroundTruth:
+    """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
+    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
+    table = read_table(vectors_dir, columns=GT_COLUMNS)
+    valid = _padded(table.column(S.TARGET_FUTURE_VALID), 0, False, bool)
+    return GroundTruth(
+        sample_ids=np.asarray(table.column(S.SAMPLE_ID).to_pylist(), dtype=object),
+        scenario_ids=np.asarray(table.column(S.SCENARIO_ID).to_pylist(), dtype=object),
+        datasets=np.asarray(table.column(S.DATASET).to_pylist(), dtype=object),
+        origin_m=np.column_stack([table.column(S.ORIGIN_X_M).to_numpy(), table.column(S.ORIGIN_Y_M).to_numpy()]),
+        theta_rad=table.column(S.THETA_RAD).to_numpy(),
+        dt_s=table.column(S.DT_S).to_numpy(),
+        speed_mps=table.column(S.TARGET_SPEED_MPS).to_numpy(),
+        future_m=_padded(table.column(S.TARGET_FUTURE), 2, np.nan),
+        valid=valid,
+        heading_rad=_padded(table.column(S.TARGET_FUTURE_HEADING_RAD), 0, np.nan),
+    )
+
+
+def world_to_sample_frames(points: np.ndarray, origin_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
+    """(B, ..., 2) world points -> each sample's normalised frame, with (B, 2) origins and (B,) angles."""
+    shape = (points.shape[0],) + (1,) * (points.ndim - 2)
+    c, s = np.cos(theta_rad).reshape(shape), np.sin(theta_rad).reshape(shape)
+    dx = points[..., 0] - origin_m[:, 0].reshape(shape)
+    dy = points[..., 1] - origin_m[:, 1].reshape(shape)
+    return np.stack([c * dx - s * dy, s * dx + c * dy], axis=-1)
+
+
+def _top_k_goals(trajectories: np.ndarray, probs: np.ndarray, k: int) -> np.ndarray:
+    order = np.argsort(-np.nan_to_num(probs, nan=-np.inf), axis=1, kind="stable")[:, :k]
+    ends = trajectories[:, :, -1]
+    return np.take_along_axis(ends, order[..., None], axis=1)
+
+
+def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
+    truth = pq.read_table(truth_path, columns=["scenario_id", "future_endpoints"])
+    index = {sid: i for i, sid in enumerate(truth.column("scenario_id").to_pylist())}
+    missing = [sid for sid in gt.scenario_ids[rows] if sid not in index]
+    if missing:
+        raise StageError(f"{truth_path} has no future_endpoints for {len(missing)} scenario(s), e.g. {missing[:3]}")
+    picked = truth.column("future_endpoints").take(pa.array([index[s] for s in gt.scenario_ids[rows]]))
+    offsets, values = ragged(picked)
+    owner = np.repeat(np.arange(len(rows)), np.diff(offsets))
+    local = world_to_sample_frames(values[:, None, :], gt.origin_m[rows][owner], gt.theta_rad[rows][owner])
+    return RaggedPoints(values=local[:, 0], offsets=offsets)
+
+
+def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if not Path(path).exists():
+        raise StageError(f"predictions file {path} not found: run `dtnt predict` first")
+    table = pq.read_table(path, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
+    index = {sid: i for i, sid in enumerate(gt.sample_ids)}
+    ids = table.column(P.SAMPLE_ID).to_pylist()
+    unknown = [s for s in ids if s not in index]
+    if unknown:
+        raise StageError(f"{len(unknown)} prediction(s) are for samples not in the data, e.g. {unknown[:3]}")
+    rows = np.array([index[s] for s in ids], dtype=np.int64)
+    if len(set(ids)) != len(ids):
+        raise StageError(f"{path} holds more than one prediction for some samples")
+    trajectories = P.padded_trajectories(table.column(P.TRAJECTORIES))
+    probs = P.padded_vectors(table.column(P.PROBABILITIES))
+    local = world_to_sample_frames(trajectories, gt.origin_m[rows], gt.theta_rad[rows])
+    return rows, local, probs
+
+
+def evaluate(
+    vectors_dir: Path, predictions_path: Path, truth_path: Path | None = None, *, miss_threshold_m: float = 2.0
+) -> dict[str, Any]:
+    """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}."""
+    gt = load_ground_truth(vectors_dir)
+    rows, pred, probs = _read_predictions(predictions_path, gt)
+    if pred.shape[2] != gt.future_m.shape[1]:
+        raise StageError(f"predictions have {pred.shape[2]} steps, the data's future has {gt.future_m.shape[1]}")
+    future, valid = gt.future_m[rows], gt.valid[rows]
+    report: dict[str, Any] = {"num_samples": len(gt.sample_ids), "num_predicted": len(rows)}
+    report["num_without_prediction"] = len(gt.sample_ids) - len(rows)
+    report["num_without_future"] = int((~valid.any(axis=1)).sum())
+    for k in (6, 1):
+        per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)
+        report[f"k{k}"] = summarise(per)
+    report["miss_threshold_m"] = miss_threshold_m
+    waymo = gt.datasets[rows] == "waymo"
+    if waymo.any():
+        w = rows[waymo]
+        per_w = waymo_miss(pred[waymo], probs[waymo], gt.future_m[w], gt.valid[w], gt.heading_rad[w],
+                           gt.speed_mps[w], gt.dt_s[w], k=6)  # fmt: skip
+        report["waymo"] = waymo_report(per_w)
+    if truth_path is not None:
+        draws = _truth_draws(Path(truth_path), gt, rows)
+        expected = {}
+        for k in (6, 1):
+            per_e = expected_goal_metrics(_top_k_goals(pred, probs, k), draws, miss_threshold_m=miss_threshold_m)
+            expected[f"k{k}"] = {key: float(np.nanmean(v)) for key, v in per_e.items()}
+        report["expected"] = expected
+    return report

@@ -1,0 +1,84 @@
+"""dtnt evaluate on real Argoverse 1 samples with hand-made predictions of known error."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
+from dtnt_pipeline.evaluation.schema import predictions_table
+from dtnt_pipeline.vectors import to_world
+from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from tests.helpers import invoke
+
+
+@pytest.fixture(scope="module")
+def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("eval")
+    inputs = (str(av1_dir / "forecasting_sample"),)
+    preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, progress=False)
+    return out
+
+
+def _write(work: Path, offsets_m: list[tuple[float, float]], probs: list[float], name: str) -> Path:
+    """Predictions = the ground truth shifted laterally by each offset, in the sample's own frame."""
+    gt = load_ground_truth(work / "vectors")
+    trajectories, goals = [], []
+    for b in range(len(gt.sample_ids)):
+        local = np.stack([gt.future_m[b] + np.array(o) for o in offsets_m])
+        world = to_world(local, gt.origin_m[b, 0], gt.origin_m[b, 1], gt.theta_rad[b])
+        trajectories.append(world)
+        goals.append(world[:, -1])
+    n = len(gt.sample_ids)
+    table = predictions_table(list(gt.sample_ids), list(gt.scenario_ids), ["t"] * n, trajectories,
+                              [np.array(probs)] * n, goals, "test")  # fmt: skip
+    path = work / name
+    pq.write_table(table, path)
+    return path
+
+
+def test_metrics_of_shifted_ground_truth(work: Path) -> None:
+    # candidate 0: 3 m off, p=0.5; candidate 1: 1.5 m off, p=0.3; candidate 2: 2.5 m off, p=0.2
+    path = _write(work, [(3.0, 0.0), (0.0, 1.5), (2.5, 0.0)], [0.5, 0.3, 0.2], "p.parquet")
+    report = evaluate(work / "vectors", path)
+    assert report["num_samples"] == report["num_predicted"] == 5
+    k6, k1 = report["k6"], report["k1"]
+    assert k6["minFDE"] == pytest.approx(1.5) and k6["minADE"] == pytest.approx(1.5)
+    assert k6["MR"] == 0.0 and k6["brier-minFDE"] == pytest.approx(1.5 + 0.7**2)
+    assert k1["minFDE"] == pytest.approx(3.0) and k1["MR"] == 1.0
+    assert k1["brier-minFDE"] == pytest.approx(3.0)
+
+
+def test_truth_draws_give_expected_metrics(work: Path, tmp_path: Path) -> None:
+    path = _write(work, [(0.0, 0.0)], [1.0], "exact.parquet")
+    gt = load_ground_truth(work / "vectors")
+    # truth: half of the draws at the real endpoint, half 10 m to the side -> E[MR] = 0.5, E[minFDE] = 5
+    endpoints = []
+    for b in range(len(gt.sample_ids)):
+        end = gt.future_m[b, -1]
+        local = np.stack([end, end + np.array([10.0, 0.0])])
+        endpoints.append(to_world(local, gt.origin_m[b, 0], gt.origin_m[b, 1], gt.theta_rad[b]).tolist())
+    import pyarrow as pa
+
+    truth = pa.table({"scenario_id": list(gt.scenario_ids), "future_endpoints": endpoints})
+    pq.write_table(truth, tmp_path / "truth.parquet")
+    out = tmp_path / "m.json"
+    code, text = invoke(["evaluate", "--data", str(work), "--predictions", str(path), "--truth",
+                         str(tmp_path / "truth.parquet"), "--out", str(out)])  # fmt: skip
+    assert code == 0, text
+    report = json.loads(out.read_text())
+    assert report["k6"]["minFDE"] == pytest.approx(0.0, abs=1e-9)
+    assert report["expected"]["k6"]["expected_MR"] == pytest.approx(0.5)
+    assert report["expected"]["k6"]["expected_minFDE"] == pytest.approx(5.0)
+
+
+def test_unknown_sample_is_refused(work: Path, tmp_path: Path) -> None:
+    table = predictions_table(["nope"], ["x"], ["t"], [np.zeros((1, 30, 2))], [np.ones(1)], [np.zeros((1, 2))], "t")
+    pq.write_table(table, tmp_path / "bad.parquet")
+    with pytest.raises(StageError, match="not in the data"):
+        evaluate(work / "vectors", tmp_path / "bad.parquet")
