@@ -14,9 +14,10 @@ def main() -> None:
 
 
 def _register() -> None:
-    from dtnt_pipeline.cli import goals, preprocess
+    from dtnt_pipeline.cli import evaluate, goals, preprocess
 
     main.add_command(preprocess.preprocess)
+    main.add_command(evaluate.evaluate)
     main.add_command(goals.sample_goals)
 
 
