@@ -112,9 +112,7 @@ def _lane_distances(points: np.ndarray, lines: dict[int, np.ndarray]) -> tuple[n
 
 
 @pytest.mark.parametrize(("spacing", "radius"), [(1.0, 3.0), (0.5, 2.2)])
-def test_candidates_equal_bruteforce_lattice(
-    av1_samples: list[SampleInput], spacing: float, radius: float
-) -> None:
+def test_candidates_equal_bruteforce_lattice(av1_samples: list[SampleInput], spacing: float, radius: float) -> None:
     """No lattice point within the radius is missing and none beyond it is kept (shapely reference)."""
     for sample in av1_samples[:: max(1, len(av1_samples) // 4)]:
         lines = _centerlines(sample)
@@ -147,9 +145,7 @@ def test_goal_lane_is_nearest_centerline(av1_samples: list[SampleInput]) -> None
         np.testing.assert_array_equal(row[gs.GOAL_LANE][clear], ids[dist.argmin(axis=1)][clear])
 
 
-def test_stage_goals_on_lattice_and_within_radius(
-    av1_goals: pa.Table, av1_samples: list[SampleInput]
-) -> None:
+def test_stage_goals_on_lattice_and_within_radius(av1_goals: pa.Table, av1_samples: list[SampleInput]) -> None:
     """Every stored goal is k * spacing (within 1e-6) and within the radius of a kept lane of its sample."""
     samples = {s.sample_id: s for s in av1_samples}
     assert av1_goals.num_rows == len(samples)
@@ -208,9 +204,7 @@ def test_tie_rule_points_at_exactly_the_radius_are_kept() -> None:
     """A lane along +x from (0, 0) to (10, 0): the set is exactly the closed 3 m capsule's lattice points."""
     cand = goal_candidates(lanes_from_polylines([np.array([[0.0, 0.0], [10.0, 0.0]])]), 1.0, 3.0)
     got = _cell_set(cand.cells)
-    expected = {
-        (i, j) for i in range(-4, 15) for j in range(-4, 5) if (min(max(i, 0), 10) - i) ** 2 + j**2 <= 9
-    }
+    expected = {(i, j) for i in range(-4, 15) for j in range(-4, 5) if (min(max(i, 0), 10) - i) ** 2 + j**2 <= 9}
     assert got == expected
     assert (0, 3) in got and (-3, 0) in got and (13, 0) in got and (-3, 1) not in got and (0, 4) not in got
 
@@ -243,9 +237,7 @@ def test_steep_horizontal_and_degenerate_segments() -> None:
             assert got <= _cell_set(cells[dist <= radius + 1e-8]), (pts.tolist(), spacing, radius)
 
 
-def test_chunked_and_sorted_paths_agree(
-    monkeypatch: pytest.MonkeyPatch, av1_samples: list[SampleInput]
-) -> None:
+def test_chunked_and_sorted_paths_agree(monkeypatch: pytest.MonkeyPatch, av1_samples: list[SampleInput]) -> None:
     """Small chunks and the sort-based duplicate merge give the same candidates and lanes."""
     sample = av1_samples[0]
     lanes = lanes_from_map_vectors(
@@ -372,9 +364,7 @@ def test_lane_label_uses_points_not_segments() -> None:
     short_lane = np.array([[0.0, 3.0], [0.0, 4.0]])  # a point 2.5 m from y
     lanes = lanes_from_polylines([long_lane, short_lane])
     cand = goal_candidates(lanes, 1.0, 3.0)
-    labels = sample_labels(
-        cand, lanes, np.array([[0.0, 0.0], [0.0, 0.5]]), np.array([True, True]), 3.0, "centerline"
-    )
+    labels = sample_labels(cand, lanes, np.array([[0.0, 0.0], [0.0, 0.5]]), np.array([True, True]), 3.0, "centerline")
     assert labels.lane_label == 1 and labels.lane_label_dist_m == pytest.approx(2.5)
     assert labels.endpoint_in_region and labels.goal_label_dist_m == pytest.approx(0.5)
 
@@ -391,9 +381,10 @@ def test_unknown_future_gives_missing_labels() -> None:
         labels = sample_labels(cand, lanes, future, valid, 3.0, "centerline")
         assert labels.goal_label == -1 and labels.lane_label == -1 and not labels.endpoint_in_region
         assert np.isnan(labels.goal_label_dist_m) and np.isnan(labels.lane_label_dist_m)
-    assert endpoint(
-        np.array([[1.0, 1.0], [2.0, 2.0], [np.nan, 3.0]]), np.array([True, True, True])
-    ).tolist() == [2.0, 2.0]
+    assert endpoint(np.array([[1.0, 1.0], [2.0, 2.0], [np.nan, 3.0]]), np.array([True, True, True])).tolist() == [
+        2.0,
+        2.0,
+    ]
 
 
 # ---------------------------------------------------------------- the stage
@@ -411,9 +402,7 @@ def _write_vectors_shard(work: Path, rows: list[dict]) -> None:
     (vectors / "manifest.json").write_text(json.dumps(manifest))
 
 
-def test_no_lane_and_no_goal_samples_give_error_records(
-    av1_work: Path, av1_table: pa.Table, tmp_path: Path
-) -> None:
+def test_no_lane_and_no_goal_samples_give_error_records(av1_work: Path, av1_table: pa.Table, tmp_path: Path) -> None:
     """No centerline -> no_lanes, a lane that misses the lattice -> no_goals; neither gets a row."""
     work = _fresh_work(av1_work, tmp_path)
     rows = av1_table.slice(0, 4).to_pylist()
@@ -487,9 +476,7 @@ def test_cli_end_to_end(av1_work: Path, av1_table: pa.Table, tmp_path: Path) -> 
     runner = CliRunner()
     result = runner.invoke(main, ["sample-goals", "--data", str(work), "--workers", "1"])
     assert result.exit_code == 0, result.output
-    assert (
-        f"{av1_table.num_rows} samples written from {av1_table.num_rows} inputs, 0 skipped" in result.output
-    )
+    assert f"{av1_table.num_rows} samples written from {av1_table.num_rows} inputs, 0 skipped" in result.output
     manifest = read_manifest(work / "goals")
     vectors_manifest = read_manifest(work / "vectors")
     assert manifest is not None and vectors_manifest is not None
@@ -504,3 +491,25 @@ def test_cli_end_to_end(av1_work: Path, av1_table: pa.Table, tmp_path: Path) -> 
     assert bad.exit_code == 2
     helptext = runner.invoke(main, ["sample-goals", "--help"])
     assert "--region" in helptext.output and "--radius-m" in helptext.output
+
+
+def test_ring_from_boundary_pieces() -> None:
+    """Two left and two right pieces: ring = left pieces in order, then the right path reversed."""
+    pieces = {  # polyline index -> (kind, points)
+        0: (0, np.array([[0.0, 0.0], [0.0, 10.0]])),
+        1: (1, np.array([[-2.0, 0.0], [-2.0, 5.0]])),
+        2: (2, np.array([[2.0, 0.0], [2.0, 5.0]])),
+        3: (1, np.array([[-2.0, 5.0], [-2.0, 10.0]])),
+        4: (2, np.array([[2.0, 5.0], [2.0, 10.0]])),
+        5: (1, np.array([[9.0, 9.0], [9.0, 10.0]])),  # a boundary of lane 6, which has no right side
+        6: (0, np.array([[9.0, 0.0], [9.0, 10.0]])),
+    }
+    vectors = [np.column_stack([p[:-1], p[1:], np.zeros(len(p) - 1)]) for _, p in pieces.values()]
+    owner = np.repeat(np.arange(len(pieces)), [len(v) for v in vectors])
+    kinds = np.array([k for k, _ in pieces.values()], dtype=np.int8)
+    parents = np.array([-1, 0, 0, 0, 0, 6, -1], dtype=np.int32)
+    lanes = lanes_from_map_vectors(np.concatenate(vectors), owner, kinds, parents)
+    assert lanes.ring_lane.tolist() == [0] and lanes.ring_offsets.tolist() == [0, 8]
+    expected = [[-2, 0], [-2, 5], [-2, 5], [-2, 10], [2, 10], [2, 5], [2, 5], [2, 0]]
+    assert lanes.ring_points.tolist() == expected
+    assert sorted(set(lanes.segment_lane.tolist())) == [0, 6]

@@ -307,7 +307,12 @@ def _unique_cells(cells: np.ndarray) -> np.ndarray:
     if not len(cells):
         return _EMPTY_CELLS
     grid = _grid(cells[:, 0], cells[:, 1])
-    return grid.cells(np.unique(grid.keys(cells[:, 0], cells[:, 1])))
+    keys = grid.keys(cells[:, 0], cells[:, 1])
+    if grid.width * grid.height > MAX_DENSE_CELLS:
+        return grid.cells(np.unique(keys))
+    seen = np.zeros(grid.width * grid.height, dtype=bool)
+    seen[keys] = True
+    return grid.cells(np.flatnonzero(seen))
 
 
 def _min_by_key(keys: np.ndarray, d2: np.ndarray, lane: np.ndarray, num_keys: int) -> tuple[np.ndarray, ...]:
@@ -364,9 +369,7 @@ def _row_crossings(edges: np.ndarray, ring: np.ndarray, spacing_m: float) -> tup
 
     edges: (E, 4) metres; ring: (E,) int polygon of each edge. Returns (C,) ring, row j and crossing x metres.
     """
-    first, last = _wide_ranges(
-        np.minimum(edges[:, 1], edges[:, 3]), np.maximum(edges[:, 1], edges[:, 3]), spacing_m
-    )
+    first, last = _wide_ranges(np.minimum(edges[:, 1], edges[:, 3]), np.maximum(edges[:, 1], edges[:, 3]), spacing_m)
     edge, pos = _ragged_arange(last - first + 1)
     row = first[edge] + pos
     y = row * spacing_m
@@ -472,9 +475,7 @@ def goal_candidates(
         cells, lane = near.cells, near.lane
     else:
         buffer = near.cells if region == "both" else near.cells[near.fallback]
-        cells = _unique_cells(
-            np.concatenate([buffer, polygon_cells(lanes.ring_points, lanes.ring_offsets, spacing_m)])
-        )
+        cells = _unique_cells(np.concatenate([buffer, polygon_cells(lanes.ring_points, lanes.ring_offsets, spacing_m)]))
         lane = _lanes_of(cells, near, lanes, spacing_m) if len(cells) else near.lane[:0]
     return Candidates(cells=cells, points_m=cells * spacing_m, lane=lane, spacing_m=spacing_m)
 
@@ -493,26 +494,33 @@ def vector_polyline_points(
     is_last = np.diff(owner, append=-1) != 0
     keys = np.concatenate([2 * np.arange(len(owner)), 2 * np.flatnonzero(is_last) + 1])
     points = np.concatenate([vec[:, 0:2], vec[is_last, 2:4]])[np.argsort(keys, kind="stable")]
-    counts = np.bincount(owner, minlength=num_polylines) + np.bincount(
-        owner[is_last], minlength=num_polylines
-    )
+    counts = np.bincount(owner, minlength=num_polylines) + np.bincount(owner[is_last], minlength=num_polylines)
     return points, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
 def _lane_rings(
     points: np.ndarray, offsets: np.ndarray, kinds: np.ndarray, parents: np.ndarray
-) -> tuple[list[np.ndarray], list[int]]:
-    """Rings (left path + reversed right path) of the lanes having both boundaries, and their lane ids."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR rings (points, offsets, lane ids sorted) of the centerlines having both boundary sides.
+
+    A ring is the left boundaries' points (pieces in polyline order) followed by the right boundaries' path
+    (pieces in polyline order) reversed.
+    """
     bounds = np.flatnonzero(((kinds == 1) | (kinds == 2)) & (parents >= 0) & (np.diff(offsets) > 0))
-    rings, ring_lane = [], []
-    for lane in np.unique(parents[bounds]):
-        mine = bounds[parents[bounds] == lane]
-        left = [points[offsets[b] : offsets[b + 1]] for b in mine if kinds[b] == 1]
-        right = [points[offsets[b] : offsets[b + 1]] for b in mine if kinds[b] == 2]
-        if left and right and kinds[lane] == 0:
-            rings.append(np.concatenate([*left, np.concatenate(right)[::-1]]))
-            ring_lane.append(int(lane))
-    return rings, ring_lane
+    bounds = bounds[kinds[parents[bounds]] == 0]
+    side = np.zeros((2, len(kinds)), dtype=bool)
+    side[kinds[bounds] - 1, parents[bounds]] = True
+    bounds = bounds[side[0, parents[bounds]] & side[1, parents[bounds]]]
+    is_right = kinds[bounds] == 2
+    bounds = bounds[np.lexsort((np.where(is_right, -bounds, bounds), is_right, parents[bounds]))]
+    lengths = offsets[bounds + 1] - offsets[bounds]
+    piece, pos = _ragged_arange(lengths)
+    right = kinds[bounds][piece] == 2
+    index = np.where(right, offsets[bounds + 1][piece] - 1 - pos, offsets[bounds][piece] + pos)
+    lane = np.unique(parents[bounds])
+    per_lane = np.bincount(parents[bounds], weights=lengths, minlength=len(kinds))[lane].astype(np.int64)
+    ring_offsets = np.concatenate([[0], np.cumsum(per_lane)]).astype(np.int64)
+    return points[index], ring_offsets, lane.astype(np.int32)
 
 
 def lanes_from_map_vectors(
@@ -533,15 +541,14 @@ def lanes_from_map_vectors(
     owner = np.asarray(vector_polyline, dtype=np.int64)
     vec = np.asarray(map_vectors, dtype=np.float64).reshape(len(owner), -1)
     is_lane = kinds[owner] == 0
-    rings: list[np.ndarray] = []
-    ring_lane: list[int] = []
+    ring_points, ring_offsets, ring_lane = _pts(), np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
     if with_polygons and np.any(kinds > 0):
         points, offsets = vector_polyline_points(vec, owner, len(kinds))
-        rings, ring_lane = _lane_rings(points, offsets, kinds, np.asarray(parents))
+        ring_points, ring_offsets, ring_lane = _lane_rings(points, offsets, kinds, np.asarray(parents))
     return LaneGeometry(
         segments=vec[is_lane, :4],
         segment_lane=owner[is_lane].astype(np.int32),
-        ring_points=np.concatenate(rings) if rings else _pts(),
-        ring_offsets=np.concatenate([[0], np.cumsum([len(r) for r in rings])]).astype(np.int64),
-        ring_lane=np.asarray(ring_lane, dtype=np.int32),
+        ring_points=ring_points,
+        ring_offsets=ring_offsets,
+        ring_lane=ring_lane,
     )

@@ -1,0 +1,1 @@
+"""Dense goal candidates near lane centerlines, with goal and lane labels (`dtnt sample-goals`)."""
