@@ -1,13 +1,13 @@
 """Dense-goal throughput: candidates/s and samples/s per core on the real Argoverse 1 samples.
 
-Usage: PYTHONPATH=src python bench/goals.py [--real-samples ../shared/real_samples] [--rounds 7] [--repeat 10]
-       [--write docs/bench/goals.md]
+Usage: PYTHONPATH=src python bench/goals.py [--real-samples ../shared/real_samples] [--rounds 5] [--repeat 5]
 
 Preprocesses the real samples once into a temporary directory, then runs the goal computation in this one
 process (one core) many times. Figures per round = samples / CPU seconds (time.process_time, robust to other
 jobs on a shared machine) and / wall seconds; the best and median rounds are reported. Also times two shapely
 alternatives on the same lanes (the choice was made by measuring) and the polygon region on lanes given
-synthetic +/-1.75 m boundaries, and reports the share of endpoints within 3 m of a centerline.
+synthetic +/-1.75 m boundaries and on the real Argoverse 2 sample (real boundaries), and reports the share of
+endpoints within 3 m of a centerline. Figures go to docs/bench/goals.md by hand.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import argparse
 import os
 import platform
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -42,14 +41,30 @@ def default_real_samples() -> Path:
     return here / "shared" / "real_samples"
 
 
-def load_samples(real: Path) -> tuple[pa.Table, list[SampleInput]]:
-    """Preprocess the real Argoverse 1 samples into a temporary directory; their vectors table and samples."""
-    av1 = real / "argoverse1"
+def load_samples(real: Path, fmt: str = "argoverse1") -> tuple[pa.Table, list[SampleInput]]:
+    """Preprocess real samples (argoverse1 under real/argoverse1, or argoverse2 from `real` itself) into a
+    temporary directory; their vectors table and samples."""
     with tempfile.TemporaryDirectory() as tmp:
-        config = PreprocessConfig(format="argoverse1", inputs=(str(av1),), map_dir=str(av1 / "map_files"))
+        if fmt == "argoverse1":
+            av1 = real / "argoverse1"
+            config = PreprocessConfig(format=fmt, inputs=(str(av1),), map_dir=str(av1 / "map_files"))
+        else:
+            config = PreprocessConfig(format=fmt, inputs=(str(real),))
         preprocess(config, Path(tmp), progress=False)
         table = read_table(Path(tmp) / "vectors")
     return table, list(iter_samples(table))
+
+
+def report_av2(av2_dir: Path, rounds: int, repeat: int) -> None:
+    """The three regions on the real Argoverse 2 sample (lanes given with real boundaries), when present."""
+    if not av2_dir.is_dir():
+        print(f"argoverse2: no sample under {av2_dir}")
+        return
+    _, samples = load_samples(av2_dir, "argoverse2")
+    for region in ("centerline", "polygon", "both"):
+        config = GoalConfig(region=region)
+        name = f"Argoverse 2 real sample, sample_goals, --region {region}"
+        print(rate_line(name, time_rounds(full_rows(samples, config, repeat), rounds), len(samples) * repeat))
 
 
 def time_rounds(fn: Callable[[], int], rounds: int) -> list[tuple[float, float, int]]:
@@ -203,8 +218,8 @@ def endpoint_share(table: pa.Table) -> tuple[float, int, float]:
     return float(inside.mean()), out.num_rows, float(np.mean(out["goal_label_dist_m"].to_pylist()))
 
 
-def report(table: pa.Table, samples: list[SampleInput], rounds: int, repeat: int) -> list[str]:
-    """All figures as markdown lines."""
+def report(table: pa.Table, samples: list[SampleInput], rounds: int, repeat: int) -> None:
+    """Print the Argoverse 1 figures as markdown table rows."""
     n = len(samples) * repeat
     boundary_samples = [with_boundaries(s) for s in samples]
     rows = [
@@ -241,9 +256,8 @@ def main() -> None:
     """Parse arguments, print the figures and optionally write them to a markdown file."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--real-samples", type=Path, default=default_real_samples())
-    parser.add_argument("--rounds", type=int, default=7)
-    parser.add_argument("--repeat", type=int, default=10)
-    parser.add_argument("--write", type=Path, default=None, help="Also write the figures to this markdown file.")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     table, samples = load_samples(args.real_samples)
@@ -259,11 +273,8 @@ def main() -> None:
         f"{platform.python_version()}, numpy {np.__version__}, shapely {shapely.__version__}.",
     ]
     print("\n".join(head))
-    lines = report(table, samples, args.rounds, args.repeat)
-    if args.write:
-        text = "\n".join([*head, "", *lines, ""])
-        args.write.write_text(text)
-        print(f"wrote {args.write}", file=sys.stderr)
+    report(table, samples, args.rounds, args.repeat)
+    report_av2(args.real_samples / "argoverse2", args.rounds, args.repeat * 20)
 
 
 if __name__ == "__main__":
