@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ import shapely
 from click.testing import CliRunner
 
 from dtnt_pipeline.cli import main
-from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.goals import lattice
 from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.goals.labels import endpoint, in_rings, sample_labels
@@ -513,3 +514,17 @@ def test_ring_from_boundary_pieces() -> None:
     expected = [[-2, 0], [-2, 5], [-2, 5], [-2, 10], [2, 10], [2, 5], [2, 5], [2, 0]]
     assert lanes.ring_points.tolist() == expected
     assert sorted(set(lanes.segment_lane.tolist())) == [0, 6]
+
+
+def test_nearest_centerline_and_non_finite_lanes(av1_samples: list[SampleInput]) -> None:
+    """nearest_centerline is exact with lowest-id ties; a NaN lane point gives InputError non_finite."""
+    lanes = lanes_from_polylines([np.array([[0.0, 0.0], [10.0, 0.0]]), np.array([[0.0, 2.0], [10.0, 2.0]])])
+    dist, lane = lattice.nearest_centerline(np.array([[5.0, 1.0], [5.0, 1.5], [-3.0, -4.0]]), lanes)
+    np.testing.assert_allclose(dist, [1.0, 0.5, 5.0])
+    assert lane.tolist() == [0, 1, 0]
+    sample = av1_samples[0]
+    bad = sample.map_vectors.copy()
+    bad[np.flatnonzero(sample.map_polyline_kind[sample.map_vector_polyline] == 0)[0], 0] = np.nan
+    with pytest.raises(InputError) as info:
+        sample_goals(replace(sample, map_vectors=bad), GoalConfig())
+    assert info.value.kind == "non_finite"
