@@ -14,9 +14,10 @@ def main() -> None:
 
 
 def _register() -> None:
-    from dtnt_pipeline.cli import preprocess
+    from dtnt_pipeline.cli import merge, preprocess
 
     main.add_command(preprocess.preprocess)
+    main.add_command(merge.merge_manifests)
 
 
 _register()

@@ -67,6 +67,7 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
         f"{result.out_dir}: {result.num_rows} {noun} written from {result.num_inputs} inputs, "
         f"{result.num_skipped} skipped{warnings}{reused} in {result.elapsed_s:.1f} s"
     )
+    _report_job(result)
     if result.num_skipped:
         click.echo(f"see {result.out_dir / 'errors.jsonl'} for the reasons", err=True)
     if result.error_rate > max_error_rate:
@@ -75,6 +76,19 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
             err=True,
         )
         raise SystemExit(1)
+
+
+def _report_job(result: StageResult) -> None:
+    """For one job of several (--num-shards): whether the stage is now complete, or what to run when it is."""
+    if result.manifest_path is None or result.manifest_path.name == "manifest.json":
+        return
+    if result.complete:
+        click.echo(f"every job has finished: {result.out_dir / 'manifest.json'} written")
+    else:
+        click.echo(
+            f"job manifest {result.manifest_path.name} written; when every job has finished run "
+            f"`dtnt merge-manifests --stage-dir {result.out_dir}`"
+        )
 
 
 @contextlib.contextmanager

@@ -1,17 +1,29 @@
-"""Atomic file writes: write to `<name>.incomplete`, fsync, then rename over the final name."""
+"""Atomic file writes: write to a unique `<name>.<pid>-<token>.incomplete`, fsync, then rename over the name.
+
+The temporary name is unique per writer, so two processes writing the same file at once (a retried task, two
+array jobs finishing together) never write into each other's temporary file: the last rename wins and readers
+always see one whole file.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-from collections.abc import Iterable
+import secrets
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 INCOMPLETE_SUFFIX = ".incomplete"
+
+
+def temp_path(path: Path) -> Path:
+    """A temporary name beside `path`, unique to this process and call, ending in INCOMPLETE_SUFFIX."""
+    return path.with_name(f"{path.name}.{os.getpid()}-{secrets.token_hex(4)}{INCOMPLETE_SUFFIX}")
 
 
 def _commit(tmp: Path, final: Path) -> None:
@@ -20,14 +32,22 @@ def _commit(tmp: Path, final: Path) -> None:
     os.replace(tmp, final)
 
 
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` so that readers see either the old file or the whole new one."""
-    tmp = path.with_name(path.name + INCOMPLETE_SUFFIX)
+@contextlib.contextmanager
+def open_atomic(path: Path, mode: str = "w") -> Iterator[IO[Any]]:
+    """Open a temporary file for writing; on a clean exit it replaces `path`, on an error it is removed."""
+    tmp = temp_path(Path(path))
     try:
-        tmp.write_bytes(data)
-        _commit(tmp, path)
+        with open(tmp, mode) as handle:
+            yield handle
+        _commit(tmp, Path(path))
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` so that readers see either the old file or the whole new one."""
+    with open_atomic(path, "wb") as handle:
+        handle.write(data)
 
 
 def write_json_atomic(path: Path, payload: Any) -> None:
@@ -36,16 +56,17 @@ def write_json_atomic(path: Path, payload: Any) -> None:
 
 
 def write_jsonl_atomic(path: Path, records: Iterable[dict[str, Any]]) -> None:
-    """Atomically write one JSON object per line."""
-    lines = [json.dumps(r, sort_keys=True, default=str) for r in records]
-    write_bytes_atomic(path, ("\n".join(lines) + ("\n" if lines else "")).encode())
+    """Atomically write one JSON object per line (streamed: `records` may be a generator)."""
+    with open_atomic(path, "w") as handle:
+        for record in records:
+            handle.write(json.dumps(record, sort_keys=True, default=str) + "\n")
 
 
 def write_parquet_atomic(path: Path, table: pa.Table, *, compression: str = "zstd") -> None:
     """Atomically write a Parquet file (row groups of at most 1024 rows, so readers can stream)."""
-    tmp = path.with_name(path.name + INCOMPLETE_SUFFIX)
+    tmp = temp_path(Path(path))
     try:
         pq.write_table(table, tmp, compression=compression, row_group_size=1024)
-        _commit(tmp, path)
+        _commit(tmp, Path(path))
     finally:
         tmp.unlink(missing_ok=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import traceback
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -58,8 +59,16 @@ def record_from_exception(stage: str, path: str, exc: BaseException, **ids: str 
     )
 
 
+def iter_errors(path: Path) -> Iterator[dict[str, Any]]:
+    """The records of an errors.jsonl file one at a time (none when missing); memory bounded by one line."""
+    if not Path(path).exists():
+        return
+    with open(path) as handle:
+        for line in handle:
+            if line.strip():
+                yield json.loads(line)
+
+
 def read_errors(path: Path) -> list[dict[str, Any]]:
     """All records of an errors.jsonl file (empty when missing)."""
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return list(iter_errors(path))

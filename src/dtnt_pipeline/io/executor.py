@@ -1,13 +1,18 @@
 """Executors: one interface to map a top-level function over tasks, results streamed back.
 
-`LocalExecutor` runs in-process for one worker and on joblib (loky) processes for more. Results come back as
-they finish (unordered); callers must not depend on their order.
+`LocalExecutor` runs in-process for one worker and on joblib (loky) processes for more; `DaskExecutor`
+(io/dask_executor.py) on a dask.distributed cluster. Results come back as they finish (unordered); callers must
+not depend on their order. Errors are per task: a task that raises stops the map and its own exception is
+re-raised by the iterator (results already yielded stay valid); a worker process that dies (SIGKILL, out of
+memory) is a StageError saying so. Tasks must be pure (same task, same result), so re-running one is safe.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol, TypeVar
+
+from dtnt_pipeline.errors import StageError
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -37,9 +42,16 @@ class LocalExecutor:
                 yield fn(task)
             return
         from joblib import Parallel, delayed
+        from joblib.externals.loky.process_executor import BrokenProcessPool
 
         parallel = Parallel(n_jobs=self.workers, return_as="generator_unordered", backend="loky")
-        yield from parallel(delayed(fn)(task) for task in task_list)
+        try:
+            yield from parallel(delayed(fn)(task) for task in task_list)
+        except BrokenProcessPool as exc:
+            raise StageError(
+                f"a worker process died while running tasks ({type(exc).__name__}: {str(exc).splitlines()[0]}); "
+                "results already committed are kept: run the same command again to resume"
+            ) from exc
 
 
 def make_executor(kind: str = "local", workers: int = 1, scheduler: str | None = None) -> Any:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,8 @@ from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import StageError
 
 MANIFEST_FILE = "manifest.json"
+PARTIAL_MANIFEST_PATTERN = "manifest.shard-{index}-of-{count}.json"
+_PARTIAL_RE = re.compile(r"^manifest\.shard-(?P<index>\d+)-of-(?P<count>\d+)\.json$")
 
 
 def read_manifest(stage_dir: Path) -> dict[str, Any] | None:
@@ -22,6 +25,21 @@ def read_manifest(stage_dir: Path) -> dict[str, Any] | None:
     if not path.exists():
         return None
     return json.loads(path.read_text())
+
+
+def partial_manifest_path(stage_dir: Path, shard_index: int, num_shards: int) -> Path:
+    """The manifest of job `shard_index` of a stage split into `num_shards` independent jobs."""
+    return Path(stage_dir) / PARTIAL_MANIFEST_PATTERN.format(index=shard_index, count=num_shards)
+
+
+def read_partial_manifests(stage_dir: Path) -> dict[tuple[int, int], dict[str, Any]]:
+    """(shard_index, num_shards) -> manifest of every job manifest (`manifest.shard-I-of-N.json`) present."""
+    found: dict[tuple[int, int], dict[str, Any]] = {}
+    for path in sorted(Path(stage_dir).glob("manifest.shard-*-of-*.json")):
+        match = _PARTIAL_RE.match(path.name)
+        if match:
+            found[(int(match["index"]), int(match["count"]))] = json.loads(path.read_text())
+    return found
 
 
 def manifest_hash(manifest: dict[str, Any]) -> str:

@@ -2,8 +2,8 @@
 
 A stage supplies a list of input units (file paths, or upstream shard names), a picklable top-level
 `process(task) -> ShardOutput` function and its config. The runner groups units into fixed shards (by sorted
-order, so the output does not depend on the number of workers), skips shards already written, runs the rest on
-an executor, and writes `manifest.json` and `errors.jsonl`.
+order, so the output does not depend on the number of workers or jobs), skips shards already written, runs the
+rest on an executor, and writes `manifest.json` and `errors.jsonl`.
 
 Layout of a stage directory::
 
@@ -11,15 +11,26 @@ Layout of a stage directory::
     part-00000.errors.jsonl     # the shard's error records, written before the parquet
     manifest.json               # config, fingerprints, counts, versions; "complete": true at the end
     errors.jsonl                # all shards' records, in shard order
+    manifest.shard-1-of-3.json  # only with --shard-index 1 --num-shards 3: that job's own manifest
+
+A stage split into N independent jobs (`shard_index`/`num_shards`) runs the shards whose index % N equals its
+shard index. Each job writes only its shards and its own `manifest.shard-I-of-N.json`, never `manifest.json`,
+so jobs on a shared filesystem never clobber each other. `io.merge.merge_stage` (`dtnt merge-manifests`)
+checks that every planned shard is there and writes `manifest.json` + `errors.jsonl`; the job that finishes
+last does the same (an idempotent, atomic write: two jobs merging at once write identical files).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import json
+import os
+import re
 import shutil
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,12 +40,19 @@ import pyarrow as pa
 from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict, stable_hash
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.atomic import write_json_atomic, write_jsonl_atomic, write_parquet_atomic
-from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, read_errors
+from dtnt_pipeline.io.atomic import (
+    INCOMPLETE_SUFFIX,
+    open_atomic,
+    write_json_atomic,
+    write_jsonl_atomic,
+    write_parquet_atomic,
+)
+from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
 from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest
+from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
 
 SHARD_PATTERN = "part-{index:05d}.parquet"
+_SHARD_RE = re.compile(r"^part-(?P<index>\d+)\.parquet$")
 
 
 @dataclass(frozen=True)
@@ -70,7 +88,12 @@ class ShardSummary:
 
 @dataclass(frozen=True)
 class StageResult:
-    """Counts of a finished run."""
+    """Counts of a finished run (of this job's shards only, for one job of several).
+
+    manifest_path: the manifest this run wrote (`manifest.json`, or the job's `manifest.shard-I-of-N.json`);
+    complete: whether `manifest.json` now describes the whole stage (False for a job whose siblings are not
+    all done yet: run `dtnt merge-manifests` when they are).
+    """
 
     out_dir: Path
     num_inputs: int
@@ -80,6 +103,8 @@ class StageResult:
     num_shards: int
     num_shards_reused: int
     elapsed_s: float
+    manifest_path: Path | None = None
+    complete: bool = True
 
     @property
     def error_rate(self) -> float:
@@ -93,7 +118,8 @@ class StageRun:
 
     units: the inputs, in a stable order; shard_size: units per shard; process: top-level function;
     config: frozen dataclass (hashed into the manifest); upstream: manifests of the stages read;
-    input_fingerprint: a hash of the inputs (paths and sizes, or upstream manifest hashes).
+    input_fingerprint: a hash of the inputs (paths and sizes, or upstream manifest hashes);
+    shard_index/num_shards: run only the shards with index % num_shards == shard_index (one job of several).
     """
 
     stage: str
@@ -112,12 +138,35 @@ class StageRun:
 
 def shard_path(out_dir: Path, index: int) -> Path:
     """Path of shard `index`."""
-    return out_dir / SHARD_PATTERN.format(index=index)
+    return Path(out_dir) / SHARD_PATTERN.format(index=index)
 
 
 def shard_errors_path(out_dir: Path, index: int) -> Path:
     """Path of shard `index`'s error sidecar."""
-    return out_dir / SHARD_PATTERN.format(index=index).replace(".parquet", ".errors.jsonl")
+    return Path(out_dir) / SHARD_PATTERN.format(index=index).replace(".parquet", ".errors.jsonl")
+
+
+def shard_indices_present(out_dir: Path) -> list[int]:
+    """Indices of the committed shards (`part-NNNNN.parquet`) in a stage directory, sorted."""
+    found = (_SHARD_RE.match(p.name) for p in Path(out_dir).glob("part-*.parquet"))
+    return sorted(int(m["index"]) for m in found if m)
+
+
+def _os_reason(exc: OSError) -> str:
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return f"{reason} ({exc.filename})" if exc.filename else reason
+
+
+@contextlib.contextmanager
+def writing(directory: Path) -> Iterator[None]:
+    """Turn an OSError (disk full, read-only, permission) met while writing into `directory` into a StageError."""
+    try:
+        yield
+    except OSError as exc:
+        raise StageError(
+            f"cannot write to {directory}: {_os_reason(exc)}. Shards already written are kept: free some space "
+            "or fix the permissions, then run the same command again to resume"
+        ) from exc
 
 
 def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, schema: pa.Schema) -> ShardSummary:
@@ -125,8 +174,9 @@ def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, 
     output = process(task)
     table = output.table.cast(schema) if output.table.schema != schema else output.table
     out_dir = Path(task.out_dir)
-    write_jsonl_atomic(shard_errors_path(out_dir, task.index), [e.to_json() for e in output.errors])
-    write_parquet_atomic(shard_path(out_dir, task.index), table)
+    with writing(out_dir):
+        write_jsonl_atomic(shard_errors_path(out_dir, task.index), (e.to_json() for e in output.errors))
+        write_parquet_atomic(shard_path(out_dir, task.index), table)
     skipped = [e for e in output.errors if e.skipped]
     first = output.errors[0] if output.errors else None
     return ShardSummary(
@@ -143,21 +193,59 @@ def _config_payload(run: StageRun) -> dict[str, Any]:
     return {"stage": run.stage, "schema_version": run.schema_version, "config": config_dict(run.config)}
 
 
+def is_partial(run: StageRun) -> bool:
+    """Whether `run` is one job of several (--num-shards given)."""
+    return run.num_shards is not None
+
+
+def run_manifest_path(run: StageRun) -> Path:
+    """The manifest this run writes: `manifest.json`, or its job's `manifest.shard-I-of-N.json`."""
+    if run.num_shards is None or run.shard_index is None:
+        return run.out_dir / MANIFEST_FILE
+    return partial_manifest_path(run.out_dir, run.shard_index, run.num_shards)
+
+
+def _remove_previous(run: StageRun) -> None:
+    """--overwrite: the whole directory for a full run; only this job's shards and manifests for one job."""
+    out = run.out_dir
+    if not is_partial(run):
+        if out.exists():
+            shutil.rmtree(out)
+        return
+    for task in plan_tasks(run):
+        shard_path(out, task.index).unlink(missing_ok=True)
+        shard_errors_path(out, task.index).unlink(missing_ok=True)
+    for path in (run_manifest_path(run), out / MANIFEST_FILE, out / ERRORS_FILE):
+        path.unlink(missing_ok=True)
+
+
+def _check_existing(run: StageRun, config_hash: str) -> None:
+    """StageError when a manifest in the directory (whole-stage or any job's) has another config or inputs."""
+    out = run.out_dir
+    found = {out / MANIFEST_FILE: read_manifest(out)}
+    found.update({partial_manifest_path(out, i, n): m for (i, n), m in read_partial_manifests(out).items()})
+    for path, existing in found.items():
+        if existing is None:
+            continue
+        if existing.get("config_hash") != config_hash or existing.get("input_fingerprint") != run.input_fingerprint:
+            raise StageError(
+                f"{out} already holds '{existing.get('stage')}' output made with a different configuration or "
+                f"different inputs ({path.name}: config {existing.get('config_hash')} vs {config_hash}, inputs "
+                f"{existing.get('input_fingerprint')} vs {run.input_fingerprint}); pass --overwrite to replace "
+                "it, or choose another directory"
+            )
+
+
 def _prepare_out_dir(run: StageRun, overwrite: bool, config_hash: str) -> None:
     out = run.out_dir
-    if overwrite and out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    existing = read_manifest(out)
-    if existing is None:
-        return
-    if existing.get("config_hash") != config_hash or existing.get("input_fingerprint") != run.input_fingerprint:
-        raise StageError(
-            f"{out} already holds '{existing.get('stage')}' output made with a different configuration or "
-            f"different inputs (config {existing.get('config_hash')} vs {config_hash}, inputs "
-            f"{existing.get('input_fingerprint')} vs {run.input_fingerprint}); pass --overwrite to replace it, "
-            "or choose another directory"
-        )
+    try:
+        if overwrite:
+            _remove_previous(run)
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StageError(f"cannot create output directory {out}: {_os_reason(exc)}") from exc
+    if not overwrite:
+        _check_existing(run, config_hash)
 
 
 def _manifest(run: StageRun, config_hash: str, complete: bool, counts: dict[str, Any]) -> dict[str, Any]:
@@ -177,12 +265,21 @@ def _manifest(run: StageRun, config_hash: str, complete: bool, counts: dict[str,
     }
 
 
+def planned_shard_count(num_units: int, shard_size: int) -> int:
+    """How many shards `num_units` units make at `shard_size` units per shard."""
+    size = max(1, shard_size)
+    return (num_units + size - 1) // size
+
+
 def plan_tasks(run: StageRun) -> list[ShardTask]:
     """All shard tasks of this run (before skipping finished ones), honouring --shard-index/--num-shards."""
+    if run.shard_index is not None and run.num_shards is None:
+        raise StageError("--shard-index needs --num-shards (the number of jobs the stage is split into)")
     units = list(run.units)
     size = max(1, run.shard_size)
+    out_dir = os.path.abspath(run.out_dir)  # workers on other hosts resolve it the same way
     tasks = [
-        ShardTask(index=i, units=tuple(units[start : start + size]), config=run.config, out_dir=str(run.out_dir))
+        ShardTask(index=i, units=tuple(units[start : start + size]), config=run.config, out_dir=out_dir)
         for i, start in enumerate(range(0, len(units), size))
     ]
     if run.num_shards is not None:
@@ -200,73 +297,147 @@ def run_stage(
     fail_fast: bool = False,
     progress: bool | None = None,
 ) -> StageResult:
-    """Run (or resume) a stage; return its counts. Raises StageError on a mismatched existing output.
+    """Run (or resume) a stage, or one job of it; return its counts.
 
-    With fail_fast, the first skipped input raises StageError (shards already written stay valid).
+    Raises StageError on a mismatched existing output, an unwritable directory or a lost worker. With
+    fail_fast, the first skipped input raises StageError (shards already written stay valid).
     progress: None shows a bar only on a terminal.
     """
-    from tqdm.auto import tqdm
-
     start = time.perf_counter()
     executor = executor or LocalExecutor(1)
     config_hash = stable_hash(_config_payload(run))
-    _prepare_out_dir(run, overwrite, config_hash)
     all_tasks = plan_tasks(run)
-    write_json_atomic(run.out_dir / MANIFEST_FILE, _manifest(run, config_hash, False, {}))
+    _prepare_out_dir(run, overwrite, config_hash)
+    with writing(run.out_dir):
+        write_json_atomic(run_manifest_path(run), _manifest(run, config_hash, False, {}))
     todo = [t for t in all_tasks if not shard_path(run.out_dir, t.index).exists()]
     reused = len(all_tasks) - len(todo)
+    _run_tasks(run, executor, todo, (reused, len(all_tasks)), fail_fast, progress)
+    return finalize_stage(run, all_tasks, config_hash, reused, time.perf_counter() - start)
+
+
+def _run_tasks(
+    run: StageRun,
+    executor: Any,
+    todo: list[ShardTask],
+    done_total: tuple[int, int],
+    fail_fast: bool,
+    progress: bool | None,
+) -> None:
+    """Run `todo` on the executor with a progress bar; --fail-fast stops at the first skipped input."""
+    from tqdm.auto import tqdm
+
     job = functools.partial(execute_shard, run.process, schema=run.schema)
     disable = (not sys.stderr.isatty()) if progress is None else not progress
-    bar = tqdm(total=len(all_tasks), initial=reused, desc=run.stage, unit="shard", disable=disable)
+    bar = tqdm(total=done_total[1], initial=done_total[0], desc=run.stage, unit="shard", disable=disable)
+    results = executor.map(job, todo)
     rows_done = 0
     try:
-        for summary in executor.map(job, todo):
+        for summary in results:
             rows_done += summary.rows
             bar.update(1)
             bar.set_postfix(rows=rows_done, refresh=False)
             if fail_fast and summary.num_skipped:
                 raise StageError(f"--fail-fast: {summary.first_error}")
     finally:
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()  # stop the executor's remaining work at once
         bar.close()
-    return finalize_stage(run, all_tasks, config_hash, reused, time.perf_counter() - start)
+
+
+def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[list[dict[str, Any]], dict[str, int]]:
+    """(manifest shard entries, counts) of committed shards given as (index, number of input units).
+
+    Reads only Parquet footers and the error sidecars, one record at a time (memory does not grow with the
+    dataset). StageError when a shard is missing.
+    """
+    import pyarrow.parquet as pq
+
+    entries: list[dict[str, Any]] = []
+    skipped = warnings = 0
+    for index, inputs in shards:
+        path = shard_path(out_dir, index)
+        if not path.exists():
+            raise StageError(f"{out_dir} lacks shard {path.name}: run the stage again to write it")
+        entries.append({"name": path.name, "rows": pq.ParquetFile(path).metadata.num_rows, "inputs": inputs})
+        for record in iter_errors(shard_errors_path(out_dir, index)):
+            skipped += 1 if record.get("skipped", True) else 0
+            warnings += 0 if record.get("skipped", True) else 1
+    counts = {
+        "inputs": sum(e["inputs"] for e in entries),
+        "rows": sum(e["rows"] for e in entries),
+        "skipped": skipped,
+        "warnings": warnings,
+        "shards": len(entries),
+    }
+    return entries, counts
+
+
+def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:
+    """Concatenate the shards' error sidecars, in shard order, into `errors.jsonl` (streamed, atomic)."""
+    with open_atomic(Path(out_dir) / ERRORS_FILE) as sink:
+        for index in indices:
+            for record in iter_errors(shard_errors_path(out_dir, index)):
+                sink.write(json.dumps(record, sort_keys=True, default=str) + "\n")
+
+
+def remove_stale_temp_files(out_dir: Path) -> None:
+    """Delete shard temp files left by killed workers (call only when no shard write can be in flight)."""
+    for path in Path(out_dir).glob(f"part-*{INCOMPLETE_SUFFIX}"):
+        path.unlink(missing_ok=True)
+
+
+def write_complete_manifest(out_dir: Path, manifest: dict[str, Any], shards: Sequence[tuple[int, int]]) -> dict:
+    """Write `errors.jsonl` and the complete `manifest.json` (base `manifest` + counts + shards); return it."""
+    entries, counts = summarise_shards(out_dir, shards)
+    write_errors_log(out_dir, [index for index, _ in shards])
+    full = {**manifest, "complete": True, "counts": counts, "shards": entries}
+    write_json_atomic(Path(out_dir) / MANIFEST_FILE, full)
+    remove_stale_temp_files(out_dir)
+    return full
 
 
 def finalize_stage(
     run: StageRun, tasks: list[ShardTask], config_hash: str, reused: int, elapsed_s: float
 ) -> StageResult:
-    """Gather shard sidecars into errors.jsonl and write the complete manifest."""
-    import pyarrow.parquet as pq
-
-    records: list[dict[str, Any]] = []
-    shards = []
-    num_rows = 0
-    for task in tasks:
-        path = shard_path(run.out_dir, task.index)
-        rows = pq.ParquetFile(path).metadata.num_rows
-        num_rows += rows
-        shard_records = read_errors(shard_errors_path(run.out_dir, task.index))
-        records.extend(shard_records)
-        shards.append({"name": path.name, "rows": rows, "inputs": len(task.units)})
-    num_inputs = sum(len(t.units) for t in tasks)
-    skipped = sum(1 for r in records if r.get("skipped", True))
-    counts = {
-        "inputs": num_inputs,
-        "rows": num_rows,
-        "skipped": skipped,
-        "warnings": len(records) - skipped,
-        "shards": len(tasks),
-    }
-    write_jsonl_atomic(run.out_dir / ERRORS_FILE, records)
-    manifest = _manifest(run, config_hash, True, counts)
-    manifest["shards"] = shards
-    write_json_atomic(run.out_dir / MANIFEST_FILE, manifest)
+    """Write the complete manifest and errors.jsonl (for one job: its own manifest, then merge if it is last)."""
+    shards = [(t.index, len(t.units)) for t in tasks]
+    complete = True
+    with writing(run.out_dir):
+        if is_partial(run):
+            manifest = _partial_manifest(run, config_hash, shards)
+            complete = _merge_if_last(run)
+        else:
+            manifest = write_complete_manifest(run.out_dir, _manifest(run, config_hash, True, {}), shards)
+    counts = manifest["counts"]
     return StageResult(
         out_dir=run.out_dir,
-        num_inputs=num_inputs,
-        num_rows=num_rows,
-        num_skipped=skipped,
-        num_warnings=len(records) - skipped,
-        num_shards=len(tasks),
+        num_inputs=counts["inputs"],
+        num_rows=counts["rows"],
+        num_skipped=counts["skipped"],
+        num_warnings=counts["warnings"],
+        num_shards=counts["shards"],
         num_shards_reused=reused,
         elapsed_s=elapsed_s,
+        manifest_path=run_manifest_path(run),
+        complete=complete,
     )
+
+
+def _partial_manifest(run: StageRun, config_hash: str, shards: Sequence[tuple[int, int]]) -> dict[str, Any]:
+    """Write this job's complete `manifest.shard-I-of-N.json` (its shards, counts and the planned total)."""
+    entries, counts = summarise_shards(run.out_dir, shards)
+    manifest = _manifest(run, config_hash, True, counts)
+    manifest["shards"] = entries
+    manifest["planned_shards"] = planned_shard_count(len(run.units), run.shard_size)
+    write_json_atomic(run_manifest_path(run), manifest)
+    return manifest
+
+
+def _merge_if_last(run: StageRun) -> bool:
+    """Merge the jobs' manifests when every job of this split is complete; whether manifest.json now is."""
+    from dtnt_pipeline.io.merge import merge_when_complete
+
+    assert run.num_shards is not None
+    return merge_when_complete(run.out_dir, run.num_shards)
