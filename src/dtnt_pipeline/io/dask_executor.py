@@ -27,9 +27,16 @@ def _require_distributed() -> None:
 
 
 class DaskExecutor:
-    """Map tasks over the workers of the dask scheduler at `scheduler_address`, results streamed back."""
+    """Map tasks over the workers of the dask scheduler at `scheduler_address`, results streamed back.
 
-    def __init__(self, scheduler_address: str | None, *, connect_timeout_s: float = 10.0, retries: int = 1) -> None:
+    connect_timeout_s: how long to try to reach the scheduler (None: dask's `distributed.comm.timeouts.connect`,
+    30 s unless configured, e.g. DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=5s); retries: re-runs of a task that
+    raised.
+    """
+
+    def __init__(
+        self, scheduler_address: str | None, *, connect_timeout_s: float | None = None, retries: int = 1
+    ) -> None:
         if not scheduler_address:
             raise StageError("--executor dask needs --scheduler tcp://HOST:PORT (the address `dask scheduler` prints)")
         _require_distributed()
@@ -41,8 +48,9 @@ class DaskExecutor:
         """A new `distributed.Client` on the scheduler; StageError with the address and a hint when unreachable."""
         from distributed import Client
 
+        timeout = {} if self.connect_timeout_s is None else {"timeout": self.connect_timeout_s}
         try:
-            return Client(self.scheduler_address, timeout=self.connect_timeout_s, set_as_default=False)
+            return Client(self.scheduler_address, set_as_default=False, **timeout)
         except (OSError, TimeoutError, ValueError) as exc:
             raise StageError(
                 f"cannot reach the dask scheduler at {self.scheduler_address}: {exc}. Start one with "
@@ -58,12 +66,12 @@ class DaskExecutor:
         client = self.connect()
         try:
             futures = client.map(fn, task_list, pure=False, retries=self.retries)
-            yield from _stream(futures, self.scheduler_address)
+            yield from _stream(client, futures, self.scheduler_address)
         finally:
             client.close()
 
 
-def _stream(futures: list[Any], address: str) -> Iterator[Any]:
+def _stream(client: Any, futures: list[Any], address: str) -> Iterator[Any]:
     """Results of `futures` in completion order, each released once read; lost workers become a StageError."""
     from concurrent.futures import CancelledError
 
@@ -71,7 +79,7 @@ def _stream(futures: list[Any], address: str) -> Iterator[Any]:
     from distributed.scheduler import KilledWorker
 
     try:
-        for future in as_completed(futures):
+        for future in as_completed(futures, loop=client.loop):
             result = future.result()
             future.release()
             yield result

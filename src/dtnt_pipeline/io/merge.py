@@ -70,6 +70,15 @@ def select_jobs(stage_dir: Path, num_shards: int | None = None) -> dict[int, dic
     return jobs
 
 
+def _describe(groups: dict[str, list[int]]) -> str:
+    """'VALUE in job(s) 0, 2; OTHER in job(s) 1' for JSON-encoded values grouped by job."""
+    parts = []
+    for value, indices in groups.items():
+        shown = json.loads(value) if value.startswith('"') else value
+        parts.append(f"{shown} in job(s) {', '.join(map(str, indices))}")
+    return "; ".join(parts)
+
+
 def check_consistent(jobs: dict[int, dict[str, Any]]) -> dict[str, Any]:
     """The first job's manifest, once every job agrees with it on config, inputs, code and shard plan."""
     for key in _SAME_KEYS:
@@ -77,10 +86,9 @@ def check_consistent(jobs: dict[int, dict[str, Any]]) -> dict[str, Any]:
         for index, manifest in sorted(jobs.items()):
             groups.setdefault(json.dumps(manifest.get(key), sort_keys=True), []).append(index)
         if len(groups) > 1:
-            described = "; ".join(f"{value} in job(s) {', '.join(map(str, idx))}" for value, idx in groups.items())
             raise StageError(
-                f"the jobs were run with different {key.replace('_', ' ')}s ({described}): re-run the odd job(s) "
-                "with the same options and --overwrite, then merge again"
+                f"the jobs' manifests disagree on {key} ({_describe(groups)}): re-run the odd job(s) with the "
+                "same options as the others (and --overwrite), then merge again"
             )
     return jobs[min(jobs)]
 
