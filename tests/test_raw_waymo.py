@@ -20,7 +20,8 @@ from dtnt_pipeline.raw.tfrecord import (
     masked_crc32c,
     write_tfrecord,
 )
-from dtnt_pipeline.raw.waymo import find_inputs, read_waymo, scenario_from_proto
+from dtnt_pipeline.raw.waymo import find_inputs, read_waymo, scenario_from_bytes, scenario_from_proto
+from dtnt_pipeline.raw.waymo_columns import columns_from_wire, map_from_proto, tracks_from_proto
 
 # --------------------------------------------------------------------------------------------- fixtures
 
@@ -287,14 +288,91 @@ def test_proto_round_trip_preserves_arrays(waymo_payload: bytes, real_scenario: 
         _proto(waymo_proto.encode_scenario(_proto(waymo_payload))),
         source_path=real_scenario.source_path,
     )
+    _assert_scenarios_equal(real_scenario, again)
+
+
+def _assert_scenarios_equal(a: Scenario, b: Scenario) -> None:
     for part in ("tracks", "map_polylines"):
-        for name, value in vars(getattr(real_scenario, part)).items():
-            _assert_same(value, getattr(getattr(again, part), name))
-    _assert_same(real_scenario.target_indices, again.target_indices)
-    assert real_scenario.num_observed_steps == again.num_observed_steps
-    assert real_scenario.extra.keys() == again.extra.keys()
-    for key, value in real_scenario.extra.items():
-        _assert_same(value, again.extra[key])
+        for name, value in vars(getattr(a, part)).items():
+            _assert_same(value, getattr(getattr(b, part), name))
+    _assert_same(a.target_indices, b.target_indices)
+    assert (a.scenario_id, a.num_observed_steps) == (b.scenario_id, b.num_observed_steps)
+    assert a.extra.keys() == b.extra.keys()
+    for key, value in a.extra.items():
+        _assert_same(value, b.extra[key])
+
+
+# --------------------------------------------------------------------------------------------- wire walk
+
+
+def _assert_columns_equal(payload: bytes) -> None:
+    walked = columns_from_wire(payload)
+    assert walked is not None
+    proto = _proto(payload)
+    for fast, slow in zip(walked, (tracks_from_proto(proto), map_from_proto(proto)), strict=True):
+        for name, value in vars(slow).items():
+            if isinstance(value, dict):
+                assert value.keys() == getattr(fast, name).keys()
+                for key in value:
+                    _assert_same(value[key], getattr(fast, name)[key])
+            else:
+                _assert_same(value, getattr(fast, name))
+
+
+def test_wire_columns_match_message_api(waymo_payload: bytes) -> None:
+    """The numba wire walk gives exactly the arrays the protobuf message API gives, on the real record."""
+    _assert_columns_equal(waymo_payload)
+
+
+def test_fast_and_fallback_scenarios_agree(waymo_payload: bytes, real_scenario: Scenario) -> None:
+    """read_waymo (wire walk) and scenario_from_proto without payload (message API) agree."""
+    slow = scenario_from_proto(_proto(waymo_payload), source_path=real_scenario.source_path)
+    _assert_scenarios_equal(real_scenario, slow)
+
+
+def _field(number: int, wire_type: int, body: bytes) -> bytes:
+    key = bytes([number << 3 | wire_type])
+    return key + (bytes([len(body)]) + body if wire_type == 2 else body)
+
+
+def _edge_case_payload() -> bytes:
+    """Negative / unknown codes, empty states, unknown fields, features without points or oneof."""
+    empty_state = b""
+    odd_state = waymo_proto.ObjectState(center_y=-2.5, heading=1.25, valid=True).SerializeToString()
+    odd_state += _field(15, 0, b"\x05") + _field(1, 5, b"\x00\x00\x80\x3f")  # unknown fields
+    track = waymo_proto.Track(id=-7, object_type=9).SerializeToString()
+    track += _field(3, 2, empty_state) + _field(3, 2, odd_state) + _field(14, 2, b"xy")
+    scenario = waymo_proto.Scenario(scenario_id="edge", timestamps_seconds=[0.0, 0.1])
+    scenario.map_features.add(id=-3).lane.type = 2
+    scenario.map_features.add(id=2**40).crosswalk.polygon.add(x=1.0, y=2.0, z=3.0)
+    scenario.map_features.add(id=5).stop_sign.lane.extend([-3, 4])
+    scenario.map_features.add(id=6)
+    road_line = scenario.map_features.add(id=7).road_line
+    road_line.polyline.add(x=-1.5)
+    road_line.polyline.add(y=4.0)
+    return scenario.SerializeToString() + _field(2, 2, track) + _field(13, 2, b"lidar")
+
+
+def test_wire_walk_edge_cases() -> None:
+    """Edge cases decode the same through the wire walk and through the message API."""
+    payload = _edge_case_payload()
+    _assert_columns_equal(payload)
+    walked = columns_from_wire(payload)
+    assert walked is not None
+    tracks, map_columns = walked
+    assert tracks.ids.tolist() == [-7] and tracks.lengths.tolist() == [2]
+    assert map_columns.ids.tolist() == [-3, 2**40, 5, 6, 7]
+    assert map_columns.which.tolist() == [3, 8, 7, 0, 4]
+
+
+def test_wire_walk_gives_up_and_falls_back(waymo_payload: bytes, real_scenario: Scenario) -> None:
+    """Unexpected wire layouts make the walk give up; the message API then reads the record."""
+    wrong_wire_type = waymo_payload + b"\x10\x01"  # tracks (2) as a varint: protobuf keeps it unknown
+    two_oneofs = _field(8, 2, _field(1, 0, b"\x09") + _field(3, 2, b"") + _field(4, 2, b""))
+    assert columns_from_wire(wrong_wire_type) is None
+    assert columns_from_wire(waymo_payload + two_oneofs) is None
+    again = scenario_from_bytes(wrong_wire_type)
+    _assert_scenarios_equal(real_scenario, again)
 
 
 def test_descriptor_field_numbers() -> None:

@@ -16,10 +16,8 @@ Conventions of the Scenario this reader returns:
 
 from __future__ import annotations
 
-import itertools
 import os
-from collections.abc import Iterator, Sequence
-from operator import attrgetter
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +35,14 @@ from dtnt_pipeline.raw.scenario import (
     TurnDirection,
 )
 from dtnt_pipeline.raw.tfrecord import TFRecord, iter_tfrecord
+from dtnt_pipeline.raw.waymo_columns import (
+    FEATURE_NUMBERS,
+    MapColumns,
+    TrackColumns,
+    columns_from_wire,
+    map_from_proto,
+    tracks_from_proto,
+)
 
 DATASET = "waymo"
 TFRECORD_MARK = ".tfrecord"
@@ -46,21 +52,13 @@ _AGENT_TYPES = np.array(
     [AgentType.UNKNOWN, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.CYCLIST, AgentType.OTHER],
     dtype=np.int8,
 )
-# MapFeature oneof name -> (PolylineKind, name of the repeated MapPoint field, fewest points kept)
-_MAP_KINDS: dict[str, tuple[PolylineKind, str, int]] = {
-    "lane": (PolylineKind.LANE_CENTERLINE, "polyline", 2),
-    "road_line": (PolylineKind.ROAD_LINE, "polyline", 2),
-    "road_edge": (PolylineKind.ROAD_EDGE, "polyline", 2),
-    "crosswalk": (PolylineKind.CROSSWALK, "polygon", 3),
+# MapFeature oneof name -> (PolylineKind, fewest points kept)
+_MAP_KINDS: dict[str, tuple[PolylineKind, int]] = {
+    "lane": (PolylineKind.LANE_CENTERLINE, 2),
+    "road_line": (PolylineKind.ROAD_LINE, 2),
+    "road_edge": (PolylineKind.ROAD_EDGE, 2),
+    "crosswalk": (PolylineKind.CROSSWALK, 3),
 }
-_STATE_FIELDS = (
-    ("center_x", np.float64),
-    ("center_y", np.float64),
-    ("heading", np.float32),
-    ("velocity_x", np.float32),
-    ("velocity_y", np.float32),
-    ("valid", np.bool_),
-)
 Warning_ = tuple[str, str]
 
 
@@ -112,57 +110,79 @@ def read_waymo(path: str) -> Iterator[Scenario | InputError]:
 def _record_to_scenario(record: TFRecord, path: str) -> Scenario | InputError:
     """Decode and convert one record; a problem comes back as the InputError, not raised."""
     try:
-        proto = _decode_record(record, path)
+        return scenario_from_bytes(
+            record.data, source_path=path, record_index=record.index, record_offset=record.offset
+        )
     except InputError as error:
-        return error
-    try:
-        return scenario_from_proto(proto, source_path=path, record_index=record.index)
-    except InputError as error:
-        if error.scenario_id is None:
-            error.scenario_id = _scenario_id(proto, path, record.index)
         return error
 
 
-def _decode_record(record: TFRecord, path: str) -> Any:
-    """Parse a record's payload as a Scenario; raises InputError("undecodable")."""
-    where = f"{path}: record {record.index} at byte offset {record.offset}"
-    try:
-        proto = waymo_proto.decode_scenario(record.data)
-    except waymo_proto.DecodeError as error:
-        raise InputError("undecodable", f"{where}: not a Scenario protobuf ({error})") from None
-    if not proto.scenario_id and len(proto.tracks) == 0:
+def scenario_from_bytes(
+    payload: bytes, *, source_path: str = "", record_index: int = 0, record_offset: int | None = None
+) -> Scenario:
+    """Convert one serialised Waymo `Scenario` (a TFRecord payload) to a `raw.scenario.Scenario`.
+
+    The fast path: metadata from a `ScenarioHeader` parse, bulk arrays from the wire walk of
+    `raw.waymo_columns`; when the walk gives up, the full message is parsed and read through the message
+    API. Raises InputError: "undecodable" (not a Scenario protobuf) and the kinds of `scenario_from_proto`.
+    source_path / record_index / record_offset only name the record in messages and `extra`.
+    """
+    where = f"{source_path}: record {record_index}"
+    where += "" if record_offset is None else f" at byte offset {record_offset}"
+    header = _decode(waymo_proto.decode_scenario_header, payload, where)
+    walked = columns_from_wire(payload)
+    if walked is None or len(walked[1].ids) != len(header.map_features):
+        header = _decode(waymo_proto.decode_scenario, payload, where)
+        walked = tracks_from_proto(header), map_from_proto(header)
+    track_columns, map_columns = walked
+    if not header.scenario_id and len(track_columns.ids) == 0:
         message = (
             f"{where}: the payload decodes but has neither a scenario_id nor tracks; "
             "is this a Waymo tf.Example file rather than the Scenario format?"
         )
         raise InputError("undecodable", message)
-    return proto
+    return _convert(header, track_columns, map_columns, source_path, record_index)
 
 
-def _scenario_id(proto: Any, path: str, record_index: int) -> str:
-    """The proto's scenario_id, or `<file name>#<record index>` when it is empty."""
-    return str(proto.scenario_id) or f"{os.path.basename(path)}#{record_index}"
+def _decode(parse: Callable[[bytes], Any], payload: bytes, where: str) -> Any:
+    """`parse(payload)`, a DecodeError turned into InputError("undecodable")."""
+    try:
+        return parse(payload)
+    except waymo_proto.DecodeError as error:
+        raise InputError("undecodable", f"{where}: not a Scenario protobuf ({error})") from None
 
 
 def scenario_from_proto(proto: Any, *, source_path: str = "", record_index: int = 0) -> Scenario:
     """Convert a decoded Waymo `Scenario` message to a `raw.scenario.Scenario` (see the module doc).
 
+    Reads the arrays through the message API (about ten times slower than `scenario_from_bytes`).
     Raises InputError (with scenario_id) for "no_target", "too_few_observed", "non_finite" (a target's
     valid state), "bad_value" (inconsistent sizes or indices) and "duplicate_timestamp".
     """
-    scenario_id = _scenario_id(proto, source_path, record_index)
-    timestamps_s = _timestamps(proto, scenario_id)
-    num_steps = len(timestamps_s)
-    current = _current_index(proto, num_steps, scenario_id)
-    tracks = _tracks_from_proto(proto, timestamps_s, scenario_id)
-    targets, difficulty = _targets(proto, tracks, current, scenario_id)
+    return _convert(proto, tracks_from_proto(proto), map_from_proto(proto), source_path, record_index)
+
+
+def _scenario_id(meta: Any, path: str, record_index: int) -> str:
+    """The message's scenario_id, or `<file name>#<record index>` when it is empty."""
+    return str(meta.scenario_id) or f"{os.path.basename(path)}#{record_index}"
+
+
+def _convert(
+    meta: Any, track_columns: TrackColumns, map_columns: MapColumns, source_path: str, record_index: int
+) -> Scenario:
+    """Build the Scenario from the metadata message (Scenario or ScenarioHeader) and the bulk columns."""
+    scenario_id = _scenario_id(meta, source_path, record_index)
+    timestamps_s = _timestamps(meta, scenario_id)
+    current = _current_index(meta, len(timestamps_s), scenario_id)
+    tracks = _tracks(meta, track_columns, timestamps_s, scenario_id)
+    targets, difficulty = _targets(meta, tracks, current, scenario_id)
     warnings: list[Warning_] = []
-    tracks = _drop_non_finite_states(tracks, targets, warnings)
-    map_polylines, polyline_types = map_from_proto(proto, warnings)
+    tracks = _drop_non_finite_states(tracks, targets, warnings, scenario_id)
+    map_polylines, polyline_types = _map(meta, map_columns, warnings)
     extra: dict[str, object] = {
         "difficulty": difficulty,
-        "sdc_track_index": int(proto.sdc_track_index),
-        "objects_of_interest": np.asarray(proto.objects_of_interest, dtype=np.int64),
+        "sdc_track_index": int(meta.sdc_track_index),
+        "objects_of_interest": np.asarray(meta.objects_of_interest, dtype=np.int64),
         "polyline_types": polyline_types,
         "record_index": record_index,
         "warnings": warnings,
@@ -181,9 +201,9 @@ def scenario_from_proto(proto: Any, *, source_path: str = "", record_index: int 
 
 
 # --------------------------------------------------------------------------------------------- time
-def _timestamps(proto: Any, scenario_id: str) -> np.ndarray:
+def _timestamps(meta: Any, scenario_id: str) -> np.ndarray:
     """(T,) float64 seconds, strictly increasing; raises InputError otherwise."""
-    timestamps_s = np.asarray(proto.timestamps_seconds, dtype=np.float64)
+    timestamps_s = np.asarray(meta.timestamps_seconds, dtype=np.float64)
     if len(timestamps_s) == 0:
         raise InputError("bad_value", "the scenario has no timestamps", scenario_id=scenario_id)
     steps = np.diff(timestamps_s)
@@ -198,9 +218,9 @@ def _timestamps(proto: Any, scenario_id: str) -> np.ndarray:
     return timestamps_s
 
 
-def _current_index(proto: Any, num_steps: int, scenario_id: str) -> int:
+def _current_index(meta: Any, num_steps: int, scenario_id: str) -> int:
     """current_time_index, checked to lie in [0, T)."""
-    current = int(proto.current_time_index)
+    current = int(meta.current_time_index)
     if not 0 <= current < num_steps:
         message = f"current_time_index {current} is outside the {num_steps} time steps"
         raise InputError("bad_value", message, scenario_id=scenario_id)
@@ -208,36 +228,33 @@ def _current_index(proto: Any, num_steps: int, scenario_id: str) -> int:
 
 
 # --------------------------------------------------------------------------------------------- tracks
-def _state_columns(proto: Any, num_steps: int, scenario_id: str) -> dict[str, np.ndarray]:
-    """Each ObjectState field as an (A, T) array, read in one pass over all states per field."""
-    tracks = proto.tracks
-    lengths = np.fromiter((len(track.states) for track in tracks), dtype=np.int64, count=len(tracks))
+def _state_grid(columns: TrackColumns, num_steps: int, scenario_id: str) -> dict[str, np.ndarray]:
+    """ObjectState fields as (A, T) arrays ("valid" included); raises InputError on ragged tracks."""
+    lengths = columns.lengths
     if np.any(lengths != num_steps):
         bad = int(np.argmax(lengths != num_steps))
         message = f"track {bad} has {lengths[bad]} states but the scenario has {num_steps} timestamps"
         raise InputError("bad_value", message, scenario_id=scenario_id)
-    states = list(itertools.chain.from_iterable(track.states for track in tracks))
-    shape = (len(tracks), num_steps)
-    return {
-        name: np.fromiter(map(attrgetter(name), states), dtype=dtype, count=len(states)).reshape(shape)
-        for name, dtype in _STATE_FIELDS
-    }
+    shape = (len(lengths), num_steps)
+    grid = {name: values.reshape(shape) for name, values in columns.values.items()}
+    grid["valid"] = columns.valid.reshape(shape)
+    return grid
 
 
-def _tracks_from_proto(proto: Any, timestamps_s: np.ndarray, scenario_id: str) -> Tracks:
+def _tracks(meta: Any, columns: TrackColumns, timestamps_s: np.ndarray, scenario_id: str) -> Tracks:
     """Tracks on the scenario's time grid; NaN positions/headings/velocities where a state is invalid."""
-    columns = _state_columns(proto, len(timestamps_s), scenario_id)
-    valid = columns["valid"]
+    grid = _state_grid(columns, len(timestamps_s), scenario_id)
+    valid = grid["valid"]
     invalid = ~valid
-    positions_m = np.stack([columns["center_x"], columns["center_y"]], axis=-1)
-    velocities_mps = np.stack([columns["velocity_x"], columns["velocity_y"]], axis=-1).astype(np.float64)
-    headings_rad = columns["heading"].astype(np.float64)
+    positions_m = np.stack([grid["center_x"], grid["center_y"]], axis=-1)
+    velocities_mps = np.stack([grid["velocity_x"], grid["velocity_y"]], axis=-1).astype(np.float64)
+    headings_rad = grid["heading"].astype(np.float64)
     positions_m[invalid] = np.nan
     velocities_mps[invalid] = np.nan
     headings_rad[invalid] = np.nan
     return Tracks(
-        track_ids=np.array([str(track.id) for track in proto.tracks], dtype=object),
-        object_types=_object_types(proto),
+        track_ids=np.array([str(track_id) for track_id in columns.ids.tolist()], dtype=object),
+        object_types=_object_types(columns.object_types, meta),
         positions_m=positions_m,
         valid=valid,
         headings_rad=headings_rad,
@@ -246,22 +263,19 @@ def _tracks_from_proto(proto: Any, timestamps_s: np.ndarray, scenario_id: str) -
     )
 
 
-def _object_types(proto: Any) -> np.ndarray:
-    """(A,) int8 AgentType; the sdc track (if its index is valid) is AgentType.AV."""
-    codes = np.fromiter(
-        (track.object_type for track in proto.tracks), dtype=np.int64, count=len(proto.tracks)
-    )
+def _object_types(codes: np.ndarray, meta: Any) -> np.ndarray:
+    """(A,) int8 AgentType from (A,) Track.object_type codes; the sdc track is AgentType.AV."""
     known = (codes >= 0) & (codes < len(_AGENT_TYPES))
     types = np.where(known, _AGENT_TYPES[np.where(known, codes, 0)], AgentType.UNKNOWN).astype(np.int8)
-    sdc = int(proto.sdc_track_index)
-    if proto.HasField("sdc_track_index") and 0 <= sdc < len(types):
+    sdc = int(meta.sdc_track_index)
+    if meta.HasField("sdc_track_index") and 0 <= sdc < len(types):
         types[sdc] = AgentType.AV
     return types
 
 
-def _targets(proto: Any, tracks: Tracks, current: int, scenario_id: str) -> tuple[np.ndarray, np.ndarray]:
+def _targets(meta: Any, tracks: Tracks, current: int, scenario_id: str) -> tuple[np.ndarray, np.ndarray]:
     """(S,) int64 target track indices (proto order) and (S,) int8 difficulty; raises InputError."""
-    required = proto.tracks_to_predict
+    required = meta.tracks_to_predict
     if len(required) == 0:
         raise InputError("no_target", "tracks_to_predict is empty", scenario_id=scenario_id)
     targets = np.array([r.track_index for r in required], dtype=np.int64)
@@ -280,7 +294,9 @@ def _targets(proto: Any, tracks: Tracks, current: int, scenario_id: str) -> tupl
     return targets, difficulty
 
 
-def _drop_non_finite_states(tracks: Tracks, targets: np.ndarray, warnings: list[Warning_]) -> Tracks:
+def _drop_non_finite_states(
+    tracks: Tracks, targets: np.ndarray, warnings: list[Warning_], scenario_id: str
+) -> Tracks:
     """Mark valid states with non-finite x/y invalid (a warning per track); raises for a target's."""
     bad = tracks.valid & ~np.all(np.isfinite(tracks.positions_m), axis=-1)
     if not np.any(bad):
@@ -289,7 +305,7 @@ def _drop_non_finite_states(tracks: Tracks, targets: np.ndarray, warnings: list[
     if len(bad_targets):
         track = tracks.track_ids[bad_targets[0]]
         message = f"target track {track} has a valid state with non-finite coordinates"
-        raise InputError("non_finite", message)
+        raise InputError("non_finite", message, scenario_id=scenario_id)
     for row in np.flatnonzero(np.any(bad, axis=1)):
         count = int(bad[row].sum())
         warnings.append(
@@ -314,47 +330,28 @@ def _drop_non_finite_states(tracks: Tracks, targets: np.ndarray, warnings: list[
 
 
 # --------------------------------------------------------------------------------------------- map
-def _traffic_controlled_lanes(proto: Any) -> set[int]:
+def _traffic_controlled_lanes(meta: Any, map_columns: MapColumns) -> set[int]:
     """Lane feature ids named by a stop sign or by any traffic signal state."""
-    lanes = {state.lane for dynamic in proto.dynamic_map_states for state in dynamic.lane_states}
-    for feature in proto.map_features:
-        if feature.WhichOneof("feature_data") == "stop_sign":
-            lanes.update(feature.stop_sign.lane)
+    lanes = {state.lane for dynamic in meta.dynamic_map_states for state in dynamic.lane_states}
+    for index in np.flatnonzero(map_columns.which == FEATURE_NUMBERS["stop_sign"]).tolist():
+        lanes.update(meta.map_features[index].stop_sign.lane)
     return lanes
 
 
-def _collect_polylines(proto: Any, warnings: list[Warning_]) -> tuple[list[Any], list[Any], list[Any]]:
-    """The map features kept (kinds in _MAP_KINDS, enough points), their sub-messages and point lists."""
-    features, subs, points = [], [], []
-    for feature in proto.map_features:
-        which = feature.WhichOneof("feature_data")
-        if which not in _MAP_KINDS:
-            continue
-        kind, field, fewest = _MAP_KINDS[which]
-        sub = getattr(feature, which)
-        polyline = getattr(sub, field)
-        if len(polyline) < fewest:
-            tag = "bad_lane" if kind == PolylineKind.LANE_CENTERLINE else "bad_polyline"
-            warnings.append(
-                (tag, f"{which} {feature.id} has {len(polyline)} points (at least {fewest} needed); dropped")
+def _keep_features(map_columns: MapColumns, warnings: list[Warning_]) -> np.ndarray:
+    """Indices of the features kept: a kind in _MAP_KINDS with enough points (a warning per drop)."""
+    counts = np.diff(map_columns.offsets)
+    keep = []
+    for name, (kind, fewest) in _MAP_KINDS.items():
+        of_kind = map_columns.which == FEATURE_NUMBERS[name]
+        keep.append(np.flatnonzero(of_kind & (counts >= fewest)))
+        tag = "bad_lane" if kind == PolylineKind.LANE_CENTERLINE else "bad_polyline"
+        for index in np.flatnonzero(of_kind & (counts < fewest)).tolist():
+            sentence = (
+                f"{name} {map_columns.ids[index]} has {counts[index]} points (at least {fewest} needed)"
             )
-            continue
-        features.append(feature)
-        subs.append(sub)
-        points.append(polyline)
-    return features, subs, points
-
-
-def _flat_points(point_lists: list[Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2) float64 points of all polylines, concatenated, and (P + 1,) int64 CSR offsets."""
-    lengths = np.fromiter(map(len, point_lists), dtype=np.int64, count=len(point_lists))
-    offsets = np.zeros(len(point_lists) + 1, dtype=np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    flat = list(itertools.chain.from_iterable(point_lists))
-    count = len(flat)
-    xs = np.fromiter(map(attrgetter("x"), flat), dtype=np.float64, count=count)
-    ys = np.fromiter(map(attrgetter("y"), flat), dtype=np.float64, count=count)
-    return np.stack([xs, ys], axis=-1), offsets
+            warnings.append((tag, sentence + "; dropped"))
+    return np.sort(np.concatenate(keep))
 
 
 def _close_polygons(
@@ -373,31 +370,39 @@ def _close_polygons(
     return points_m[index], new_offsets
 
 
-def map_from_proto(proto: Any, warnings: list[Warning_]) -> tuple[MapPolylines, np.ndarray]:
-    """Lane centerlines, road lines, road edges and (closed) crosswalks of a Waymo Scenario message.
+def _subset_points(map_columns: MapColumns, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) points and (P + 1,) offsets of the features `keep`, in that order."""
+    starts, ends = map_columns.offsets[keep], map_columns.offsets[keep + 1]
+    offsets = np.zeros(len(keep) + 1, dtype=np.int64)
+    np.cumsum(ends - starts, out=offsets[1:])
+    index = np.repeat(starts - offsets[:-1], ends - starts) + np.arange(offsets[-1])
+    return map_columns.points_m[index], offsets
 
-    Returns the MapPolylines (points (N, 2) float64 metres, world frame) and (P,) int8 Waymo type codes.
+
+def _map(meta: Any, map_columns: MapColumns, warnings: list[Warning_]) -> tuple[MapPolylines, np.ndarray]:
+    """Lane centerlines, road lines, road edges and (closed) crosswalks; (P,) int8 Waymo type codes.
+
     Polylines with too few points (lanes: "bad_lane") or non-finite points ("non_finite") are dropped,
     each with a (kind, sentence) appended to `warnings`.
     """
-    features, subs, point_lists = _collect_polylines(proto, warnings)
-    points_m, offsets = _flat_points(point_lists)
-    kinds = np.array([_MAP_KINDS[f.WhichOneof("feature_data")][0] for f in features], dtype=np.int8)
-    types = np.array([getattr(sub, "type", 0) for sub in subs], dtype=np.int8)
-    ids = np.array([str(f.id) for f in features], dtype=object)
-    controlled = _traffic_controlled_lanes(proto)
+    keep = _keep_features(map_columns, warnings)
+    points_m, offsets = _subset_points(map_columns, keep)
+    kind_of = {FEATURE_NUMBERS[name]: kind for name, (kind, _) in _MAP_KINDS.items()}
+    kinds = np.array([kind_of[which] for which in map_columns.which[keep].tolist()], dtype=np.int8)
+    types = map_columns.types[keep].astype(np.int8)
+    feature_ids = map_columns.ids[keep]
     is_lane = kinds == PolylineKind.LANE_CENTERLINE
-    traffic = is_lane & np.array([f.id in controlled for f in features], dtype=bool)
+    controlled = np.array(sorted(_traffic_controlled_lanes(meta, map_columns)), dtype=np.int64)
     points_m, offsets = _close_polygons(points_m, offsets, kinds == PolylineKind.CROSSWALK)
-    count = len(features)
+    count = len(keep)
     map_polylines = MapPolylines(
-        ids=ids,
+        ids=np.array([str(i) for i in feature_ids.tolist()], dtype=object),
         kinds=kinds,
         offsets=offsets,
         points_m=points_m,
         turn_direction=np.full(count, TurnDirection.NONE, dtype=np.int8),
         is_intersection=np.zeros(count, dtype=bool),
-        has_traffic_control=traffic,
+        has_traffic_control=is_lane & np.isin(feature_ids, controlled),
         lane_type=np.where(is_lane, types, 0).astype(np.int8),
         parent=np.full(count, -1, dtype=np.int32),
     )

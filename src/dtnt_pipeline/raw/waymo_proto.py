@@ -10,6 +10,9 @@ Differences from the real protos, all wire compatible:
 - lidar (`compressed_frame_laser_data` = 12) and camera tokens (`frame_camera_tokens` = 13) are not
   declared: they are kept as unknown fields on decode and written back unchanged on encode.
 
+`ScenarioHeader` (and its `MapFeatureHeader`) are views of the same bytes without the bulk (tracks,
+map geometry): the reader parses metadata with it and takes the bulk arrays from `raw.waymo_columns`.
+
 The classes live in a private descriptor pool, so importing the official `waymo_open_dataset`
 package in the same process does not clash.
 """
@@ -127,6 +130,17 @@ _MESSAGES: dict[str, list[_FieldSpec]] = {
         ("tracks_to_predict", 11, "RequiredPrediction", True, False, None),
     ],
 }
+# Header views: a Scenario without the bulk (tracks, map geometry), for a parse about ten times faster.
+# The fields they leave out are kept as unknown bytes, unparsed.
+_MESSAGES["MapFeatureHeader"] = [
+    ("id", 1, "int64", False, False, None),
+    ("stop_sign", 7, "StopSign", False, False, None),
+]
+_MESSAGES["ScenarioHeader"] = [
+    (name, number, "MapFeatureHeader" if name == "map_features" else kind, repeated, packed, oneof)
+    for name, number, kind, repeated, packed, oneof in _MESSAGES["Scenario"]
+    if name != "tracks"
+]
 _ONEOFS = {"MapFeature": ["feature_data"]}
 
 
@@ -181,6 +195,7 @@ SpeedBump: Any = CLASSES["SpeedBump"]
 Driveway: Any = CLASSES["Driveway"]
 DynamicMapState: Any = CLASSES["DynamicMapState"]
 TrafficSignalLaneState: Any = CLASSES["TrafficSignalLaneState"]
+ScenarioHeader: Any = CLASSES["ScenarioHeader"]
 
 __all__ = [
     "CLASSES",
@@ -196,12 +211,14 @@ __all__ = [
     "RoadEdge",
     "RoadLine",
     "Scenario",
+    "ScenarioHeader",
     "SpeedBump",
     "StopSign",
     "Track",
     "TrafficSignalLaneState",
     "build_file_descriptor",
     "decode_scenario",
+    "decode_scenario_header",
     "encode_scenario",
 ]
 
@@ -220,3 +237,12 @@ def decode_scenario(data: bytes) -> Any:
 def encode_scenario(scenario: Any) -> bytes:
     """Serialise a `Scenario` message (deterministic field order) to the bytes of one TFRecord payload."""
     return bytes(scenario.SerializeToString(deterministic=True))
+
+
+def decode_scenario_header(data: bytes) -> Any:
+    """Parse a serialised `Scenario` as a `ScenarioHeader`: every field except `tracks`, and of each map
+    feature only `id` and `stop_sign`. The rest is kept as unknown bytes (not checked); raises DecodeError.
+    """
+    header = ScenarioHeader()
+    header.ParseFromString(data)
+    return header
