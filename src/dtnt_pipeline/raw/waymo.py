@@ -306,15 +306,9 @@ def _drop_non_finite_states(
         track = tracks.track_ids[bad_targets[0]]
         message = f"target track {track} has a valid state with non-finite coordinates"
         raise InputError("non_finite", message, scenario_id=scenario_id)
-    for row in np.flatnonzero(np.any(bad, axis=1)):
-        count = int(bad[row].sum())
-        warnings.append(
-            (
-                "non_finite",
-                f"track {tracks.track_ids[row]}: {count} valid states with "
-                "non-finite coordinates marked invalid",
-            )
-        )
+    for row in np.flatnonzero(np.any(bad, axis=1)).tolist():
+        sentence = f"track {tracks.track_ids[row]}: {int(bad[row].sum())} valid state(s) with non-finite"
+        warnings.append(("non_finite", sentence + " coordinates marked invalid"))
     valid = tracks.valid & ~bad
     positions_m = tracks.positions_m.copy()
     positions_m[bad] = np.nan
@@ -347,10 +341,9 @@ def _keep_features(map_columns: MapColumns, warnings: list[Warning_]) -> np.ndar
         keep.append(np.flatnonzero(of_kind & (counts >= fewest)))
         tag = "bad_lane" if kind == PolylineKind.LANE_CENTERLINE else "bad_polyline"
         for index in np.flatnonzero(of_kind & (counts < fewest)).tolist():
-            sentence = (
-                f"{name} {map_columns.ids[index]} has {counts[index]} points (at least {fewest} needed)"
-            )
-            warnings.append((tag, sentence + "; dropped"))
+            points = f"{counts[index]} point{'' if counts[index] == 1 else 's'}"
+            sentence = f"{name} {map_columns.ids[index]} has {points} (at least {fewest} needed); dropped"
+            warnings.append((tag, sentence))
     return np.sort(np.concatenate(keep))
 
 

@@ -1,12 +1,16 @@
 """Column extraction from a Waymo `Scenario`: the bulk arrays (track states, map points) in one go.
 
 Two sources give the same `TrackColumns` / `MapColumns`:
-- `columns_from_wire(payload)`: a numba walk over the protobuf wire format that records where each
-  value lies; numpy then gathers the values. No Python object per state or per map point. It gives up
-  (returns None) on anything it does not expect (a known field with another wire type, a feature with
-  two oneof members, a group, a bad varint), and the caller falls back to
-- `columns_from_proto(message)`: the same arrays read through the protobuf message API (one attribute
-  access per value, about ten times slower).
+- `columns_from_wire(payload)`: a numba walk over the protobuf wire format (two passes: count, then
+  fill) that copies each value's bits into preallocated arrays; numpy then views the bits as floats.
+  No Python object per state or per map point. It gives up (returns None) on anything it does not
+  expect (a known field with another wire type, a feature with two oneof members, a group, a bad
+  varint or length), and the caller falls back to
+- `tracks_from_proto(message)` / `map_from_proto(message)`: the same arrays read through the protobuf
+  message API (one attribute access per value, about ten times slower).
+
+The walk only checks the parts it reads: a corrupt field it skips (say, a lane's neighbours) is not
+noticed, whereas a full protobuf parse would reject the record.
 
 proto2 semantics are kept: an absent optional field reads as 0 / False, the last occurrence wins.
 """
@@ -129,6 +133,7 @@ def map_from_proto(message: Any) -> MapColumns:
 
 @nb.njit(cache=True, nogil=True)
 def _varint(buf: np.ndarray, pos: int, end: int) -> tuple[np.uint64, int]:  # pragma: no cover - jitted
+    """(value, new cursor) of the varint at `pos`; cursor -1 when it runs past `end` or 10 bytes."""
     result = np.uint64(0)
     shift = np.uint64(0)
     while pos < end and shift < 64:
@@ -143,6 +148,7 @@ def _varint(buf: np.ndarray, pos: int, end: int) -> tuple[np.uint64, int]:  # pr
 
 @nb.njit(cache=True, nogil=True)
 def _skip(buf: np.ndarray, pos: int, end: int, wire_type: int) -> int:  # pragma: no cover - jitted
+    """Cursor after a value of `wire_type` at `pos` that nobody reads; -1 for groups or an overrun."""
     if wire_type == 0:
         _, pos = _varint(buf, pos, end)
         return pos
@@ -182,6 +188,7 @@ def _bits(buf: np.ndarray, pos: int, width: int) -> np.uint64:  # pragma: no cov
 def _walk_state(  # pragma: no cover - jitted
     buf: np.ndarray, pos: int, end: int, fill: bool, s: int, state_bits: np.ndarray, valid: np.ndarray
 ) -> int:
+    """Walk ObjectState `s` in buf[pos:end]: value bits into state_bits[:, s], valid[s]; 0 or -1."""
     while pos < end:
         key, pos = _varint(buf, pos, end)
         if pos < 0:
@@ -219,6 +226,7 @@ def _walk_track(  # pragma: no cover - jitted
     state_bits: np.ndarray,
     valid: np.ndarray,
 ) -> int:
+    """Walk Track `t` (its states numbered from `s`): id, type, count into track_scalars[t]; new `s`."""
     first = s
     while pos < end:
         key, pos = _varint(buf, pos, end)
@@ -252,6 +260,7 @@ def _walk_track(  # pragma: no cover - jitted
 def _walk_point(  # pragma: no cover - jitted
     buf: np.ndarray, pos: int, end: int, fill: bool, p: int, point_bits: np.ndarray
 ) -> int:
+    """Walk MapPoint `p`: the bits of x and y into point_bits[p]; 0 or -1."""
     while pos < end:
         key, pos = _varint(buf, pos, end)
         if pos < 0:
@@ -399,7 +408,7 @@ def _walk_scenario(  # pragma: no cover - jitted
     return True
 
 
-# --------------------------------------------------------------------------------------------- gather
+# --------------------------------------------------------------------------------------------- columns
 def _walk(buf: np.ndarray) -> tuple[np.ndarray, ...] | None:
     """Run the two passes of the wire walk; None when the walker gives up."""
     counts = np.zeros(4, dtype=np.int64)
