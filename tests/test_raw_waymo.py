@@ -134,6 +134,19 @@ def test_real_file_map_geometry(real_scenario: Scenario) -> None:
     assert polylines.has_traffic_control[lanes].any() and not polylines.has_traffic_control[~lanes].any()
 
 
+def test_closed_crosswalk_is_not_closed_twice(waymo_payload: bytes, real_scenario: Scenario) -> None:
+    """A crosswalk polygon that already ends on its first point keeps its points as they are."""
+    proto = _proto(waymo_payload)
+    crosswalk = next(f for f in proto.map_features if f.WhichOneof("feature_data") == "crosswalk")
+    first = crosswalk.crosswalk.polygon[0]
+    crosswalk.crosswalk.polygon.add(x=first.x, y=first.y, z=first.z)
+    again = scenario_from_bytes(waymo_proto.encode_scenario(proto))
+    ids = real_scenario.map_polylines.ids.tolist()
+    index = ids.index(str(crosswalk.id))
+    assert again.map_polylines.ids.tolist() == ids
+    assert np.array_equal(again.map_polylines.polyline(index), real_scenario.map_polylines.polyline(index))
+
+
 def test_real_file_crcs(waymo_bytes: bytes, waymo_file: Path) -> None:
     """Both CRCs of every record match the masked CRC-32C; the reader accepts the file."""
     offset, count = 0, 0

@@ -347,29 +347,23 @@ def _keep_features(map_columns: MapColumns, warnings: list[Warning_]) -> np.ndar
     return np.sort(np.concatenate(keep))
 
 
-def _close_polygons(
-    points_m: np.ndarray, offsets: np.ndarray, closed: np.ndarray
+def _polyline_points(
+    map_columns: MapColumns, keep: np.ndarray, closed: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Repeat the first point at the end of each polyline where `closed` (P,) and it is not already there."""
-    if len(closed) == 0:
-        return points_m, offsets
-    starts, ends = offsets[:-1], offsets[1:]
-    add = closed & np.any(points_m[starts] != points_m[ends - 1], axis=-1)
-    if not np.any(add):
-        return points_m, offsets
-    index = np.insert(np.arange(len(points_m)), ends[add], starts[add])
-    new_offsets = offsets.copy()
-    new_offsets[1:] += np.cumsum(add)
-    return points_m[index], new_offsets
+    """(N, 2) points and (P + 1,) offsets of the features `keep` (P,), in that order, in one gather.
 
-
-def _subset_points(map_columns: MapColumns, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2) points and (P + 1,) offsets of the features `keep`, in that order."""
+    Where `closed` (P,) and a polygon's last point differs from its first, the first is repeated at the end.
+    """
+    points_m = map_columns.points_m
     starts, ends = map_columns.offsets[keep], map_columns.offsets[keep + 1]
     offsets = np.zeros(len(keep) + 1, dtype=np.int64)
     np.cumsum(ends - starts, out=offsets[1:])
     index = np.repeat(starts - offsets[:-1], ends - starts) + np.arange(offsets[-1])
-    return map_columns.points_m[index], offsets
+    add = closed & np.any(points_m[starts] != points_m[ends - 1], axis=-1)
+    if np.any(add):
+        index = np.insert(index, offsets[1:][add], starts[add])
+        offsets[1:] += np.cumsum(add)
+    return points_m[index], offsets
 
 
 def _map(meta: Any, map_columns: MapColumns, warnings: list[Warning_]) -> tuple[MapPolylines, np.ndarray]:
@@ -379,14 +373,13 @@ def _map(meta: Any, map_columns: MapColumns, warnings: list[Warning_]) -> tuple[
     each with a (kind, sentence) appended to `warnings`.
     """
     keep = _keep_features(map_columns, warnings)
-    points_m, offsets = _subset_points(map_columns, keep)
     kind_of = {FEATURE_NUMBERS[name]: kind for name, (kind, _) in _MAP_KINDS.items()}
     kinds = np.array([kind_of[which] for which in map_columns.which[keep].tolist()], dtype=np.int8)
     types = map_columns.types[keep].astype(np.int8)
     feature_ids = map_columns.ids[keep]
     is_lane = kinds == PolylineKind.LANE_CENTERLINE
     controlled = np.array(sorted(_traffic_controlled_lanes(meta, map_columns)), dtype=np.int64)
-    points_m, offsets = _close_polygons(points_m, offsets, kinds == PolylineKind.CROSSWALK)
+    points_m, offsets = _polyline_points(map_columns, keep, kinds == PolylineKind.CROSSWALK)
     count = len(keep)
     map_polylines = MapPolylines(
         ids=np.array([str(i) for i in feature_ids.tolist()], dtype=object),

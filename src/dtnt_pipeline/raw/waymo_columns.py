@@ -134,6 +134,8 @@ def map_from_proto(message: Any) -> MapColumns:
 @nb.njit(cache=True, nogil=True)
 def _varint(buf: np.ndarray, pos: int, end: int) -> tuple[np.uint64, int]:  # pragma: no cover - jitted
     """(value, new cursor) of the varint at `pos`; cursor -1 when it runs past `end` or 10 bytes."""
+    if pos < end and buf[pos] < 0x80:  # one-byte varints (most keys and flags) skip the loop
+        return np.uint64(buf[pos]), pos + 1
     result = np.uint64(0)
     shift = np.uint64(0)
     while pos < end and shift < 64:
@@ -199,7 +201,7 @@ def _walk_state(  # pragma: no cover - jitted
             if pos + width > end:
                 return -1
             if fill:
-                state_bits[field - 2, s] = _bits(buf, pos, width)
+                state_bits[field - 2, s] = _bits(buf, pos, 8) if width == 8 else _bits(buf, pos, 4)
             pos += width
         elif field == 11 and wire_type == 0:
             flag, pos = _varint(buf, pos, end)
