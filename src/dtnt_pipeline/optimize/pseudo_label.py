@@ -1,0 +1,126 @@
+"""The offline half of `dtnt pseudo-label`: heatmaps/ -> pseudo_labels/ with the goal-set optimiser.
+
+One pseudo-label shard per heatmap shard, rows in the same order. Each sample's optimiser seed is derived from
+(--seed, sample_id), so the output does not depend on the number of workers or on shard boundaries; with
+--max-evals and no time budget it is bit-for-bit reproducible.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.heatmaps import schema as H
+from dtnt_pipeline.io.arrow import ragged, rows_to_table
+from dtnt_pipeline.io.errors_log import ErrorRecord
+from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
+from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.optimize import pseudo_label_schema as PL
+
+STAGE_DIR = "pseudo_labels"
+
+
+@dataclass(frozen=True)
+class PseudoLabelConfig:
+    """Optimiser settings (hashed into the manifest); time_ms=None with max_evals gives exact reproducibility."""
+
+    heatmaps_dir: str
+    k: int = 6
+    miss_threshold_m: float = 2.0
+    mr_weight: float = 1.0
+    time_ms: float | None = 100.0
+    max_evals: int | None = None
+    seed: int = 0
+    method: str = "default"
+    min_prob: float = 1e-3
+    subdivide: int = 3
+    cell_size_m: float = 1.0
+
+
+def sample_seed(seed: int, sample_id: str) -> int:
+    """A per-sample seed from the run seed and the sample id (stable across runs and machines)."""
+    return (seed * 1_000_003 + zlib.crc32(sample_id.encode())) % (2**32)
+
+
+def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs: np.ndarray) -> dict[str, Any]:
+    from dtnt_pipeline.optimize import optimize_goal_set
+
+    seed = sample_seed(config.seed, sid)
+    result = optimize_goal_set(
+        goals.astype(np.float64), probs.astype(np.float64), k=config.k, miss_threshold_m=config.miss_threshold_m,
+        mr_weight=config.mr_weight, time_ms=config.time_ms, max_evals=config.max_evals, seed=seed,
+        method=config.method, min_prob=config.min_prob, subdivide=config.subdivide,
+        cell_size_m=config.cell_size_m,
+    )  # fmt: skip
+    return {
+        PL.SAMPLE_ID: sid,
+        PL.GOALS: np.asarray(result.goals, dtype=np.float32),
+        PL.EXPECTED_MISS_RATE: float(result.expected_miss_rate),
+        PL.EXPECTED_FDE_M: float(result.expected_fde_m),
+        PL.EXPECTED_COST: float(result.expected_cost),
+        PL.EVALUATIONS: int(result.evaluations),
+        PL.TIME_MS: float(result.elapsed_ms),
+        PL.SEED: seed,
+        PL.MR_WEIGHT: config.mr_weight,
+    }
+
+
+def process_shard(task: ShardTask) -> ShardOutput:
+    """Optimise the goal set of every heatmap in one shard."""
+    config: PseudoLabelConfig = task.config
+    rows: list[dict[str, Any]] = []
+    errors: list[ErrorRecord] = []
+    for name in task.units:
+        path = Path(config.heatmaps_dir) / name
+        table = pq.read_table(path, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS])
+        goal_off, goal_xy = ragged(table.column(H.GOALS))
+        prob_off, prob = ragged(table.column(H.PROBS))
+        for i, sid in enumerate(table.column(H.SAMPLE_ID).to_pylist()):
+            goals = goal_xy[goal_off[i] : goal_off[i + 1]]
+            probs = prob[prob_off[i] : prob_off[i + 1]]
+            if len(goals) == 0:
+                errors.append(ErrorRecord(stage=STAGE_DIR, path=str(path), kind="no_goals", sample_id=sid,
+                                          reason=f"sample {sid} has an empty heatmap; no goal set to optimise"))
+                continue
+            rows.append(_optimise_row(config, sid, goals, probs))
+    return ShardOutput(table=rows_to_table(rows, PL.ARROW_SCHEMA), errors=errors, num_inputs=len(task.units))
+
+
+def pseudo_label(
+    config: PseudoLabelConfig,
+    data_dir: Path,
+    *,
+    executor: Any = None,
+    overwrite: bool = False,
+    fail_fast: bool = False,
+    progress: bool | None = None,
+    shard_index: int | None = None,
+    num_shards: int | None = None,
+) -> StageResult:
+    """Run the optimiser over `config.heatmaps_dir` into `data_dir/pseudo_labels/`."""
+    upstream = require_stage(Path(config.heatmaps_dir), H.STAGE, H.SCHEMA_VERSION)
+    units = [p.name for p in shard_files(Path(config.heatmaps_dir))]
+    if not units:
+        raise StageError(f"{config.heatmaps_dir} holds no heatmap shards")
+    upstream_hash = manifest_hash(upstream)
+    run = StageRun(
+        stage=PL.STAGE,
+        schema_version=PL.SCHEMA_VERSION,
+        out_dir=Path(data_dir) / STAGE_DIR,
+        units=units,
+        process=process_shard,
+        config=config,
+        schema=PL.ARROW_SCHEMA,
+        shard_size=1,
+        input_fingerprint=upstream_hash,
+        upstream={H.STAGE: upstream_hash, **upstream.get("upstream", {})},
+        shard_index=shard_index,
+        num_shards=num_shards,
+    )
+    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
