@@ -89,10 +89,7 @@ def _read_header(handle: BinaryIO, path: Path, index: int, offset: int, file_siz
         raise _framing_error("crc_mismatch", path, index, offset, what)
     needed = HEADER_BYTES + length + FOOTER_BYTES
     if offset + needed > file_size:
-        what = (
-            f"the record needs {needed} bytes but only {file_size - offset} remain in the file "
-            "(truncated file)"
-        )
+        what = f"the record needs {needed} bytes but only {file_size - offset} remain in the file (truncated file)"
         raise _framing_error("truncated_record", path, index, offset, what)
     return int(length)
 

@@ -76,9 +76,7 @@ def find_inputs(paths: Sequence[Path]) -> list[str]:
     found: set[str] = set()
     for path in map(Path, paths):
         if path.is_dir():
-            found.update(
-                str(p.resolve()) for p in path.rglob("*") if _is_tfrecord_name(p.name) and p.is_file()
-            )
+            found.update(str(p.resolve()) for p in path.rglob("*") if _is_tfrecord_name(p.name) and p.is_file())
         elif path.is_file():
             if _is_tfrecord_name(path.name):
                 found.add(str(path.resolve()))
@@ -287,16 +285,12 @@ def _targets(meta: Any, tracks: Tracks, current: int, scenario_id: str) -> tuple
     not_now = ~tracks.valid[targets, current]
     if np.any(not_now):
         bad = int(targets[not_now][0])
-        message = (
-            f"target track {tracks.track_ids[bad]} (index {bad}) is not valid at the current step {current}"
-        )
+        message = f"target track {tracks.track_ids[bad]} (index {bad}) is not valid at the current step {current}"
         raise InputError("too_few_observed", message, scenario_id=scenario_id)
     return targets, difficulty
 
 
-def _drop_non_finite_states(
-    tracks: Tracks, targets: np.ndarray, warnings: list[Warning_], scenario_id: str
-) -> Tracks:
+def _drop_non_finite_states(tracks: Tracks, targets: np.ndarray, warnings: list[Warning_], scenario_id: str) -> Tracks:
     """Mark valid states with non-finite x/y invalid (a warning per track); raises for a target's."""
     bad = tracks.valid & ~np.all(np.isfinite(tracks.positions_m), axis=-1)
     if not np.any(bad):
@@ -347,9 +341,7 @@ def _keep_features(map_columns: MapColumns, warnings: list[Warning_]) -> np.ndar
     return np.sort(np.concatenate(keep))
 
 
-def _polyline_points(
-    map_columns: MapColumns, keep: np.ndarray, closed: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _polyline_points(map_columns: MapColumns, keep: np.ndarray, closed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 2) points and (P + 1,) offsets of the features `keep` (P,), in that order, in one gather.
 
     Where `closed` (P,) and a polygon's last point differs from its first, the first is repeated at the end.
@@ -406,8 +398,6 @@ def _drop_non_finite_polylines(
     if not np.any(bad):
         return map_polylines, types
     for index in np.flatnonzero(bad):
-        warnings.append(
-            ("non_finite", f"map feature {map_polylines.ids[index]} has non-finite points; dropped")
-        )
+        warnings.append(("non_finite", f"map feature {map_polylines.ids[index]} has non-finite points; dropped"))
     keep = np.flatnonzero(~bad)
     return map_polylines.subset(keep), types[keep]

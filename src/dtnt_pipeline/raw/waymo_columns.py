@@ -88,8 +88,7 @@ def tracks_from_proto(message: Any) -> TrackColumns:
     states = list(itertools.chain.from_iterable(track.states for track in tracks))
     count = len(states)
     values: dict[str, np.ndarray] = {
-        name: np.fromiter(map(attrgetter(name), states), dtype=dtype, count=count)
-        for name, dtype in STATE_FIELDS
+        name: np.fromiter(map(attrgetter(name), states), dtype=dtype, count=count) for name, dtype in STATE_FIELDS
     }
     return TrackColumns(
         ids=np.fromiter((t.id for t in tracks), dtype=np.int64, count=len(tracks)),
