@@ -22,8 +22,9 @@ def _time_shard(config: PreprocessConfig, units: list[str], repeat: int) -> floa
     start = time.perf_counter()
     out = process_shard(task)
     elapsed = time.perf_counter() - start
-    assert out.table.num_rows == len(task.units), out.errors[:3]
-    return len(task.units) / elapsed
+    skipped = [e for e in out.errors if e.skipped]
+    assert not skipped, skipped[:3]
+    return out.table.num_rows / elapsed
 
 
 def bench_av1(real: Path, repeat: int) -> None:
@@ -32,11 +33,13 @@ def bench_av1(real: Path, repeat: int) -> None:
     for city, path in sorted(maps.items()):
         start = time.perf_counter()
         parsed = parse_city_map(path)
-        print(f"argoverse1 map {city}: {parsed.polylines.num_polylines} lanes loaded in "
-              f"{time.perf_counter() - start:.2f} s")
+        print(
+            f"argoverse1 map {city}: {parsed.polylines.num_polylines} lanes loaded in "
+            f"{time.perf_counter() - start:.2f} s"
+        )
     units = sorted(str(p) for p in (real / "argoverse1").rglob("*.csv"))
     config = PreprocessConfig(format="argoverse1", inputs=(), map_dir=str(real / "argoverse1" / "map_files"))
-    print(f"argoverse1: {_time_shard(config, units, repeat):.0f} scenarios/s per core")
+    print(f"argoverse1: {_time_shard(config, units, repeat):.0f} samples (= scenarios) per second per core")
 
 
 def bench_other(real: Path, fmt: str, pattern: str, repeat: int) -> None:
@@ -51,14 +54,15 @@ def bench_other(real: Path, fmt: str, pattern: str, repeat: int) -> None:
     except (ImportError, AssertionError) as exc:
         print(f"{fmt}: not measured ({exc})")
         return
-    print(f"{fmt}: {rate:.1f} samples/s per core")
+    print(f"{fmt}: {rate:.1f} samples per second per core")
 
 
 def main() -> None:
     """Parse arguments and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--real-samples", type=Path,
-                        default=Path(__file__).resolve().parents[2] / "shared" / "real_samples")
+    parser.add_argument(
+        "--real-samples", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "real_samples"
+    )
     parser.add_argument("--repeat", type=int, default=20)
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")

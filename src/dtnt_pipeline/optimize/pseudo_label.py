@@ -85,8 +85,15 @@ def process_shard(task: ShardTask) -> ShardOutput:
             goals = goal_xy[goal_off[i] : goal_off[i + 1]]
             probs = prob[prob_off[i] : prob_off[i + 1]]
             if len(goals) == 0:
-                errors.append(ErrorRecord(stage=STAGE_DIR, path=str(path), kind="no_goals", sample_id=sid,
-                                          reason=f"sample {sid} has an empty heatmap; no goal set to optimise"))
+                errors.append(
+                    ErrorRecord(
+                        stage=STAGE_DIR,
+                        path=str(path),
+                        kind="no_goals",
+                        sample_id=sid,
+                        reason=f"sample {sid} has an empty heatmap; no goal set to optimise",
+                    )
+                )
                 continue
             rows.append(_optimise_row(config, sid, goals, probs))
     return ShardOutput(table=rows_to_table(rows, PL.ARROW_SCHEMA), errors=errors, num_inputs=len(task.units))
