@@ -14,9 +14,10 @@ def main() -> None:
 
 
 def _register() -> None:
-    from dtnt_pipeline.cli import merge, preprocess
+    from dtnt_pipeline.cli import evaluate, merge, preprocess
 
     main.add_command(preprocess.preprocess)
+    main.add_command(evaluate.evaluate)
     main.add_command(merge.merge_manifests)
 
 
