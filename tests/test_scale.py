@@ -9,6 +9,7 @@ import shutil
 import signal
 import socket
 import sys
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,7 +74,9 @@ def _assert_same_output(out: Path, reference: Path) -> None:
 # --- dask ---------------------------------------------------------------------------------------------------
 
 
-def test_dask_local_cluster_gives_the_same_shards(av1_dir: Path, reference: Path, tmp_path: Path) -> None:
+def test_dask_local_cluster_gives_the_same_shards(
+    av1_dir: Path, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from distributed import LocalCluster
 
     from dtnt_pipeline.io.dask_executor import DaskExecutor
@@ -90,8 +93,14 @@ def test_dask_local_cluster_gives_the_same_shards(av1_dir: Path, reference: Path
     with cluster:
         executor = DaskExecutor(cluster.scheduler_address)
         result = preprocess(_config(av1_dir), tmp_path / "work", executor=executor, progress=False)
-    assert result.num_rows == 43 and result.num_shards == NUM_SHARDS
-    _assert_same_output(tmp_path / "work" / "vectors", reference)
+        assert result.num_rows == 43 and result.num_shards == NUM_SHARDS
+        _assert_same_output(tmp_path / "work" / "vectors", reference)
+        # errors are per task: a worker's full disk comes back as that task's StageError (the workers are threads
+        # of this process here, so the patched writer reaches them)
+        monkeypatch.setattr(atomic.pq, "write_table", _disk_full_at_shard_2(atomic.pq.write_table))
+        with pytest.raises(StageError, match="No space left on device"):
+            preprocess(_config(av1_dir), tmp_path / "full", executor=executor, progress=False)
+    assert not shard_path(tmp_path / "full" / "vectors", 2).exists()
 
 
 def _free_port() -> int:
@@ -278,18 +287,22 @@ def test_sigkilled_worker_then_rerun_gives_the_same_rows(
     assert len(ids) == len(set(ids)) == 21
 
 
+def _disk_full_at_shard_2(real_write: Callable[..., None]) -> Callable[..., None]:
+    """A Parquet writer that fills the disk half-way through shard 2 (and writes the others normally)."""
+
+    def write(table: object, where: object, **kwargs: object) -> None:
+        if "part-00002" in str(where):
+            Path(str(where)).write_bytes(b"PAR1 partial")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(where))
+        real_write(table, where, **kwargs)
+
+    return write
+
+
 def test_full_disk_is_a_clear_error_and_keeps_earlier_shards(
     av1_dir: Path, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real_write = atomic.pq.write_table
-
-    def disk_full_at_shard_2(table, where, **kwargs):  # type: ignore[no-untyped-def]
-        if "part-00002" in str(where):
-            Path(where).write_bytes(b"PAR1 partial")
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(where))
-        return real_write(table, where, **kwargs)
-
-    monkeypatch.setattr(atomic.pq, "write_table", disk_full_at_shard_2)
+    monkeypatch.setattr(atomic.pq, "write_table", _disk_full_at_shard_2(atomic.pq.write_table))
     out_dir = tmp_path / "work" / "vectors"
     code, out = _cli(av1_dir, tmp_path / "work")
     assert code == 1 and f"error: cannot write to {out_dir}: No space left on device" in out, out

@@ -114,9 +114,10 @@ def check_shards(stage_dir: Path, jobs: dict[int, dict[str, Any]], planned: int)
     if missing:
         names = ", ".join(f"{SHARD_PATTERN.format(index=i)} (job {i % count})" for i in missing[:10])
         more = f" and {len(missing) - 10} more" if len(missing) > 10 else ""
+        owners = ", ".join(str(job) for job in sorted({i % count for i in missing}))
         raise StageError(
-            f"{stage_dir} lacks {len(missing)} of {planned} planned shards: {names}{more}. Re-run those jobs "
-            f"(--shard-index J --num-shards {count}) to write them, then merge again"
+            f"{stage_dir} lacks {len(missing)} of {planned} planned shards: {names}{more}. Re-run job(s) {owners} "
+            f"(--shard-index J --num-shards {count}, same options) to write them, then merge again"
         )
     stray = sorted(present - set(range(planned)))
     if stray:

@@ -388,7 +388,9 @@ def remove_stale_temp_files(out_dir: Path) -> None:
         path.unlink(missing_ok=True)
 
 
-def write_complete_manifest(out_dir: Path, manifest: dict[str, Any], shards: Sequence[tuple[int, int]]) -> dict:
+def write_complete_manifest(
+    out_dir: Path, manifest: dict[str, Any], shards: Sequence[tuple[int, int]]
+) -> dict[str, Any]:
     """Write `errors.jsonl` and the complete `manifest.json` (base `manifest` + counts + shards); return it."""
     entries, counts = summarise_shards(out_dir, shards)
     write_errors_log(out_dir, [index for index, _ in shards])
