@@ -15,9 +15,11 @@ def main() -> None:
 
 def _register() -> None:
     from dtnt_pipeline.cli import evaluate, preprocess
+    from dtnt_pipeline.cli import plot as plot_cli
 
     main.add_command(preprocess.preprocess)
     main.add_command(evaluate.evaluate)
+    main.add_command(plot_cli.plot)
 
 
 _register()
