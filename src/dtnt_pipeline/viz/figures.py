@@ -229,7 +229,8 @@ def plot_mr_vs_budget(
     for name, rates in mr_by_method.items():
         mr = 100 * np.asarray(rates, dtype=np.float64)
         if len(mr) == 1:
-            ax.axhline(mr[0], linestyle="--", linewidth=1.2, color="0.4", label=f"{name} ({mr[0]:.1f}%)")
+            flat = np.full(len(budgets), mr[0])
+            ax.plot(budgets, flat, linestyle="--", linewidth=1.2, color="0.4", label=f"{name} ({mr[0]:.1f}%)")
         elif len(mr) == len(budgets):
             ax.plot(budgets, mr, marker="o", linewidth=1.6, label=name)
         else:

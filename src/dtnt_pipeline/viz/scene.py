@@ -35,6 +35,7 @@ HEATMAP_FIT_FRACTION = 1e-3  # heatmap points at least this fraction of the peak
 MIN_VIEW_HALF_M = 15.0
 MARGIN_FRACTION = 0.12
 MIN_MARGIN_M = 5.0
+MARKER_PAD_M = 2.0  # least room kept around the points a view fits, even where the map window ends
 NICE_LENGTHS_M = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 
 # zorder per layer, bottom to top (the ground truth over predicted trajectories, under predicted goals)
@@ -259,7 +260,8 @@ def _fit_interval(center: float, half: float, lo: float, hi: float) -> tuple[flo
 
 def view_box(scene: Scene, selections: Sequence[Selection] = ()) -> Box:
     """A square view fitting the target history, future, predictions and heatmap with a margin, clipped to
-    the map window (it stays square unless the window is narrower)."""
+    the map window (it stays square unless the window is narrower); the clip never comes closer than
+    MARKER_PAD_M to a fitted point, so predictions that leave the map stay visible."""
     pts = _focus_points(scene, selections)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     center = (lo + hi) / 2
@@ -268,8 +270,9 @@ def view_box(scene: Scene, selections: Sequence[Selection] = ()) -> Box:
     clip = map_window(scene)
     if clip.xmax - clip.xmin < 1.0 or clip.ymax - clip.ymin < 1.0:
         return Box(center[0] - half, center[0] + half, center[1] - half, center[1] + half)
-    xs = _fit_interval(float(center[0]), half, min(clip.xmin, lo[0]), max(clip.xmax, hi[0]))
-    ys = _fit_interval(float(center[1]), half, min(clip.ymin, lo[1]), max(clip.ymax, hi[1]))
+    pad = MARKER_PAD_M  # focus points outside the window stay visible, markers whole
+    xs = _fit_interval(float(center[0]), half, min(clip.xmin, lo[0] - pad), max(clip.xmax, hi[0] + pad))
+    ys = _fit_interval(float(center[1]), half, min(clip.ymin, lo[1] - pad), max(clip.ymax, hi[1] + pad))
     return Box(xs[0], xs[1], ys[0], ys[1])
 
 
