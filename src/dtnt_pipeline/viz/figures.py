@@ -28,6 +28,7 @@ from dtnt_pipeline.evaluation.metrics import MISS_THRESHOLD_M, displacement_metr
 from dtnt_pipeline.io.atomic import write_bytes_atomic
 from dtnt_pipeline.viz.load import Scene, Selection, load_scenes, load_selections
 from dtnt_pipeline.viz.scene import (
+    MAX_LEGEND_ENTRIES,
     METRICS_K,
     draw_scene,
     legend_handles,
@@ -41,7 +42,6 @@ SCENE_SIZE_IN = (8.5, 6.5)
 PANEL_SIZE_IN = (5.0, 5.6)  # one --compare panel (title of two lines included)
 LEGEND_ENTRY_IN = 1.55  # width of one legend entry under a figure
 LEGEND_ROW_IN = 0.24
-MAX_LEGEND_ENTRIES = 8
 GRID_CELL_IN = 4.0
 CHART_SIZE_IN = (7.0, 4.5)
 LOSS_PANEL_IN = (4.2, 3.0)
@@ -110,7 +110,9 @@ def plot_scene(scene: Scene, selection: Selection | None = None, out: Path | Non
     fig = new_figure(SCENE_SIZE_IN)
     ax = fig.add_subplot()
     heat = draw_scene(ax, scene, selection, fontsize=10)
-    fig.legend(handles=legend_handles(scene, selection), loc="outside right upper", fontsize=9, frameon=False)
+    fig.legend(
+        handles=legend_handles([scene], selection is not None), loc="outside right upper", fontsize=9, frameon=False
+    )
     _heatmap_colorbar(fig, heat, ax)
     return _finish(fig, out)
 
@@ -136,7 +138,7 @@ def plot_comparison(scene: Scene, selections: Mapping[str, Selection], out: Path
         text = metrics_text(selection_metrics(scene, selection))
         draw_scene(ax, scene, selection, box=box, title=f"{name}\n{text}" if text else name, fontsize=10)
     fig.suptitle(scene.sample_id, fontsize=11)
-    _bottom_legend(fig, legend_handles(scene, next(iter(selections.values()))), fig.get_figwidth())
+    _bottom_legend(fig, legend_handles([scene], True), fig.get_figwidth())
     return _finish(fig, out)
 
 
@@ -178,8 +180,7 @@ def plot_grid(
             continue
         title = _short_title(scenes[i], chosen[i], prefixes[i] if prefixes else "")
         draw_scene(ax, scenes[i], chosen[i], title=title, annotate=False, fontsize=8)
-    first = next((s for s in chosen if s is not None), None)
-    _bottom_legend(fig, legend_handles(scenes[0], first), fig.get_figwidth())
+    _bottom_legend(fig, legend_handles(scenes, any(s is not None for s in chosen)), fig.get_figwidth())
     return _finish(fig, out)
 
 

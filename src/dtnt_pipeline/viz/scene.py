@@ -36,6 +36,7 @@ MIN_VIEW_HALF_M = 15.0
 MARGIN_FRACTION = 0.12
 MIN_MARGIN_M = 5.0
 MARKER_PAD_M = 2.0  # least room kept around the points a view fits, even where the map window ends
+MAX_LEGEND_ENTRIES = 11  # five map styles, agents, target, candidates, heatmap, prediction, ground truth
 NICE_LENGTHS_M = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 
 # zorder per layer, bottom to top (the ground truth over predicted trajectories, under predicted goals)
@@ -190,28 +191,46 @@ def draw_scale_bar(ax: Axes, fontsize: float = 8) -> None:
     """A scale bar in metres at the lower left (call after the limits are set)."""
     xmin, xmax = ax.get_xlim()
     length = nice_length_m(xmax - xmin)
-    bar = AnchoredSizeBar(ax.transData, length, f"{length:g} m", "lower left", pad=0.4, borderpad=0.4, sep=3,
-                          frameon=False, size_vertical=0, color="black", fontproperties={"size": fontsize})  # fmt: skip
+    bar = AnchoredSizeBar(ax.transData, length, f"{length:g} m", "lower left", pad=0.3, borderpad=0.4, sep=3,
+                          frameon=True, size_vertical=0, color="black", fontproperties={"size": fontsize})  # fmt: skip
     bar.size_bar.get_children()[0].set_linewidth(2.0)
+    bar.patch.set(facecolor="white", alpha=0.75, edgecolor="none")
     ax.add_artist(bar)
 
 
-def legend_handles(scene: Scene, selection: Selection | None) -> list[Line2D]:
-    """Legend proxies for the layers present in a panel."""
-    handles = [
-        Line2D([], [], color=LANE_COLOR, lw=1, label="lane centerline"),
-        Line2D([], [], color=AGENT_COLOR, lw=1, marker="o", ms=3, label="other agents"),
-        Line2D([], [], color=TARGET_COLOR, lw=2, marker="^", ms=5, label="target history"),
-    ]
-    if np.isin(scene.map_polyline_kind, [PolylineKind.LANE_BOUNDARY_LEFT, PolylineKind.LANE_BOUNDARY_RIGHT]).any():
-        handles.insert(1, Line2D([], [], color=BOUNDARY_COLOR, lw=1, ls="--", label="lane boundary"))
-    if scene.candidates is not None:
+_MAP_LABELS = {
+    int(PolylineKind.LANE_CENTERLINE): "lane centerline",
+    int(PolylineKind.LANE_BOUNDARY_LEFT): "lane boundary",
+    int(PolylineKind.LANE_BOUNDARY_RIGHT): "lane boundary",
+    int(PolylineKind.ROAD_LINE): "road line",
+    int(PolylineKind.ROAD_EDGE): "road edge",
+    int(PolylineKind.CROSSWALK): "crosswalk",
+}
+
+
+def _map_handles(kinds: np.ndarray) -> list[Line2D]:
+    """One legend proxy per map-polyline style present (left and right boundaries share one)."""
+    handles: dict[str, Line2D] = {}
+    for kind in sorted({int(k) for k in np.unique(kinds)} & set(_MAP_STYLES)):
+        style, label = _MAP_STYLES[kind], _MAP_LABELS[kind]
+        handles.setdefault(label, Line2D([], [], color=str(style["colors"]), lw=1.2, ls=str(style["linestyles"]),
+                                         label=label))  # fmt: skip
+    return list(handles.values())
+
+
+def legend_handles(scenes: Sequence[Scene], with_prediction: bool) -> list[Line2D]:
+    """Legend proxies for the layers present in any of `scenes` (at most MAX_LEGEND_ENTRIES), in draw order."""
+    handles = _map_handles(np.concatenate([s.map_polyline_kind for s in scenes]))
+    if any((~s.agent_is_target).any() for s in scenes):
+        handles.append(Line2D([], [], color=AGENT_COLOR, lw=1, marker="o", ms=3, label="other agents"))
+    handles.append(Line2D([], [], color=TARGET_COLOR, lw=2, marker="^", ms=5, label="target history"))
+    if any(s.candidates is not None for s in scenes):
         handles.append(Line2D([], [], color=CANDIDATE_COLOR, lw=0, marker="o", ms=2, label="goal candidates"))
-    if scene.heatmap is not None:
+    if any(s.heatmap is not None for s in scenes):
         handles.append(Line2D([], [], color="#cb181d", lw=0, marker="s", ms=4, label="heatmap"))
-    if selection is not None:
+    if with_prediction:
         handles.append(Line2D([], [], color=PREDICTION_COLOR, lw=2, marker="*", ms=9, label="prediction"))
-    if scene.future_valid.any():
+    if any(s.future_valid.any() for s in scenes):
         handles.append(Line2D([], [], color=TRUTH_COLOR, lw=2, marker="o", ms=5, label="ground truth"))
     return handles
 
