@@ -7,7 +7,6 @@ import struct
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -15,6 +14,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.evaluation.schema import predictions_table
 from dtnt_pipeline.goals import schema as G
+from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.vectors import to_world
@@ -22,9 +22,6 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
 from dtnt_pipeline.viz import figures, load, scene
 from tests.helpers import invoke
 
-HEATMAP_SCHEMA = pa.schema(
-    [("sample_id", pa.string()), ("goals", pa.list_(pa.list_(pa.float32(), 2))), ("probs", pa.list_(pa.float32()))]
-)
 # (lateral, longitudinal) endpoint offsets in the sample's frame, growing linearly along the future
 OFFSETS = {
     "nms": ([(3.0, 0.0), (0.0, 1.5), (-2.5, 0.0)], [0.5, 0.3, 0.2]),
@@ -53,9 +50,10 @@ def _write_heatmaps(work: Path) -> None:
         goals = np.asarray(vectors, dtype=np.float32)[:, :2]
         d = np.hypot(*(goals - np.asarray(future[-1])).T)
         p = np.exp(-(d**2) / 8.0) + 1e-5
-        rows.append({"sample_id": sid, "goals": goals, "probs": (p / p.sum()).astype(np.float32)})
+        rows.append({H.SAMPLE_ID: sid, H.GOALS: goals, H.PROBS: (p / p.sum()).astype(np.float32),
+                     H.NUM_CANDIDATES: len(goals), H.LANES_KEPT: 0})  # fmt: skip
     (work / "heatmaps").mkdir()
-    pq.write_table(rows_to_table(rows, HEATMAP_SCHEMA), work / "heatmaps" / "part-00000.parquet")
+    pq.write_table(rows_to_table(rows, H.ARROW_SCHEMA), work / "heatmaps" / "part-00000.parquet")
 
 
 def _write_predictions(work: Path, selector: str) -> Path:

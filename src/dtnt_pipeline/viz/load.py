@@ -19,15 +19,12 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.goals import schema as G
+from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.manifest import iter_batches, read_manifest, require_stage, shard_files
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors.frame import to_normalised
 
-HEATMAPS_STAGE = "heatmaps"
-HEATMAP_SAMPLE_ID = "sample_id"
-HEATMAP_GOALS = "goals"  # (N, 2) float32 normalised
-HEATMAP_PROBS = "probs"  # (N,)
 DEFAULT_WINDOW_HALF_WIDTH_M = 50.0
 EXAMPLE_IDS = 3
 
@@ -183,22 +180,28 @@ def _goal_candidates(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, np.
 
 def heatmaps_present(data_dir: Path) -> bool:
     """Whether WORK/heatmaps holds shards."""
-    return bool(shard_files(Path(data_dir) / HEATMAPS_STAGE))
+    return bool(shard_files(Path(data_dir) / H.STAGE))
 
 
 def load_heatmaps(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, Heatmap]:
-    """Heatmaps of the given samples from WORK/heatmaps (StageError when there is none)."""
-    heat_dir = Path(data_dir) / HEATMAPS_STAGE
+    """Heatmaps of the given samples from WORK/heatmaps (StageError when there is none).
+
+    Shards are read as they are (hand-made tables need only sample_id, goals, probs); a manifest, when there
+    is one, must be that of a complete heatmaps stage of this schema version.
+    """
+    heat_dir = Path(data_dir) / H.STAGE
     if not heatmaps_present(data_dir):
         raise StageError(f"{heat_dir} has no heatmaps: run `dtnt pseudo-label` first")
-    table = filter_rows(heat_dir, sample_ids, [HEATMAP_SAMPLE_ID, HEATMAP_GOALS, HEATMAP_PROBS])
-    goals, probs = table.column(HEATMAP_GOALS), table.column(HEATMAP_PROBS)
+    if read_manifest(heat_dir) is not None:
+        require_stage(heat_dir, H.STAGE, H.SCHEMA_VERSION)
+    table = filter_rows(heat_dir, sample_ids, [H.SAMPLE_ID, H.GOALS, H.PROBS])
+    goals, probs = table.column(H.GOALS), table.column(H.PROBS)
     return {
         sid: Heatmap(
             goals=row_array(goals, i).astype(np.float64).reshape(-1, 2),
             probs=row_array(probs, i).astype(np.float64).ravel(),
         )
-        for sid, i in _index(table, HEATMAP_SAMPLE_ID).items()
+        for sid, i in _index(table, H.SAMPLE_ID).items()
     }
 
 
@@ -228,7 +231,7 @@ def _scene_heatmaps(data_dir: Path, sample_ids: Sequence[str], heatmaps: bool | 
     heat = load_heatmaps(data_dir, sample_ids)
     missing = [s for s in sample_ids if s not in heat]
     if heatmaps and missing:
-        raise StageError(f"{Path(data_dir) / HEATMAPS_STAGE} has no heatmap for {', '.join(missing[:EXAMPLE_IDS])}")
+        raise StageError(f"{Path(data_dir) / H.STAGE} has no heatmap for {', '.join(missing[:EXAMPLE_IDS])}")
     return heat
 
 
