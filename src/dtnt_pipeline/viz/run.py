@@ -67,6 +67,8 @@ def _grid_selection(found: dict[str, Selection], compare: tuple[str, ...] | None
 
 def _plot_random(config: PlotConfig, count: int) -> None:
     ids = random_sample_ids(Path(config.data_dir) / S.STAGE, count, config.seed)
+    if not ids:
+        raise StageError(f"{Path(config.data_dir) / S.STAGE} holds no samples")
     scenes = load_scenes(config.data_dir, ids, heatmaps=config.heatmaps)
     found = load_selections(config.predictions, scenes)
     save_figure(plot_grid(scenes, [_grid_selection(f, config.compare) for f in found]), config.out)
