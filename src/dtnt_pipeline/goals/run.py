@@ -8,7 +8,6 @@ candidate, non-finite map). Loaders join the two by ``sample_id``.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +37,6 @@ from dtnt_pipeline.io.stage import (
     ShardTask,
     StageResult,
     StageRun,
-    plan_tasks,
     run_stage,
 )
 from dtnt_pipeline.vectors import schema as vs
@@ -226,11 +224,6 @@ def input_fingerprint(vectors_dir: Path, manifest: dict[str, Any], units: list[s
     return stable_hash([manifest_hash(manifest), sizes])
 
 
-def _count_samples(vectors_dir: Path, run: StageRun) -> int:
-    """Rows of the vectors shards this run covers (the samples, for the error rate)."""
-    return sum(pq.ParquetFile(vectors_dir / u).metadata.num_rows for t in plan_tasks(run) for u in t.units)
-
-
 def sample_goals_stage(
     config: GoalConfig,
     data_dir: Path,
@@ -245,7 +238,7 @@ def sample_goals_stage(
     """Run `dtnt sample-goals` on `data_dir/vectors/` into `data_dir/goals/` and return the counts.
 
     The result's num_inputs is the number of vectors rows read (samples), not of shards, so its error_rate is
-    the share of samples skipped.
+    the share of samples skipped (each shard reports its row count as its inputs).
     """
     vectors_dir = Path(data_dir) / UPSTREAM_DIR
     manifest = require_stage(vectors_dir, vs.STAGE, vs.SCHEMA_VERSION)
@@ -264,5 +257,4 @@ def sample_goals_stage(
         shard_index=shard_index,
         num_shards=num_shards,
     )
-    result = run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
-    return dataclasses.replace(result, num_inputs=_count_samples(vectors_dir, run))
+    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)

@@ -52,6 +52,7 @@ from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
 
 SHARD_PATTERN = "part-{index:05d}.parquet"
+NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)
 _SHARD_RE = re.compile(r"^part-(?P<index>\d+)\.parquet$")
 
 
@@ -173,6 +174,8 @@ def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, 
     """Run `process` on one shard and commit its error sidecar, then its parquet (the commit point)."""
     output = process(task)
     table = output.table.cast(schema) if output.table.schema != schema else output.table
+    metadata = {**(table.schema.metadata or {}), NUM_INPUTS_KEY: str(output.num_inputs).encode()}
+    table = table.replace_schema_metadata(metadata)
     out_dir = Path(task.out_dir)
     with writing(out_dir):
         write_jsonl_atomic(shard_errors_path(out_dir, task.index), (e.to_json() for e in output.errors))
@@ -349,6 +352,8 @@ def _run_tasks(
 def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[list[dict[str, Any]], dict[str, int]]:
     """(manifest shard entries, counts) of committed shards given as (index, number of input units).
 
+    A shard's input count is the one its `process` reported (kept in the Parquet metadata), else its units.
+
     Reads only Parquet footers and the error sidecars, one record at a time (memory does not grow with the
     dataset). StageError when a shard is missing.
     """
@@ -360,7 +365,10 @@ def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[
         path = shard_path(out_dir, index)
         if not path.exists():
             raise StageError(f"{out_dir} lacks shard {path.name}: run the stage again to write it")
-        entries.append({"name": path.name, "rows": pq.ParquetFile(path).metadata.num_rows, "inputs": inputs})
+        file = pq.ParquetFile(path)
+        recorded = (file.schema_arrow.metadata or {}).get(NUM_INPUTS_KEY)
+        entries.append({"name": path.name, "rows": file.metadata.num_rows,
+                        "inputs": int(recorded) if recorded is not None else inputs})  # fmt: skip
         for record in iter_errors(shard_errors_path(out_dir, index)):
             skipped += 1 if record.get("skipped", True) else 0
             warnings += 0 if record.get("skipped", True) else 1

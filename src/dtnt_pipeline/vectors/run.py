@@ -86,9 +86,14 @@ def process_shard(task: ShardTask) -> ShardOutput:
     vcfg = VectorConfig(window_half_width_m=config.window_half_width_m)
     rows: list[dict[str, Any]] = []
     errors: list[ErrorRecord] = []
+    num_inputs = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
     for unit in task.units:
+        num_inputs += 1
+        first = True
         try:
             for item in read_unit(config.format, unit, city_maps):
+                num_inputs += 0 if first else 1
+                first = False
                 if isinstance(item, InputError):
                     errors.append(record_from_exception(STAGE_DIR, unit, item))
                     continue
@@ -98,7 +103,7 @@ def process_shard(task: ShardTask) -> ShardOutput:
         except Exception as exc:  # one bad input must never stop the others
             errors.append(record_from_exception(STAGE_DIR, unit, exc, scenario_id=Path(unit).stem))
     errors = list(dict.fromkeys(errors))  # a city map's warnings repeat for each of its scenarios
-    return ShardOutput(table=rows_to_table(rows, S.ARROW_SCHEMA), errors=errors, num_inputs=len(task.units))
+    return ShardOutput(table=rows_to_table(rows, S.ARROW_SCHEMA), errors=errors, num_inputs=num_inputs)
 
 
 def input_fingerprint(units: list[str]) -> str:
