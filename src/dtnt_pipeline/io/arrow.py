@@ -29,15 +29,15 @@ def list_column(values: Sequence[Any], field_type: pa.DataType) -> pa.Array:
     if pa.types.is_fixed_size_list(inner):
         width = inner.list_size
         dtype = inner.value_type.to_pandas_dtype()
-        arrays = [np.asarray(v, dtype=dtype).reshape(-1, width) for v in values]
+        arrays: list[np.ndarray] = [np.asarray(v, dtype=dtype).reshape(-1, width) for v in values]
         flat = np.concatenate([a.ravel() for a in arrays]) if arrays else np.zeros(0, dtype=dtype)
         child = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=inner.value_type), width)
         return pa.ListArray.from_arrays(pa.array(_offsets([len(a) for a in arrays])), child, type=field_type)
     dtype = inner.to_pandas_dtype()
-    arrays = [np.asarray(v, dtype=dtype).ravel() for v in values]
-    flat = np.concatenate(arrays) if arrays else np.zeros(0, dtype=dtype)
+    arrays_1d: list[np.ndarray] = [np.asarray(v, dtype=dtype).ravel() for v in values]
+    flat = np.concatenate(arrays_1d) if arrays_1d else np.zeros(0, dtype=dtype)
     return pa.ListArray.from_arrays(
-        pa.array(_offsets([len(a) for a in arrays])), pa.array(flat, type=inner), type=field_type
+        pa.array(_offsets([len(a) for a in arrays_1d])), pa.array(flat, type=inner), type=field_type
     )
 
 
@@ -48,7 +48,7 @@ def rows_to_table(rows: Sequence[dict[str, Any]], schema: pa.Schema) -> pa.Table
 
 
 def ragged(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
-    """(offsets (R + 1,), values) of a list column; values are (n, w) for fixed-size-list children."""
+    """(offsets (R + 1,), values) of a list column; values are (n, w) for (fixed-size) list children."""
     array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
     offsets = array.offsets.to_numpy().astype(np.int64)
     offsets -= offsets[0]
@@ -56,6 +56,9 @@ def ragged(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
     if pa.types.is_fixed_size_list(flat.type):
         width = flat.type.list_size
         return offsets, flat.flatten().to_numpy(zero_copy_only=False).reshape(-1, width)
+    if pa.types.is_list(flat.type) or pa.types.is_large_list(flat.type):  # list<list<T>> of uniform width
+        inner = flat.flatten().to_numpy(zero_copy_only=False)
+        return offsets, inner.reshape(len(flat), -1) if len(flat) else inner.reshape(0, 0)
     return offsets, flat.to_numpy(zero_copy_only=False)
 
 
