@@ -1,0 +1,125 @@
+"""Continuous miss-rate refinement by annealed soft coverage (numba).
+
+The hit indicator [|y - x| <= r] is replaced by s = smoothstep(z), z = (r^2 - |y - x|^2) / (2 r tau)
+(0 for z <= -1, 1 for z >= 1, 3u^2 - 2u^3 with u = (z + 1) / 2 between: a band about tau metres wide
+around the circle, compact, so only points near some circle cost anything). A point is missed with soft
+probability prod_g (1 - s_g); the soft miss rate sum_i w_i prod_g (1 - s_ig) is smooth in all goals
+jointly, so gradient steps move goals together (chains of goals along a lane shift as one). Annealing tau
+towards 0 approaches the exact objective; the caller keeps whichever exactly-evaluated set is best.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_CUT = 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def soft_miss(
+    pos: np.ndarray, points: np.ndarray, w: np.ndarray, r: float, tau: float, grad: np.ndarray
+) -> float:
+    """Soft miss rate of goals pos (k, 2) metres; its gradient (k, 2) per metre into grad."""
+    k = pos.shape[0]
+    grad[:, :] = 0.0
+    scale = 1.0 / (2.0 * r * tau)
+    s = np.zeros(k)
+    ds = np.zeros(k)
+    total = 0.0
+    for i in range(points.shape[0]):
+        prod = 1.0
+        near = False
+        s[:] = 0.0
+        ds[:] = 0.0
+        for g in range(k):
+            dx = points[i, 0] - pos[g, 0]
+            dy = points[i, 1] - pos[g, 1]
+            z = (r * r - dx * dx - dy * dy) * scale
+            if z <= -1.0:
+                s[g] = 0.0
+                ds[g] = 0.0
+                continue
+            if z >= 1.0:
+                prod = 0.0
+                break
+            near = True
+            u = 0.5 * (z + 1.0)
+            s[g] = u * u * (3.0 - 2.0 * u)
+            ds[g] = 3.0 * u * (1.0 - u)
+            prod *= 1.0 - s[g]
+        total += w[i] * prod
+        if not near or prod == 0.0:
+            continue
+        for g in range(k):
+            if ds[g] == 0.0:
+                continue
+            c = -w[i] * (prod / (1.0 - s[g])) * ds[g] * 2.0 * scale
+            grad[g, 0] += c * (points[i, 0] - pos[g, 0])
+            grad[g, 1] += c * (points[i, 1] - pos[g, 1])
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def near_points(pos: np.ndarray, points: np.ndarray, reach_m: float) -> np.ndarray:
+    """Indices of the points within reach_m of some goal of pos (k, 2) metres."""
+    keep = np.empty(points.shape[0], dtype=np.int64)
+    n = 0
+    r2 = reach_m * reach_m
+    for i in range(points.shape[0]):
+        for g in range(pos.shape[0]):
+            dx = points[i, 0] - pos[g, 0]
+            dy = points[i, 1] - pos[g, 1]
+            if dx * dx + dy * dy <= r2:
+                keep[n] = i
+                n += 1
+                break
+    return keep[:n]
+
+
+@numba.njit(cache=True, nogil=True)
+def anneal(pos, points, w, r, taus, max_iters, step_m):  # type: ignore[no-untyped-def]
+    """descend at each tau in turn (pos (k, 2) metres, in place), on the points that can matter.
+
+    Returns evaluations. Goals move at most max_iters * step growth per stage, so points beyond the
+    sigmoid cut-off plus 1 m of every goal are left out of the stage.
+    """
+    evals = 0
+    for t in range(taus.shape[0]):
+        reach = math.sqrt(r * r + 2.0 * r * taus[t] * _CUT) + 1.0
+        idx = near_points(pos, points, reach)
+        evals += descend(pos, points[idx], w[idx], r, taus[t], max_iters, step_m)
+    return evals
+
+
+@numba.njit(cache=True, nogil=True)
+def descend(pos, points, w, r, tau, max_iters, step_m):  # type: ignore[no-untyped-def]
+    """Normalised gradient descent with backtracking on the soft miss rate, pos (k, 2) in place.
+
+    Each step moves the goal with the largest gradient by `step` metres (others in proportion); the step
+    grows x1.5 after a success and halves after a failure; stops below 1 mm. Returns evaluations.
+    """
+    grad = np.empty_like(pos)
+    trial_grad = np.empty_like(pos)
+    f = soft_miss(pos, points, w, r, tau, grad)
+    evals = 1
+    step = step_m
+    for _ in range(max_iters):
+        gmax = 0.0
+        for g in range(pos.shape[0]):
+            gmax = max(gmax, math.sqrt(grad[g, 0] ** 2 + grad[g, 1] ** 2))
+        if gmax <= 0.0 or step < 1e-3:
+            break
+        trial = pos - (step / gmax) * grad
+        ft = soft_miss(trial, points, w, r, tau, trial_grad)
+        evals += 1
+        if ft < f:
+            pos[:, :] = trial
+            grad[:, :] = trial_grad
+            f = ft
+            step *= 1.5
+        else:
+            step *= 0.5
+    return evals

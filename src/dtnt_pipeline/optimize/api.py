@@ -1,0 +1,135 @@
+"""Public entry points: optimise a goal set for a heatmap, and the stage-2 neighbourhood search."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dtnt_pipeline.optimize import _rng
+from dtnt_pipeline.optimize.budget import Budget
+from dtnt_pipeline.optimize.default import default_goals
+from dtnt_pipeline.optimize.hill_climb import climb, hill_climb
+from dtnt_pipeline.optimize.objective import (
+    cell_centres,
+    expected_errors,
+    prepare_heatmap,
+    validate_objective,
+)
+from dtnt_pipeline.optimize.result import GoalSetResult
+
+METHODS = ("default", "hill-climb")
+
+
+def _every_point(points: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
+    """(k, 2): every point once (k >= M), the rest copies of the heaviest point. Zero expected cost."""
+    extra = np.repeat(points[int(np.argmax(weights))][None, :], k - points.shape[0], axis=0)
+    return np.concatenate([points, extra]).astype(np.float64)
+
+
+def _result(
+    goals: np.ndarray, points: np.ndarray, weights: np.ndarray, *, threshold_m: float, mr: float,
+    budget: Budget, method: str,
+) -> GoalSetResult:  # fmt: skip
+    miss, fde = expected_errors(goals[None], points, weights, miss_threshold_m=threshold_m)
+    return GoalSetResult(
+        goals=np.ascontiguousarray(goals, dtype=np.float64),
+        expected_miss_rate=float(miss[0]),
+        expected_fde_m=float(fde[0]),
+        expected_cost=float(mr * miss[0] + (1.0 - mr) * fde[0]),
+        evaluations=budget.used,
+        elapsed_ms=budget.elapsed_ms(),
+        method=method,
+    )
+
+
+def optimize_goal_set(
+    goals: np.ndarray,
+    probs: np.ndarray,
+    *,
+    k: int = 6,
+    miss_threshold_m: float = 2.0,
+    mr_weight: float = 1.0,
+    time_ms: float | None = 100.0,
+    max_evals: int | None = None,
+    seed: int = 0,
+    method: str = "default",
+    min_prob: float = 1e-3,
+    subdivide: int = 3,
+    cell_size_m: float = 1.0,
+    restarts: int = 8,
+) -> GoalSetResult:
+    """A set of k goals minimising mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] under a heatmap.
+
+    goals: (N, 2) metres, the heatmap cell centres (lattice spacing cell_size_m); probs: (N,) >= 0
+    (normalised here). Cells below min_prob are dropped (the most probable is kept), each kept cell is
+    split into subdivide x subdivide sub-goals, and expectations are over the kept mass renormalised
+    (see `objective`). A miss is a minimum distance > miss_threshold_m.
+    Budget: time_ms wall-clock milliseconds for this call (preparation included) and/or max_evals goal-set
+    evaluations; with max_evals and time_ms=None the result depends only on the inputs and seed.
+    method: "default" (see `default`) or "hill-climb" (the paper's Algorithm 1 with `restarts` restarts
+    sharing the budget, see `hill_climb`). Returns a GoalSetResult with goals (k, 2) metres.
+    ValueError on invalid input.
+    """
+    budget = Budget(time_ms, max_evals)
+    validate_objective(k, miss_threshold_m, mr_weight)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    points, weights = prepare_heatmap(
+        goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m
+    )
+    rng = np.random.default_rng(seed)
+    t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
+    if k >= points.shape[0]:
+        out = _every_point(points, weights, int(k))
+    elif method == "default":
+        cells = cell_centres(points, int(subdivide))
+        out = default_goals(points, weights, k=int(k), t2=t2, mr=mr, budget=budget, rng=rng, cells=cells)
+    else:
+        out, _ = hill_climb(
+            points, weights, k=int(k), budget=budget, rng=rng, t2=t2, mr=mr, restarts=restarts
+        )
+    return _result(out, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method=method)
+
+
+def neighbourhood_search(
+    initial_goals: np.ndarray,
+    goals: np.ndarray,
+    probs: np.ndarray,
+    *,
+    num_perturbations: int = 100,
+    seed: int = 0,
+    rng: np.random.Generator | None = None,
+    miss_threshold_m: float = 2.0,
+    mr_weight: float = 1.0,
+    min_prob: float = 1e-3,
+    subdivide: int = 3,
+    cell_size_m: float = 1.0,
+    move_prob: float = 0.3,
+    step_m: float = 1.0,
+    accept_prob: float = 0.01,
+) -> GoalSetResult:
+    """Stage-2 pseudo-label: Algorithm 1 run for num_perturbations steps from initial_goals (k, 2) metres.
+
+    Each step perturbs the current set (each goal with probability move_prob by U(-step_m, step_m) m in x
+    and y) and accepts it when better or with probability accept_prob; the best of the initial set and the
+    num_perturbations perturbed sets is returned (evaluations = num_perturbations + 1). goals (N, 2) metres
+    and probs (N,) are the heatmap, prepared as in `optimize_goal_set`. `rng` overrides `seed`.
+    """
+    start = np.asarray(initial_goals, dtype=np.float64)
+    if start.ndim != 2 or start.shape[1] != 2 or start.shape[0] < 1 or not np.all(np.isfinite(start)):
+        raise ValueError(f"initial_goals must be a finite (k, 2) array, got shape {start.shape}")
+    if int(num_perturbations) != num_perturbations or num_perturbations < 0:
+        raise ValueError(f"num_perturbations must be a non-negative integer, got {num_perturbations!r}")
+    validate_objective(start.shape[0], miss_threshold_m, mr_weight)
+    budget = Budget(None, int(num_perturbations) + 1)
+    points, weights = prepare_heatmap(
+        goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m
+    )
+    state = _rng.new_state(rng if rng is not None else np.random.default_rng(seed))
+    t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
+    best, _ = climb(
+        start, points, weights, budget, state,
+        t2=t2, mr=mr, move_prob=move_prob, step_m=step_m, accept_prob=accept_prob,
+    )  # fmt: skip
+    return _result(
+        best, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method="neighbourhood"
+    )

@@ -1,0 +1,238 @@
+"""The project's own optimiser (method="default"), chosen by `bench/optimizer.py`.
+
+- Miss rate (mr_weight = 1): weighted maximum coverage over the sub-goal points: greedy start, best-
+  improvement swap local search with exact incremental gains (k * M swaps per pass), iterated local search
+  (kick one or two goals, search again) for `_MR_DISCRETE_SHARE` of the budget; then continuous
+  refinement: each goal in turn moves to the best of a local grid of offsets (1/12 m within 0.5 m, then
+  1/48 m within 1/12 m), evaluated exactly, until no goal moves.
+- minFDE (mr_weight = 0): continuous k-median: k-median++ seeding, Lloyd iterations with Weiszfeld steps
+  to a local minimum, then iterated relocation of one goal (to a point drawn in proportion to weight x
+  distance) followed by Lloyd again, keeping improvements; a final compass search polishes.
+- Mixed weights: the best of both results under the mixed objective, then compass search on it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dtnt_pipeline.optimize import _coverage as cov
+from dtnt_pipeline.optimize import _median as med
+from dtnt_pipeline.optimize import _rng
+from dtnt_pipeline.optimize._refine import refine_pass
+from dtnt_pipeline.optimize._soft import anneal
+from dtnt_pipeline.optimize.budget import Budget
+from dtnt_pipeline.optimize.objective import cross_lists, set_cost, transpose_lists
+
+MR_DISCRETE_SHARE = 0.3
+N_ELITES = 8
+MR_REFINE_SHARE = 0.3
+N_ANNEAL = 3
+SOFT_TAUS = (1.0, 0.5, 0.25, 0.12, 0.06, 0.03)
+SOFT_ITERS = 50
+SOFT_STEP_M = 0.2
+_FDE_ILS_SHARE = 0.9
+_LLOYD_ITERS = 200
+_LLOYD_TOL = 1e-7
+_NO_LIMIT = 1 << 62
+
+
+def _grid(step_m: float, half_m: float) -> np.ndarray:
+    """(O, 2) offsets on a square grid of spacing step_m within +-half_m, zero excluded."""
+    a = np.arange(-half_m, half_m + 1e-9, step_m)
+    x, y = np.meshgrid(a, a, indexing="ij")
+    off = np.stack([x.ravel(), y.ravel()], axis=1)
+    return off[(off**2).sum(axis=1) > 1e-18]
+
+
+def _compass(step_m: float) -> np.ndarray:
+    """(8, 2) offsets: the 8 compass directions at distance step_m."""
+    ang = np.arange(8) * (np.pi / 4)
+    return step_m * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+
+
+MR_GRIDS = (_grid(1 / 12, 0.5), _grid(1 / 48, 1 / 12))
+COMPASS = tuple(_compass(0.5 / 2**i) for i in range(7))
+
+
+def _left(budget: Budget) -> int:
+    left = budget.evals_left()
+    return _NO_LIMIT if left is None else left
+
+
+@dataclass(frozen=True)
+class CoverageLists:
+    """Candidate goal positions cands (C, 2) metres and the CSR lists cand -> points (cp), point -> cands (pc)."""
+
+    cands: np.ndarray
+    cp: tuple[np.ndarray, np.ndarray]
+    pc: tuple[np.ndarray, np.ndarray]
+
+    @staticmethod
+    def build(cands: np.ndarray, points: np.ndarray, threshold_m: float) -> CoverageLists:
+        """Lists of the (cand, point) pairs within threshold_m (inclusive)."""
+        cands = np.ascontiguousarray(cands, dtype=np.float64)
+        cp = cross_lists(cands, points, threshold_m)
+        return CoverageLists(cands, cp, transpose_lists(cp[0], cp[1], points.shape[0]))
+
+    def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(cp_ptr, cp_idx, pc_ptr, pc_idx) for the kernels."""
+        return (*self.cp, *self.pc)
+
+
+def _start(lists: CoverageLists, wq: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cnt (M,) and gain (C,) of the selection sel (entries -1 are empty), wq (M,) fixed-point weights."""
+    cnt = np.zeros(wq.shape[0], dtype=np.int64)
+    gain = cov.initial_gain(lists.cp[0], lists.cp[1], wq)
+    for j in sel[sel >= 0]:
+        cov.add(int(j), *lists.args(), wq, cnt, gain)
+    return cnt, gain
+
+
+def coverage_elites(
+    lists: CoverageLists, weights: np.ndarray, *, k: int, budget: Budget, rng: np.random.Generator,
+    n_elites: int,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Distinct good selections of k candidates for the hit rate, best first: (E, k) int64, values (E,)
+    (fixed-point hit rates, see `_coverage.quantise`).
+
+    Greedy start, swap local search (always run in full), then iterated local search while the budget
+    lasts; every local optimum is offered to the elite pool. Needs k < C. Unused rows have value -1.
+    """
+    wq = cov.quantise(weights)
+    sel = np.full(k, -1, dtype=np.int64)
+    cnt, gain = _start(lists, wq, sel)
+    c = lists.cands.shape[0]
+    budget.spend(cov.greedy_fill(sel, 0, *lists.args(), wq, cnt, gain))
+    extra, touched = np.zeros(c, dtype=np.int64), np.empty(c, dtype=np.int64)
+    budget.spend(cov.local_search(sel, *lists.args(), wq, cnt, gain, extra, touched))
+    elite_sel, elite_val = np.zeros((n_elites, k), dtype=np.int64), np.full(n_elites, -1, dtype=np.int64)
+    cov.offer(elite_sel, elite_val, sel, cov.covered_weight(cnt, wq))
+    state = _rng.new_state(rng)
+    per_iter = 1.0  # the first chunk is one iteration, timed
+    while not budget.exhausted():
+        n = budget.chunk(per_iter, cap=64)
+        t0 = time.perf_counter()
+        budget.spend(cov.iterated_local_search(
+            sel, elite_sel, elite_val, *lists.args(), wq, cnt, gain, state, n, _left(budget)
+        ))  # fmt: skip
+        per_iter = max((time.perf_counter() - t0) / n, 1e-9)
+    order = np.argsort(-elite_val, kind="stable")
+    keep = order[elite_val[order] >= 0]
+    return elite_sel[keep], elite_val[keep]
+
+
+def refine_goals(
+    pos: np.ndarray, points: np.ndarray, weights: np.ndarray, offsets: tuple[np.ndarray, ...], *,
+    t2: float, mr: float, budget: Budget,
+) -> None:  # fmt: skip
+    """Exact one-goal-at-a-time pattern search over each offset set (O, 2) in turn, pos (k, 2) in place."""
+    for off in offsets:
+        moved = True
+        while moved and not budget.exhausted():
+            evals, moved = refine_pass(pos, points, weights, t2, mr, off, _left(budget))
+            budget.spend(evals)
+
+
+def median_search(
+    points: np.ndarray, weights: np.ndarray, *, k: int, budget: Budget, rng: np.random.Generator
+) -> np.ndarray:
+    """minFDE optimum: k-median++ seeding, Lloyd-Weiszfeld, iterated relocation. Returns (k, 2) metres."""
+    state = _rng.new_state(rng)
+    pos = np.empty((k, 2))
+    budget.spend(med.seed_plus_plus(pos, points, weights, state))
+    _, evals = med.median_ils(pos, points, weights, state, 0, _LLOYD_ITERS, _LLOYD_TOL, _NO_LIMIT)
+    budget.spend(evals)
+    per_iter = 1.0  # the first chunk is one iteration, timed
+    while not budget.exhausted():
+        n = budget.chunk(per_iter, cap=32)
+        t0 = time.perf_counter()
+        _, evals = med.median_ils(pos, points, weights, state, n, _LLOYD_ITERS, _LLOYD_TOL, _left(budget))
+        per_iter = max((time.perf_counter() - t0) / n, 1e-9)
+        budget.spend(evals)
+    return pos
+
+
+def _refined_elites(lists, points, weights, elites, *, t2, budget):  # type: ignore[no-untyped-def]
+    """Each elite (best first, while the budget lasts, the first always) refined on the first grid:
+    a list of (exact cost, goals (k, 2)) sorted by cost."""
+    out = []
+    for e in range(elites.shape[0]):
+        if e > 0 and budget.exhausted():
+            break
+        pos = lists.cands[elites[e]].copy()
+        refine_goals(pos, points, weights, MR_GRIDS[:1], t2=t2, mr=1.0, budget=budget)
+        budget.spend(1)
+        out.append((set_cost(pos, points, weights, t2, 1.0), pos))
+    out.sort(key=lambda item: item[0])
+    return out
+
+
+def _anneal_refine(pos, points, weights, *, t2, budget):  # type: ignore[no-untyped-def]
+    """Soft-coverage annealing of a copy of pos (k, 2), then exact grid refinement: (cost, goals)."""
+    trial = pos.copy()
+    r = float(np.sqrt(t2))
+    for tau in SOFT_TAUS:
+        if budget.exhausted():
+            break
+        budget.spend(anneal(trial, points, weights, r, np.array([tau]), SOFT_ITERS, SOFT_STEP_M))
+    refine_goals(trial, points, weights, MR_GRIDS, t2=t2, mr=1.0, budget=budget)
+    budget.spend(1)
+    return set_cost(trial, points, weights, t2, 1.0), trial
+
+
+def _miss_goals(points, weights, *, k, t2, budget, rng, cells=None):  # type: ignore[no-untyped-def]
+    cands = points if cells is None or cells.shape[0] <= k else cells
+    lists = CoverageLists.build(cands, points, float(np.sqrt(t2)))
+    discrete = budget.share(MR_DISCRETE_SHARE)
+    elites, _ = coverage_elites(lists, weights, k=k, budget=discrete, rng=rng, n_elites=N_ELITES)
+    budget.spend(discrete.used)
+    polish = budget.share(MR_REFINE_SHARE)
+    refined = _refined_elites(lists, points, weights, elites, t2=t2, budget=polish)
+    budget.spend(polish.used)
+    best_cost, best = refined[0]
+    for n, (_, pos) in enumerate(refined[:N_ANNEAL]):
+        if n > 0 and budget.exhausted():
+            break
+        cost, goals = _anneal_refine(pos, points, weights, t2=t2, budget=budget)
+        if cost < best_cost:
+            best_cost, best = cost, goals
+    return best
+
+
+def _fde_goals(points, weights, *, k, t2, mr, budget, rng):  # type: ignore[no-untyped-def]
+    ils = budget.share(_FDE_ILS_SHARE)
+    pos = median_search(points, weights, k=k, budget=ils, rng=rng)
+    budget.spend(ils.used)
+    refine_goals(pos, points, weights, COMPASS, t2=t2, mr=mr, budget=budget)
+    return pos
+
+
+def _mixed_goals(points, weights, *, k, t2, mr, budget, rng, cells):  # type: ignore[no-untyped-def]
+    first = budget.share(0.4)
+    a = _miss_goals(points, weights, k=k, t2=t2, budget=first, rng=rng, cells=cells)
+    budget.spend(first.used)
+    second = budget.share(0.6)
+    b = median_search(points, weights, k=k, budget=second, rng=rng)
+    budget.spend(second.used + 2)
+    pos = a if set_cost(a, points, weights, t2, mr) <= set_cost(b, points, weights, t2, mr) else b
+    refine_goals(pos, points, weights, COMPASS, t2=t2, mr=mr, budget=budget)
+    return pos
+
+
+def default_goals(
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    rng: np.random.Generator, cells: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
+    """The default method: goals (k, 2) metres for points (M, 2) metres, weights (M,), k < M.
+
+    t2: the miss threshold squared (m^2); mr: mr_weight in [0, 1]; cells: (C, 2) metres, the kept cell
+    centres (candidate goals of the discrete miss-rate search; the points themselves when None).
+    """
+    if mr >= 1.0:
+        return _miss_goals(points, weights, k=k, t2=t2, budget=budget, rng=rng, cells=cells)
+    if mr <= 0.0:
+        return _fde_goals(points, weights, k=k, t2=t2, mr=mr, budget=budget, rng=rng)
+    return _mixed_goals(points, weights, k=k, t2=t2, mr=mr, budget=budget, rng=rng, cells=cells)
