@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
-from goal_helper import make_goals
+from tests.goal_helper import make_goals
 
 
 def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None, shard_size: int = 8) -> Path:

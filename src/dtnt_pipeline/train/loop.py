@@ -1,0 +1,154 @@
+"""The epoch machinery shared by `dtnt train-stage1` and `dtnt train-setpred`.
+
+A run directory holds model.pt, checkpoints/epoch-NNN.pt (atomic, after every epoch) and metrics.jsonl
+(train/checkpoint.py, train/metrics.py). `run_epochs` runs the remaining epochs of a `LoopState` (fresh, or
+restored from the last checkpoint by `restore`), saving a checkpoint and a metrics record after each one.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, TypeVar
+
+import torch
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.train.checkpoint import (
+    CHECKPOINT_DIR,
+    MODEL_FILE,
+    checkpoint_path,
+    latest_checkpoint,
+    save_checkpoint,
+)
+from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
+
+# Payload sections compared on resume; a training-config key listed in `resumable` may differ.
+RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "model_config"),
+                 ("training data", "data_hashes"))  # fmt: skip
+
+
+ModelT = TypeVar("ModelT", bound=torch.nn.Module)
+
+
+@dataclass
+class LoopState(Generic[ModelT]):
+    """What a checkpoint restores: the model, Adam, its step schedule and the number of finished epochs."""
+
+    model: ModelT
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.StepLR
+    epoch: int = 0
+
+    def payload(self) -> dict[str, Any]:
+        """The resumable part of an epoch checkpoint."""
+        return {
+            "state_dict": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "epoch": self.epoch,
+        }
+
+
+def new_state(model: ModelT, lr: float, lr_step: int, lr_decay: float) -> LoopState[ModelT]:
+    """Adam at `lr`, multiplied by `lr_decay` every `lr_step` epochs."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=lr_step, gamma=lr_decay)
+    return LoopState(model, optimizer, scheduler)
+
+
+def resolve_device(name: str) -> torch.device:
+    """`auto` -> cuda when available, else cpu; otherwise the named device (StageError if cuda is missing)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise StageError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
+    """Create RUN_DIR; StageError when it holds a run and neither `resume` nor `overwrite` is set."""
+    existing = [run_dir / MODEL_FILE, run_dir / METRICS_FILE, run_dir / CHECKPOINT_DIR]
+    if resume or not any(p.exists() for p in existing):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        return
+    if not overwrite:
+        raise StageError(
+            f"{run_dir} already holds a training run: pass --resume to continue it, "
+            "--overwrite to start again, or choose another --out"
+        )
+    for path in existing:
+        if path.is_dir():
+            for child in path.glob("*"):
+                child.unlink()
+            path.rmdir()
+        elif path.exists():
+            path.unlink()
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def restore(
+    state: LoopState[Any],
+    run_dir: Path,
+    meta: dict[str, Any],
+    read: Callable[[Path, torch.device], dict[str, Any]],
+    device: torch.device,
+    resumable: Sequence[str],
+) -> None:
+    """Load the last epoch checkpoint of `run_dir` into `state` (nothing when there is none).
+
+    StageError when its settings or data (RESUME_CHECKS sections of `meta`) differ, except the training
+    settings named in `resumable`.
+    """
+    path = latest_checkpoint(run_dir)
+    if path is None:
+        return
+    saved = read(path, device)
+    for name, key in RESUME_CHECKS:
+        a, b = saved.get(key), meta.get(key)
+        if key == "train_config":
+            a = {k: v for k, v in (a or {}).items() if k not in resumable}
+            b = {k: v for k, v in (b or {}).items() if k not in resumable}
+        if a != b:
+            raise StageError(f"cannot resume {run_dir}: its {name} differ ({a} vs {b})")
+    state.model.load_state_dict(saved["state_dict"])
+    state.optimizer.load_state_dict(saved["optimizer"])
+    state.scheduler.load_state_dict(saved["scheduler"])
+    state.epoch = int(saved["epoch"])
+
+
+def progress_bar(total: int, epoch: int, epochs: int, enabled: bool | None) -> Any:
+    """A tqdm bar over the samples of one epoch (shown on a terminal only when `enabled` is None)."""
+    from tqdm.auto import tqdm
+
+    disable = (not sys.stderr.isatty()) if enabled is None else not enabled
+    return tqdm(total=total, desc=f"epoch {epoch}/{epochs}", unit="sample", disable=disable, leave=False)
+
+
+def run_epochs(
+    state: LoopState[Any],
+    run_dir: Path,
+    meta: dict[str, Any],
+    epochs: int,
+    one_epoch: Callable[[int], dict[str, Any]],
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run epochs state.epoch .. epochs - 1 (`one_epoch(epoch)` trains one and returns its record, without
+    stepping the scheduler); after each: scheduler step, checkpoint {meta + state}, metrics record.
+
+    Returns the last record (the last logged one when nothing is left to run).
+    """
+    log = MetricsLog(run_dir, keep_epochs=state.epoch)
+    record = log.records[-1] if log.records else {}
+    for epoch in range(state.epoch, epochs):
+        lr = state.optimizer.param_groups[0]["lr"]
+        record = {"epoch": epoch + 1, "lr": lr, **one_epoch(epoch)}
+        state.scheduler.step()
+        state.epoch = epoch + 1
+        save_checkpoint(checkpoint_path(run_dir, epoch + 1), {**meta, **state.payload()})
+        log.append(record)
+        if on_epoch is not None:
+            on_epoch(record)
+    return record
