@@ -16,6 +16,8 @@ def main() -> None:
 def _register() -> None:
     from dtnt_pipeline.cli import evaluate, goals, merge, preprocess, train
     from dtnt_pipeline.cli import plot as plot_cli
+    from dtnt_pipeline.cli import predict as predict_cli
+    from dtnt_pipeline.cli import setpred as setpred_cli
 
     main.add_command(preprocess.preprocess)
     main.add_command(evaluate.evaluate)
@@ -23,6 +25,9 @@ def _register() -> None:
     main.add_command(merge.merge_manifests)
     main.add_command(goals.sample_goals)
     main.add_command(train.train_stage1_command)
+    main.add_command(setpred_cli.train_setpred_command)
+    main.add_command(predict_cli.predict)
+    main.add_command(predict_cli.ablation)
 
 
 _register()

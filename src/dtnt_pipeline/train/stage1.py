@@ -81,7 +81,9 @@ def _meta(
     }
 
 
-def train_epoch(state: LoopState[Stage1Model], batches: Iterable[Stage1Batch], device: torch.device, bar: Any) -> dict[str, Any]:
+def train_epoch(
+    state: LoopState[Stage1Model], batches: Iterable[Stage1Batch], device: torch.device, bar: Any
+) -> dict[str, Any]:
     """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion; returns the mean loss parts."""
     state.model.train()
     sums: dict[str, float] = {}

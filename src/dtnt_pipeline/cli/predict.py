@@ -1,0 +1,93 @@
+"""`dtnt predict` and `dtnt ablation`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from dtnt_pipeline.cli.common import stage_errors
+
+_DIR = click.Path(exists=True, file_okay=False, path_type=Path)
+_FILE = click.Path(dir_okay=False, path_type=Path)
+
+
+@click.command()
+@click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with vectors/ and goals/.")
+@click.option("--checkpoint", required=True, type=_FILE,
+              help="train-setpred's model.pt (or a stage-1 model.pt for --selector optimize|nms).")  # fmt: skip
+@click.option("--out", "out_path", required=True, type=_FILE, help="predictions.parquet to write.")
+@click.option("--selector", type=click.Choice(["setpred", "optimize", "nms"]), default="setpred", show_default=True)
+@click.option("--k", type=click.IntRange(min=1), default=None, help="Goals per sample [default: the model's, or 6].")
+@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
+              help="optimize: time budget per sample.")  # fmt: skip
+@click.option("--mr-weight", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
+              help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
+@click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
+@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+def predict(
+    data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
+    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str,
+) -> None:  # fmt: skip
+    """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
+
+    \b
+    Example:
+      dtnt predict --data work/val --checkpoint runs/setpred/model.pt --out predictions.parquet
+    """
+    from dtnt_pipeline.evaluation.predict import PredictConfig, Predictor
+    from dtnt_pipeline.evaluation.predict import predict as run_predict
+    from dtnt_pipeline.evaluation.selectors import Selector
+    from dtnt_pipeline.train.loop import resolve_device
+
+    with stage_errors():
+        if k is None:
+            k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
+        choice = Selector(selector, k=k, mr_weight=mr_weight, time_ms=time_ms, seed=seed,
+                          nms_threshold_m=nms_threshold_m)  # fmt: skip
+        result = run_predict(data_dir, checkpoint, out_path, PredictConfig(choice, batch_size, device))
+    click.echo(
+        f"{out_path}: {result['rows']} predictions ({choice.label}) for {result['samples']} samples, "
+        f"{result['skipped']} without goal candidates, {result['ms_per_sample']:.1f} ms/sample"
+    )
+
+
+@click.command()
+@click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with vectors/ and goals/.")
+@click.option("--checkpoint", required=True, type=_FILE, help="train-setpred's model.pt (or a stage-1 model.pt).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Directory for ablation.md, ablation.json and predictions/.")  # fmt: skip
+@click.option("--truth", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="truth.parquet from `dtnt synth`: expected MR / minFDE over the true distribution.")  # fmt: skip
+@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
+              help="Optimiser time budget per sample.")  # fmt: skip
+@click.option("--nms-thresholds-m", default="1.0,1.5,2.0,2.5,3.0,3.5,4.0", show_default=True,
+              help="Comma-separated NMS thresholds of the sweep.")  # fmt: skip
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True)
+def ablation(
+    data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float, nms_thresholds_m: str,
+    batch_size: int, seed: int, device: str,
+) -> None:  # fmt: skip
+    """Goal selection compared on the same heatmaps (the paper's Table 5): NMS sweep, optimisation, set predictor.
+
+    \b
+    Example:
+      dtnt ablation --data work/val --checkpoint runs/setpred/model.pt --out reports/ablation --truth truth.parquet
+    """
+    from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
+
+    try:
+        thresholds = tuple(float(t) for t in nms_thresholds_m.split(",") if t.strip())
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--nms-thresholds-m") from exc
+    config = AblationConfig(nms_thresholds_m=thresholds, time_ms=time_ms, seed=seed, batch_size=batch_size,
+                            device=device)  # fmt: skip
+    with stage_errors():
+        payload = run_ablation(data_dir, checkpoint, out_dir, config, truth)
+    click.echo((out_dir / "ablation.md").read_text())
+    click.echo(json.dumps({"rows": len(payload["rows"]), "out": str(out_dir)}))

@@ -1,0 +1,94 @@
+"""`dtnt train-setpred`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.model.setpred import SetPredictorConfig
+from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES
+
+_DIR = click.Path(file_okay=False, path_type=Path)
+
+
+def describe(record: dict[str, Any]) -> str:
+    """One line per epoch: train losses and label search time; validation expected MR / minFDE."""
+    t = record["train"]
+    text = (
+        f"epoch {record['epoch']}: loss {t['loss']:.3f} (set {t['set']:.3f}, head {t['head']:.3f}), "
+        f"best-head E[cost] {t['best_head_cost']:.3f}, labels {t['label_ms_per_sample']:.1f} ms/sample, "
+        f"{t['samples_per_s']:.0f} samples/s"
+    )
+    if "val" in record:
+        v = record["val"]
+        text += f"; val E[MR] {v['expected_MR']:.1%}, E[minFDE] {v['expected_minFDE']:.2f} m"
+        if "offline_expected_MR" in v:
+            text += f" (offline optimum {v['offline_expected_MR']:.1%}, {v['offline_expected_minFDE']:.2f} m)"
+    return text
+
+
+@click.command("train-setpred")
+@click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with heatmaps/ (+ pseudo_labels/).")
+@click.option(
+    "--checkpoint",
+    "stage1",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The stage-1 model.pt that made the heatmaps (embedded in the output).",
+)
+@click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
+@click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory with heatmaps/ to validate on.")
+@click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True)
+@click.option(
+    "--label-source",
+    type=click.Choice(LABEL_SOURCES),
+    default="neighbourhood",
+    show_default=True,
+    help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/.",
+)
+@click.option("--heads", type=click.IntRange(min=1), default=12, show_default=True)
+@click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
+@click.option(
+    "--mr-weight",
+    type=click.FloatRange(0.0, 1.0),
+    default=1.0,
+    show_default=True,
+    help="Objective: mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].",
+)
+@click.option("--perturbations", type=click.IntRange(min=0), default=100, show_default=True, help="L.")
+@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True)
+@click.option("--max-goals", type=click.IntRange(min=1), default=256, show_default=True, help="Heatmap goals encoded.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True)
+@click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,
+              help="Learning-rate factor applied after every epoch.")  # fmt: skip
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
+def train_setpred_command(
+    data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str, heads: int,
+    k: int, mr_weight: float, perturbations: int, hidden: int, max_goals: int, batch_size: int, lr: float,
+    lr_decay: float, seed: int, device: str, resume: bool, overwrite: bool,
+) -> None:  # fmt: skip
+    """Train the goal set predictor (stage 2) on DATA/heatmaps; stage 1 stays frozen.
+
+    \b
+    Example:
+      dtnt train-setpred --data work/train --val-data work/val --checkpoint runs/stage1/model.pt --out runs/setpred
+    """
+    config = SetpredTrainConfig(
+        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,
+        label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
+    )  # fmt: skip
+    model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals)
+    with stage_errors():
+        result = train_setpred(data_dir, stage1, run_dir, config, model_config, val_dir=val_dir, resume=resume,
+                               overwrite=overwrite, on_epoch=lambda r: click.echo(describe(r)))  # fmt: skip
+    click.echo(
+        f"{result.run_dir / 'model.pt'}: goal set predictor after {config.epochs} epochs ({result.epochs_run} run now)"
+    )

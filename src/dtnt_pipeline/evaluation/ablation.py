@@ -1,0 +1,150 @@
+"""`dtnt ablation`: the paper's Table 5 (goal selection) on one dataset, every method on the same heatmaps.
+
+One stage-1 pass per batch feeds every selector: NMS at each threshold of a sweep, the offline optimiser with
+the minFDE objective (mr_weight 0) and with the MR objective (mr_weight 1), and the set predictor when the
+checkpoint has one. Each selector's predictions are written to OUT/predictions/<name>.parquet and scored by
+`evaluation.evaluate.evaluate` (K = 6; with --truth also the expected MR / minFDE over the true future
+distribution). As in the paper, NMS is reported at its best threshold for each metric (minFDE and MR).
+OUT/ablation.json holds every row and the whole sweep; OUT/ablation.md the table.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.config import config_dict
+from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.evaluate import evaluate
+from dtnt_pipeline.evaluation.predict import Predictor, iter_batches, open_data, prediction_table, to_world_frame
+from dtnt_pipeline.evaluation.selectors import Selector
+from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
+from dtnt_pipeline.train.loop import resolve_device
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """Sweep and budgets: NMS thresholds (metres), the optimiser's time (ms per sample) or evaluations."""
+
+    nms_thresholds_m: tuple[float, ...] = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
+    k: int = 6
+    time_ms: float | None = 100.0
+    max_evals: int | None = None
+    seed: int = 0
+    batch_size: int = 64
+    device: str = "auto"
+
+
+def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:
+    """NMS at every threshold, the optimiser with both objectives, and the set predictor if there is one."""
+    budget = {"time_ms": config.time_ms, "max_evals": config.max_evals, "seed": config.seed}
+    selectors = [Selector("nms", k=config.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
+    selectors += [Selector("optimize", k=config.k, mr_weight=w, **budget) for w in (0.0, 1.0)]  # type: ignore[arg-type]
+    return selectors + ([Selector("setpred", k=config.k)] if has_setpred else [])
+
+
+def _file_name(selector: Selector) -> str:
+    if selector.name == "nms":
+        return f"nms-{selector.nms_threshold_m:g}m.parquet"
+    return f"optimize-mr{selector.mr_weight:g}.parquet" if selector.name == "optimize" else "setpred.parquet"
+
+
+def write_predictions(
+    predictor: Predictor, data_dir: Path, out_dir: Path, selectors: list[Selector], batch_size: int
+) -> dict[Selector, dict[str, Any]]:
+    """One pass over DATA writing each selector's predictions file; per selector {path, ms_per_sample}."""
+    info = open_data(predictor, data_dir)
+    cfg = predictor.stage1.config
+    paths = {s: out_dir / "predictions" / _file_name(s) for s in selectors}
+    paths[selectors[0]].parent.mkdir(parents=True, exist_ok=True)
+    seconds = dict.fromkeys(selectors, 0.0)
+    samples = 0
+    with contextlib.ExitStack() as stack:
+        writers = {}
+        for s, path in paths.items():
+            sink = stack.enter_context(open_atomic(path, "wb"))
+            writers[s] = stack.enter_context(pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd"))
+        for item in iter_batches(info, batch_size, cfg.future_steps, cfg.layout):
+            for s, pred in predictor.predict_batch(item.batch, selectors).items():
+                writers[s].write_table(prediction_table(to_world_frame(pred, item.frames), item.ids, s))
+                seconds[s] += pred.select_s
+            samples += item.batch.num_samples
+    return {s: {"path": str(paths[s]), "ms_per_sample": 1000.0 * seconds[s] / max(samples, 1)} for s in selectors}
+
+
+def _row(name: str, selector: Selector, report: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {"method": name, "selector": selector.label, **report["k6"], **extra}
+    if "expected" in report:
+        row["expected_MR"] = report["expected"]["k6"]["expected_MR"]
+        row["expected_minFDE"] = report["expected"]["k6"]["expected_minFDE"]
+    return row
+
+
+def summary_rows(sweep: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The table: NMS at its best threshold for minFDE and for MR, the optimiser per objective, setpred."""
+    nms = [r for r in sweep if r["name"] == "nms"]
+    rows = []
+    for metric, title in (("minFDE", "NMS (threshold best for minFDE)"), ("MR", "NMS (threshold best for MR)")):
+        if nms:
+            best = min(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))
+            rows.append(_row(title, best["selector"], best, {"ms_per_sample": best["ms_per_sample"]}))
+    titles = {0.0: "optimisation (minFDE objective)", 1.0: "optimisation (MR objective)"}
+    for r in sweep:
+        if r["name"] == "optimize":
+            title = titles.get(r["selector"].mr_weight, f"optimisation (mr_weight {r['selector'].mr_weight:g})")
+            rows.append(_row(title, r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
+        elif r["name"] == "setpred":
+            rows.append(_row("goal set predictor (online)", r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
+    return rows
+
+
+def _fmt(value: Any, percent: bool = False) -> str:
+    if not isinstance(value, int | float) or not math.isfinite(value):
+        return "-"
+    return f"{100 * value:.1f}%" if percent else f"{value:.2f}"
+
+
+def markdown(rows: list[dict[str, Any]], title: str) -> str:
+    """The Markdown table of `summary_rows` (expected columns only when the rows carry them)."""
+    truth = any("expected_MR" in r for r in rows)
+    head = ["goal selection", "selector", "minADE", "minFDE", "MR"] + (["E[MR]", "E[minFDE]"] if truth else [])
+    lines = [f"## {title}", "", "| " + " | ".join([*head, "ms/sample"]) + " |", "|" + "---|" * (len(head) + 1)]
+    for r in rows:
+        cells = [r["method"], r["selector"], _fmt(r["minADE"]), _fmt(r["minFDE"]), _fmt(r["MR"], True)]
+        if truth:
+            cells += [_fmt(r.get("expected_MR"), True), _fmt(r.get("expected_minFDE"))]
+        lines.append("| " + " | ".join([*cells, f"{r['ms_per_sample']:.1f}"]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run_ablation(
+    data_dir: Path, checkpoint: Path, out_dir: Path, config: AblationConfig, truth: Path | None = None
+) -> dict[str, Any]:
+    """Write OUT/predictions/*.parquet, OUT/ablation.json and OUT/ablation.md; return the JSON payload.
+
+    ms_per_sample: goal selection + completion per sample (stage 1 excluded: it is shared). StageError on
+    an unusable checkpoint or dataset.
+    """
+    predictor = Predictor.load(checkpoint, resolve_device(config.device))
+    selectors = ablation_selectors(config, predictor.setpred is not None)
+    out_dir = Path(out_dir)
+    written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size)
+    sweep = []
+    for s in selectors:
+        report = evaluate(Path(data_dir) / "vectors", Path(written[s]["path"]), truth)
+        sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, **written[s], **report})
+    rows = summary_rows(sweep)
+    payload = {
+        "data_dir": str(data_dir), "checkpoint": str(checkpoint), "truth": str(truth) if truth else None,
+        "config": config_dict(config), "rows": rows,
+        "sweep": [{**r, "selector": r["selector"].label} for r in sweep],
+    }  # fmt: skip
+    write_json_atomic(out_dir / "ablation.json", payload)
+    with open_atomic(out_dir / "ablation.md", "w") as handle:
+        handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.k})"))
+    return payload

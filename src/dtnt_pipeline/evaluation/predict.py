@@ -1,0 +1,207 @@
+"""`dtnt predict`: WORK_DIR/vectors + goals -> predictions.parquet, end to end.
+
+Per batch: stage 1 (one encoder pass) gives the lane-filtered heatmap; a selector (evaluation/selectors.py)
+picks K goals; stage 1's completion head completes a trajectory to each goal from the same encoding; the
+trajectories and goals go to the world frame (vectors.frame.to_world, each sample's origin and theta).
+Samples without any goal candidate are left out (`dtnt evaluate` counts them as unpredicted). The output is
+written atomically, one row group per batch.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import torch
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
+from dtnt_pipeline.io.atomic import open_atomic
+from dtnt_pipeline.model.batch import Stage1Batch, collate
+from dtnt_pipeline.model.inference import heatmap_tensors
+from dtnt_pipeline.model.segments import to_padded
+from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
+from dtnt_pipeline.train.data import DatasetInfo, check_dataset, read_pair
+from dtnt_pipeline.train.loop import resolve_device
+from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.vectors.frame import to_world
+
+META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
+MIN_PROB = 1e-5
+
+
+@dataclass(frozen=True)
+class PredictConfig:
+    """`dtnt predict` settings: the selector (see evaluation/selectors.Selector), batch size and device."""
+
+    selector: Selector = field(default_factory=lambda: Selector("setpred"))
+    batch_size: int = 64
+    device: str = "auto"
+    min_prob: float = MIN_PROB
+
+
+@dataclass
+class BatchPrediction:
+    """One batch's output: trajectories (B, K, T, 2) and goals (B, K, 2) metres, probs (B, K); select_s: the
+    seconds the selector and the completion took for the whole batch."""
+
+    sample_ids: list[str]
+    trajectories: np.ndarray
+    goals: np.ndarray
+    probs: np.ndarray
+    select_s: float = 0.0
+
+
+class Predictor:
+    """Stage 1 + a goal selector + completion, batched (load with `Predictor.load`)."""
+
+    def __init__(self, loaded: LoadedPredictor, device: torch.device, min_prob: float = MIN_PROB) -> None:
+        self.loaded, self.device, self.min_prob = loaded, device, min_prob
+        self.stage1 = loaded.stage1.to(device).eval()
+        self.setpred = loaded.setpred.to(device).eval() if loaded.setpred is not None else None
+
+    @classmethod
+    def load(cls, checkpoint: Path, device: torch.device, min_prob: float = MIN_PROB) -> Predictor:
+        """From a set-predictor model.pt or a stage-1 checkpoint; StageError when it is neither."""
+        try:
+            return cls(load_predictor(checkpoint, device), device, min_prob)
+        except (OSError, ValueError, RuntimeError) as exc:
+            raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
+
+    def default_k(self) -> int:
+        """The set predictor's K, else 6."""
+        return self.setpred.config.k if self.setpred is not None else 6
+
+    def heatmaps(self, batch: Stage1Batch) -> tuple[Any, Heatmaps]:
+        """(encoder context, padded heatmaps with p >= min_prob) of a batch on this predictor's device."""
+        with torch.no_grad():
+            ctx = self.stage1.encode(batch)
+            probs = heatmap_tensors(self.stage1, batch, ctx).probs
+        counts = batch.goal_offsets.diff()
+        width = int(counts.max()) if len(counts) else 0
+        slot = torch.arange(len(probs), device=probs.device) - batch.goal_offsets[batch.goal_sample]
+        grid = to_padded(torch.cat([batch.goals, probs[:, None]], 1), batch.goal_sample, slot, batch.num_samples, width)
+        mask = to_padded(torch.ones_like(probs)[:, None], batch.goal_sample, slot, batch.num_samples, width)[..., 0]
+        keep = (mask > 0) & (grid[..., 2] >= self.min_prob)
+        return ctx, Heatmaps(batch.sample_ids, grid[..., :2].contiguous(), grid[..., 2].contiguous(), keep)
+
+    def complete(self, ctx: Any, goals: torch.Tensor) -> torch.Tensor:
+        """(B, K, T, 2) trajectories (metres, normalised frame) to goals (B, K, 2)."""
+        with torch.no_grad():
+            return self.stage1.complete(ctx, goals)
+
+    def predict_batch(self, batch: Stage1Batch, selectors: list[Selector]) -> dict[Selector, BatchPrediction]:
+        """Normalised-frame predictions of each selector for one batch (one stage-1 pass shared by all).
+
+        Samples without goal candidates are dropped from the outputs.
+        """
+        batch = batch.to(self.device)
+        has = (batch.goal_offsets.diff() > 0).cpu().numpy()
+        ctx, heat = self.heatmaps(batch)
+        ids = [s for s, h in zip(batch.sample_ids, has, strict=True) if h]
+        out = {}
+        for selector in selectors:
+            start = time.perf_counter()
+            goals, probs = select_goals(heat, selector, self.setpred)
+            paths = self.complete(ctx, goals).cpu().numpy().astype(np.float64)
+            out[selector] = BatchPrediction(
+                ids, paths[has], goals.cpu().numpy().astype(np.float64)[has],
+                probs.cpu().numpy().astype(np.float64)[has], time.perf_counter() - start,
+            )  # fmt: skip
+        return out
+
+
+def to_world_frame(pred: BatchPrediction, meta: dict[str, tuple[float, float, float]]) -> BatchPrediction:
+    """`pred` with trajectories and goals moved to the world frame of each sample (origin x, y, theta)."""
+    paths, goals = np.empty_like(pred.trajectories), np.empty_like(pred.goals)
+    for b, sid in enumerate(pred.sample_ids):
+        x, y, theta = meta[sid]
+        paths[b], goals[b] = to_world(pred.trajectories[b], x, y, theta), to_world(pred.goals[b], x, y, theta)
+    return BatchPrediction(pred.sample_ids, paths, goals, pred.probs, pred.select_s)
+
+
+@dataclass
+class ShardBatch:
+    """A collated batch and the identity / frame of its samples (sample_id -> values)."""
+
+    batch: Stage1Batch
+    frames: dict[str, tuple[float, float, float]]
+    ids: dict[str, tuple[str, str]]
+
+
+def _shard_meta(vectors_shard: Path, sample_ids: pa.ChunkedArray) -> pa.Table:
+    meta = pq.read_table(vectors_shard, columns=META_COLUMNS)
+    return meta.take(pc.index_in(sample_ids, value_set=meta.column(vs.SAMPLE_ID)))
+
+
+def iter_batches(info: DatasetInfo, batch_size: int, future_steps: int, layout: Any) -> Iterator[ShardBatch]:
+    """Every sample once, in shard and row order, in batches that never cross a shard (memory: one shard)."""
+    for vectors_shard, goals_shard in info.pairs:
+        vectors, goals = read_pair(vectors_shard, goals_shard)
+        meta = _shard_meta(vectors_shard, vectors.column(vs.SAMPLE_ID)).to_pydict()
+        for start in range(0, vectors.num_rows, batch_size):
+            part = slice(start, start + batch_size)
+            ids = meta[vs.SAMPLE_ID][part]
+            frames = dict(zip(ids, zip(meta[vs.ORIGIN_X_M][part], meta[vs.ORIGIN_Y_M][part],
+                                       meta[vs.THETA_RAD][part], strict=True), strict=True))  # fmt: skip
+            names = dict(zip(ids, zip(meta[vs.SCENARIO_ID][part], meta[vs.TARGET_TRACK_ID][part], strict=True),
+                             strict=True))  # fmt: skip
+            batch = collate(vectors.slice(start, batch_size), goals.slice(start, batch_size), future_steps, layout)
+            yield ShardBatch(batch, frames, names)
+
+
+def prediction_table(pred: BatchPrediction, ids: dict[str, tuple[str, str]], selector: Selector) -> pa.Table:
+    """The fixed predictions columns (evaluation.schema) of one world-frame batch."""
+    return P.predictions_table(
+        pred.sample_ids, [ids[s][0] for s in pred.sample_ids], [ids[s][1] for s in pred.sample_ids],
+        list(pred.trajectories), list(pred.probs), list(pred.goals), selector.label,
+    )  # fmt: skip
+
+
+def open_data(predictor: Predictor, data_dir: Path) -> DatasetInfo:
+    """The work directory's stage-1 inputs, checked against the stage-1 checkpoint (StageError)."""
+    return check_dataset(predictor.loaded.stage1_meta, data_dir)
+
+
+def check_selector(predictor: Predictor, selector: Selector) -> None:
+    """StageError for a selector the checkpoint cannot serve (setpred without a set predictor, another K)."""
+    if selector.name not in SELECTORS:
+        raise StageError(f"--selector must be one of {SELECTORS}, got {selector.name!r}")
+    if selector.name != "setpred":
+        return
+    if predictor.setpred is None:
+        raise StageError("--selector setpred needs a set-predictor checkpoint (train-setpred's model.pt)")
+    if selector.k != predictor.setpred.config.k:
+        raise StageError(f"the set predictor predicts K={predictor.setpred.config.k} goals, --k is {selector.k}")
+
+
+def predict(data_dir: Path, checkpoint: Path, out_path: Path, config: PredictConfig) -> dict[str, Any]:
+    """Write predictions.parquet for every sample of DATA; returns counts and timings.
+
+    StageError on an unusable checkpoint, a dataset it cannot read, a selector it cannot serve or an
+    unwritable output.
+    """
+    device = resolve_device(config.device)
+    predictor = Predictor.load(checkpoint, device, config.min_prob)
+    check_selector(predictor, config.selector)
+    info = open_data(predictor, data_dir)
+    model_config = predictor.stage1.config
+    rows = samples = 0
+    start = time.perf_counter()
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    with open_atomic(Path(out_path), "wb") as sink, pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd") as w:
+        for item in iter_batches(info, config.batch_size, model_config.future_steps, model_config.layout):
+            pred = predictor.predict_batch(item.batch, [config.selector])[config.selector]
+            w.write_table(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
+            rows, samples = rows + len(pred.sample_ids), samples + item.batch.num_samples
+    elapsed = time.perf_counter() - start
+    return {"path": str(out_path), "rows": rows, "samples": samples, "skipped": samples - rows,
+            "elapsed_s": elapsed, "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip

@@ -1,0 +1,139 @@
+"""Goal selection from a batch of heatmaps: the set predictor, the offline optimiser or NMS; goal probabilities.
+
+Heatmaps are padded tensors: goals (B, N, 2) metres (normalised frame), probs (B, N) (the stage-1 lane-filtered
+probabilities, 0 off the kept lanes), mask (B, N) (real goals with p >= min_prob). Every selector returns goals
+(B, K, 2) metres and probabilities (B, K) summing to 1:
+
+- setpred and optimize: the heatmap mass "explained" by each goal: every heatmap goal within `radius_m`
+  (2 m, the miss threshold) of the set counts for its nearest selected goal; the masses are renormalised
+  (uniform when the set explains no mass). So the probability of a trajectory is the heatmap's estimate of
+  the chance that it is the one that hits.
+- nms: the heatmap probabilities of the selected goals, renormalised.
+A sample with fewer than K usable goals (NMS) repeats its most probable goal with probability 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dtnt_pipeline.evaluation.nms import nms_select_batch
+from dtnt_pipeline.model.setpred import GoalSetPredictor
+from dtnt_pipeline.optimize import optimize_goal_set
+from dtnt_pipeline.optimize.pseudo_label import sample_seed
+
+SELECTORS = ("setpred", "optimize", "nms")
+
+
+@dataclass(frozen=True)
+class Selector:
+    """One goal-selection method and its settings.
+
+    name: "setpred" | "optimize" | "nms"; k: goals per set (setpred: the model's K); mr_weight, time_ms,
+    max_evals, seed: the optimiser's objective and budget (per sample); nms_threshold_m: NMS radius, metres;
+    radius_m: the radius of the goal probabilities (see the module docstring).
+    """
+
+    name: str
+    k: int = 6
+    mr_weight: float = 1.0
+    time_ms: float | None = 100.0
+    max_evals: int | None = None
+    seed: int = 0
+    nms_threshold_m: float = 2.0
+    radius_m: float = 2.0
+
+    @property
+    def label(self) -> str:
+        """A short name for tables: setpred, optimize(mr=1), nms(2.0 m)."""
+        if self.name == "optimize":
+            return f"optimize(mr={self.mr_weight:g})"
+        if self.name == "nms":
+            return f"nms({self.nms_threshold_m:g} m)"
+        return self.name
+
+
+@dataclass
+class Heatmaps:
+    """Padded heatmaps of a batch (see the module docstring); sample_ids (B,)."""
+
+    sample_ids: list[str]
+    goals: torch.Tensor
+    probs: torch.Tensor
+    mask: torch.Tensor
+
+    def numpy_sample(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample b's usable goals (N_b, 2) float64 metres and probs (N_b,) float64."""
+        keep = self.mask[b].cpu().numpy()
+        return self.goals[b].cpu().numpy()[keep].astype(np.float64), self.probs[b].cpu().numpy()[keep].astype(
+            np.float64
+        )
+
+
+def explained_mass(heat: Heatmaps, goals: torch.Tensor, radius_m: float) -> torch.Tensor:
+    """(B, K) probabilities: heatmap mass within radius_m of each goal (B, K, 2) metres, each heatmap goal
+    counted for its nearest goal, renormalised (uniform where none is explained)."""
+    dist = torch.cdist(heat.goals.to(goals.dtype), goals)  # (B, N, K)
+    nearest_d, nearest = dist.min(dim=2)
+    weight = torch.where(heat.mask & (nearest_d <= radius_m), heat.probs, torch.zeros_like(heat.probs))
+    mass = torch.zeros(goals.shape[:2], dtype=weight.dtype, device=goals.device).scatter_add(1, nearest, weight)
+    total = mass.sum(dim=1, keepdim=True)
+    uniform = torch.full_like(mass, 1.0 / goals.shape[1])
+    return torch.where(total > 0, mass / total.clamp_min(1e-30), uniform)
+
+
+def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
+    """The most confident head's goals (B, K, 2) metres and their explained-mass probabilities (B, K)."""
+    with torch.no_grad():
+        goals = model.predict(heat.goals, heat.probs, heat.mask).selected()
+    return goals, explained_mass(heat, goals, selector.radius_m)
+
+
+def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
+    """The offline optimiser's set per sample (numpy, one call per sample, seeded by sample id)."""
+    out = np.zeros((len(heat.sample_ids), selector.k, 2))
+    for b, sid in enumerate(heat.sample_ids):
+        if not bool(heat.mask[b].any()):
+            continue  # no goal: nothing to optimise (the predictor drops the sample)
+        result = optimize_goal_set(
+            *heat.numpy_sample(b), k=selector.k, mr_weight=selector.mr_weight, time_ms=selector.time_ms,
+            max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid),
+        )  # fmt: skip
+        out[b] = result.goals
+    goals = torch.from_numpy(out).to(device=heat.goals.device, dtype=torch.float32)
+    return goals, explained_mass(heat, goals, selector.radius_m)
+
+
+def select_nms(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
+    """Greedy NMS goals (B, K, 2) metres and their renormalised heatmap probabilities (B, K)."""
+    goals = heat.goals.cpu().numpy().astype(np.float64)
+    probs = heat.probs.cpu().numpy().astype(np.float64)
+    mask = heat.mask.cpu().numpy()
+    picked = nms_select_batch(goals, probs, k=selector.k, threshold_m=selector.nms_threshold_m, valid=mask)
+    if goals.shape[1] == 0:
+        return heat.goals.new_zeros((len(picked), selector.k, 2)), heat.goals.new_full(picked.shape, 1 / selector.k)
+    top = np.argmax(np.where(mask, probs, -np.inf), axis=1)
+    index = np.where(picked >= 0, picked, top[:, None])
+    chosen = np.take_along_axis(goals, index[..., None], axis=1)
+    p = np.where(picked >= 0, np.take_along_axis(probs, index, axis=1), 0.0)
+    total = p.sum(axis=1, keepdims=True)
+    p = np.where(total > 0, p / np.where(total > 0, total, 1.0), 1.0 / selector.k)
+    device = heat.goals.device
+    return torch.from_numpy(chosen).float().to(device), torch.from_numpy(p).float().to(device)
+
+
+def select_goals(
+    heat: Heatmaps, selector: Selector, model: GoalSetPredictor | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Goals (B, K, 2) metres and probabilities (B, K) of `selector` (setpred needs `model`)."""
+    if selector.name == "setpred":
+        if model is None:
+            raise ValueError("the setpred selector needs a set-predictor checkpoint")
+        return select_setpred(model, heat, selector)
+    if selector.name == "optimize":
+        return select_optimize(heat, selector)
+    if selector.name == "nms":
+        return select_nms(heat, selector)
+    raise ValueError(f"selector must be one of {SELECTORS}, got {selector.name!r}")

@@ -1,0 +1,160 @@
+"""The DenseTNT goal set predictor (stage 2, the online model): heatmap -> N candidate goal sets + confidences.
+
+Shapes: B samples, N heatmap goals per sample (padded), E <= max_goals encoded goals, Hh heads, K goals per set,
+H hidden width. Coordinates are metres in the sample's normalised frame.
+
+- Inputs (`encoder_inputs`): the goals with probability >= min_prob (1e-5), at most `max_goals` of them (the
+  most probable, lower index first on ties), as offsets from the most probable goal (the anchor), with log p.
+- Point features: a 2-layer MLP on (dx / coord_scale_m, dy / coord_scale_m, log p / log_prob_scale).
+- Heatmap encoder, shared by the heads: one self-attention layer (residual) over the sample's goals, then a
+  max-pool over them. Padded goals are masked out of the attention keys and of the pool.
+- Heads: Hh independent 2-layer MLP decoders, each giving 2K + 1 values: K goals (offsets from the anchor,
+  times coord_scale_m) and a confidence logit; softmax over the heads gives the confidences.
+Inference picks the most confident head.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as fn
+
+
+@dataclass(frozen=True)
+class SetPredictorConfig:
+    """Hyper-parameters (paper: 12 heads, K = 6, hidden 128, goals with h >= 1e-5).
+
+    max_goals bounds the encoder's input: the most probable goals above min_prob, at most this many (the
+    self-attention costs max_goals^2 per sample; see docs/bench/predict.md for the probability mass dropped).
+    """
+
+    heads: int = 12
+    k: int = 6
+    hidden: int = 128
+    max_goals: int = 256
+    min_prob: float = 1e-5
+    coord_scale_m: float = 10.0
+    log_prob_scale: float = 10.0
+
+
+@dataclass
+class EncoderInputs:
+    """Padded encoder inputs: offsets (B, E, 2) metres from anchor (B, 2) metres, log_probs (B, E), mask (B, E)."""
+
+    offsets: torch.Tensor
+    log_probs: torch.Tensor
+    mask: torch.Tensor
+    anchor: torch.Tensor
+
+
+@dataclass
+class SetPrediction:
+    """goals (B, Hh, K, 2) metres (normalised frame) and head logits (B, Hh)."""
+
+    goals: torch.Tensor
+    logits: torch.Tensor
+
+    def best_head(self) -> torch.Tensor:
+        """(B,) int64 index of the most confident head (first on ties)."""
+        return torch.argmax(self.logits, dim=1)
+
+    def selected(self) -> torch.Tensor:
+        """(B, K, 2) metres: the goal set of the most confident head."""
+        index = self.best_head()
+        return self.goals[torch.arange(len(index), device=index.device), index]
+
+    def confidences(self) -> torch.Tensor:
+        """(B, Hh) softmax of the head logits."""
+        return torch.softmax(self.logits, dim=1)
+
+
+def encoder_inputs(
+    goals: torch.Tensor, probs: torch.Tensor, mask: torch.Tensor, config: SetPredictorConfig
+) -> EncoderInputs:
+    """Select and normalise the encoder's goals from padded heatmaps (no per-sample loop).
+
+    goals: (B, N, 2) metres; probs: (B, N) (any scale; compared with min_prob as given); mask: (B, N) bool, real
+    goals. Keeps goals with p >= min_prob, the most probable first (stable: lower index wins ties), at most
+    max_goals; the most probable goal of a sample is always kept when it has any goal. E = min(N, max_goals).
+    """
+    score = torch.where(mask, probs, torch.full_like(probs, -1.0))
+    order = torch.sort(score, dim=1, descending=True, stable=True).indices[:, : config.max_goals]
+    top = score.gather(1, order)
+    keep = top >= config.min_prob
+    keep[:, 0] = mask.any(dim=1) if mask.shape[1] else keep[:, 0]
+    picked = goals.gather(1, order[..., None].expand(-1, -1, 2))
+    anchor = picked[:, 0] if picked.shape[1] else goals.new_zeros((goals.shape[0], 2))
+    offsets = torch.where(keep[..., None], picked - anchor[:, None], torch.zeros_like(picked))
+    log_probs = torch.where(keep, top.clamp_min(config.min_prob).log(), torch.zeros_like(top))
+    return EncoderInputs(offsets, log_probs, keep, anchor)
+
+
+def _uniform_(tensor: torch.Tensor, fan_in: int) -> None:
+    bound = 1.0 / math.sqrt(fan_in)
+    nn.init.uniform_(tensor, -bound, bound)
+
+
+class HeadDecoders(nn.Module):
+    """Hh independent 2-layer MLPs H -> H -> out, evaluated together (batched matrix products)."""
+
+    def __init__(self, heads: int, hidden: int, out: int) -> None:
+        super().__init__()
+        self.w1 = nn.Parameter(torch.empty(heads, hidden, hidden))
+        self.b1 = nn.Parameter(torch.empty(heads, hidden))
+        self.w2 = nn.Parameter(torch.empty(heads, hidden, out))
+        self.b2 = nn.Parameter(torch.empty(heads, out))
+        for p in (self.w1, self.b1, self.w2, self.b2):
+            _uniform_(p, hidden)  # nn.Linear's default initialisation, per head
+
+    def forward(self, pooled: torch.Tensor) -> torch.Tensor:
+        """(B, Hh, out) from pooled features (B, H)."""
+        hidden = torch.relu(torch.einsum("bi,nio->bno", pooled, self.w1) + self.b1)
+        return torch.einsum("bni,nio->bno", hidden, self.w2) + self.b2
+
+
+class GoalSetPredictor(nn.Module):
+    """Heatmap encoder (point MLP, one self-attention layer, max-pool) and Hh goal-set decoders."""
+
+    def __init__(self, config: SetPredictorConfig) -> None:
+        super().__init__()
+        self.config = config
+        h = config.hidden
+        self.point = nn.Sequential(nn.Linear(3, h), nn.ReLU(), nn.Linear(h, h))
+        self.qkv = nn.Linear(h, 3 * h)
+        self.decoders = HeadDecoders(config.heads, h, 2 * config.k + 1)
+
+    def encode(self, inputs: EncoderInputs) -> torch.Tensor:
+        """(B, H) pooled heatmap feature; padded goals take no part."""
+        c = self.config
+        x = torch.cat([inputs.offsets / c.coord_scale_m, (inputs.log_probs / c.log_prob_scale)[..., None]], -1)
+        feats = self.point(x)
+        q, k, v = self.qkv(feats)[:, None].chunk(3, dim=-1)  # (B, 1, E, H): the fused CPU attention kernel
+        attended = fn.scaled_dot_product_attention(q, k, v, attn_mask=inputs.mask[:, None, None, :])
+        out = feats + attended[:, 0]
+        return out.masked_fill(~inputs.mask[..., None], float("-inf")).amax(dim=1)
+
+    def forward(self, inputs: EncoderInputs) -> SetPrediction:
+        """Goal sets (B, Hh, K, 2) metres, absolute in the normalised frame, and head logits (B, Hh)."""
+        c = self.config
+        raw = self.decoders(self.encode(inputs))
+        offsets = raw[..., : 2 * c.k].reshape(raw.shape[0], c.heads, c.k, 2) * c.coord_scale_m
+        return SetPrediction(goals=inputs.anchor[:, None, None, :] + offsets, logits=raw[..., 2 * c.k])
+
+    def predict(self, goals: torch.Tensor, probs: torch.Tensor, mask: torch.Tensor) -> SetPrediction:
+        """`forward(encoder_inputs(...))` from padded heatmaps: goals (B, N, 2) m, probs (B, N), mask (B, N)."""
+        return self(encoder_inputs(goals, probs, mask, self.config))
+
+
+def set_loss(prediction: SetPrediction, best_head: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """(B,) L_set: sum over the K goals of the L1 distance (metres) between the best head's goals and their
+    matched labels (B, K, 2) metres (label k already assigned to goal k); best_head (B,) int64."""
+    rows = torch.arange(len(best_head), device=best_head.device)
+    return (prediction.goals[rows, best_head] - labels).abs().sum(dim=(1, 2))
+
+
+def head_loss(prediction: SetPrediction, best_head: torch.Tensor) -> torch.Tensor:
+    """(B,) L_head: cross-entropy (nats) of the softmax over the heads with the best head (B,) as target."""
+    return fn.cross_entropy(prediction.logits, best_head, reduction="none")

@@ -1,0 +1,229 @@
+"""The stage-2 training loop behind `dtnt train-setpred`: the goal set predictor on cached heatmaps.
+
+Per batch: forward all heads; each head's expected cost on its heatmap (numpy); the best head's pseudo-label
+(neighbourhood search from its set, or the offline optimum from WORK_DIR/pseudo_labels); Hungarian matching of
+the best head's goals to the label; loss L_set + L_head; an Adam step. Stage 1 is frozen and never runs: its
+checkpoint is only recorded (path, hash) and embedded in RUN_DIR/model.pt. Epochs, checkpoints, metrics and
+resume are the shared machinery of train/loop.py.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dtnt_pipeline import __version__
+from dtnt_pipeline.config import config_dict
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, head_loss, set_loss
+from dtnt_pipeline.model.setpred_checkpoint import (
+    SETPRED_FORMAT,
+    SETPRED_FORMAT_VERSION,
+    read_setpred_checkpoint,
+    stage1_record,
+)
+from dtnt_pipeline.train.checkpoint import MODEL_FILE, save_checkpoint
+from dtnt_pipeline.train.loop import (
+    LoopState,
+    new_state,
+    prepare_run_dir,
+    progress_bar,
+    resolve_device,
+    restore,
+    run_epochs,
+)
+from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
+from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
+from dtnt_pipeline.train.setpred_validate import evaluate_setpred
+from dtnt_pipeline.train.stage1 import TrainResult
+
+_RESUMABLE = ("epochs", "device")
+
+
+@dataclass(frozen=True)
+class SetpredTrainConfig:
+    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations)."""
+
+    epochs: int = 6
+    batch_size: int = 64
+    lr: float = 1e-3
+    lr_decay: float = 0.3
+    lr_step: int = 1
+    seed: int = 0
+    device: str = "auto"
+    label_source: str = "neighbourhood"
+    mr_weight: float = 1.0
+    miss_threshold_m: float = 2.0
+    num_perturbations: int = 100
+    shuffle_buffer: int = 1024
+
+    @property
+    def objective(self) -> Objective:
+        """The expected-error objective of the labels and of the best-head choice."""
+        return Objective(mr_weight=self.mr_weight, miss_threshold_m=self.miss_threshold_m,
+                         num_perturbations=self.num_perturbations)  # fmt: skip
+
+
+def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, data: HeatmapDataset) -> None:
+    if config.label_source not in LABEL_SOURCES:
+        raise StageError(f"--label-source must be one of {LABEL_SOURCES}, got {config.label_source!r}")
+    if config.label_source != "offline" or data.labels is None:
+        return
+    from dtnt_pipeline.io.manifest import read_manifest
+
+    stored = (read_manifest(data.data_dir / "pseudo_labels") or {}).get("config", {})
+    if stored.get("k", model_config.k) != model_config.k:
+        raise StageError(f"the pseudo-labels hold sets of {stored['k']} goals, --k is {model_config.k}")
+    if stored.get("mr_weight", config.mr_weight) != config.mr_weight:
+        raise StageError(
+            f"the pseudo-labels were optimised with mr_weight {stored['mr_weight']}, --mr-weight is "
+            f"{config.mr_weight}: use the same objective (or re-run 'dtnt pseudo-label')"
+        )
+
+
+def _meta(
+    model_config: SetPredictorConfig,
+    config: SetpredTrainConfig,
+    data: HeatmapDataset,
+    val: HeatmapDataset | None,
+    stage1: dict[str, Any],
+) -> dict[str, Any]:
+    # "format" overrides the stage-1 tag that train.checkpoint.save_checkpoint puts first.
+    return {
+        "format": SETPRED_FORMAT,
+        "format_version": SETPRED_FORMAT_VERSION,
+        "model_config": config_dict(model_config),
+        "train_config": config_dict(config),
+        "data_hashes": data.hashes,
+        "val_data_hashes": val.hashes if val else None,
+        "data_dir": str(data.data_dir),
+        "stage1": stage1,
+        "code_version": __version__,
+    }
+
+
+def _check_stage1(record: dict[str, Any], data: HeatmapDataset) -> None:
+    """StageError when the heatmaps' manifest names another stage-1 checkpoint (by hash) than `record`."""
+    made_with = data.stage1.get("checkpoint_sha256")
+    if made_with is not None and made_with != record["sha256"]:
+        raise StageError(
+            f"{data.data_dir / 'heatmaps'} was made by another stage-1 checkpoint (sha256 {made_with}) than "
+            f"{record['path']} ({record['sha256']})"
+        )
+
+
+def train_step(
+    state: LoopState[GoalSetPredictor], batch: HeatmapBatch, config: SetpredTrainConfig, epoch: int
+) -> dict[str, float]:
+    """One Adam step on one batch; returns the batch means (loss parts, costs) and the label search time."""
+    prediction = state.model.predict(batch.goals, batch.probs, batch.mask)
+    sets = prediction.goals.detach().cpu().numpy()
+    start = time.perf_counter()
+    targets = build_targets(sets, batch, config.objective, config.label_source, seed=config.seed, epoch=epoch)
+    label_s = time.perf_counter() - start
+    best = torch.from_numpy(targets.best_head).to(batch.goals.device)
+    matched = match_labels(sets[np.arange(len(best)), targets.best_head], targets.labels)
+    l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).mean()
+    l_head = head_loss(prediction, best).mean()
+    loss = l_set + l_head
+    state.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    state.optimizer.step()
+    parts = torch.stack([loss, l_set, l_head]).detach().cpu().tolist()
+    return {"loss": parts[0], "set": parts[1], "head": parts[2], "best_head_cost": float(targets.head_cost.mean()),
+            "label_cost": float(np.nanmean(targets.label_cost)) if np.isfinite(targets.label_cost).any()
+            else float("nan"), "label_s": label_s}  # fmt: skip
+
+
+def train_epoch(
+    state: LoopState[GoalSetPredictor],
+    batches: Iterable[HeatmapBatch],
+    config: SetpredTrainConfig,
+    epoch: int,
+    device: torch.device,
+    bar: Any,
+) -> dict[str, Any]:
+    """One pass over `batches`; returns sample-weighted means of the step records, samples, samples/s and the
+    label search's milliseconds per sample."""
+    state.model.train()
+    sums: dict[str, float] = {}
+    samples, start = 0, time.perf_counter()
+    for batch in batches:
+        step = train_step(state, batch.to(device), config, epoch)
+        for key, value in step.items():
+            sums[key] = sums.get(key, 0.0) + (value if key == "label_s" else value * batch.num_samples)
+        samples += batch.num_samples
+        bar.update(batch.num_samples)
+        bar.set_postfix(loss=f"{step['loss']:.3f}", refresh=False)
+    elapsed = time.perf_counter() - start
+    n = max(samples, 1)
+    record = {k: v / n for k, v in sums.items() if k != "label_s"}
+    record.update(samples=samples, samples_per_s=samples / elapsed if elapsed > 0 else 0.0,
+                  label_ms_per_sample=1000.0 * sums.get("label_s", 0.0) / n)  # fmt: skip
+    return record
+
+
+def _new_model(model_config: SetPredictorConfig, seed: int, device: torch.device) -> GoalSetPredictor:
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return GoalSetPredictor(model_config).to(device)
+
+
+def train_setpred(
+    data_dir: Path,
+    stage1_checkpoint: Path,
+    run_dir: Path,
+    config: SetpredTrainConfig | None = None,
+    model_config: SetPredictorConfig | None = None,
+    *,
+    val_dir: Path | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool | None = None,
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train the goal set predictor on DATA/heatmaps (+ DATA/pseudo_labels) into RUN_DIR.
+
+    Writes RUN_DIR/model.pt (weights, configs, data hashes, the embedded stage-1 checkpoint), an atomic
+    checkpoint per epoch and metrics.jsonl; `resume` continues from the last checkpoint. Raises StageError on
+    unusable data, a stage-1 checkpoint that is not one, or a run directory that does not match.
+    """
+    config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
+    offline = config.label_source == "offline"
+    data = open_heatmaps(data_dir, need_labels=offline)
+    val = open_heatmaps(val_dir) if val_dir is not None else None
+    _check_config(config, model_config, data)
+    try:
+        stage1 = stage1_record(stage1_checkpoint, embed=False)
+    except (OSError, ValueError) as exc:
+        raise StageError(f"--checkpoint: {exc}") from exc
+    _check_stage1(stage1, data)
+    device = resolve_device(config.device)
+    prepare_run_dir(run_dir, resume, overwrite)
+    meta = _meta(model_config, config, data, val, stage1)
+    model = _new_model(model_config, config.seed, device)
+    state = new_state(model, config.lr, config.lr_step, config.lr_decay)
+    if resume:
+        restore(state, run_dir, meta, read_setpred_checkpoint, device, _RESUMABLE)
+    start_epoch = state.epoch
+
+    def one_epoch(epoch: int) -> dict[str, Any]:
+        rng = np.random.default_rng((config.seed, epoch))
+        batches = heatmap_batches(data, config.batch_size, need_labels=offline, rng=rng,
+                                  buffer_rows=config.shuffle_buffer)  # fmt: skip
+        with progress_bar(data.num_rows, epoch + 1, config.epochs, progress) as bar:
+            record: dict[str, Any] = {"train": train_epoch(state, batches, config, epoch, device, bar)}
+        if val is not None:
+            record["val"] = evaluate_setpred(state.model, val, config, device)
+        return record
+
+    record = run_epochs(state, run_dir, meta, config.epochs, one_epoch, on_epoch)
+    final = {**meta, "stage1": stage1_record(stage1_checkpoint, embed=True)}
+    save_checkpoint(run_dir / MODEL_FILE, {**final, "state_dict": state.model.state_dict(), "epoch": state.epoch})
+    return TrainResult(run_dir, config.epochs - start_epoch, record)

@@ -1,0 +1,197 @@
+"""Streaming stage-2 data: WORK_DIR/heatmaps/ shards (+ WORK_DIR/pseudo_labels/), shuffled, padded batches.
+
+Stage 2 trains from the cached heatmaps only (stage 1 never runs). Memory is bounded by the shuffle buffer.
+Heatmaps with no goal are dropped (counted); with offline labels, so are samples without a pseudo-label.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import torch
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.heatmaps import schema as H
+from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, require_stage, shard_files
+from dtnt_pipeline.optimize import pseudo_label_schema as PL
+from dtnt_pipeline.train.data import buffered_batches
+
+HEATMAPS_DIR = "heatmaps"
+PSEUDO_LABELS_DIR = "pseudo_labels"
+
+
+@dataclass(frozen=True)
+class HeatmapDataset:
+    """A work directory's heatmap shards, their manifest hashes and, when complete, its pseudo-label shards."""
+
+    data_dir: Path
+    shards: tuple[Path, ...]
+    labels: dict[str, Path] | None
+    hashes: dict[str, str]
+    num_rows: int
+    stage1: dict[str, object]
+
+
+def open_heatmaps(data_dir: Path, *, need_labels: bool = False) -> HeatmapDataset:
+    """Check DATA/heatmaps (complete, current schema) and find DATA/pseudo_labels when it is complete.
+
+    need_labels: StageError unless DATA/pseudo_labels is there, complete and made from these heatmaps.
+    """
+    data_dir = Path(data_dir)
+    heat_dir, label_dir = data_dir / HEATMAPS_DIR, data_dir / PSEUDO_LABELS_DIR
+    manifest = require_stage(heat_dir, H.STAGE, H.SCHEMA_VERSION)
+    hashes = {HEATMAPS_DIR: manifest_hash(manifest)}
+    shards = tuple(shard_files(heat_dir))
+    if not shards:
+        raise StageError(f"{heat_dir} has no shards")
+    labels = None
+    if need_labels or read_manifest(label_dir) is not None:
+        labels = _label_shards(label_dir, hashes[HEATMAPS_DIR], required=need_labels)
+        if labels is not None:
+            hashes[PSEUDO_LABELS_DIR] = manifest_hash(require_stage(label_dir, PL.STAGE, PL.SCHEMA_VERSION))
+    rows = int(manifest.get("counts", {}).get("rows", 0))
+    return HeatmapDataset(data_dir, shards, labels, hashes, rows, dict(manifest.get("config", {})))
+
+
+def _label_shards(label_dir: Path, heatmaps_hash: str, *, required: bool) -> dict[str, Path] | None:
+    """name -> pseudo-label shard; None (or StageError when required) if unusable."""
+    try:
+        manifest = require_stage(label_dir, PL.STAGE, PL.SCHEMA_VERSION)
+    except StageError:
+        if required:
+            raise
+        return None
+    upstream = manifest.get("upstream", {}).get(H.STAGE)
+    if upstream is not None and upstream != heatmaps_hash:
+        if not required:
+            return None
+        raise StageError(
+            f"{label_dir} was made from other heatmaps (manifest {upstream}, heatmaps {heatmaps_hash}): "
+            "re-run 'dtnt pseudo-label' with --overwrite"
+        )
+    return {p.name: p for p in shard_files(label_dir)}
+
+
+def read_shard(dataset: HeatmapDataset, shard: Path, *, need_labels: bool) -> tuple[pa.Table, pa.Table]:
+    """(heatmaps, labels) row-aligned tables of one shard, heatmaps without goals dropped.
+
+    labels holds sample_id and, when the dataset has pseudo-labels, their goals (K, 2) metres; with
+    need_labels only samples that have a pseudo-label are kept.
+    """
+    heat = pq.read_table(shard, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS])
+    heat = heat.filter(pc.greater(pc.list_value_length(heat.column(H.GOALS)), 0))
+    path = dataset.labels.get(shard.name) if dataset.labels is not None else None
+    if path is None:
+        if need_labels:
+            raise StageError(f"{shard.name} has no pseudo-label shard in {dataset.data_dir / PSEUDO_LABELS_DIR}")
+        return heat, heat.select([H.SAMPLE_ID])
+    labels = pq.read_table(path, columns=[PL.SAMPLE_ID, PL.GOALS])
+    where = pc.index_in(heat.column(H.SAMPLE_ID), value_set=labels.column(PL.SAMPLE_ID))
+    if need_labels:
+        heat = heat.filter(pc.is_valid(where))
+        return heat, labels.take(pc.drop_null(where))
+    return heat, labels.take(where)  # null rows where a sample has no pseudo-label
+
+
+@dataclass
+class HeatmapBatch:
+    """B padded heatmaps: goals (B, N, 2) float32 metres, probs (B, N) float32, mask (B, N) bool.
+
+    offsets (B + 1,) / flat_goals (G, 2) / flat_probs (G,) keep the ragged form for the numpy optimiser;
+    labels (B, K, 2) float32 metres are the offline pseudo-labels (NaN where missing), or None.
+    """
+
+    sample_ids: list[str]
+    goals: torch.Tensor
+    probs: torch.Tensor
+    mask: torch.Tensor
+    offsets: np.ndarray
+    flat_goals: np.ndarray
+    flat_probs: np.ndarray
+    labels: torch.Tensor | None
+
+    @property
+    def num_samples(self) -> int:
+        """B."""
+        return len(self.sample_ids)
+
+    def heatmap(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample b's heatmap: goals (N_b, 2) float64 metres and probs (N_b,) float64."""
+        lo, hi = self.offsets[b], self.offsets[b + 1]
+        return self.flat_goals[lo:hi].astype(np.float64), self.flat_probs[lo:hi].astype(np.float64)
+
+    def to(self, device: torch.device | str) -> HeatmapBatch:
+        """The tensors moved to `device` (the numpy arrays stay)."""
+        labels = self.labels.to(device) if self.labels is not None else None
+        return HeatmapBatch(self.sample_ids, self.goals.to(device), self.probs.to(device), self.mask.to(device),
+                            self.offsets, self.flat_goals, self.flat_probs, labels)  # fmt: skip
+
+
+def pad_ragged(offsets: np.ndarray, values: np.ndarray, fill: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(B, N_max, ...) padded copy of ragged `values` (G, ...) with `offsets` (B + 1,), and its (B, N_max) mask."""
+    counts = np.diff(offsets)
+    width = int(counts.max(initial=0))
+    row = np.repeat(np.arange(len(counts)), counts)
+    slot = np.arange(len(values)) - offsets[row]
+    out = np.full((len(counts), width, *values.shape[1:]), fill, dtype=values.dtype)
+    out[row, slot] = values
+    mask = np.zeros((len(counts), width), dtype=bool)
+    mask[row, slot] = True
+    return out, mask
+
+
+def collate_heatmaps(heat: pa.Table, labels: pa.Table | None) -> HeatmapBatch:
+    """A HeatmapBatch from heatmap rows and row-aligned pseudo-label rows (goals column, null allowed)."""
+    offsets, goals = ragged(heat.column(H.GOALS))
+    _, probs = ragged(heat.column(H.PROBS))
+    goals, probs = goals.astype(np.float32).reshape(-1, 2), probs.astype(np.float32)
+    padded_goals, mask = pad_ragged(offsets, goals)
+    padded_probs, _ = pad_ragged(offsets, probs)
+    label_tensor = None
+    if labels is not None and PL.GOALS in labels.column_names:
+        label_tensor = torch.from_numpy(_label_array(labels.column(PL.GOALS)))
+    return HeatmapBatch(
+        sample_ids=heat.column(H.SAMPLE_ID).to_pylist(),
+        goals=torch.from_numpy(padded_goals),
+        probs=torch.from_numpy(padded_probs),
+        mask=torch.from_numpy(mask),
+        offsets=offsets,
+        flat_goals=goals,
+        flat_probs=probs,
+        labels=label_tensor,
+    )
+
+
+def _label_array(column: pa.ChunkedArray) -> np.ndarray:
+    """(B, K, 2) float32 from a pseudo-label goals column; NaN rows where the label is null or short."""
+    array = column.combine_chunks()
+    valid = np.asarray(array.is_valid().to_numpy(zero_copy_only=False), dtype=bool)
+    offsets, values = ragged(array.fill_null(pa.scalar([], array.type)) if array.null_count else array)
+    counts = np.diff(offsets)
+    k = int(counts.max(initial=0))
+    padded, _ = pad_ragged(offsets, values.astype(np.float32).reshape(-1, 2), fill=np.nan)
+    padded[~(valid & (counts == k))] = np.nan
+    return padded.reshape(len(counts), k, 2)
+
+
+def heatmap_batches(
+    dataset: HeatmapDataset,
+    batch_size: int,
+    *,
+    need_labels: bool = False,
+    rng: np.random.Generator | None = None,
+    buffer_rows: int = 1024,
+) -> Iterator[HeatmapBatch]:
+    """Every usable sample once, in batches: shards in a random order and rows shuffled within a buffer when
+    `rng` is given, in shard and row order otherwise."""
+    order = rng.permutation(len(dataset.shards)) if rng is not None else np.arange(len(dataset.shards))
+    tables = (read_shard(dataset, dataset.shards[i], need_labels=need_labels) for i in order)
+    for heat, labels in buffered_batches(tables, batch_size, buffer_rows, rng):
+        yield collate_heatmaps(heat, labels)

@@ -1,0 +1,124 @@
+"""Stage-2 training targets: each head's expected error, the best head, its pseudo-label and the matching.
+
+The expected error is the offline optimiser's objective (optimize.objective): mr_weight * E[miss] +
+(1 - mr_weight) * E[minFDE] over the heatmap (cells with h >= 1e-3, each split into 3 x 3 sub-goals), so the
+online model is trained towards what the optimiser minimises. Per sample: numpy over all heads at once, then
+the numba neighbourhood search (optimize.neighbourhood_search) for the best head only.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from dtnt_pipeline.optimize import expected_cost, expected_errors, neighbourhood_search, prepare_heatmap
+from dtnt_pipeline.train.setpred_data import HeatmapBatch
+
+LABEL_SOURCES = ("neighbourhood", "offline")
+
+
+@dataclass(frozen=True)
+class Objective:
+    """The expected-error objective (defaults: the optimiser's) and the neighbourhood search's length L."""
+
+    mr_weight: float = 1.0
+    miss_threshold_m: float = 2.0
+    min_prob: float = 1e-3
+    subdivide: int = 3
+    num_perturbations: int = 100
+
+
+@dataclass
+class Targets:
+    """Per sample: best head (B,) int64, label sets (B, K, 2) float32 metres, costs (B,) of the best head's
+    set and of the label (the label's is NaN for offline labels until evaluated)."""
+
+    best_head: np.ndarray
+    labels: np.ndarray
+    head_cost: np.ndarray
+    label_cost: np.ndarray
+
+
+def head_costs(goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective) -> np.ndarray:
+    """(B, Hh) expected cost of every head's set (B, Hh, K, 2) metres on each sample's heatmap."""
+    costs = np.empty(goal_sets.shape[:2])
+    for b in range(batch.num_samples):
+        points, weights = prepare_heatmap(*batch.heatmap(b), min_prob=objective.min_prob,
+                                          subdivide=objective.subdivide)  # fmt: skip
+        costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=objective.miss_threshold_m,
+                                 mr_weight=objective.mr_weight)  # fmt: skip
+    return costs
+
+
+def set_errors(goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective) -> tuple[np.ndarray, np.ndarray]:
+    """Expected miss rate (B,) and minFDE (B,) metres of one set per sample (B, K, 2); NaN rows give NaN."""
+    miss, fde = np.full(len(goal_sets), np.nan), np.full(len(goal_sets), np.nan)
+    for b in range(batch.num_samples):
+        if not np.isfinite(goal_sets[b]).all():
+            continue
+        points, weights = prepare_heatmap(*batch.heatmap(b), min_prob=objective.min_prob,
+                                          subdivide=objective.subdivide)  # fmt: skip
+        m, f = expected_errors(goal_sets[b][None], points, weights, miss_threshold_m=objective.miss_threshold_m)
+        miss[b], fde[b] = m[0], f[0]
+    return miss, fde
+
+
+def sample_rng(seed: int, epoch: int, sample_id: str) -> np.random.Generator:
+    """The neighbourhood search's generator for one sample in one epoch (independent of batching)."""
+    return np.random.default_rng((seed, epoch, zlib.crc32(sample_id.encode())))
+
+
+def neighbourhood_labels(
+    starts: np.ndarray, batch: HeatmapBatch, objective: Objective, *, seed: int, epoch: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pseudo-labels (B, K, 2) float32 metres and their costs (B,): the best of L random perturbations
+    (Algorithm 1 from each start set (B, K, 2) metres; never worse than the start)."""
+    labels = np.empty(starts.shape, dtype=np.float32)
+    costs = np.empty(len(starts))
+    for b, sid in enumerate(batch.sample_ids):
+        result = neighbourhood_search(
+            starts[b], *batch.heatmap(b), num_perturbations=objective.num_perturbations,
+            rng=sample_rng(seed, epoch, sid), miss_threshold_m=objective.miss_threshold_m,
+            mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide=objective.subdivide,
+        )  # fmt: skip
+        labels[b], costs[b] = result.goals, result.expected_cost
+    return labels, costs
+
+
+def build_targets(
+    goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective, source: str, *, seed: int, epoch: int
+) -> Targets:
+    """Best head by expected cost and its label: neighbourhood search from its set, or the offline label.
+
+    goal_sets: (B, Hh, K, 2) metres, the predictions (detached).
+    """
+    if source not in LABEL_SOURCES:
+        raise ValueError(f"label source must be one of {LABEL_SOURCES}, got {source!r}")
+    costs = head_costs(goal_sets, batch, objective)
+    best = np.argmin(costs, axis=1)
+    head_cost = costs[np.arange(len(best)), best]
+    if source == "offline":
+        if batch.labels is None:
+            raise ValueError("offline labels were asked for but the batch carries none")
+        labels = batch.labels.cpu().numpy().astype(np.float32)
+        return Targets(best, labels, head_cost, np.full(len(best), np.nan))
+    start = goal_sets[np.arange(len(best)), best]
+    labels, label_cost = neighbourhood_labels(start, batch, objective, seed=seed, epoch=epoch)
+    return Targets(best, labels, head_cost, label_cost)
+
+
+def match_labels(pred: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(B, K, 2) labels reordered so that label k is the one assigned to predicted goal k.
+
+    The assignment minimises the summed L1 distance (Hungarian, scipy); pred and labels are (B, K, 2) metres.
+    One (K, K) cost tensor is computed for the batch; the assignment loops over samples (K is small).
+    """
+    cost = np.abs(pred[:, :, None, :] - labels[:, None, :, :]).sum(-1)  # (B, K, K)
+    order = np.empty(pred.shape[:2], dtype=np.int64)
+    for b in range(len(cost)):
+        rows, cols = linear_sum_assignment(cost[b])
+        order[b, rows] = cols
+    return np.take_along_axis(labels, order[..., None], axis=1)

@@ -1,0 +1,93 @@
+"""Heatmap and pseudo-label stages for the stage-2 tests: synthetic heatmaps with known modes, or stage-1 ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import torch
+
+from dtnt_pipeline.heatmaps import schema as H
+from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
+from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig, pseudo_label
+
+MIN_PROB = 1e-5
+
+
+def synthetic_heatmap(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """goals (N, 2) float32 on a 1 m lattice and probs (N,) (>= MIN_PROB, sum <= 1): 1 to 4 Gaussian blobs
+    ahead of the origin, each 1 to 3 m wide, a few metres to 30 m apart."""
+    modes = int(rng.integers(1, 5))
+    centres = np.column_stack([rng.uniform(-15, 15, modes), rng.uniform(5, 40, modes)])
+    widths = rng.uniform(1.0, 3.0, modes)
+    weights = rng.dirichlet(np.full(modes, 2.0))
+    gx, gy = np.meshgrid(np.arange(-25.0, 26.0), np.arange(-5.0, 51.0), indexing="ij")
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    d2 = ((grid[:, None, :] - centres[None]) ** 2).sum(-1)
+    density = (weights * np.exp(-0.5 * d2 / widths**2) / widths**2).sum(1)
+    probs = density / density.sum()
+    keep = probs >= MIN_PROB
+    return grid[keep].astype(np.float32), probs[keep].astype(np.float32)
+
+
+def _process(task: ShardTask) -> ShardOutput:
+    table = pq.read_table(task.units[0])
+    return ShardOutput(table=table, num_inputs=table.num_rows)
+
+
+def write_heatmaps(work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]], shard_size: int = 16) -> Path:
+    """WORK/heatmaps/ holding (sample_id, goals (N, 2) metres, probs (N,)) rows, `shard_size` per shard."""
+    staging = Path(work) / "heatmap-rows"
+    staging.mkdir(parents=True, exist_ok=True)
+    units = []
+    for i in range(0, len(heatmaps), shard_size):
+        rows = [{H.SAMPLE_ID: sid, H.GOALS: g, H.PROBS: p, H.NUM_CANDIDATES: len(p), H.LANES_KEPT: 0}
+                for sid, g, p in heatmaps[i : i + shard_size]]  # fmt: skip
+        units.append(str(staging / f"{i:06d}.parquet"))
+        pq.write_table(rows_to_table(rows, H.ARROW_SCHEMA), units[-1])
+    run = StageRun(
+        stage=H.STAGE,
+        schema_version=H.SCHEMA_VERSION,
+        out_dir=Path(work) / "heatmaps",
+        units=units,
+        process=_process,
+        config={"helper": "tests.setpred_helper"},
+        schema=H.ARROW_SCHEMA,
+        shard_size=1,
+        input_fingerprint=f"test-{len(heatmaps)}",
+    )
+    run_stage(run, progress=False)
+    return Path(work) / "heatmaps"
+
+
+def synthetic_work(work: Path, count: int, seed: int = 0, *, prefix: str = "s") -> Path:
+    """WORK with `count` synthetic heatmaps (sample ids PREFIX-0000, ...)."""
+    rng = np.random.default_rng(seed)
+    write_heatmaps(work, [(f"{prefix}-{i:04d}", *synthetic_heatmap(rng)) for i in range(count)])
+    return Path(work)
+
+
+def write_pseudo_labels(work: Path, *, k: int = 6, mr_weight: float = 1.0, max_evals: int = 3000) -> Path:
+    """WORK/pseudo_labels/ by the offline optimiser (evaluation budget, so reproducible)."""
+    config = PseudoLabelConfig(heatmaps_dir=str(Path(work) / "heatmaps"), k=k, mr_weight=mr_weight,
+                               time_ms=None, max_evals=max_evals)  # fmt: skip
+    pseudo_label(config, Path(work), progress=False)
+    return Path(work) / "pseudo_labels"
+
+
+def stage1_heatmaps(work: Path, checkpoint: Path) -> Path:
+    """WORK/heatmaps/ from a stage-1 checkpoint over WORK/vectors + goals (lane-filtered, p >= MIN_PROB)."""
+    from dtnt_pipeline.model.inference import load_stage1, predict_heatmaps
+    from dtnt_pipeline.train.data import open_dataset, ordered_batches
+
+    model = load_stage1(checkpoint)
+    info = open_dataset(work)
+    rows: list[tuple[str, np.ndarray, np.ndarray]] = []
+    with torch.no_grad():
+        for batch in ordered_batches(info, 16, model.config.layout, model.config.future_steps):
+            for sid, (goals, probs) in zip(batch.sample_ids, predict_heatmaps(model, batch), strict=True):
+                keep = probs >= MIN_PROB
+                rows.append((sid, goals[keep], probs[keep]))
+    return write_heatmaps(work, rows, shard_size=8)
