@@ -16,13 +16,8 @@ from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig, pseudo_label
 MIN_PROB = 1e-5
 
 
-def synthetic_heatmap(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """goals (N, 2) float32 on a 1 m lattice and probs (N,) (>= MIN_PROB, sum <= 1): 1 to 4 Gaussian blobs
-    ahead of the origin, each 1 to 3 m wide, a few metres to 30 m apart."""
-    modes = int(rng.integers(1, 5))
-    centres = np.column_stack([rng.uniform(-15, 15, modes), rng.uniform(5, 40, modes)])
-    widths = rng.uniform(1.0, 3.0, modes)
-    weights = rng.dirichlet(np.full(modes, 2.0))
+def _blobs(centres: np.ndarray, widths: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A heatmap of Gaussian blobs (M, 2) metres, widths (M,) metres, weights (M,) on a 1 m lattice."""
     gx, gy = np.meshgrid(np.arange(-25.0, 26.0), np.arange(-5.0, 51.0), indexing="ij")
     grid = np.column_stack([gx.ravel(), gy.ravel()])
     d2 = ((grid[:, None, :] - centres[None]) ** 2).sum(-1)
@@ -30,6 +25,22 @@ def synthetic_heatmap(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]
     probs = density / density.sum()
     keep = probs >= MIN_PROB
     return grid[keep].astype(np.float32), probs[keep].astype(np.float32)
+
+
+def synthetic_heatmap(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """goals (N, 2) float32 on a 1 m lattice and probs (N,) (>= MIN_PROB, sum <= 1): 1 to 4 Gaussian blobs
+    ahead of the origin, each 1 to 3 m wide, a few metres to 30 m apart."""
+    modes = int(rng.integers(1, 5))
+    centres = np.column_stack([rng.uniform(-15, 15, modes), rng.uniform(5, 40, modes)])
+    return _blobs(centres, rng.uniform(1.0, 3.0, modes), rng.dirichlet(np.full(modes, 2.0)))
+
+
+def forked_heatmap(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A fork: a main blob 20 m ahead and two branches 10 m further, 8 m left and right (jittered by 1 m),
+    weights about 0.4 / 0.3 / 0.3. A set that stays at the argmax misses about 60 % of the mass."""
+    centres = np.array([[0.0, 20.0], [-8.0, 30.0], [8.0, 30.0]]) + rng.uniform(-1, 1, (3, 2))
+    weights = np.array([0.4, 0.3, 0.3]) + rng.uniform(-0.05, 0.05, 3)
+    return _blobs(centres, np.full(3, 1.2), weights / weights.sum())
 
 
 def _process(task: ShardTask) -> ShardOutput:
@@ -62,10 +73,11 @@ def write_heatmaps(work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]
     return Path(work) / "heatmaps"
 
 
-def synthetic_work(work: Path, count: int, seed: int = 0, *, prefix: str = "s") -> Path:
-    """WORK with `count` synthetic heatmaps (sample ids PREFIX-0000, ...)."""
+def synthetic_work(work: Path, count: int, seed: int = 0, *, prefix: str = "s", forked: bool = False) -> Path:
+    """WORK with `count` synthetic heatmaps (sample ids PREFIX-0000, ...), random blobs or forks."""
     rng = np.random.default_rng(seed)
-    write_heatmaps(work, [(f"{prefix}-{i:04d}", *synthetic_heatmap(rng)) for i in range(count)])
+    make = forked_heatmap if forked else synthetic_heatmap
+    write_heatmaps(work, [(f"{prefix}-{i:04d}", *make(rng)) for i in range(count)])
     return Path(work)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,11 @@ def file_sha256(path: Path | str) -> str:
 
 
 def _load(path: Path | str, device: torch.device | str) -> Any:
-    return torch.load(Path(path), map_location=device, weights_only=True)
+    """torch.load (weights only); ValueError when the file is not a torch checkpoint at all."""
+    try:
+        return torch.load(Path(path), map_location=device, weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as exc:
+        raise ValueError(f"{path} is not a checkpoint ({type(exc).__name__})") from exc
 
 
 def read_setpred_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> dict[str, Any]:
@@ -77,6 +82,7 @@ def stage1_record(path: Path | str, device: torch.device | str = "cpu", *, embed
 
     ValueError when `path` is not a stage-1 checkpoint.
     """
+    _load(path, device)  # a clear ValueError for a file that is no checkpoint at all
     payload = read_checkpoint(path, device)
     record: dict[str, Any] = {"path": str(Path(path).resolve()), "sha256": file_sha256(path)}
     if embed:
