@@ -1,0 +1,59 @@
+"""Sites: road networks placed in synthetic cities, each seeded from (seed, site index) alone.
+
+Scenario i happens at site i % num_sites (num_sites = min(N, MAX_SITES)), so small runs give every scenario
+its own road network and large runs reuse a bounded set (city files stay small). Site j lies in city
+j % NUM_CITIES, at its own slot on a 1 km grid of that city, rotated by a random angle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from dtnt_pipeline.synth.lanegraph import LaneGraph
+from dtnt_pipeline.synth.layouts import LAYOUT_WEIGHTS, make_layout
+
+NUM_CITIES = 3
+MAX_SITES = 96
+SITE_SPACING_M = 1000.0
+SITE_KEY, SCENARIO_KEY = 1, 0  # first spawn-key element of the site / scenario seed sequences
+
+
+@dataclass(frozen=True)
+class Site:
+    """One road network: `graph` in its city's world frame (metres)."""
+
+    index: int
+    city: int
+    kind: str
+    graph: LaneGraph
+
+
+def num_sites(num_scenarios: int) -> int:
+    """How many sites a run of `num_scenarios` uses."""
+    return max(1, min(num_scenarios, MAX_SITES))
+
+
+def site_origin(site: int) -> np.ndarray:
+    """(2,) world position (m) of the site's local origin in its city."""
+    slot = site // NUM_CITIES
+    return SITE_SPACING_M * np.array([1.0 + slot % 8, 1.0 + slot // 8])
+
+
+@lru_cache(maxsize=2 * MAX_SITES)
+def make_site(seed: int, site: int) -> Site:
+    """Site `site` of a run with `seed` (cached per process)."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SITE_KEY, site)))
+    kinds = sorted(LAYOUT_WEIGHTS)
+    weights = np.array([LAYOUT_WEIGHTS[k] for k in kinds])
+    kind = kinds[int(rng.choice(len(kinds), p=weights / weights.sum()))]
+    graph = make_layout(kind, rng)
+    angle = float(rng.uniform(0.0, 2 * np.pi))
+    return Site(site, site % NUM_CITIES, kind, graph.transformed(angle, site_origin(site)))
+
+
+def scenario_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of scenario `index` (independent of workers and of the other scenarios)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SCENARIO_KEY, index)))
