@@ -16,10 +16,12 @@ def main() -> None:
 def _register() -> None:
     from dtnt_pipeline.cli import evaluate, preprocess
     from dtnt_pipeline.cli import plot as plot_cli
+    from dtnt_pipeline.cli import synth as synth_cli
 
     main.add_command(preprocess.preprocess)
     main.add_command(evaluate.evaluate)
     main.add_command(plot_cli.plot)
+    main.add_command(synth_cli.synth)
 
 
 _register()

@@ -162,7 +162,8 @@ class GraphBuilder:
                     p = self.lane_change_prob
                     moves = [Move(via, via, 1.0 - p * len(changes), "keep")]
                     moves += [Move(n, via, p, lbl) for n, lbl in changes]
-                    branch = branch or f"lane_change_{len(changes)}"
+                    side = "both" if len(changes) == 2 else changes[0][1].removeprefix("change_")
+                    branch = branch or f"lane_change_{side}"
         if len(moves) > 1 and not branch:
             branch = "split"
         return tuple(moves), branch if len(moves) > 1 else ""

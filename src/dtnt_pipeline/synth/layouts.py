@@ -248,6 +248,17 @@ LAYOUTS: dict[str, Callable[[np.random.Generator], LaneGraph]] = {
 LAYOUT_WEIGHTS = {"straight": 0.12, "curve": 0.12, "t_junction": 0.2, "four_way": 0.26, "merge": 0.12, "roundabout": 0.18}
 
 
+def stated_options(layout: str, branch: str) -> dict[str, float]:
+    """The stated probability of every option of decision `branch` in layout `layout` ({} when unknown)."""
+    if branch in BRANCH_PROBS:
+        return dict(BRANCH_PROBS[branch])
+    p = LANE_CHANGE_PROB.get(layout, 0.0)
+    sides = {"lane_change_left": ["left"], "lane_change_right": ["right"], "lane_change_both": ["left", "right"]}
+    if branch not in sides:
+        return {}
+    return {"keep": 1.0 - p * len(sides[branch]), **{f"change_{side}": p for side in sides[branch]}}
+
+
 def make_layout(kind: str, rng: np.random.Generator) -> LaneGraph:
     """The LaneGraph of layout `kind` (one of LAYOUTS), local frame."""
     return LAYOUTS[kind](rng)

@@ -41,7 +41,8 @@ class Truth:
     route_probs: (C,) exact probabilities of the routes compatible with the past; route_lanes: (C,) lane ids
     (map ids, space separated); route_decisions: (C,) the decisions still open at "now" ("branch=option;...");
     num_plausible_routes: distinct lane sequences reached by at least PLAUSIBLE_SHARE of the draws;
-    decisions: (branch, option, stated probability) of every decision on the recorded route.
+    decisions: (branch, option, stated probability) of the decisions on the recorded route still open at "now"
+    (drawn from the stated probabilities given the past; the past ones are shaped by where targets are placed).
     """
 
     scenario_id: str
@@ -138,7 +139,7 @@ def _truth(sid, fmt, site, agent, sim, endpoints, track_id, num_agents) -> Truth
         speed_now_mps=float(v_now),
         desired_speed_mps=agent.v_des_mps,
         num_agents=num_agents,
-        decisions=[(b, o, p) for _, b, o, p in rec_route.decisions],
+        decisions=[(b, o, p) for k, b, o, p in rec_route.decisions if k >= m],
     )
 
 

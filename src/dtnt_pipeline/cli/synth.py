@@ -1,0 +1,74 @@
+"""`dtnt synth`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.synth.naming import FORMATS
+from dtnt_pipeline.synth.run import SynthConfig, format_stats, run_synth
+
+
+@click.command()
+@click.option("--format", "fmt", type=click.Choice(FORMATS), required=True, help="Raw format to write.")
+@click.option("--scenarios", type=click.IntRange(min=1), required=True, help="Number of scenarios N.")
+@click.option(
+    "--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output directory DIR."
+)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the whole set.")
+@click.option(
+    "--futures",
+    type=click.IntRange(min=1),
+    default=256,
+    show_default=True,
+    help="Truth draws of the target's future per scenario (DIR/truth.parquet future_endpoints).",
+)
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes.")
+@click.option("--stats", "show_stats", is_flag=True, help="Print statistics and write DIR/stats.json.")
+@click.option("--overwrite", is_flag=True, help="Replace a previous dtnt synth output in DIR.")
+def synth(
+    fmt: str, scenarios: int, out_dir: Path, seed: int, futures: int, workers: int, show_stats: bool, overwrite: bool
+) -> None:
+    """Generate synthetic driving scenarios with a known future distribution, in a real raw format.
+
+    Road networks (straight roads, curves, T-junctions, 4-way intersections with turn pockets, merges,
+    roundabouts) are lane graphs; vehicles follow routes drawn from stated branch probabilities with a
+    stochastic speed process, lateral jitter, sensor noise and car following. The target's future is drawn
+    FUTURES times given its observed past; one draw is written as the ground truth and all endpoints go to
+    DIR/truth.parquet (scenario_id as `dtnt preprocess` reports it). The same --seed gives byte-identical
+    files for any --workers.
+
+    \b
+    Layout of DIR:
+      argoverse1  data/<id>.csv, map_files/pruned_argoverse_SYN<c>_<90000+c>_vector_map.xml
+      argoverse2  <scenario_id>/scenario_<id>.parquet + log_map_archive_<id>.json
+      waymo       synthetic.tfrecord-<k>-of-<n>
+      all         truth.parquet, synth.json, stats.json (--stats)
+
+    \b
+    Example:
+      dtnt synth --format argoverse1 --scenarios 1000 --out synth_av1/ --seed 0 --workers 2 --stats
+      dtnt preprocess --format argoverse1 --input synth_av1/data --map-dir synth_av1/map_files --data work/
+    """
+    config = SynthConfig(
+        format=fmt,
+        num_scenarios=scenarios,
+        out_dir=str(out_dir),
+        seed=seed,
+        num_futures=futures,
+        workers=workers,
+        stats=show_stats,
+        overwrite=overwrite,
+    )
+    with stage_errors():
+        summary = run_synth(config)
+    if show_stats:
+        click.echo(format_stats(summary.stats))
+        click.echo(f"statistics: {summary.out_dir / 'stats.json'}")
+    share = summary.stats["plausible_routes"]["share_two_or_more"]
+    click.echo(
+        f"{summary.out_dir}: {summary.num_scenarios} {fmt} scenarios in {len(summary.files)} files "
+        f"({share:.0%} of targets with >= 2 plausible routes) in {summary.elapsed_s:.1f} s"
+    )

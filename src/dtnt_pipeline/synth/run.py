@@ -1,0 +1,204 @@
+"""`dtnt synth`: generate N scenarios in one raw format, with their known future distribution.
+
+Output layout (DIR = config.out_dir)::
+
+    argoverse1: DIR/data/<id>.csv, DIR/map_files/pruned_argoverse_SYN<c>_<90000+c>_vector_map.xml
+    argoverse2: DIR/<scenario_id>/scenario_<id>.parquet + log_map_archive_<id>.json
+    waymo:      DIR/synthetic.tfrecord-<k>-of-<n>   (64 scenarios per file)
+    all:        DIR/truth.parquet (one row per scenario, TRUTH_SCHEMA), DIR/synth.json, DIR/stats.json (--stats)
+
+Scenarios are made in chunks of CHUNK_SIZE (by index), each chunk on one worker; scenario i is seeded from
+(seed, i) alone, so the output is byte-identical for any number of workers.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.synth import naming
+from dtnt_pipeline.synth.scenario import Truth, generate
+from dtnt_pipeline.synth.sites import NUM_CITIES, make_site, num_sites
+from dtnt_pipeline.synth.stats import format_stats, summarise
+from dtnt_pipeline.synth.writers import write_file
+
+CHUNK_SIZE = 64
+TRUTH_FILE, MANIFEST_FILE, STATS_FILE = "truth.parquet", "synth.json", "stats.json"
+_POINT = pa.list_(pa.float64(), 2)
+TRUTH_SCHEMA = pa.schema(
+    [
+        ("scenario_id", pa.string()),  # as `dtnt preprocess` reports it
+        ("dataset", pa.string()),
+        ("city", pa.string()),
+        ("layout", pa.string()),
+        ("site", pa.int32()),
+        ("track_id", pa.string()),  # the target
+        ("num_futures", pa.int32()),
+        ("recorded_draw", pa.int32()),  # the draw written as the scenario's future
+        ("future_endpoints", pa.list_(_POINT)),  # (N, 2) world frame, metres
+        ("draw_route", pa.list_(pa.int32())),  # (N,) index into the route_* lists
+        ("route_probabilities", pa.list_(pa.float64())),  # (C,) exact, given the past
+        ("route_lanes", pa.list_(pa.string())),  # (C,) lane ids, space separated
+        ("route_decisions", pa.list_(pa.string())),  # (C,) open decisions "branch=option;..."
+        ("recorded_route", pa.int32()),
+        ("num_plausible_routes", pa.int32()),
+        ("speed_now_mps", pa.float64()),
+        ("desired_speed_mps", pa.float64()),
+        ("num_agents", pa.int32()),
+        ("decisions", pa.list_(pa.string())),  # recorded route, decisions open at "now": "branch=option"
+    ]
+)
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What `dtnt synth` makes: `num_scenarios` of `format` into `out_dir`, seeded by `seed`, with
+    `num_futures` truth draws each; `workers` processes; `stats` writes stats.json; `overwrite` replaces a
+    previous synth output in `out_dir`."""
+
+    format: str
+    num_scenarios: int
+    out_dir: str
+    seed: int = 0
+    num_futures: int = 256
+    workers: int = 1
+    stats: bool = False
+    overwrite: bool = False
+
+
+@dataclass(frozen=True)
+class SynthSummary:
+    """What a run made: scenario count, files written (relative paths, sorted), statistics, wall time."""
+
+    out_dir: Path
+    num_scenarios: int
+    files: tuple[str, ...]
+    stats: dict[str, Any]
+    elapsed_s: float
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """Scenarios [start, stop) of a run (picklable)."""
+
+    fmt: str
+    seed: int
+    num_futures: int
+    n_sites: int
+    index: int
+    start: int
+    stop: int
+    num_chunks: int
+    out_dir: str
+
+
+def generate_chunk(task: ChunkTask) -> tuple[int, list[Truth], list[str]]:
+    """Generate and write one chunk; returns (chunk index, truths in scenario order, files written)."""
+    from dtnt_pipeline.synth.writers import argoverse1, argoverse2, waymo
+
+    out = Path(task.out_dir)
+    synths = [generate(task.seed, i, task.fmt, task.n_sites, task.num_futures) for i in range(task.start, task.stop)]
+    if task.fmt == "argoverse1":
+        paths = [argoverse1.write_scenario(s, out) for s in synths]
+    elif task.fmt == "argoverse2":
+        paths = [argoverse2.write_scenario(s, out, i) for s, i in zip(synths, range(task.start, task.stop), strict=True)]
+    else:
+        paths = [waymo.write_records(out / waymo.file_name(task.index, task.num_chunks), synths)]
+    return task.index, [s.truth for s in synths], [str(p.relative_to(out)) for p in paths]
+
+
+def truth_table(truths: list[Truth]) -> pa.Table:
+    """truth.parquet's table (TRUTH_SCHEMA), one row per scenario in the given order."""
+    columns: dict[str, list[Any]] = {name: [] for name in TRUTH_SCHEMA.names}
+    for t in truths:
+        for name, value in (
+            ("scenario_id", t.scenario_id), ("dataset", t.dataset), ("city", t.city), ("layout", t.layout),
+            ("site", t.site), ("track_id", t.track_id), ("num_futures", len(t.future_endpoints_m)),
+            ("recorded_draw", t.recorded_draw), ("future_endpoints", t.future_endpoints_m.tolist()),
+            ("draw_route", t.draw_route.tolist()), ("route_probabilities", t.route_probs.tolist()),
+            ("route_lanes", t.route_lanes), ("route_decisions", t.route_decisions),
+            ("recorded_route", t.recorded_route), ("num_plausible_routes", t.num_plausible_routes),
+            ("speed_now_mps", t.speed_now_mps), ("desired_speed_mps", t.desired_speed_mps),
+            ("num_agents", t.num_agents), ("decisions", [f"{b}={o}" for b, o, _ in t.decisions]),
+        ):  # fmt: skip
+            columns[name].append(value)
+    return pa.table(columns, schema=TRUTH_SCHEMA)
+
+
+def _prepare(config: SynthConfig) -> Path:
+    if config.format not in naming.FORMATS:
+        raise StageError(f"unknown format {config.format!r}; choose one of {', '.join(naming.FORMATS)}")
+    if config.num_scenarios < 1 or config.num_futures < 1 or config.workers < 1:
+        raise StageError("--scenarios, --futures and --workers must be at least 1")
+    out = Path(config.out_dir)
+    if out.exists() and any(out.iterdir()):
+        if not (out / MANIFEST_FILE).exists():
+            raise StageError(f"{out} is not empty and holds no {MANIFEST_FILE} (not a dtnt synth output); refusing to touch it")
+        if not config.overwrite:
+            raise StageError(f"{out} already holds a dtnt synth output; pass --overwrite to replace it")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_file(out / MANIFEST_FILE, (json.dumps(_manifest(config, 0, False), indent=2, sort_keys=True) + "\n").encode())
+    return out
+
+
+def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
+    starts = list(range(0, config.num_scenarios, CHUNK_SIZE))
+    n_sites = num_sites(config.num_scenarios)
+    return [
+        ChunkTask(config.format, config.seed, config.num_futures, n_sites, k, s,
+                  min(s + CHUNK_SIZE, config.num_scenarios), len(starts), str(out))  # fmt: skip
+        for k, s in enumerate(starts)
+    ]
+
+
+def _manifest(config: SynthConfig, files: int, complete: bool) -> dict[str, Any]:
+    tb = naming.TIME_BASES[config.format]
+    return {
+        "tool": "dtnt synth",
+        "format": config.format,
+        "scenarios": config.num_scenarios,
+        "seed": config.seed,
+        "futures": config.num_futures,
+        "sites": num_sites(config.num_scenarios),
+        "time_base": {"num_steps": tb.num_steps, "num_observed_steps": tb.num_observed, "dt_s": tb.dt_s},
+        "scenario_files": files,
+        "truth": TRUTH_FILE,
+        "complete": complete,
+    }
+
+
+def run_synth(config: SynthConfig) -> SynthSummary:
+    """Generate, write and summarise; raises StageError for a bad config or a non-empty foreign DIR."""
+    started = time.perf_counter()
+    out = _prepare(config)
+    files: list[str] = []
+    if config.format == "argoverse1":
+        from dtnt_pipeline.synth.writers import argoverse1
+
+        sites = [make_site(config.seed, j) for j in range(num_sites(config.num_scenarios))]
+        files += [str(p.relative_to(out)) for p in argoverse1.write_city_maps(sites, out, NUM_CITIES)]
+    results = sorted(LocalExecutor(config.workers).map(generate_chunk, _tasks(config, out)), key=lambda r: r[0])
+    truths = [t for _, chunk, _ in results for t in chunk]
+    files += [f for _, _, chunk_files in results for f in chunk_files]
+    buffer = io.BytesIO()
+    pq.write_table(truth_table(truths), buffer, compression="zstd")
+    write_file(out / TRUTH_FILE, buffer.getvalue())
+    stats = summarise(truths)
+    if config.stats:
+        write_file(out / STATS_FILE, (json.dumps(stats, indent=2, sort_keys=True) + "\n").encode())
+    write_file(out / MANIFEST_FILE, (json.dumps(_manifest(config, len(files), True), indent=2, sort_keys=True) + "\n").encode())
+    return SynthSummary(out, len(truths), tuple(sorted(files)), stats, time.perf_counter() - started)
+
+
+__all__ = ["SynthConfig", "SynthSummary", "TRUTH_SCHEMA", "format_stats", "run_synth", "truth_table"]
