@@ -16,7 +16,7 @@ import numpy as np
 from dtnt_pipeline.synth.lanegraph import LaneGraph
 from dtnt_pipeline.synth.motion import MODE_STATIONARY, NOISE_SIGMA_MPS2
 from dtnt_pipeline.synth.naming import TimeBase
-from dtnt_pipeline.synth.routes import D_COMMIT_M, Route, RoutePath, build_path, enumerate_routes
+from dtnt_pipeline.synth.routes import D_COMMIT_M, Route, RoutePath, build_path, routes_from
 
 VEHICLE_LENGTH_M = (4.2, 5.2)
 VEHICLE_WIDTH_M = (1.8, 2.1)
@@ -50,7 +50,7 @@ class Agent:
     s0_m: float
     v0_mps: float
     v_des_mps: float
-    routes: list[Route]
+    routes: tuple[Route, ...]
     star: int
     length_m: float
     width_m: float
@@ -85,7 +85,7 @@ def _make(
     graph: LaneGraph, role: str, lane: int, s0: float, v_des: float, v0: float, tb: TimeBase, rng: np.random.Generator
 ) -> Agent:
     budget = s0 + (1.35 * v_des + 3.0) * tb.num_steps * tb.dt_s + 30.0
-    routes = enumerate_routes(graph, lane, budget)
+    routes = routes_from(graph, lane, budget)
     probs = np.array([r.prob for r in routes])
     star = int(rng.choice(len(routes), p=probs / probs.sum()))
     length, width = rng.uniform(*VEHICLE_LENGTH_M), rng.uniform(*VEHICLE_WIDTH_M)
@@ -111,7 +111,7 @@ def _now_position(graph: LaneGraph, tb: TimeBase, rng: np.random.Generator) -> t
     if branches and rng.random() < BRANCH_FOCUS:
         lane = branches[int(rng.integers(len(branches)))]
         reach = graph.speed_limit_mps[lane] * tb.num_future * tb.dt_s
-        ahead = D_COMMIT_M + 1.0 + float(rng.uniform(0.0, 0.6)) * reach
+        ahead = D_COMMIT_M + 1.0 + float(rng.uniform(0.0, 0.45)) * reach
         return walk_back(graph, lane, graph.lane_length_m(lane), ahead, rng)
     lane = graph.entry_lanes[int(rng.integers(len(graph.entry_lanes)))]
     return lane, float(rng.uniform(0.1, 0.9)) * graph.lane_length_m(lane)

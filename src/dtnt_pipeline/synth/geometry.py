@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 
@@ -50,9 +52,7 @@ def straight(start: np.ndarray, heading_rad: float, length_m: float, spacing_m: 
     return np.asarray(start, float) + t[:, None] * np.array([np.cos(heading_rad), np.sin(heading_rad)])
 
 
-def arc(
-    center: np.ndarray, radius_m: float, start_rad: float, sweep_rad: float, spacing_m: float = 1.0
-) -> np.ndarray:
+def arc(center: np.ndarray, radius_m: float, start_rad: float, sweep_rad: float, spacing_m: float = 1.0) -> np.ndarray:
     """(n, 2) circular arc around `center` from polar angle `start_rad` sweeping `sweep_rad` (+: counter-clockwise)."""
     n = max(3, int(np.ceil(abs(sweep_rad) * radius_m / spacing_m)) + 1)
     a = start_rad + np.linspace(0.0, sweep_rad, n)
@@ -92,7 +92,7 @@ def split(points: np.ndarray, max_len_m: float) -> list[np.ndarray]:
     pieces = max(1, int(np.ceil(s[-1] / max_len_m - 1e-9)))
     cuts = np.linspace(0.0, s[-1], pieces + 1)
     out = []
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+    for a, b in itertools.pairwise(cuts):
         inner = (s > a + 1e-6) & (s < b - 1e-6)
         t = np.concatenate([[a], s[inner], [b]])
         out.append(np.stack([np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])], axis=1))

@@ -8,6 +8,7 @@ successor's length). Probabilities of a lane's moves sum to 1.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import NamedTuple
@@ -132,7 +133,7 @@ class GraphBuilder:
     def chain(self, pieces: list[np.ndarray], speed_mps: float, **attrs: object) -> list[int]:
         """Add consecutive lanes (one per piece) connected end to start; returns their indices."""
         ids = [self.add(p, speed_mps, **attrs) for p in pieces]
-        for a, b in zip(ids[:-1], ids[1:], strict=True):
+        for a, b in itertools.pairwise(ids):
             self.connect(a, b)
         return ids
 

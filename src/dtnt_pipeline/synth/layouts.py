@@ -42,7 +42,7 @@ ARM_M = 170.0  # approach / exit road length of junction layouts
 
 
 def _turn_kind(angle_in: float, angle_out: float) -> str:
-    """'straight', 'left' or 'right' for entering along arm angle_in (heading in = angle_in + pi), leaving on angle_out."""
+    """'straight', 'left' or 'right': entering along arm `angle_in` (heading angle_in + pi), leaving on `angle_out`."""
     d = (angle_out - angle_in - np.pi + np.pi) % (2 * np.pi) - np.pi
     if abs(d) < np.pi / 4:
         return "straight"
@@ -132,7 +132,12 @@ def t_junction(rng: np.random.Generator) -> LaneGraph:
                 continue
             kind = _turn_kind(angles[i], angles[k])
             if i == 2:
-                lane_in, lane_out, branch, label = road.bwd[0][-1], out.fwd[-1 if kind == "right" else 0][0], "t_side", kind
+                lane_in, lane_out, branch, label = (
+                    road.bwd[0][-1],
+                    out.fwd[-1 if kind == "right" else 0][0],
+                    "t_side",
+                    kind,
+                )
             elif kind == "straight":
                 for j in range(n):
                     turn_lane = j == (n - 1 if i == 0 else 0)
@@ -194,8 +199,12 @@ def merge(rng: np.random.Generator) -> LaneGraph:
     leave = right[int(np.argmin(np.abs(np.array(starts) - (diverge_s - 250.0))))]
     before = right[right.index(leave) - 1]
     exit_end = b.lanes[before].points[-1] + np.array([110.0, -40.0])
-    off_line = np.concatenate([geometry.hermite(b.lanes[before].points[-1], 0.0, exit_end, -0.2)[:-1],
-                               geometry.straight(exit_end, -0.2, 100.0)])
+    off_line = np.concatenate(
+        [
+            geometry.hermite(b.lanes[before].points[-1], 0.0, exit_end, -0.2)[:-1],
+            geometry.straight(exit_end, -0.2, 100.0),
+        ]
+    )
     off = b.chain(geometry.split(off_line, 30.0), speed * 0.7)[0]
     b.lanes[before].succ.clear()
     b.connect(before, leave, BRANCH_PROBS["diverge"]["stay"], "stay")
@@ -245,7 +254,14 @@ LAYOUTS: dict[str, Callable[[np.random.Generator], LaneGraph]] = {
     "merge": merge,
     "roundabout": roundabout,
 }
-LAYOUT_WEIGHTS = {"straight": 0.12, "curve": 0.12, "t_junction": 0.2, "four_way": 0.26, "merge": 0.12, "roundabout": 0.18}
+LAYOUT_WEIGHTS = {
+    "straight": 0.12,
+    "curve": 0.12,
+    "t_junction": 0.2,
+    "four_way": 0.26,
+    "merge": 0.12,
+    "roundabout": 0.18,
+}
 
 
 def stated_options(layout: str, branch: str) -> dict[str, float]:

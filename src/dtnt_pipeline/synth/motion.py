@@ -92,8 +92,29 @@ class Plan:
 
 
 @numba.njit(cache=True)
-def _integrate(cap, start, span, mode_speed, will_stop, dwell, stop_m, stop_active, leader, lead_off, until,
-               lead_len, s, v, noise, mode, stopped, released, eps, u, cdf):  # pragma: no cover - compiled
+def _integrate(
+    cap,
+    start,
+    span,
+    mode_speed,
+    will_stop,
+    dwell,
+    stop_m,
+    stop_active,
+    leader,
+    lead_off,
+    until,
+    lead_len,
+    s,
+    v,
+    noise,
+    mode,
+    stopped,
+    released,
+    eps,
+    u,
+    cdf,
+):  # pragma: no cover - compiled
     """Numba kernel of `simulate`: updates the state arrays in place, returns stations (R, steps).
     All rows advance simultaneously (the leader terms use the previous step's states)."""
     rows, steps = s.shape[0], eps.shape[0]
@@ -161,6 +182,14 @@ def lateral_offsets(
     # d_t = rho^t d0 + sum_k rho^(t-k) eps_k, computed with a cumulative sum of scaled innovations
     scaled = eps / powers
     return powers * (d0_m[:, None] + np.cumsum(scaled, axis=1))
+
+
+def lateral_endpoint(
+    d0_m: np.ndarray, steps: int, rng: np.random.Generator, sigma_m: float = 0.15, tau_s: float = 4.0
+) -> np.ndarray:
+    """(R,) the value after `steps` steps of the process of `lateral_offsets`, drawn from its exact marginal."""
+    rho_t = np.exp(-DT_S * steps / tau_s)
+    return rho_t * d0_m + sigma_m * np.sqrt(1.0 - rho_t**2) * rng.standard_normal(len(d0_m))
 
 
 def place(paths: Paths, path: np.ndarray, s_m: np.ndarray, d_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +41,7 @@ def _direction(
     side = 1.0 if reverse else -1.0
     for j in range(n):
         line = geometry.offset(ref, side * (0.5 * median_m + (j + 0.5) * LANE_WIDTH_M))
-        pieces = [line[a : c + 1] for a, c in zip(idx[:-1], idx[1:], strict=True)]
+        pieces = [line[a : c + 1] for a, c in itertools.pairwise(idx)]
         if reverse:
             pieces = [p[::-1] for p in pieces[::-1]]
         lanes.append(tuple(b.chain(pieces, speed)))
@@ -83,7 +84,9 @@ def crosswalk(center: np.ndarray, heading_rad: float, length_m: float, width_m: 
     """(4, 2) rectangle centred on `center`, `length_m` long across the road whose direction is `heading_rad`."""
     along = np.array([np.cos(heading_rad), np.sin(heading_rad)]) * 0.5 * width_m
     across = np.array([-np.sin(heading_rad), np.cos(heading_rad)]) * 0.5 * length_m
-    return np.stack([center - along - across, center + along - across, center + along + across, center - along + across])
+    return np.stack(
+        [center - along - across, center + along - across, center + along + across, center - along + across]
+    )
 
 
 def radial(angle_rad: float, start_m: float, length_m: float) -> np.ndarray:

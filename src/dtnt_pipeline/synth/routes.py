@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 from dtnt_pipeline.synth import geometry
@@ -22,6 +23,7 @@ B_PLAN_MPS2 = 2.0  # deceleration drivers plan with when looking ahead
 D_COMMIT_M = 6.0  # a decision is taken (and shapes motion) this far before its branch point
 D_STOP_M = 45.0  # a stop decision shapes motion from this far before the stop line
 MAX_ROUTES = 400
+ROUTE_LENGTH_STEP_M = 50.0
 END_EXTENSION_M = 20.0  # routes are enumerated beyond every agent's reach; this only absorbs rounding
 DEAD_END_EXTENSION_M = 350.0  # drive on straight past the edge of the map
 
@@ -66,10 +68,24 @@ def _options(graph: LaneGraph, lane: int, lc_used: bool) -> list[Move]:
     return moves
 
 
+def routes_from(graph: LaneGraph, start_lane: int, length_m: float) -> tuple[Route, ...]:
+    """`enumerate_routes` with the length rounded up to a multiple of ROUTE_LENGTH_STEP_M, cached per process
+    (agents starting on the same lane share route objects, and so cached paths)."""
+    step = ROUTE_LENGTH_STEP_M
+    return _routes_cached(graph, start_lane, step * float(np.ceil(length_m / step)))
+
+
+@lru_cache(maxsize=8192)
+def _routes_cached(graph: LaneGraph, start_lane: int, length_m: float) -> tuple[Route, ...]:
+    return tuple(enumerate_routes(graph, start_lane, length_m))
+
+
 def enumerate_routes(graph: LaneGraph, start_lane: int, length_m: float) -> list[Route]:
     """All routes from the start of `start_lane` at least `length_m` long (or ending at a dead end)."""
     routes: list[Route] = []
-    stack = [(((start_lane, start_lane),), 1.0, (), 0.0, False)]
+    Elements = tuple[tuple[int, int], ...]
+    Decisions = tuple[tuple[int, str, str, float], ...]
+    stack: list[tuple[Elements, float, Decisions, float, bool]] = [(((start_lane, start_lane),), 1.0, (), 0.0, False)]
     while stack:
         elements, prob, decisions, done_m, lc_used = stack.pop()
         lane = elements[-1][0]
@@ -86,14 +102,18 @@ def enumerate_routes(graph: LaneGraph, start_lane: int, length_m: float) -> list
     return routes
 
 
-def _element_points(graph: LaneGraph, lane: int, via: int) -> np.ndarray:
+@lru_cache(maxsize=16384)
+def _element(graph: LaneGraph, lane: int, via: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """(points (n, 2), speed limits (n,), length m) of one route element; a lane change blends the
+    successor `via` into its neighbour `lane` with a smoothstep over the successor's length."""
     if lane == via:
-        return graph.centerline(lane)
+        return graph.centerline(lane), lane_limits(graph)[lane], graph.lane_length_m(lane)
     a = graph.centerline(via)
     b = geometry.resample(graph.centerline(lane), count=len(a))
     u = np.linspace(0.0, 1.0, len(a))[:, None]
     w = u * u * (3.0 - 2.0 * u)
-    return (1.0 - w) * a + w * b
+    pts = (1.0 - w) * a + w * b
+    return pts, _vlim(pts, float(graph.speed_limit_mps[lane])), float(geometry.arc_length(pts)[-1])
 
 
 def _vlim(points: np.ndarray, speed_mps: float) -> np.ndarray:
@@ -139,34 +159,43 @@ def entry_speeds(graph: LaneGraph) -> np.ndarray:
 def speed_cap(vlim: np.ndarray, branches: list[tuple[float, float]]) -> np.ndarray:
     """(G,) cap on the DS_M grid: before each branch's commit point (branch - D_COMMIT_M) the driver looks ahead
     only to that branch, where the cap is the slowest option's entry speed; `branches`: sorted (station, speed)."""
-    g = len(vlim)
-    stations = DS_M * np.arange(g)
+    branch_m = np.array([b[0] for b in branches], dtype=np.float64)
+    branch_v = np.array([b[1] for b in branches], dtype=np.float64)
+    return _speed_cap(np.ascontiguousarray(vlim, dtype=np.float64), branch_m, branch_v)
+
+
+@numba.njit(cache=True)
+def _speed_cap(vlim, branch_m, branch_v):  # pragma: no cover - compiled
+    """Kernel of `speed_cap`: per look-ahead window, a backward pass of min(vlim^2 + 2 b s) with the terminal."""
+    g, nb = len(vlim), len(branch_m)
     cap = np.empty(g)
     lo = 0
-    for station, v_cons in [*branches, (stations[-1] + D_COMMIT_M, 1e3)]:
-        commit = min(g, max(lo, int(np.ceil((station - D_COMMIT_M) / DS_M))))
+    for j in range(nb + 1):
+        h = branch_m[j] if j < nb else (g - 1) * DS_M + D_COMMIT_M
+        v_end = branch_v[j] if j < nb else 1e3
+        commit = min(g, max(lo, int(np.ceil((h - D_COMMIT_M) / DS_M))))
         if commit <= lo:
             continue
-        hi = min(g, int(station / DS_M) + 1)
-        window = lookahead_cap(vlim[lo:hi], stations[lo:hi], station, v_cons)
-        cap[lo:commit] = window[: commit - lo]
+        hi = min(g, int(h / DS_M) + 1)
+        best = v_end * v_end + 2.0 * B_PLAN_MPS2 * h
+        for i in range(hi - 1, lo - 1, -1):
+            s = i * DS_M
+            q = vlim[i] * vlim[i] + 2.0 * B_PLAN_MPS2 * s
+            best = min(best, q)
+            if i < commit:
+                cap[i] = np.sqrt(max(best - 2.0 * B_PLAN_MPS2 * s, 0.0))
         lo = commit
     return cap
 
 
-@lru_cache(maxsize=2048)
+@lru_cache(maxsize=4096)
 def build_path(graph: LaneGraph, route: Route) -> RoutePath:
     """The route's geometry and speed caps on a DS_M grid (cached per process), extended straight beyond its
     end by END_EXTENSION_M, or DEAD_END_EXTENSION_M where its last lane leads nowhere."""
-    pieces = [_element_points(graph, lane, via) for lane, via in route.elements]
-    lengths = [graph.lane_length_m(lane) if lane == via else float(geometry.arc_length(p)[-1])
-               for p, (lane, via) in zip(pieces, route.elements, strict=True)]
-    starts = np.concatenate([[0.0], np.cumsum(lengths)])
-    cached = lane_limits(graph)
-    limits = [
-        cached[lane] if lane == via else _vlim(p, float(graph.speed_limit_mps[lane]))
-        for p, (lane, via) in zip(pieces, route.elements, strict=True)
-    ]
+    elements = [_element(graph, lane, via) for lane, via in route.elements]
+    pieces = [e[0] for e in elements]
+    limits = [e[1] for e in elements]
+    starts = np.concatenate([[0.0], np.cumsum([e[2] for e in elements])])
     pts = np.concatenate([pieces[0], *(p[1:] for p in pieces[1:])])
     vl = np.concatenate([limits[0], *(v[1:] for v in limits[1:])])
     keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
@@ -191,5 +220,6 @@ def build_path(graph: LaneGraph, route: Route) -> RoutePath:
             stop_m = float(starts[k + 1])
             active_m = max(stop_m - D_STOP_M, float(starts[k]) - D_COMMIT_M)
             break
-    d = np.gradient(xy, axis=0)
-    return RoutePath(xy, np.arctan2(d[:, 1], d[:, 0]), speed_cap(vlim, branches), starts, stop_m, active_m)
+    d = np.diff(xy, axis=0)
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    return RoutePath(xy, np.append(heading, heading[-1]), speed_cap(vlim, branches), starts, stop_m, active_m)

@@ -4,7 +4,7 @@ Output layout (DIR = config.out_dir)::
 
     argoverse1: DIR/data/<id>.csv, DIR/map_files/pruned_argoverse_SYN<c>_<90000+c>_vector_map.xml
     argoverse2: DIR/<scenario_id>/scenario_<id>.parquet + log_map_archive_<id>.json
-    waymo:      DIR/synthetic.tfrecord-<k>-of-<n>   (64 scenarios per file)
+    waymo:      DIR/synthetic.tfrecord-<k>-of-<n>   (one file per chunk of 64 scenarios)
     all:        DIR/truth.parquet (one row per scenario, TRUTH_SCHEMA), DIR/synth.json, DIR/stats.json (--stats)
 
 Scenarios are made in chunks of CHUNK_SIZE (by index), each chunk on one worker; scenario i is seeded from
@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -64,7 +65,7 @@ TRUTH_SCHEMA = pa.schema(
 class SynthConfig:
     """What `dtnt synth` makes: `num_scenarios` of `format` into `out_dir`, seeded by `seed`, with
     `num_futures` truth draws each; `workers` processes; `stats` writes stats.json; `overwrite` replaces a
-    previous synth output in `out_dir`."""
+    previous synth output in `out_dir`; `chunk_size` scenarios per task (and per Waymo file)."""
 
     format: str
     num_scenarios: int
@@ -74,6 +75,7 @@ class SynthConfig:
     workers: int = 1
     stats: bool = False
     overwrite: bool = False
+    chunk_size: int = CHUNK_SIZE
 
 
 @dataclass(frozen=True)
@@ -111,39 +113,61 @@ def generate_chunk(task: ChunkTask) -> tuple[int, list[Truth], list[str]]:
     if task.fmt == "argoverse1":
         paths = [argoverse1.write_scenario(s, out) for s in synths]
     elif task.fmt == "argoverse2":
-        paths = [argoverse2.write_scenario(s, out, i) for s, i in zip(synths, range(task.start, task.stop), strict=True)]
+        paths = [
+            argoverse2.write_scenario(s, out, i) for s, i in zip(synths, range(task.start, task.stop), strict=True)
+        ]
     else:
         paths = [waymo.write_records(out / waymo.file_name(task.index, task.num_chunks), synths)]
     return task.index, [s.truth for s in synths], [str(p.relative_to(out)) for p in paths]
 
 
+def _nested(arrays: list[np.ndarray], inner: pa.DataType, width: int = 0) -> pa.Array:
+    """A list column from per-row numpy arrays ((n,) or (n, width) for fixed-size-list items)."""
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int32)
+    np.cumsum([len(a) for a in arrays], out=offsets[1:])
+    flat = pa.array(np.concatenate(arrays).ravel() if arrays else np.zeros(0), type=inner)
+    values = pa.FixedSizeListArray.from_arrays(flat, width) if width else flat
+    return pa.ListArray.from_arrays(pa.array(offsets), values)
+
+
 def truth_table(truths: list[Truth]) -> pa.Table:
     """truth.parquet's table (TRUTH_SCHEMA), one row per scenario in the given order."""
-    columns: dict[str, list[Any]] = {name: [] for name in TRUTH_SCHEMA.names}
-    for t in truths:
-        for name, value in (
-            ("scenario_id", t.scenario_id), ("dataset", t.dataset), ("city", t.city), ("layout", t.layout),
-            ("site", t.site), ("track_id", t.track_id), ("num_futures", len(t.future_endpoints_m)),
-            ("recorded_draw", t.recorded_draw), ("future_endpoints", t.future_endpoints_m.tolist()),
-            ("draw_route", t.draw_route.tolist()), ("route_probabilities", t.route_probs.tolist()),
-            ("route_lanes", t.route_lanes), ("route_decisions", t.route_decisions),
-            ("recorded_route", t.recorded_route), ("num_plausible_routes", t.num_plausible_routes),
-            ("speed_now_mps", t.speed_now_mps), ("desired_speed_mps", t.desired_speed_mps),
-            ("num_agents", t.num_agents), ("decisions", [f"{b}={o}" for b, o, _ in t.decisions]),
-        ):  # fmt: skip
-            columns[name].append(value)
-    return pa.table(columns, schema=TRUTH_SCHEMA)
+    scalar = {
+        "scenario_id": [t.scenario_id for t in truths],
+        "dataset": [t.dataset for t in truths],
+        "city": [t.city for t in truths],
+        "layout": [t.layout for t in truths],
+        "site": [t.site for t in truths],
+        "track_id": [t.track_id for t in truths],
+        "num_futures": [len(t.future_endpoints_m) for t in truths],
+        "recorded_draw": [t.recorded_draw for t in truths],
+        "route_lanes": [t.route_lanes for t in truths],
+        "route_decisions": [t.route_decisions for t in truths],
+        "recorded_route": [t.recorded_route for t in truths],
+        "num_plausible_routes": [t.num_plausible_routes for t in truths],
+        "speed_now_mps": [t.speed_now_mps for t in truths],
+        "desired_speed_mps": [t.desired_speed_mps for t in truths],
+        "num_agents": [t.num_agents for t in truths],
+        "decisions": [[f"{b}={o}" for b, o, _ in t.decisions] for t in truths],
+    }
+    columns = {name: pa.array(values, type=TRUTH_SCHEMA.field(name).type) for name, values in scalar.items()}
+    columns["future_endpoints"] = _nested([t.future_endpoints_m for t in truths], pa.float64(), 2)
+    columns["draw_route"] = _nested([t.draw_route for t in truths], pa.int32())
+    columns["route_probabilities"] = _nested([t.route_probs for t in truths], pa.float64())
+    return pa.table({name: columns[name] for name in TRUTH_SCHEMA.names}, schema=TRUTH_SCHEMA)
 
 
 def _prepare(config: SynthConfig) -> Path:
     if config.format not in naming.FORMATS:
         raise StageError(f"unknown format {config.format!r}; choose one of {', '.join(naming.FORMATS)}")
-    if config.num_scenarios < 1 or config.num_futures < 1 or config.workers < 1:
-        raise StageError("--scenarios, --futures and --workers must be at least 1")
+    if min(config.num_scenarios, config.num_futures, config.workers, config.chunk_size) < 1:
+        raise StageError("--scenarios, --futures, --workers and the chunk size must be at least 1")
     out = Path(config.out_dir)
     if out.exists() and any(out.iterdir()):
         if not (out / MANIFEST_FILE).exists():
-            raise StageError(f"{out} is not empty and holds no {MANIFEST_FILE} (not a dtnt synth output); refusing to touch it")
+            raise StageError(
+                f"{out} is not empty and holds no {MANIFEST_FILE} (not a dtnt synth output); refusing to touch it"
+            )
         if not config.overwrite:
             raise StageError(f"{out} already holds a dtnt synth output; pass --overwrite to replace it")
         shutil.rmtree(out)
@@ -153,18 +177,29 @@ def _prepare(config: SynthConfig) -> Path:
 
 
 def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
-    starts = list(range(0, config.num_scenarios, CHUNK_SIZE))
+    starts = list(range(0, config.num_scenarios, config.chunk_size))
     n_sites = num_sites(config.num_scenarios)
     return [
-        ChunkTask(config.format, config.seed, config.num_futures, n_sites, k, s,
-                  min(s + CHUNK_SIZE, config.num_scenarios), len(starts), str(out))  # fmt: skip
+        ChunkTask(
+            config.format,
+            config.seed,
+            config.num_futures,
+            n_sites,
+            k,
+            s,
+            min(s + config.chunk_size, config.num_scenarios),
+            len(starts),
+            str(out),
+        )
         for k, s in enumerate(starts)
     ]
 
 
 def _manifest(config: SynthConfig, files: int, complete: bool) -> dict[str, Any]:
     tb = naming.TIME_BASES[config.format]
+    layout = {"scenarios_per_file": config.chunk_size} if config.format == "waymo" else {}
     return {
+        **layout,
         "tool": "dtnt synth",
         "format": config.format,
         "scenarios": config.num_scenarios,
@@ -197,8 +232,10 @@ def run_synth(config: SynthConfig) -> SynthSummary:
     stats = summarise(truths)
     if config.stats:
         write_file(out / STATS_FILE, (json.dumps(stats, indent=2, sort_keys=True) + "\n").encode())
-    write_file(out / MANIFEST_FILE, (json.dumps(_manifest(config, len(files), True), indent=2, sort_keys=True) + "\n").encode())
+    write_file(
+        out / MANIFEST_FILE, (json.dumps(_manifest(config, len(files), True), indent=2, sort_keys=True) + "\n").encode()
+    )
     return SynthSummary(out, len(truths), tuple(sorted(files)), stats, time.perf_counter() - started)
 
 
-__all__ = ["SynthConfig", "SynthSummary", "TRUTH_SCHEMA", "format_stats", "run_synth", "truth_table"]
+__all__ = ["TRUTH_SCHEMA", "SynthConfig", "SynthSummary", "format_stats", "run_synth", "truth_table"]

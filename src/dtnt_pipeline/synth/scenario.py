@@ -78,12 +78,15 @@ class SynthScenario:
 
 def _positions(sim: SimResult, tb: TimeBase) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Noise-free recorded positions (A, T, 2), path headings (A, T) and the target draws' endpoints (N, 2)."""
-    past_xy, past_h = place(sim.paths, np.repeat(sim.past_path[:, None], tb.num_observed, 1), sim.past_s_m, sim.past_d_m)
+    past_xy, past_h = place(
+        sim.paths, np.repeat(sim.past_path[:, None], tb.num_observed, 1), sim.past_s_m, sim.past_d_m
+    )
     rec = sim.recorded_row
-    fut_xy, fut_h = place(sim.paths, np.repeat(sim.row_path[rec][:, None], tb.num_future, 1), sim.future_s_m[rec],
-                          sim.future_d_m[rec])
+    fut_xy, fut_h = place(
+        sim.paths, np.repeat(sim.row_path[rec][:, None], tb.num_future, 1), sim.future_s_m[rec], sim.future_d_m
+    )
     rows = sim.target_rows
-    ends, _ = place(sim.paths, sim.row_path[rows], sim.future_s_m[rows, -1], sim.future_d_m[rows, -1])
+    ends, _ = place(sim.paths, sim.row_path[rows], sim.future_s_m[rows, -1], sim.draw_end_d_m)
     return np.concatenate([past_xy, fut_xy], axis=1), np.concatenate([past_h, fut_h], axis=1), ends
 
 
@@ -147,13 +150,19 @@ def _truth(sid, fmt, site, agent, sim, endpoints, track_id, num_agents) -> Truth
 def map_polylines(site: Site) -> MapPolylines:
     """Centerlines, left/right boundaries and crosswalks of a site as MapPolylines (ids: map ids as written)."""
     g = site.graph
-    lines, kinds, ids, parent, lane_of = [], [], [], [], []
+    lines: list[np.ndarray] = []
+    kinds: list[int] = []
+    ids: list[str] = []
+    parent: list[int] = []
+    lane_of: list[int] = []
     for lane in range(g.num_lanes):
         left, right = g.boundaries(lane)
         base = len(lines)
-        for pts, kind, suffix in ((g.centerline(lane), PolylineKind.LANE_CENTERLINE, ""),
-                                  (left, PolylineKind.LANE_BOUNDARY_LEFT, "_left"),
-                                  (right, PolylineKind.LANE_BOUNDARY_RIGHT, "_right")):
+        for pts, kind, suffix in (
+            (g.centerline(lane), PolylineKind.LANE_CENTERLINE, ""),
+            (left, PolylineKind.LANE_BOUNDARY_LEFT, "_left"),
+            (right, PolylineKind.LANE_BOUNDARY_RIGHT, "_right"),
+        ):
             lines.append(pts)
             kinds.append(kind)
             ids.append(f"{naming.lane_id(site.index, lane)}{suffix}")

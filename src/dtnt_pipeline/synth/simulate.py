@@ -17,7 +17,7 @@ import numpy as np
 
 from dtnt_pipeline.synth.agents import DWELL_S, Agent, link
 from dtnt_pipeline.synth.lanegraph import LaneGraph
-from dtnt_pipeline.synth.motion import Paths, Plan, State, lateral_offsets, simulate
+from dtnt_pipeline.synth.motion import Paths, Plan, State, lateral_endpoint, lateral_offsets, simulate
 from dtnt_pipeline.synth.naming import TimeBase
 from dtnt_pipeline.synth.routes import D_COMMIT_M, RoutePath
 
@@ -66,11 +66,12 @@ class Observed:
 
 @dataclass(frozen=True)
 class SimResult:
-    """Both phases. past_*: (A, T_obs) per agent, on path past_path (A,); future_*: (R, T_fut) per row, row r
-    is agent row_agent[r] on route row_route[r] (path row_path[r]); recorded_row: (A,) row of each agent's
-    recorded future; target_rows: (N,) rows of the target draws; recorded_draw: k; candidates: (C,) target
-    routes compatible with its past, candidate_probs: (C,) their conditional probabilities; committed: number
-    of committed route elements of the target at "now"."""
+    """Both phases. past_*: (A, T_obs) per agent, on path past_path (A,); future_s_m: (R, T_fut) per row, row r
+    is agent row_agent[r] on route row_route[r] (path row_path[r]); future_d_m: (A, T_fut) lateral offsets of
+    each agent's recorded future; draw_end_d_m: (N,) the target draws' final lateral offsets; recorded_row:
+    (A,) row of each agent's recorded future; target_rows: (N,) rows of the target draws; recorded_draw: k;
+    candidates: (C,) target routes compatible with its past, candidate_probs: (C,) their conditional
+    probabilities; committed: number of committed route elements of the target at "now"."""
 
     paths: Paths
     past_s_m: np.ndarray
@@ -81,6 +82,7 @@ class SimResult:
     row_path: np.ndarray
     future_s_m: np.ndarray
     future_d_m: np.ndarray
+    draw_end_d_m: np.ndarray
     recorded_row: np.ndarray
     target_rows: np.ndarray
     recorded_draw: int
@@ -195,21 +197,24 @@ def _draw_rows(graph: LaneGraph, agents: list[Agent], s_now: np.ndarray, n: int,
 
 
 def _future_links(agents, row_agent, row_route, paths, recorded, links1: list[Link], first) -> list[Link]:
-    out: list[Link] = []
+    """Leader links of the phase-2 rows: target draw n follows leader draw n; others follow the recorded row
+    of their phase-1 leader. Links are computed once per distinct (route, leader route) pair."""
+    out: list[Link] = [(-1, 0.0, 0.0)] * len(row_agent)
     cache: dict[tuple[int, int, int, int], tuple[float, float] | None] = {}
-    for r, (a, route) in enumerate(zip(row_agent, row_route, strict=True)):
-        agent = agents[a]
+    for a, agent in enumerate(agents):
         j = links1[a][0]
         if j < 0:
-            out.append((-1, 0.0, 0.0))
             continue
+        rows = np.flatnonzero(row_agent == a)
         both_drawn = agent.role == "target" and agents[j].role == "leader"
-        lead_row = first[j] + (r - first[a]) if both_drawn else int(recorded[j])
-        key = (int(a), int(route), int(j), int(row_route[lead_row]))
-        if key not in cache:
-            cache[key] = link(agent.routes[route], paths[r], agents[j].routes[row_route[lead_row]])
-        got = cache[key]
-        out.append((-1, 0.0, 0.0) if got is None else (lead_row, got[0], got[1]))
+        lead_rows = first[j] + (rows - first[a]) if both_drawn else np.full(len(rows), int(recorded[j]))
+        for r, lead_row in zip(rows.tolist(), lead_rows.tolist(), strict=True):
+            key = (a, int(row_route[r]), j, int(row_route[lead_row]))
+            if key not in cache:
+                cache[key] = link(agent.routes[key[1]], paths[r], agents[j].routes[key[3]])
+            got = cache[key]
+            if got is not None:
+                out[r] = (lead_row, got[0], got[1])
     return out
 
 
@@ -243,13 +248,19 @@ def draw_futures(
     k = int(rng.integers(num_futures))
     replicated = [a.role in ("target", "leader") for a in agents]
     recorded = np.array([first[i] + (k if rep else 0) for i, rep in enumerate(replicated)])
-    pid = np.array([obs.table.add(int(a), int(r), graph, agents) for a, r in zip(row_agent, row_route, strict=True)])
+    pairs, inverse = np.unique(np.stack([row_agent, row_route], axis=1), axis=0, return_inverse=True)
+    pid = np.array([obs.table.add(int(a), int(r), graph, agents) for a, r in pairs])[inverse.ravel()]
     plan = _future_plan(graph, agents, obs, row_agent, row_route, pid, recorded, first, p_stop, rng)
     paths = obs.table.table()
     steps, rows = tb.num_future, len(pid)
-    _, future_s = simulate(paths, plan, obs.now.take(row_agent), rng.standard_normal((steps, rows)), rng.random((steps, rows)))
+    _, future_s = simulate(
+        paths, plan, obs.now.take(row_agent), rng.standard_normal((steps, rows)), rng.random((steps, rows))
+    )
     d0 = rng.standard_normal(len(agents)) * LATERAL_SIGMA_M
     past_d = np.concatenate([d0[:, None], lateral_offsets(d0, tb.num_observed - 1, rng, LATERAL_SIGMA_M)], axis=1)
+    future_d = lateral_offsets(past_d[:, -1], steps, rng, LATERAL_SIGMA_M)
+    draw_end_d = lateral_endpoint(np.full(num_futures, past_d[0, -1]), steps, rng, LATERAL_SIGMA_M)
+    draw_end_d[k] = future_d[0, -1]
     return SimResult(
         paths=paths,
         past_s_m=obs.past_s_m,
@@ -259,7 +270,8 @@ def draw_futures(
         row_route=row_route,
         row_path=pid,
         future_s_m=future_s,
-        future_d_m=lateral_offsets(past_d[row_agent, -1], steps, rng, LATERAL_SIGMA_M),
+        future_d_m=future_d,
+        draw_end_d_m=draw_end_d,
         recorded_row=recorded,
         target_rows=np.arange(first[0], first[0] + num_futures),
         recorded_draw=k,

@@ -1,9 +1,10 @@
 """Summary statistics of a generated set (`dtnt synth --stats` prints them and writes DIR/stats.json).
 
-Branch frequencies count the decisions on every target's recorded route that are still open at "now"
-(those beyond the horizon included), grouped by layout and decision, next to the stated probabilities,
-with a chi-square goodness-of-fit test per group. (Decisions in the past are not counted: targets are
-placed just before branch points, which conditions the route they came by.)
+Branch frequencies count, for every target, the option taken at the next branching it faces after "now"
+(the first decision still open on its recorded route), grouped by layout and decision, next to the stated
+probabilities, with a chi-square goodness-of-fit test per group: one independent trial per scenario.
+Decisions in the past are not counted (targets are placed just before branch points, which conditions the
+route they came by), nor later ones (how many a route has depends on the options taken before).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def branch_frequencies(truths: list[Truth]) -> dict[str, dict[str, Any]]:
     """Per "layout/branch": decisions n, per option count, share and stated probability, chi-square p."""
     counts: dict[str, Counter[str]] = {}
     for truth in truths:
-        for branch, option, _ in truth.decisions:
+        for branch, option, _ in truth.decisions[:1]:
             counts.setdefault(f"{truth.layout}/{branch}", Counter())[option] += 1
     out: dict[str, dict[str, Any]] = {}
     for key in sorted(counts):
@@ -75,7 +76,9 @@ def format_stats(stats: dict[str, Any]) -> str:
     """A short human-readable rendering of `summarise` output."""
     lines = [f"{stats['scenarios']} scenarios; layouts: " + ", ".join(f"{k} {v}" for k, v in stats["layouts"].items())]
     share = stats["plausible_routes"]["share_two_or_more"]
-    lines.append(f"targets with >= 2 plausible routes: {share:.1%} (histogram {stats['plausible_routes']['histogram']})")
+    lines.append(
+        f"targets with >= 2 plausible routes: {share:.1%} (histogram {stats['plausible_routes']['histogram']})"
+    )
     speed = stats["speed_now_mps"]
     if speed:
         lines.append(f"target speed at the last observed step: mean {speed['mean']:.1f} m/s, p10-p90 "

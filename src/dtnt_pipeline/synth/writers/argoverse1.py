@@ -15,11 +15,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dtnt_pipeline.synth.writers import write_file
 from dtnt_pipeline.raw.scenario import TurnDirection
 from dtnt_pipeline.synth import geometry, naming
 from dtnt_pipeline.synth.scenario import SynthScenario
 from dtnt_pipeline.synth.sites import Site
+from dtnt_pipeline.synth.writers import write_file
 
 DATA_DIR, MAP_DIR = "data", "map_files"
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
@@ -112,4 +112,3 @@ def write_city_maps(sites: list[Site], out_dir: Path, num_cities: int) -> list[P
 def output_dirs(out_dir: Path) -> list[Path]:
     """Directories this writer fills."""
     return [out_dir / DATA_DIR, out_dir / MAP_DIR]
-

@@ -180,7 +180,9 @@ def map_json(site: Site, center: np.ndarray, radius_m: float = MAP_CROP_RADIUS_M
             cid = CROSSING_ID_BASE + 100 * site.index + c
             crossings[str(cid)] = {"edge1": _points(quad[[0, 3]]), "edge2": _points(quad[[1, 2]]), "id": cid}
     drivable = _drivable_areas(site, center, radius_m)
-    return json.dumps({"drivable_areas": drivable, "lane_segments": lanes, "pedestrian_crossings": crossings}, sort_keys=True)
+    return json.dumps(
+        {"drivable_areas": drivable, "lane_segments": lanes, "pedestrian_crossings": crossings}, sort_keys=True
+    )
 
 
 def write_scenario(synth: SynthScenario, out_dir: Path, index: int) -> Path:

@@ -1,6 +1,6 @@
 """Waymo writer: `Scenario` protobufs (raw.waymo_proto) in TFRecord files (raw.tfrecord).
 
-Layout: `DIR/synthetic.tfrecord-<k>-of-<n>` (five digits each), SCENARIOS_PER_FILE scenarios per file in
+Layout: `DIR/synthetic.tfrecord-<k>-of-<n>` (five digits each), one file per chunk of scenarios (64) in
 scenario order. Each Scenario: 91 timestamps (0.0 .. 9.0 s), current_time_index 10, one track per agent
 (object_type 1 vehicle, invalid states zero-filled with valid=false), sdc_track_index the ego,
 tracks_to_predict = [the target], 91 empty dynamic_map_states, and map features within MAP_CROP_RADIUS_M of
@@ -23,7 +23,6 @@ from dtnt_pipeline.synth.scenario import SynthScenario
 from dtnt_pipeline.synth.sites import Site
 from dtnt_pipeline.synth.writers import MAP_CROP_RADIUS_M, crop_center, lanes_near
 
-SCENARIOS_PER_FILE = 64
 FILE_STEM = "synthetic.tfrecord"
 VEHICLE, LANE_SURFACE_STREET = 1, 2
 BROKEN_SINGLE_WHITE, SOLID_DOUBLE_YELLOW, ROAD_EDGE_BOUNDARY = 1, 7, 1
@@ -80,7 +79,10 @@ def _lane_feature(proto: Any, site: Site, lane: int, preds: tuple[int, ...], poi
     center.entry_lanes.extend(naming.lane_id(site.index, p) for p in preds)
     center.exit_lanes.extend(naming.lane_id(site.index, s) for s in g.successors[lane])
     last = len(points) - 1
-    for side, neighbour in ((center.left_neighbors, g.left_neighbor[lane]), (center.right_neighbors, g.right_neighbor[lane])):
+    for side, neighbour in (
+        (center.left_neighbors, g.left_neighbor[lane]),
+        (center.right_neighbors, g.right_neighbor[lane]),
+    ):
         if neighbour >= 0:
             side.add(feature_id=naming.lane_id(site.index, int(neighbour)), self_start_index=0, self_end_index=last,
                      neighbor_start_index=0, neighbor_end_index=last)  # fmt: skip
@@ -144,7 +146,6 @@ def scenario_proto(synth: SynthScenario) -> Any:
         proto.dynamic_map_states.add()
     _map(proto, synth)
     proto.sdc_track_index = int(sc.extra["ego_index"])  # type: ignore[call-overload]
-    proto.objects_of_interest.append(int(sc.tracks.track_ids[0]))
     proto.tracks_to_predict.add(track_index=0, difficulty=1)
     return proto
 
