@@ -19,6 +19,8 @@ from dtnt_pipeline.synth.lanegraph import LaneGraph
 from dtnt_pipeline.synth.layouts import STOP_PROB
 from dtnt_pipeline.synth.motion import place
 from dtnt_pipeline.synth.naming import TIME_BASES, TimeBase
+from dtnt_pipeline.synth.pedestrians import SIZE_M as PEDESTRIAN_SIZE_M
+from dtnt_pipeline.synth.pedestrians import walkers
 from dtnt_pipeline.synth.simulate import SimResult, draw_futures, next_open_decision_m, observe
 from dtnt_pipeline.synth.sites import Site, make_site, scenario_rng
 
@@ -67,8 +69,8 @@ class Truth:
 
 @dataclass(frozen=True)
 class SynthScenario:
-    """A generated scenario: the raw Scenario (world frame), its site, its truth, and (A, 2) object
-    length/width (m)."""
+    """A generated scenario: the raw Scenario (world frame; tracks: the target first, then the other vehicles,
+    then pedestrians), its site, its truth, and (A, 2) object length/width (m)."""
 
     scenario: Scenario
     site: Site
@@ -213,20 +215,20 @@ def generate(seed: int, index: int, fmt: str, n_sites: int, num_futures: int) ->
     agents = spawn_rest(site.graph, _place_core(site, tb, p_stop, rng), tb, rng)
     sim = draw_futures(site.graph, agents, observe(site.graph, agents, p_stop), tb, num_futures, p_stop, rng)
     xy, path_h, ends = _positions(sim, tb)
+    people = walkers(site.graph, tb, xy[0, tb.num_observed - 1], rng)
+    xy, path_h = np.concatenate([xy, people]), np.concatenate([path_h, _walk_headings(people)])
     heading, vel = _kinematics(xy, path_h, tb, rng)
-    noise = rng.standard_normal(xy.shape) * SENSOR_SIGMA_M
-    draw_noise = rng.standard_normal(ends.shape) * SENSOR_SIGMA_M
-    ends = np.round(ends + draw_noise, POSITION_DECIMALS)
-    xy = np.round(xy + noise, POSITION_DECIMALS)
+    xy = np.round(xy + rng.standard_normal(xy.shape) * SENSOR_SIGMA_M, POSITION_DECIMALS)
+    ends = np.round(ends + rng.standard_normal(ends.shape) * SENSOR_SIGMA_M, POSITION_DECIMALS)
     xy[0, -1] = ends[sim.recorded_draw]
-    valid = np.zeros(xy.shape[:2], dtype=bool)
+    valid = np.ones(xy.shape[:2], dtype=bool)
     for a, agent in enumerate(agents):
-        valid[a, agent.valid_from : agent.valid_to] = True
+        valid[a, : agent.valid_from] = valid[a, agent.valid_to :] = False
     ego = next(i for i, a in enumerate(agents) if a.role == "ego")
-    types = np.full(len(agents), AgentType.VEHICLE, dtype=np.int8)
+    types = np.array([AgentType.VEHICLE] * len(agents) + [AgentType.PEDESTRIAN] * len(people), dtype=np.int8)
     types[ego] = AgentType.AV
     sid = naming.scenario_id(fmt, seed, index)
-    ids = naming.track_ids(fmt, index, len(agents), ego)
+    ids = naming.track_ids(fmt, index, len(types), ego)
     tracks = Tracks(
         track_ids=ids,
         object_types=types,
@@ -248,5 +250,12 @@ def generate(seed: int, index: int, fmt: str, n_sites: int, num_futures: int) ->
         source_path="",
         extra={"layout": site.kind, "site": site.index, "ego_index": ego},
     )
-    sizes = np.array([[a.length_m, a.width_m] for a in agents])
+    sizes = np.array([[a.length_m, a.width_m] for a in agents] + [list(PEDESTRIAN_SIZE_M)] * len(people))
     return SynthScenario(scenario, site, truth, sizes)
+
+
+def _walk_headings(people: np.ndarray) -> np.ndarray:
+    """(P, T) headings (rad) of walker tracks (P, T, 2) from their displacements."""
+    d = np.diff(people, axis=1)
+    h = np.arctan2(d[..., 1], d[..., 0])
+    return np.concatenate([h, h[:, -1:]], axis=1) if people.shape[1] > 1 else np.zeros(people.shape[:2])

@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     from dtnt_pipeline.synth.lanegraph import LaneGraph
     from dtnt_pipeline.synth.scenario import SynthScenario
 
-MAP_CROP_RADIUS_M = 150.0
+MAP_CROP_RADIUS_M = 100.0
 
 
 def write_file(path: Path, data: bytes) -> None:

@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import shapely
 
+from dtnt_pipeline.raw.scenario import AgentType
 from dtnt_pipeline.synth import geometry, naming
 from dtnt_pipeline.synth.naming import AV2_EPOCH_NS
 from dtnt_pipeline.synth.scenario import SynthScenario
@@ -51,6 +52,12 @@ SCHEMA = pa.schema(
         ("slice_id", pa.string()),
     ]
 )
+_TYPE_NAMES: dict[int, str] = {
+    AgentType.VEHICLE: "vehicle",
+    AgentType.AV: "vehicle",
+    AgentType.PEDESTRIAN: "pedestrian",
+    AgentType.CYCLIST: "cyclist",
+}
 MAP_ID_BASE = 70_000
 AREA_ID_BASE, CROSSING_ID_BASE = 900_000_000, 910_000_000
 CENTERLINE_SPACING_M = 2.0  # about the spacing of the real archives
@@ -83,7 +90,7 @@ def scenario_table(synth: SynthScenario, index: int) -> pa.Table:
     columns = [
         pa.array(rows_t < sc.num_observed_steps),
         pa.array(tr.track_ids[agent].astype(str).tolist(), type=pa.string()),
-        const("vehicle", pa.string()),
+        pa.array([_TYPE_NAMES.get(int(t), "unknown") for t in tr.object_types[agent]], type=pa.string()),
         pa.array(cat[agent], type=pa.int64()),
         pa.array(rows_t, type=pa.int64()),
         pa.array(tr.positions_m[agent, rows_t, 0]),

@@ -2,7 +2,7 @@
 
 Layout: `DIR/synthetic.tfrecord-<k>-of-<n>` (five digits each), one file per chunk of scenarios (64) in
 scenario order. Each Scenario: 91 timestamps (0.0 .. 9.0 s), current_time_index 10, one track per agent
-(object_type 1 vehicle, invalid states zero-filled with valid=false), sdc_track_index the ego,
+(object_type 1 vehicle, 2 pedestrian; invalid states zero-filled with valid=false), sdc_track_index the ego,
 tracks_to_predict = [the target], 91 empty dynamic_map_states, and map features within MAP_CROP_RADIUS_M of
 the target: lane centers (entry/exit lanes, neighbours, boundary references), road lines between
 same-direction lanes, road edges / centre lines on the outer sides, crosswalks and a stop sign at every
@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from dtnt_pipeline.raw import waymo_proto as wp
+from dtnt_pipeline.raw.scenario import AgentType
 from dtnt_pipeline.raw.tfrecord import write_tfrecord
 from dtnt_pipeline.synth import geometry, naming
 from dtnt_pipeline.synth.scenario import SynthScenario
@@ -26,7 +27,8 @@ from dtnt_pipeline.synth.writers import MAP_CROP_RADIUS_M, crop_center, lanes_ne
 FILE_STEM = "synthetic.tfrecord"
 VEHICLE, LANE_SURFACE_STREET = 1, 2
 BROKEN_SINGLE_WHITE, SOLID_DOUBLE_YELLOW, ROAD_EDGE_BOUNDARY = 1, 7, 1
-HEIGHT_M = 1.6
+HEIGHT_M, PEDESTRIAN_HEIGHT_M = 1.6, 1.75
+_OBJECT_TYPES: dict[int, int] = {AgentType.VEHICLE: 1, AgentType.AV: 1, AgentType.PEDESTRIAN: 2, AgentType.CYCLIST: 3}
 MPS_TO_MPH = 2.236936
 LANE_SPACING_M = 1.0
 STOP_SIGN_ID_BASE, CROSSWALK_ID_BASE = 950_000_000, 960_000_000
@@ -44,7 +46,9 @@ def _polyline(target: Any, xy: np.ndarray) -> None:
 
 def _track(proto: Any, synth: SynthScenario, a: int) -> None:
     tr = synth.scenario.tracks
-    track = proto.tracks.add(id=int(tr.track_ids[a]), object_type=VEHICLE)
+    kind = int(tr.object_types[a])
+    track = proto.tracks.add(id=int(tr.track_ids[a]), object_type=_OBJECT_TYPES.get(kind, VEHICLE))
+    height = HEIGHT_M if kind in (AgentType.VEHICLE, AgentType.AV) else PEDESTRIAN_HEIGHT_M
     length, width = synth.object_size_m[a].tolist()
     xy = np.nan_to_num(tr.positions_m[a]).tolist()
     heading = np.nan_to_num(tr.headings_rad[a]).tolist()
@@ -52,7 +56,7 @@ def _track(proto: Any, synth: SynthScenario, a: int) -> None:
     for t, ok in enumerate(tr.valid[a].tolist()):
         if ok:
             track.states.add(
-                center_x=xy[t][0], center_y=xy[t][1], center_z=0.0, length=length, width=width, height=HEIGHT_M,
+                center_x=xy[t][0], center_y=xy[t][1], center_z=0.0, length=length, width=width, height=height,
                 heading=heading[t], velocity_x=vel[t][0], velocity_y=vel[t][1], valid=True,
             )  # fmt: skip
         else:
