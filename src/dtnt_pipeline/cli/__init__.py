@@ -14,13 +14,15 @@ def main() -> None:
 
 
 def _register() -> None:
-    from dtnt_pipeline.cli import evaluate, preprocess
+    from dtnt_pipeline.cli import evaluate, goals, merge, preprocess
     from dtnt_pipeline.cli import plot as plot_cli
     from dtnt_pipeline.cli import synth as synth_cli
 
     main.add_command(preprocess.preprocess)
     main.add_command(evaluate.evaluate)
     main.add_command(plot_cli.plot)
+    main.add_command(merge.merge_manifests)
+    main.add_command(goals.sample_goals)
     main.add_command(synth_cli.synth)
 
 
