@@ -1,7 +1,8 @@
 """Sites: road networks placed in synthetic cities, each seeded from (seed, site index) alone.
 
 Scenario i happens at site i % num_sites (num_sites = min(N, MAX_SITES)), so small runs give every scenario
-its own road network and large runs reuse a bounded set (city files stay small). Site j lies in city
+its own road network and large runs reuse a bounded set (city files stay small). Sites 0-5 have one layout
+each (FIRST_KINDS); the layouts of the others are drawn with LAYOUT_WEIGHTS. Site j lies in city
 j % NUM_CITIES, at its own slot on a 1 km grid of that city, rotated by a random angle.
 """
 
@@ -19,6 +20,9 @@ NUM_CITIES = 3
 MAX_SITES = 96
 SITE_SPACING_M = 1000.0
 SITE_KEY, SCENARIO_KEY = 1, 0  # first spawn-key element of the site / scenario seed sequences
+# The first sites take every layout once (so even a handful of scenarios shows them all); the others are drawn
+# with LAYOUT_WEIGHTS.
+FIRST_KINDS = ("four_way", "roundabout", "t_junction", "merge", "curve", "straight")
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,8 @@ def make_site(seed: int, site: int) -> Site:
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SITE_KEY, site)))
     kinds = sorted(LAYOUT_WEIGHTS)
     weights = np.array([LAYOUT_WEIGHTS[k] for k in kinds])
-    kind = kinds[int(rng.choice(len(kinds), p=weights / weights.sum()))]
+    drawn = kinds[int(rng.choice(len(kinds), p=weights / weights.sum()))]
+    kind = FIRST_KINDS[site] if site < len(FIRST_KINDS) else drawn
     graph = make_layout(kind, rng)
     angle = float(rng.uniform(0.0, 2 * np.pi))
     return Site(site, site % NUM_CITIES, kind, graph.transformed(angle, site_origin(site)))
