@@ -81,17 +81,22 @@ def walk_back(graph: LaneGraph, lane: int, s_m: float, dist_m: float, rng: np.ra
     return lane, s_m - dist_m
 
 
+def _pick(weights: np.ndarray, rng: np.random.Generator) -> int:
+    """Index drawn with probabilities proportional to `weights` (one uniform draw)."""
+    cdf = np.cumsum(weights)
+    return min(int(np.searchsorted(cdf, rng.random() * cdf[-1], side="right")), len(cdf) - 1)
+
+
 def _make(
     graph: LaneGraph, role: str, lane: int, s0: float, v_des: float, v0: float, tb: TimeBase, rng: np.random.Generator
 ) -> Agent:
     budget = s0 + (1.35 * v_des + 3.0) * tb.num_steps * tb.dt_s + 30.0
     routes = routes_from(graph, lane, budget)
-    probs = np.array([r.prob for r in routes])
-    star = int(rng.choice(len(routes), p=probs / probs.sum()))
+    star = _pick(np.array([r.prob for r in routes]), rng)
     length, width = rng.uniform(*VEHICLE_LENGTH_M), rng.uniform(*VEHICLE_WIDTH_M)
     steps = tb.num_observed - 1
     history = HistoryNoise(
-        mode0=int(rng.choice(3, p=MODE_STATIONARY)),
+        mode0=_pick(MODE_STATIONARY, rng),
         noise0_mps2=float(rng.standard_normal() * NOISE_SIGMA_MPS2),
         stop_u=float(rng.random()),
         dwell_s=float(rng.uniform(*DWELL_S)),

@@ -114,6 +114,26 @@ def four_way(rng: np.random.Generator) -> LaneGraph:
     return b.build()
 
 
+def _t_connect(b: GraphBuilder, roads: list[Road], angles: list[float], n: int, speed: float) -> None:
+    """Junction lanes of a T: roads 0 and 1 are the main road's arms (n lanes), road 2 the side road (1 lane)."""
+    for i in (0, 1):
+        road = roads[i]
+        kind = _turn_kind(angles[i], angles[2])  # into the side road
+        turn_lane = n - 1 if kind == "right" else 0
+        for j in range(n):
+            p = BRANCH_PROBS["t_main"]["straight"] if j == turn_lane else 1.0
+            _connect_turn(b, road.bwd[j][-1], roads[1 - i].fwd[j][0], "straight", speed, p, "straight")
+        lane_in = road.bwd[turn_lane][-1]
+        _connect_turn(b, lane_in, roads[2].fwd[0][0], kind, speed, BRANCH_PROBS["t_main"]["turn"], "turn")
+        b.name_branch(lane_in, "t_main")
+    side_in = roads[2].bwd[0][-1]
+    for k in (0, 1):
+        kind = _turn_kind(angles[2], angles[k])
+        lane_out = roads[k].fwd[n - 1 if kind == "right" else 0][0]
+        _connect_turn(b, side_in, lane_out, kind, speed, BRANCH_PROBS["t_side"][kind], kind)
+    b.name_branch(side_in, "t_side")
+
+
 def t_junction(rng: np.random.Generator) -> LaneGraph:
     """T-junction: a main road (1-2 lanes per direction) and a one-lane side road with a stop sign."""
     b = GraphBuilder("t_junction", LANE_CHANGE_PROB["t_junction"])
@@ -126,30 +146,8 @@ def t_junction(rng: np.random.Generator) -> LaneGraph:
     side = two_way(b, radial(side_angle, junction, ARM_M), 1, 1, speed * 0.8)
     roads = [*main, side]
     b.lanes[side.bwd[0][-1]].stop = True
-    for i, road in enumerate(roads):
-        for k, out in enumerate(roads):
-            if k == i:
-                continue
-            kind = _turn_kind(angles[i], angles[k])
-            if i == 2:
-                lane_in, lane_out, branch, label = (
-                    road.bwd[0][-1],
-                    out.fwd[-1 if kind == "right" else 0][0],
-                    "t_side",
-                    kind,
-                )
-            elif kind == "straight":
-                for j in range(n):
-                    turn_lane = j == (n - 1 if i == 0 else 0)
-                    p = BRANCH_PROBS["t_main"]["straight"] if turn_lane else 1.0
-                    _connect_turn(b, road.bwd[j][-1], out.fwd[j][0], kind, speed, p, "straight")
-                continue
-            else:
-                lane_in = road.bwd[n - 1 if kind == "right" else 0][-1]
-                lane_out, branch, label = out.fwd[0][0], "t_main", "turn"
-            _connect_turn(b, lane_in, lane_out, kind, speed, BRANCH_PROBS[branch][label], label)
-            b.name_branch(lane_in, branch)
-        b.entries.extend(lane for lanes in road.bwd for lane in lanes[-3:])
+    _t_connect(b, roads, angles, n, speed)
+    b.entries.extend(lane for road in roads for lanes in road.bwd for lane in lanes[-3:])
     mid = radial(side_angle, junction - 1.5, 0.0)[0]
     b.crosswalks.append(crosswalk(mid, side_angle, 2 * W + 1.0))
     return b.build()

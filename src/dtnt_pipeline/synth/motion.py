@@ -6,7 +6,9 @@ Each row drives along its route path (station s, m; speed v, m/s). Per step of D
   scales the row's desired speed (MODE_FACTOR);
 - the target speed is min(desired, path speed cap at s, stop-line cap when the row will stop there);
 - acceleration = K_V * (target - v), clipped to [-A_BRAKE, A_ACCEL], plus an IDM interaction term towards
-  the row's leader while the leader is on the shared part of the route, plus Ornstein-Uhlenbeck noise;
+  the row's leader while the leader is on the shared part of the route, or while the point where their
+  routes part is still beyond the row's commitment distance (it cannot know yet that the leader will not
+  stay ahead: its reaction must not reveal a decision it has not taken), plus Ornstein-Uhlenbeck noise;
 - a row that stops at a stop line waits `dwell_s` there, then is released.
 
 The time loop runs in a numba kernel over all rows at once (the random innovations are drawn beforehand with
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from dtnt_pipeline.synth.routes import DS_M
+from dtnt_pipeline.synth.routes import D_COMMIT_M, DS_M
 
 DT_S = 0.1
 MODE_FACTOR = np.array([1.0, 1.15, 0.55])  # cruise, accelerate, brake
@@ -136,7 +138,7 @@ def _integrate(
             j = leader[r]
             if j >= 0:
                 lead_s = s[j] + lead_off[r]
-                if lead_s < until[r]:
+                if lead_s < until[r] or until[r] > s[r] + D_COMMIT_M:
                     gap = max(lead_s - s[r] - lead_len[r], 0.1)
                     desired = max(IDM_GAP_M + v[r] * IDM_HEADWAY_S + v[r] * (v[r] - v[j]) / idm_root, 0.0)
                     a -= IDM_A * (desired / gap) ** 2

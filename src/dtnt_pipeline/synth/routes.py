@@ -103,17 +103,18 @@ def enumerate_routes(graph: LaneGraph, start_lane: int, length_m: float) -> list
 
 
 @lru_cache(maxsize=16384)
-def _element(graph: LaneGraph, lane: int, via: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """(points (n, 2), speed limits (n,), length m) of one route element; a lane change blends the
-    successor `via` into its neighbour `lane` with a smoothstep over the successor's length."""
+def _element(graph: LaneGraph, lane: int, via: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points (n, 2), speed limits (n,), arc length (n,) from 0) of one route element; a lane change blends
+    the successor `via` into its neighbour `lane` with a smoothstep over the successor's length."""
     if lane == via:
-        return graph.centerline(lane), lane_limits(graph)[lane], graph.lane_length_m(lane)
+        pts = graph.centerline(lane)
+        return pts, lane_limits(graph)[lane], geometry.arc_length(pts)
     a = graph.centerline(via)
     b = geometry.resample(graph.centerline(lane), count=len(a))
     u = np.linspace(0.0, 1.0, len(a))[:, None]
     w = u * u * (3.0 - 2.0 * u)
     pts = (1.0 - w) * a + w * b
-    return pts, _vlim(pts, float(graph.speed_limit_mps[lane])), float(geometry.arc_length(pts)[-1])
+    return pts, _vlim(pts, float(graph.speed_limit_mps[lane])), geometry.arc_length(pts)
 
 
 def _vlim(points: np.ndarray, speed_mps: float) -> np.ndarray:
@@ -193,14 +194,12 @@ def build_path(graph: LaneGraph, route: Route) -> RoutePath:
     """The route's geometry and speed caps on a DS_M grid (cached per process), extended straight beyond its
     end by END_EXTENSION_M, or DEAD_END_EXTENSION_M where its last lane leads nowhere."""
     elements = [_element(graph, lane, via) for lane, via in route.elements]
-    pieces = [e[0] for e in elements]
-    limits = [e[1] for e in elements]
-    starts = np.concatenate([[0.0], np.cumsum([e[2] for e in elements])])
-    pts = np.concatenate([pieces[0], *(p[1:] for p in pieces[1:])])
-    vl = np.concatenate([limits[0], *(v[1:] for v in limits[1:])])
-    keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
-    pts, vl = pts[keep], vl[keep]
-    s = geometry.arc_length(pts)
+    starts = np.concatenate([[0.0], np.cumsum([e[2][-1] for e in elements])])
+    pts = np.concatenate([elements[0][0], *(e[0][1:] for e in elements[1:])])
+    vl = np.concatenate([elements[0][1], *(e[1][1:] for e in elements[1:])])
+    s = np.concatenate(
+        [elements[0][2], *(e[2][1:] + start for e, start in zip(elements[1:], starts[1:], strict=False))]
+    )
     dead_end = not graph.moves[route.elements[-1][0]]
     total = float(s[-1]) + (DEAD_END_EXTENSION_M if dead_end else END_EXTENSION_M)
     grid = np.arange(0.0, total + DS_M, DS_M)

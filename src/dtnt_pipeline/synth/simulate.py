@@ -218,7 +218,7 @@ def _future_links(agents, row_agent, row_route, paths, recorded, links1: list[Li
     return out
 
 
-def _future_plan(graph, agents, obs: Observed, row_agent, row_route, pid, recorded, first, p_stop, rng) -> Plan:
+def _future_plan(agents, obs: Observed, row_agent, row_route, pid, recorded, first, p_stop, rng) -> Plan:
     paths = [obs.table.paths[p] for p in pid]
     p1 = obs.plan
     will, dwell = p1.will_stop[row_agent], p1.dwell_s[row_agent]
@@ -250,7 +250,7 @@ def draw_futures(
     recorded = np.array([first[i] + (k if rep else 0) for i, rep in enumerate(replicated)])
     pairs, inverse = np.unique(np.stack([row_agent, row_route], axis=1), axis=0, return_inverse=True)
     pid = np.array([obs.table.add(int(a), int(r), graph, agents) for a, r in pairs])[inverse.ravel()]
-    plan = _future_plan(graph, agents, obs, row_agent, row_route, pid, recorded, first, p_stop, rng)
+    plan = _future_plan(agents, obs, row_agent, row_route, pid, recorded, first, p_stop, rng)
     paths = obs.table.table()
     steps, rows = tb.num_future, len(pid)
     _, future_s = simulate(
