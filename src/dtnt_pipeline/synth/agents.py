@@ -16,7 +16,8 @@ import numpy as np
 from dtnt_pipeline.synth.lanegraph import LaneGraph
 from dtnt_pipeline.synth.motion import MODE_STATIONARY, NOISE_SIGMA_MPS2
 from dtnt_pipeline.synth.naming import TimeBase
-from dtnt_pipeline.synth.routes import D_COMMIT_M, Route, RoutePath, build_path, routes_from
+from dtnt_pipeline.synth.paths import RoutePath, build_path
+from dtnt_pipeline.synth.routes import D_COMMIT_M, Route, routes_from
 
 VEHICLE_LENGTH_M = (4.2, 5.2)
 VEHICLE_WIDTH_M = (1.8, 2.1)

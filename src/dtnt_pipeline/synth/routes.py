@@ -1,4 +1,5 @@
-"""Routes through a lane graph: enumeration with probabilities, and the path geometry agents follow.
+"""Routes through a lane graph: enumeration with probabilities, speed limits along lanes (see paths.py
+for the geometry agents follow).
 
 A route is a sequence of elements (lane, via): via == lane when the driver follows the lane, via != lane
 for a lane change blended from `via` (the successor) into `lane` (its neighbour). Route probabilities are
@@ -11,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numba
 import numpy as np
 
 from dtnt_pipeline.synth import geometry
@@ -36,29 +36,6 @@ class Route:
     elements: tuple[tuple[int, int], ...]
     prob: float
     decisions: tuple[tuple[int, str, str, float], ...]
-
-
-@dataclass(frozen=True)
-class RoutePath:
-    """A route's geometry on a DS_M grid of G points.
-
-    xy_m: (G, 2) world points; heading_rad: (G,); vcap_mps: (G,) the speed cap at each station (curves, speed
-    limits, with look-ahead limited to committed decisions, see `speed_cap`); starts_m: (E + 1,) station of each
-    element start and of the route end; stop_m: station of the first stop line (inf: none);
-    stop_active_m: station from which that stop line shapes motion.
-    """
-
-    xy_m: np.ndarray
-    heading_rad: np.ndarray
-    vcap_mps: np.ndarray
-    starts_m: np.ndarray
-    stop_m: float
-    stop_active_m: float
-
-    @property
-    def length_m(self) -> float:
-        """Grid length (m)."""
-        return DS_M * (len(self.xy_m) - 1)
 
 
 def _options(graph: LaneGraph, lane: int, lc_used: bool) -> list[Move]:
@@ -102,22 +79,7 @@ def enumerate_routes(graph: LaneGraph, start_lane: int, length_m: float) -> list
     return routes
 
 
-@lru_cache(maxsize=16384)
-def _element(graph: LaneGraph, lane: int, via: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(points (n, 2), speed limits (n,), arc length (n,) from 0) of one route element; a lane change blends
-    the successor `via` into its neighbour `lane` with a smoothstep over the successor's length."""
-    if lane == via:
-        pts = graph.centerline(lane)
-        return pts, lane_limits(graph)[lane], geometry.arc_length(pts)
-    a = graph.centerline(via)
-    b = geometry.resample(graph.centerline(lane), count=len(a))
-    u = np.linspace(0.0, 1.0, len(a))[:, None]
-    w = u * u * (3.0 - 2.0 * u)
-    pts = (1.0 - w) * a + w * b
-    return pts, _vlim(pts, float(graph.speed_limit_mps[lane])), geometry.arc_length(pts)
-
-
-def _vlim(points: np.ndarray, speed_mps: float) -> np.ndarray:
+def vlim_of(points: np.ndarray, speed_mps: float) -> np.ndarray:
     kappa = geometry.curvature(points)
     return np.minimum(speed_mps, np.sqrt(A_LAT_MPS2 / np.maximum(kappa, 1e-6)))
 
@@ -134,7 +96,7 @@ def lookahead_cap(vlim: np.ndarray, stations: np.ndarray, terminal_m: float, ter
 @lru_cache(maxsize=256)
 def lane_limits(graph: LaneGraph) -> tuple[np.ndarray, ...]:
     """Per lane the (n,) speed limit (m/s) at each centerline point: the lane's limit and its curves."""
-    return tuple(_vlim(graph.centerline(lane), float(graph.speed_limit_mps[lane])) for lane in range(graph.num_lanes))
+    return tuple(vlim_of(graph.centerline(lane), float(graph.speed_limit_mps[lane])) for lane in range(graph.num_lanes))
 
 
 @lru_cache(maxsize=256)
@@ -155,70 +117,3 @@ def entry_speeds(graph: LaneGraph) -> np.ndarray:
                 nxt[lane] = min(own[lane], reach)
         speeds = nxt
     return speeds
-
-
-def speed_cap(vlim: np.ndarray, branches: list[tuple[float, float]]) -> np.ndarray:
-    """(G,) cap on the DS_M grid: before each branch's commit point (branch - D_COMMIT_M) the driver looks ahead
-    only to that branch, where the cap is the slowest option's entry speed; `branches`: sorted (station, speed)."""
-    branch_m = np.array([b[0] for b in branches], dtype=np.float64)
-    branch_v = np.array([b[1] for b in branches], dtype=np.float64)
-    return _speed_cap(np.ascontiguousarray(vlim, dtype=np.float64), branch_m, branch_v)
-
-
-@numba.njit(cache=True)
-def _speed_cap(vlim, branch_m, branch_v):  # pragma: no cover - compiled
-    """Kernel of `speed_cap`: per look-ahead window, a backward pass of min(vlim^2 + 2 b s) with the terminal."""
-    g, nb = len(vlim), len(branch_m)
-    cap = np.empty(g)
-    lo = 0
-    for j in range(nb + 1):
-        h = branch_m[j] if j < nb else (g - 1) * DS_M + D_COMMIT_M
-        v_end = branch_v[j] if j < nb else 1e3
-        commit = min(g, max(lo, int(np.ceil((h - D_COMMIT_M) / DS_M))))
-        if commit <= lo:
-            continue
-        hi = min(g, int(h / DS_M) + 1)
-        best = v_end * v_end + 2.0 * B_PLAN_MPS2 * h
-        for i in range(hi - 1, lo - 1, -1):
-            s = i * DS_M
-            q = vlim[i] * vlim[i] + 2.0 * B_PLAN_MPS2 * s
-            best = min(best, q)
-            if i < commit:
-                cap[i] = np.sqrt(max(best - 2.0 * B_PLAN_MPS2 * s, 0.0))
-        lo = commit
-    return cap
-
-
-@lru_cache(maxsize=4096)
-def build_path(graph: LaneGraph, route: Route) -> RoutePath:
-    """The route's geometry and speed caps on a DS_M grid (cached per process), extended straight beyond its
-    end by END_EXTENSION_M, or DEAD_END_EXTENSION_M where its last lane leads nowhere."""
-    elements = [_element(graph, lane, via) for lane, via in route.elements]
-    starts = np.concatenate([[0.0], np.cumsum([e[2][-1] for e in elements])])
-    pts = np.concatenate([elements[0][0], *(e[0][1:] for e in elements[1:])])
-    vl = np.concatenate([elements[0][1], *(e[1][1:] for e in elements[1:])])
-    s = np.concatenate(
-        [elements[0][2], *(e[2][1:] + start for e, start in zip(elements[1:], starts[1:], strict=False))]
-    )
-    dead_end = not graph.moves[route.elements[-1][0]]
-    total = float(s[-1]) + (DEAD_END_EXTENSION_M if dead_end else END_EXTENSION_M)
-    grid = np.arange(0.0, total + DS_M, DS_M)
-    xy = np.stack([np.interp(grid, s, pts[:, 0]), np.interp(grid, s, pts[:, 1])], axis=1)
-    end_heading = geometry.heading(pts, at_end=True)
-    beyond = grid > s[-1]
-    xy[beyond] = pts[-1] + (grid[beyond] - s[-1])[:, None] * np.array([np.cos(end_heading), np.sin(end_heading)])
-    vlim = np.interp(grid, s, vl)
-    entry = entry_speeds(graph)
-    branches = [
-        (float(starts[k]), min(float(entry[m.via_lane]) for m in graph.moves[route.elements[k - 1][0]]))
-        for k, _, _, _ in route.decisions
-    ]
-    stop_m, active_m = np.inf, np.inf
-    for k, (lane, _) in enumerate(route.elements):
-        if graph.stop_at_end[lane] and k + 1 < len(starts):
-            stop_m = float(starts[k + 1])
-            active_m = max(stop_m - D_STOP_M, float(starts[k]) - D_COMMIT_M)
-            break
-    d = np.diff(xy, axis=0)
-    heading = np.arctan2(d[:, 1], d[:, 0])
-    return RoutePath(xy, np.append(heading, heading[-1]), speed_cap(vlim, branches), starts, stop_m, active_m)

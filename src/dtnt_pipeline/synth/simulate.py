@@ -19,7 +19,8 @@ from dtnt_pipeline.synth.agents import DWELL_S, Agent, link
 from dtnt_pipeline.synth.lanegraph import LaneGraph
 from dtnt_pipeline.synth.motion import Paths, Plan, State, lateral_endpoint, lateral_offsets, simulate
 from dtnt_pipeline.synth.naming import TimeBase
-from dtnt_pipeline.synth.routes import D_COMMIT_M, RoutePath
+from dtnt_pipeline.synth.paths import RoutePath
+from dtnt_pipeline.synth.routes import D_COMMIT_M
 
 LATERAL_SIGMA_M = 0.15
 Link = tuple[int, float, float]  # (leader row, offset m, shared until m); row -1: none

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from dtnt_pipeline.raw.scenario import TurnDirection
 from dtnt_pipeline.synth import geometry, naming
 from dtnt_pipeline.synth.scenario import SynthScenario
@@ -33,18 +35,19 @@ def csv_text(synth: SynthScenario) -> str:
     sc = synth.scenario
     tr = sc.tracks
     ego = int(sc.extra["ego_index"])  # type: ignore[call-overload]
-    order = [ego, *(a for a in range(tr.num_tracks) if a != ego)]
-    kinds = {a: "OTHERS" for a in order} | {ego: "AV", 0: "AGENT"}
-    prefix = {a: f",{tr.track_ids[a]},{kinds[a]}," for a in order}
-    city = sc.city
-    lines = [HEADER]
-    xy = tr.positions_m
-    for t, stamp in enumerate(tr.timestamps_s.tolist()):
-        ts = repr(stamp)
-        for a in order:
-            if tr.valid[a, t]:
-                lines.append(f"{ts}{prefix[a]}{xy[a, t, 0]:.4f},{xy[a, t, 1]:.4f},{city}")
-    return "\n".join(lines) + "\n"
+    order = np.array([ego, *(a for a in range(tr.num_tracks) if a != ego)])
+    kinds = {int(a): "OTHERS" for a in order} | {ego: "AV", 0: "AGENT"}
+    prefix = [f",{tr.track_ids[a]},{kinds[int(a)]}," for a in order]
+    steps, ranks = np.nonzero(tr.valid[order].T)  # time-major: every row of a timestamp together, AV first
+    rows = order[ranks]
+    xs, ys = tr.positions_m[rows, steps, 0].tolist(), tr.positions_m[rows, steps, 1].tolist()
+    stamps = [repr(t) for t in tr.timestamps_s.tolist()]
+    city = f",{sc.city}"
+    lines = [
+        f"{stamps[t]}{prefix[r]}{x:.4f},{y:.4f}{city}"
+        for t, r, x, y in zip(steps.tolist(), ranks.tolist(), xs, ys, strict=True)
+    ]
+    return "\n".join([HEADER, *lines]) + "\n"
 
 
 def write_scenario(synth: SynthScenario, out_dir: Path) -> Path:
