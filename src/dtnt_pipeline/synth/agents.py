@@ -43,8 +43,9 @@ class HistoryNoise:
 
 @dataclass
 class Agent:
-    """One vehicle. role: target | leader | ego | other; s0_m: station in start_lane at t = 0; valid steps are
-    [valid_from, valid_to)."""
+    """One vehicle. role: target | leader | ego | other; s0_m: station (m) in start_lane at t = 0; v0_mps,
+    v_des_mps: initial and desired speed; routes: every route from start_lane long enough for the scenario,
+    star: the index of the sampled one; length_m, width_m: its size; valid steps are [valid_from, valid_to)."""
 
     role: str
     start_lane: int
@@ -55,7 +56,6 @@ class Agent:
     star: int
     length_m: float
     width_m: float
-    budget_m: float
     history: HistoryNoise
     valid_from: int = 0
     valid_to: int = 0
@@ -104,7 +104,7 @@ def _make(
         eps=rng.standard_normal(steps),
         u=rng.random(steps),
     )
-    return Agent(role, lane, s0, v0, v_des, routes, star, float(length), float(width), budget, history, 0, tb.num_steps)
+    return Agent(role, lane, s0, v0, v_des, routes, star, float(length), float(width), history, 0, tb.num_steps)
 
 
 def _now_position(graph: LaneGraph, tb: TimeBase, rng: np.random.Generator) -> tuple[int, float]:
