@@ -18,6 +18,7 @@ def _register() -> None:
     from dtnt_pipeline.cli import plot as plot_cli
     from dtnt_pipeline.cli import predict as predict_cli
     from dtnt_pipeline.cli import setpred as setpred_cli
+    from dtnt_pipeline.cli import synth as synth_cli
 
     main.add_command(preprocess.preprocess)
     main.add_command(evaluate.evaluate)
@@ -28,6 +29,7 @@ def _register() -> None:
     main.add_command(setpred_cli.train_setpred_command)
     main.add_command(predict_cli.predict)
     main.add_command(predict_cli.ablation)
+    main.add_command(synth_cli.synth)
 
 
 _register()
