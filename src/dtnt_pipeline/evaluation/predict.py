@@ -159,10 +159,11 @@ def iter_batches(info: DatasetInfo, batch_size: int, future_steps: int, layout: 
 
 
 def prediction_table(pred: BatchPrediction, ids: dict[str, tuple[str, str]], selector: Selector) -> pa.Table:
-    """The fixed predictions columns (evaluation.schema) of one world-frame batch."""
+    """The fixed predictions columns (evaluation.schema) of one world-frame batch; selector column: the plain
+    method name (setpred, optimize, nms), which `dtnt plot --compare` uses for its panels."""
     return P.predictions_table(
         pred.sample_ids, [ids[s][0] for s in pred.sample_ids], [ids[s][1] for s in pred.sample_ids],
-        list(pred.trajectories), list(pred.probs), list(pred.goals), selector.label,
+        list(pred.trajectories), list(pred.probs), list(pred.goals), selector.name,
     )  # fmt: skip
 
 

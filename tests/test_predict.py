@@ -1,0 +1,265 @@
+"""`dtnt predict` and `dtnt ablation` on real Argoverse 1 samples: selectors, world frame, probabilities, CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
+from dtnt_pipeline.evaluation.evaluate import evaluate, world_to_sample_frames
+from dtnt_pipeline.evaluation.predict import (
+    BatchPrediction,
+    PredictConfig,
+    Predictor,
+    iter_batches,
+    predict,
+    to_world_frame,
+)
+from dtnt_pipeline.evaluation.selectors import Heatmaps, Selector, explained_mass, select_nms
+from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.model.inference import read_checkpoint
+from dtnt_pipeline.model.loss import completion_error
+from dtnt_pipeline.model.setpred import SetPredictorConfig
+from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.train.checkpoint import save_checkpoint
+from dtnt_pipeline.train.data import open_dataset, read_pair
+from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.vectors import schema as vs
+from tests.helpers import invoke
+from tests.setpred_helper import stage1_heatmaps
+from tests.stage1_data import av1_work_dir
+
+CPU = torch.device("cpu")
+SETPRED = SetPredictorConfig(heads=4, k=6, hidden=16, max_goals=64)
+
+
+@pytest.fixture(autouse=True)
+def one_thread() -> Iterator[None]:
+    """One intra-op thread (the machine is shared); restored afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
+    """A private copy of 16 real samples (vectors + goals, two shards) to add heatmaps to."""
+    shared = av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_16", limit=16)
+    path = tmp_path_factory.mktemp("predict") / "work"
+    for stage in ("vectors", "goals"):
+        shutil.copytree(shared / stage, path / stage)
+    return path
+
+
+@pytest.fixture(scope="module")
+def runs(work: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A 1-epoch tiny stage 1, its heatmaps in WORK/heatmaps, and a 1-epoch set predictor on them."""
+    base = tmp_path_factory.mktemp("runs")
+    train_stage1(work, base / "stage1", TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=16))
+    stage1 = base / "stage1" / "model.pt"
+    stage1_heatmaps(work, stage1)
+    train_setpred(work, stage1, base / "setpred", SetpredTrainConfig(epochs=1, batch_size=8, device="cpu"), SETPRED)
+    return {"stage1": stage1, "setpred": base / "setpred" / "model.pt"}
+
+
+def _ground_truth(work: Path) -> pa.Table:
+    return read_table(work / "vectors", columns=[vs.SAMPLE_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]).sort_by(
+        vs.SAMPLE_ID
+    )
+
+
+@pytest.mark.parametrize("selector", ["setpred", "optimize", "nms"])
+def test_each_selector_writes_world_frame_predictions(
+    work: Path, runs: dict[str, Path], tmp_path: Path, selector: str
+) -> None:
+    out = tmp_path / "predictions.parquet"
+    choice = Selector(selector, time_ms=None, max_evals=200)
+    result = predict(work, runs["setpred"], out, PredictConfig(choice, batch_size=8, device="cpu"))
+    assert result["rows"] == result["samples"] == 16
+    table = pq.read_table(out).sort_by(P.SAMPLE_ID)
+    assert table.schema.names == P.ARROW_SCHEMA.names
+    assert set(table.column(P.SELECTOR).to_pylist()) == {selector}
+    probs = P.padded_vectors(table.column(P.PROBABILITIES))
+    trajectories = P.padded_trajectories(table.column(P.TRAJECTORIES))
+    goals = P.padded_vectors(table.column(P.GOALS), 2)
+    assert probs.shape == (16, 6) and trajectories.shape == (16, 6, 30, 2) and goals.shape == (16, 6, 2)
+    assert np.allclose(probs.sum(1), 1.0) and (probs >= 0).all()
+    gt = _ground_truth(work)
+    assert table.column(P.SAMPLE_ID).to_pylist() == gt.column(vs.SAMPLE_ID).to_pylist()
+    origin = np.column_stack([gt.column(vs.ORIGIN_X_M).to_numpy(), gt.column(vs.ORIGIN_Y_M).to_numpy()])
+    theta = gt.column(vs.THETA_RAD).to_numpy()
+    assert np.abs(goals - origin[:, None]).max() < 100 < np.abs(goals).min()  # city coordinates, near the agent
+    if selector == "nms":  # NMS picks candidates: back in the sample frame they sit exactly on the lattice
+        local = world_to_sample_frames(goals, origin, theta)
+        assert np.abs(local - np.round(local)).max() < 1e-6
+    report = evaluate(work / "vectors", out)
+    assert report["num_predicted"] == 16 and np.isfinite(report["k6"]["minFDE"])
+
+
+def test_batch_size_one_gives_the_batched_predictions(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
+    one, many = tmp_path / "one.parquet", tmp_path / "many.parquet"
+    predict(work, runs["setpred"], one, PredictConfig(Selector("setpred"), batch_size=1, device="cpu"))
+    predict(work, runs["setpred"], many, PredictConfig(Selector("setpred"), batch_size=16, device="cpu"))
+    a, b = pq.read_table(one), pq.read_table(many)
+    assert a.column(P.SAMPLE_ID).to_pylist() == b.column(P.SAMPLE_ID).to_pylist()
+    assert np.allclose(P.padded_trajectories(a[P.TRAJECTORIES]), P.padded_trajectories(b[P.TRAJECTORIES]), atol=1e-3)
+    assert np.allclose(P.padded_vectors(a[P.PROBABILITIES]), P.padded_vectors(b[P.PROBABILITIES]), atol=1e-5)
+
+
+def _overfit_completion(work: Path, like: Path, out: Path) -> Path:
+    """A stage-1 checkpoint whose completion head fits the first shard's futures (teacher forcing)."""
+    config = Stage1Config(hidden=32)
+    vectors, goals = read_pair(*open_dataset(work).pairs[0])
+    from dtnt_pipeline.model.batch import collate
+
+    batch = collate(vectors, goals, 30, config.layout)
+    torch.manual_seed(0)
+    model = Stage1Model(config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=5e-3)
+    for _ in range(150):
+        loss = completion_error(model.complete(model.encode(batch), batch.endpoint[:, None])[:, 0], batch).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    meta = read_checkpoint(like)
+    meta["model_config"] = {**meta["model_config"], "hidden": 32}
+    save_checkpoint(out, {**meta, "state_dict": model.state_dict()})
+    return out
+
+
+def _csv_endpoints(work: Path) -> dict[str, np.ndarray]:
+    """sample_id -> the AGENT's last position in the raw Argoverse 1 CSV (world frame, metres)."""
+    table = read_table(work / "vectors", columns=[vs.SAMPLE_ID, vs.SOURCE_PATH]).to_pydict()
+    out = {}
+    for sid, path in zip(table[vs.SAMPLE_ID], table[vs.SOURCE_PATH], strict=True):
+        frame = pd.read_csv(path)
+        agent = frame[frame["OBJECT_TYPE"] == "AGENT"].sort_values("TIMESTAMP")
+        out[sid] = agent[["X", "Y"]].to_numpy()[-1]
+    return out
+
+
+def test_perfect_goals_complete_to_the_true_endpoint_in_the_world_frame(
+    work: Path, runs: dict[str, Path], tmp_path: Path
+) -> None:
+    checkpoint = _overfit_completion(work, runs["stage1"], tmp_path / "overfit.pt")
+    predictor = Predictor.load(checkpoint, CPU)
+    item = next(iter_batches(open_dataset(work), 8, 30, predictor.stage1.config.layout))
+    ctx, _ = predictor.heatmaps(item.batch)
+    perfect = item.batch.endpoint[:, None].expand(-1, 6, -1).contiguous()
+    paths = predictor.complete(ctx, perfect).numpy().astype(np.float64)
+    pred = BatchPrediction(item.batch.sample_ids, paths, perfect.numpy().astype(np.float64), np.full((8, 6), 1 / 6))
+    world = to_world_frame(pred, item.frames)
+    truth = _csv_endpoints(work)
+    for b, sid in enumerate(world.sample_ids):
+        assert np.linalg.norm(world.goals[b, 0] - truth[sid]) < 1e-3  # the normalised frame round trip
+        assert np.linalg.norm(world.trajectories[b, 0, -1] - truth[sid]) < 2.0  # the completion lands there
+
+
+def test_goal_probabilities_explained_mass_and_nms() -> None:
+    goals = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [10.0, 0.0], [30.0, 0.0]]])
+    probs = torch.tensor([[0.3, 0.3, 0.3, 0.1]])
+    heat = Heatmaps(["a"], goals, probs, torch.ones(1, 4, dtype=torch.bool))
+    mass = explained_mass(heat, torch.tensor([[[0.5, 0.0], [10.0, 1.0], [50.0, 0.0]]]), 2.0)
+    assert torch.allclose(mass, torch.tensor([[2 / 3, 1 / 3, 0.0]]))
+    nothing = explained_mass(heat, torch.tensor([[[90.0, 0.0], [99.0, 0.0]]]), 2.0)
+    assert torch.allclose(nothing, torch.tensor([[0.5, 0.5]]))
+    chosen, p = select_nms(heat, Selector("nms", k=3, nms_threshold_m=2.0))
+    assert chosen[0].tolist() == [[0.0, 0.0], [10.0, 0.0], [30.0, 0.0]]
+    assert torch.allclose(p, torch.tensor([[3 / 7, 3 / 7, 1 / 7]]))
+    few, p_few = select_nms(heat, Selector("nms", k=6, nms_threshold_m=2.0))
+    assert few.shape == (1, 6, 2) and torch.allclose(p_few.sum(1), torch.ones(1)) and float(p_few[0, 5]) == 0.0
+
+
+def test_selector_and_dataset_mismatches_are_stage_errors(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "p.parquet"
+    with pytest.raises(StageError, match="needs a set-predictor checkpoint"):
+        predict(work, runs["stage1"], out, PredictConfig(Selector("setpred"), device="cpu"))
+    with pytest.raises(StageError, match="K=6"):
+        predict(work, runs["setpred"], out, PredictConfig(Selector("setpred", k=3), device="cpu"))
+    short = read_checkpoint(runs["stage1"])
+    short["model_config"] = {**short["model_config"], "future_steps": 10}
+    short["state_dict"] = Stage1Model(Stage1Config(hidden=16, future_steps=10)).state_dict()
+    save_checkpoint(tmp_path / "short.pt", short)
+    with pytest.raises(StageError, match="futures of 30 steps"):
+        predict(work, tmp_path / "short.pt", out, PredictConfig(Selector("nms"), device="cpu"))
+    with pytest.raises(StageError, match="vectors"):
+        predict(tmp_path, runs["stage1"], out, PredictConfig(Selector("nms"), device="cpu"))
+    with pytest.raises(StageError, match="checkpoint"):
+        predict(work, work / "vectors" / "manifest.json", out, PredictConfig(Selector("nms"), device="cpu"))
+    assert not out.exists()
+
+
+def _truth_file(work: Path, path: Path) -> Path:
+    """A truth.parquet (scenario_id, future_endpoints world) around each sample's true endpoint."""
+    table = read_table(work / "vectors").to_pydict()
+    rng = np.random.default_rng(0)
+    rows = []
+    for sid, scenario, path_csv in zip(table[vs.SAMPLE_ID], table[vs.SCENARIO_ID], table[vs.SOURCE_PATH], strict=True):
+        del sid
+        frame = pd.read_csv(path_csv)
+        end = frame[frame["OBJECT_TYPE"] == "AGENT"].sort_values("TIMESTAMP")[["X", "Y"]].to_numpy()[-1]
+        rows.append((scenario, (end + rng.normal(0, 1.5, (20, 2))).tolist()))
+    pq.write_table(pa.table({"scenario_id": [r[0] for r in rows], "future_endpoints": [r[1] for r in rows]}), path)
+    return path
+
+
+def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
+    truth = _truth_file(work, tmp_path / "truth.parquet")
+    config = AblationConfig(nms_thresholds_m=(1.0, 2.0, 3.0), time_ms=None, max_evals=100, batch_size=16, device="cpu")
+    payload = run_ablation(work, runs["setpred"], tmp_path / "abl", config, truth)
+    methods = [r["method"] for r in payload["rows"]]
+    assert methods == ["NMS (threshold best for minFDE)", "NMS (threshold best for MR)",
+                       "optimisation (minFDE objective)", "optimisation (MR objective)",
+                       "goal set predictor (online)"]  # fmt: skip
+    assert len(payload["sweep"]) == 6
+    best_nms = min((r for r in payload["sweep"] if r["name"] == "nms"), key=lambda r: r["k6"]["minFDE"])
+    assert payload["rows"][0]["minFDE"] == best_nms["k6"]["minFDE"]
+    for row in payload["rows"]:
+        assert {"minADE", "minFDE", "MR", "expected_MR", "expected_minFDE", "ms_per_sample"} <= set(row)
+    text = (tmp_path / "abl" / "ablation.md").read_text()
+    assert "| goal set predictor (online) | setpred |" in text and "E[MR]" in text
+    assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][4]["selector"] == "setpred"
+    assert len(list((tmp_path / "abl" / "predictions").glob("*.parquet"))) == 6
+
+
+def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    for stage in ("vectors", "goals"):
+        shutil.copytree(work / stage, data / stage)
+    code, output = invoke(["train-stage1", "--data", str(data), "--out", str(tmp_path / "s1"), "--epochs", "1",
+                           "--batch-size", "8", "--hidden", "16", "--device", "cpu"])  # fmt: skip
+    assert code == 0, output
+    stage1_heatmaps(data, tmp_path / "s1" / "model.pt")
+    code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", str(tmp_path / "s1" / "model.pt"),
+                           "--out", str(tmp_path / "s2"), "--epochs", "1", "--batch-size", "8", "--hidden", "16",
+                           "--heads", "3", "--perturbations", "20", "--val-data", str(data), "--device", "cpu"])  # fmt: skip
+    assert code == 0, output
+    assert "epoch 1:" in output and "val E[MR]" in output
+    predictions = tmp_path / "predictions.parquet"
+    code, output = invoke(["predict", "--data", str(data), "--checkpoint", str(tmp_path / "s2" / "model.pt"),
+                           "--out", str(predictions), "--device", "cpu"])  # fmt: skip
+    assert code == 0, output
+    assert "16 predictions (setpred) for 16 samples" in output
+    code, output = invoke(["evaluate", "--data", str(data), "--predictions", str(predictions)])
+    assert code == 0 and json.loads(output)["num_predicted"] == 16
+    code, output = invoke(["predict", "--data", str(data), "--checkpoint", str(tmp_path / "s1" / "model.pt"),
+                           "--out", str(predictions), "--device", "cpu"])  # fmt: skip
+    assert code == 1 and "error: --selector setpred needs a set-predictor checkpoint" in output
+    code, output = invoke(["ablation", "--data", str(data), "--checkpoint", str(tmp_path / "s2" / "model.pt"),
+                           "--out", str(tmp_path / "abl"), "--time-ms", "2", "--nms-thresholds-m", "2",
+                           "--device", "cpu"])  # fmt: skip
+    assert code == 0, output
+    assert "goal set predictor (online)" in (tmp_path / "abl" / "ablation.md").read_text()
