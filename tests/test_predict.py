@@ -243,9 +243,10 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
                            "--batch-size", "8", "--hidden", "16", "--device", "cpu"])  # fmt: skip
     assert code == 0, output
     stage1_heatmaps(data, tmp_path / "s1" / "model.pt")
-    code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", str(tmp_path / "s1" / "model.pt"),
-                           "--out", str(tmp_path / "s2"), "--epochs", "1", "--batch-size", "8", "--hidden", "16",
-                           "--heads", "3", "--perturbations", "20", "--val-data", str(data), "--device", "cpu"])  # fmt: skip
+    stage1 = str(tmp_path / "s1" / "model.pt")
+    code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", stage1, "--out", str(tmp_path / "s2"),
+                           "--epochs", "1", "--batch-size", "8", "--hidden", "16", "--heads", "3",
+                           "--perturbations", "20", "--val-data", str(data), "--device", "cpu"])  # fmt: skip
     assert code == 0, output
     assert "epoch 1:" in output and "val E[MR]" in output
     predictions = tmp_path / "predictions.parquet"
