@@ -61,7 +61,8 @@ def describe(record: dict[str, Any]) -> str:
 )
 @click.option("--perturbations", type=click.IntRange(min=0), default=100, show_default=True, help="L.")
 @click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True)
-@click.option("--max-goals", type=click.IntRange(min=1), default=256, show_default=True, help="Heatmap goals encoded.")
+@click.option("--max-goals", type=click.IntRange(min=1), default=512, show_default=True,
+              help="The most probable heatmap goals the encoder sees.")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True)
 @click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,

@@ -34,7 +34,7 @@ class SetPredictorConfig:
     heads: int = 12
     k: int = 6
     hidden: int = 128
-    max_goals: int = 256
+    max_goals: int = 512
     min_prob: float = 1e-5
     coord_scale_m: float = 10.0
     log_prob_scale: float = 10.0

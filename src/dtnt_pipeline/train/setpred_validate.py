@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from dtnt_pipeline.model.setpred import GoalSetPredictor, head_loss, set_loss
+from dtnt_pipeline.model.setpred import GoalSetPredictor, encoder_inputs, head_loss, set_loss
 from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches
 from dtnt_pipeline.train.setpred_labels import build_targets, match_labels, set_errors
 
@@ -19,8 +19,10 @@ VAL_EPOCH = 2**32 - 1  # the neighbourhood search's generator stream for validat
 
 def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTrainConfig) -> dict[str, float]:
     """Sums over one batch of the per-sample validation quantities (see `evaluate_setpred`)."""
-    prediction = model.predict(batch.goals, batch.probs, batch.mask)
+    inputs = encoder_inputs(batch.goals, batch.probs, batch.mask, model.config)
+    prediction = model(inputs)
     sets = prediction.goals.cpu().numpy()
+    encoded = (inputs.log_probs.exp() * inputs.mask).sum(1) / batch.probs.sum(1).clamp_min(1e-30)
     objective = config.objective
     source = config.label_source if batch.labels is not None else "neighbourhood"
     targets = build_targets(sets, batch, objective, source, seed=config.seed, epoch=VAL_EPOCH)
@@ -34,7 +36,8 @@ def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTra
     miss, fde = set_errors(chosen, batch, objective)
     sums = {"set": float(l_set[usable].sum()), "head": float(l_head.sum()), "labelled": float(usable.sum()),
             "expected_MR": float(miss.sum()), "expected_minFDE": float(fde.sum()),
-            "head_accuracy": float((prediction.best_head().cpu().numpy() == targets.best_head).sum())}  # fmt: skip
+            "head_accuracy": float((prediction.best_head().cpu().numpy() == targets.best_head).sum()),
+            "encoded_mass": float(encoded.sum())}  # fmt: skip
     if batch.labels is not None:
         offline = batch.labels.cpu().numpy()
         has = np.isfinite(offline).all(axis=(1, 2))
@@ -52,7 +55,8 @@ def evaluate_setpred(
 
     Keys: set, head (losses, labels as in training; offline labels only where the data has them), loss,
     expected_MR, expected_minFDE (metres) of the most confident head's set on each heatmap (the optimiser's
-    objective), head_accuracy (most confident head == lowest-cost head), samples; with pseudo-labels also
+    objective), head_accuracy (most confident head == lowest-cost head), encoded_mass (share of the heatmap mass
+    among the goals the encoder sees: max_goals, min_prob), samples; with pseudo-labels also
     offline_expected_MR, offline_expected_minFDE (the offline optimum on the same heatmaps) and offline_l1_m
     (mean L1 distance, metres per goal, between the predicted and the offline set after matching).
     """
@@ -70,7 +74,7 @@ def evaluate_setpred(
     record: dict[str, Any] = {
         "set": totals.get("set", 0.0) / max(totals.get("labelled", 0.0), 1.0),
         "head": totals.get("head", 0.0) / n,
-        **{k: totals.get(k, 0.0) / n for k in ("expected_MR", "expected_minFDE", "head_accuracy")},
+        **{k: totals.get(k, 0.0) / n for k in ("expected_MR", "expected_minFDE", "head_accuracy", "encoded_mass")},
     }
     record["loss"] = record["set"] + record["head"]
     if "offline" in totals:
