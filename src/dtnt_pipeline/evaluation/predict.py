@@ -29,6 +29,7 @@ from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
+from dtnt_pipeline.model.stage1 import Context
 from dtnt_pipeline.train.data import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.train.loop import resolve_device
 from dtnt_pipeline.vectors import schema as vs
@@ -80,7 +81,7 @@ class Predictor:
         """The set predictor's K, else 6."""
         return self.setpred.config.k if self.setpred is not None else 6
 
-    def heatmaps(self, batch: Stage1Batch) -> tuple[Any, Heatmaps]:
+    def heatmaps(self, batch: Stage1Batch) -> tuple[Context, Heatmaps]:
         """(encoder context, padded heatmaps with p >= min_prob) of a batch on this predictor's device."""
         with torch.no_grad():
             ctx = self.stage1.encode(batch)
@@ -93,7 +94,7 @@ class Predictor:
         keep = (mask > 0) & (grid[..., 2] >= self.min_prob)
         return ctx, Heatmaps(batch.sample_ids, grid[..., :2].contiguous(), grid[..., 2].contiguous(), keep)
 
-    def complete(self, ctx: Any, goals: torch.Tensor) -> torch.Tensor:
+    def complete(self, ctx: Context, goals: torch.Tensor) -> torch.Tensor:
         """(B, K, T, 2) trajectories (metres, normalised frame) to goals (B, K, 2)."""
         with torch.no_grad():
             return self.stage1.complete(ctx, goals)

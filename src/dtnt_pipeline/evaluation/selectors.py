@@ -67,9 +67,8 @@ class Heatmaps:
     def numpy_sample(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         """Sample b's usable goals (N_b, 2) float64 metres and probs (N_b,) float64."""
         keep = self.mask[b].cpu().numpy()
-        return self.goals[b].cpu().numpy()[keep].astype(np.float64), self.probs[b].cpu().numpy()[keep].astype(
-            np.float64
-        )
+        goals, probs = self.goals[b].cpu().numpy()[keep], self.probs[b].cpu().numpy()[keep]
+        return goals.astype(np.float64), probs.astype(np.float64)
 
 
 def explained_mass(heat: Heatmaps, goals: torch.Tensor, radius_m: float) -> torch.Tensor:

@@ -9,6 +9,7 @@ resume are the shared machinery of train/loop.py.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ import torch
 from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, head_loss, set_loss
 from dtnt_pipeline.model.setpred_checkpoint import (
     SETPRED_FORMAT,
@@ -75,8 +77,6 @@ def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, 
         raise StageError(f"--label-source must be one of {LABEL_SOURCES}, got {config.label_source!r}")
     if config.label_source != "offline" or data.labels is None:
         return
-    from dtnt_pipeline.io.manifest import read_manifest
-
     stored = (read_manifest(data.data_dir / "pseudo_labels") or {}).get("config", {})
     if stored.get("k", model_config.k) != model_config.k:
         raise StageError(f"the pseudo-labels hold sets of {stored['k']} goals, --k is {model_config.k}")
@@ -169,6 +169,26 @@ def train_epoch(
     return record
 
 
+def _run_epoch(
+    state: LoopState[GoalSetPredictor],
+    data: HeatmapDataset,
+    val: HeatmapDataset | None,
+    config: SetpredTrainConfig,
+    device: torch.device,
+    progress: bool | None,
+    epoch: int,
+) -> dict[str, Any]:
+    """Train epoch `epoch` (shuffled with (seed, epoch)) and validate; the record's train and val parts."""
+    rng = np.random.default_rng((config.seed, epoch))
+    offline = config.label_source == "offline"
+    batches = heatmap_batches(data, config.batch_size, need_labels=offline, rng=rng, buffer_rows=config.shuffle_buffer)
+    with progress_bar(data.num_rows, epoch + 1, config.epochs, progress) as bar:
+        record: dict[str, Any] = {"train": train_epoch(state, batches, config, epoch, device, bar)}
+    if val is not None:
+        record["val"] = evaluate_setpred(state.model, val, config, device)
+    return record
+
+
 def _new_model(model_config: SetPredictorConfig, seed: int, device: torch.device) -> GoalSetPredictor:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
@@ -195,8 +215,7 @@ def train_setpred(
     unusable data, a stage-1 checkpoint that is not one, or a run directory that does not match.
     """
     config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
-    offline = config.label_source == "offline"
-    data = open_heatmaps(data_dir, need_labels=offline)
+    data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
     val = open_heatmaps(val_dir) if val_dir is not None else None
     _check_config(config, model_config, data)
     try:
@@ -212,17 +231,7 @@ def train_setpred(
     if resume:
         restore(state, run_dir, meta, read_setpred_checkpoint, device, _RESUMABLE)
     start_epoch = state.epoch
-
-    def one_epoch(epoch: int) -> dict[str, Any]:
-        rng = np.random.default_rng((config.seed, epoch))
-        batches = heatmap_batches(data, config.batch_size, need_labels=offline, rng=rng,
-                                  buffer_rows=config.shuffle_buffer)  # fmt: skip
-        with progress_bar(data.num_rows, epoch + 1, config.epochs, progress) as bar:
-            record: dict[str, Any] = {"train": train_epoch(state, batches, config, epoch, device, bar)}
-        if val is not None:
-            record["val"] = evaluate_setpred(state.model, val, config, device)
-        return record
-
+    one_epoch = functools.partial(_run_epoch, state, data, val, config, device, progress)
     record = run_epochs(state, run_dir, meta, config.epochs, one_epoch, on_epoch)
     final = {**meta, "stage1": stage1_record(stage1_checkpoint, embed=True)}
     save_checkpoint(run_dir / MODEL_FILE, {**final, "state_dict": state.model.state_dict(), "epoch": state.epoch})
