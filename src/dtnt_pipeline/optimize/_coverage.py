@@ -14,6 +14,7 @@ import numba
 import numpy as np
 
 from dtnt_pipeline.optimize import _rng
+from dtnt_pipeline.optimize._arrays import copy_1d
 
 QUANTUM = 2.0**-40
 MAX_PASSES = 100_000
@@ -35,7 +36,16 @@ def initial_gain(ptr: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def add(j, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain):  # type: ignore[no-untyped-def]
+def add(
+    j: int,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+) -> None:
     """Select candidate j: update cnt and gain."""
     for q in range(cp_ptr[j], cp_ptr[j + 1]):
         i = cp_idx[q]
@@ -46,7 +56,16 @@ def add(j, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain):  # type: ignore[no-unt
 
 
 @numba.njit(cache=True, nogil=True)
-def remove(j, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain):  # type: ignore[no-untyped-def]
+def remove(
+    j: int,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+) -> None:
     """Deselect candidate j: update cnt and gain."""
     for q in range(cp_ptr[j], cp_ptr[j + 1]):
         i = cp_idx[q]
@@ -72,7 +91,17 @@ def _argmax_free(gain: np.ndarray, cnt: np.ndarray, sel: np.ndarray, nsel: int) 
 
 
 @numba.njit(cache=True, nogil=True)
-def greedy_fill(sel, nsel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain):  # type: ignore[no-untyped-def]
+def greedy_fill(
+    sel: np.ndarray,
+    nsel: int,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+) -> int:
     """Fill slots nsel..k-1 of `sel` greedily (largest gain first). Returns evaluations (C per slot)."""
     for s in range(nsel, sel.shape[0]):
         j = _argmax_free(gain, cnt, sel, s)
@@ -82,7 +111,18 @@ def greedy_fill(sel, nsel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain):  # typ
 
 
 @numba.njit(cache=True, nogil=True)
-def _slot_swap(js, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched):  # type: ignore[no-untyped-def]
+def _slot_swap(
+    js: int,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+    extra: np.ndarray,
+    touched: np.ndarray,
+) -> tuple[int, int, int]:
     """Best replacement for selected candidate js: (value of the best touched candidate, it, loss)."""
     loss = 0
     nt = 0
@@ -109,7 +149,18 @@ def _slot_swap(js, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched)
 
 
 @numba.njit(cache=True, nogil=True)
-def best_swap(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched):  # type: ignore[no-untyped-def]
+def best_swap(
+    sel: np.ndarray,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+    extra: np.ndarray,
+    touched: np.ndarray,
+) -> tuple[int, int, int]:
     """The best single swap (slot, new candidate, covered-weight gain); slot -1 when none improves."""
     g_j = int(np.argmax(gain))
     best = (0, -1, -1)
@@ -123,7 +174,18 @@ def best_swap(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched)
 
 
 @numba.njit(cache=True, nogil=True)
-def local_search(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched):  # type: ignore[no-untyped-def]
+def local_search(
+    sel: np.ndarray,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+    extra: np.ndarray,
+    touched: np.ndarray,
+) -> int:
     """Best-improvement swaps until none improves. Returns evaluations (k * C per pass)."""
     evals = 0
     for _ in range(MAX_PASSES):
@@ -164,7 +226,17 @@ def _roulette(gain: np.ndarray, state: np.ndarray) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _kick(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, state):  # type: ignore[no-untyped-def]
+def _kick(
+    sel: np.ndarray,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+    state: np.ndarray,
+) -> None:
     """Replace one or two random selected candidates by candidates drawn in proportion to their gain."""
     k = sel.shape[0]
     n_out = 1 if (k == 1 or _rng.uniform(state) < 0.5) else 2
@@ -182,22 +254,43 @@ def _kick(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, state):  # type: ig
 @numba.njit(cache=True, nogil=True)
 def offer(elite_sel: np.ndarray, elite_val: np.ndarray, sel: np.ndarray, val: int) -> None:
     """Keep `sel` among the elites (E, k) / int64 values (E,) when it is new and beats the worst elite."""
-    key = np.sort(sel)
+    key = sel.copy()
+    for a in range(1, key.shape[0]):  # insertion sort: k is small
+        b = a
+        while b > 0 and key[b - 1] > key[b]:
+            key[b - 1], key[b] = key[b], key[b - 1]
+            b -= 1
     worst = 0
     for e in range(elite_val.shape[0]):
-        if elite_val[e] >= 0 and np.all(elite_sel[e] == key):
+        same = elite_val[e] >= 0
+        for g in range(key.shape[0]):
+            same = same and elite_sel[e, g] == key[g]
+        if same:
             return
         if elite_val[e] < elite_val[worst]:
             worst = e
     if val > elite_val[worst]:
-        elite_sel[worst] = key
+        for g in range(key.shape[0]):
+            elite_sel[worst, g] = key[g]
         elite_val[worst] = val
 
 
 @numba.njit(cache=True, nogil=True)
 def iterated_local_search(
-    sel, elite_sel, elite_val, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, state, n_iters, max_evals
-):  # type: ignore[no-untyped-def]
+    sel: np.ndarray,
+    elite_sel: np.ndarray,
+    elite_val: np.ndarray,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+    state: np.ndarray,
+    n_iters: int,
+    max_evals: int,
+) -> int:
     """`n_iters` kicks + local searches from `sel` (a local optimum, state in cnt/gain), in place.
 
     A kicked solution is kept when it covers at least as much as the current one (plateaus are crossed);
@@ -219,7 +312,7 @@ def iterated_local_search(
         if val >= cur_val:
             cur_val = val
         else:
-            sel[:] = old_sel
-            cnt[:] = old_cnt
-            gain[:] = old_gain
+            copy_1d(sel, old_sel)
+            copy_1d(cnt, old_cnt)
+            copy_1d(gain, old_gain)
     return evals

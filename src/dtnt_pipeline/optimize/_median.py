@@ -13,6 +13,7 @@ import numba
 import numpy as np
 
 from dtnt_pipeline.optimize import _rng
+from dtnt_pipeline.optimize._arrays import copy_2d
 
 _ON_POINT = 1e-12
 
@@ -79,7 +80,15 @@ def _move(pos: np.ndarray, g: int, a: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
-def lloyd(pos, points, w, lab, dist, max_iters, rel_tol):  # type: ignore[no-untyped-def]
+def lloyd(
+    pos: np.ndarray,
+    points: np.ndarray,
+    w: np.ndarray,
+    lab: np.ndarray,
+    dist: np.ndarray,
+    max_iters: int,
+    rel_tol: float,
+) -> tuple[float, int]:
     """Lloyd-Weiszfeld from pos (k, 2) until the relative gain drops below rel_tol.
 
     Leaves lab/dist matching the returned pos. Returns (E[minFDE] metres, evaluations = assignments).
@@ -92,7 +101,7 @@ def lloyd(pos, points, w, lab, dist, max_iters, rel_tol):  # type: ignore[no-unt
         new = assign(pos, points, w, lab, dist)
         evals += 1
         if new > cost:
-            pos[:, :] = old
+            copy_2d(pos, old)
             assign(pos, points, w, lab, dist)
             evals += 1
             break
@@ -120,7 +129,12 @@ def d_sample(w: np.ndarray, dist: np.ndarray, state: np.ndarray) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def seed_plus_plus(pos, points, w, state):  # type: ignore[no-untyped-def]
+def seed_plus_plus(
+    pos: np.ndarray,
+    points: np.ndarray,
+    w: np.ndarray,
+    state: np.ndarray,
+) -> int:
     """k-median++ seeding into pos (k, 2): first goal in proportion to w, then to w * distance."""
     m = points.shape[0]
     dist = np.full(m, 1.0)
@@ -136,7 +150,14 @@ def seed_plus_plus(pos, points, w, state):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
-def _relocate(pos, points, w, lab, dist, state):  # type: ignore[no-untyped-def]
+def _relocate(
+    pos: np.ndarray,
+    points: np.ndarray,
+    w: np.ndarray,
+    lab: np.ndarray,
+    dist: np.ndarray,
+    state: np.ndarray,
+) -> None:
     """Move one random goal to a point drawn in proportion to w * distance to the other goals."""
     s = _rng.randint(state, pos.shape[0])
     other = np.empty(points.shape[0])
@@ -154,7 +175,16 @@ def _relocate(pos, points, w, lab, dist, state):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
-def median_ils(pos, points, w, state, n_iters, max_iters, rel_tol, max_evals):  # type: ignore[no-untyped-def]
+def median_ils(
+    pos: np.ndarray,
+    points: np.ndarray,
+    w: np.ndarray,
+    state: np.ndarray,
+    n_iters: int,
+    max_iters: int,
+    rel_tol: float,
+    max_evals: int,
+) -> tuple[float, int]:
     """`n_iters` relocations + Lloyd from pos (a Lloyd fixed point), keeping improvements, in place.
 
     Returns (E[minFDE] metres of pos, evaluations).
@@ -172,5 +202,5 @@ def median_ils(pos, points, w, state, n_iters, max_iters, rel_tol, max_evals):  
         evals += e + 1
         if c < cost:
             cost = c
-            pos[:, :] = trial
+            copy_2d(pos, trial)
     return cost, evals

@@ -38,7 +38,17 @@ def _other_cost(pos: np.ndarray, s: int, points: np.ndarray, t2: float, mr: floa
 
 
 @numba.njit(cache=True, nogil=True)
-def _trial_value(px, py, points, w, other, cand, n_cand, t2, mr):  # type: ignore[no-untyped-def]
+def _trial_value(
+    px: float,
+    py: float,
+    points: np.ndarray,
+    w: np.ndarray,
+    other: np.ndarray,
+    cand: np.ndarray,
+    n_cand: int,
+    t2: float,
+    mr: float,
+) -> float:
     """Sum over the candidate points of w * min(other, f(distance to (px, py)))."""
     total = 0.0
     for c in range(n_cand):
@@ -50,7 +60,15 @@ def _trial_value(px, py, points, w, other, cand, n_cand, t2, mr):  # type: ignor
 
 
 @numba.njit(cache=True, nogil=True)
-def _candidates(pos, s, points, other, reach2, mr, cand):  # type: ignore[no-untyped-def]
+def _candidates(
+    pos: np.ndarray,
+    s: int,
+    points: np.ndarray,
+    other: np.ndarray,
+    reach2: float,
+    mr: float,
+    cand: np.ndarray,
+) -> int:
     """Points that goal s can improve: all of them for an FDE term, else those within reach (and missed)."""
     n = 0
     for i in range(points.shape[0]):
@@ -63,10 +81,21 @@ def _candidates(pos, s, points, other, reach2, mr, cand):  # type: ignore[no-unt
 
 
 @numba.njit(cache=True, nogil=True)
-def refine_goal(pos, s, points, w, t2, mr, offsets):  # type: ignore[no-untyped-def]
+def refine_goal(
+    pos: np.ndarray,
+    s: int,
+    points: np.ndarray,
+    w: np.ndarray,
+    t2: float,
+    mr: float,
+    offsets: np.ndarray,
+) -> tuple[float, int]:
     """Move goal s to the best of its current position + offsets (O, 2); returns (improvement, evals)."""
     other = _other_cost(pos, s, points, t2, mr)
-    reach = math.sqrt(t2) + math.sqrt((offsets**2).sum(axis=1).max())
+    far = 0.0
+    for o in range(offsets.shape[0]):
+        far = max(far, offsets[o, 0] ** 2 + offsets[o, 1] ** 2)
+    reach = math.sqrt(t2) + math.sqrt(far)
     cand = np.empty(points.shape[0], dtype=np.int64)
     n = _candidates(pos, s, points, other, reach * reach, mr, cand)
     base = _trial_value(pos[s, 0], pos[s, 1], points, w, other, cand, n, t2, mr)
@@ -84,7 +113,15 @@ def refine_goal(pos, s, points, w, t2, mr, offsets):  # type: ignore[no-untyped-
 
 
 @numba.njit(cache=True, nogil=True)
-def refine_pass(pos, points, w, t2, mr, offsets, max_evals):  # type: ignore[no-untyped-def]
+def refine_pass(
+    pos: np.ndarray,
+    points: np.ndarray,
+    w: np.ndarray,
+    t2: float,
+    mr: float,
+    offsets: np.ndarray,
+    max_evals: int,
+) -> tuple[int, bool]:
     """One refine_goal over every goal (stops past max_evals). Returns (evaluations, whether one moved)."""
     evals = 0
     moved = False

@@ -15,7 +15,7 @@ import math
 import numba
 import numpy as np
 
-_CUT = 1.0
+from dtnt_pipeline.optimize._arrays import copy_2d, fill_1d, fill_2d
 
 
 @numba.njit(cache=True, nogil=True)
@@ -24,7 +24,7 @@ def soft_miss(
 ) -> float:
     """Soft miss rate of goals pos (k, 2) metres; its gradient (k, 2) per metre into grad."""
     k = pos.shape[0]
-    grad[:, :] = 0.0
+    fill_2d(grad, 0.0)
     scale = 1.0 / (2.0 * r * tau)
     s = np.zeros(k)
     ds = np.zeros(k)
@@ -32,8 +32,8 @@ def soft_miss(
     for i in range(points.shape[0]):
         prod = 1.0
         near = False
-        s[:] = 0.0
-        ds[:] = 0.0
+        fill_1d(s, 0.0)
+        fill_1d(ds, 0.0)
         for g in range(k):
             dx = points[i, 0] - pos[g, 0]
             dy = points[i, 1] - pos[g, 1]
@@ -62,46 +62,37 @@ def soft_miss(
     return total
 
 
-@numba.njit(cache=True, nogil=True)
-def near_points(pos: np.ndarray, points: np.ndarray, reach_m: float) -> np.ndarray:
-    """Indices of the points within reach_m of some goal of pos (k, 2) metres."""
-    keep = np.empty(points.shape[0], dtype=np.int64)
-    n = 0
-    r2 = reach_m * reach_m
-    for i in range(points.shape[0]):
-        for g in range(pos.shape[0]):
-            dx = points[i, 0] - pos[g, 0]
-            dy = points[i, 1] - pos[g, 1]
-            if dx * dx + dy * dy <= r2:
-                keep[n] = i
-                n += 1
-                break
-    return keep[:n]
+def anneal_stage(pos: np.ndarray, points: np.ndarray, w: np.ndarray, r: float, tau: float, max_iters: int,
+                 step_m: float) -> int:  # fmt: skip
+    """descend at one tau (pos (k, 2) metres, in place) on the points that can matter. Returns evaluations.
 
-
-@numba.njit(cache=True, nogil=True)
-def anneal(pos, points, w, r, taus, max_iters, step_m):  # type: ignore[no-untyped-def]
-    """descend at each tau in turn (pos (k, 2) metres, in place), on the points that can matter.
-
-    Returns evaluations. Goals move at most max_iters * step growth per stage, so points beyond the
-    sigmoid cut-off plus 1 m of every goal are left out of the stage.
+    Points farther than the soft band (sqrt(r^2 + 2 r tau)) plus 1 m from every goal are left out: the
+    goals move by much less than 1 m within a stage.
     """
-    evals = 0
-    for t in range(taus.shape[0]):
-        reach = math.sqrt(r * r + 2.0 * r * taus[t] * _CUT) + 1.0
-        idx = near_points(pos, points, reach)
-        evals += descend(pos, points[idx], w[idx], r, taus[t], max_iters, step_m)
-    return evals
+    reach2 = (np.sqrt(r * r + 2.0 * r * tau) + 1.0) ** 2
+    d2 = ((points[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    near = d2 <= reach2
+    return int(descend(pos, np.ascontiguousarray(points[near]), np.ascontiguousarray(w[near]), r, tau,
+                       max_iters, step_m))  # fmt: skip
 
 
 @numba.njit(cache=True, nogil=True)
-def descend(pos, points, w, r, tau, max_iters, step_m):  # type: ignore[no-untyped-def]
+def descend(
+    pos: np.ndarray,
+    points: np.ndarray,
+    w: np.ndarray,
+    r: float,
+    tau: float,
+    max_iters: int,
+    step_m: float,
+) -> int:
     """Normalised gradient descent with backtracking on the soft miss rate, pos (k, 2) in place.
 
     Each step moves the goal with the largest gradient by `step` metres (others in proportion); the step
     grows x1.5 after a success and halves after a failure; stops below 1 mm. Returns evaluations.
     """
     grad = np.empty_like(pos)
+    trial = np.empty_like(pos)
     trial_grad = np.empty_like(pos)
     f = soft_miss(pos, points, w, r, tau, grad)
     evals = 1
@@ -112,12 +103,14 @@ def descend(pos, points, w, r, tau, max_iters, step_m):  # type: ignore[no-untyp
             gmax = max(gmax, math.sqrt(grad[g, 0] ** 2 + grad[g, 1] ** 2))
         if gmax <= 0.0 or step < 1e-3:
             break
-        trial = pos - (step / gmax) * grad
+        for g in range(pos.shape[0]):
+            trial[g, 0] = pos[g, 0] - (step / gmax) * grad[g, 0]
+            trial[g, 1] = pos[g, 1] - (step / gmax) * grad[g, 1]
         ft = soft_miss(trial, points, w, r, tau, trial_grad)
         evals += 1
         if ft < f:
-            pos[:, :] = trial
-            grad[:, :] = trial_grad
+            copy_2d(pos, trial)
+            copy_2d(grad, trial_grad)
             f = ft
             step *= 1.5
         else:

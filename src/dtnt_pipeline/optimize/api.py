@@ -10,8 +10,8 @@ from dtnt_pipeline.optimize.default import default_goals
 from dtnt_pipeline.optimize.hill_climb import climb, hill_climb
 from dtnt_pipeline.optimize.objective import (
     cell_centres,
-    expected_errors,
     prepare_heatmap,
+    set_errors,
     validate_objective,
 )
 from dtnt_pipeline.optimize.result import GoalSetResult
@@ -29,12 +29,13 @@ def _result(
     goals: np.ndarray, points: np.ndarray, weights: np.ndarray, *, threshold_m: float, mr: float,
     budget: Budget, method: str,
 ) -> GoalSetResult:  # fmt: skip
-    miss, fde = expected_errors(goals[None], points, weights, miss_threshold_m=threshold_m)
+    goals = np.ascontiguousarray(goals, dtype=np.float64)
+    miss, fde = set_errors(goals, points, weights, float(threshold_m) ** 2)
     return GoalSetResult(
-        goals=np.ascontiguousarray(goals, dtype=np.float64),
-        expected_miss_rate=float(miss[0]),
-        expected_fde_m=float(fde[0]),
-        expected_cost=float(mr * miss[0] + (1.0 - mr) * fde[0]),
+        goals=goals,
+        expected_miss_rate=float(miss),
+        expected_fde_m=float(fde),
+        expected_cost=float(mr * miss + (1.0 - mr) * fde),
         evaluations=budget.used,
         elapsed_ms=budget.elapsed_ms(),
         method=method,

@@ -22,7 +22,7 @@ from dtnt_pipeline.optimize import _coverage as cov
 from dtnt_pipeline.optimize import _median as med
 from dtnt_pipeline.optimize import _rng
 from dtnt_pipeline.optimize._refine import refine_pass
-from dtnt_pipeline.optimize._soft import anneal
+from dtnt_pipeline.optimize._soft import anneal_stage
 from dtnt_pipeline.optimize.budget import Budget
 from dtnt_pipeline.optimize.objective import cross_lists, set_cost, transpose_lists
 
@@ -64,7 +64,7 @@ def _left(budget: Budget) -> int:
 
 @dataclass(frozen=True)
 class CoverageLists:
-    """Candidate goal positions cands (C, 2) metres and the CSR lists cand -> points (cp), point -> cands (pc)."""
+    """Candidate goals cands (C, 2) metres; CSR lists cand -> points (cp) and point -> cands (pc)."""
 
     cands: np.ndarray
     cp: tuple[np.ndarray, np.ndarray]
@@ -155,7 +155,10 @@ def median_search(
     return pos
 
 
-def _refined_elites(lists, points, weights, elites, *, t2, budget):  # type: ignore[no-untyped-def]
+def _refined_elites(
+    lists: CoverageLists, points: np.ndarray, weights: np.ndarray, elites: np.ndarray, *, t2: float,
+    budget: Budget,
+) -> list[tuple[float, np.ndarray]]:  # fmt: skip
     """Each elite (best first, while the budget lasts, the first always) refined on the first grid:
     a list of (exact cost, goals (k, 2)) sorted by cost."""
     out = []
@@ -170,20 +173,26 @@ def _refined_elites(lists, points, weights, elites, *, t2, budget):  # type: ign
     return out
 
 
-def _anneal_refine(pos, points, weights, *, t2, budget):  # type: ignore[no-untyped-def]
+def _anneal_refine(
+    pos: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, budget: Budget
+) -> tuple[float, np.ndarray]:
     """Soft-coverage annealing of a copy of pos (k, 2), then exact grid refinement: (cost, goals)."""
     trial = pos.copy()
     r = float(np.sqrt(t2))
     for tau in SOFT_TAUS:
         if budget.exhausted():
             break
-        budget.spend(anneal(trial, points, weights, r, np.array([tau]), SOFT_ITERS, SOFT_STEP_M))
+        budget.spend(anneal_stage(trial, points, weights, r, tau, SOFT_ITERS, SOFT_STEP_M))
     refine_goals(trial, points, weights, MR_GRIDS, t2=t2, mr=1.0, budget=budget)
     budget.spend(1)
     return set_cost(trial, points, weights, t2, 1.0), trial
 
 
-def _miss_goals(points, weights, *, k, t2, budget, rng, cells=None):  # type: ignore[no-untyped-def]
+def _miss_goals(
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, budget: Budget, rng: np.random.Generator,
+    cells: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Miss-rate goals (k, 2) metres: coverage elites, grid refinement, soft annealing of the best."""
     cands = points if cells is None or cells.shape[0] <= k else cells
     lists = CoverageLists.build(cands, points, float(np.sqrt(t2)))
     discrete = budget.share(MR_DISCRETE_SHARE)
@@ -202,7 +211,11 @@ def _miss_goals(points, weights, *, k, t2, budget, rng, cells=None):  # type: ig
     return best
 
 
-def _fde_goals(points, weights, *, k, t2, mr, budget, rng):  # type: ignore[no-untyped-def]
+def _fde_goals(
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    rng: np.random.Generator,
+) -> np.ndarray:  # fmt: skip
+    """minFDE goals (k, 2) metres: k-median search, then compass polish."""
     ils = budget.share(_FDE_ILS_SHARE)
     pos = median_search(points, weights, k=k, budget=ils, rng=rng)
     budget.spend(ils.used)
@@ -210,7 +223,11 @@ def _fde_goals(points, weights, *, k, t2, mr, budget, rng):  # type: ignore[no-u
     return pos
 
 
-def _mixed_goals(points, weights, *, k, t2, mr, budget, rng, cells):  # type: ignore[no-untyped-def]
+def _mixed_goals(
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    rng: np.random.Generator, cells: np.ndarray | None,
+) -> np.ndarray:  # fmt: skip
+    """Mixed-objective goals (k, 2) metres: the better of both searches, then compass polish."""
     first = budget.share(0.4)
     a = _miss_goals(points, weights, k=k, t2=t2, budget=first, rng=rng, cells=cells)
     budget.spend(first.used)

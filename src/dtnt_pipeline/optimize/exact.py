@@ -15,7 +15,7 @@ import numpy as np
 from scipy import sparse
 from scipy.optimize import Bounds, LinearConstraint, milp
 
-from dtnt_pipeline.optimize.objective import coverage_lists
+from dtnt_pipeline.optimize.objective import cross_lists
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,7 +61,7 @@ def exact_miss_optimum(
     m = pts.shape[0]
     if k >= m:
         return ExactResult(keep.copy(), float(w.sum()), float(w.sum()), True, time.perf_counter() - t0)
-    ptr, idx = coverage_lists(pts, float(miss_threshold_m))
+    ptr, idx = cross_lists(pts, pts, float(miss_threshold_m))
     options = {} if time_limit_s is None else {"time_limit": float(time_limit_s)}
     res = milp(
         c=np.concatenate([np.zeros(m), -w]),

@@ -16,6 +16,7 @@ import numba
 import numpy as np
 
 from dtnt_pipeline.optimize import _rng
+from dtnt_pipeline.optimize._arrays import copy_2d
 from dtnt_pipeline.optimize.budget import Budget
 from dtnt_pipeline.optimize.objective import set_cost
 
@@ -59,10 +60,10 @@ def hill_climb_steps(
         e = set_cost(trial, points, weights, t2, mr)
         r = _rng.uniform(state)
         if e < costs[0] or r < accept_prob or (accept_ties and e <= costs[0]):
-            cur[:, :] = trial
+            copy_2d(cur, trial)
             costs[0] = e
             if e < costs[1]:
-                best[:, :] = trial
+                copy_2d(best, trial)
                 costs[1] = e
 
 

@@ -176,164 +176,79 @@ def set_cost(goals: np.ndarray, points: np.ndarray, weights: np.ndarray, t2: flo
 
 
 @numba.njit(cache=True, nogil=True)
-def _grid_keys(points: np.ndarray, cell: float) -> tuple[np.ndarray, int]:
-    xmin = points[:, 0].min()
-    ymin = points[:, 1].min()
-    ny = int((points[:, 1].max() - ymin) / cell) + 3
-    keys = np.empty(points.shape[0], dtype=np.int64)
+def set_errors(goals: np.ndarray, points: np.ndarray, weights: np.ndarray, t2: float) -> tuple[float, float]:
+    """(E[miss], E[minFDE] metres) of one set goals (k, 2) metres; sequential sums, reproducible anywhere."""
+    miss = 0.0
+    fde = 0.0
     for i in range(points.shape[0]):
-        cx = int((points[i, 0] - xmin) / cell) + 1
-        cy = int((points[i, 1] - ymin) / cell) + 1
-        keys[i] = cx * ny + cy
-    return keys, ny
+        best = np.inf
+        for g in range(goals.shape[0]):
+            dx = goals[g, 0] - points[i, 0]
+            dy = goals[g, 1] - points[i, 1]
+            best = min(best, dx * dx + dy * dy)
+        if best > t2:
+            miss += weights[i]
+        fde += weights[i] * math.sqrt(best)
+    return miss, fde
 
 
 @numba.njit(cache=True, nogil=True)
-def _cell_ranges(sorted_keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unique keys (C,) and their start offsets (C + 1,) in the sorted order."""
-    n = sorted_keys.shape[0]
-    starts = np.empty(n + 1, dtype=np.int64)
-    ukeys = np.empty(n, dtype=np.int64)
-    c = 0
-    for s in range(n):
-        if s == 0 or sorted_keys[s] != sorted_keys[s - 1]:
-            ukeys[c] = sorted_keys[s]
-            starts[c] = s
-            c += 1
-    starts[c] = n
-    return ukeys[:c], starts[: c + 1]
-
-
-@numba.njit(cache=True, nogil=True)
-def _neighbour_cells(ukeys: np.ndarray, ny: int) -> np.ndarray:
-    """(C, 9) index of each neighbouring cell among the unique keys (-1 when empty)."""
-    nb = np.full((ukeys.shape[0], 9), -1, dtype=np.int64)
-    for c in range(ukeys.shape[0]):
-        m = 0
-        for dcx in range(-1, 2):
-            for dcy in range(-1, 2):
-                key = ukeys[c] + dcx * ny + dcy
-                pos = np.searchsorted(ukeys, key)
-                if pos < ukeys.shape[0] and ukeys[pos] == key:
-                    nb[c, m] = pos
-                m += 1
-    return nb
-
-
-@numba.njit(cache=True, nogil=True)
-def _sorted_pairs(sp: np.ndarray, starts: np.ndarray, nb: np.ndarray, r2: float):  # type: ignore[no-untyped-def]
-    """CSR over the sorted points: rows in sorted order, columns sorted positions."""
+def _fill_pairs(
+    cands: np.ndarray,
+    points: np.ndarray,
+    order: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    r2: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """CSR of the points order[lo[c, m]:hi[c, m]] (m < 3) within sqrt(r2) of each candidate c."""
     bound = 0
-    for c in range(nb.shape[0]):
-        size = starts[c + 1] - starts[c]
-        for m in range(9):
-            if nb[c, m] >= 0:
-                bound += size * (starts[nb[c, m] + 1] - starts[nb[c, m]])
-    ptr = np.empty(sp.shape[0] + 1, dtype=np.int64)
-    idx = np.empty(bound, dtype=np.int64)
-    n = 0
-    for c in range(nb.shape[0]):
-        for i in range(starts[c], starts[c + 1]):
-            ptr[i] = n
-            for m in range(9):
-                b = nb[c, m]
-                if b < 0:
-                    continue
-                for j in range(starts[b], starts[b + 1]):
-                    dx = sp[j, 0] - sp[i, 0]
-                    dy = sp[j, 1] - sp[i, 1]
-                    if dx * dx + dy * dy <= r2:
-                        idx[n] = j
-                        n += 1
-    ptr[sp.shape[0]] = n
-    return ptr, idx[:n]
-
-
-@numba.njit(cache=True, nogil=True)
-def _unsort(order: np.ndarray, ptr_s: np.ndarray, idx_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    m = order.shape[0]
-    ptr = np.empty(m + 1, dtype=np.int64)
-    rank = np.empty(m, dtype=np.int64)
-    for s in range(m):
-        rank[order[s]] = s
-    ptr[0] = 0
-    for i in range(m):
-        s = rank[i]
-        ptr[i + 1] = ptr[i] + ptr_s[s + 1] - ptr_s[s]
-    idx = np.empty(idx_s.shape[0], dtype=np.int64)
-    for i in range(m):
-        s = rank[i]
-        base = ptr_s[s]
-        for q in range(ptr[i + 1] - ptr[i]):
-            idx[ptr[i] + q] = order[idx_s[base + q]]
-    return ptr, idx
-
-
-@numba.njit(cache=True, nogil=True)
-def coverage_lists(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """CSR lists of the points within `radius` (inclusive) of each point: ptr (M + 1,), idx (nnz,) int64.
-
-    points: (M, 2) metres. Symmetric; each point lists itself. Grid hashing, O(M * neighbours).
-    """
-    keys, ny = _grid_keys(points, max(radius, 1e-9))
-    order = np.argsort(keys, kind="mergesort")
-    sp = points[order]
-    ukeys, starts = _cell_ranges(keys[order])
-    nb = _neighbour_cells(ukeys, ny)
-    ptr_s, idx_s = _sorted_pairs(sp, starts, nb, radius * radius)
-    return _unsort(order, ptr_s, idx_s)
-
-
-@numba.njit(cache=True, nogil=True)
-def cross_lists(cands: np.ndarray, points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """CSR lists of the points within `radius` (inclusive) of each candidate: ptr (C + 1,), idx int64.
-
-    cands: (C, 2) metres, points: (M, 2) metres. Grid hashing of the points.
-    """
-    cell = max(radius, 1e-9)
-    xmin = min(points[:, 0].min(), cands[:, 0].min())
-    ymin = min(points[:, 1].min(), cands[:, 1].min())
-    ny = int((max(points[:, 1].max(), cands[:, 1].max()) - ymin) / cell) + 3
-    keys = np.empty(points.shape[0], dtype=np.int64)
-    for i in range(points.shape[0]):
-        keys[i] = (int((points[i, 0] - xmin) / cell) + 1) * ny + int((points[i, 1] - ymin) / cell) + 1
-    order = np.argsort(keys, kind="mergesort")
-    sk = keys[order]
-    r2 = radius * radius
+    for c in range(lo.shape[0]):
+        for m in range(3):
+            bound += hi[c, m] - lo[c, m]
     ptr = np.empty(cands.shape[0] + 1, dtype=np.int64)
-    out = np.empty(16, dtype=np.int64)
+    out = np.empty(bound, dtype=np.int64)
     n = 0
     for c in range(cands.shape[0]):
         ptr[c] = n
-        base = (int((cands[c, 0] - xmin) / cell) + 1) * ny + int((cands[c, 1] - ymin) / cell) + 1
-        for dcx in range(-1, 2):
-            lo = np.searchsorted(sk, base + dcx * ny - 1)
-            hi = np.searchsorted(sk, base + dcx * ny + 2)
-            for s in range(lo, hi):
+        for m in range(3):
+            for s in range(lo[c, m], hi[c, m]):
                 j = order[s]
                 dx = cands[c, 0] - points[j, 0]
                 dy = cands[c, 1] - points[j, 1]
                 if dx * dx + dy * dy <= r2:
-                    if n == out.shape[0]:
-                        out = np.concatenate((out, np.empty(n, dtype=np.int64)))
                     out[n] = j
                     n += 1
     ptr[cands.shape[0]] = n
     return ptr, out[:n]
 
 
-@numba.njit(cache=True, nogil=True)
+def cross_lists(cands: np.ndarray, points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists of the points within `radius` (inclusive) of each candidate: ptr (C + 1,), idx int64.
+
+    cands: (C, 2) metres, points: (M, 2) metres. Grid hashing of the points in cells of `radius`:
+    each candidate scans the 3 x 3 cells around its own.
+    """
+    cands = np.ascontiguousarray(cands, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    cell = max(float(radius), 1e-9)
+    origin = np.minimum(points.min(axis=0), cands.min(axis=0))
+    ny = int((max(points[:, 1].max(), cands[:, 1].max()) - origin[1]) / cell) + 3
+    pc = ((points - origin) / cell).astype(np.int64) + 1
+    keys = pc[:, 0] * ny + pc[:, 1]
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    cc = ((cands - origin) / cell).astype(np.int64) + 1
+    base = (cc[:, 0] * ny + cc[:, 1])[:, None] + np.array([-ny, 0, ny])[None, :]
+    lo = np.searchsorted(sorted_keys, base - 1, side="left")
+    hi = np.searchsorted(sorted_keys, base + 1, side="right")
+    return _fill_pairs(cands, points, order, lo, hi, float(radius) ** 2)
+
+
 def transpose_lists(ptr: np.ndarray, idx: np.ndarray, n_cols: int) -> tuple[np.ndarray, np.ndarray]:
-    """The transpose of CSR lists (rows -> columns) as CSR lists over the n_cols columns."""
-    counts = np.zeros(n_cols + 1, dtype=np.int64)
-    for q in range(idx.shape[0]):
-        counts[idx[q] + 1] += 1
-    tptr = np.cumsum(counts)
-    fill = tptr[:-1].copy()
-    tidx = np.empty(idx.shape[0], dtype=np.int64)
-    for r in range(ptr.shape[0] - 1):
-        for q in range(ptr[r], ptr[r + 1]):
-            c = idx[q]
-            tidx[fill[c]] = r
-            fill[c] += 1
-    return tptr, tidx
+    """The transpose of CSR lists (rows -> columns) as CSR lists over the n_cols columns (numpy)."""
+    rows = np.repeat(np.arange(ptr.shape[0] - 1, dtype=np.int64), np.diff(ptr))
+    order = np.argsort(idx, kind="stable")
+    tptr = np.zeros(n_cols + 1, dtype=np.int64)
+    np.cumsum(np.bincount(idx, minlength=n_cols), out=tptr[1:])
+    return tptr, np.ascontiguousarray(rows[order])
