@@ -1,14 +1,22 @@
-"""The project's own optimiser (method="default"), chosen by `bench/optimizer.py`.
+"""The project's own optimiser (method="default"), chosen with `bench/optimizer.py` (docs/bench/optimizer.md).
 
-- Miss rate (mr_weight = 1): weighted maximum coverage over the sub-goal points: greedy start, best-
-  improvement swap local search with exact incremental gains (k * M swaps per pass), iterated local search
-  (kick one or two goals, search again) for `_MR_DISCRETE_SHARE` of the budget; then continuous
-  refinement: each goal in turn moves to the best of a local grid of offsets (1/12 m within 0.5 m, then
-  1/48 m within 1/12 m), evaluated exactly, until no goal moves.
-- minFDE (mr_weight = 0): continuous k-median: k-median++ seeding, Lloyd iterations with Weiszfeld steps
-  to a local minimum, then iterated relocation of one goal (to a point drawn in proportion to weight x
-  distance) followed by Lloyd again, keeping improvements; a final compass search polishes.
-- Mixed weights: the best of both results under the mixed objective, then compass search on it.
+Miss rate (mr_weight = 1), in four phases sharing the budget:
+1. Discrete search (MR_DISCRETE_SHARE of the budget): weighted maximum coverage with the kept cell
+   centres as candidate goals and the sub-goal points as targets. Greedy start, best-improvement swap
+   local search with exact incremental gains (fixed-point weights, k * C swaps per pass), then iterated
+   local search (kick one or two goals to candidates drawn in proportion to their gain, search again,
+   keep when not worse); every local optimum goes to a pool of N_ELITES distinct best selections.
+2. Grid refinement of each elite (MR_REFINE_SHARE of what is left; the best elite always): each goal in
+   turn moves to the best of its position + a grid of offsets (1/12 m within 0.5 m), exactly evaluated.
+3. For the best N_ANNEAL refined elites while the budget lasts (the first always starts): annealed soft
+   coverage (`_soft`, tau 1 -> 0.03 m), which moves all goals jointly (chains of goals along a lane), then
+   the exact grid refinement again (1/12 m, then 1/48 m). The best exactly-evaluated set wins.
+minFDE (mr_weight = 0): continuous k-median: k-median++ seeding, Lloyd iterations with Weiszfeld steps
+to a local minimum, iterated relocation of one goal (to a point drawn in proportion to weight x
+distance) + Lloyd, keeping improvements (90% of the budget); then a compass search (8 directions, 0.5 m
+halving to 1/128 m) on the exact objective.
+Mixed weights: both searches above (40% / 36% of the budget), compass search from the better under the
+mixed objective, then soft annealing of the mixed objective + compass search if time is left.
 """
 
 from __future__ import annotations
@@ -29,9 +37,10 @@ from dtnt_pipeline.optimize.objective import cross_lists, set_cost, transpose_li
 MR_DISCRETE_SHARE = 0.3
 N_ELITES = 8
 MR_REFINE_SHARE = 0.3
-N_ANNEAL = 3
-SOFT_TAUS = (1.0, 0.5, 0.25, 0.12, 0.06, 0.03)
-SOFT_ITERS = 50
+N_ANNEAL = 6
+MIXED_ANNEAL = True
+SOFT_TAUS = (1.0, 0.3, 0.1, 0.03)
+SOFT_ITERS = 25
 SOFT_STEP_M = 0.2
 _FDE_ILS_SHARE = 0.9
 _LLOYD_ITERS = 200
@@ -166,26 +175,30 @@ def _refined_elites(
         if e > 0 and budget.exhausted():
             break
         pos = lists.cands[elites[e]].copy()
-        refine_goals(pos, points, weights, MR_GRIDS[:1], t2=t2, mr=1.0, budget=budget)
-        budget.spend(1)
+        own = Budget(None, _NO_LIMIT) if e == 0 else budget  # the best elite is always refined
+        refine_goals(pos, points, weights, MR_GRIDS[:1], t2=t2, mr=1.0, budget=own)
+        budget.spend(1 + (own.used if e == 0 else 0))
         out.append((set_cost(pos, points, weights, t2, 1.0), pos))
     out.sort(key=lambda item: item[0])
     return out
 
 
 def _anneal_refine(
-    pos: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, budget: Budget
-) -> tuple[float, np.ndarray]:
-    """Soft-coverage annealing of a copy of pos (k, 2), then exact grid refinement: (cost, goals)."""
+    pos: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, mr: float, budget: Budget,
+    offsets: tuple[np.ndarray, ...],
+) -> tuple[float, np.ndarray]:  # fmt: skip
+    """Soft-coverage annealing of a copy of pos (k, 2), then exact pattern search: (cost, goals)."""
     trial = pos.copy()
     r = float(np.sqrt(t2))
     for tau in SOFT_TAUS:
         if budget.exhausted():
             break
-        budget.spend(anneal_stage(trial, points, weights, r, tau, SOFT_ITERS, SOFT_STEP_M))
-    refine_goals(trial, points, weights, MR_GRIDS, t2=t2, mr=1.0, budget=budget)
+        budget.spend(anneal_stage(
+            trial, points, weights, r=r, tau=tau, mr=mr, max_iters=SOFT_ITERS, step_m=SOFT_STEP_M
+        ))  # fmt: skip
+    refine_goals(trial, points, weights, offsets, t2=t2, mr=mr, budget=budget)
     budget.spend(1)
-    return set_cost(trial, points, weights, t2, 1.0), trial
+    return set_cost(trial, points, weights, t2, mr), trial
 
 
 def _miss_goals(
@@ -205,7 +218,7 @@ def _miss_goals(
     for n, (_, pos) in enumerate(refined[:N_ANNEAL]):
         if n > 0 and budget.exhausted():
             break
-        cost, goals = _anneal_refine(pos, points, weights, t2=t2, budget=budget)
+        cost, goals = _anneal_refine(pos, points, weights, t2=t2, mr=1.0, budget=budget, offsets=MR_GRIDS)
         if cost < best_cost:
             best_cost, best = cost, goals
     return best
@@ -236,7 +249,12 @@ def _mixed_goals(
     budget.spend(second.used + 2)
     pos = a if set_cost(a, points, weights, t2, mr) <= set_cost(b, points, weights, t2, mr) else b
     refine_goals(pos, points, weights, COMPASS, t2=t2, mr=mr, budget=budget)
-    return pos
+    best_cost, best = set_cost(pos, points, weights, t2, mr), pos
+    if MIXED_ANNEAL and not budget.exhausted():
+        cost, goals = _anneal_refine(pos, points, weights, t2=t2, mr=mr, budget=budget, offsets=COMPASS)
+        if cost < best_cost:
+            best_cost, best = cost, goals
+    return best
 
 
 def default_goals(
