@@ -15,8 +15,9 @@ minFDE (mr_weight = 0): continuous k-median: k-median++ seeding, Lloyd iteration
 to a local minimum, iterated relocation of one goal (to a point drawn in proportion to weight x
 distance) + Lloyd, keeping improvements (90% of the budget); then a compass search (8 directions, 0.5 m
 halving to 1/128 m) on the exact objective.
-Mixed weights: both searches above (40% / 36% of the budget), compass search from the better under the
-mixed objective, then soft annealing of the mixed objective + compass search if time is left.
+Mixed weights: the k-median search (60% of the budget; for mr_weight >= 0.75, 40% and then the
+miss-rate search on 60% of the rest, keeping the better start under the mixed objective), compass
+search, then soft annealing of the mixed objective + compass search while time is left.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ MR_DISCRETE_SHARE = 0.3
 N_ELITES = 8
 MR_REFINE_SHARE = 0.3
 N_ANNEAL = 6
-MIXED_ANNEAL = True
+MIXED_MISS_START = 0.75
 SOFT_TAUS = (1.0, 0.3, 0.1, 0.03)
 SOFT_ITERS = 25
 SOFT_STEP_M = 0.2
@@ -203,7 +204,7 @@ def _anneal_refine(
 
 def _miss_goals(
     points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, budget: Budget, rng: np.random.Generator,
-    cells: np.ndarray | None = None,
+    cells: np.ndarray | None = None, n_anneal: int = N_ANNEAL,
 ) -> np.ndarray:  # fmt: skip
     """Miss-rate goals (k, 2) metres: coverage elites, grid refinement, soft annealing of the best."""
     cands = points if cells is None or cells.shape[0] <= k else cells
@@ -215,7 +216,7 @@ def _miss_goals(
     refined = _refined_elites(lists, points, weights, elites, t2=t2, budget=polish)
     budget.spend(polish.used)
     best_cost, best = refined[0]
-    for n, (_, pos) in enumerate(refined[:N_ANNEAL]):
+    for n, (_, pos) in enumerate(refined[:n_anneal]):
         if n > 0 and budget.exhausted():
             break
         cost, goals = _anneal_refine(pos, points, weights, t2=t2, mr=1.0, budget=budget, offsets=MR_GRIDS)
@@ -240,17 +241,21 @@ def _mixed_goals(
     points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
     rng: np.random.Generator, cells: np.ndarray | None,
 ) -> np.ndarray:  # fmt: skip
-    """Mixed-objective goals (k, 2) metres: the better of both searches, then compass polish."""
-    first = budget.share(0.4)
-    a = _miss_goals(points, weights, k=k, t2=t2, budget=first, rng=rng, cells=cells)
-    budget.spend(first.used)
-    second = budget.share(0.6)
-    b = median_search(points, weights, k=k, budget=second, rng=rng)
-    budget.spend(second.used + 2)
-    pos = a if set_cost(a, points, weights, t2, mr) <= set_cost(b, points, weights, t2, mr) else b
+    """Mixed-objective goals (k, 2) metres: k-median search (and, for mr >= MIXED_MISS_START, the
+    miss-rate search too, keeping the better start), compass search, then annealing + compass search."""
+    with_miss = mr >= MIXED_MISS_START
+    fde_part = budget.share(0.4 if with_miss else 0.6)
+    pos = median_search(points, weights, k=k, budget=fde_part, rng=rng)
+    budget.spend(fde_part.used + 1)
+    if with_miss:
+        miss_part = budget.share(0.6)
+        a = _miss_goals(points, weights, k=k, t2=t2, budget=miss_part, rng=rng, cells=cells)
+        budget.spend(miss_part.used + 2)
+        if set_cost(a, points, weights, t2, mr) < set_cost(pos, points, weights, t2, mr):
+            pos = a
     refine_goals(pos, points, weights, COMPASS, t2=t2, mr=mr, budget=budget)
     best_cost, best = set_cost(pos, points, weights, t2, mr), pos
-    if MIXED_ANNEAL and not budget.exhausted():
+    if not budget.exhausted():
         cost, goals = _anneal_refine(pos, points, weights, t2=t2, mr=mr, budget=budget, offsets=COMPASS)
         if cost < best_cost:
             best_cost, best = cost, goals

@@ -3,9 +3,12 @@
 Perturbation (as in the authors' public code): each goal independently, with probability `move_prob`
 (0.3), moves by U(-step_m, step_m) in x and in y (step_m = 1 m); the others stay. The perturbed set
 replaces the current one when its expected cost is lower, or anyway with probability `accept_prob`
-(0.01). The best set seen is kept (Algorithm 1 returns the current set, which can only be worse).
+(0.01); the paper's listing reads "if e < e'", evidently meaning the perturbed cost e' is the lower.
+The best set seen is kept (Algorithm 1 returns the current set, which can only be worse).
 A restart starts from k goals drawn uniformly without replacement from the heatmap points; the budget is
-split equally between `restarts` restarts (the paper: 8 restarts of 100 ms) and the best result is kept.
+split equally between `restarts` restarts (the paper: 8 restarts of 100 ms, run in parallel; here one
+after the other on one core) and the best result is kept. Each restart evaluates at least its start, so
+a max_evals below `restarts` is exceeded.
 """
 
 from __future__ import annotations
