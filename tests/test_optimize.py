@@ -172,7 +172,7 @@ def test_k_larger_than_number_of_points() -> None:
 
 
 @pytest.mark.parametrize("method", ["default", "hill-climb"])
-@pytest.mark.parametrize("mr_weight", [1.0, 0.0, 0.5])
+@pytest.mark.parametrize("mr_weight", [1.0, 0.0, 0.5, 0.8])
 def test_deterministic_with_max_evals(lanes, method: str, mr_weight: float) -> None:
     goals, probs = lanes
     kw = {"time_ms": None, "max_evals": 20_000, "method": method, "mr_weight": mr_weight}
