@@ -47,6 +47,7 @@ def _warm_up() -> None:
 
 
 def _run(runs: dict, key: tuple, goals, probs, *, mr: float, ms: float, method: str, seed: int) -> float:  # type: ignore[no-untyped-def]
+    """One optimisation; its hit rate (%) or cost, rate and time appended to runs[key]."""
     res = optimize_goal_set(goals, probs, mr_weight=mr, time_ms=ms, method=method, seed=seed)
     value = res.expected_hit_rate * 100 if mr == 1.0 else res.expected_cost
     r = runs.setdefault(key, Runs())
@@ -76,6 +77,7 @@ def run_all(heatmaps: list, budgets: list[float], milp_limit_s: float, seed: int
 
 
 def _fmt(x: float, digits: int = 3) -> str:
+    """x with `digits` decimals."""
     return f"{x:.{digits}f}"
 
 

@@ -63,6 +63,7 @@ def weiszfeld_step(pos: np.ndarray, points: np.ndarray, w: np.ndarray, lab: np.n
 
 @numba.njit(cache=True, nogil=True)
 def _move(pos: np.ndarray, g: int, a: np.ndarray) -> None:
+    """Weiszfeld / Vardi-Zhang update of goal g from its accumulators a (6,)."""
     if a[2] <= 0.0:
         return
     tx = a[0] / a[2]

@@ -29,6 +29,7 @@ def _result(
     goals: np.ndarray, points: np.ndarray, weights: np.ndarray, *, threshold_m: float, mr: float,
     budget: Budget, method: str,
 ) -> GoalSetResult:  # fmt: skip
+    """The GoalSetResult of goals (k, 2) metres, its expectations recomputed by sequential sums."""
     goals = np.ascontiguousarray(goals, dtype=np.float64)
     miss, fde = set_errors(goals, points, weights, float(threshold_m) ** 2)
     return GoalSetResult(

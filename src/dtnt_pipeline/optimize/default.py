@@ -68,6 +68,7 @@ COMPASS = tuple(_compass(0.5 / 2**i) for i in range(7))
 
 
 def _left(budget: Budget) -> int:
+    """Evaluations left, or a huge number when unlimited (for the kernels' max_evals)."""
     left = budget.evals_left()
     return _NO_LIMIT if left is None else left
 

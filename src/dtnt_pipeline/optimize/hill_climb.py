@@ -26,6 +26,7 @@ from dtnt_pipeline.optimize.objective import set_cost
 
 @numba.njit(cache=True, nogil=True)
 def _perturb(cur: np.ndarray, trial: np.ndarray, state: np.ndarray, move_prob: float, step_m: float) -> None:
+    """trial (k, 2) = cur, each goal moved with probability move_prob by U(-step_m, step_m) in x and y."""
     for g in range(cur.shape[0]):
         if _rng.uniform(state) < move_prob:
             trial[g, 0] = cur[g, 0] + step_m * (2.0 * _rng.uniform(state) - 1.0)

@@ -100,6 +100,7 @@ def cell_centres(points: np.ndarray, subdivide: int) -> np.ndarray:
 
 
 def _check_points(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """points (M, 2) and weights (M,) as contiguous float64; ValueError on a shape mismatch."""
     pts = np.ascontiguousarray(points, dtype=np.float64)
     wts = np.ascontiguousarray(weights, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or wts.shape != (pts.shape[0],):
