@@ -106,9 +106,7 @@ class MapPolylines:
         offsets = np.zeros(len(indices) + 1, dtype=np.int64)
         np.cumsum(lengths, out=offsets[1:])
         if len(indices):
-            point_index = np.concatenate(
-                [np.arange(self.offsets[i], self.offsets[i + 1]) for i in indices]
-            )
+            point_index = np.concatenate([np.arange(self.offsets[i], self.offsets[i + 1]) for i in indices])
         else:
             point_index = np.zeros(0, dtype=np.int64)
         remap = np.full(self.num_polylines, -1, dtype=np.int32)
@@ -149,8 +147,9 @@ class Scenario:
 
     target_indices: (S,) int64 rows of `tracks` to predict (one sample each);
     num_observed_steps: steps 0 .. num_observed_steps - 1 are the history (the last one is "now");
-    map_polylines: the map near the scenario (a whole-city reader may pass the full city here and let
-    vectorisation select the window).
+    map_polylines: the map of the scenario (a whole-city reader passes the shared city map and its cached
+    `map_index`; vectorisation selects each sample's window); extra["warnings"]: list of (kind, sentence)
+    for parts of the input that were dropped (a lane with one point, say) while the rest was kept.
     """
 
     scenario_id: str
@@ -162,3 +161,4 @@ class Scenario:
     num_observed_steps: int
     source_path: str
     extra: dict[str, object] = field(default_factory=dict)
+    map_index: object | None = None  # a prebuilt raw.map_index.MapIndex over map_polylines (whole-city maps)
