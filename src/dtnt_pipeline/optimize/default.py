@@ -1,14 +1,23 @@
-"""The project's own optimiser (method="default"), chosen by `bench/optimizer.py`.
+"""The project's own optimiser (method="default"), chosen with `bench/optimizer.py` (docs/bench/optimizer.md).
 
-- Miss rate (mr_weight = 1): weighted maximum coverage over the sub-goal points: greedy start, best-
-  improvement swap local search with exact incremental gains (k * M swaps per pass), iterated local search
-  (kick one or two goals, search again) for `_MR_DISCRETE_SHARE` of the budget; then continuous
-  refinement: each goal in turn moves to the best of a local grid of offsets (1/12 m within 0.5 m, then
-  1/48 m within 1/12 m), evaluated exactly, until no goal moves.
-- minFDE (mr_weight = 0): continuous k-median: k-median++ seeding, Lloyd iterations with Weiszfeld steps
-  to a local minimum, then iterated relocation of one goal (to a point drawn in proportion to weight x
-  distance) followed by Lloyd again, keeping improvements; a final compass search polishes.
-- Mixed weights: the best of both results under the mixed objective, then compass search on it.
+Miss rate (mr_weight = 1), in four phases sharing the budget:
+1. Discrete search (MR_DISCRETE_SHARE of the budget): weighted maximum coverage with the kept cell
+   centres as candidate goals and the sub-goal points as targets. Greedy start, best-improvement swap
+   local search with exact incremental gains (fixed-point weights, k * C swaps per pass), then iterated
+   local search (kick one or two goals to candidates drawn in proportion to their gain, search again,
+   keep when not worse); every local optimum goes to a pool of N_ELITES distinct best selections.
+2. Grid refinement of each elite (MR_REFINE_SHARE of what is left; the best elite always): each goal in
+   turn moves to the best of its position + a grid of offsets (1/12 m within 0.5 m), exactly evaluated.
+3. For the best N_ANNEAL refined elites while the budget lasts (the first always starts): annealed soft
+   coverage (`_soft`, tau 1 -> 0.03 m), which moves all goals jointly (chains of goals along a lane), then
+   the exact grid refinement again (1/12 m, then 1/48 m). The best exactly-evaluated set wins.
+minFDE (mr_weight = 0): continuous k-median: k-median++ seeding, Lloyd iterations with Weiszfeld steps
+to a local minimum, iterated relocation of one goal (to a point drawn in proportion to weight x
+distance) + Lloyd, keeping improvements (90% of the budget); then a compass search (8 directions, 0.5 m
+halving to 1/128 m) on the exact objective.
+Mixed weights: the k-median search (60% of the budget; for mr_weight >= 0.75, 40% and then the
+miss-rate search on 60% of the rest, keeping the better start under the mixed objective), compass
+search, then soft annealing of the mixed objective + compass search while time is left.
 """
 
 from __future__ import annotations
@@ -22,16 +31,17 @@ from dtnt_pipeline.optimize import _coverage as cov
 from dtnt_pipeline.optimize import _median as med
 from dtnt_pipeline.optimize import _rng
 from dtnt_pipeline.optimize._refine import refine_pass
-from dtnt_pipeline.optimize._soft import anneal
+from dtnt_pipeline.optimize._soft import anneal_stage
 from dtnt_pipeline.optimize.budget import Budget
 from dtnt_pipeline.optimize.objective import cross_lists, set_cost, transpose_lists
 
 MR_DISCRETE_SHARE = 0.3
 N_ELITES = 8
 MR_REFINE_SHARE = 0.3
-N_ANNEAL = 3
-SOFT_TAUS = (1.0, 0.5, 0.25, 0.12, 0.06, 0.03)
-SOFT_ITERS = 50
+N_ANNEAL = 6
+MIXED_MISS_START = 0.75
+SOFT_TAUS = (1.0, 0.3, 0.1, 0.03)
+SOFT_ITERS = 25
 SOFT_STEP_M = 0.2
 _FDE_ILS_SHARE = 0.9
 _LLOYD_ITERS = 200
@@ -58,13 +68,14 @@ COMPASS = tuple(_compass(0.5 / 2**i) for i in range(7))
 
 
 def _left(budget: Budget) -> int:
+    """Evaluations left, or a huge number when unlimited (for the kernels' max_evals)."""
     left = budget.evals_left()
     return _NO_LIMIT if left is None else left
 
 
 @dataclass(frozen=True)
 class CoverageLists:
-    """Candidate goal positions cands (C, 2) metres and the CSR lists cand -> points (cp), point -> cands (pc)."""
+    """Candidate goals cands (C, 2) metres; CSR lists cand -> points (cp) and point -> cands (pc)."""
 
     cands: np.ndarray
     cp: tuple[np.ndarray, np.ndarray]
@@ -155,7 +166,10 @@ def median_search(
     return pos
 
 
-def _refined_elites(lists, points, weights, elites, *, t2, budget):  # type: ignore[no-untyped-def]
+def _refined_elites(
+    lists: CoverageLists, points: np.ndarray, weights: np.ndarray, elites: np.ndarray, *, t2: float,
+    budget: Budget,
+) -> list[tuple[float, np.ndarray]]:  # fmt: skip
     """Each elite (best first, while the budget lasts, the first always) refined on the first grid:
     a list of (exact cost, goals (k, 2)) sorted by cost."""
     out = []
@@ -163,27 +177,37 @@ def _refined_elites(lists, points, weights, elites, *, t2, budget):  # type: ign
         if e > 0 and budget.exhausted():
             break
         pos = lists.cands[elites[e]].copy()
-        refine_goals(pos, points, weights, MR_GRIDS[:1], t2=t2, mr=1.0, budget=budget)
-        budget.spend(1)
+        own = Budget(None, _NO_LIMIT) if e == 0 else budget  # the best elite is always refined
+        refine_goals(pos, points, weights, MR_GRIDS[:1], t2=t2, mr=1.0, budget=own)
+        budget.spend(1 + (own.used if e == 0 else 0))
         out.append((set_cost(pos, points, weights, t2, 1.0), pos))
     out.sort(key=lambda item: item[0])
     return out
 
 
-def _anneal_refine(pos, points, weights, *, t2, budget):  # type: ignore[no-untyped-def]
-    """Soft-coverage annealing of a copy of pos (k, 2), then exact grid refinement: (cost, goals)."""
+def _anneal_refine(
+    pos: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, mr: float, budget: Budget,
+    offsets: tuple[np.ndarray, ...],
+) -> tuple[float, np.ndarray]:  # fmt: skip
+    """Soft-coverage annealing of a copy of pos (k, 2), then exact pattern search: (cost, goals)."""
     trial = pos.copy()
     r = float(np.sqrt(t2))
     for tau in SOFT_TAUS:
         if budget.exhausted():
             break
-        budget.spend(anneal(trial, points, weights, r, np.array([tau]), SOFT_ITERS, SOFT_STEP_M))
-    refine_goals(trial, points, weights, MR_GRIDS, t2=t2, mr=1.0, budget=budget)
+        budget.spend(anneal_stage(
+            trial, points, weights, r=r, tau=tau, mr=mr, max_iters=SOFT_ITERS, step_m=SOFT_STEP_M
+        ))  # fmt: skip
+    refine_goals(trial, points, weights, offsets, t2=t2, mr=mr, budget=budget)
     budget.spend(1)
-    return set_cost(trial, points, weights, t2, 1.0), trial
+    return set_cost(trial, points, weights, t2, mr), trial
 
 
-def _miss_goals(points, weights, *, k, t2, budget, rng, cells=None):  # type: ignore[no-untyped-def]
+def _miss_goals(
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, budget: Budget, rng: np.random.Generator,
+    cells: np.ndarray | None = None, n_anneal: int = N_ANNEAL,
+) -> np.ndarray:  # fmt: skip
+    """Miss-rate goals (k, 2) metres: coverage elites, grid refinement, soft annealing of the best."""
     cands = points if cells is None or cells.shape[0] <= k else cells
     lists = CoverageLists.build(cands, points, float(np.sqrt(t2)))
     discrete = budget.share(MR_DISCRETE_SHARE)
@@ -193,16 +217,20 @@ def _miss_goals(points, weights, *, k, t2, budget, rng, cells=None):  # type: ig
     refined = _refined_elites(lists, points, weights, elites, t2=t2, budget=polish)
     budget.spend(polish.used)
     best_cost, best = refined[0]
-    for n, (_, pos) in enumerate(refined[:N_ANNEAL]):
+    for n, (_, pos) in enumerate(refined[:n_anneal]):
         if n > 0 and budget.exhausted():
             break
-        cost, goals = _anneal_refine(pos, points, weights, t2=t2, budget=budget)
+        cost, goals = _anneal_refine(pos, points, weights, t2=t2, mr=1.0, budget=budget, offsets=MR_GRIDS)
         if cost < best_cost:
             best_cost, best = cost, goals
     return best
 
 
-def _fde_goals(points, weights, *, k, t2, mr, budget, rng):  # type: ignore[no-untyped-def]
+def _fde_goals(
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    rng: np.random.Generator,
+) -> np.ndarray:  # fmt: skip
+    """minFDE goals (k, 2) metres: k-median search, then compass polish."""
     ils = budget.share(_FDE_ILS_SHARE)
     pos = median_search(points, weights, k=k, budget=ils, rng=rng)
     budget.spend(ils.used)
@@ -210,16 +238,29 @@ def _fde_goals(points, weights, *, k, t2, mr, budget, rng):  # type: ignore[no-u
     return pos
 
 
-def _mixed_goals(points, weights, *, k, t2, mr, budget, rng, cells):  # type: ignore[no-untyped-def]
-    first = budget.share(0.4)
-    a = _miss_goals(points, weights, k=k, t2=t2, budget=first, rng=rng, cells=cells)
-    budget.spend(first.used)
-    second = budget.share(0.6)
-    b = median_search(points, weights, k=k, budget=second, rng=rng)
-    budget.spend(second.used + 2)
-    pos = a if set_cost(a, points, weights, t2, mr) <= set_cost(b, points, weights, t2, mr) else b
+def _mixed_goals(
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    rng: np.random.Generator, cells: np.ndarray | None,
+) -> np.ndarray:  # fmt: skip
+    """Mixed-objective goals (k, 2) metres: k-median search (and, for mr >= MIXED_MISS_START, the
+    miss-rate search too, keeping the better start), compass search, then annealing + compass search."""
+    with_miss = mr >= MIXED_MISS_START
+    fde_part = budget.share(0.4 if with_miss else 0.6)
+    pos = median_search(points, weights, k=k, budget=fde_part, rng=rng)
+    budget.spend(fde_part.used + 1)
+    if with_miss:
+        miss_part = budget.share(0.6)
+        a = _miss_goals(points, weights, k=k, t2=t2, budget=miss_part, rng=rng, cells=cells)
+        budget.spend(miss_part.used + 2)
+        if set_cost(a, points, weights, t2, mr) < set_cost(pos, points, weights, t2, mr):
+            pos = a
     refine_goals(pos, points, weights, COMPASS, t2=t2, mr=mr, budget=budget)
-    return pos
+    best_cost, best = set_cost(pos, points, weights, t2, mr), pos
+    if not budget.exhausted():
+        cost, goals = _anneal_refine(pos, points, weights, t2=t2, mr=mr, budget=budget, offsets=COMPASS)
+        if cost < best_cost:
+            best_cost, best = cost, goals
+    return best
 
 
 def default_goals(

@@ -3,9 +3,12 @@
 Perturbation (as in the authors' public code): each goal independently, with probability `move_prob`
 (0.3), moves by U(-step_m, step_m) in x and in y (step_m = 1 m); the others stay. The perturbed set
 replaces the current one when its expected cost is lower, or anyway with probability `accept_prob`
-(0.01). The best set seen is kept (Algorithm 1 returns the current set, which can only be worse).
+(0.01); the paper's listing reads "if e < e'", evidently meaning the perturbed cost e' is the lower.
+The best set seen is kept (Algorithm 1 returns the current set, which can only be worse).
 A restart starts from k goals drawn uniformly without replacement from the heatmap points; the budget is
-split equally between `restarts` restarts (the paper: 8 restarts of 100 ms) and the best result is kept.
+split equally between `restarts` restarts (the paper: 8 restarts of 100 ms, run in parallel; here one
+after the other on one core) and the best result is kept. Each restart evaluates at least its start, so
+a max_evals below `restarts` is exceeded.
 """
 
 from __future__ import annotations
@@ -16,12 +19,14 @@ import numba
 import numpy as np
 
 from dtnt_pipeline.optimize import _rng
+from dtnt_pipeline.optimize._arrays import copy_2d
 from dtnt_pipeline.optimize.budget import Budget
 from dtnt_pipeline.optimize.objective import set_cost
 
 
 @numba.njit(cache=True, nogil=True)
 def _perturb(cur: np.ndarray, trial: np.ndarray, state: np.ndarray, move_prob: float, step_m: float) -> None:
+    """trial (k, 2) = cur, each goal moved with probability move_prob by U(-step_m, step_m) in x and y."""
     for g in range(cur.shape[0]):
         if _rng.uniform(state) < move_prob:
             trial[g, 0] = cur[g, 0] + step_m * (2.0 * _rng.uniform(state) - 1.0)
@@ -59,10 +64,10 @@ def hill_climb_steps(
         e = set_cost(trial, points, weights, t2, mr)
         r = _rng.uniform(state)
         if e < costs[0] or r < accept_prob or (accept_ties and e <= costs[0]):
-            cur[:, :] = trial
+            copy_2d(cur, trial)
             costs[0] = e
             if e < costs[1]:
-                best[:, :] = trial
+                copy_2d(best, trial)
                 costs[1] = e
 
 
