@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
-from goal_helper import make_goals
 
 
 def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None, shard_size: int = 8) -> Path:
@@ -24,5 +24,5 @@ def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None,
         shard_size=shard_size,
     )
     preprocess(config, work, progress=False)
-    make_goals(work)
+    sample_goals_stage(GoalConfig(), work, progress=False)
     return work

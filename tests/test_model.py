@@ -22,7 +22,7 @@ from dtnt_pipeline.model.loss import goal_nll, stage1_loss
 from dtnt_pipeline.model.segments import chunk_layout, segment_argmax, segment_log_softmax, to_padded
 from dtnt_pipeline.model.stage1 import MASKED_LOGIT, Stage1Config, Stage1Model
 from dtnt_pipeline.train.data import open_dataset, read_pair
-from stage1_data import av1_work_dir
+from tests.stage1_data import av1_work_dir
 
 SMALL = Stage1Config(hidden=32)
 

@@ -20,7 +20,7 @@ from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
 from dtnt_pipeline.train.data import Stage1Stream, check_dataset, make_loader, open_dataset
 from dtnt_pipeline.train.metrics import read_metrics
 from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
-from stage1_data import av1_work_dir
+from tests.stage1_data import av1_work_dir
 
 TINY = Stage1Config(hidden=16)
 FAST = TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu", shuffle_buffer=8)

@@ -96,9 +96,7 @@ def heatmap_tensors(model: Stage1Model, batch: Stage1Batch, ctx: Context | None 
         sample = batch.goal_sample.index_select(0, index)
         logits = model.goal_logits(ctx, batch.goals.index_select(0, index), sample)
         probs_kept = segment_log_softmax(logits, sample, batch.num_samples).exp()
-        probs = torch.zeros(len(kept), dtype=probs_kept.dtype, device=kept.device).index_copy(
-            0, index, probs_kept
-        )
+        probs = torch.zeros(len(kept), dtype=probs_kept.dtype, device=kept.device).index_copy(0, index, probs_kept)
     return Heatmaps(probs, kept, lane_keep)
 
 
@@ -115,9 +113,7 @@ def predict_heatmaps(model: Stage1Model, batch: Stage1Batch) -> list[tuple[np.nd
     return [(goals[a:b], probs[a:b]) for a, b in itertools.pairwise(offsets)]
 
 
-def complete_trajectories(
-    model: Stage1Model, batch: Stage1Batch, goals: torch.Tensor | np.ndarray
-) -> torch.Tensor:
+def complete_trajectories(model: Stage1Model, batch: Stage1Batch, goals: torch.Tensor | np.ndarray) -> torch.Tensor:
     """(B, K, T, 2) float32 trajectories (metres, normalised frame) ending near goals (B, K, 2) metres.
 
     Returned on the model's device, without grad.

@@ -66,7 +66,5 @@ def stage1_loss(output: Stage1Output, batch: Stage1Batch) -> LossParts:
             lane_nll(output.lane_logits, batch.lane_label_slot), (batch.lane_label_slot >= 0).to(device_float)
         ),
         goal=_masked_mean(goal_nll(output.goal_logits, batch), (batch.goal_label >= 0).to(device_float)),
-        completion=_masked_mean(
-            completion_error(output.trajectory, batch), batch.has_future.to(device_float)
-        ),
+        completion=_masked_mean(completion_error(output.trajectory, batch), batch.has_future.to(device_float)),
     )

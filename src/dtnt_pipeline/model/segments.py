@@ -69,3 +69,30 @@ def chunk_layout(segment: torch.Tensor, num_segments: int, chunk: int) -> tuple[
     position = (chunk_start[segment] + rank // chunk) * chunk + rank % chunk
     chunk_segment = torch.repeat_interleave(torch.arange(num_segments, device=segment.device), chunks)
     return position, chunk_segment
+
+
+def key_buckets(counts: torch.Tensor, buckets: int = 3) -> list[tuple[torch.Tensor, int]]:
+    """Split rows with `counts` (n,) real keys into at most `buckets` (1 to 3) groups padded to their widths.
+
+    Returns [(row indices (m,) int64, width)]: a group's width is its largest count; the cut points minimise
+    the total padded width sum(group size * width) (searched exhaustively).
+    """
+    if len(counts) == 0:
+        return []
+    ordered, order = torch.sort(counts)
+    n, top = len(ordered), ordered[-1]
+    rank = torch.arange(n, device=counts.device)
+    # cost of cutting after rank i (then after rank j > i): rows up to i padded to ordered[i], ...
+    two = (rank + 1) * ordered + (n - 1 - rank) * top
+    if buckets >= 3 and n > 2:
+        i, j = rank[:, None], rank[None, :]
+        three = (i + 1) * ordered[:, None] + (j - i) * ordered[None, :] + (n - 1 - j) * top
+        three = torch.where(j > i, three, torch.full_like(three, int(two.max()) + 1))
+        flat = int(torch.argmin(three))
+        cuts = [flat // n + 1, flat % n + 1]
+    elif buckets >= 2:
+        cuts = [int(torch.argmin(two)) + 1]
+    else:
+        cuts = []
+    bounds = sorted({0, n, *cuts})
+    return [(order[a:b], int(ordered[b - 1])) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]

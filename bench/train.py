@@ -1,0 +1,96 @@
+"""Stage-1 throughput: training and inference samples per second on real Argoverse 1 samples (repeated).
+
+Usage: python bench/train.py --data WORK_DIR [--threads 1 2] [--batch-size 64] [--hidden 128] [--steps 6]
+WORK_DIR needs vectors/ and goals/ (dtnt preprocess + dtnt sample-goals). Batches are the real samples
+repeated to batch size. Reports, per thread count: collate (Arrow -> tensors), a training step (forward,
+backward, Adam) and inference (predict_heatmaps: encoder, lane filtering, goal scoring of the kept goals),
+each as samples/s (median of --steps timed repeats after one warm-up), plus the goals per sample scored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import torch
+
+from dtnt_pipeline.model.batch import Stage1Batch, collate
+from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
+from dtnt_pipeline.model.loss import stage1_loss
+from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.train.data import open_dataset, read_pair
+
+
+def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> float:
+    fn()
+    times = []
+    for _ in range(steps):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return samples / statistics.median(times)
+
+
+def _tables(data: Path) -> tuple[pa.Table, pa.Table]:
+    pairs = [read_pair(v, g) for v, g in open_dataset(data).pairs]
+    return pa.concat_tables([v for v, _ in pairs]), pa.concat_tables([g for _, g in pairs])
+
+
+def bench(data: Path, threads: int, batch_size: int, hidden: int, steps: int, chunk: int = 256) -> dict[str, float]:
+    """samples/s of collate, training step and inference with `threads` intra-op threads."""
+    torch.set_num_threads(threads)
+    vectors, goals = _tables(data)
+    rows = np.arange(batch_size) % vectors.num_rows
+    vb, gb = vectors.take(rows), goals.take(rows)
+    config = Stage1Config(hidden=hidden, goal_chunk=chunk)
+    batch: Stage1Batch = collate(vb, gb, config.future_steps, config.layout)
+    torch.manual_seed(0)
+    model = Stage1Model(config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+    def train_step() -> None:
+        parts = stage1_loss(model(batch), batch)
+        optimizer.zero_grad(set_to_none=True)
+        parts.total.backward()
+        optimizer.step()
+
+    for _ in range(20):  # a little training, so lane scores (and thus lane filtering) are not uniform
+        train_step()
+    result = {
+        "collate": _median_rate(lambda: collate(vb, gb, config.future_steps, config.layout), batch_size, steps),
+        "train": _median_rate(train_step, batch_size, steps),
+    }
+    model.eval()
+    result["inference"] = _median_rate(lambda: predict_heatmaps(model, batch), batch_size, steps)
+    kept = heatmap_tensors(model, batch).kept
+    result["goals_per_sample"] = len(batch.goals) / batch_size
+    result["kept_goals_per_sample"] = float(kept.sum()) / batch_size
+    return result
+
+
+def main() -> None:
+    """Print one line per thread count."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--hidden", type=int, default=128)
+    parser.add_argument("--steps", type=int, default=6)
+    parser.add_argument("--chunk", type=int, default=256, help="goal_chunk of the model config")
+    args = parser.parse_args()
+    for threads in args.threads:
+        r = bench(args.data, threads, args.batch_size, args.hidden, args.steps, args.chunk)
+        print(
+            f"threads {threads}: train {r['train']:.0f} samples/s, inference {r['inference']:.0f} samples/s, "
+            f"collate {r['collate']:.0f} samples/s; {r['goals_per_sample']:.0f} goals/sample, "
+            f"{r['kept_goals_per_sample']:.0f} kept by lane filtering (after 20 training steps)"
+        )
+
+
+if __name__ == "__main__":
+    main()
