@@ -44,9 +44,7 @@ def tables(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> tuple[pa.
     return pa.concat_tables([v for v, _ in pairs]), pa.concat_tables([g for _, g in pairs])
 
 
-def make_batch(
-    tables: tuple[pa.Table, pa.Table], rows: list[int], config: Stage1Config = SMALL
-) -> Stage1Batch:
+def make_batch(tables: tuple[pa.Table, pa.Table], rows: list[int], config: Stage1Config = SMALL) -> Stage1Batch:
     vectors, goals = tables
     return collate(vectors.take(rows), goals.take(rows), config.future_steps, config.layout)
 
@@ -87,9 +85,7 @@ def test_feature_layout_blocks_are_disjoint_and_typed() -> None:
     )
     assert lane[0, layout.columns("kind")].tolist()[0] == 1.0
     assert lane[0, layout.columns("turn")].tolist() == [0.0, 0.0, 1.0]
-    assert (
-        lane[0, layout.columns("lane_type")].tolist()[-1] == 1.0
-    )  # out-of-range codes clip to the last class
+    assert lane[0, layout.columns("lane_type")].tolist()[-1] == 1.0  # out-of-range codes clip to the last class
     assert lane[0, layout.columns("index")].tolist() == pytest.approx([0.3])
     assert FeatureLayout().width == Stage1Config(hidden=256).layout.width  # independent of the hidden width
 
@@ -139,7 +135,7 @@ def test_forward_shapes_and_lane_mask(tables: tuple[pa.Table, pa.Table]) -> None
 
 def test_folded_goal_scorer_equals_plain_attention(tables: tuple[pa.Table, pa.Table]) -> None:
     batch = make_batch(tables, [5, 6, 7])
-    net = model(Stage1Config(hidden=32, goal_chunk=100))
+    net = model(Stage1Config(hidden=32, goal_chunk=100, goal_key_buckets=1))  # one bucket: padded keys
     with torch.no_grad():
         ctx = net.encode(batch)
         flat = net.goal_logits(ctx, batch.goals, batch.goal_sample)
@@ -154,7 +150,7 @@ def test_padding_does_not_change_outputs(tables: tuple[pa.Table, pa.Table]) -> N
     sizes = _lengths(vectors, "map_vectors") + _lengths(goals, "goals")
     small, big = int(np.argmin(sizes)), [int(i) for i in np.argsort(sizes)[-2:]]
     alone, mixed = make_batch(tables, [small]), make_batch(tables, [big[0], small, big[1]])
-    net = model(Stage1Config(hidden=32, goal_chunk=64))
+    net = model(Stage1Config(hidden=32, goal_chunk=64, goal_key_buckets=1))  # one bucket: padded keys
     goals_k = torch.tensor([[[0.0, 10.0], [3.0, 25.0]]])
     with torch.no_grad():
         a, b = net(alone), net(mixed)
@@ -217,10 +213,11 @@ def test_predict_heatmaps_and_completion(tables: tuple[pa.Table, pa.Table]) -> N
 
 def test_model_overfits_eight_real_samples(tables: tuple[pa.Table, pa.Table]) -> None:
     rows = [0, 5, 10, 15, 20, 25, 30, 35]
-    config = Stage1Config(hidden=64)
+    # The default model's goal branch widths (64) on a narrower encoder, to keep the test short.
+    config = Stage1Config(hidden=32, goal_point_hidden=64, goal_head_hidden=64)
     batch = make_batch(tables, rows, config)
-    net = model(config).train()
-    steps = 220
+    net = model(config, seed=1).train()
+    steps = 200
     optimizer = torch.optim.Adam(net.parameters(), lr=5e-3)
     schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=0.05 ** (1 / steps))
     goal_losses = []

@@ -21,6 +21,27 @@ from torch import nn
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.segments import chunk_layout, key_buckets
 
+# Attention weights are floored at exp(-30) ~ 1e-13 of the row's largest: their gradients (weight x upstream
+# gradient) then stay normal floats too.
+ATTENTION_FLOOR = 30.0
+
+
+def floored_softmax(scores: torch.Tensor, pad_bias: torch.Tensor) -> torch.Tensor:
+    """softmax(max(scores, rowmax - ATTENTION_FLOOR) + pad_bias) over the last dim.
+
+    scores: (..., P) finite; pad_bias: broadcastable, 0 for real keys and -inf for padding. Flooring keeps
+    every weight above exp(-ATTENTION_FLOOR) of the largest (at most P * 1e-13 of the mass moves, far below
+    float32 resolution), so training forms no denormal floats, whose arithmetic is ~100x slower on x86 CPUs
+    (torch.set_flush_denormal does not reach torch's existing worker threads).
+    """
+    peak = scores.detach().amax(dim=-1, keepdim=True)
+    return torch.softmax(torch.maximum(scores, peak - ATTENTION_FLOOR) + pad_bias, dim=-1)
+
+
+def pad_bias(mask: torch.Tensor) -> torch.Tensor:
+    """0 where `mask` is True, -inf elsewhere (same shape, float32)."""
+    return torch.zeros(mask.shape, device=mask.device).masked_fill(~mask, float("-inf"))
+
 
 class GoalEncoder(nn.Module):
     """Goal features E = F + A from goal coordinates and the context."""
@@ -42,17 +63,18 @@ class GoalEncoder(nn.Module):
         """(B, K, H) features of goals (B, K, 2) metres (plain computation)."""
         f = self.point_out(self.hidden_points(goals_m))
         scores = self.q(f) @ self.k(ctx.polylines).transpose(1, 2) / math.sqrt(f.shape[-1])
-        scores = scores.masked_fill(~ctx.mask[:, None, :], float("-inf"))
-        return f + torch.softmax(scores, dim=-1) @ self.v(ctx.polylines)
+        scores = scores.masked_fill(~ctx.mask[:, None, :], torch.finfo(scores.dtype).min)
+        return f + floored_softmax(scores, pad_bias(ctx.mask)[:, None, :]) @ self.v(ctx.polylines)
 
 
 @dataclass
 class _Tables:
-    """Per-sample folded tables: keys (B, Hp, P), key_bias (B, P) (-inf on padding), values (B, P, Hg),
+    """Per-sample folded tables: keys (B, Hp, P), key_bias (B, P), pad (B, P) (0 / -inf), values (B, P, Hg),
     sample_bias (B, Hg); direct (Hg, Hp) maps h1 straight to the head's hidden layer."""
 
     keys: torch.Tensor
     key_bias: torch.Tensor
+    pad: torch.Tensor
     values: torch.Tensor
     sample_bias: torch.Tensor
     direct: torch.Tensor
@@ -79,7 +101,8 @@ class GoalScorer(nn.Module):
         q_bias = enc.q.weight @ enc.point_out.bias + enc.q.bias
         return _Tables(
             keys=(keys @ q_fold).transpose(1, 2) / math.sqrt(h),
-            key_bias=(keys @ q_bias / math.sqrt(h)).masked_fill(~ctx.mask, float("-inf")),
+            key_bias=keys @ q_bias / math.sqrt(h),
+            pad=pad_bias(ctx.mask),
             values=enc.v(ctx.polylines) @ w_e.T,
             sample_bias=ctx.target @ w_t.T + self.hidden.bias + enc.point_out.bias @ w_e.T,
             direct=w_e @ enc.point_out.weight,
@@ -95,19 +118,29 @@ class GoalScorer(nn.Module):
             h1,
             t.keys[:, :, :width].index_select(0, sample),
         )
+        weights = floored_softmax(scores, t.pad[:, :width].index_select(0, sample)[:, None, :])
         direct = h1 @ t.direct.T + t.sample_bias.index_select(0, sample)[:, None, :]
-        mixed = torch.baddbmm(direct, torch.softmax(scores, dim=-1), t.values[:, :width].index_select(0, sample))
+        mixed = torch.baddbmm(direct, weights, t.values[:, :width].index_select(0, sample))
         return (torch.relu(mixed) @ self.out.weight[0]) + self.out.bias[0]
 
     def folded(
-        self, enc: GoalEncoder, ctx: Context, goals_m: torch.Tensor, goal_sample: torch.Tensor, chunk: int
+        self,
+        enc: GoalEncoder,
+        ctx: Context,
+        goals_m: torch.Tensor,
+        goal_sample: torch.Tensor,
+        chunk: int,
+        buckets: int = 3,
     ) -> torch.Tensor:
-        """(G,) logits of flat goals (G, 2) metres of samples goal_sample (G,) (sorted); equals `plain`."""
+        """(G,) logits of flat goals (G, 2) metres of samples goal_sample (G,) (sorted); equals `plain`.
+
+        chunk: goals per chunk; buckets: groups of chunks padded to their own key counts (speed only).
+        """
         t = self._tables(enc, ctx)
         pos, chunk_sample = chunk_layout(goal_sample, ctx.polylines.shape[0], chunk)
         xy = goals_m.new_zeros((len(chunk_sample) * chunk, 2)).index_copy(0, pos, goals_m).view(-1, chunk, 2)
         logits = goals_m.new_zeros((len(chunk_sample), chunk))
-        for ids, width in key_buckets(ctx.mask.sum(1).index_select(0, chunk_sample)):
+        for ids, width in key_buckets(ctx.mask.sum(1).index_select(0, chunk_sample), buckets):
             sample = chunk_sample.index_select(0, ids)
             logits = logits.index_copy(0, ids, self._chunk_logits(enc, t, xy.index_select(0, ids), sample, width))
         return logits.view(-1).index_select(0, pos)

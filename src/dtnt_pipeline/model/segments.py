@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import torch
 
+EXP_FLOOR = 70.0  # exp(-70) ~ 4e-31, well above float32's smallest normal number (1.2e-38)
+
 
 def segment_max_nonneg(values: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
     """(S, D) max over consecutive runs of `lengths` (S,) rows of non-negative `values` (N, D).
@@ -20,13 +22,18 @@ def segment_max_nonneg(values: torch.Tensor, lengths: torch.Tensor) -> torch.Ten
 
 
 def segment_log_softmax(logits: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
-    """(N,) log-softmax of `logits` (N,) within each segment; -inf logits get -inf."""
+    """(N,) log-softmax of `logits` (N,) within each segment; -inf logits get -inf.
+
+    Terms below exp(-EXP_FLOOR) of a segment's largest are left out of its normaliser (a relative change
+    under 1e-30) so that no denormal float is ever formed: denormal arithmetic is ~100x slower on x86 CPUs.
+    """
     peak = logits.new_full((num_segments,), float("-inf"))
     peak = peak.scatter_reduce(0, segment, logits.detach(), reduce="amax", include_self=True)
     peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
-    shifted = logits - peak[segment]
-    total = logits.new_zeros((num_segments,)).index_add(0, segment, shifted.exp())
-    return shifted - total.clamp_min(torch.finfo(logits.dtype).tiny).log()[segment]
+    shifted = logits - peak.index_select(0, segment)
+    terms = torch.where(shifted > -EXP_FLOOR, shifted, torch.full_like(shifted, float("-inf"))).exp()
+    total = logits.new_zeros((num_segments,)).index_add(0, segment, terms)
+    return shifted - total.clamp_min(torch.finfo(logits.dtype).tiny).log().index_select(0, segment)
 
 
 def segment_argmax(values: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:

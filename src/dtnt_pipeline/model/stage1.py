@@ -32,7 +32,8 @@ class Stage1Config:
     """Model hyper-parameters; `future_steps` comes from the training data and is stored in checkpoints.
 
     coord_scale_m divides coordinates (vectors and goals) and multiplies the completion output;
-    goal_chunk (goals per chunk of the folded goal scorer) changes speed, not results.
+    goal_chunk (goals per chunk of the folded goal scorer) and goal_key_buckets (1 to 3 groups of chunks,
+    each padded to its own key count) change speed, not results.
     """
 
     hidden: int = 128
@@ -46,6 +47,7 @@ class Stage1Config:
     goal_head_hidden: int | None = None  # None: hidden // 2
     lane_keep_prob: float = 0.95
     goal_chunk: int = 256
+    goal_key_buckets: int = 3
 
     @property
     def point_width(self) -> int:
@@ -113,7 +115,9 @@ class Stage1Model(nn.Module):
 
     def goal_logits(self, ctx: Context, goals_m: torch.Tensor, goal_sample: torch.Tensor) -> torch.Tensor:
         """(G,) logits of flat goals (G, 2) metres owned by samples goal_sample (G,) (sorted)."""
-        return self.goal_scorer.folded(self.goal_encoder, ctx, goals_m, goal_sample, self.config.goal_chunk)
+        return self.goal_scorer.folded(
+            self.goal_encoder, ctx, goals_m, goal_sample, self.config.goal_chunk, self.config.goal_key_buckets
+        )
 
     def goal_logits_plain(self, ctx: Context, goals_m: torch.Tensor) -> torch.Tensor:
         """(B, K) logits of padded goals (B, K, 2) metres, computed the plain way (reference for tests)."""
