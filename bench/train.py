@@ -10,6 +10,7 @@ each as samples/s (median of --steps timed repeats after one warm-up), plus the 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -26,14 +27,16 @@ from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.data import open_dataset, read_pair
 
 
-def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> float:
+def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> tuple[float, float]:
+    """(samples/s wall clock, CPU ms per sample), medians of `steps` timed calls after a warm-up."""
     fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(steps):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
-    return samples / statistics.median(times)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return samples / statistics.median(wall), 1000 * statistics.median(cpu) / samples
 
 
 def _tables(data: Path) -> tuple[pa.Table, pa.Table]:
@@ -41,8 +44,10 @@ def _tables(data: Path) -> tuple[pa.Table, pa.Table]:
     return pa.concat_tables([v for v, _ in pairs]), pa.concat_tables([g for _, g in pairs])
 
 
-def bench(data: Path, threads: int, batch_size: int, hidden: int, steps: int, chunk: int = 256) -> dict[str, float]:
-    """samples/s of collate, training step and inference with `threads` intra-op threads."""
+def bench(
+    data: Path, threads: int, batch_size: int, hidden: int, steps: int, chunk: int = 256
+) -> dict[str, tuple[float, float]]:
+    """(samples/s, CPU ms/sample) of collate, training step and inference with `threads` intra-op threads."""
     torch.set_num_threads(threads)
     vectors, goals = _tables(data)
     rows = np.arange(batch_size) % vectors.num_rows
@@ -68,8 +73,7 @@ def bench(data: Path, threads: int, batch_size: int, hidden: int, steps: int, ch
     model.eval()
     result["inference"] = _median_rate(lambda: predict_heatmaps(model, batch), batch_size, steps)
     kept = heatmap_tensors(model, batch).kept
-    result["goals_per_sample"] = len(batch.goals) / batch_size
-    result["kept_goals_per_sample"] = float(kept.sum()) / batch_size
+    result["goals"] = (len(batch.goals) / batch_size, float(kept.sum()) / batch_size)
     return result
 
 
@@ -84,11 +88,13 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=256, help="goal_chunk of the model config")
     args = parser.parse_args()
     for threads in args.threads:
+        load = os.getloadavg()[0]
         r = bench(args.data, threads, args.batch_size, args.hidden, args.steps, args.chunk)
+        parts = [f"{k} {r[k][0]:.0f} samples/s ({r[k][1]:.1f} CPU ms/sample)" for k in ("train", "inference")]
         print(
-            f"threads {threads}: train {r['train']:.0f} samples/s, inference {r['inference']:.0f} samples/s, "
-            f"collate {r['collate']:.0f} samples/s; {r['goals_per_sample']:.0f} goals/sample, "
-            f"{r['kept_goals_per_sample']:.0f} kept by lane filtering (after 20 training steps)"
+            f"threads {threads}: {', '.join(parts)}, collate {r['collate'][0]:.0f} samples/s; "
+            f"{r['goals'][0]:.0f} goals/sample, {r['goals'][1]:.0f} kept by lane filtering after 20 training "
+            f"steps; load average {load:.1f} before, {os.getloadavg()[0]:.1f} after"
         )
 
 

@@ -12,6 +12,7 @@ import torch
 
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
+from dtnt_pipeline.model.goal import pruned_softmax
 from dtnt_pipeline.model.inference import (
     complete_trajectories,
     heatmap_tensors,
@@ -181,6 +182,23 @@ def test_segment_ops_match_per_segment_reference() -> None:
     position, chunk_segment = chunk_layout(segment, 4, 2)
     assert chunk_segment.tolist() == [0, 0, 2, 3, 3, 3]
     assert position.tolist() == [0, 1, 2, 4, 5, 6, 7, 8, 9, 10]
+
+
+def test_pruned_softmax_matches_softmax_and_its_gradient() -> None:
+    gen = torch.Generator().manual_seed(1)
+    scores = (torch.randn(4, 5, 9, generator=gen) * 3).requires_grad_(True)
+    pad = torch.arange(9) >= 7
+
+    def masked() -> torch.Tensor:
+        return scores.masked_fill(pad, float("-inf"))
+
+    upstream = torch.randn(4, 5, 9, generator=gen)
+    (grad,) = torch.autograd.grad((pruned_softmax(masked()) * upstream).sum(), scores)
+    (want,) = torch.autograd.grad((torch.softmax(masked(), -1) * upstream).sum(), scores)
+    torch.testing.assert_close(pruned_softmax(masked()), torch.softmax(masked(), -1))
+    torch.testing.assert_close(grad, want)
+    wide = torch.tensor([[0.0, -40.0, -200.0]])
+    assert pruned_softmax(wide)[0, 1:].tolist() == [0.0, 0.0]  # no denormal weights
 
 
 def test_lane_filter_keeps_lanes_until_cumulative_probability() -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -21,26 +22,31 @@ from torch import nn
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.segments import chunk_layout, key_buckets
 
-# Attention weights are floored at exp(-30) ~ 1e-13 of the row's largest: their gradients (weight x upstream
-# gradient) then stay normal floats too.
-ATTENTION_FLOOR = 30.0
+# Attention weights below this are set to 0 (a relative change far below float32 resolution) so that the
+# backward pass and the products with the values never meet denormal floats, whose arithmetic is ~10-100x
+# slower on x86 CPUs (torch.set_flush_denormal does not reach torch's existing worker threads).
+PRUNE_WEIGHT = 1e-13
 
 
-def floored_softmax(scores: torch.Tensor, pad_bias: torch.Tensor) -> torch.Tensor:
-    """softmax(max(scores, rowmax - ATTENTION_FLOOR) + pad_bias) over the last dim.
+class _PrunedSoftmax(torch.autograd.Function):
+    """softmax over the last dim with weights below PRUNE_WEIGHT set to 0; backward treats the pruning as
+    the identity (the gradient of the softmax at the pruned weights)."""
 
-    scores: (..., P) finite; pad_bias: broadcastable, 0 for real keys and -inf for padding. Flooring keeps
-    every weight above exp(-ATTENTION_FLOOR) of the largest (at most P * 1e-13 of the mass moves, far below
-    float32 resolution), so training forms no denormal floats, whose arithmetic is ~100x slower on x86 CPUs
-    (torch.set_flush_denormal does not reach torch's existing worker threads).
-    """
-    peak = scores.detach().amax(dim=-1, keepdim=True)
-    return torch.softmax(torch.maximum(scores, peak - ATTENTION_FLOOR) + pad_bias, dim=-1)
+    @staticmethod
+    def forward(ctx: Any, scores: torch.Tensor) -> torch.Tensor:
+        weights = torch.threshold(torch.softmax(scores, dim=-1), PRUNE_WEIGHT, 0.0)
+        ctx.save_for_backward(weights)
+        return weights
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (weights,) = ctx.saved_tensors
+        return torch._softmax_backward_data(grad, weights, -1, weights.dtype)
 
 
-def pad_bias(mask: torch.Tensor) -> torch.Tensor:
-    """0 where `mask` is True, -inf elsewhere (same shape, float32)."""
-    return torch.zeros(mask.shape, device=mask.device).masked_fill(~mask, float("-inf"))
+def pruned_softmax(scores: torch.Tensor) -> torch.Tensor:
+    """(..., P) softmax of scores (..., P) (-inf for padded keys) with weights < PRUNE_WEIGHT set to 0."""
+    return _PrunedSoftmax.apply(scores)
 
 
 class GoalEncoder(nn.Module):
@@ -63,18 +69,17 @@ class GoalEncoder(nn.Module):
         """(B, K, H) features of goals (B, K, 2) metres (plain computation)."""
         f = self.point_out(self.hidden_points(goals_m))
         scores = self.q(f) @ self.k(ctx.polylines).transpose(1, 2) / math.sqrt(f.shape[-1])
-        scores = scores.masked_fill(~ctx.mask[:, None, :], torch.finfo(scores.dtype).min)
-        return f + floored_softmax(scores, pad_bias(ctx.mask)[:, None, :]) @ self.v(ctx.polylines)
+        scores = scores.masked_fill(~ctx.mask[:, None, :], float("-inf"))
+        return f + pruned_softmax(scores) @ self.v(ctx.polylines)
 
 
 @dataclass
 class _Tables:
-    """Per-sample folded tables: keys (B, Hp, P), key_bias (B, P), pad (B, P) (0 / -inf), values (B, P, Hg),
+    """Per-sample folded tables: keys (B, Hp, P), key_bias (B, P) (-inf on padding), values (B, P, Hg),
     sample_bias (B, Hg); direct (Hg, Hp) maps h1 straight to the head's hidden layer."""
 
     keys: torch.Tensor
     key_bias: torch.Tensor
-    pad: torch.Tensor
     values: torch.Tensor
     sample_bias: torch.Tensor
     direct: torch.Tensor
@@ -101,8 +106,7 @@ class GoalScorer(nn.Module):
         q_bias = enc.q.weight @ enc.point_out.bias + enc.q.bias
         return _Tables(
             keys=(keys @ q_fold).transpose(1, 2) / math.sqrt(h),
-            key_bias=keys @ q_bias / math.sqrt(h),
-            pad=pad_bias(ctx.mask),
+            key_bias=(keys @ q_bias / math.sqrt(h)).masked_fill(~ctx.mask, float("-inf")),
             values=enc.v(ctx.polylines) @ w_e.T,
             sample_bias=ctx.target @ w_t.T + self.hidden.bias + enc.point_out.bias @ w_e.T,
             direct=w_e @ enc.point_out.weight,
@@ -118,7 +122,7 @@ class GoalScorer(nn.Module):
             h1,
             t.keys[:, :, :width].index_select(0, sample),
         )
-        weights = floored_softmax(scores, t.pad[:, :width].index_select(0, sample)[:, None, :])
+        weights = pruned_softmax(scores)
         direct = h1 @ t.direct.T + t.sample_bias.index_select(0, sample)[:, None, :]
         mixed = torch.baddbmm(direct, weights, t.values[:, :width].index_select(0, sample))
         return (torch.relu(mixed) @ self.out.weight[0]) + self.out.bias[0]

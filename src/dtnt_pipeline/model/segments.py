@@ -6,6 +6,8 @@ the (N,) int64 owner index of each row. None of these functions loop over segmen
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 
 EXP_FLOOR = 70.0  # exp(-70) ~ 4e-31, well above float32's smallest normal number (1.2e-38)
@@ -102,4 +104,4 @@ def key_buckets(counts: torch.Tensor, buckets: int = 3) -> list[tuple[torch.Tens
     else:
         cuts = []
     bounds = sorted({0, n, *cuts})
-    return [(order[a:b], int(ordered[b - 1])) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    return [(order[a:b], int(ordered[b - 1])) for a, b in itertools.pairwise(bounds)]
