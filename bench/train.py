@@ -1,6 +1,7 @@
 """Stage-1 throughput: training and inference samples per second on real Argoverse 1 samples (repeated).
 
 Usage: python bench/train.py --data WORK_DIR [--threads 1 2] [--batch-size 64] [--hidden 128] [--steps 6]
+       [--e2e-copies N]
 WORK_DIR needs vectors/ and goals/ (dtnt preprocess + dtnt sample-goals). Batches are the real samples
 repeated to batch size. Reports, per thread count: collate (Arrow -> tensors), a training step (forward,
 backward, Adam) and inference (predict_heatmaps: encoder, lane filtering, goal scoring of the kept goals),
@@ -11,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -25,6 +28,7 @@ from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
 from dtnt_pipeline.model.loss import stage1_loss
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.data import open_dataset, read_pair
+from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
 
 
 def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> tuple[float, float]:
@@ -56,7 +60,7 @@ def bench(
     batch: Stage1Batch = collate(vb, gb, config.future_steps, config.layout)
     torch.manual_seed(0)
     model = Stage1Model(config)
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, fused=True)
 
     def train_step() -> None:
         parts = stage1_loss(model(batch), batch)
@@ -77,6 +81,24 @@ def bench(
     return result
 
 
+def end_to_end(data: Path, threads: int, copies: int, batch_size: int, hidden: int) -> float:
+    """samples/s of one `train_stage1` epoch (shard reading, join, shuffle, collate, steps) on `copies` copies
+    of the data's shards (samples repeat; manifests copied as they are)."""
+    torch.set_num_threads(threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp) / "work"
+        for stage in ("vectors", "goals"):
+            (work / stage).mkdir(parents=True)
+            shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
+            shards = sorted((data / stage).glob("part-*.parquet"))
+            for i in range(copies):
+                for j, shard in enumerate(shards):
+                    shutil.copy(shard, work / stage / f"part-{i * len(shards) + j:05d}.parquet")
+        config = TrainConfig(epochs=1, batch_size=batch_size, device="cpu")
+        result = train_stage1(work, Path(tmp) / "run", config, Stage1Config(hidden=hidden), progress=False)
+        return float(result.last_record["train"]["samples_per_s"])
+
+
 def main() -> None:
     """Print one line per thread count."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -86,6 +108,7 @@ def main() -> None:
     parser.add_argument("--hidden", type=int, default=128)
     parser.add_argument("--steps", type=int, default=6)
     parser.add_argument("--chunk", type=int, default=256, help="goal_chunk of the model config")
+    parser.add_argument("--e2e-copies", type=int, default=0, help="also time a train_stage1 epoch on N copies")
     args = parser.parse_args()
     for threads in args.threads:
         load = os.getloadavg()[0]
@@ -96,6 +119,9 @@ def main() -> None:
             f"{r['goals'][0]:.0f} goals/sample, {r['goals'][1]:.0f} kept by lane filtering after 20 training "
             f"steps; load average {load:.1f} before, {os.getloadavg()[0]:.1f} after"
         )
+        if args.e2e_copies:
+            rate = end_to_end(args.data, threads, args.e2e_copies, args.batch_size, args.hidden)
+            print(f"threads {threads}: train_stage1 epoch end to end {rate:.0f} samples/s")
 
 
 if __name__ == "__main__":
