@@ -168,6 +168,50 @@ def _endpoint(future: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return future[np.arange(len(future)), last] * has_any[:, None]
 
 
+def _tensor(x: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x))
+
+
+def _polylines(vectors: pa.Table, layout: FeatureLayout) -> dict[str, np.ndarray]:
+    """Vector and polyline arrays of a batch (see the module docstring), plus num_agents (B,)."""
+    agent_off, _ = _column(vectors, vs.AGENT_TYPE)
+    map_off, kind = _column(vectors, vs.MAP_POLYLINE_KIND)
+    num_agents = np.diff(agent_off)
+    num_poly = num_agents + np.diff(map_off)
+    poly_off = np.concatenate([[0], np.cumsum(num_poly)]).astype(np.int64)
+    features, vector_poly = _vectors(vectors, layout, poly_off, num_agents, agent_off, map_off)
+    poly_sample = _owner(poly_off)
+    is_lane = np.zeros(poly_off[-1], dtype=bool)
+    map_row = _owner(map_off)
+    is_lane[poly_off[map_row] + num_agents[map_row] + np.arange(len(kind)) - map_off[map_row]] = kind == 0
+    return {
+        "vector_features": features.astype(np.float32),
+        "vector_polyline": vector_poly.astype(np.int64),
+        "polyline_lengths": np.bincount(vector_poly, minlength=poly_off[-1]).astype(np.int64),
+        "polyline_sample": poly_sample.astype(np.int64),
+        "polyline_slot": (np.arange(poly_off[-1]) - poly_off[poly_sample]).astype(np.int64),
+        "polyline_offsets": poly_off,
+        "polyline_is_lane": is_lane,
+        "num_agents": num_agents,
+    }
+
+
+def _goals(goals: pa.Table, num_agents: np.ndarray) -> dict[str, np.ndarray]:
+    """Goal arrays and labels of a batch, lanes as padded-grid slots (agents come first in a sample)."""
+    goal_off, goal_xy = _column(goals, gs.GOALS)
+    goal_sample = _owner(goal_off)
+    goal_lane = _values(goals, gs.GOAL_LANE).astype(np.int64)
+    lane_label = goals.column(gs.LANE_LABEL).to_numpy().astype(np.int64)
+    return {
+        "goals": goal_xy.astype(np.float32).reshape(-1, 2),
+        "goal_sample": goal_sample.astype(np.int64),
+        "goal_offsets": goal_off.astype(np.int64),
+        "goal_lane_slot": np.where(goal_lane >= 0, num_agents[goal_sample] + goal_lane, -1).astype(np.int64),
+        "goal_label": goals.column(gs.GOAL_LABEL).to_numpy().astype(np.int64),
+        "lane_label_slot": np.where(lane_label >= 0, num_agents + lane_label, -1).astype(np.int64),
+    }
+
+
 def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: FeatureLayout) -> Stage1Batch:
     """A Stage1Batch from a vectors table and the goals table of the same samples in the same row order.
 
@@ -177,45 +221,19 @@ def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: Featu
     sample_ids = vectors.column(vs.SAMPLE_ID).to_pylist()
     if sample_ids != goals.column(gs.SAMPLE_ID).to_pylist():
         raise ValueError("vectors and goals rows are not the same samples in the same order")
-    agent_off, _ = _column(vectors, vs.AGENT_TYPE)
-    map_off, kind = _column(vectors, vs.MAP_POLYLINE_KIND)
-    num_agents, num_map = np.diff(agent_off), np.diff(map_off)
-    num_poly = num_agents + num_map
-    poly_off = np.concatenate([[0], np.cumsum(num_poly)])
-    features, vector_poly = _vectors(vectors, layout, poly_off, num_agents, agent_off, map_off)
-    poly_sample = _owner(poly_off)
-    poly_slot = np.arange(poly_off[-1]) - poly_off[poly_sample]
-    is_lane = np.zeros(poly_off[-1], dtype=bool)
-    map_row = _owner(map_off)
-    is_lane[poly_off[map_row] + num_agents[map_row] + np.arange(len(kind)) - map_off[map_row]] = kind == 0
-    goal_off, goal_xy = _column(goals, gs.GOALS)
-    goal_sample = _owner(goal_off)
-    goal_lane = _values(goals, gs.GOAL_LANE).astype(np.int64)
-    goal_lane_slot = np.where(goal_lane >= 0, num_agents[goal_sample] + goal_lane, -1)
-    lane_label = goals.column(gs.LANE_LABEL).to_numpy().astype(np.int64)
-    future, future_mask = _future(vectors, future_steps)
-
-    def t(x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x))
-
+    arrays = _polylines(vectors, layout)
+    num_agents = arrays.pop("num_agents")
+    arrays.update(_goals(goals, num_agents))
+    future, valid = _future(vectors, future_steps)
+    arrays.update(
+        future=future,
+        future_valid=valid,
+        endpoint=_endpoint(future, valid).astype(np.float32),
+        has_future=np.asarray(np.any(valid, axis=1)),
+    )
+    num_poly = np.diff(arrays["polyline_offsets"])
     return Stage1Batch(
         sample_ids=sample_ids,
-        vector_features=t(features.astype(np.float32)),
-        vector_polyline=t(vector_poly.astype(np.int64)),
-        polyline_lengths=t(np.bincount(vector_poly, minlength=poly_off[-1]).astype(np.int64)),
-        polyline_sample=t(poly_sample.astype(np.int64)),
-        polyline_slot=t(poly_slot.astype(np.int64)),
-        polyline_offsets=t(poly_off.astype(np.int64)),
-        polyline_is_lane=t(is_lane),
         max_polylines=int(num_poly.max()) if len(num_poly) else 0,
-        goals=t(goal_xy.astype(np.float32).reshape(-1, 2)),
-        goal_sample=t(goal_sample.astype(np.int64)),
-        goal_offsets=t(goal_off.astype(np.int64)),
-        goal_lane_slot=t(goal_lane_slot.astype(np.int64)),
-        goal_label=t(goals.column(gs.GOAL_LABEL).to_numpy().astype(np.int64)),
-        lane_label_slot=t(np.where(lane_label >= 0, num_agents + lane_label, -1)),
-        future=t(future),
-        future_valid=t(future_mask),
-        endpoint=t(_endpoint(future, future_mask).astype(np.float32)),
-        has_future=t(np.asarray(np.any(future_mask, axis=1))),
+        **{name: _tensor(value) for name, value in arrays.items()},
     )

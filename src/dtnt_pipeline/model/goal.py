@@ -34,12 +34,14 @@ class _PrunedSoftmax(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx: Any, scores: torch.Tensor) -> torch.Tensor:
+        """(..., P) pruned softmax weights of scores (..., P)."""
         weights = torch.threshold(torch.softmax(scores, dim=-1), PRUNE_WEIGHT, 0.0)
         ctx.save_for_backward(weights)
         return weights
 
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        """Softmax gradient at the kept weights: w * (grad - sum(w * grad))."""
         (weights,) = ctx.saved_tensors
         return torch._softmax_backward_data(grad, weights, -1, weights.dtype)
 

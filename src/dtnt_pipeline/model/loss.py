@@ -60,11 +60,9 @@ def completion_error(trajectory: torch.Tensor, batch: Stage1Batch) -> torch.Tens
 
 def stage1_loss(output: Stage1Output, batch: Stage1Batch) -> LossParts:
     """The three stage-1 loss parts, each averaged over the samples that carry its label."""
-    device_float = output.trajectory.dtype
+    dtype = output.trajectory.dtype
     return LossParts(
-        lane=_masked_mean(
-            lane_nll(output.lane_logits, batch.lane_label_slot), (batch.lane_label_slot >= 0).to(device_float)
-        ),
-        goal=_masked_mean(goal_nll(output.goal_logits, batch), (batch.goal_label >= 0).to(device_float)),
-        completion=_masked_mean(completion_error(output.trajectory, batch), batch.has_future.to(device_float)),
+        lane=_masked_mean(lane_nll(output.lane_logits, batch.lane_label_slot), (batch.lane_label_slot >= 0).to(dtype)),
+        goal=_masked_mean(goal_nll(output.goal_logits, batch), (batch.goal_label >= 0).to(dtype)),
+        completion=_masked_mean(completion_error(output.trajectory, batch), batch.has_future.to(dtype)),
     )

@@ -1,0 +1,1 @@
+"""Stage-1 training: streaming shard data, the training loop, checkpoints, metrics, validation."""

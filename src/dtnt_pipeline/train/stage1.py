@@ -228,7 +228,7 @@ def train_stage1(
         if on_epoch is not None:
             on_epoch(record)
     save_checkpoint(run_dir / MODEL_FILE, {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch})
-    return TrainResult(run_dir, config.epochs - start_epoch, record)
+    return TrainResult(run_dir, max(0, config.epochs - start_epoch), record)
 
 
 def _run_epoch(
