@@ -32,8 +32,9 @@ from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
 
-# Settings that may change when a run is resumed: they do not change the weights.
-_RESUMABLE = ("epochs", "device", "loader_workers")
+# Settings that may change when a run is resumed. The batch order depends on the seed, the epoch and the
+# number of loader workers, so the workers must stay; another device changes only float rounding.
+_RESUMABLE = ("epochs", "device")
 
 
 @dataclass(frozen=True)
