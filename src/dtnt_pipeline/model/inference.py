@@ -86,11 +86,17 @@ class Heatmaps:
     lane_keep: torch.Tensor
 
 
-def heatmap_tensors(model: Stage1Model, batch: Stage1Batch, ctx: Context | None = None) -> Heatmaps:
-    """Lane-filtered goal probabilities of every candidate (no grad; `batch` on the model's device)."""
+def heatmap_tensors(
+    model: Stage1Model, batch: Stage1Batch, ctx: Context | None = None, keep_prob: float | None = None
+) -> Heatmaps:
+    """Lane-filtered goal probabilities of every candidate (no grad; `batch` on the model's device).
+
+    keep_prob: cumulative lane probability to keep (default: the model config's lane_keep_prob, 0.95).
+    """
+    keep_prob = model.config.lane_keep_prob if keep_prob is None else keep_prob
     with torch.no_grad():
         ctx = ctx if ctx is not None else model.encode(batch)
-        lane_keep = lane_keep_mask(model.lane_logits(ctx), ctx.lane_mask, model.config.lane_keep_prob)
+        lane_keep = lane_keep_mask(model.lane_logits(ctx), ctx.lane_mask, keep_prob)
         kept = goal_keep_mask(batch, lane_keep)
         index = torch.nonzero(kept)[:, 0]
         sample = batch.goal_sample.index_select(0, index)
@@ -100,14 +106,17 @@ def heatmap_tensors(model: Stage1Model, batch: Stage1Batch, ctx: Context | None 
     return Heatmaps(probs, kept, lane_keep)
 
 
-def predict_heatmaps(model: Stage1Model, batch: Stage1Batch) -> list[tuple[np.ndarray, np.ndarray]]:
+def predict_heatmaps(
+    model: Stage1Model, batch: Stage1Batch, keep_prob: float | None = None
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per sample (goals (N, 2) float32 metres, probs (N,) float32 summing to 1, 0 off the kept lanes).
 
-    The batch is moved to the model's device; the model is used as it is (call .eval() first).
+    keep_prob: lane filtering's cumulative probability (default: the model's lane_keep_prob; 1.0 keeps every
+    lane). The batch is moved to the model's device; the model is used as it is (call .eval() first).
     """
     device = next(model.parameters()).device
     batch = batch.to(device)
-    probs = heatmap_tensors(model, batch).probs.cpu().numpy()
+    probs = heatmap_tensors(model, batch, keep_prob=keep_prob).probs.cpu().numpy()
     goals = batch.goals.cpu().numpy()
     offsets = batch.goal_offsets.cpu().numpy()
     return [(goals[a:b], probs[a:b]) for a, b in itertools.pairwise(offsets)]
