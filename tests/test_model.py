@@ -225,7 +225,7 @@ def test_predict_heatmaps_and_completion(tables: tuple[pa.Table, pa.Table]) -> N
         assert (probs[~kept] == 0).all() and (probs[kept] > 0).all() and not kept.all()
         keep_slots = torch.nonzero(heat.lane_keep[i])[:, 0]
         assert bool(torch.isin(batch.goal_lane_slot[a:b][kept], keep_slots).all())
-    for goals, probs in predict_heatmaps(net, batch, keep_prob=1.0):
+    for _, probs in predict_heatmaps(net, batch, keep_prob=1.0):
         assert (probs > 0).all() and probs.sum() == pytest.approx(1.0, abs=1e-5)
     trajectories = complete_trajectories(net, batch, np.zeros((2, 6, 2), np.float32))
     assert trajectories.shape == (2, 6, 30, 2) and trajectories.dtype == torch.float32
