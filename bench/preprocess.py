@@ -1,7 +1,8 @@
 """Preprocess throughput: scenarios per second per core, excluding the one-off city map load.
 
 Usage: python bench/preprocess.py [--real-samples ../shared/real_samples] [--repeat 20]
-Runs in one process on one core (the per-shard function the workers run), so the figure is per core.
+Runs the per-shard function the workers run in one process; "per CPU second" is the per-core figure (robust
+to other jobs on the machine), wall seconds are shown beside it.
 """
 
 from __future__ import annotations
@@ -16,15 +17,16 @@ from dtnt_pipeline.raw.argoverse1_map import find_city_maps, parse_city_map
 from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard
 
 
-def _time_shard(config: PreprocessConfig, units: list[str], repeat: int) -> float:
+def _time_shard(config: PreprocessConfig, units: list[str], repeat: int) -> tuple[float, float]:
+    """(samples per CPU second, samples per wall second) of the shard function over `units` x `repeat`."""
     task = ShardTask(index=0, units=tuple(units * repeat), config=config, out_dir="")
     process_shard(ShardTask(index=0, units=tuple(units[:1]), config=config, out_dir=""))  # warm caches
-    start = time.perf_counter()
+    wall, cpu = time.perf_counter(), time.process_time()
     out = process_shard(task)
-    elapsed = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     skipped = [e for e in out.errors if e.skipped]
     assert not skipped, skipped[:3]
-    return out.table.num_rows / elapsed
+    return out.table.num_rows / cpu, out.table.num_rows / wall
 
 
 def bench_av1(real: Path, repeat: int) -> None:
@@ -39,7 +41,8 @@ def bench_av1(real: Path, repeat: int) -> None:
         )
     units = sorted(str(p) for p in (real / "argoverse1").rglob("*.csv"))
     config = PreprocessConfig(format="argoverse1", inputs=(), map_dir=str(real / "argoverse1" / "map_files"))
-    print(f"argoverse1: {_time_shard(config, units, repeat):.0f} samples (= scenarios) per second per core")
+    cpu, wall = _time_shard(config, units, repeat)
+    print(f"argoverse1: {cpu:.0f} samples (= scenarios) per CPU second ({wall:.0f} per wall second)")
 
 
 def bench_other(real: Path, fmt: str, pattern: str, repeat: int) -> None:
@@ -50,11 +53,11 @@ def bench_other(real: Path, fmt: str, pattern: str, repeat: int) -> None:
         return
     config = PreprocessConfig(format=fmt, inputs=())
     try:
-        rate = _time_shard(config, units, repeat)
+        cpu, wall = _time_shard(config, units, repeat)
     except (ImportError, AssertionError) as exc:
         print(f"{fmt}: not measured ({exc})")
         return
-    print(f"{fmt}: {rate:.1f} samples per second per core")
+    print(f"{fmt}: {cpu:.1f} samples per CPU second ({wall:.1f} per wall second)")
 
 
 def main() -> None:

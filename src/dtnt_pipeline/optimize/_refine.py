@@ -101,9 +101,7 @@ def refine_goal(
     base = _trial_value(pos[s, 0], pos[s, 1], points, w, other, cand, n, t2, mr)
     best_v, best_o = base, -1
     for o in range(offsets.shape[0]):
-        v = _trial_value(
-            pos[s, 0] + offsets[o, 0], pos[s, 1] + offsets[o, 1], points, w, other, cand, n, t2, mr
-        )
+        v = _trial_value(pos[s, 0] + offsets[o, 0], pos[s, 1] + offsets[o, 1], points, w, other, cand, n, t2, mr)
         if v < best_v - 1e-13:
             best_v, best_o = v, o
     if best_o >= 0:

@@ -21,9 +21,7 @@ from dtnt_pipeline.optimize._arrays import copy_2d, fill_1d, fill_2d
 
 
 @numba.njit(cache=True, nogil=True)
-def _fde_term(
-    pos: np.ndarray, points: np.ndarray, w: np.ndarray, i: int, grad: np.ndarray, scale: float
-) -> float:
+def _fde_term(pos: np.ndarray, points: np.ndarray, w: np.ndarray, i: int, grad: np.ndarray, scale: float) -> float:
     """w_i * distance from point i to its nearest goal; adds scale * its gradient to that goal's grad."""
     best = np.inf
     arg = 0

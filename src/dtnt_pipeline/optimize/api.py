@@ -75,9 +75,7 @@ def optimize_goal_set(
     validate_objective(k, miss_threshold_m, mr_weight)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    points, weights = prepare_heatmap(
-        goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m
-    )
+    points, weights = prepare_heatmap(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
     rng = np.random.default_rng(seed)
     t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
     if k >= points.shape[0]:
@@ -86,9 +84,7 @@ def optimize_goal_set(
         cells = cell_centres(points, int(subdivide))
         out = default_goals(points, weights, k=int(k), t2=t2, mr=mr, budget=budget, rng=rng, cells=cells)
     else:
-        out, _ = hill_climb(
-            points, weights, k=int(k), budget=budget, rng=rng, t2=t2, mr=mr, restarts=restarts
-        )
+        out, _ = hill_climb(points, weights, k=int(k), budget=budget, rng=rng, t2=t2, mr=mr, restarts=restarts)
     return _result(out, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method=method)
 
 
@@ -123,15 +119,11 @@ def neighbourhood_search(
         raise ValueError(f"num_perturbations must be a non-negative integer, got {num_perturbations!r}")
     validate_objective(start.shape[0], miss_threshold_m, mr_weight)
     budget = Budget(None, int(num_perturbations) + 1)
-    points, weights = prepare_heatmap(
-        goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m
-    )
+    points, weights = prepare_heatmap(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
     state = _rng.new_state(rng if rng is not None else np.random.default_rng(seed))
     t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
     best, _ = climb(
         start, points, weights, budget, state,
         t2=t2, mr=mr, move_prob=move_prob, step_m=step_m, accept_prob=accept_prob,
     )  # fmt: skip
-    return _result(
-        best, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method="neighbourhood"
-    )
+    return _result(best, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method="neighbourhood")

@@ -31,9 +31,7 @@ def validate_heatmap(goals: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, 
     if goals_arr.ndim != 2 or goals_arr.shape[1] != 2:
         raise ValueError(f"goals must have shape (N, 2), got {goals_arr.shape}")
     if probs_arr.shape != (goals_arr.shape[0],):
-        raise ValueError(
-            f"probs must have shape ({goals_arr.shape[0]},) to match goals, got {probs_arr.shape}"
-        )
+        raise ValueError(f"probs must have shape ({goals_arr.shape[0]},) to match goals, got {probs_arr.shape}")
     if goals_arr.shape[0] == 0:
         raise ValueError("the heatmap is empty (N = 0 goals)")
     if not np.all(np.isfinite(goals_arr)):

@@ -10,9 +10,9 @@ from __future__ import annotations
 import functools
 import os
 import re
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.parsers import expat
 
 import numpy as np
 
@@ -64,27 +64,77 @@ def _bool_tag(value: str | None) -> bool:
 
 
 def parse_city_map(path: str) -> CityMap:
-    """Parse an Argoverse 1 vector-map XML into lane-centerline polylines with an index."""
+    """Parse an Argoverse 1 vector-map XML into lane-centerline polylines with an index.
+
+    The XML is streamed through expat into flat lists (no element tree), then converted with numpy.
+    """
     match = MAP_FILE_PATTERN.match(Path(path).name)
     city = match.group("city") if match else Path(path).stem
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise InputError("undecodable", f"map file {path} is not valid XML: {exc}") from exc
-    node_xy = {n.get("id"): (n.get("x"), n.get("y")) for n in root.iter("node")}
-    lanes, warnings = _parse_ways(root, node_xy, path)
+    raw = _read_xml(path)
+    lanes, warnings = _lanes(raw, path)
     polylines = _to_polylines(lanes)
-    successors = {lane.lane_id: lane.successors for lane in lanes}
-    predecessors = {lane.lane_id: lane.predecessors for lane in lanes}
     return CityMap(
         city=city,
         path=path,
         polylines=polylines,
         index=MapIndex(polylines),
-        successors=successors,
-        predecessors=predecessors,
+        successors={lane.lane_id: lane.successors for lane in lanes},
+        predecessors={lane.lane_id: lane.predecessors for lane in lanes},
         warnings=tuple(warnings),
     )
+
+
+@dataclass
+class _RawMap:
+    """What the XML holds, as parsed: node ids and coordinate strings, and per way its id, tags and refs."""
+
+    node_ids: list[str] = field(default_factory=list)
+    node_x: list[str] = field(default_factory=list)
+    node_y: list[str] = field(default_factory=list)
+    ways: list[tuple[str, dict[str, list[str]], list[str]]] = field(default_factory=list)
+
+
+def _read_xml(path: str) -> _RawMap:
+    raw = _RawMap()
+    tags: dict[str, list[str]] = {}
+    refs: list[str] = []
+
+    def start(name: str, attrs: dict[str, str]) -> None:
+        nonlocal tags, refs
+        if name == "node":
+            raw.node_ids.append(attrs.get("id", ""))
+            raw.node_x.append(attrs.get("x", "nan"))
+            raw.node_y.append(attrs.get("y", "nan"))
+        elif name == "nd":
+            refs.append(attrs.get("ref", ""))
+        elif name == "tag":
+            tags.setdefault(attrs.get("k", ""), []).append(attrs.get("v", ""))
+        elif name == "way":
+            tags, refs = {}, []
+            raw.ways.append((attrs.get("lane_id", ""), tags, refs))
+
+    parser = expat.ParserCreate()
+    parser.StartElementHandler = start
+    try:
+        with open(path, "rb") as handle:
+            parser.ParseFile(handle)
+    except expat.ExpatError as exc:
+        raise InputError("undecodable", f"map file {path} is not valid XML: {exc}") from exc
+    return raw
+
+
+def _floats(values: list[str]) -> np.ndarray:
+    try:
+        return np.array(values, dtype=np.float64)
+    except ValueError:
+        return np.array([_float_or_nan(v) for v in values], dtype=np.float64)
+
+
+def _float_or_nan(value: str) -> float:
+    try:
+        return float(value)
+    except ValueError:
+        return float("nan")
 
 
 @dataclass(frozen=True)
@@ -98,35 +148,21 @@ class _Lane:
     predecessors: tuple[str, ...]
 
 
-def _parse_ways(
-    root: ET.Element, node_xy: dict[str | None, tuple[str | None, str | None]], path: str
-) -> tuple[list[_Lane], list[tuple[str, str]]]:
+def _lanes(raw: _RawMap, path: str) -> tuple[list[_Lane], list[tuple[str, str]]]:
+    xy = np.column_stack([_floats(raw.node_x), _floats(raw.node_y)])
+    node_index = {node_id: i for i, node_id in enumerate(raw.node_ids)}
     lanes: list[_Lane] = []
     warnings: list[tuple[str, str]] = []
-    for way in root.iter("way"):
-        lane_id = way.get("lane_id", "")
-        tags: dict[str, list[str]] = {}
-        for tag in way.iter("tag"):
-            tags.setdefault(tag.get("k", ""), []).append(tag.get("v", ""))
-        refs = [nd.get("ref") for nd in way.iter("nd")]
-        try:
-            points = np.array([node_xy[r] for r in refs], dtype=np.float64).reshape(-1, 2)
-        except (KeyError, ValueError):
-            warnings.append(
-                (
-                    "bad_lane",
-                    f"lane {lane_id} in {path} refers to a missing or non-numeric node; the lane was dropped",
-                )
-            )
+    for lane_id, tags, refs in raw.ways:
+        index = np.array([node_index.get(r, -1) for r in refs], dtype=np.int64)
+        if (index < 0).any():
+            warnings.append(("bad_lane", f"lane {lane_id} in {path} refers to a node that the map does not define; "
+                             "the lane was dropped"))  # fmt: skip
             continue
+        points = xy[index]
         if len(points) < 2 or not np.isfinite(points).all():
-            warnings.append(
-                (
-                    "bad_lane",
-                    f"lane {lane_id} in {path} has {len(points)} valid point(s), fewer than "
-                    "the two a centerline needs; the lane was dropped",
-                )
-            )
+            warnings.append(("bad_lane", f"lane {lane_id} in {path} has {len(points)} point(s) with valid "
+                             "coordinates, fewer than the two a centerline needs; the lane was dropped"))  # fmt: skip
             continue
         lanes.append(
             _Lane(
