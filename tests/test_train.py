@@ -86,9 +86,7 @@ def test_resume_equals_uninterrupted(small_work: Path, tmp_path: Path) -> None:
     cut = read_checkpoint(tmp_path / "cut" / "model.pt")["state_dict"]
     assert all(torch.equal(full[k], cut[k]) for k in full)
     with pytest.raises(StageError, match="training settings differ"):
-        train_stage1(
-            small_work, tmp_path / "cut", TrainConfig(**{**FAST.__dict__, "lr": 1e-2}), TINY, resume=True
-        )
+        train_stage1(small_work, tmp_path / "cut", TrainConfig(**{**FAST.__dict__, "lr": 1e-2}), TINY, resume=True)
     with pytest.raises(StageError, match="already holds a training run"):
         train_stage1(small_work, tmp_path / "cut", FAST, TINY)
 

@@ -16,11 +16,13 @@ def main() -> None:
 def _register() -> None:
     from dtnt_pipeline.cli import evaluate, goals, merge, preprocess, synth, train
     from dtnt_pipeline.cli import plot as plot_cli
+    from dtnt_pipeline.cli import pseudo_label as pseudo_label_cli
 
     main.add_command(synth.synth)
     main.add_command(preprocess.preprocess)
     main.add_command(goals.sample_goals)
     main.add_command(train.train_stage1_command)
+    main.add_command(pseudo_label_cli.pseudo_label)
     main.add_command(evaluate.evaluate)
     main.add_command(plot_cli.plot)
     main.add_command(merge.merge_manifests)

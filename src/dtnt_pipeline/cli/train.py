@@ -31,12 +31,8 @@ def _describe(record: dict[str, Any]) -> str:
 
 @click.command("train-stage1")
 @click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with vectors/ and goals/.")
-@click.option(
-    "--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics)."
-)
-@click.option(
-    "--val-data", "val_dir", type=_DIR, default=None, help="Work directory to validate on each epoch."
-)
+@click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
+@click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory to validate on each epoch.")
 @click.option("--epochs", type=click.IntRange(min=1), default=16, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True)
@@ -48,12 +44,8 @@ def _describe(record: dict[str, Any]) -> str:
     help="Learning-rate factor applied every --lr-step epochs.",
 )
 @click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True)
-@click.option(
-    "--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even)."
-)
-@click.option(
-    "--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N]."
-)
+@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even).")
+@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
@@ -110,6 +102,5 @@ def train_stage1_command(
             on_epoch=lambda r: click.echo(_describe(r)),
         )
     click.echo(
-        f"{result.run_dir / 'model.pt'}: stage-1 model after {config.epochs} epochs "
-        f"({result.epochs_run} run now)"
+        f"{result.run_dir / 'model.pt'}: stage-1 model after {config.epochs} epochs ({result.epochs_run} run now)"
     )

@@ -7,6 +7,7 @@ One pseudo-label shard per heatmap shard, rows in the same order. Each sample's 
 
 from __future__ import annotations
 
+import functools
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,16 +72,30 @@ def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs:
     }
 
 
+@functools.lru_cache(maxsize=1)
+def warm_up(method: str) -> None:
+    """Compile (or load from cache) the optimiser's numba kernels once per process, outside any time budget."""
+    from dtnt_pipeline.optimize import optimize_goal_set
+
+    grid = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0)), axis=-1).reshape(-1, 2)
+    for mr_weight in (1.0, 0.5, 0.0):
+        optimize_goal_set(grid, np.full(len(grid), 1 / len(grid)), k=2, mr_weight=mr_weight, time_ms=None,
+                          max_evals=50, method=method)  # fmt: skip
+
+
 def process_shard(task: ShardTask) -> ShardOutput:
     """Optimise the goal set of every heatmap in one shard."""
     config: PseudoLabelConfig = task.config
+    warm_up(config.method)
     rows: list[dict[str, Any]] = []
     errors: list[ErrorRecord] = []
+    num_samples = 0
     for name in task.units:
         path = Path(config.heatmaps_dir) / name
         table = pq.read_table(path, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS])
         goal_off, goal_xy = ragged(table.column(H.GOALS))
         prob_off, prob = ragged(table.column(H.PROBS))
+        num_samples += table.num_rows
         for i, sid in enumerate(table.column(H.SAMPLE_ID).to_pylist()):
             goals = goal_xy[goal_off[i] : goal_off[i + 1]]
             probs = prob[prob_off[i] : prob_off[i + 1]]
@@ -96,7 +111,7 @@ def process_shard(task: ShardTask) -> ShardOutput:
                 )
                 continue
             rows.append(_optimise_row(config, sid, goals, probs))
-    return ShardOutput(table=rows_to_table(rows, PL.ARROW_SCHEMA), errors=errors, num_inputs=len(task.units))
+    return ShardOutput(table=rows_to_table(rows, PL.ARROW_SCHEMA), errors=errors, num_inputs=num_samples)
 
 
 def pseudo_label(
@@ -110,12 +125,24 @@ def pseudo_label(
     shard_index: int | None = None,
     num_shards: int | None = None,
 ) -> StageResult:
-    """Run the optimiser over `config.heatmaps_dir` into `data_dir/pseudo_labels/`."""
-    upstream = require_stage(Path(config.heatmaps_dir), H.STAGE, H.SCHEMA_VERSION)
-    units = [p.name for p in shard_files(Path(config.heatmaps_dir))]
+    """Run the optimiser over `config.heatmaps_dir` into `data_dir/pseudo_labels/`.
+
+    Heatmap shards carry the names of the vectors shards. A split job (--num-shards) reads only its own heatmap
+    shards, which its heatmap step has just written, so it does not wait for the other jobs' heatmaps.
+    """
+    heatmaps_dir = Path(config.heatmaps_dir)
+    if num_shards is None:
+        upstream = require_stage(heatmaps_dir, H.STAGE, H.SCHEMA_VERSION)
+        units = [p.name for p in shard_files(heatmaps_dir)]
+        upstream_hash = manifest_hash(upstream)
+        upstream_hashes = {H.STAGE: upstream_hash, **upstream.get("upstream", {})}
+    else:
+        vectors = require_stage(Path(data_dir) / "vectors", "vectors", 1)
+        units = [p.name for p in shard_files(Path(data_dir) / "vectors")]
+        upstream_hash = f"split:{manifest_hash(vectors)}"
+        upstream_hashes = {"vectors": manifest_hash(vectors)}
     if not units:
-        raise StageError(f"{config.heatmaps_dir} holds no heatmap shards")
-    upstream_hash = manifest_hash(upstream)
+        raise StageError(f"{heatmaps_dir} holds no heatmap shards")
     run = StageRun(
         stage=PL.STAGE,
         schema_version=PL.SCHEMA_VERSION,
@@ -126,7 +153,7 @@ def pseudo_label(
         schema=PL.ARROW_SCHEMA,
         shard_size=1,
         input_fingerprint=upstream_hash,
-        upstream={H.STAGE: upstream_hash, **upstream.get("upstream", {})},
+        upstream=upstream_hashes,
         shard_index=shard_index,
         num_shards=num_shards,
     )

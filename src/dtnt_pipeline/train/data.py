@@ -105,8 +105,7 @@ def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = Fal
     trained = meta.get("data_hashes", {})
     if same_data and trained != info.hashes:
         raise StageError(
-            f"{data_dir} is not the dataset the checkpoint was trained on (manifest hashes {info.hashes} vs "
-            f"{trained})"
+            f"{data_dir} is not the dataset the checkpoint was trained on (manifest hashes {info.hashes} vs {trained})"
         )
     return info
 

@@ -147,9 +147,7 @@ def _progress(total: int, epoch: int, epochs: int, enabled: bool | None) -> Any:
     return tqdm(total=total, desc=f"epoch {epoch}/{epochs}", unit="sample", disable=disable, leave=False)
 
 
-def train_epoch(
-    state: _State, batches: Iterable[Stage1Batch], device: torch.device, bar: Any
-) -> dict[str, Any]:
+def train_epoch(state: _State, batches: Iterable[Stage1Batch], device: torch.device, bar: Any) -> dict[str, Any]:
     """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion; returns the mean loss parts."""
     state.model.train()
     sums: dict[str, float] = {}
@@ -196,9 +194,7 @@ def train_stage1(
     if info.future_steps == 0:
         raise StageError(f"{data_dir} has no future trajectories to train on (a test split?)")
     if val is not None and val.future_steps not in (0, info.future_steps):
-        raise StageError(
-            f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}"
-        )
+        raise StageError(f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}")
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
     device = resolve_device(config.device)
     _prepare_run_dir(run_dir, resume, overwrite)
@@ -231,9 +227,7 @@ def train_stage1(
         log.append(record)
         if on_epoch is not None:
             on_epoch(record)
-    save_checkpoint(
-        run_dir / MODEL_FILE, {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch}
-    )
+    save_checkpoint(run_dir / MODEL_FILE, {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch})
     return TrainResult(run_dir, config.epochs - start_epoch, record)
 
 

@@ -1,0 +1,92 @@
+"""`dtnt pseudo-label`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from dtnt_pipeline.cli.common import report, run_options, stage_errors
+from dtnt_pipeline.io.executor import make_executor
+
+
+@click.command("pseudo-label")
+@click.option(
+    "--data",
+    "data_dir",
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Work directory with vectors/ and goals/.",
+)
+@click.option(
+    "--checkpoint",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Stage-1 model.pt from `dtnt train-stage1`.",
+)
+@click.option(
+    "--time-ms",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=None,
+    help="Optimiser wall-clock budget per sample [default: 100, or none when --max-evals is given].",
+)
+@click.option(
+    "--max-evals",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Goal sets evaluated per sample; without --time-ms the result is exactly reproducible.",
+)
+@click.option(
+    "--mr-weight",
+    type=click.FloatRange(0.0, 1.0),
+    default=1.0,
+    show_default=True,
+    help="Objective: mr_weight x E[miss] + (1 - mr_weight) x E[minFDE].",
+)
+@click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
+@click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True)
+@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Base seed (each sample derives its own).")
+@click.option(
+    "--device",
+    type=click.Choice(["auto", "cpu", "cuda"]),
+    default="auto",
+    show_default=True,
+    help="Where stage 1 runs (the optimiser runs on the CPU workers).",
+)
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@run_options
+def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_evals: int | None, mr_weight: float,
+                 k: int, method: str, miss_threshold_m: float, seed: int, device: str, batch_size: int,
+                 workers: int, overwrite: bool, max_error_rate: float, fail_fast: bool, executor: str,
+                 scheduler: str | None, shard_index: int | None, num_shards: int | None) -> None:  # fmt: skip
+    """Stage-1 heatmaps (DATA/heatmaps/) and the offline optimiser's goal sets (DATA/pseudo_labels/).
+
+    \b
+    Example:
+      dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --time-ms 100 --workers 2
+      dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --max-evals 20000 --seed 0
+    """
+    import torch
+
+    from dtnt_pipeline.heatmaps.run import HeatmapConfig, file_sha256, heatmaps_stage, threads_per_worker
+    from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig
+    from dtnt_pipeline.optimize.pseudo_label import pseudo_label as run_pseudo_label
+
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    budget = time_ms if time_ms is not None or max_evals is not None else 100.0
+    pool = make_executor(executor, workers, scheduler)
+    with stage_errors():
+        heat_cfg = HeatmapConfig(checkpoint=str(checkpoint.resolve()), checkpoint_sha256=file_sha256(checkpoint),
+                                 data_dir=str(data_dir.resolve()), batch_size=batch_size, device=device,
+                                 threads_per_worker=threads_per_worker(workers))  # fmt: skip
+        heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if device == "cuda" else pool,
+                              overwrite=overwrite, shard_index=shard_index, num_shards=num_shards)  # fmt: skip
+        report(heat, max_error_rate, noun="heatmaps")
+        label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,
+                                      mr_weight=mr_weight, time_ms=budget, max_evals=max_evals, seed=seed,
+                                      method=method)  # fmt: skip
+        labels = run_pseudo_label(label_cfg, data_dir, executor=pool, overwrite=overwrite, fail_fast=fail_fast,
+                                  shard_index=shard_index, num_shards=num_shards)  # fmt: skip
+    report(labels, max_error_rate, noun="pseudo-labels")

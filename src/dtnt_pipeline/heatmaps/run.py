@@ -1,0 +1,136 @@
+"""The online half of `dtnt pseudo-label`: stage-1 heatmaps over WORK/vectors + WORK/goals -> WORK/heatmaps.
+
+One heatmap shard per vectors shard (same name, same row order, samples without goals left out). The model
+is loaded once per worker process; each worker uses `threads_per_worker` torch threads.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import itertools
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.heatmaps import schema as H
+from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+
+STAGE_DIR = "heatmaps"
+
+
+@dataclass(frozen=True)
+class HeatmapConfig:
+    """Settings of the heatmap stage (hashed into the manifest; the checkpoint by content hash)."""
+
+    checkpoint: str
+    checkpoint_sha256: str
+    data_dir: str
+    min_prob: float = 1e-5
+    batch_size: int = 64
+    device: str = "cpu"
+    threads_per_worker: int = 1
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes (names a checkpoint in manifests)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@functools.lru_cache(maxsize=2)
+def _model(checkpoint: str, sha256: str, device: str) -> Any:
+    del sha256  # part of the cache key: a replaced checkpoint is loaded again
+    from dtnt_pipeline.model.inference import load_stage1
+
+    return load_stage1(checkpoint, device)
+
+
+def _rows(sample_ids: list[str], heatmaps: list[tuple[np.ndarray, np.ndarray]], min_prob: float,
+          lanes_kept: np.ndarray) -> list[dict[str, Any]]:  # fmt: skip
+    rows = []
+    for i, (sid, (goals, probs)) in enumerate(zip(sample_ids, heatmaps, strict=True)):
+        keep = probs >= min_prob
+        rows.append({
+            H.SAMPLE_ID: sid,
+            H.GOALS: goals[keep].astype(np.float32),
+            H.PROBS: probs[keep].astype(np.float32),
+            H.NUM_CANDIDATES: len(goals),
+            H.LANES_KEPT: int(lanes_kept[i]),
+        })  # fmt: skip
+    return rows
+
+
+def process_shard(task: ShardTask) -> ShardOutput:
+    """Heatmaps of every sample of one (vectors, goals) shard pair."""
+    import torch
+
+    from dtnt_pipeline.model.batch import collate
+    from dtnt_pipeline.model.inference import heatmap_tensors
+    from dtnt_pipeline.train.data import GOALS_DIR, VECTORS_DIR, read_pair
+
+    config: HeatmapConfig = task.config
+    torch.set_num_threads(config.threads_per_worker)
+    model = _model(config.checkpoint, config.checkpoint_sha256, config.device)
+    rows: list[dict[str, Any]] = []
+    for name in task.units:
+        vectors, goals = read_pair(Path(config.data_dir) / VECTORS_DIR / name, Path(config.data_dir) / GOALS_DIR / name)
+        for start in range(0, vectors.num_rows, config.batch_size):
+            batch = collate(vectors.slice(start, config.batch_size), goals.slice(start, config.batch_size),
+                            model.config.future_steps, model.config.layout).to(config.device)  # fmt: skip
+            heat = heatmap_tensors(model, batch)
+            probs = heat.probs.cpu().numpy()
+            xy = batch.goals.cpu().numpy()
+            off = batch.goal_offsets.cpu().numpy()
+            per_sample = [(xy[a:b], probs[a:b]) for a, b in itertools.pairwise(off)]
+            rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, heat.lane_keep.sum(1).cpu().numpy()))
+    return ShardOutput(table=rows_to_table(rows, H.ARROW_SCHEMA), num_inputs=len(rows))
+
+
+def heatmaps_stage(
+    config: HeatmapConfig,
+    *,
+    executor: Any = None,
+    overwrite: bool = False,
+    progress: bool | None = None,
+    shard_index: int | None = None,
+    num_shards: int | None = None,
+) -> StageResult:
+    """Run stage 1 over `config.data_dir` into `data_dir/heatmaps/`."""
+    from dtnt_pipeline.model.inference import read_checkpoint
+    from dtnt_pipeline.train.data import check_dataset
+
+    data_dir = Path(config.data_dir)
+    try:
+        meta = read_checkpoint(config.checkpoint)
+    except Exception as exc:  # torch raises several unpickling error types for a damaged file
+        raise StageError(f"cannot use --checkpoint {config.checkpoint}: {exc}") from exc
+    info = check_dataset(meta, data_dir)
+    run = StageRun(
+        stage=H.STAGE,
+        schema_version=H.SCHEMA_VERSION,
+        out_dir=data_dir / STAGE_DIR,
+        units=[vectors.name for vectors, _ in info.pairs],
+        process=process_shard,
+        config=config,
+        schema=H.ARROW_SCHEMA,
+        shard_size=1,
+        input_fingerprint=f"{info.hashes}|{config.checkpoint_sha256}",
+        upstream=dict(info.hashes),
+        shard_index=shard_index,
+        num_shards=num_shards,
+    )
+    return run_stage(run, executor=executor, overwrite=overwrite, progress=progress)
+
+
+def threads_per_worker(workers: int) -> int:
+    """Torch threads for each of `workers` processes so that they share the machine's cores."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))

@@ -1,0 +1,97 @@
+"""dtnt pseudo-label on real Argoverse 1 samples: heatmaps, optimised goal sets, determinism across workers."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
+from dtnt_pipeline.io.arrow import row_array
+from dtnt_pipeline.io.manifest import read_manifest
+from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
+from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from tests.helpers import invoke, same_table, stage_rows
+
+
+@pytest.fixture(scope="module")
+def trained(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(work dir with vectors + goals of 12 real samples in 3 shards, a 1-epoch stage-1 checkpoint)."""
+    base = tmp_path_factory.mktemp("pl")
+    csvs = tuple(str(p) for p in sorted((av1_dir / "train_like").glob("*.csv"))[:12])
+    preprocess(PreprocessConfig("argoverse1", csvs, str(av1_dir / "map_files"), shard_size=4), base / "work",
+               progress=False)  # fmt: skip
+    sample_goals_stage(GoalConfig(), base / "work", progress=False)
+    code, out = invoke(["train-stage1", "--data", str(base / "work"), "--out", str(base / "run"), "--epochs", "1",
+                        "--hidden", "16", "--batch-size", "4", "--device", "cpu"])  # fmt: skip
+    assert code == 0, out
+    return base / "work", base / "run" / "model.pt"
+
+
+def _pseudo_label(work: Path, checkpoint: Path, *extra: str) -> None:
+    code, out = invoke(["pseudo-label", "--data", str(work), "--checkpoint", str(checkpoint), "--max-evals", "400",
+                        "--device", "cpu", *extra])  # fmt: skip
+    assert code == 0, out
+    assert "12 heatmaps written" in out and "12 pseudo-labels written" in out
+
+
+def test_heatmaps_are_thresholded_candidates(trained: tuple[Path, Path]) -> None:
+    work, checkpoint = trained
+    _pseudo_label(work, checkpoint)
+    heat = stage_rows(work / "heatmaps")
+    goals = stage_rows(work / "goals")
+    assert heat.column("sample_id").to_pylist() == goals.column("sample_id").to_pylist()
+    for i in range(heat.num_rows):
+        probs = row_array(heat.column("probs"), i)
+        points = row_array(heat.column("goals"), i)
+        candidates = row_array(goals.column("goals"), i)
+        assert probs.min() >= 1e-5 and probs.sum() <= 1.0 + 1e-4 and len(points) == len(probs)
+        as_set = {tuple(p) for p in np.round(candidates, 3)}
+        assert all(tuple(p) in as_set for p in np.round(points, 3))
+        assert heat.column("num_candidates")[i].as_py() == len(candidates)
+    manifest = read_manifest(work / "pseudo_labels")
+    assert manifest is not None and manifest["complete"] and manifest["counts"]["rows"] == 12
+
+
+def test_pseudo_labels_have_k_goals_and_true_expected_errors(trained: tuple[Path, Path]) -> None:
+    work, checkpoint = trained
+    _pseudo_label(work, checkpoint)
+    labels = stage_rows(work / "pseudo_labels")
+    heat = stage_rows(work / "heatmaps")
+    for i in range(labels.num_rows):
+        goal_set = row_array(labels.column("goals"), i).astype(np.float64)
+        assert goal_set.shape == (6, 2)
+        points, weights = prepare_heatmap(row_array(heat.column("goals"), i).astype(np.float64),
+                                          row_array(heat.column("probs"), i).astype(np.float64),
+                                          min_prob=1e-3, subdivide=3, cell_size_m=1.0)  # fmt: skip
+        miss, fde = expected_errors(goal_set[None], points, weights, miss_threshold_m=2.0)
+        assert labels.column("expected_miss_rate")[i].as_py() == pytest.approx(float(miss[0]), abs=1e-6)
+        assert labels.column("expected_fde_m")[i].as_py() == pytest.approx(float(fde[0]), abs=1e-4)
+        assert labels.column("evaluations")[i].as_py() > 0
+
+
+def test_workers_do_not_change_pseudo_labels(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    work, checkpoint = trained
+    copy = tmp_path / "copy"
+    shutil.copytree(work, copy, ignore=shutil.ignore_patterns("heatmaps", "pseudo_labels"))
+    _pseudo_label(work, checkpoint, "--workers", "1")
+    _pseudo_label(copy, checkpoint, "--workers", "2")
+    for stage in ("heatmaps", "pseudo_labels"):
+        a, b = stage_rows(work / stage), stage_rows(copy / stage)
+        if stage == "pseudo_labels":  # wall-clock time differs, everything else must not
+            a, b = a.drop_columns(["time_ms"]), b.drop_columns(["time_ms"])
+        assert same_table(a, b), stage
+    files = sorted(p.name for p in (copy / "pseudo_labels").glob("part-*.parquet"))
+    assert files == ["part-00000.parquet", "part-00001.parquet", "part-00002.parquet"]
+    assert pq.ParquetFile(copy / "pseudo_labels" / files[0]).metadata.num_rows == 4
+
+
+def test_mismatched_checkpoint_is_refused(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    work, _ = trained
+    bogus = tmp_path / "model.pt"
+    bogus.write_bytes(b"not a checkpoint")
+    code, out = invoke(["pseudo-label", "--data", str(work), "--checkpoint", str(bogus), "--device", "cpu"])
+    assert code == 1 and "error: cannot use --checkpoint" in out
