@@ -82,3 +82,21 @@ def test_unknown_sample_is_refused(work: Path, tmp_path: Path) -> None:
     pq.write_table(table, tmp_path / "bad.parquet")
     with pytest.raises(StageError, match="not in the data"):
         evaluate(work / "vectors", tmp_path / "bad.parquet")
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_plots(work: Path, tmp_path: Path) -> None:
+    first = _write(work, [(3.0, 0.0), (0.0, 1.5)], [0.5, 0.5], "plot-a.parquet")
+    second = _write(work, [(0.5, 0.0)], [1.0], "plot-b.parquet")
+    code, text = invoke(["evaluate", "--data", str(work), "--predictions", str(first), "--also", str(second),
+                         "--plots", str(tmp_path / "figs")])  # fmt: skip
+    assert code == 0, text
+    for name in ("fde_histogram.png", "best.png", "worst.png"):
+        width, height = _png_size(tmp_path / "figs" / name)
+        assert width > 300 and height > 200
+    assert not (tmp_path / "figs" / "mr_vs_budget.png").exists()  # no heatmaps in this work dir

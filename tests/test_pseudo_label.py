@@ -95,3 +95,14 @@ def test_mismatched_checkpoint_is_refused(trained: tuple[Path, Path], tmp_path: 
     bogus.write_bytes(b"not a checkpoint")
     code, out = invoke(["pseudo-label", "--data", str(work), "--checkpoint", str(bogus), "--device", "cpu"])
     assert code == 1 and "error: cannot use --checkpoint" in out
+
+
+def test_mr_against_budget_curve(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    from dtnt_pipeline.evaluation.report_plots import BUDGETS_MS, mr_against_budget
+
+    work, checkpoint = trained
+    _pseudo_label(work, checkpoint)
+    curves = mr_against_budget(work, budgets_ms=BUDGETS_MS[:2], max_samples=6)
+    assert set(curves) == {"optimiser (default)", "hill-climb", "NMS"}
+    assert len(curves["optimiser (default)"]) == 2 and len(curves["NMS"]) == 1
+    assert all(0.0 <= v <= 1.0 for values in curves.values() for v in values)

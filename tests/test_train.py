@@ -158,6 +158,7 @@ def test_cli_train_stage1_one_epoch_on_real_samples(all_work: Path, tmp_path: Pa
     assert result.exit_code == 0, result.output
     assert "epoch 1: loss" in result.output and "val goal NLL" in result.output
     assert (out / "model.pt").exists() and (out / "checkpoints" / "epoch-001.pt").exists()
+    assert (out / "loss_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (record,) = read_metrics(out)
     assert record["train"]["samples"] == 43 and record["val"]["samples"] == 43
     assert {"goal_nll", "top1_fde_m", "lane_filter_recall"} <= set(record["val"])

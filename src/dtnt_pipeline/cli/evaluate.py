@@ -33,12 +33,28 @@ from dtnt_pipeline.io.atomic import write_json_atomic
     help="Write the report here as JSON (it is always printed).",
 )
 @click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
-def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float) -> None:
+@click.option(
+    "--plots",
+    "plots_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Write figures here: FDE histograms, best/worst samples, MR against the optimiser's budget.",
+)
+@click.option(
+    "--also",
+    "also",
+    multiple=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="More predictions files (other selectors) to add to the FDE histogram of --plots.",
+)
+def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float,
+             plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
     """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); Waymo MR for Waymo data.
 
     \b
     Example:
       dtnt evaluate --data work/ --predictions predictions.parquet --truth synth/truth.parquet --out metrics.json
+      dtnt evaluate --data work/ --predictions setpred.parquet --also nms.parquet --plots figures/
     """
     from dtnt_pipeline.evaluation.evaluate import evaluate as run_evaluate
 
@@ -48,3 +64,9 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
         out.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out, report)
     click.echo(json.dumps(report, indent=2, sort_keys=True))
+    if plots_dir is not None:
+        from dtnt_pipeline.evaluation.report_plots import write_report_plots
+
+        with stage_errors():
+            for path in write_report_plots(data_dir, [predictions, *also], plots_dir):
+                click.echo(f"wrote {path}", err=True)

@@ -104,3 +104,14 @@ def train_stage1_command(
     click.echo(
         f"{result.run_dir / 'model.pt'}: stage-1 model after {config.epochs} epochs ({result.epochs_run} run now)"
     )
+    write_loss_curves(result.run_dir)
+
+
+def write_loss_curves(run_dir: Path) -> None:
+    """RUN_DIR/loss_curves.png from RUN_DIR/metrics.jsonl (every numeric field against the epoch)."""
+    from dtnt_pipeline.viz.figures import plot_loss_curves
+
+    metrics = run_dir / "metrics.jsonl"
+    if metrics.exists() and metrics.stat().st_size:
+        plot_loss_curves(metrics, run_dir / "loss_curves.png")
+        click.echo(f"wrote {run_dir / 'loss_curves.png'}")

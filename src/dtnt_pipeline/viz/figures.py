@@ -250,8 +250,9 @@ def plot_mr_vs_budget(
 def read_metrics_jsonl(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(epochs (R,), {field: (R,) float64, NaN where a line lacks it}) from a metrics.jsonl.
 
-    Lines are JSON objects with "epoch"; every other numeric (non-bool) field is kept. Blank lines and lines
-    without an epoch are skipped; a line that is not a JSON object raises StageError.
+    Lines are JSON objects with "epoch"; every other numeric (non-bool) field is kept, nested sections flattened
+    ("train" fields keep their names, "val" fields get a "val_" prefix; sample counts are left out). Blank lines
+    and lines without an epoch are skipped; a line that is not a JSON object raises StageError.
     """
     records = []
     for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
@@ -264,11 +265,26 @@ def read_metrics_jsonl(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         if not isinstance(record, dict):
             raise StageError(f"{path}:{number}: expected a JSON object")
         if _is_number(record.get("epoch")):
-            records.append(record)
+            records.append(_flatten(record))
     fields = sorted({k for r in records for k, v in r.items() if k != "epoch" and _is_number(v)})
     epochs = np.array([float(r["epoch"]) for r in records])
     columns = {f: np.array([float(r[f]) if _is_number(r.get(f)) else np.nan for r in records]) for f in fields}
     return epochs, columns
+
+
+SKIPPED_FIELDS = ("samples",)  # counts, not curves
+
+
+def _flatten(record: dict[str, object]) -> dict[str, object]:
+    """Nested sections become prefixed fields: {"train": {"loss": x}} -> "loss", {"val": {...}} -> "val_loss"."""
+    flat: dict[str, object] = {}
+    for key, value in record.items():
+        if isinstance(value, dict):
+            prefix = "" if key == "train" else f"{key}_"
+            flat.update({f"{prefix}{k}": v for k, v in value.items() if k not in SKIPPED_FIELDS})
+        elif key not in SKIPPED_FIELDS:
+            flat[key] = value
+    return flat
 
 
 def _is_number(value: object) -> bool:

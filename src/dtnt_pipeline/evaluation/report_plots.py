@@ -1,0 +1,83 @@
+"""Figures of `dtnt evaluate --plots DIR`: FDE histograms per selector, MR against the optimiser's budget,
+the best and worst samples."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.evaluate import load_ground_truth
+from dtnt_pipeline.evaluation.nms import nms_select
+from dtnt_pipeline.heatmaps import schema as H
+from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.manifest import read_table
+
+BUDGETS_MS = (5.0, 20.0, 50.0, 100.0)
+
+
+def _selector(path: Path) -> str:
+    values = pq.read_table(path, columns=[P.SELECTOR]).column(P.SELECTOR).unique().to_pylist()
+    return str(values[0]) if len(values) == 1 else path.stem
+
+
+def mr_against_budget(
+    data_dir: Path, *, k: int = 6, budgets_ms: Sequence[float] = BUDGETS_MS, max_samples: int = 200,
+    miss_threshold_m: float = 2.0, nms_threshold_m: float = 2.0, seed: int = 0,
+) -> dict[str, list[float]]:  # fmt: skip
+    """Miss rate of the goal sets chosen on WORK/heatmaps against the true endpoints, per optimiser budget.
+
+    Returns {"optimiser (default)": [MR per budget], "hill-climb": [...], "NMS": [MR]} over the first
+    `max_samples` samples with a heatmap and a future (the goals' endpoint error, so no trajectory model is run).
+    """
+    from dtnt_pipeline.optimize import optimize_goal_set
+
+    heat = read_table(Path(data_dir) / H.STAGE, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS]).slice(0, max_samples)
+    gt = load_ground_truth(Path(data_dir) / "vectors")
+    row_of = {sid: i for i, sid in enumerate(gt.sample_ids)}
+    goal_off, goal_xy = ragged(heat.column(H.GOALS))
+    prob_off, prob = ragged(heat.column(H.PROBS))
+    rows, ends = [], []
+    for i, sid in enumerate(heat.column(H.SAMPLE_ID).to_pylist()):
+        b = row_of[sid]
+        valid = np.flatnonzero(gt.valid[b])
+        if len(valid) and goal_off[i + 1] > goal_off[i]:
+            rows.append(i)
+            ends.append(gt.future_m[b, valid[-1]])
+    curves: dict[str, list[float]] = {"optimiser (default)": [], "hill-climb": []}
+    for method, name in (("default", "optimiser (default)"), ("hill-climb", "hill-climb")):
+        for budget in budgets_ms:
+            misses = []
+            for i, end in zip(rows, ends, strict=True):
+                goals = goal_xy[goal_off[i] : goal_off[i + 1]].astype(np.float64)
+                probs = prob[prob_off[i] : prob_off[i + 1]].astype(np.float64)
+                result = optimize_goal_set(goals, probs, k=k, time_ms=budget, method=method, seed=seed,
+                                           miss_threshold_m=miss_threshold_m)  # fmt: skip
+                misses.append(np.linalg.norm(result.goals - end, axis=1).min() > miss_threshold_m)
+            curves[name].append(float(np.mean(misses)) if misses else float("nan"))
+    nms = []
+    for i, end in zip(rows, ends, strict=True):
+        goals = goal_xy[goal_off[i] : goal_off[i + 1]]
+        chosen = nms_select(goals, prob[prob_off[i] : prob_off[i + 1]], k=k, threshold_m=nms_threshold_m)
+        nms.append(np.linalg.norm(goals[chosen] - end, axis=1).min() > miss_threshold_m)
+    curves["NMS"] = [float(np.mean(nms)) if nms else float("nan")]
+    return curves
+
+
+def write_report_plots(data_dir: Path, predictions: Sequence[Path], out_dir: Path) -> list[Path]:
+    """fde_histogram.png (one histogram per predictions file, named by its selector), best.png / worst.png of
+    the first file, and mr_vs_budget.png when WORK/heatmaps exists. Returns the paths written."""
+    from dtnt_pipeline.viz.figures import per_sample_min_fde, plot_best_worst, plot_fde_histogram, plot_mr_vs_budget
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fde = {_selector(p): np.array(list(per_sample_min_fde(data_dir, p).values())) for p in predictions}
+    written = [out_dir / "fde_histogram.png"]
+    plot_fde_histogram(fde, written[0])
+    written += plot_best_worst(data_dir, predictions[0], out_dir)
+    if (Path(data_dir) / H.STAGE / "manifest.json").exists():
+        plot_mr_vs_budget(list(BUDGETS_MS), mr_against_budget(data_dir), out_dir / "mr_vs_budget.png")
+        written.append(out_dir / "mr_vs_budget.png")
+    return written
