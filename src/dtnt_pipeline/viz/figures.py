@@ -12,6 +12,7 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -275,9 +276,9 @@ def read_metrics_jsonl(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 SKIPPED_FIELDS = ("samples",)  # counts, not curves
 
 
-def _flatten(record: dict[str, object]) -> dict[str, object]:
+def _flatten(record: dict[str, Any]) -> dict[str, Any]:
     """Nested sections become prefixed fields: {"train": {"loss": x}} -> "loss", {"val": {...}} -> "val_loss"."""
-    flat: dict[str, object] = {}
+    flat: dict[str, Any] = {}
     for key, value in record.items():
         if isinstance(value, dict):
             prefix = "" if key == "train" else f"{key}_"
