@@ -12,6 +12,7 @@ import torch
 
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
+from dtnt_pipeline.model.goal import pruned_softmax
 from dtnt_pipeline.model.inference import (
     complete_trajectories,
     heatmap_tensors,
@@ -22,7 +23,7 @@ from dtnt_pipeline.model.loss import goal_nll, stage1_loss
 from dtnt_pipeline.model.segments import chunk_layout, segment_argmax, segment_log_softmax, to_padded
 from dtnt_pipeline.model.stage1 import MASKED_LOGIT, Stage1Config, Stage1Model
 from dtnt_pipeline.train.data import open_dataset, read_pair
-from stage1_data import av1_work_dir
+from tests.stage1_data import av1_work_dir
 
 SMALL = Stage1Config(hidden=32)
 
@@ -44,9 +45,7 @@ def tables(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> tuple[pa.
     return pa.concat_tables([v for v, _ in pairs]), pa.concat_tables([g for _, g in pairs])
 
 
-def make_batch(
-    tables: tuple[pa.Table, pa.Table], rows: list[int], config: Stage1Config = SMALL
-) -> Stage1Batch:
+def make_batch(tables: tuple[pa.Table, pa.Table], rows: list[int], config: Stage1Config = SMALL) -> Stage1Batch:
     vectors, goals = tables
     return collate(vectors.take(rows), goals.take(rows), config.future_steps, config.layout)
 
@@ -87,9 +86,7 @@ def test_feature_layout_blocks_are_disjoint_and_typed() -> None:
     )
     assert lane[0, layout.columns("kind")].tolist()[0] == 1.0
     assert lane[0, layout.columns("turn")].tolist() == [0.0, 0.0, 1.0]
-    assert (
-        lane[0, layout.columns("lane_type")].tolist()[-1] == 1.0
-    )  # out-of-range codes clip to the last class
+    assert lane[0, layout.columns("lane_type")].tolist()[-1] == 1.0  # out-of-range codes clip to the last class
     assert lane[0, layout.columns("index")].tolist() == pytest.approx([0.3])
     assert FeatureLayout().width == Stage1Config(hidden=256).layout.width  # independent of the hidden width
 
@@ -139,7 +136,7 @@ def test_forward_shapes_and_lane_mask(tables: tuple[pa.Table, pa.Table]) -> None
 
 def test_folded_goal_scorer_equals_plain_attention(tables: tuple[pa.Table, pa.Table]) -> None:
     batch = make_batch(tables, [5, 6, 7])
-    net = model(Stage1Config(hidden=32, goal_chunk=100))
+    net = model(Stage1Config(hidden=32, goal_chunk=100, goal_key_buckets=1))  # one bucket: padded keys
     with torch.no_grad():
         ctx = net.encode(batch)
         flat = net.goal_logits(ctx, batch.goals, batch.goal_sample)
@@ -154,7 +151,7 @@ def test_padding_does_not_change_outputs(tables: tuple[pa.Table, pa.Table]) -> N
     sizes = _lengths(vectors, "map_vectors") + _lengths(goals, "goals")
     small, big = int(np.argmin(sizes)), [int(i) for i in np.argsort(sizes)[-2:]]
     alone, mixed = make_batch(tables, [small]), make_batch(tables, [big[0], small, big[1]])
-    net = model(Stage1Config(hidden=32, goal_chunk=64))
+    net = model(Stage1Config(hidden=32, goal_chunk=64, goal_key_buckets=1))  # one bucket: padded keys
     goals_k = torch.tensor([[[0.0, 10.0], [3.0, 25.0]]])
     with torch.no_grad():
         a, b = net(alone), net(mixed)
@@ -187,6 +184,23 @@ def test_segment_ops_match_per_segment_reference() -> None:
     assert position.tolist() == [0, 1, 2, 4, 5, 6, 7, 8, 9, 10]
 
 
+def test_pruned_softmax_matches_softmax_and_its_gradient() -> None:
+    gen = torch.Generator().manual_seed(1)
+    scores = (torch.randn(4, 5, 9, generator=gen) * 3).requires_grad_(True)
+    pad = torch.arange(9) >= 7
+
+    def masked() -> torch.Tensor:
+        return scores.masked_fill(pad, float("-inf"))
+
+    upstream = torch.randn(4, 5, 9, generator=gen)
+    (grad,) = torch.autograd.grad((pruned_softmax(masked()) * upstream).sum(), scores)
+    (want,) = torch.autograd.grad((torch.softmax(masked(), -1) * upstream).sum(), scores)
+    torch.testing.assert_close(pruned_softmax(masked()), torch.softmax(masked(), -1))
+    torch.testing.assert_close(grad, want)
+    wide = torch.tensor([[0.0, -40.0, -200.0]])
+    assert pruned_softmax(wide)[0, 1:].tolist() == [0.0, 0.0]  # no denormal weights
+
+
 def test_lane_filter_keeps_lanes_until_cumulative_probability() -> None:
     probs = torch.tensor([[0.5, 0.3, 0.15, 0.05, 0.0]])
     logits = torch.log(probs.clamp_min(1e-12))
@@ -211,16 +225,19 @@ def test_predict_heatmaps_and_completion(tables: tuple[pa.Table, pa.Table]) -> N
         assert (probs[~kept] == 0).all() and (probs[kept] > 0).all() and not kept.all()
         keep_slots = torch.nonzero(heat.lane_keep[i])[:, 0]
         assert bool(torch.isin(batch.goal_lane_slot[a:b][kept], keep_slots).all())
+    for _, probs in predict_heatmaps(net, batch, keep_prob=1.0):
+        assert (probs > 0).all() and probs.sum() == pytest.approx(1.0, abs=1e-5)
     trajectories = complete_trajectories(net, batch, np.zeros((2, 6, 2), np.float32))
     assert trajectories.shape == (2, 6, 30, 2) and trajectories.dtype == torch.float32
 
 
 def test_model_overfits_eight_real_samples(tables: tuple[pa.Table, pa.Table]) -> None:
     rows = [0, 5, 10, 15, 20, 25, 30, 35]
-    config = Stage1Config(hidden=64)
+    # The default model's goal branch widths (64) on a narrower encoder, to keep the test short.
+    config = Stage1Config(hidden=32, goal_point_hidden=64, goal_head_hidden=64)
     batch = make_batch(tables, rows, config)
-    net = model(config).train()
-    steps = 220
+    net = model(config, seed=1).train()
+    steps = 200
     optimizer = torch.optim.Adam(net.parameters(), lr=5e-3)
     schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=0.05 ** (1 / steps))
     goal_losses = []

@@ -20,7 +20,7 @@ from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
 from dtnt_pipeline.train.data import Stage1Stream, check_dataset, make_loader, open_dataset
 from dtnt_pipeline.train.metrics import read_metrics
 from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
-from stage1_data import av1_work_dir
+from tests.stage1_data import av1_work_dir
 
 TINY = Stage1Config(hidden=16)
 FAST = TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu", shuffle_buffer=8)
@@ -86,9 +86,7 @@ def test_resume_equals_uninterrupted(small_work: Path, tmp_path: Path) -> None:
     cut = read_checkpoint(tmp_path / "cut" / "model.pt")["state_dict"]
     assert all(torch.equal(full[k], cut[k]) for k in full)
     with pytest.raises(StageError, match="training settings differ"):
-        train_stage1(
-            small_work, tmp_path / "cut", TrainConfig(**{**FAST.__dict__, "lr": 1e-2}), TINY, resume=True
-        )
+        train_stage1(small_work, tmp_path / "cut", TrainConfig(**{**FAST.__dict__, "lr": 1e-2}), TINY, resume=True)
     with pytest.raises(StageError, match="already holds a training run"):
         train_stage1(small_work, tmp_path / "cut", FAST, TINY)
 
@@ -160,6 +158,7 @@ def test_cli_train_stage1_one_epoch_on_real_samples(all_work: Path, tmp_path: Pa
     assert result.exit_code == 0, result.output
     assert "epoch 1: loss" in result.output and "val goal NLL" in result.output
     assert (out / "model.pt").exists() and (out / "checkpoints" / "epoch-001.pt").exists()
+    assert (out / "loss_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (record,) = read_metrics(out)
     assert record["train"]["samples"] == 43 and record["val"]["samples"] == 43
     assert {"goal_nll", "top1_fde_m", "lane_filter_recall"} <= set(record["val"])

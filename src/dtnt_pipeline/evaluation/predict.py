@@ -29,7 +29,7 @@ from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
-from dtnt_pipeline.model.stage1 import Context
+from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.train.data import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.train.loop import resolve_device
 from dtnt_pipeline.vectors import schema as vs

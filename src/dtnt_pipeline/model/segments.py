@@ -6,7 +6,11 @@ the (N,) int64 owner index of each row. None of these functions loop over segmen
 
 from __future__ import annotations
 
+import itertools
+
 import torch
+
+EXP_FLOOR = 70.0  # exp(-70) ~ 4e-31, well above float32's smallest normal number (1.2e-38)
 
 
 def segment_max_nonneg(values: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -20,13 +24,18 @@ def segment_max_nonneg(values: torch.Tensor, lengths: torch.Tensor) -> torch.Ten
 
 
 def segment_log_softmax(logits: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
-    """(N,) log-softmax of `logits` (N,) within each segment; -inf logits get -inf."""
+    """(N,) log-softmax of `logits` (N,) within each segment; -inf logits get -inf.
+
+    Terms below exp(-EXP_FLOOR) of a segment's largest are left out of its normaliser (a relative change
+    under 1e-30) so that no denormal float is ever formed: denormal arithmetic is ~100x slower on x86 CPUs.
+    """
     peak = logits.new_full((num_segments,), float("-inf"))
     peak = peak.scatter_reduce(0, segment, logits.detach(), reduce="amax", include_self=True)
     peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
-    shifted = logits - peak[segment]
-    total = logits.new_zeros((num_segments,)).index_add(0, segment, shifted.exp())
-    return shifted - total.clamp_min(torch.finfo(logits.dtype).tiny).log()[segment]
+    shifted = logits - peak.index_select(0, segment)
+    terms = torch.where(shifted > -EXP_FLOOR, shifted, torch.full_like(shifted, float("-inf"))).exp()
+    total = logits.new_zeros((num_segments,)).index_add(0, segment, terms)
+    return shifted - total.clamp_min(torch.finfo(logits.dtype).tiny).log().index_select(0, segment)
 
 
 def segment_argmax(values: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
@@ -69,3 +78,30 @@ def chunk_layout(segment: torch.Tensor, num_segments: int, chunk: int) -> tuple[
     position = (chunk_start[segment] + rank // chunk) * chunk + rank % chunk
     chunk_segment = torch.repeat_interleave(torch.arange(num_segments, device=segment.device), chunks)
     return position, chunk_segment
+
+
+def key_buckets(counts: torch.Tensor, buckets: int = 3) -> list[tuple[torch.Tensor, int]]:
+    """Split rows with `counts` (n,) real keys into at most `buckets` (1 to 3) groups padded to their widths.
+
+    Returns [(row indices (m,) int64, width)]: a group's width is its largest count; the cut points minimise
+    the total padded width sum(group size * width) (searched exhaustively).
+    """
+    if len(counts) == 0:
+        return []
+    ordered, order = torch.sort(counts)
+    n, top = len(ordered), ordered[-1]
+    rank = torch.arange(n, device=counts.device)
+    # cost of cutting after rank i (then after rank j > i): rows up to i padded to ordered[i], ...
+    two = (rank + 1) * ordered + (n - 1 - rank) * top
+    if buckets >= 3 and n > 2:
+        i, j = rank[:, None], rank[None, :]
+        three = (i + 1) * ordered[:, None] + (j - i) * ordered[None, :] + (n - 1 - j) * top
+        three = torch.where(j > i, three, torch.full_like(three, int(two.max()) + 1))
+        flat = int(torch.argmin(three))
+        cuts = [flat // n + 1, flat % n + 1]
+    elif buckets >= 2:
+        cuts = [int(torch.argmin(two)) + 1]
+    else:
+        cuts = []
+    bounds = sorted({0, n, *cuts})
+    return [(order[a:b], int(ordered[b - 1])) for a, b in itertools.pairwise(bounds)]

@@ -53,8 +53,8 @@ class LoopState(Generic[ModelT]):
 
 
 def new_state(model: ModelT, lr: float, lr_step: int, lr_decay: float) -> LoopState[ModelT]:
-    """Adam at `lr`, multiplied by `lr_decay` every `lr_step` epochs."""
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    """Adam (fused kernel) at `lr`, multiplied by `lr_decay` every `lr_step` epochs."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=lr_step, gamma=lr_decay)
     return LoopState(model, optimizer, scheduler)
 

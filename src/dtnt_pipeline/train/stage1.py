@@ -32,8 +32,9 @@ from dtnt_pipeline.train.loop import (
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
 
-# Settings that may change when a run is resumed: they do not change the weights.
-_RESUMABLE = ("epochs", "device", "loader_workers")
+# Settings that may change when a run is resumed. The batch order depends on the seed, the epoch and the
+# number of loader workers, so the workers must stay; another device changes only float rounding.
+_RESUMABLE = ("epochs", "device")
 
 
 @dataclass(frozen=True)
@@ -156,7 +157,7 @@ def train_stage1(
         on_epoch,
     )
     save_checkpoint(run_dir / MODEL_FILE, {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch})
-    return TrainResult(run_dir, config.epochs - start_epoch, record)
+    return TrainResult(run_dir, max(0, config.epochs - start_epoch), record)
 
 
 def _run_epoch(
