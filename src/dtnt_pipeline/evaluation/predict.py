@@ -26,10 +26,10 @@ from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.model.batch import Stage1Batch, collate
+from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
-from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.train.data import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.train.loop import resolve_device
 from dtnt_pipeline.vectors import schema as vs
