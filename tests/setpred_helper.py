@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
-import torch
 
 from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
@@ -90,16 +89,10 @@ def write_pseudo_labels(work: Path, *, k: int = 6, mr_weight: float = 1.0, max_e
 
 
 def stage1_heatmaps(work: Path, checkpoint: Path) -> Path:
-    """WORK/heatmaps/ from a stage-1 checkpoint over WORK/vectors + goals (lane-filtered, p >= MIN_PROB)."""
-    from dtnt_pipeline.model.inference import load_stage1, predict_heatmaps
-    from dtnt_pipeline.train.data import open_dataset, ordered_batches
+    """WORK/heatmaps/ by the heatmaps stage of `dtnt pseudo-label` (stage 1 over WORK/vectors + goals)."""
+    from dtnt_pipeline.heatmaps.run import HeatmapConfig, file_sha256, heatmaps_stage
 
-    model = load_stage1(checkpoint)
-    info = open_dataset(work)
-    rows: list[tuple[str, np.ndarray, np.ndarray]] = []
-    with torch.no_grad():
-        for batch in ordered_batches(info, 16, model.config.layout, model.config.future_steps):
-            for sid, (goals, probs) in zip(batch.sample_ids, predict_heatmaps(model, batch), strict=True):
-                keep = probs >= MIN_PROB
-                rows.append((sid, goals[keep], probs[keep]))
-    return write_heatmaps(work, rows, shard_size=8)
+    config = HeatmapConfig(checkpoint=str(checkpoint), checkpoint_sha256=file_sha256(Path(checkpoint)),
+                           data_dir=str(work), min_prob=MIN_PROB, batch_size=16, device="cpu")  # fmt: skip
+    heatmaps_stage(config, progress=False)
+    return Path(work) / "heatmaps"

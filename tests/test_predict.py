@@ -101,9 +101,9 @@ def test_each_selector_writes_world_frame_predictions(
     assert table.column(P.SAMPLE_ID).to_pylist() == gt.column(vs.SAMPLE_ID).to_pylist()
     origin = np.column_stack([gt.column(vs.ORIGIN_X_M).to_numpy(), gt.column(vs.ORIGIN_Y_M).to_numpy()])
     theta = gt.column(vs.THETA_RAD).to_numpy()
-    assert np.abs(goals - origin[:, None]).max() < 100 < np.abs(goals).min()  # city coordinates, near the agent
+    local = world_to_sample_frames(goals, origin, theta)
+    assert np.abs(local).max() < 200 and np.linalg.norm(origin, axis=1).min() > 200  # near the agent, city frame
     if selector == "nms":  # NMS picks candidates: back in the sample frame they sit exactly on the lattice
-        local = world_to_sample_frames(goals, origin, theta)
         assert np.abs(local - np.round(local)).max() < 1e-6
     report = evaluate(work / "vectors", out)
     assert report["num_predicted"] == 16 and np.isfinite(report["k6"]["minFDE"])
@@ -242,13 +242,18 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
     code, output = invoke(["train-stage1", "--data", str(data), "--out", str(tmp_path / "s1"), "--epochs", "1",
                            "--batch-size", "8", "--hidden", "16", "--device", "cpu"])  # fmt: skip
     assert code == 0, output
-    stage1_heatmaps(data, tmp_path / "s1" / "model.pt")
     stage1 = str(tmp_path / "s1" / "model.pt")
+    code, output = invoke(["pseudo-label", "--data", str(data), "--checkpoint", stage1, "--max-evals", "100",
+                           "--device", "cpu"])  # fmt: skip
+    assert code == 0, output
     code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", stage1, "--out", str(tmp_path / "s2"),
                            "--epochs", "1", "--batch-size", "8", "--hidden", "16", "--heads", "3",
-                           "--perturbations", "20", "--val-data", str(data), "--device", "cpu"])  # fmt: skip
+                           "--label-source", "offline", "--val-data", str(data), "--device", "cpu"])  # fmt: skip
     assert code == 0, output
-    assert "epoch 1:" in output and "val E[MR]" in output
+    assert "epoch 1:" in output and "val E[MR]" in output and "offline optimum" in output
+    code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", str(tmp_path / "other.pt"),
+                           "--out", str(tmp_path / "s3"), "--device", "cpu"])  # fmt: skip
+    assert code == 1 and "error: --checkpoint" in output
     predictions = tmp_path / "predictions.parquet"
     code, output = invoke(["predict", "--data", str(data), "--checkpoint", str(tmp_path / "s2" / "model.pt"),
                            "--out", str(predictions), "--device", "cpu"])  # fmt: skip
@@ -264,3 +269,10 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
                            "--device", "cpu"])  # fmt: skip
     assert code == 0, output
     assert "goal set predictor (online)" in (tmp_path / "abl" / "ablation.md").read_text()
+
+
+def test_train_setpred_refuses_heatmaps_of_another_stage1(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
+    other = tmp_path / "other.pt"
+    save_checkpoint(other, {**read_checkpoint(runs["stage1"]), "epoch": 99})
+    with pytest.raises(StageError, match="another stage-1 checkpoint"):
+        train_setpred(work, other, tmp_path / "run", SetpredTrainConfig(epochs=1, device="cpu"), SETPRED)

@@ -9,7 +9,6 @@ schema versions, data hashes) so that one file is enough for `dtnt predict`.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,16 +26,7 @@ STAGE1_PAYLOAD_KEYS = ("format", "format_version", "model_config", "train_config
                        "data_hashes", "val_data_hashes", "data_dir", "code_version", "state_dict", "epoch")  # fmt: skip
 
 
-def file_sha256(path: Path | str) -> str:
-    """Hex SHA-256 of a file's bytes (streamed)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def _load(path: Path | str, device: torch.device | str) -> Any:
+def load_payload(path: Path | str, device: torch.device | str = "cpu") -> Any:
     """torch.load (weights only); ValueError when the file is not a torch checkpoint at all."""
     try:
         return torch.load(Path(path), map_location=device, weights_only=True)
@@ -46,7 +36,7 @@ def _load(path: Path | str, device: torch.device | str) -> Any:
 
 def read_setpred_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> dict[str, Any]:
     """The payload of a set-predictor checkpoint; ValueError when the file is not one."""
-    payload = _load(path, device)
+    payload = load_payload(path, device)
     if not isinstance(payload, dict) or payload.get("format") != SETPRED_FORMAT:
         raise ValueError(f"{path} is not a set-predictor checkpoint (format {SETPRED_FORMAT!r})")
     if payload.get("format_version") != SETPRED_FORMAT_VERSION:
@@ -77,19 +67,6 @@ def stage1_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     return model.to(device).eval()
 
 
-def stage1_record(path: Path | str, device: torch.device | str = "cpu", *, embed: bool) -> dict[str, Any]:
-    """{"path", "sha256"} of a stage-1 checkpoint, plus its inference payload under "payload" with `embed`.
-
-    ValueError when `path` is not a stage-1 checkpoint.
-    """
-    _load(path, device)  # a clear ValueError for a file that is no checkpoint at all
-    payload = read_checkpoint(path, device)
-    record: dict[str, Any] = {"path": str(Path(path).resolve()), "sha256": file_sha256(path)}
-    if embed:
-        record["payload"] = {k: payload[k] for k in STAGE1_PAYLOAD_KEYS if k in payload}
-    return record
-
-
 @dataclass
 class LoadedPredictor:
     """What a predictor checkpoint gives: the stage-1 model and its payload (metadata: schema versions, data
@@ -107,7 +84,7 @@ def load_predictor(path: Path | str, device: torch.device | str = "cpu") -> Load
     ValueError when the file is neither, or a set-predictor checkpoint without an embedded stage 1 (an epoch
     checkpoint: use RUN_DIR/model.pt).
     """
-    payload = _load(path, device)
+    payload = load_payload(path, device)
     if isinstance(payload, dict) and payload.get("format") == CHECKPOINT_FORMAT:
         meta = read_checkpoint(path, device)
         return LoadedPredictor(stage1_from_payload(meta, device), meta, None, None)

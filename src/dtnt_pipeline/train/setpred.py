@@ -22,13 +22,16 @@ import torch
 from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.heatmaps.run import file_sha256
 from dtnt_pipeline.io.manifest import read_manifest
+from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, head_loss, set_loss
 from dtnt_pipeline.model.setpred_checkpoint import (
     SETPRED_FORMAT,
     SETPRED_FORMAT_VERSION,
+    STAGE1_PAYLOAD_KEYS,
+    load_payload,
     read_setpred_checkpoint,
-    stage1_record,
 )
 from dtnt_pipeline.train.checkpoint import MODEL_FILE, save_checkpoint
 from dtnt_pipeline.train.loop import (
@@ -106,6 +109,19 @@ def _meta(
         "stage1": stage1,
         "code_version": __version__,
     }
+
+
+def stage1_record(path: Path | str, device: torch.device | str = "cpu", *, embed: bool) -> dict[str, Any]:
+    """{"path", "sha256"} of a stage-1 checkpoint, plus its inference payload under "payload" with `embed`.
+
+    ValueError when `path` is not a stage-1 checkpoint.
+    """
+    load_payload(path, device)  # a clear ValueError for a file that is no checkpoint at all
+    payload = read_checkpoint(path, device)
+    record: dict[str, Any] = {"path": str(Path(path).resolve()), "sha256": file_sha256(Path(path))}
+    if embed:
+        record["payload"] = {k: payload[k] for k in STAGE1_PAYLOAD_KEYS if k in payload}
+    return record
 
 
 def _check_stage1(record: dict[str, Any], data: HeatmapDataset) -> None:
