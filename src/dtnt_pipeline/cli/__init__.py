@@ -16,7 +16,9 @@ def main() -> None:
 def _register() -> None:
     from dtnt_pipeline.cli import evaluate, goals, merge, preprocess, synth, train
     from dtnt_pipeline.cli import plot as plot_cli
+    from dtnt_pipeline.cli import predict as predict_cli
     from dtnt_pipeline.cli import pseudo_label as pseudo_label_cli
+    from dtnt_pipeline.cli import setpred as setpred_cli
 
     main.add_command(synth.synth)
     main.add_command(preprocess.preprocess)
@@ -26,6 +28,9 @@ def _register() -> None:
     main.add_command(evaluate.evaluate)
     main.add_command(plot_cli.plot)
     main.add_command(merge.merge_manifests)
+    main.add_command(setpred_cli.train_setpred_command)
+    main.add_command(predict_cli.predict)
+    main.add_command(predict_cli.ablation)
 
 
 _register()
