@@ -251,6 +251,7 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
                            "--label-source", "offline", "--val-data", str(data), "--device", "cpu"])  # fmt: skip
     assert code == 0, output
     assert "epoch 1:" in output and "val E[MR]" in output and "offline optimum" in output
+    assert (tmp_path / "s2" / "loss_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", str(tmp_path / "other.pt"),
                            "--out", str(tmp_path / "s3"), "--device", "cpu"])  # fmt: skip
     assert code == 1 and "error: --checkpoint" in output

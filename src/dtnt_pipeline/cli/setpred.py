@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.train import write_loss_curves
 from dtnt_pipeline.model.setpred import SetPredictorConfig
 from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES
@@ -93,3 +94,4 @@ def train_setpred_command(
     click.echo(
         f"{result.run_dir / 'model.pt'}: goal set predictor after {config.epochs} epochs ({result.epochs_run} run now)"
     )
+    write_loss_curves(result.run_dir)
