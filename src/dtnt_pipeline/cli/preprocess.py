@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -75,8 +76,8 @@ def preprocess(
     """
     config = PreprocessConfig(
         format=fmt,
-        inputs=tuple(str(p.resolve()) for p in inputs),
-        map_dir=str(map_dir.resolve()) if map_dir else None,
+        inputs=tuple(os.path.abspath(p) for p in inputs),  # absolute, symlinks kept as given
+        map_dir=os.path.abspath(map_dir) if map_dir else None,
         window_half_width_m=window_m,
         shard_size=shard_size,
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -78,8 +79,8 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
     budget = time_ms if time_ms is not None or max_evals is not None else 100.0
     pool = make_executor(executor, workers, scheduler)
     with stage_errors():
-        heat_cfg = HeatmapConfig(checkpoint=str(checkpoint.resolve()), checkpoint_sha256=file_sha256(checkpoint),
-                                 data_dir=str(data_dir.resolve()), batch_size=batch_size, device=device,
+        heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
+                                 data_dir=os.path.abspath(data_dir), batch_size=batch_size, device=device,
                                  threads_per_worker=threads_per_worker(workers))  # fmt: skip
         heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if device == "cuda" else pool,
                               overwrite=overwrite, shard_index=shard_index, num_shards=num_shards)  # fmt: skip
