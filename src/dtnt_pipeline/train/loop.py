@@ -28,6 +28,9 @@ from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 # Payload sections compared on resume; a training-config key listed in `resumable` may differ.
 RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "model_config"),
                  ("training data", "data_hashes"))  # fmt: skip
+# Settings that may change when a run is resumed. The batch order depends on the seed, the epoch and the
+# number of loader workers, so the workers must stay; another device changes only float rounding.
+RESUMABLE_SETTINGS = ("epochs", "device")
 
 
 ModelT = TypeVar("ModelT", bound=torch.nn.Module)

@@ -35,6 +35,7 @@ from dtnt_pipeline.model.setpred_checkpoint import (
 )
 from dtnt_pipeline.train.checkpoint import MODEL_FILE, save_checkpoint
 from dtnt_pipeline.train.loop import (
+    RESUMABLE_SETTINGS,
     LoopState,
     new_state,
     prepare_run_dir,
@@ -47,8 +48,6 @@ from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatm
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.train.stage1 import TrainResult
-
-_RESUMABLE = ("epochs", "device")
 
 
 @dataclass(frozen=True)
@@ -245,7 +244,7 @@ def train_setpred(
     model = _new_model(model_config, config.seed, device)
     state = new_state(model, config.lr, config.lr_step, config.lr_decay)
     if resume:
-        restore(state, run_dir, meta, read_setpred_checkpoint, device, _RESUMABLE)
+        restore(state, run_dir, meta, read_setpred_checkpoint, device, RESUMABLE_SETTINGS)
     start_epoch = state.epoch
     one_epoch = functools.partial(_run_epoch, state, data, val, config, device, progress)
     record = run_epochs(state, run_dir, meta, config.epochs, one_epoch, on_epoch)

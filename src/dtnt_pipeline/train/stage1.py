@@ -21,6 +21,7 @@ from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import MODEL_FILE, load_checkpoint, save_checkpoint
 from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.train.loop import (
+    RESUMABLE_SETTINGS,
     LoopState,
     new_state,
     prepare_run_dir,
@@ -31,10 +32,6 @@ from dtnt_pipeline.train.loop import (
 )
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
-
-# Settings that may change when a run is resumed. The batch order depends on the seed, the epoch and the
-# number of loader workers, so the workers must stay; another device changes only float rounding.
-_RESUMABLE = ("epochs", "device")
 
 
 @dataclass(frozen=True)
@@ -138,7 +135,7 @@ def train_stage1(
     meta = _meta(model_config, config, info, val)
     state = _new_state(model_config, config, device)
     if resume:
-        restore(state, run_dir, meta, load_checkpoint, device, _RESUMABLE)
+        restore(state, run_dir, meta, load_checkpoint, device, RESUMABLE_SETTINGS)
     stream = Stage1Stream(
         info.pairs,
         config.batch_size,
