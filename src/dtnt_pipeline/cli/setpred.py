@@ -10,6 +10,7 @@ import click
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.cli.train import write_loss_curves
 from dtnt_pipeline.model.setpred import SetPredictorConfig
+from dtnt_pipeline.train.distributed import from_environment
 from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES
 
@@ -82,6 +83,9 @@ def train_setpred_command(
     \b
     Example:
       dtnt train-setpred --data work/train --val-data work/val --checkpoint runs/stage1/model.pt --out runs/setpred
+
+    Under torchrun (e.g. torchrun --nproc-per-node 2 -m dtnt_pipeline train-setpred ...) the processes train one
+    model data-parallel; --batch-size stays the global batch.
     """
     config = SetpredTrainConfig(
         epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,
@@ -89,8 +93,11 @@ def train_setpred_command(
     )  # fmt: skip
     model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals)
     with stage_errors():
+        dist = from_environment()
         result = train_setpred(data_dir, stage1, run_dir, config, model_config, val_dir=val_dir, resume=resume,
-                               overwrite=overwrite, on_epoch=lambda r: click.echo(describe(r)))  # fmt: skip
+                               overwrite=overwrite, on_epoch=lambda r: click.echo(describe(r)), dist=dist)  # fmt: skip
+    if not dist.is_main:
+        return
     click.echo(
         f"{result.run_dir / 'model.pt'}: goal set predictor after {config.epochs} epochs ({result.epochs_run} run now)"
     )

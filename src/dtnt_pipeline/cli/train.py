@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.model.stage1 import Stage1Config
+from dtnt_pipeline.train.distributed import from_environment
 from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
 
 _DIR = click.Path(file_okay=False, path_type=Path)
@@ -77,6 +78,9 @@ def train_stage1_command(
     \b
     Example:
       dtnt train-stage1 --data work/train --val-data work/val --out runs/stage1
+
+    Under torchrun (e.g. torchrun --nproc-per-node 2 -m dtnt_pipeline train-stage1 ...) the processes train one
+    model data-parallel (gloo on CPU, nccl on CUDA); --batch-size stays the global batch.
     """
     config = TrainConfig(
         epochs=epochs,
@@ -91,6 +95,7 @@ def train_stage1_command(
     with stage_errors():
         if hidden % 2:
             raise click.BadParameter("must be even", param_hint="--hidden")
+        dist = from_environment()
         result = train_stage1(
             data_dir,
             run_dir,
@@ -100,7 +105,10 @@ def train_stage1_command(
             resume=resume,
             overwrite=overwrite,
             on_epoch=lambda r: click.echo(_describe(r)),
+            dist=dist,
         )
+    if not dist.is_main:
+        return
     click.echo(
         f"{result.run_dir / 'model.pt'}: stage-1 model after {config.epochs} epochs ({result.epochs_run} run now)"
     )

@@ -31,10 +31,6 @@ class LossParts:
         return dict(zip(["loss", "lane", "goal", "completion"], parts, strict=True))
 
 
-def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    return (values * mask).sum() / mask.sum().clamp_min(1)
-
-
 def lane_nll(lane_logits: torch.Tensor, lane_label_slot: torch.Tensor) -> torch.Tensor:
     """(B,) -log p(true lane) from lane_logits (B, P); 0 where the label is -1."""
     log_p = torch.log_softmax(lane_logits, dim=1)
@@ -58,11 +54,24 @@ def completion_error(trajectory: torch.Tensor, batch: Stage1Batch) -> torch.Tens
     return (per_step * valid).sum(1) / valid.sum(1).clamp_min(1)
 
 
+LOSS_PARTS = ("lane", "goal", "completion")
+
+
+def stage1_loss_terms(output: Stage1Output, batch: Stage1Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """(3,) per-sample losses summed over the batch and (3,) label counts, in LOSS_PARTS order.
+
+    A loss part's mean is its sum over its count; data-parallel training divides by counts summed over ranks.
+    """
+    dtype = output.trajectory.dtype
+    masks = torch.stack([(batch.lane_label_slot >= 0).to(dtype), (batch.goal_label >= 0).to(dtype),
+                         batch.has_future.to(dtype)])  # fmt: skip
+    values = torch.stack([lane_nll(output.lane_logits, batch.lane_label_slot), goal_nll(output.goal_logits, batch),
+                          completion_error(output.trajectory, batch)])  # fmt: skip
+    return (values * masks).sum(1), masks.sum(1)
+
+
 def stage1_loss(output: Stage1Output, batch: Stage1Batch) -> LossParts:
     """The three stage-1 loss parts, each averaged over the samples that carry its label."""
-    dtype = output.trajectory.dtype
-    return LossParts(
-        lane=_masked_mean(lane_nll(output.lane_logits, batch.lane_label_slot), (batch.lane_label_slot >= 0).to(dtype)),
-        goal=_masked_mean(goal_nll(output.goal_logits, batch), (batch.goal_label >= 0).to(dtype)),
-        completion=_masked_mean(completion_error(output.trajectory, batch), batch.has_future.to(dtype)),
-    )
+    sums, counts = stage1_loss_terms(output, batch)
+    means = sums / counts.clamp_min(1)
+    return LossParts(lane=means[0], goal=means[1], completion=means[2])

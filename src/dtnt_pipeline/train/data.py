@@ -2,7 +2,8 @@
 
 Memory is bounded by the shuffle buffer (a few shards), never by the dataset: shards are read one at a time.
 Per epoch the shard order is permuted with numpy.random.default_rng((seed, epoch)); rows are permuted within
-a buffer of at least `buffer_rows` rows; each loader worker reads a disjoint share of the shards.
+a buffer of at least `buffer_rows` rows; each loader worker reads a disjoint share of the shards. In a
+data-parallel run (train/distributed.py) every rank reads the same global batches and collates its own slice.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
+from dtnt_pipeline.train.distributed import SINGLE, DistContext, rank_slices
 from dtnt_pipeline.vectors import schema as vs
 
 VECTORS_DIR = "vectors"
@@ -133,10 +135,17 @@ class Stage1Stream(IterableDataset):
         seed: int = 0,
         shuffle: bool = True,
         buffer_rows: int = 1024,
+        dist: DistContext = SINGLE,
     ) -> None:
+        """Batches of `batch_size` rows (global batches; this rank's slice of each when `dist` has several ranks).
+
+        With `shuffle` (training) a global batch smaller than the number of ranks is dropped so every rank takes
+        the same number of steps; without it (evaluation) every sample is yielded once over all ranks.
+        """
         super().__init__()
         self.pairs, self.batch_size, self.future_steps = pairs, batch_size, future_steps
         self.layout, self.seed, self.shuffle, self.buffer_rows = layout, seed, shuffle, buffer_rows
+        self.dist = dist
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -155,9 +164,8 @@ class Stage1Stream(IterableDataset):
         shard_rng = np.random.default_rng((self.seed, self.epoch))
         row_rng = np.random.default_rng((self.seed, self.epoch, worker + 1))
         tables = (read_pair(v, g) for v, g in self._my_pairs(shard_rng))
-        for vectors, goals in buffered_batches(
-            tables, self.batch_size, self.buffer_rows, row_rng if self.shuffle else None
-        ):
+        batches = buffered_batches(tables, self.batch_size, self.buffer_rows, row_rng if self.shuffle else None)
+        for vectors, goals in rank_slices(batches, self.dist, training=self.shuffle):
             yield collate(vectors, goals, self.future_steps, self.layout)
 
 
@@ -218,12 +226,19 @@ def make_loader(stream: Stage1Stream, workers: int = 0) -> DataLoader:
 
 
 def ordered_batches(
-    info: DatasetInfo, batch_size: int, layout: FeatureLayout, future_steps: int, workers: int = 0
+    info: DatasetInfo,
+    batch_size: int,
+    layout: FeatureLayout,
+    future_steps: int,
+    workers: int = 0,
+    dist: DistContext = SINGLE,
 ) -> DataLoader:
-    """Every sample once (for validation, pseudo-labels and prediction).
+    """Every sample once (for validation, pseudo-labels and prediction; over all ranks of `dist`).
 
     In shard and row order with 0 workers; batches of different workers interleave otherwise (use the batches'
     sample_ids).
     """
-    stream = Stage1Stream(info.pairs, batch_size, future_steps, layout, shuffle=False, buffer_rows=batch_size)
+    stream = Stage1Stream(
+        info.pairs, batch_size, future_steps, layout, shuffle=False, buffer_rows=batch_size, dist=dist
+    )
     return make_loader(stream, workers)

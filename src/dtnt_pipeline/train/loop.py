@@ -3,6 +3,8 @@
 A run directory holds model.pt, checkpoints/epoch-NNN.pt (atomic, after every epoch) and metrics.jsonl
 (train/checkpoint.py, train/metrics.py). `run_epochs` runs the remaining epochs of a `LoopState` (fresh, or
 restored from the last checkpoint by `restore`), saving a checkpoint and a metrics record after each one.
+In a data-parallel run (train/distributed.py) `start_run` prepares and restores on rank 0 and shares the state;
+only rank 0 writes.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dtnt_pipeline.train.checkpoint import (
     latest_checkpoint,
     save_checkpoint,
 )
+from dtnt_pipeline.train.distributed import SINGLE, DistContext, broadcast, on_main, wrap
 from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 
 # Payload sections compared on resume; a training-config key listed in `resumable` may differ.
@@ -38,12 +41,22 @@ ModelT = TypeVar("ModelT", bound=torch.nn.Module)
 
 @dataclass
 class LoopState(Generic[ModelT]):
-    """What a checkpoint restores: the model, Adam, its step schedule and the number of finished epochs."""
+    """What a checkpoint restores: the model, Adam, its step schedule and the number of finished epochs.
+
+    `replica` is the module training steps call (the model in DistributedDataParallel when several ranks
+    train, else the model itself); evaluation and checkpoints use `model`.
+    """
 
     model: ModelT
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.StepLR
     epoch: int = 0
+    replica: torch.nn.Module | None = None
+
+    @property
+    def trainer(self) -> torch.nn.Module:
+        """The module to run training forwards through."""
+        return self.model if self.replica is None else self.replica
 
     def payload(self) -> dict[str, Any]:
         """The resumable part of an epoch checkpoint."""
@@ -122,6 +135,36 @@ def restore(
     state.epoch = int(saved["epoch"])
 
 
+def start_run(
+    state: LoopState[Any],
+    run_dir: Path,
+    meta: dict[str, Any],
+    read: Callable[[Path, torch.device], dict[str, Any]],
+    device: torch.device,
+    *,
+    resume: bool,
+    overwrite: bool,
+    ctx: DistContext = SINGLE,
+) -> None:
+    """Prepare RUN_DIR and, with `resume`, restore its last checkpoint into `state` (rank 0 does both and every
+    rank raises its StageError); then give every rank rank 0's state and wrap the model for data parallelism."""
+
+    def prepare_and_restore() -> dict[str, Any] | None:
+        prepare_run_dir(run_dir, resume, overwrite)
+        if resume:
+            restore(state, run_dir, meta, read, device, RESUMABLE_SETTINGS)
+        return state.payload() if ctx.enabled else None
+
+    payload = broadcast(ctx, on_main(ctx, prepare_and_restore))
+    if ctx.enabled and not ctx.is_main:
+        state.model.load_state_dict(payload["state_dict"])
+        state.optimizer.load_state_dict(payload["optimizer"])
+        state.scheduler.load_state_dict(payload["scheduler"])
+        state.epoch = int(payload["epoch"])
+    replica = wrap(state.model, ctx, device)
+    state.replica = None if replica is state.model else replica
+
+
 def progress_bar(total: int, epoch: int, epochs: int, enabled: bool | None) -> Any:
     """A tqdm bar over the samples of one epoch (shown on a terminal only when `enabled` is None)."""
     from tqdm.auto import tqdm
@@ -137,19 +180,23 @@ def run_epochs(
     epochs: int,
     one_epoch: Callable[[int], dict[str, Any]],
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
+    ctx: DistContext = SINGLE,
 ) -> dict[str, Any]:
-    """Run epochs state.epoch .. epochs - 1 (`one_epoch(epoch)` trains one and returns its record, without
-    stepping the scheduler); after each: scheduler step, checkpoint {meta + state}, metrics record.
+    """Run epochs state.epoch .. epochs - 1 (`one_epoch(epoch)` trains one and returns its record, reduced over
+    the ranks, without stepping the scheduler); after each: scheduler step and, on rank 0, checkpoint
+    {meta + state}, metrics record and `on_epoch(record)`.
 
-    Returns the last record (the last logged one when nothing is left to run).
+    Returns the last record (the last logged one when nothing is left to run; {} on other ranks then).
     """
-    log = MetricsLog(run_dir, keep_epochs=state.epoch)
-    record = log.records[-1] if log.records else {}
+    log = MetricsLog(run_dir, keep_epochs=state.epoch) if ctx.is_main else None
+    record = log.records[-1] if log is not None and log.records else {}
     for epoch in range(state.epoch, epochs):
         lr = state.optimizer.param_groups[0]["lr"]
         record = {"epoch": epoch + 1, "lr": lr, **one_epoch(epoch)}
         state.scheduler.step()
         state.epoch = epoch + 1
+        if log is None:
+            continue
         save_checkpoint(checkpoint_path(run_dir, epoch + 1), {**meta, **state.payload()})
         log.append(record)
         if on_epoch is not None:

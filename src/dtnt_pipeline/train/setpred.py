@@ -25,7 +25,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.heatmaps.run import file_sha256
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
-from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, head_loss, set_loss
+from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, encoder_inputs, head_loss, set_loss
 from dtnt_pipeline.model.setpred_checkpoint import (
     SETPRED_FORMAT,
     SETPRED_FORMAT_VERSION,
@@ -34,16 +34,17 @@ from dtnt_pipeline.model.setpred_checkpoint import (
     read_setpred_checkpoint,
 )
 from dtnt_pipeline.train.checkpoint import MODEL_FILE, save_checkpoint
-from dtnt_pipeline.train.loop import (
-    RESUMABLE_SETTINGS,
-    LoopState,
-    new_state,
-    prepare_run_dir,
-    progress_bar,
-    resolve_device,
-    restore,
-    run_epochs,
+from dtnt_pipeline.train.distributed import (
+    SINGLE,
+    DistContext,
+    barrier,
+    global_sum,
+    process_group,
+    rank_device,
+    reduce_max,
+    reduce_sums,
 )
+from dtnt_pipeline.train.loop import LoopState, new_state, progress_bar, resolve_device, run_epochs, start_run
 from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
@@ -134,26 +135,36 @@ def _check_stage1(record: dict[str, Any], data: HeatmapDataset) -> None:
 
 
 def train_step(
-    state: LoopState[GoalSetPredictor], batch: HeatmapBatch, config: SetpredTrainConfig, epoch: int
+    state: LoopState[GoalSetPredictor],
+    batch: HeatmapBatch,
+    config: SetpredTrainConfig,
+    epoch: int,
+    ctx: DistContext = SINGLE,
 ) -> dict[str, float]:
-    """One Adam step on one batch; returns the batch means (loss parts, costs) and the label search time."""
-    prediction = state.model.predict(batch.goals, batch.probs, batch.mask)
+    """One Adam step on one batch (L_set + L_head, means over the global batch of every rank of `ctx`).
+
+    Returns this rank's sums over the batch: loss parts, best-head cost, label cost (and how many are known),
+    samples, and the label search time in seconds.
+    """
+    inputs = encoder_inputs(batch.goals, batch.probs, batch.mask, state.model.config)
+    prediction = state.trainer(inputs)
     sets = prediction.goals.detach().cpu().numpy()
     start = time.perf_counter()
     targets = build_targets(sets, batch, config.objective, config.label_source, seed=config.seed, epoch=epoch)
     label_s = time.perf_counter() - start
     best = torch.from_numpy(targets.best_head).to(batch.goals.device)
     matched = match_labels(sets[np.arange(len(best)), targets.best_head], targets.labels)
-    l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).mean()
-    l_head = head_loss(prediction, best).mean()
-    loss = l_set + l_head
+    l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).sum()
+    l_head = head_loss(prediction, best).sum()
+    rows = global_sum(ctx, torch.tensor(float(batch.num_samples), device=l_set.device))
     state.optimizer.zero_grad(set_to_none=True)
-    loss.backward()
+    ((l_set + l_head) * (ctx.world_size / rows)).backward()
     state.optimizer.step()
-    parts = torch.stack([loss, l_set, l_head]).detach().cpu().tolist()
-    return {"loss": parts[0], "set": parts[1], "head": parts[2], "best_head_cost": float(targets.head_cost.mean()),
-            "label_cost": float(np.nanmean(targets.label_cost)) if np.isfinite(targets.label_cost).any()
-            else float("nan"), "label_s": label_s}  # fmt: skip
+    parts = torch.stack([l_set + l_head, l_set, l_head]).detach().cpu().tolist()
+    known = np.isfinite(targets.label_cost)
+    return {"loss": parts[0], "set": parts[1], "head": parts[2], "best_head_cost": float(targets.head_cost.sum()),
+            "label_cost": float(targets.label_cost[known].sum()), "label_count": float(known.sum()),
+            "samples": float(batch.num_samples), "label_s": label_s}  # fmt: skip
 
 
 def train_epoch(
@@ -163,24 +174,28 @@ def train_epoch(
     epoch: int,
     device: torch.device,
     bar: Any,
+    ctx: DistContext = SINGLE,
 ) -> dict[str, Any]:
-    """One pass over `batches`; returns sample-weighted means of the step records, samples, samples/s and the
-    label search's milliseconds per sample."""
+    """One pass over `batches`; returns per-sample means of the step sums over every rank (label_cost over the
+    samples that have one), samples, samples/s and the label search's milliseconds per sample."""
     state.model.train()
-    sums: dict[str, float] = {}
-    samples, start = 0, time.perf_counter()
+    sums = dict.fromkeys(("loss", "set", "head", "best_head_cost", "label_cost", "label_count", "samples",
+                          "label_s"), 0.0)  # fmt: skip
+    start = time.perf_counter()
     for batch in batches:
-        step = train_step(state, batch.to(device), config, epoch)
+        step = train_step(state, batch.to(device), config, epoch, ctx)
         for key, value in step.items():
-            sums[key] = sums.get(key, 0.0) + (value if key == "label_s" else value * batch.num_samples)
-        samples += batch.num_samples
-        bar.update(batch.num_samples)
-        bar.set_postfix(loss=f"{step['loss']:.3f}", refresh=False)
-    elapsed = time.perf_counter() - start
+            sums[key] += value
+        bar.update(batch.num_samples * ctx.world_size)
+        bar.set_postfix(loss=f"{step['loss'] / max(step['samples'], 1):.3f}", refresh=False)
+    elapsed = reduce_max(ctx, time.perf_counter() - start)
+    sums = reduce_sums(ctx, sums)
+    samples = int(sums["samples"])
     n = max(samples, 1)
-    record = {k: v / n for k, v in sums.items() if k != "label_s"}
-    record.update(samples=samples, samples_per_s=samples / elapsed if elapsed > 0 else 0.0,
-                  label_ms_per_sample=1000.0 * sums.get("label_s", 0.0) / n)  # fmt: skip
+    record: dict[str, Any] = {k: sums[k] / n for k in ("loss", "set", "head", "best_head_cost")}
+    record.update(label_cost=sums["label_cost"] / sums["label_count"] if sums["label_count"] else float("nan"),
+                  samples=samples, samples_per_s=samples / elapsed if elapsed > 0 else 0.0,
+                  label_ms_per_sample=1000.0 * sums["label_s"] / n)  # fmt: skip
     return record
 
 
@@ -191,16 +206,18 @@ def _run_epoch(
     config: SetpredTrainConfig,
     device: torch.device,
     progress: bool | None,
+    ctx: DistContext,
     epoch: int,
 ) -> dict[str, Any]:
     """Train epoch `epoch` (shuffled with (seed, epoch)) and validate; the record's train and val parts."""
     rng = np.random.default_rng((config.seed, epoch))
     offline = config.label_source == "offline"
-    batches = heatmap_batches(data, config.batch_size, need_labels=offline, rng=rng, buffer_rows=config.shuffle_buffer)
+    batches = heatmap_batches(data, config.batch_size, need_labels=offline, rng=rng,
+                              buffer_rows=config.shuffle_buffer, dist=ctx)  # fmt: skip
     with progress_bar(data.num_rows, epoch + 1, config.epochs, progress) as bar:
-        record: dict[str, Any] = {"train": train_epoch(state, batches, config, epoch, device, bar)}
+        record: dict[str, Any] = {"train": train_epoch(state, batches, config, epoch, device, bar, ctx)}
     if val is not None:
-        record["val"] = evaluate_setpred(state.model, val, config, device)
+        record["val"] = evaluate_setpred(state.model, val, config, device, ctx)
     return record
 
 
@@ -222,8 +239,12 @@ def train_setpred(
     overwrite: bool = False,
     progress: bool | None = None,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
+    dist: DistContext | None = None,
 ) -> TrainResult:
     """Train the goal set predictor on DATA/heatmaps (+ DATA/pseudo_labels) into RUN_DIR.
+
+    `dist`: this process's rank in a data-parallel run (train/distributed.py), joined here; config.batch_size
+    is the global batch.
 
     Writes RUN_DIR/model.pt (weights, configs, data hashes, the embedded stage-1 checkpoint), an atomic
     checkpoint per epoch and metrics.jsonl; `resume` continues from the last checkpoint. Raises StageError on
@@ -238,16 +259,19 @@ def train_setpred(
     except (OSError, ValueError) as exc:
         raise StageError(f"--checkpoint: {exc}") from exc
     _check_stage1(stage1, data)
-    device = resolve_device(config.device)
-    prepare_run_dir(run_dir, resume, overwrite)
+    ctx = dist or SINGLE
+    device = rank_device(resolve_device(config.device), ctx)
     meta = _meta(model_config, config, data, val, stage1)
-    model = _new_model(model_config, config.seed, device)
-    state = new_state(model, config.lr, config.lr_step, config.lr_decay)
-    if resume:
-        restore(state, run_dir, meta, read_setpred_checkpoint, device, RESUMABLE_SETTINGS)
-    start_epoch = state.epoch
-    one_epoch = functools.partial(_run_epoch, state, data, val, config, device, progress)
-    record = run_epochs(state, run_dir, meta, config.epochs, one_epoch, on_epoch)
-    final = {**meta, "stage1": stage1_record(stage1_checkpoint, embed=True)}
-    save_checkpoint(run_dir / MODEL_FILE, {**final, "state_dict": state.model.state_dict(), "epoch": state.epoch})
+    with process_group(ctx, device):
+        state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)
+        start_run(state, run_dir, meta, read_setpred_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
+        start_epoch = state.epoch
+        shown = progress if ctx.is_main else False
+        one_epoch = functools.partial(_run_epoch, state, data, val, config, device, shown, ctx)
+        record = run_epochs(state, run_dir, meta, config.epochs, one_epoch, on_epoch, ctx)
+        if ctx.is_main:
+            final = {**meta, "stage1": stage1_record(stage1_checkpoint, embed=True)}
+            save_checkpoint(run_dir / MODEL_FILE, {**final, "state_dict": state.model.state_dict(),
+                                                   "epoch": state.epoch})  # fmt: skip
+        barrier(ctx)
     return TrainResult(run_dir, config.epochs - start_epoch, record)

@@ -22,6 +22,7 @@ from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, require_stage, shard_files
 from dtnt_pipeline.optimize import pseudo_label_schema as PL
 from dtnt_pipeline.train.data import buffered_batches
+from dtnt_pipeline.train.distributed import SINGLE, DistContext, rank_slices
 
 HEATMAPS_DIR = "heatmaps"
 PSEUDO_LABELS_DIR = "pseudo_labels"
@@ -188,10 +189,16 @@ def heatmap_batches(
     need_labels: bool = False,
     rng: np.random.Generator | None = None,
     buffer_rows: int = 1024,
+    dist: DistContext = SINGLE,
 ) -> Iterator[HeatmapBatch]:
     """Every usable sample once, in batches: shards in a random order and rows shuffled within a buffer when
-    `rng` is given, in shard and row order otherwise."""
+    `rng` is given (training), in shard and row order otherwise.
+
+    With several ranks in `dist`, this rank's slice of each global batch of `batch_size` rows; in training a
+    global batch smaller than the number of ranks is dropped (every rank takes the same number of steps).
+    """
     order = rng.permutation(len(dataset.shards)) if rng is not None else np.arange(len(dataset.shards))
     tables = (read_shard(dataset, dataset.shards[i], need_labels=need_labels) for i in order)
-    for heat, labels in buffered_batches(tables, batch_size, buffer_rows, rng):
+    batches = buffered_batches(tables, batch_size, buffer_rows, rng)
+    for heat, labels in rank_slices(batches, dist, training=rng is not None):
         yield collate_heatmaps(heat, labels)

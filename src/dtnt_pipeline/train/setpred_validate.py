@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from dtnt_pipeline.model.setpred import GoalSetPredictor, encoder_inputs, head_loss, set_loss
+from dtnt_pipeline.train.distributed import SINGLE, DistContext, reduce_sums
 from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches
 from dtnt_pipeline.train.setpred_labels import build_targets, match_labels, set_errors
 
@@ -15,6 +16,8 @@ if TYPE_CHECKING:
     from dtnt_pipeline.train.setpred import SetpredTrainConfig
 
 VAL_EPOCH = 2**32 - 1  # the neighbourhood search's generator stream for validation (the same labels every epoch)
+TOTALS = ("set", "head", "labelled", "expected_MR", "expected_minFDE", "head_accuracy", "encoded_mass", "samples")
+OFFLINE_TOTALS = ("offline_expected_MR", "offline_expected_minFDE", "offline_l1_m", "offline")
 
 
 def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTrainConfig) -> dict[str, float]:
@@ -37,7 +40,7 @@ def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTra
     sums = {"set": float(l_set[usable].sum()), "head": float(l_head.sum()), "labelled": float(usable.sum()),
             "expected_MR": float(miss.sum()), "expected_minFDE": float(fde.sum()),
             "head_accuracy": float((prediction.best_head().cpu().numpy() == targets.best_head).sum()),
-            "encoded_mass": float(encoded.sum())}  # fmt: skip
+            "encoded_mass": float(encoded.sum()), "samples": float(batch.num_samples)}  # fmt: skip
     if batch.labels is not None:
         offline = batch.labels.cpu().numpy()
         has = np.isfinite(offline).all(axis=(1, 2))
@@ -49,9 +52,13 @@ def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTra
 
 
 def evaluate_setpred(
-    model: GoalSetPredictor, dataset: HeatmapDataset, config: SetpredTrainConfig, device: torch.device
+    model: GoalSetPredictor,
+    dataset: HeatmapDataset,
+    config: SetpredTrainConfig,
+    device: torch.device,
+    ctx: DistContext = SINGLE,
 ) -> dict[str, Any]:
-    """Validation record over every sample of `dataset` (in order; deterministic).
+    """Validation record over every sample of `dataset` (in order; deterministic; shared by the ranks of `ctx`).
 
     Keys: set, head (losses, labels as in training; offline labels only where the data has them), loss,
     expected_MR, expected_minFDE (metres) of the most confident head's set on each heatmap (the optimiser's
@@ -62,14 +69,14 @@ def evaluate_setpred(
     """
     was_training = model.training
     model.eval()
-    totals: dict[str, float] = {}
-    samples = 0
+    totals = dict.fromkeys(TOTALS + (OFFLINE_TOTALS if dataset.labels is not None else ()), 0.0)
     with torch.no_grad():
-        for batch in heatmap_batches(dataset, config.batch_size):
+        for batch in heatmap_batches(dataset, config.batch_size, dist=ctx):
             for key, value in _batch_sums(model, batch.to(device), config).items():
                 totals[key] = totals.get(key, 0.0) + value
-            samples += batch.num_samples
     model.train(was_training)
+    totals = reduce_sums(ctx, totals)
+    samples = int(totals["samples"])
     n = max(samples, 1)
     record: dict[str, Any] = {
         "set": totals.get("set", 0.0) / max(totals.get("labelled", 0.0), 1.0),
@@ -77,7 +84,7 @@ def evaluate_setpred(
         **{k: totals.get(k, 0.0) / n for k in ("expected_MR", "expected_minFDE", "head_accuracy", "encoded_mass")},
     }
     record["loss"] = record["set"] + record["head"]
-    if "offline" in totals:
+    if totals.get("offline", 0.0) > 0:
         count = max(totals["offline"], 1.0)
         record.update({k: totals[k] / count for k in ("offline_expected_MR", "offline_expected_minFDE",
                                                       "offline_l1_m")})  # fmt: skip

@@ -16,20 +16,20 @@ from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.model.batch import Stage1Batch
-from dtnt_pipeline.model.loss import stage1_loss
+from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import MODEL_FILE, load_checkpoint, save_checkpoint
 from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
-from dtnt_pipeline.train.loop import (
-    RESUMABLE_SETTINGS,
-    LoopState,
-    new_state,
-    prepare_run_dir,
-    progress_bar,
-    resolve_device,
-    restore,
-    run_epochs,
+from dtnt_pipeline.train.distributed import (
+    SINGLE,
+    DistContext,
+    barrier,
+    global_sum,
+    process_group,
+    rank_device,
+    reduce_max,
 )
+from dtnt_pipeline.train.loop import LoopState, new_state, progress_bar, resolve_device, run_epochs, start_run
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
 
@@ -80,27 +80,39 @@ def _meta(
 
 
 def train_epoch(
-    state: LoopState[Stage1Model], batches: Iterable[Stage1Batch], device: torch.device, bar: Any
+    state: LoopState[Stage1Model],
+    batches: Iterable[Stage1Batch],
+    device: torch.device,
+    bar: Any,
+    ctx: DistContext = SINGLE,
 ) -> dict[str, Any]:
-    """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion; returns the mean loss parts."""
+    """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion.
+
+    Each part is a mean over the global batch's samples that carry its label (counts summed over the ranks of
+    `ctx`). Returns the epoch's loss parts (sums over counts, all ranks), samples and samples/s.
+    """
     state.model.train()
-    sums: dict[str, float] = {}
+    sums, counts = torch.zeros(len(LOSS_PARTS), dtype=torch.float64), torch.zeros(len(LOSS_PARTS), dtype=torch.float64)
     samples, start = 0, time.perf_counter()
     for batch in batches:
         batch = batch.to(device)
-        parts = stage1_loss(state.model(batch), batch)
+        part_sums, part_counts = stage1_loss_terms(state.trainer(batch), batch)
+        batch_means = part_sums / global_sum(ctx, part_counts).clamp_min(1)
         state.optimizer.zero_grad(set_to_none=True)
-        parts.total.backward()
+        (batch_means.sum() * ctx.world_size).backward()
         state.optimizer.step()
-        values = parts.as_floats()
-        for key, value in values.items():
-            sums[key] = sums.get(key, 0.0) + value * batch.num_samples
+        sums += part_sums.detach().cpu().double()
+        counts += part_counts.cpu().double()
         samples += batch.num_samples
-        bar.update(batch.num_samples)
-        bar.set_postfix(loss=f"{values['loss']:.3f}", refresh=False)
-    elapsed = time.perf_counter() - start
-    means = {k: v / max(samples, 1) for k, v in sums.items()}
-    return {**means, "samples": samples, "samples_per_s": samples / elapsed if elapsed > 0 else 0.0}
+        bar.update(batch.num_samples * ctx.world_size)
+        bar.set_postfix(loss=f"{float(batch_means.detach().sum()) * ctx.world_size:.3f}", refresh=False)
+    elapsed = reduce_max(ctx, time.perf_counter() - start)
+    totals = global_sum(ctx, torch.cat([sums, counts, torch.tensor([float(samples)], dtype=torch.float64)]))
+    parts = len(LOSS_PARTS)
+    means = dict(zip(LOSS_PARTS, (totals[:parts] / totals[parts : 2 * parts].clamp_min(1)).tolist(), strict=True))
+    total = int(totals[-1])
+    return {"loss": sum(means.values()), **means, "samples": total,
+            "samples_per_s": total / elapsed if elapsed > 0 else 0.0}  # fmt: skip
 
 
 def train_stage1(
@@ -114,14 +126,18 @@ def train_stage1(
     overwrite: bool = False,
     progress: bool | None = None,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
+    dist: DistContext | None = None,
 ) -> TrainResult:
     """Train stage 1 on DATA (vectors + goals) into RUN_DIR; resume from its last checkpoint with `resume`.
 
-    model_config.future_steps is replaced by the data's future length. Raises StageError on unusable data
-    or a run directory that does not match.
+    model_config.future_steps is replaced by the data's future length. `dist`: this process's rank in a
+    data-parallel run (train/distributed.py; torchrun's environment via `from_environment`), joined here; the
+    global batch is config.batch_size whatever the number of ranks. Raises StageError on unusable data or a
+    run directory that does not match.
     """
     config = config or TrainConfig()
     model_config = model_config or Stage1Config()
+    ctx = dist or SINGLE
     run_dir = Path(run_dir)
     info = open_dataset(data_dir)
     val = open_dataset(val_dir) if val_dir is not None else None
@@ -130,54 +146,46 @@ def train_stage1(
     if val is not None and val.future_steps not in (0, info.future_steps):
         raise StageError(f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}")
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
-    device = resolve_device(config.device)
-    prepare_run_dir(run_dir, resume, overwrite)
+    device = rank_device(resolve_device(config.device), ctx)
     meta = _meta(model_config, config, info, val)
-    state = _new_state(model_config, config, device)
-    if resume:
-        restore(state, run_dir, meta, load_checkpoint, device, RESUMABLE_SETTINGS)
-    stream = Stage1Stream(
-        info.pairs,
-        config.batch_size,
-        info.future_steps,
-        model_config.layout,
-        seed=config.seed,
-        buffer_rows=config.shuffle_buffer,
-    )
-    start_epoch = state.epoch
-    record = run_epochs(
-        state,
-        run_dir,
-        meta,
-        config.epochs,
-        lambda epoch: _run_epoch(state, stream, epoch, config, device, val, progress, info.num_rows),
-        on_epoch,
-    )
-    save_checkpoint(run_dir / MODEL_FILE, {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch})
+    with process_group(ctx, device):
+        state = _new_state(model_config, config, device)
+        start_run(state, run_dir, meta, load_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
+        stream = Stage1Stream(info.pairs, config.batch_size, info.future_steps, model_config.layout,
+                              seed=config.seed, buffer_rows=config.shuffle_buffer, dist=ctx)  # fmt: skip
+        start_epoch = state.epoch
+        epoch_run = _EpochRun(state, stream, config, device, val, progress if ctx.is_main else False,
+                              info.num_rows, ctx)  # fmt: skip
+        record = run_epochs(state, run_dir, meta, config.epochs, epoch_run, on_epoch, ctx)
+        if ctx.is_main:
+            final = {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch}
+            save_checkpoint(run_dir / MODEL_FILE, final)
+        barrier(ctx)
     return TrainResult(run_dir, max(0, config.epochs - start_epoch), record)
 
 
-def _run_epoch(
-    state: LoopState[Stage1Model],
-    stream: Stage1Stream,
-    epoch: int,
-    config: TrainConfig,
-    device: torch.device,
-    val: DatasetInfo | None,
-    progress: bool | None,
-    total_rows: int,
-) -> dict[str, Any]:
-    stream.set_epoch(epoch)
-    with progress_bar(total_rows, epoch + 1, config.epochs, progress) as bar:
-        train = train_epoch(state, make_loader(stream, config.loader_workers), device, bar)
-    record: dict[str, Any] = {"train": train}
-    if val is not None:
-        batches = ordered_batches(
-            val,
-            config.batch_size,
-            state.model.config.layout,
-            state.model.config.future_steps,
-            config.loader_workers,
-        )
-        record["val"] = evaluate(state.model, batches, device)
-    return record
+@dataclass
+class _EpochRun:
+    """One training epoch and its validation, as `run_epochs` calls it."""
+
+    state: LoopState[Stage1Model]
+    stream: Stage1Stream
+    config: TrainConfig
+    device: torch.device
+    val: DatasetInfo | None
+    progress: bool | None
+    total_rows: int
+    ctx: DistContext
+
+    def __call__(self, epoch: int) -> dict[str, Any]:
+        """The record of epoch `epoch` (0-based): train and, with validation data, val."""
+        self.stream.set_epoch(epoch)
+        config, model = self.config, self.state.model
+        with progress_bar(self.total_rows, epoch + 1, config.epochs, self.progress) as bar:
+            loader = make_loader(self.stream, config.loader_workers)
+            record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx)}
+        if self.val is not None:
+            batches = ordered_batches(self.val, config.batch_size, model.config.layout, model.config.future_steps,
+                                      config.loader_workers, self.ctx)  # fmt: skip
+            record["val"] = evaluate(model, batches, self.device, self.ctx)
+        return record

@@ -11,6 +11,10 @@ from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.loss import goal_nll, stage1_loss
 from dtnt_pipeline.model.segments import segment_argmax
 from dtnt_pipeline.model.stage1 import Stage1Model
+from dtnt_pipeline.train.distributed import SINGLE, DistContext, reduce_sums
+
+TOTALS = ("loss_sum", "lane_sum", "goal_sum", "completion_sum", "goal_nll_sum", "top1_fde_sum", "survived_sum",
+          "samples", "labelled", "with_future")  # fmt: skip
 
 
 def batch_metrics(model: Stage1Model, batch: Stage1Batch) -> dict[str, torch.Tensor]:
@@ -46,18 +50,21 @@ def batch_metrics(model: Stage1Model, batch: Stage1Batch) -> dict[str, torch.Ten
     }
 
 
-def evaluate(model: Stage1Model, batches: Iterable[Stage1Batch], device: torch.device) -> dict[str, float]:
+def evaluate(
+    model: Stage1Model, batches: Iterable[Stage1Batch], device: torch.device, ctx: DistContext = SINGLE
+) -> dict[str, float]:
     """Validation record: loss parts (per-batch means weighted by batch size), goal_nll (nats),
     top1_fde_m (metres, lane-filtered argmax goal vs the true endpoint), lane_filter_recall (share of labelled
-    samples whose true goal survives lane filtering), samples."""
+    samples whose true goal survives lane filtering), samples; over the batches of every rank of `ctx`."""
     was_training = model.training
     model.eval()
-    totals: dict[str, float] = {}
+    totals = dict.fromkeys(TOTALS, 0.0)
     with torch.no_grad():
         for batch in batches:
             for key, value in batch_metrics(model, batch.to(device)).items():
-                totals[key] = totals.get(key, 0.0) + float(value)
+                totals[key] += float(value)
     model.train(was_training)
+    totals = reduce_sums(ctx, totals)
     n, labelled, future = (max(totals.get(k, 0.0), 1.0) for k in ("samples", "labelled", "with_future"))
     record = {k: totals.get(f"{k}_sum", 0.0) / n for k in ("loss", "lane", "goal", "completion")}
     record.update(
