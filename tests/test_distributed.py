@@ -143,6 +143,20 @@ def test_two_gloo_processes_train_setpred_like_one(tmp_path: Path) -> None:
     _assert_same_metrics(tmp_path / "one", tmp_path / "two", ("loss", "set", "head"), rel=1e-3)
 
 
+def test_a_resumed_torchrun_run_continues_from_rank_0s_checkpoint(tmp_path: Path, av1_dir: Path) -> None:
+    work = av1_work_dir(tmp_path, av1_dir, "av1_16", limit=16)
+    args = ["--data", str(work), "--out", str(tmp_path / "cut"), *STAGE1_ARGS]
+    first = torchrun("train-stage1", [*args, "--epochs", "1"])
+    assert first.returncode == 0, first.stderr[-3000:]
+    resumed = torchrun("train-stage1", [*args, "--resume"])
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "(1 run now)" in resumed.stdout
+    train_stage1(work, tmp_path / "whole", STAGE1_CONFIG, Stage1Config(hidden=16))
+    init = _initial(lambda: Stage1Model(dataclasses.replace(Stage1Config(hidden=16), future_steps=30)), seed=3)
+    assert _update_gap(tmp_path / "whole", tmp_path / "cut", init) < 0.02
+    assert [r["epoch"] for r in read_metrics(tmp_path / "cut")] == [1, 2]
+
+
 def test_a_refusal_on_rank_0_stops_every_rank(tmp_path: Path, av1_dir: Path) -> None:
     work = av1_work_dir(tmp_path, av1_dir, "av1_8", limit=8)
     run = tmp_path / "run"
