@@ -3,10 +3,10 @@ global batch; the rank helpers share rows exactly once; errors reach every rank 
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
-import dataclasses
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
