@@ -22,11 +22,14 @@ from dtnt_pipeline.evaluation.predict import (
     BatchPrediction,
     PredictConfig,
     Predictor,
+    ShardPredictions,
+    in_shard_order,
     iter_batches,
     predict,
     to_world_frame,
 )
 from dtnt_pipeline.evaluation.selectors import Heatmaps, Selector, explained_mass, select_nms
+from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.loss import completion_error
@@ -117,6 +120,36 @@ def test_batch_size_one_gives_the_batched_predictions(work: Path, runs: dict[str
     assert a.column(P.SAMPLE_ID).to_pylist() == b.column(P.SAMPLE_ID).to_pylist()
     assert np.allclose(P.padded_trajectories(a[P.TRAJECTORIES]), P.padded_trajectories(b[P.TRAJECTORIES]), atol=1e-3)
     assert np.allclose(P.padded_vectors(a[P.PROBABILITIES]), P.padded_vectors(b[P.PROBABILITIES]), atol=1e-5)
+
+
+def test_worker_processes_and_dask_give_the_in_process_predictions(
+    work: Path, runs: dict[str, Path], tmp_path: Path
+) -> None:
+    from distributed import LocalCluster
+
+    from dtnt_pipeline.io.dask_executor import DaskExecutor
+
+    config = PredictConfig(Selector("nms"), batch_size=8, device="cpu")
+    reference = tmp_path / "one.parquet"
+    predict(work, runs["setpred"], reference, config)
+    two = predict(work, runs["setpred"], tmp_path / "two.parquet", config, executor=LocalExecutor(2),
+                  threads_per_worker=1)  # fmt: skip
+    assert two["rows"] == 16
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://", host="127.0.0.1",
+                           dashboard_address=None, local_directory=str(tmp_path / "dask-scratch"))  # fmt: skip
+    with cluster:
+        predict(work, runs["setpred"], tmp_path / "dask.parquet", config,
+                executor=DaskExecutor(cluster.scheduler_address))  # fmt: skip
+    expected = pq.read_table(reference)
+    assert pq.read_table(reference).num_rows == 16
+    for other in ("two.parquet", "dask.parquet"):
+        assert pq.read_table(tmp_path / other).equals(expected), other  # same rows, same (shard) order
+
+
+def test_shard_results_are_written_in_shard_order() -> None:
+    empty = P.ARROW_SCHEMA.empty_table()
+    results = [ShardPredictions(i, empty, i) for i in (2, 0, 3, 1)]
+    assert [r.index for r in in_shard_order(iter(results))] == [0, 1, 2, 3]
 
 
 def _overfit_completion(work: Path, like: Path, out: Path) -> Path:
@@ -257,7 +290,7 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
     assert code == 1 and "error: --checkpoint" in output
     predictions = tmp_path / "predictions.parquet"
     code, output = invoke(["predict", "--data", str(data), "--checkpoint", str(tmp_path / "s2" / "model.pt"),
-                           "--out", str(predictions), "--device", "cpu"])  # fmt: skip
+                           "--out", str(predictions), "--device", "cpu", "--workers", "2"])  # fmt: skip
     assert code == 0, output
     assert "16 predictions (setpred) for 16 samples" in output
     code, output = invoke(["evaluate", "--data", str(data), "--predictions", str(predictions)])

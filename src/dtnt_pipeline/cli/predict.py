@@ -28,19 +28,27 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
 @click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Worker processes (joblib) for the local executor, one shard at a time each.")  # fmt: skip
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
+              help="Where shards run: local processes, or a dask.distributed cluster.")  # fmt: skip
+@click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
-    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str,
+    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str, workers: int,
+    executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
 
     \b
     Example:
-      dtnt predict --data work/val --checkpoint runs/setpred/model.pt --out predictions.parquet
+      dtnt predict --data work/val --checkpoint runs/setpred/model.pt --out predictions.parquet --workers 2
     """
     from dtnt_pipeline.evaluation.predict import PredictConfig, Predictor
     from dtnt_pipeline.evaluation.predict import predict as run_predict
     from dtnt_pipeline.evaluation.selectors import Selector
+    from dtnt_pipeline.heatmaps.run import threads_per_worker
+    from dtnt_pipeline.io.executor import make_executor
     from dtnt_pipeline.train.loop import resolve_device
 
     with stage_errors():
@@ -48,7 +56,10 @@ def predict(
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
         choice = Selector(selector, k=k, mr_weight=mr_weight, time_ms=time_ms, seed=seed,
                           nms_threshold_m=nms_threshold_m)  # fmt: skip
-        result = run_predict(data_dir, checkpoint, out_path, PredictConfig(choice, batch_size, device))
+        pool = make_executor(executor, workers, scheduler)
+        threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
+        result = run_predict(data_dir, checkpoint, out_path, PredictConfig(choice, batch_size, device),
+                             executor=pool, threads_per_worker=threads)  # fmt: skip
     click.echo(
         f"{out_path}: {result['rows']} predictions ({choice.label}) for {result['samples']} samples, "
         f"{result['skipped']} without goal candidates, {result['ms_per_sample']:.1f} ms/sample"

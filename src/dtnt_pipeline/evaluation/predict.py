@@ -3,12 +3,15 @@
 Per batch: stage 1 (one encoder pass) gives the lane-filtered heatmap; a selector (evaluation/selectors.py)
 picks K goals; stage 1's completion head completes a trajectory to each goal from the same encoding; the
 trajectories and goals go to the world frame (vectors.frame.to_world, each sample's origin and theta).
-Samples without any goal candidate are left out (`dtnt evaluate` counts them as unpredicted). The output is
-written atomically, one row group per batch.
+Samples without any goal candidate are left out (`dtnt evaluate` counts them as unpredicted). Each vectors
+shard is one task on an executor (io/executor.py: local processes or a dask cluster; every worker loads the
+checkpoint once); the results are written in shard order, atomically, so the output does not depend on the
+executor or the number of workers.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -24,7 +27,9 @@ import torch
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
+from dtnt_pipeline.heatmaps.run import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
+from dtnt_pipeline.io.executor import Executor, LocalExecutor
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
@@ -143,20 +148,26 @@ def _shard_meta(vectors_shard: Path, sample_ids: pa.ChunkedArray) -> pa.Table:
     return meta.take(pc.index_in(sample_ids, value_set=meta.column(vs.SAMPLE_ID)))
 
 
+def shard_batches(pair: tuple[Path, Path], batch_size: int, future_steps: int, layout: Any) -> Iterator[ShardBatch]:
+    """The samples of one (vectors, goals) shard pair in row order, in batches (memory: one shard)."""
+    vectors_shard, goals_shard = pair
+    vectors, goals = read_pair(vectors_shard, goals_shard)
+    meta = _shard_meta(vectors_shard, vectors.column(vs.SAMPLE_ID)).to_pydict()
+    for start in range(0, vectors.num_rows, batch_size):
+        part = slice(start, start + batch_size)
+        ids = meta[vs.SAMPLE_ID][part]
+        frames = dict(zip(ids, zip(meta[vs.ORIGIN_X_M][part], meta[vs.ORIGIN_Y_M][part],
+                                   meta[vs.THETA_RAD][part], strict=True), strict=True))  # fmt: skip
+        names = dict(zip(ids, zip(meta[vs.SCENARIO_ID][part], meta[vs.TARGET_TRACK_ID][part], strict=True),
+                         strict=True))  # fmt: skip
+        batch = collate(vectors.slice(start, batch_size), goals.slice(start, batch_size), future_steps, layout)
+        yield ShardBatch(batch, frames, names)
+
+
 def iter_batches(info: DatasetInfo, batch_size: int, future_steps: int, layout: Any) -> Iterator[ShardBatch]:
     """Every sample once, in shard and row order, in batches that never cross a shard (memory: one shard)."""
-    for vectors_shard, goals_shard in info.pairs:
-        vectors, goals = read_pair(vectors_shard, goals_shard)
-        meta = _shard_meta(vectors_shard, vectors.column(vs.SAMPLE_ID)).to_pydict()
-        for start in range(0, vectors.num_rows, batch_size):
-            part = slice(start, start + batch_size)
-            ids = meta[vs.SAMPLE_ID][part]
-            frames = dict(zip(ids, zip(meta[vs.ORIGIN_X_M][part], meta[vs.ORIGIN_Y_M][part],
-                                       meta[vs.THETA_RAD][part], strict=True), strict=True))  # fmt: skip
-            names = dict(zip(ids, zip(meta[vs.SCENARIO_ID][part], meta[vs.TARGET_TRACK_ID][part], strict=True),
-                             strict=True))  # fmt: skip
-            batch = collate(vectors.slice(start, batch_size), goals.slice(start, batch_size), future_steps, layout)
-            yield ShardBatch(batch, frames, names)
+    for pair in info.pairs:
+        yield from shard_batches(pair, batch_size, future_steps, layout)
 
 
 def prediction_table(pred: BatchPrediction, ids: dict[str, tuple[str, str]], selector: Selector) -> pa.Table:
@@ -185,25 +196,114 @@ def check_selector(predictor: Predictor, selector: Selector) -> None:
         raise StageError(f"the set predictor predicts K={predictor.setpred.config.k} goals, --k is {selector.k}")
 
 
-def predict(data_dir: Path, checkpoint: Path, out_path: Path, config: PredictConfig) -> dict[str, Any]:
+@dataclass(frozen=True)
+class PredictTask:
+    """One shard of `dtnt predict` for an executor: its position, shard pair, checkpoint and settings.
+
+    threads: torch threads in the worker (0: leave the process's setting).
+    """
+
+    index: int
+    vectors_shard: str
+    goals_shard: str
+    checkpoint: str
+    checkpoint_sha256: str
+    config: PredictConfig
+    threads: int = 0
+
+
+@dataclass(frozen=True)
+class ShardPredictions:
+    """A task's result: its index, its prediction rows (evaluation.schema) and how many samples it read."""
+
+    index: int
+    table: pa.Table
+    samples: int
+
+
+@functools.lru_cache(maxsize=2)
+def _worker_predictor(checkpoint: str, sha256: str, device: str, min_prob: float) -> Predictor:
+    del sha256  # part of the cache key: a replaced checkpoint is loaded again
+    return Predictor.load(Path(checkpoint), resolve_device(device), min_prob)
+
+
+def predict_shard(task: PredictTask) -> ShardPredictions:
+    """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
+    before = torch.get_num_threads()
+    if task.threads:
+        torch.set_num_threads(task.threads)
+    try:
+        config = task.config
+        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, config.min_prob)
+        model_config = predictor.stage1.config
+        tables, samples = [], 0
+        pair = (Path(task.vectors_shard), Path(task.goals_shard))
+        for item in shard_batches(pair, config.batch_size, model_config.future_steps, model_config.layout):
+            pred = predictor.predict_batch(item.batch, [config.selector])[config.selector]
+            tables.append(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
+            samples += item.batch.num_samples
+    finally:
+        torch.set_num_threads(before)
+    table = pa.concat_tables(tables) if tables else P.ARROW_SCHEMA.empty_table()
+    return ShardPredictions(task.index, table, samples)
+
+
+def in_shard_order(results: Iterator[ShardPredictions]) -> Iterator[ShardPredictions]:
+    """`results` (any order, indices 0 .. n-1) re-ordered by index; holds only the ones that came early."""
+    waiting: dict[int, ShardPredictions] = {}
+    expected = 0
+    for result in results:
+        waiting[result.index] = result
+        while expected in waiting:
+            yield waiting.pop(expected)
+            expected += 1
+
+
+def predict(
+    data_dir: Path,
+    checkpoint: Path,
+    out_path: Path,
+    config: PredictConfig,
+    *,
+    executor: Executor | None = None,
+    threads_per_worker: int = 0,
+    progress: bool | None = None,
+) -> dict[str, Any]:
     """Write predictions.parquet for every sample of DATA; returns counts and timings.
 
-    StageError on an unusable checkpoint, a dataset it cannot read, a selector it cannot serve or an
-    unwritable output.
+    executor: where the shards run (default: in this process); threads_per_worker: torch threads in each
+    worker (0: unchanged). StageError on an unusable checkpoint, a dataset it cannot read, a selector it
+    cannot serve or an unwritable output.
     """
-    device = resolve_device(config.device)
-    predictor = Predictor.load(checkpoint, device, config.min_prob)
+    predictor = Predictor.load(checkpoint, resolve_device(config.device), config.min_prob)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
-    model_config = predictor.stage1.config
+    sha256 = file_sha256(Path(checkpoint))
+    tasks = [PredictTask(i, str(v), str(g), str(Path(checkpoint).resolve()), sha256, config, threads_per_worker)
+             for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
+    pool = executor or LocalExecutor(1)
     rows = samples = 0
     start = time.perf_counter()
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-    with open_atomic(Path(out_path), "wb") as sink, pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd") as w:
-        for item in iter_batches(info, config.batch_size, model_config.future_steps, model_config.layout):
-            pred = predictor.predict_batch(item.batch, [config.selector])[config.selector]
-            w.write_table(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
-            rows, samples = rows + len(pred.sample_ids), samples + item.batch.num_samples
+    with (
+        open_atomic(Path(out_path), "wb") as sink,
+        pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd") as writer,
+        _progress(info.num_rows, progress) as bar,
+    ):
+        for result in in_shard_order(pool.map(predict_shard, tasks)):
+            if result.table.num_rows:
+                writer.write_table(result.table)
+            rows, samples = rows + result.table.num_rows, samples + result.samples
+            bar.update(result.samples)
     elapsed = time.perf_counter() - start
     return {"path": str(out_path), "rows": rows, "samples": samples, "skipped": samples - rows,
             "elapsed_s": elapsed, "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip
+
+
+def _progress(total: int, enabled: bool | None) -> Any:
+    import sys
+
+    from tqdm.auto import tqdm
+
+    disable = (not sys.stderr.isatty()) if enabled is None else not enabled
+    return tqdm(total=total, desc="predict", unit="sample", disable=disable, leave=False)
