@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -44,3 +45,16 @@ def av2_dir(real_samples: Path) -> Path:
 def waymo_file(real_samples: Path) -> Path:
     """The Waymo one-scenario TFRecord."""
     return real_samples / "waymo" / "motion_data_one_scenario.tfrecord"
+
+
+@pytest.fixture
+def one_torch_thread() -> Iterator[None]:
+    """One intra-op torch thread for the test (the CI machine has 2 shared cores; torchrun processes and worker
+    processes use one each too); the previous setting is restored afterwards. Modules opt in with
+    `pytestmark = pytest.mark.usefixtures("one_torch_thread")`."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -7,7 +7,7 @@ import dataclasses
 import os
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pyarrow as pa
@@ -35,13 +35,7 @@ SETPRED_CONFIG = SetpredTrainConfig(epochs=2, batch_size=16, num_perturbations=1
                                     device="cpu", seed=1)  # fmt: skip
 
 
-@pytest.fixture(autouse=True)
-def one_thread() -> Iterator[None]:
-    """One intra-op thread, like each torchrun process (OMP_NUM_THREADS=1)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def torchrun(command: str, args: list[str], nproc: int = 2) -> subprocess.CompletedProcess[str]:
