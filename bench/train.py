@@ -81,19 +81,24 @@ def bench(
     return result
 
 
+def copy_shards(data: Path, copies: int, work: Path) -> Path:
+    """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat; manifests copied as they are)."""
+    for stage in ("vectors", "goals"):
+        (work / stage).mkdir(parents=True)
+        shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
+        shards = sorted((data / stage).glob("part-*.parquet"))
+        for i in range(copies):
+            for j, shard in enumerate(shards):
+                shutil.copy(shard, work / stage / f"part-{i * len(shards) + j:05d}.parquet")
+    return work
+
+
 def end_to_end(data: Path, threads: int, copies: int, batch_size: int, hidden: int) -> float:
     """samples/s of one `train_stage1` epoch (shard reading, join, shuffle, collate, steps) on `copies` copies
-    of the data's shards (samples repeat; manifests copied as they are)."""
+    of the data's shards."""
     torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp) / "work"
-        for stage in ("vectors", "goals"):
-            (work / stage).mkdir(parents=True)
-            shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
-            shards = sorted((data / stage).glob("part-*.parquet"))
-            for i in range(copies):
-                for j, shard in enumerate(shards):
-                    shutil.copy(shard, work / stage / f"part-{i * len(shards) + j:05d}.parquet")
+        work = copy_shards(data, copies, Path(tmp) / "work")
         config = TrainConfig(epochs=1, batch_size=batch_size, device="cpu")
         result = train_stage1(work, Path(tmp) / "run", config, Stage1Config(hidden=hidden), progress=False)
         return float(result.last_record["train"]["samples_per_s"])
