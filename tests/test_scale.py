@@ -14,6 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import pytest
 
 from dtnt_pipeline.errors import StageError
@@ -22,6 +23,7 @@ from dtnt_pipeline.io.atomic import temp_path, write_json_atomic
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.manifest import read_manifest, read_partial_manifests
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, shard_path
+from dtnt_pipeline.optimize import pseudo_label_schema as PL
 from dtnt_pipeline.vectors import run as vectors_run
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess, process_shard
 from tests.helpers import invoke, same_table, stage_rows
@@ -231,12 +233,13 @@ def test_a_job_with_another_config_is_refused_then_overwrites_only_its_own(
 
 @dataclass(frozen=True)
 class KillOnce:
-    """process_shard, except that the worker given shard `index` first leaves a half-written shard behind and
-    SIGKILLs itself, once (the flag file remembers). Never kills the test process itself."""
+    """A stage's process_shard (`real`), except that the worker given shard `index` first leaves a half-written
+    shard behind and SIGKILLs itself, once (the flag file remembers). Never kills the test process itself."""
 
     flag: str
     index: int
     parent_pid: int
+    real: Callable[[ShardTask], ShardOutput] = process_shard
 
     def __call__(self, task: ShardTask) -> ShardOutput:
         """Die on the chosen shard the first time; otherwise the real process_shard."""
@@ -246,7 +249,7 @@ class KillOnce:
             Path(self.flag).write_text(str(os.getpid()))
             temp_path(shard_path(Path(task.out_dir), task.index)).write_bytes(b"PAR1 half a shard")
             os.kill(os.getpid(), signal.SIGKILL)
-        return process_shard(task)
+        return self.real(task)
 
 
 def _pittsburgh(av1_dir: Path, tmp_path: Path) -> list[str]:
@@ -285,6 +288,43 @@ def test_sigkilled_worker_then_rerun_gives_the_same_rows(
     assert read_manifest(out_dir) == read_manifest(expected) and not list(out_dir.glob("*.incomplete"))
     ids = stage_rows(out_dir).column("sample_id").to_pylist()
     assert len(ids) == len(set(ids)) == 21
+
+
+def test_sigkilled_pseudo_label_worker_then_rerun_gives_the_same_rows(
+    av1_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dtnt_pipeline.model.stage1 import Stage1Config
+    from dtnt_pipeline.optimize import pseudo_label as pl_run
+    from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+    from tests.stage1_data import av1_work_dir
+
+    shared = av1_work_dir(tmp_path, av1_dir, "av1_16x4", limit=16, shard_size=4)  # 4 shards
+    train_stage1(shared, tmp_path / "s1", TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=8))
+    works = {}
+    checkpoint = str(tmp_path / "s1" / "model.pt")
+    for name in ("uninterrupted", "work"):
+        for stage in ("vectors", "goals"):
+            shutil.copytree(shared / stage, tmp_path / name / stage)
+        works[name] = ["pseudo-label", "--data", str(tmp_path / name), "--checkpoint", checkpoint,
+                       "--max-evals", "100", "--k", "3", "--device", "cpu"]  # fmt: skip
+    code, out = invoke(works["uninterrupted"])
+    assert code == 0, out
+    expected = tmp_path / "uninterrupted" / "pseudo_labels"
+    flag = tmp_path / "killed"
+    monkeypatch.setattr(pl_run, "process_shard", KillOnce(str(flag), 2, os.getpid(), pl_run.process_shard))
+    out_dir = tmp_path / "work" / "pseudo_labels"
+    code, out = invoke([*works["work"], "--workers", "2"])
+    assert flag.exists(), "the worker was not killed"
+    assert code == 1 and "error: a worker process died" in out and "run the same command again" in out, out
+    assert "Traceback" not in out and not shard_path(out_dir, 2).exists()
+    code, out = invoke([*works["work"], "--workers", "2"])
+    assert code == 0 and "16 pseudo-labels written from 16 inputs" in out, out
+    assert _names(out_dir, "part-*") == _names(expected, "part-*")
+    for path in expected.glob("part-*.parquet"):  # every column but the optimiser's wall-clock time
+        a, b = (pq.read_table(f).drop_columns([PL.TIME_MS]) for f in (out_dir / path.name, path))
+        assert same_table(a, b), path.name
+    ids = stage_rows(out_dir).column("sample_id").to_pylist()
+    assert len(ids) == len(set(ids)) == 16 and not list(out_dir.glob("*.incomplete"))
 
 
 def _disk_full_at_shard_2(real_write: Callable[..., None]) -> Callable[..., None]:
