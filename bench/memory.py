@@ -1,10 +1,12 @@
-"""Peak resident memory of a data stage as the dataset grows (target: flat, under 1.5 GB for preprocess).
+"""Peak resident memory of the stages as the dataset grows (target: flat, under 1.5 GB for preprocess).
 
 Usage: python bench/memory.py [--sizes 2000 20000] [--workers 2] [--real-samples ../shared/real_samples]
+       [--stages preprocess sample-goals train-stage1] [--train-hidden 128]
 
 Builds a dataset of N Argoverse 1 scenarios in a temp directory (symlinks to the 43 real sample CSVs under
-distinct names, so nothing is copied), runs `dtnt preprocess` on it in a child process and samples the whole
-process tree (the command and its joblib workers) with psutil every 0.1 s. Three figures per run:
+distinct names, so nothing is copied), then runs in a child process each of `dtnt preprocess`, `dtnt
+sample-goals` (--workers W) and one epoch of `dtnt train-stage1` (batch 64, one thread) on it, sampling the
+whole process tree (the command and its joblib workers) with psutil every 0.1 s. Three figures per run:
   tree peak   the largest sum of RSS over the tree at one instant (what the machine must hold);
   sum of HWM  the sum of each process's own peak RSS (VmHWM): an upper bound on the tree peak;
   max process the largest single process's peak RSS (what resource.getrusage's ru_maxrss reports).
@@ -97,19 +99,29 @@ def make_dataset(real_av1: Path, size: int, dest: Path) -> None:
         (dest / f"{i:06d}_{source.stem}.csv").symlink_to(source)
 
 
-def preprocess_command(real_av1: Path, inputs: Path, work: Path, workers: int) -> list[str]:
-    """The `dtnt preprocess` command line, run with this interpreter."""
-    cli = "from dtnt_pipeline.cli import main; main()"
-    return [sys.executable, "-c", cli, "preprocess", "--format", "argoverse1", "--input", str(inputs),
-            "--map-dir", str(real_av1 / "map_files"), "--data", str(work), "--workers", str(workers)]  # fmt: skip
+def stage_command(stage: str, real_av1: Path, inputs: Path, work: Path, workers: int, hidden: int) -> list[str]:
+    """The command line of one stage over the dataset in `inputs` / `work`, run with this interpreter."""
+    cli = [sys.executable, "-c", "from dtnt_pipeline.cli import main; main()"]
+    if stage == "preprocess":
+        return [*cli, "preprocess", "--format", "argoverse1", "--input", str(inputs), "--map-dir",
+                str(real_av1 / "map_files"), "--data", str(work), "--workers", str(workers)]  # fmt: skip
+    if stage == "sample-goals":
+        return [*cli, "sample-goals", "--data", str(work), "--workers", str(workers)]
+    if stage == "train-stage1":
+        return [*cli, "train-stage1", "--data", str(work), "--out", str(work / "run"), "--epochs", "1",
+                "--hidden", str(hidden), "--device", "cpu"]  # fmt: skip
+    raise SystemExit(f"unknown stage {stage!r}")
 
 
-def bench_preprocess(real_av1: Path, size: int, workers: int) -> Figures:
-    """Measure one preprocess run over `size` scenarios."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+def bench_stages(real_av1: Path, size: int, workers: int, stages: list[str], hidden: int) -> dict[str, Figures]:
+    """Measure each stage in turn over `size` scenarios (each stage reads the previous one's output)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE",
+           "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="dtnt-memory-") as tmp:
         make_dataset(real_av1, size, Path(tmp) / "in")
-        return measure(preprocess_command(real_av1, Path(tmp) / "in", Path(tmp) / "work", workers), env)
+        work = Path(tmp) / "work"
+        return {stage: measure(stage_command(stage, real_av1, Path(tmp) / "in", work, workers, hidden), env)
+                for stage in stages}  # fmt: skip
 
 
 def main() -> None:
@@ -121,15 +133,19 @@ def main() -> None:
     parser.add_argument("--real-samples", type=Path, default=default_real)
     parser.add_argument("--sizes", type=int, nargs="+", default=[2000, 20000])
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--stages", nargs="+", default=["preprocess", "sample-goals", "train-stage1"])
+    parser.add_argument("--train-hidden", type=int, default=128)
     args = parser.parse_args()
     rows = []
     for size in args.sizes:
-        fig = bench_preprocess(args.real_samples / "argoverse1", size, args.workers)
-        rows.append(
-            f"| preprocess | {size} | {args.workers} | {fig.tree_peak_b / MIB:.0f} | {fig.hwm_sum_b / MIB:.0f} | "
-            f"{fig.max_process_b / MIB:.0f} | {fig.elapsed_s:.0f} | {size / fig.elapsed_s:.0f} |"
-        )
-        print(rows[-1], flush=True)
+        figures = bench_stages(args.real_samples / "argoverse1", size, args.workers, args.stages, args.train_hidden)
+        for stage, fig in figures.items():
+            workers = 1 if stage == "train-stage1" else args.workers
+            rows.append(
+                f"| {stage} | {size} | {workers} | {fig.tree_peak_b / MIB:.0f} | {fig.hwm_sum_b / MIB:.0f} | "
+                f"{fig.max_process_b / MIB:.0f} | {fig.elapsed_s:.0f} | {size / fig.elapsed_s:.0f} |"
+            )
+            print(rows[-1], flush=True)
     print("| stage | scenarios | workers | tree peak MiB | sum of HWM MiB | max process MiB | wall s | scen/s |")
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
