@@ -9,10 +9,6 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.cli.train import write_loss_curves
-from dtnt_pipeline.model.setpred import SetPredictorConfig
-from dtnt_pipeline.train.distributed import from_environment
-from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
-from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -47,7 +43,7 @@ def describe(record: dict[str, Any]) -> str:
 @click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True)
 @click.option(
     "--label-source",
-    type=click.Choice(LABEL_SOURCES),
+    type=click.Choice(["neighbourhood", "offline"]),  # train.setpred_labels.LABEL_SOURCES
     default="neighbourhood",
     show_default=True,
     help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/.",
@@ -87,6 +83,10 @@ def train_setpred_command(
     Under torchrun (e.g. torchrun --nproc-per-node 2 -m dtnt_pipeline train-setpred ...) the processes train one
     model data-parallel; --batch-size stays the global batch.
     """
+    from dtnt_pipeline.model.setpred import SetPredictorConfig
+    from dtnt_pipeline.train.distributed import from_environment
+    from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+
     config = SetpredTrainConfig(
         epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,
         label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,

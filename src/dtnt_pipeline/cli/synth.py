@@ -8,7 +8,6 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.synth.naming import FORMATS
-from dtnt_pipeline.synth.run import SynthConfig, format_stats, run_synth
 
 
 @click.command()
@@ -52,6 +51,8 @@ def synth(
       dtnt synth --format argoverse1 --scenarios 1000 --out synth_av1/ --seed 0 --workers 2 --stats
       dtnt preprocess --format argoverse1 --input synth_av1/data --map-dir synth_av1/map_files --data work/
     """
+    from dtnt_pipeline.synth.run import SynthConfig, format_stats, run_synth
+
     config = SynthConfig(
         format=fmt,
         num_scenarios=scenarios,

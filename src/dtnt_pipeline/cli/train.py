@@ -8,9 +8,6 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
-from dtnt_pipeline.model.stage1 import Stage1Config
-from dtnt_pipeline.train.distributed import from_environment
-from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -82,6 +79,10 @@ def train_stage1_command(
     Under torchrun (e.g. torchrun --nproc-per-node 2 -m dtnt_pipeline train-stage1 ...) the processes train one
     model data-parallel (gloo on CPU, nccl on CUDA); --batch-size stays the global batch.
     """
+    from dtnt_pipeline.model.stage1 import Stage1Config
+    from dtnt_pipeline.train.distributed import from_environment
+    from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+
     config = TrainConfig(
         epochs=epochs,
         batch_size=batch_size,
