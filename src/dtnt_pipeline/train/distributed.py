@@ -137,13 +137,25 @@ def broadcast(ctx: DistContext, value: T | None) -> T:
     return box[0]  # type: ignore[return-value]
 
 
+def _comm_device() -> torch.device:
+    """Where collective tensors must live: the current CUDA device for nccl, the CPU for gloo."""
+    if dist.get_backend() == "nccl":
+        return torch.device("cuda", torch.cuda.current_device())
+    return torch.device("cpu")
+
+
+def _all_reduce(values: torch.Tensor, op: Any) -> torch.Tensor:
+    """A detached copy of `values` reduced over the ranks with `op`, on `values`' device."""
+    total = values.detach().to(_comm_device(), copy=True)
+    dist.all_reduce(total, op=op)
+    return total.to(values.device)
+
+
 def global_sum(ctx: DistContext, values: torch.Tensor) -> torch.Tensor:
     """`values` summed over the ranks (a detached copy; the input itself when one process trains)."""
     if not ctx.enabled:
         return values
-    total = values.detach().clone()
-    dist.all_reduce(total, op=dist.ReduceOp.SUM)
-    return total
+    return _all_reduce(values, dist.ReduceOp.SUM)
 
 
 def reduce_sums(ctx: DistContext, sums: dict[str, float]) -> dict[str, float]:
@@ -159,9 +171,7 @@ def reduce_max(ctx: DistContext, value: float) -> float:
     """The largest `value` over the ranks (e.g. the slowest rank's epoch time)."""
     if not ctx.enabled:
         return value
-    total = torch.tensor([value], dtype=torch.float64)
-    dist.all_reduce(total, op=dist.ReduceOp.MAX)
-    return float(total.item())
+    return float(_all_reduce(torch.tensor([value], dtype=torch.float64), dist.ReduceOp.MAX).item())
 
 
 def barrier(ctx: DistContext) -> None:
