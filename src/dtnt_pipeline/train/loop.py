@@ -58,6 +58,13 @@ class LoopState(Generic[ModelT]):
         """The module to run training forwards through."""
         return self.model if self.replica is None else self.replica
 
+    def load(self, payload: dict[str, Any]) -> None:
+        """Take the weights, Adam state, schedule and epoch of a `payload()` (or an epoch checkpoint)."""
+        self.model.load_state_dict(payload["state_dict"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.scheduler.load_state_dict(payload["scheduler"])
+        self.epoch = int(payload["epoch"])
+
     def payload(self) -> dict[str, Any]:
         """The resumable part of an epoch checkpoint."""
         return {
@@ -129,10 +136,7 @@ def restore(
             b = {k: v for k, v in (b or {}).items() if k not in resumable}
         if a != b:
             raise StageError(f"cannot resume {run_dir}: its {name} differ ({a} vs {b})")
-    state.model.load_state_dict(saved["state_dict"])
-    state.optimizer.load_state_dict(saved["optimizer"])
-    state.scheduler.load_state_dict(saved["scheduler"])
-    state.epoch = int(saved["epoch"])
+    state.load(saved)
 
 
 def start_run(
@@ -157,10 +161,7 @@ def start_run(
 
     payload = broadcast(ctx, on_main(ctx, prepare_and_restore))
     if ctx.enabled and not ctx.is_main:
-        state.model.load_state_dict(payload["state_dict"])
-        state.optimizer.load_state_dict(payload["optimizer"])
-        state.scheduler.load_state_dict(payload["scheduler"])
-        state.epoch = int(payload["epoch"])
+        state.load(payload)
     replica = wrap(state.model, ctx, device)
     state.replica = None if replica is state.model else replica
 
