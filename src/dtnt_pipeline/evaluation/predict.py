@@ -30,6 +30,7 @@ from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, se
 from dtnt_pipeline.heatmaps.run import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
+from dtnt_pipeline.io.progress import progress_bar
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
@@ -288,7 +289,7 @@ def predict(
     with (
         open_atomic(Path(out_path), "wb") as sink,
         pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd") as writer,
-        _progress(info.num_rows, progress) as bar,
+        progress_bar(info.num_rows, "predict", "sample", progress, leave=False) as bar,
     ):
         for result in in_shard_order(pool.map(predict_shard, tasks)):
             if result.table.num_rows:
@@ -298,12 +299,3 @@ def predict(
     elapsed = time.perf_counter() - start
     return {"path": str(out_path), "rows": rows, "samples": samples, "skipped": samples - rows,
             "elapsed_s": elapsed, "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip
-
-
-def _progress(total: int, enabled: bool | None) -> Any:
-    import sys
-
-    from tqdm.auto import tqdm
-
-    disable = (not sys.stderr.isatty()) if enabled is None else not enabled
-    return tqdm(total=total, desc="predict", unit="sample", disable=disable, leave=False)

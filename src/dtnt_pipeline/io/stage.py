@@ -28,7 +28,6 @@ import json
 import os
 import re
 import shutil
-import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -50,6 +49,7 @@ from dtnt_pipeline.io.atomic import (
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
+from dtnt_pipeline.io.progress import progress_bar
 
 SHARD_PATTERN = "part-{index:05d}.parquet"
 NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)
@@ -328,11 +328,8 @@ def _run_tasks(
     progress: bool | None,
 ) -> None:
     """Run `todo` on the executor with a progress bar; --fail-fast stops at the first skipped input."""
-    from tqdm.auto import tqdm
-
     job = functools.partial(execute_shard, run.process, schema=run.schema)
-    disable = (not sys.stderr.isatty()) if progress is None else not progress
-    bar = tqdm(total=done_total[1], initial=done_total[0], desc=run.stage, unit="shard", disable=disable)
+    bar = progress_bar(done_total[1], run.stage, "shard", progress, initial=done_total[0])
     results = executor.map(job, todo)
     rows_done = 0
     try:

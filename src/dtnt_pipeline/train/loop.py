@@ -9,7 +9,6 @@ only rank 0 writes.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any, Generic, TypeVar
 import torch
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.progress import progress_bar
 from dtnt_pipeline.train.checkpoint import (
     CHECKPOINT_DIR,
     MODEL_FILE,
@@ -166,12 +166,9 @@ def start_run(
     state.replica = None if replica is state.model else replica
 
 
-def progress_bar(total: int, epoch: int, epochs: int, enabled: bool | None) -> Any:
-    """A tqdm bar over the samples of one epoch (shown on a terminal only when `enabled` is None)."""
-    from tqdm.auto import tqdm
-
-    disable = (not sys.stderr.isatty()) if enabled is None else not enabled
-    return tqdm(total=total, desc=f"epoch {epoch}/{epochs}", unit="sample", disable=disable, leave=False)
+def epoch_bar(total: int, epoch: int, epochs: int, enabled: bool | None) -> Any:
+    """A bar over the samples of one epoch (shown on a terminal only when `enabled` is None)."""
+    return progress_bar(total, f"epoch {epoch}/{epochs}", "sample", enabled, leave=False)
 
 
 def run_epochs(

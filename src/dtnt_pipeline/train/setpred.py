@@ -44,7 +44,7 @@ from dtnt_pipeline.train.distributed import (
     reduce_max,
     reduce_sums,
 )
-from dtnt_pipeline.train.loop import LoopState, new_state, progress_bar, resolve_device, run_epochs, start_run
+from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, start_run
 from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
@@ -214,7 +214,7 @@ def _run_epoch(
     offline = config.label_source == "offline"
     batches = heatmap_batches(data, config.batch_size, need_labels=offline, rng=rng,
                               buffer_rows=config.shuffle_buffer, dist=ctx)  # fmt: skip
-    with progress_bar(data.num_rows, epoch + 1, config.epochs, progress) as bar:
+    with epoch_bar(data.num_rows, epoch + 1, config.epochs, progress) as bar:
         record: dict[str, Any] = {"train": train_epoch(state, batches, config, epoch, device, bar, ctx)}
     if val is not None:
         record["val"] = evaluate_setpred(state.model, val, config, device, ctx)

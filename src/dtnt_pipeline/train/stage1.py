@@ -29,7 +29,7 @@ from dtnt_pipeline.train.distributed import (
     rank_device,
     reduce_max,
 )
-from dtnt_pipeline.train.loop import LoopState, new_state, progress_bar, resolve_device, run_epochs, start_run
+from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, start_run
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
 
@@ -181,7 +181,7 @@ class _EpochRun:
         """The record of epoch `epoch` (0-based): train and, with validation data, val."""
         self.stream.set_epoch(epoch)
         config, model = self.config, self.state.model
-        with progress_bar(self.total_rows, epoch + 1, config.epochs, self.progress) as bar:
+        with epoch_bar(self.total_rows, epoch + 1, config.epochs, self.progress) as bar:
             loader = make_loader(self.stream, config.loader_workers)
             record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx)}
         if self.val is not None:
