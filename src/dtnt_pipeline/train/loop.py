@@ -25,7 +25,7 @@ from dtnt_pipeline.train.checkpoint import (
     latest_checkpoint,
     save_checkpoint,
 )
-from dtnt_pipeline.train.distributed import SINGLE, DistContext, broadcast, on_main, wrap
+from dtnt_pipeline.train.distributed import SINGLE, DistContext, barrier, broadcast, on_main, rank_device, wrap
 from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 
 # Payload sections compared on resume; a training-config key listed in `resumable` may differ.
@@ -82,13 +82,16 @@ def new_state(model: ModelT, lr: float, lr_step: int, lr_decay: float) -> LoopSt
     return LoopState(model, optimizer, scheduler)
 
 
-def resolve_device(name: str) -> torch.device:
-    """`auto` -> cuda when available, else cpu; otherwise the named device (StageError if cuda is missing)."""
+def resolve_device(name: str, ctx: DistContext = SINGLE) -> torch.device:
+    """`auto` -> cuda when available, else cpu; otherwise the named device (StageError if cuda is missing).
+
+    With several ranks in `ctx`, a plain `cuda` becomes this rank's cuda:LOCAL_RANK.
+    """
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        name = "cuda" if torch.cuda.is_available() else "cpu"
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise StageError("--device cuda was asked for but no CUDA device is available")
-    return torch.device(name)
+    return rank_device(torch.device(name), ctx)
 
 
 def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
@@ -164,6 +167,17 @@ def start_run(
         state.load(payload)
     replica = wrap(state.model, ctx, device)
     state.replica = None if replica is state.model else replica
+
+
+def save_model(
+    state: LoopState[Any], run_dir: Path, final_meta: Callable[[], dict[str, Any]], ctx: DistContext = SINGLE
+) -> None:
+    """RUN_DIR/model.pt: final_meta() + the weights and epoch, written by rank 0 (the only rank that builds the
+    metadata); every rank waits until it is there."""
+    if ctx.is_main:
+        save_checkpoint(run_dir / MODEL_FILE,
+                        {**final_meta(), "state_dict": state.model.state_dict(), "epoch": state.epoch})  # fmt: skip
+    barrier(ctx)
 
 
 def epoch_bar(total: int, epoch: int, epochs: int, enabled: bool | None) -> Any:

@@ -33,18 +33,15 @@ from dtnt_pipeline.model.setpred_checkpoint import (
     load_payload,
     read_setpred_checkpoint,
 )
-from dtnt_pipeline.train.checkpoint import MODEL_FILE, save_checkpoint
 from dtnt_pipeline.train.distributed import (
     SINGLE,
     DistContext,
-    barrier,
     global_sum,
     process_group,
-    rank_device,
     reduce_max,
     reduce_sums,
 )
-from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, start_run
+from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
 from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
@@ -260,7 +257,7 @@ def train_setpred(
         raise StageError(f"--checkpoint: {exc}") from exc
     _check_stage1(stage1, data)
     ctx = dist or SINGLE
-    device = rank_device(resolve_device(config.device), ctx)
+    device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, data, val, stage1)
     with process_group(ctx, device):
         state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)
@@ -269,9 +266,5 @@ def train_setpred(
         shown = progress if ctx.is_main else False
         one_epoch = functools.partial(_run_epoch, state, data, val, config, device, shown, ctx)
         record = run_epochs(state, run_dir, meta, config.epochs, one_epoch, on_epoch, ctx)
-        if ctx.is_main:
-            final = {**meta, "stage1": stage1_record(stage1_checkpoint, embed=True)}
-            save_checkpoint(run_dir / MODEL_FILE, {**final, "state_dict": state.model.state_dict(),
-                                                   "epoch": state.epoch})  # fmt: skip
-        barrier(ctx)
+        save_model(state, run_dir, lambda: {**meta, "stage1": stage1_record(stage1_checkpoint, embed=True)}, ctx)
     return TrainResult(run_dir, config.epochs - start_epoch, record)

@@ -18,18 +18,16 @@ from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
-from dtnt_pipeline.train.checkpoint import MODEL_FILE, load_checkpoint, save_checkpoint
+from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.train.distributed import (
     SINGLE,
     DistContext,
-    barrier,
     global_sum,
     process_group,
-    rank_device,
     reduce_max,
 )
-from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, start_run
+from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
 
@@ -146,7 +144,7 @@ def train_stage1(
     if val is not None and val.future_steps not in (0, info.future_steps):
         raise StageError(f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}")
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
-    device = rank_device(resolve_device(config.device), ctx)
+    device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, info, val)
     with process_group(ctx, device):
         state = _new_state(model_config, config, device)
@@ -157,10 +155,7 @@ def train_stage1(
         epoch_run = _EpochRun(state, stream, config, device, val, progress if ctx.is_main else False,
                               info.num_rows, ctx)  # fmt: skip
         record = run_epochs(state, run_dir, meta, config.epochs, epoch_run, on_epoch, ctx)
-        if ctx.is_main:
-            final = {**meta, "state_dict": state.model.state_dict(), "epoch": state.epoch}
-            save_checkpoint(run_dir / MODEL_FILE, final)
-        barrier(ctx)
+        save_model(state, run_dir, lambda: meta, ctx)
     return TrainResult(run_dir, max(0, config.epochs - start_epoch), record)
 
 
