@@ -27,7 +27,7 @@ import torch
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
-from dtnt_pipeline.heatmaps.run import file_sha256
+from dtnt_pipeline.heatmaps.run import file_sha256, torch_threads
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
 from dtnt_pipeline.io.progress import progress_bar
@@ -230,10 +230,7 @@ def _worker_predictor(checkpoint: str, sha256: str, device: str, min_prob: float
 
 def predict_shard(task: PredictTask) -> ShardPredictions:
     """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
-    before = torch.get_num_threads()
-    if task.threads:
-        torch.set_num_threads(task.threads)
-    try:
+    with torch_threads(task.threads):
         config = task.config
         predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, config.min_prob)
         model_config = predictor.stage1.config
@@ -243,8 +240,6 @@ def predict_shard(task: PredictTask) -> ShardPredictions:
             pred = predictor.predict_batch(item.batch, [config.selector])[config.selector]
             tables.append(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
             samples += item.batch.num_samples
-    finally:
-        torch.set_num_threads(before)
     table = pa.concat_tables(tables) if tables else P.ARROW_SCHEMA.empty_table()
     return ShardPredictions(task.index, table, samples)
 

@@ -6,10 +6,12 @@ is loaded once per worker process; each worker uses `threads_per_worker` torch t
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import itertools
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,27 +73,27 @@ def _rows(sample_ids: list[str], heatmaps: list[tuple[np.ndarray, np.ndarray]], 
 
 def process_shard(task: ShardTask) -> ShardOutput:
     """Heatmaps of every sample of one (vectors, goals) shard pair."""
-    import torch
-
     from dtnt_pipeline.model.batch import collate
     from dtnt_pipeline.model.inference import heatmap_tensors
     from dtnt_pipeline.train.data import GOALS_DIR, VECTORS_DIR, read_pair
 
     config: HeatmapConfig = task.config
-    torch.set_num_threads(config.threads_per_worker)
-    model = _model(config.checkpoint, config.checkpoint_sha256, config.device)
     rows: list[dict[str, Any]] = []
-    for name in task.units:
-        vectors, goals = read_pair(Path(config.data_dir) / VECTORS_DIR / name, Path(config.data_dir) / GOALS_DIR / name)
-        for start in range(0, vectors.num_rows, config.batch_size):
-            batch = collate(vectors.slice(start, config.batch_size), goals.slice(start, config.batch_size),
-                            model.config.future_steps, model.config.layout).to(config.device)  # fmt: skip
-            heat = heatmap_tensors(model, batch)
-            probs = heat.probs.cpu().numpy()
-            xy = batch.goals.cpu().numpy()
-            off = batch.goal_offsets.cpu().numpy()
-            per_sample = [(xy[a:b], probs[a:b]) for a, b in itertools.pairwise(off)]
-            rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, heat.lane_keep.sum(1).cpu().numpy()))
+    with torch_threads(config.threads_per_worker):
+        model = _model(config.checkpoint, config.checkpoint_sha256, config.device)
+        for name in task.units:
+            vectors, goals = read_pair(Path(config.data_dir) / VECTORS_DIR / name,
+                                       Path(config.data_dir) / GOALS_DIR / name)  # fmt: skip
+            for start in range(0, vectors.num_rows, config.batch_size):
+                batch = collate(vectors.slice(start, config.batch_size), goals.slice(start, config.batch_size),
+                                model.config.future_steps, model.config.layout).to(config.device)  # fmt: skip
+                heat = heatmap_tensors(model, batch)
+                probs = heat.probs.cpu().numpy()
+                xy = batch.goals.cpu().numpy()
+                off = batch.goal_offsets.cpu().numpy()
+                per_sample = [(xy[a:b], probs[a:b]) for a, b in itertools.pairwise(off)]
+                kept = heat.lane_keep.sum(1).cpu().numpy()
+                rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, kept))
     return ShardOutput(table=rows_to_table(rows, H.ARROW_SCHEMA), num_inputs=len(rows))
 
 
@@ -134,3 +136,18 @@ def heatmaps_stage(
 def threads_per_worker(workers: int) -> int:
     """Torch threads for each of `workers` processes so that they share the machine's cores."""
     return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Run the block with `threads` torch intra-op threads (0: unchanged); the previous count is restored, so a
+    task run in the calling process leaves its setting alone."""
+    import torch
+
+    before = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
