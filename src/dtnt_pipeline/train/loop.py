@@ -154,17 +154,20 @@ def start_run(
     ctx: DistContext = SINGLE,
 ) -> None:
     """Prepare RUN_DIR and, with `resume`, restore its last checkpoint into `state` (rank 0 does both and every
-    rank raises its StageError); then give every rank rank 0's state and wrap the model for data parallelism."""
+    rank raises its StageError); after a restore every rank takes rank 0's state. Then wrap the model for data
+    parallelism (a fresh model needs no broadcast: DistributedDataParallel starts every rank from rank 0's weights
+    and a fresh Adam state is the same everywhere)."""
 
-    def prepare_and_restore() -> dict[str, Any] | None:
+    def prepare_and_restore() -> None:
         prepare_run_dir(run_dir, resume, overwrite)
         if resume:
             restore(state, run_dir, meta, read, device, RESUMABLE_SETTINGS)
-        return state.payload() if ctx.enabled else None
 
-    payload = broadcast(ctx, on_main(ctx, prepare_and_restore))
-    if ctx.enabled and not ctx.is_main:
-        state.load(payload)
+    on_main(ctx, prepare_and_restore)
+    if ctx.enabled and resume:
+        payload = broadcast(ctx, state.payload() if ctx.is_main else None)
+        if not ctx.is_main:
+            state.load(payload)
     replica = wrap(state.model, ctx, device)
     state.replica = None if replica is state.model else replica
 
