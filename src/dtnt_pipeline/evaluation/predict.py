@@ -271,11 +271,16 @@ def predict(
     worker (0: unchanged). StageError on an unusable checkpoint, a dataset it cannot read, a selector it
     cannot serve or an unwritable output.
     """
-    predictor = Predictor.load(checkpoint, resolve_device(config.device), config.min_prob)
+    try:
+        sha256 = file_sha256(Path(checkpoint))
+    except OSError as exc:
+        raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
+    # the cached instance the in-process tasks use too: the checkpoint is loaded once
+    source = str(Path(checkpoint).resolve())
+    predictor = _worker_predictor(source, sha256, config.device, config.min_prob)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
-    sha256 = file_sha256(Path(checkpoint))
-    tasks = [PredictTask(i, str(v), str(g), str(Path(checkpoint).resolve()), sha256, config, threads_per_worker)
+    tasks = [PredictTask(i, str(v), str(g), source, sha256, config, threads_per_worker)
              for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
     pool = executor or LocalExecutor(1)
     rows = samples = 0
