@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.cli.train import write_loss_curves
+from dtnt_pipeline.train import LABEL_SOURCES
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -43,7 +44,7 @@ def describe(record: dict[str, Any]) -> str:
 @click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True)
 @click.option(
     "--label-source",
-    type=click.Choice(["neighbourhood", "offline"]),  # train.setpred_labels.LABEL_SOURCES
+    type=click.Choice(LABEL_SOURCES),
     default="neighbourhood",
     show_default=True,
     help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/.",

@@ -15,9 +15,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from dtnt_pipeline.optimize import expected_cost, expected_errors, neighbourhood_search, prepare_heatmap
+from dtnt_pipeline.train import LABEL_SOURCES
 from dtnt_pipeline.train.setpred_data import HeatmapBatch
-
-LABEL_SOURCES = ("neighbourhood", "offline")
 
 
 @dataclass(frozen=True)
