@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from dtnt_pipeline.evaluation.ablation import AblationConfig, ablation_selectors
-from dtnt_pipeline.evaluation.selectors import Heatmaps, Selector, select_optimize
+from dtnt_pipeline.evaluation.selectors import Heatmaps, Selector, explained_mass, select_optimize
 from dtnt_pipeline.optimize import expected_cost, expected_errors, optimize_goal_set, prepare_heatmap
 from dtnt_pipeline.optimize.api import neighbourhood_search
 from dtnt_pipeline.optimize.objective import set_cost, set_errors
@@ -194,7 +194,7 @@ def test_optimize_selector_passes_its_settings_through() -> None:
     batch = _batch(heatmaps)
     heat = Heatmaps(batch.sample_ids, batch.goals, batch.probs, batch.mask)
     for selector in (Selector("optimize", k=2, mr_weight=0.0, time_ms=None, max_evals=500, seed=7),
-                     Selector("optimize", k=4, mr_weight=0.5, time_ms=None, max_evals=300, seed=1)):  # fmt: skip
+                     Selector("optimize", k=4, mr_weight=0.5, time_ms=None, max_evals=300, seed=1, radius_m=0.7)):  # fmt: skip
         goals, probs = select_optimize(heat, selector)
         assert goals.shape == (2, selector.k, 2)
         for b, sid in enumerate(batch.sample_ids):
@@ -202,7 +202,7 @@ def test_optimize_selector_passes_its_settings_through() -> None:
                                      time_ms=None, max_evals=selector.max_evals,
                                      seed=sample_seed(selector.seed, sid))  # fmt: skip
             np.testing.assert_allclose(goals[b].numpy(), want.goals, atol=1e-5)
-        assert torch.allclose(probs.sum(1), torch.ones(2))
+        assert torch.allclose(probs, explained_mass(heat, goals, selector.radius_m))
 
 
 def test_ablation_selectors_carry_the_budget_and_k() -> None:

@@ -1,0 +1,267 @@
+"""Mutation check: apply one-line bugs to the modules that compute frames, labels, objectives, metrics and
+selections, run the tests that cover each module, and report the share of mutants the tests catch.
+
+    nice -n 10 python bench/mutation_check.py [--only SUBSTRING] [--list] [--out docs/bench/mutation.json]
+
+Each mutant replaces one exact, unique piece of one line of a copy of src/ (the worktree is never touched) and
+runs `pytest -x -q` on that mutant's test files with PYTHONPATH pointing at the copy. A mutant is caught when
+the tests fail (exit status 1); an exit status other than 0 / 1 (collection error, timeout) is reported as an
+error and counts as not caught. The unmutated sources are run first on every test selection: a red baseline
+aborts the check. One mutant at a time (the machine is shared): run it under `nice -n 10`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PKG = "dtnt_pipeline"
+
+
+@dataclass(frozen=True)
+class Mutant:
+    """One one-line bug: in src/dtnt_pipeline/`path`, the unique text `old` becomes `new`; `tests` cover it."""
+
+    path: str
+    old: str
+    new: str
+    tests: tuple[str, ...]
+    what: str
+
+
+FRAME = ("tests/test_references.py",)
+LABELS = ("tests/test_goals.py::test_labels_equal_bruteforce", "tests/test_goals.py::test_unknown_future_gives_missing_labels",
+          "tests/test_goals.py::test_lane_label_uses_points_not_segments", "tests/test_label_reference.py")  # fmt: skip
+OBJECTIVE = ("tests/test_objective_reference.py", "tests/test_optimize.py")
+TARGETS = ("tests/test_objective_reference.py", "tests/test_setpred.py::test_matching_undoes_a_permutation")
+METRICS = ("tests/test_metrics.py", "tests/test_waymo_reference.py")
+EVALUATE = ("tests/test_waymo_reference.py", "tests/test_evaluate.py")
+SELECT = ("tests/test_objective_reference.py", "tests/test_selection_reference.py",
+          "tests/test_predict.py::test_goal_probabilities_explained_mass_and_nms")  # fmt: skip
+ABLATION = ("tests/test_ablation_rows.py", "tests/test_objective_reference.py")
+FALLBACK = ("tests/test_fallbacks.py", "tests/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
+
+M = Mutant
+MUTANTS: tuple[Mutant, ...] = (
+    # ---- frames (vectors/frame.py, vectors/build.py)
+    M("vectors/frame.py", "max(0, len(points) - 1 - HEADING_WINDOW_STEPS)", "max(0, len(points) - HEADING_WINDOW_STEPS)",
+      FRAME, "heading window one step short"),  # fmt: skip
+    M("vectors/frame.py", "MIN_HEADING_DISPLACEMENT_M = 0.2", "MIN_HEADING_DISPLACEMENT_M = 0.5", FRAME, "default changed"),
+    M("vectors/frame.py", ">= MIN_HEADING_DISPLACEMENT_M", "> MIN_HEADING_DISPLACEMENT_M", FRAME, "strict displacement"),
+    M("vectors/frame.py", "np.arctan2(delta[1], delta[0])", "np.arctan2(delta[0], delta[1])", FRAME, "atan2 swapped"),
+    M("vectors/frame.py", "return float(np.pi / 2 - heading_rad)", "return float(heading_rad - np.pi / 2)", FRAME,
+      "theta sign"),  # fmt: skip
+    M("vectors/frame.py", "[[c, -s], [s, c]]", "[[c, s], [-s, c]]", FRAME, "rotation transposed (round trips cancel)"),
+    M("vectors/frame.py", "pts @ rotation(theta_rad) +", "pts @ rotation(theta_rad).T +", FRAME, "to_world not inverse"),
+    M("vectors/frame.py", "pts - np.array([origin_x_m, origin_y_m])", "pts - np.array([origin_y_m, origin_x_m])", FRAME,
+      "origin x/y swapped"),  # fmt: skip
+    M("vectors/frame.py", "(np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi", "np.asarray(angle_rad) % (2 * np.pi) - np.pi",
+      FRAME, "wrap_angle shifted by pi"),  # fmt: skip
+    M("vectors/build.py", "now = scenario.num_observed_steps - 1", "now = scenario.num_observed_steps", FRAME,
+      "heading taken one step late"),  # fmt: skip
+    M("vectors/build.py", "wrap_angle(tracks.headings_rad[target] + theta)", "wrap_angle(tracks.headings_rad[target] - theta)",
+      FRAME, "future heading rotated the wrong way"),  # fmt: skip
+    M("vectors/build.py", "origin = tracks.positions_m[target, n_obs - 1]", "origin = tracks.positions_m[target, n_obs - 2]",
+      FRAME, "origin one step early"),  # fmt: skip
+    M("vectors/build.py", "float(np.hypot(vel[0], vel[1]))", "float(np.hypot(vel[0], vel[0]))", FRAME, "speed from vx only"),
+    M("vectors/build.py", "a, b = idx[-2], idx[-1]", "a, b = idx[0], idx[-1]", FRAME, "speed over the whole history"),
+    M("vectors/build.py", "hist = slice(0, scenario.num_observed_steps)", "hist = slice(0, scenario.num_observed_steps - 1)",
+      FRAME, "estimated heading misses the last step"),  # fmt: skip
+    # ---- labels (goals/labels.py)
+    M("goals/labels.py", "return future[index[-1]] if len(index)", "return future[index[0]] if len(index)", LABELS,
+      "endpoint = first valid point"),  # fmt: skip
+    M("goals/labels.py", "index = int(np.argmin(d2))", "index = int(np.argmax(d2))", LABELS, "farthest goal"),
+    M("goals/labels.py", "return int(lane[d2 == best].min())", "return int(lane[d2 == best].max())", LABELS,
+      "lane tie rule"),  # fmt: skip
+    M("goals/labels.py", "d2 <= (radius_m + TOL_M) ** 2", "d2 <= (radius_m + TOL_M) * 2", LABELS,
+      "squared radius written as a product"),  # fmt: skip
+    M("goals/labels.py", "[: len(future)] & np.isfinite(future).all(axis=1)", "[: len(future)]", LABELS,
+      "non-finite endpoint accepted"),  # fmt: skip
+    M("goals/labels.py", "return index, float(np.sqrt(d2[index]))", "return index, float(d2[index])", LABELS,
+      "squared goal distance"),  # fmt: skip
+    # ---- objective and optimiser (optimize/objective.py, optimize/api.py)
+    M("optimize/objective.py", "keep[int(np.argmax(norm))] = True", "keep[int(np.argmin(norm))] = True", OBJECTIVE,
+      "argmin cell kept instead of argmax"),  # fmt: skip
+    M("optimize/objective.py", "((np.arange(subdivide) + 0.5) / subdivide - 0.5)", "(np.arange(subdivide) / subdivide - 0.5)",
+      OBJECTIVE, "sub-goals at sub-cell corners"),  # fmt: skip
+    M("optimize/objective.py", "t2 = float(miss_threshold_m) ** 2", "t2 = float(miss_threshold_m) * 2", OBJECTIVE,
+      "squared threshold written as a product"),  # fmt: skip
+    M("optimize/objective.py", "(d2 > t2) @ wts", "(d2 >= t2) @ wts", OBJECTIVE, "miss not strict"),
+    M("optimize/objective.py", "return mr_weight * miss + (1.0 - mr_weight) * fde",
+      "return (1.0 - mr_weight) * miss + mr_weight * fde", OBJECTIVE, "objective weights swapped"),  # fmt: skip
+    M("optimize/objective.py", "c = mr if best > t2 else 0.0", "c = 1.0 if best > t2 else 0.0", OBJECTIVE,
+      "numba miss term unweighted"),  # fmt: skip
+    M("optimize/objective.py", "        if mr < 1.0:\n", "        if mr < 0.5:\n", OBJECTIVE, "numba FDE term skipped"),
+    M("optimize/objective.py", "fde += weights[i] * math.sqrt(best)", "fde += weights[i] * best", OBJECTIVE,
+      "squared FDE"),  # fmt: skip
+    M("optimize/objective.py", "return points, weights / weights.sum()", "return points, weights", OBJECTIVE,
+      "weights not renormalised"),  # fmt: skip
+    M("optimize/api.py", "    t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)\n    if k >= points",
+      "    t2, mr = float(miss_threshold_m) * 2, float(mr_weight)\n    if k >= points", OBJECTIVE,
+      "optimiser threshold squared as a product"),  # fmt: skip
+    M("optimize/api.py", "k=int(k), t2=t2, mr=mr, budget=budget, rng=rng, cells=cells",
+      "k=int(k), t2=t2, mr=1.0, budget=budget, rng=rng, cells=cells", OBJECTIVE, "default optimiser ignores mr_weight"),
+    M("optimize/api.py", "expected_cost=float(mr * miss + (1.0 - mr) * fde)", "expected_cost=float(mr * miss + mr * fde)",
+      OBJECTIVE, "reported cost mixes the wrong weight"),  # fmt: skip
+    # ---- stage-2 targets (train/setpred_labels.py)
+    M("train/setpred_labels.py", "best = np.argmin(costs, axis=1)", "best = np.argmax(costs, axis=1)", TARGETS,
+      "worst head"),  # fmt: skip
+    M("train/setpred_labels.py", "                                 mr_weight=objective.mr_weight)  # fmt: skip",
+      "                                 mr_weight=1.0)  # fmt: skip", TARGETS, "head costs ignore mr_weight"),
+    M("train/setpred_labels.py", "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=objective.miss_threshold_m",
+      "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=2.0", TARGETS,
+      "head costs ignore the threshold"),  # fmt: skip
+    M("train/setpred_labels.py", "mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide",
+      "mr_weight=1.0, min_prob=objective.min_prob, subdivide", TARGETS, "label search ignores mr_weight"),
+    M("train/setpred_labels.py", "head_cost = costs[np.arange(len(best)), best]", "head_cost = costs[np.arange(len(best)), 0]",
+      TARGETS, "head cost of head 0"),  # fmt: skip
+    M("train/setpred_labels.py", "start = goal_sets[np.arange(len(best)), best]", "start = goal_sets[:, 0]", TARGETS,
+      "search starts from head 0"),  # fmt: skip
+    M("train/setpred_labels.py", "order[b, rows] = cols", "order[b, cols] = rows", TARGETS, "inverse matching"),
+    # ---- metrics (evaluation/metrics.py)
+    M("evaluation/metrics.py", "last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)",
+      "last = np.argmax(valid[:, ::-1], axis=1)", METRICS, "FDE at the wrong step"),  # fmt: skip
+    M("evaluation/metrics.py", "(min_fde > miss_threshold_m).astype", "(min_fde >= miss_threshold_m).astype", METRICS,
+      "miss not strict"),  # fmt: skip
+    M("evaluation/metrics.py", "min_fde + (1.0 - p_best) ** 2", "min_fde + (1.0 - p_best) * 2", METRICS, "brier product"),
+    M("evaluation/metrics.py", '"minADE": np.where(evaluated, _pick(ade, best), np.nan)',
+      '"minADE": np.where(evaluated, np.where(top.present, ade, np.inf).min(axis=1), np.nan)', METRICS,
+      "minADE over candidates"),  # fmt: skip
+    M("evaluation/metrics.py", 'order = np.argsort(-key, axis=1, kind="stable")[:, :k]',
+      'order = np.argsort(key, axis=1, kind="stable")[:, :k]', METRICS, "least probable kept"),  # fmt: skip
+    M("evaluation/metrics.py", "h = heading_rad[rows, j]", "h = heading_rad[rows, 0]", METRICS,
+      "Waymo heading of the first future step"),  # fmt: skip
+    M("evaluation/metrics.py", "h = heading_rad[rows, j]", "h = heading_rad[rows, np.maximum(j - 1, 0)]", METRICS,
+      "Waymo heading one step early"),  # fmt: skip
+    M("evaluation/metrics.py", ".astype(np.int64) - 1\n", ".astype(np.int64)\n", METRICS, "horizon index off by one"),
+    M("evaluation/metrics.py", "lateral = -err[..., 0] * s + err[..., 1] * c", "lateral = err[..., 0] * s + err[..., 1] * c",
+      METRICS, "lateral sign"),  # fmt: skip
+    M("evaluation/metrics.py", "(np.abs(lateral) <= lat_m * scale[:, None]) & (np.abs(longitudinal) <= lon_m",
+      "(np.abs(lateral) <= lon_m * scale[:, None]) & (np.abs(longitudinal) <= lat_m", METRICS,
+      "lateral / longitudinal thresholds swapped"),  # fmt: skip
+    M("evaluation/metrics.py", "WAYMO_SPEED_BOUNDS_MPS = (1.4, 11.0)", "WAYMO_SPEED_BOUNDS_MPS = (1.4, 10.0)", METRICS,
+      "speed bound changed"),  # fmt: skip
+    M("evaluation/metrics.py", "(index >= 0) & (index < t) & valid[rows, j] &", "(index >= 0) & (index < t) &", METRICS,
+      "invalid GT step measured"),  # fmt: skip
+    M("evaluation/metrics.py", "(5.0, 1.8, 3.6)", "(5.0, 1.8, 3.0)", METRICS, "5 s longitudinal threshold"),
+    M("evaluation/metrics.py", "weights=weights * (dmin > miss_threshold_m)", "weights=weights * (dmin >= miss_threshold_m)",
+      METRICS, "expected miss not strict"),  # fmt: skip
+    # ---- evaluate() (evaluation/evaluate.py)
+    M("evaluation/evaluate.py", "[c * dx - s * dy, s * dx + c * dy]", "[c * dx + s * dy, -s * dx + c * dy]", EVALUATE,
+      "predictions rotated the wrong way"),  # fmt: skip
+    M("evaluation/evaluate.py", "k=k, miss_threshold_m=miss_threshold_m)\n        report",
+      "k=k, miss_threshold_m=2.0)\n        report", EVALUATE, "threshold not passed"),  # fmt: skip
+    M("evaluation/evaluate.py", 'waymo = gt.datasets[rows] == "waymo"', 'waymo = gt.datasets[rows] == "waymo_open"',
+      EVALUATE, "Waymo branch never taken"),  # fmt: skip
+    M("evaluation/evaluate.py", "gt.heading_rad[w],", "gt.heading_rad[w] * 0,", EVALUATE, "Waymo heading dropped"),
+    # ---- selections (evaluation/nms.py, evaluation/selectors.py, evaluation/ablation.py)
+    M("evaluation/nms.py", "< threshold_m\n", "<= threshold_m\n", SELECT + METRICS[:1], "NMS suppression not strict"),
+    M("evaluation/nms.py", "j = np.argmax(np.where(alive, score, -np.inf), axis=1)",
+      "j = np.argmin(np.where(alive, score, np.inf), axis=1)", SELECT + METRICS[:1], "least probable first"),
+    M("evaluation/nms.py", 'order = np.argsort(-np.where(candidates, score, -np.inf), axis=1, kind="stable")',
+      'order = np.argsort(np.where(candidates, score, np.inf), axis=1, kind="stable")', SELECT + METRICS[:1],
+      "fill with the least probable"),  # fmt: skip
+    M("evaluation/selectors.py", "k=selector.k, mr_weight=selector.mr_weight, time_ms",
+      "k=selector.k, mr_weight=1.0, time_ms", SELECT, "optimize selector drops mr_weight"),  # fmt: skip
+    M("evaluation/selectors.py", "seed=sample_seed(selector.seed, sid)", "seed=selector.seed", SELECT,
+      "optimize selector seed not per sample"),  # fmt: skip
+    M("evaluation/selectors.py", "heat.mask & (nearest_d <= radius_m)", "heat.mask", SELECT,
+      "explained mass ignores the radius"),  # fmt: skip
+    M("evaluation/selectors.py", "np.where(picked >= 0, np.take_along_axis(probs, index, axis=1), 0.0)",
+      "np.where(picked >= 0, 1.0, 0.0)", SELECT, "NMS probabilities uniform"),  # fmt: skip
+    M("evaluation/selectors.py", "threshold_m=selector.nms_threshold_m", "threshold_m=2.0", SELECT,
+      "NMS threshold not passed"),  # fmt: skip
+    M("evaluation/ablation.py", 'best = min(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))',
+      'best = max(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))', ABLATION, "worst NMS row"),
+    M("evaluation/ablation.py", 'best = min(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))',
+      'best = min(nms, key=lambda r: (r["k1"][metric], r["threshold_m"]))', ABLATION, "NMS row chosen by k=1"),
+    M("evaluation/ablation.py", '{0.0: "optimisation (minFDE objective)", 1.0: "optimisation (MR objective)"}',
+      '{1.0: "optimisation (minFDE objective)", 0.0: "optimisation (MR objective)"}', ABLATION, "titles swapped"),
+    M("evaluation/ablation.py", '"selector": selector.label, **report["k6"]', '"selector": selector.label, **report["k1"]',
+      ABLATION, "table row from k = 1"),  # fmt: skip
+    M("evaluation/ablation.py", 'Selector("optimize", k=config.k, mr_weight=w', 'Selector("optimize", k=6, mr_weight=w',
+      ABLATION, "optimiser K not passed"),  # fmt: skip
+    # ---- fallbacks (model/inference.py)
+    M("model/inference.py", "return keep | (kept == 0)[batch.goal_sample]", "return keep", FALLBACK,
+      "no-goal-kept fallback removed"),  # fmt: skip
+    M("model/inference.py", "before = torch.cumsum(ordered, dim=1) - ordered", "before = torch.cumsum(ordered, dim=1)",
+      FALLBACK, "lane crossing the keep mass dropped"),  # fmt: skip
+)
+
+
+def apply(mutant: Mutant, root: Path) -> str:
+    """Write the mutant into the copy at `root`; return the original text (ValueError unless `old` is unique)."""
+    path = root / PKG / mutant.path
+    text = path.read_text()
+    if text.count(mutant.old) != 1:
+        raise ValueError(f"{mutant.path}: {mutant.old!r} occurs {text.count(mutant.old)} times")
+    path.write_text(text.replace(mutant.old, mutant.new))
+    return text
+
+
+def run_tests(tests: tuple[str, ...], root: Path, timeout_s: float) -> int:
+    """pytest's exit status on `tests` with the sources at `root` (124 on a timeout)."""
+    env = {**os.environ, "PYTHONPATH": str(root), "PYTHONDONTWRITEBYTECODE": "1"}
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
+    try:
+        done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, timeout=timeout_s, check=False)
+    except subprocess.TimeoutExpired:
+        return 124
+    return done.returncode
+
+
+def main() -> None:
+    """Run the baseline, then every (selected) mutant; print the table and the share caught."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", default=None, help="Run only mutants whose module path contains this.")
+    parser.add_argument("--list", action="store_true", help="List the mutants and exit.")
+    parser.add_argument("--timeout-s", type=float, default=600.0, help="Per test run.")
+    parser.add_argument("--out", type=Path, default=None, help="Write the results as JSON here.")
+    args = parser.parse_args()
+    mutants = [m for m in MUTANTS if args.only is None or args.only in m.path]
+    if args.list:
+        for i, m in enumerate(mutants):
+            print(f"{i:3d} {m.path:28s} {m.what}")
+        return
+    with tempfile.TemporaryDirectory(prefix="mutants-") as tmp:
+        root = Path(tmp) / "src"
+        shutil.copytree(REPO / "src", root, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+        for tests in sorted({m.tests for m in mutants}):
+            status = run_tests(tests, root, args.timeout_s)
+            if status != 0:
+                sys.exit(f"baseline is not green (exit {status}) on {' '.join(tests)}")
+        results = []
+        for i, m in enumerate(mutants):
+            original = apply(m, root)
+            start = time.perf_counter()
+            try:
+                status = run_tests(m.tests, root, args.timeout_s)
+            finally:
+                (root / PKG / m.path).write_text(original)
+            verdict = {0: "SURVIVED", 1: "caught"}.get(status, f"error {status}")
+            results.append({"module": m.path, "what": m.what, "verdict": verdict})
+            print(f"{i:3d} {verdict:9s} {time.perf_counter() - start:6.1f}s {m.path:28s} {m.what}", flush=True)
+    per_module: dict[str, list[int]] = defaultdict(lambda: [0, 0])
+    for r in results:
+        per_module[r["module"]][0] += r["verdict"] == "caught"
+        per_module[r["module"]][1] += 1
+    for module, (caught, total) in sorted(per_module.items()):
+        print(f"{module:28s} {caught}/{total}")
+    caught = sum(c for c, _ in per_module.values())
+    print(f"caught {caught}/{len(results)} = {caught / max(len(results), 1):.1%}")
+    if args.out is not None:
+        args.out.write_text(json.dumps({"results": results, "caught": caught, "total": len(results)}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

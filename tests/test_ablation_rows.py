@@ -1,0 +1,95 @@
+"""The ablation table on a fixture where every method has a different, known MR and minFDE.
+
+Each selector's predictions are built here on the real Argoverse 1 samples (the ground truth shifted sideways
+by designed distances), scored by the real `evaluate()`, and collected into the sweep as `run_ablation` does;
+the table must pick NMS at its best threshold for each metric (ties: the lower threshold) and report every
+other method from its own K = 6 scores.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from dtnt_pipeline.evaluation.ablation import markdown, summary_rows
+from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
+from dtnt_pipeline.evaluation.schema import predictions_table
+from dtnt_pipeline.evaluation.selectors import Selector
+from dtnt_pipeline.vectors import to_world
+from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+
+# selector -> (per-sample sideways offset of the second candidate (p = 0.4), offset of the top candidate)
+DESIGN: list[tuple[Selector, list[float], float]] = [
+    (Selector("nms", nms_threshold_m=1.0), [0.5, 0.5, 0.5, 3.0, 3.0], 4.0),  # minFDE 1.5, MR 0.4
+    (Selector("nms", nms_threshold_m=2.0), [1.9] * 5, 6.0),  # minFDE 1.9, MR 0.0
+    (Selector("nms", nms_threshold_m=3.0), [0.1, 0.1, 0.1, 0.1, 5.0], 8.0),  # minFDE 1.08, MR 0.2
+    (Selector("nms", nms_threshold_m=4.0), [1.95] * 5, 5.0),  # minFDE 1.95, MR 0.0 (ties with 2 m)
+    (Selector("optimize", mr_weight=0.0), [1.0] * 5, 9.0),  # minFDE 1.0, MR 0.0
+    (Selector("optimize", mr_weight=1.0), [1.5, 1.5, 1.5, 1.5, 2.5], 9.0),  # minFDE 1.7, MR 0.2
+    (Selector("optimize", mr_weight=0.5), [2.5] * 5, 9.0),  # minFDE 2.5, MR 1.0
+    (Selector("setpred"), [0.2, 0.2, 0.2, 2.2, 2.2], 7.0),  # minFDE 1.0, MR 0.4
+]
+
+
+@pytest.fixture(scope="module")
+def sweep(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
+    work = tmp_path_factory.mktemp("ablation_rows")
+    inputs = (str(av1_dir / "forecasting_sample"),)
+    preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), work, progress=False)
+    gt = load_ground_truth(work / "vectors")
+    assert len(gt.sample_ids) == 5
+    rows = []
+    for i, (selector, offsets, top) in enumerate(DESIGN):
+        trajectories, goals = [], []
+        for b in range(5):
+            local = np.stack([gt.future_m[b] + np.array([top, 0.0]), gt.future_m[b] + np.array([offsets[b], 0.0])])
+            world = to_world(local, gt.origin_m[b, 0], gt.origin_m[b, 1], gt.theta_rad[b])
+            trajectories.append(world)
+            goals.append(world[:, -1])
+        table = predictions_table(list(gt.sample_ids), list(gt.scenario_ids), ["t"] * 5, trajectories,
+                                  [np.array([0.6, 0.4])] * 5, goals, selector.name)  # fmt: skip
+        path = work / f"{i}.parquet"
+        pq.write_table(table, path)
+        report = evaluate(work / "vectors", path)
+        rows.append({"name": selector.name, "selector": selector, "threshold_m": selector.nms_threshold_m,
+                     "path": str(path), "ms_per_sample": 10.0 + i, **report})  # fmt: skip
+    return rows
+
+
+def test_every_design_scores_as_built(sweep: list[dict]) -> None:
+    for row, (_, offsets, top) in zip(sweep, DESIGN, strict=True):
+        assert row["k6"]["minFDE"] == pytest.approx(np.mean(offsets), abs=1e-4)
+        assert row["k6"]["minADE"] == pytest.approx(np.mean(offsets), abs=1e-4)
+        assert row["k6"]["MR"] == pytest.approx(np.mean(np.array(offsets) > 2.0))
+        assert row["k1"]["minFDE"] == pytest.approx(top, abs=1e-4) and row["k1"]["MR"] == 1.0
+
+
+def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
+    rows = summary_rows(sweep)
+    got = [(r["method"], r["selector"], round(r["minFDE"], 4), round(r["MR"], 4), r["ms_per_sample"]) for r in rows]
+    assert got == [
+        ("NMS (threshold best for minFDE)", "nms(3 m)", 1.08, 0.2, 12.0),
+        ("NMS (threshold best for MR)", "nms(2 m)", 1.9, 0.0, 11.0),
+        ("optimisation (minFDE objective)", "optimize(mr=0)", 1.0, 0.0, 14.0),
+        ("optimisation (MR objective)", "optimize(mr=1)", 1.7, 0.2, 15.0),
+        ("optimisation (mr_weight 0.5)", "optimize(mr=0.5)", 2.5, 1.0, 16.0),
+        ("goal set predictor (online)", "setpred", 1.0, 0.4, 17.0),
+    ]
+    assert all("expected_MR" not in r for r in rows)
+    text = markdown(rows, "T")
+    lines = text.splitlines()
+    assert lines[0] == "## T" and lines[2] == "| goal selection | selector | minADE | minFDE | MR | ms/sample |"
+    assert lines[4] == "| NMS (threshold best for minFDE) | nms(3 m) | 1.08 | 1.08 | 20.0% | 12.0 |"
+    assert lines[5] == "| NMS (threshold best for MR) | nms(2 m) | 1.90 | 1.90 | 0.0% | 11.0 |"
+    assert lines[9] == "| goal set predictor (online) | setpred | 1.00 | 1.00 | 40.0% | 17.0 |"
+
+
+def test_expected_columns_come_from_the_k6_expectations(sweep: list[dict]) -> None:
+    entry = {**sweep[4], "expected": {"k6": {"expected_MR": 0.25, "expected_minFDE": 1.5},
+                                      "k1": {"expected_MR": 0.75, "expected_minFDE": 4.0}}}  # fmt: skip
+    rows = summary_rows([entry])
+    assert (rows[0]["expected_MR"], rows[0]["expected_minFDE"]) == (0.25, 1.5)
+    assert "| 25.0% | 1.50 | 14.0 |" in markdown(rows, "T")
