@@ -10,6 +10,7 @@ error and counts as not caught. The unmutated sources are run first on every tes
 aborts the check. One mutant at a time (the machine is shared): run it under `nice -n 10`.
 """
 
+# ruff: noqa: E501  (the mutant table keeps one mutant per entry, each as written in its source line)
 from __future__ import annotations
 
 import argparse
@@ -39,15 +40,16 @@ class Mutant:
     what: str
 
 
+# fmt: off
 FRAME = ("tests/test_references.py",)
 LABELS = ("tests/test_goals.py::test_labels_equal_bruteforce", "tests/test_goals.py::test_unknown_future_gives_missing_labels",
-          "tests/test_goals.py::test_lane_label_uses_points_not_segments", "tests/test_label_reference.py")  # fmt: skip
+          "tests/test_goals.py::test_lane_label_uses_points_not_segments", "tests/test_label_reference.py")
 OBJECTIVE = ("tests/test_objective_reference.py", "tests/test_optimize.py")
 TARGETS = ("tests/test_objective_reference.py", "tests/test_setpred.py::test_matching_undoes_a_permutation")
 METRICS = ("tests/test_metrics.py", "tests/test_waymo_reference.py")
 EVALUATE = ("tests/test_waymo_reference.py", "tests/test_evaluate.py")
 SELECT = ("tests/test_objective_reference.py", "tests/test_selection_reference.py",
-          "tests/test_predict.py::test_goal_probabilities_explained_mass_and_nms")  # fmt: skip
+          "tests/test_predict.py::test_goal_probabilities_explained_mass_and_nms")
 ABLATION = ("tests/test_ablation_rows.py", "tests/test_objective_reference.py")
 FALLBACK = ("tests/test_fallbacks.py", "tests/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
 
@@ -55,114 +57,114 @@ M = Mutant
 MUTANTS: tuple[Mutant, ...] = (
     # ---- frames (vectors/frame.py, vectors/build.py)
     M("vectors/frame.py", "max(0, len(points) - 1 - HEADING_WINDOW_STEPS)", "max(0, len(points) - HEADING_WINDOW_STEPS)",
-      FRAME, "heading window one step short"),  # fmt: skip
+      FRAME, "heading window one step short"),
     M("vectors/frame.py", "MIN_HEADING_DISPLACEMENT_M = 0.2", "MIN_HEADING_DISPLACEMENT_M = 0.5", FRAME, "default changed"),
     M("vectors/frame.py", ">= MIN_HEADING_DISPLACEMENT_M", "> MIN_HEADING_DISPLACEMENT_M", FRAME, "strict displacement"),
     M("vectors/frame.py", "np.arctan2(delta[1], delta[0])", "np.arctan2(delta[0], delta[1])", FRAME, "atan2 swapped"),
     M("vectors/frame.py", "return float(np.pi / 2 - heading_rad)", "return float(heading_rad - np.pi / 2)", FRAME,
-      "theta sign"),  # fmt: skip
+      "theta sign"),
     M("vectors/frame.py", "[[c, -s], [s, c]]", "[[c, s], [-s, c]]", FRAME, "rotation transposed (round trips cancel)"),
     M("vectors/frame.py", "pts @ rotation(theta_rad) +", "pts @ rotation(theta_rad).T +", FRAME, "to_world not inverse"),
     M("vectors/frame.py", "pts - np.array([origin_x_m, origin_y_m])", "pts - np.array([origin_y_m, origin_x_m])", FRAME,
-      "origin x/y swapped"),  # fmt: skip
+      "origin x/y swapped"),
     M("vectors/frame.py", "(np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi", "np.asarray(angle_rad) % (2 * np.pi) - np.pi",
-      FRAME, "wrap_angle shifted by pi"),  # fmt: skip
+      FRAME, "wrap_angle shifted by pi"),
     M("vectors/build.py", "now = scenario.num_observed_steps - 1", "now = scenario.num_observed_steps", FRAME,
-      "heading taken one step late"),  # fmt: skip
+      "heading taken one step late"),
     M("vectors/build.py", "wrap_angle(tracks.headings_rad[target] + theta)", "wrap_angle(tracks.headings_rad[target] - theta)",
-      FRAME, "future heading rotated the wrong way"),  # fmt: skip
+      FRAME, "future heading rotated the wrong way"),
     M("vectors/build.py", "origin = tracks.positions_m[target, n_obs - 1]", "origin = tracks.positions_m[target, n_obs - 2]",
-      FRAME, "origin one step early"),  # fmt: skip
+      FRAME, "origin one step early"),
     M("vectors/build.py", "float(np.hypot(vel[0], vel[1]))", "float(np.hypot(vel[0], vel[0]))", FRAME, "speed from vx only"),
     M("vectors/build.py", "a, b = idx[-2], idx[-1]", "a, b = idx[0], idx[-1]", FRAME, "speed over the whole history"),
     M("vectors/build.py", "hist = slice(0, scenario.num_observed_steps)", "hist = slice(0, scenario.num_observed_steps - 1)",
-      FRAME, "estimated heading misses the last step"),  # fmt: skip
+      FRAME, "estimated heading misses the last step"),
     # ---- labels (goals/labels.py)
     M("goals/labels.py", "return future[index[-1]] if len(index)", "return future[index[0]] if len(index)", LABELS,
-      "endpoint = first valid point"),  # fmt: skip
+      "endpoint = first valid point"),
     M("goals/labels.py", "index = int(np.argmin(d2))", "index = int(np.argmax(d2))", LABELS, "farthest goal"),
     M("goals/labels.py", "return int(lane[d2 == best].min())", "return int(lane[d2 == best].max())", LABELS,
-      "lane tie rule"),  # fmt: skip
+      "lane tie rule"),
     M("goals/labels.py", "d2 <= (radius_m + TOL_M) ** 2", "d2 <= (radius_m + TOL_M) * 2", LABELS,
-      "squared radius written as a product"),  # fmt: skip
+      "squared radius written as a product"),
     M("goals/labels.py", "[: len(future)] & np.isfinite(future).all(axis=1)", "[: len(future)]", LABELS,
-      "non-finite endpoint accepted"),  # fmt: skip
+      "non-finite endpoint accepted"),
     M("goals/labels.py", "return index, float(np.sqrt(d2[index]))", "return index, float(d2[index])", LABELS,
-      "squared goal distance"),  # fmt: skip
+      "squared goal distance"),
     # ---- objective and optimiser (optimize/objective.py, optimize/api.py)
     M("optimize/objective.py", "keep[int(np.argmax(norm))] = True", "keep[int(np.argmin(norm))] = True", OBJECTIVE,
-      "argmin cell kept instead of argmax"),  # fmt: skip
+      "argmin cell kept instead of argmax"),
     M("optimize/objective.py", "((np.arange(subdivide) + 0.5) / subdivide - 0.5)", "(np.arange(subdivide) / subdivide - 0.5)",
-      OBJECTIVE, "sub-goals at sub-cell corners"),  # fmt: skip
+      OBJECTIVE, "sub-goals at sub-cell corners"),
     M("optimize/objective.py", "t2 = float(miss_threshold_m) ** 2", "t2 = float(miss_threshold_m) * 2", OBJECTIVE,
-      "squared threshold written as a product"),  # fmt: skip
+      "squared threshold written as a product"),
     M("optimize/objective.py", "(d2 > t2) @ wts", "(d2 >= t2) @ wts", OBJECTIVE, "miss not strict"),
     M("optimize/objective.py", "return mr_weight * miss + (1.0 - mr_weight) * fde",
-      "return (1.0 - mr_weight) * miss + mr_weight * fde", OBJECTIVE, "objective weights swapped"),  # fmt: skip
+      "return (1.0 - mr_weight) * miss + mr_weight * fde", OBJECTIVE, "objective weights swapped"),
     M("optimize/objective.py", "c = mr if best > t2 else 0.0", "c = 1.0 if best > t2 else 0.0", OBJECTIVE,
-      "numba miss term unweighted"),  # fmt: skip
+      "numba miss term unweighted"),
     M("optimize/objective.py", "        if mr < 1.0:\n", "        if mr < 0.5:\n", OBJECTIVE, "numba FDE term skipped"),
     M("optimize/objective.py", "fde += weights[i] * math.sqrt(best)", "fde += weights[i] * best", OBJECTIVE,
-      "squared FDE"),  # fmt: skip
+      "squared FDE"),
     M("optimize/objective.py", "return points, weights / weights.sum()", "return points, weights", OBJECTIVE,
-      "weights not renormalised"),  # fmt: skip
+      "weights not renormalised"),
     M("optimize/api.py", "    t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)\n    if k >= points",
       "    t2, mr = float(miss_threshold_m) * 2, float(mr_weight)\n    if k >= points", OBJECTIVE,
-      "optimiser threshold squared as a product"),  # fmt: skip
+      "optimiser threshold squared as a product"),
     M("optimize/api.py", "k=int(k), t2=t2, mr=mr, budget=budget, rng=rng, cells=cells",
       "k=int(k), t2=t2, mr=1.0, budget=budget, rng=rng, cells=cells", OBJECTIVE, "default optimiser ignores mr_weight"),
     M("optimize/api.py", "expected_cost=float(mr * miss + (1.0 - mr) * fde)", "expected_cost=float(mr * miss + mr * fde)",
-      OBJECTIVE, "reported cost mixes the wrong weight"),  # fmt: skip
+      OBJECTIVE, "reported cost mixes the wrong weight"),
     # ---- stage-2 targets (train/setpred_labels.py)
     M("train/setpred_labels.py", "best = np.argmin(costs, axis=1)", "best = np.argmax(costs, axis=1)", TARGETS,
-      "worst head"),  # fmt: skip
+      "worst head"),
     M("train/setpred_labels.py", "                                 mr_weight=objective.mr_weight)  # fmt: skip",
       "                                 mr_weight=1.0)  # fmt: skip", TARGETS, "head costs ignore mr_weight"),
     M("train/setpred_labels.py", "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=objective.miss_threshold_m",
       "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=2.0", TARGETS,
-      "head costs ignore the threshold"),  # fmt: skip
+      "head costs ignore the threshold"),
     M("train/setpred_labels.py", "mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide",
       "mr_weight=1.0, min_prob=objective.min_prob, subdivide", TARGETS, "label search ignores mr_weight"),
     M("train/setpred_labels.py", "head_cost = costs[np.arange(len(best)), best]", "head_cost = costs[np.arange(len(best)), 0]",
-      TARGETS, "head cost of head 0"),  # fmt: skip
+      TARGETS, "head cost of head 0"),
     M("train/setpred_labels.py", "start = goal_sets[np.arange(len(best)), best]", "start = goal_sets[:, 0]", TARGETS,
-      "search starts from head 0"),  # fmt: skip
+      "search starts from head 0"),
     M("train/setpred_labels.py", "order[b, rows] = cols", "order[b, cols] = rows", TARGETS, "inverse matching"),
     # ---- metrics (evaluation/metrics.py)
     M("evaluation/metrics.py", "last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)",
-      "last = np.argmax(valid[:, ::-1], axis=1)", METRICS, "FDE at the wrong step"),  # fmt: skip
+      "last = np.argmax(valid[:, ::-1], axis=1)", METRICS, "FDE at the wrong step"),
     M("evaluation/metrics.py", "(min_fde > miss_threshold_m).astype", "(min_fde >= miss_threshold_m).astype", METRICS,
-      "miss not strict"),  # fmt: skip
+      "miss not strict"),
     M("evaluation/metrics.py", "min_fde + (1.0 - p_best) ** 2", "min_fde + (1.0 - p_best) * 2", METRICS, "brier product"),
     M("evaluation/metrics.py", '"minADE": np.where(evaluated, _pick(ade, best), np.nan)',
       '"minADE": np.where(evaluated, np.where(top.present, ade, np.inf).min(axis=1), np.nan)', METRICS,
-      "minADE over candidates"),  # fmt: skip
+      "minADE over candidates"),
     M("evaluation/metrics.py", 'order = np.argsort(-key, axis=1, kind="stable")[:, :k]',
-      'order = np.argsort(key, axis=1, kind="stable")[:, :k]', METRICS, "least probable kept"),  # fmt: skip
+      'order = np.argsort(key, axis=1, kind="stable")[:, :k]', METRICS, "least probable kept"),
     M("evaluation/metrics.py", "h = heading_rad[rows, j]", "h = heading_rad[rows, 0]", METRICS,
-      "Waymo heading of the first future step"),  # fmt: skip
+      "Waymo heading of the first future step"),
     M("evaluation/metrics.py", "h = heading_rad[rows, j]", "h = heading_rad[rows, np.maximum(j - 1, 0)]", METRICS,
-      "Waymo heading one step early"),  # fmt: skip
+      "Waymo heading one step early"),
     M("evaluation/metrics.py", ".astype(np.int64) - 1\n", ".astype(np.int64)\n", METRICS, "horizon index off by one"),
     M("evaluation/metrics.py", "lateral = -err[..., 0] * s + err[..., 1] * c", "lateral = err[..., 0] * s + err[..., 1] * c",
-      METRICS, "lateral sign"),  # fmt: skip
+      METRICS, "lateral sign"),
     M("evaluation/metrics.py", "(np.abs(lateral) <= lat_m * scale[:, None]) & (np.abs(longitudinal) <= lon_m",
       "(np.abs(lateral) <= lon_m * scale[:, None]) & (np.abs(longitudinal) <= lat_m", METRICS,
-      "lateral / longitudinal thresholds swapped"),  # fmt: skip
+      "lateral / longitudinal thresholds swapped"),
     M("evaluation/metrics.py", "WAYMO_SPEED_BOUNDS_MPS = (1.4, 11.0)", "WAYMO_SPEED_BOUNDS_MPS = (1.4, 10.0)", METRICS,
-      "speed bound changed"),  # fmt: skip
+      "speed bound changed"),
     M("evaluation/metrics.py", "(index >= 0) & (index < t) & valid[rows, j] &", "(index >= 0) & (index < t) &", METRICS,
-      "invalid GT step measured"),  # fmt: skip
+      "invalid GT step measured"),
     M("evaluation/metrics.py", "(5.0, 1.8, 3.6)", "(5.0, 1.8, 3.0)", METRICS, "5 s longitudinal threshold"),
     M("evaluation/metrics.py", "weights=weights * (dmin > miss_threshold_m)", "weights=weights * (dmin >= miss_threshold_m)",
-      METRICS, "expected miss not strict"),  # fmt: skip
+      METRICS, "expected miss not strict"),
     # ---- evaluate() (evaluation/evaluate.py)
     M("evaluation/evaluate.py", "[c * dx - s * dy, s * dx + c * dy]", "[c * dx + s * dy, -s * dx + c * dy]", EVALUATE,
-      "predictions rotated the wrong way"),  # fmt: skip
+      "predictions rotated the wrong way"),
     M("evaluation/evaluate.py", "k=k, miss_threshold_m=miss_threshold_m)\n        report",
-      "k=k, miss_threshold_m=2.0)\n        report", EVALUATE, "threshold not passed"),  # fmt: skip
+      "k=k, miss_threshold_m=2.0)\n        report", EVALUATE, "threshold not passed"),
     M("evaluation/evaluate.py", 'waymo = gt.datasets[rows] == "waymo"', 'waymo = gt.datasets[rows] == "waymo_open"',
-      EVALUATE, "Waymo branch never taken"),  # fmt: skip
+      EVALUATE, "Waymo branch never taken"),
     M("evaluation/evaluate.py", "gt.heading_rad[w],", "gt.heading_rad[w] * 0,", EVALUATE, "Waymo heading dropped"),
     # ---- selections (evaluation/nms.py, evaluation/selectors.py, evaluation/ablation.py)
     M("evaluation/nms.py", "< threshold_m\n", "<= threshold_m\n", SELECT + METRICS[:1], "NMS suppression not strict"),
@@ -170,17 +172,17 @@ MUTANTS: tuple[Mutant, ...] = (
       "j = np.argmin(np.where(alive, score, np.inf), axis=1)", SELECT + METRICS[:1], "least probable first"),
     M("evaluation/nms.py", 'order = np.argsort(-np.where(candidates, score, -np.inf), axis=1, kind="stable")',
       'order = np.argsort(np.where(candidates, score, np.inf), axis=1, kind="stable")', SELECT + METRICS[:1],
-      "fill with the least probable"),  # fmt: skip
+      "fill with the least probable"),
     M("evaluation/selectors.py", "k=selector.k, mr_weight=selector.mr_weight, time_ms",
-      "k=selector.k, mr_weight=1.0, time_ms", SELECT, "optimize selector drops mr_weight"),  # fmt: skip
+      "k=selector.k, mr_weight=1.0, time_ms", SELECT, "optimize selector drops mr_weight"),
     M("evaluation/selectors.py", "seed=sample_seed(selector.seed, sid)", "seed=selector.seed", SELECT,
-      "optimize selector seed not per sample"),  # fmt: skip
+      "optimize selector seed not per sample"),
     M("evaluation/selectors.py", "heat.mask & (nearest_d <= radius_m)", "heat.mask", SELECT,
-      "explained mass ignores the radius"),  # fmt: skip
+      "explained mass ignores the radius"),
     M("evaluation/selectors.py", "np.where(picked >= 0, np.take_along_axis(probs, index, axis=1), 0.0)",
-      "np.where(picked >= 0, 1.0, 0.0)", SELECT, "NMS probabilities uniform"),  # fmt: skip
+      "np.where(picked >= 0, 1.0, 0.0)", SELECT, "NMS probabilities uniform"),
     M("evaluation/selectors.py", "threshold_m=selector.nms_threshold_m", "threshold_m=2.0", SELECT,
-      "NMS threshold not passed"),  # fmt: skip
+      "NMS threshold not passed"),
     M("evaluation/ablation.py", 'best = min(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))',
       'best = max(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))', ABLATION, "worst NMS row"),
     M("evaluation/ablation.py", 'best = min(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))',
@@ -188,15 +190,16 @@ MUTANTS: tuple[Mutant, ...] = (
     M("evaluation/ablation.py", '{0.0: "optimisation (minFDE objective)", 1.0: "optimisation (MR objective)"}',
       '{1.0: "optimisation (minFDE objective)", 0.0: "optimisation (MR objective)"}', ABLATION, "titles swapped"),
     M("evaluation/ablation.py", '"selector": selector.label, **report["k6"]', '"selector": selector.label, **report["k1"]',
-      ABLATION, "table row from k = 1"),  # fmt: skip
+      ABLATION, "table row from k = 1"),
     M("evaluation/ablation.py", 'Selector("optimize", k=config.k, mr_weight=w', 'Selector("optimize", k=6, mr_weight=w',
-      ABLATION, "optimiser K not passed"),  # fmt: skip
+      ABLATION, "optimiser K not passed"),
     # ---- fallbacks (model/inference.py)
     M("model/inference.py", "return keep | (kept == 0)[batch.goal_sample]", "return keep", FALLBACK,
-      "no-goal-kept fallback removed"),  # fmt: skip
+      "no-goal-kept fallback removed"),
     M("model/inference.py", "before = torch.cumsum(ordered, dim=1) - ordered", "before = torch.cumsum(ordered, dim=1)",
-      FALLBACK, "lane crossing the keep mass dropped"),  # fmt: skip
+      FALLBACK, "lane crossing the keep mass dropped"),
 )
+# fmt: on
 
 
 def apply(mutant: Mutant, root: Path) -> str:

@@ -193,8 +193,9 @@ def test_optimize_selector_passes_its_settings_through() -> None:
     heatmaps = [_heatmap(rng, 3), _heatmap(rng, 2)]
     batch = _batch(heatmaps)
     heat = Heatmaps(batch.sample_ids, batch.goals, batch.probs, batch.mask)
-    for selector in (Selector("optimize", k=2, mr_weight=0.0, time_ms=None, max_evals=500, seed=7),
-                     Selector("optimize", k=4, mr_weight=0.5, time_ms=None, max_evals=300, seed=1, radius_m=0.7)):  # fmt: skip
+    first = Selector("optimize", k=2, mr_weight=0.0, time_ms=None, max_evals=500, seed=7)
+    second = Selector("optimize", k=4, mr_weight=0.5, time_ms=None, max_evals=300, seed=1, radius_m=0.7)
+    for selector in (first, second):
         goals, probs = select_optimize(heat, selector)
         assert goals.shape == (2, selector.k, 2)
         for b, sid in enumerate(batch.sample_ids):

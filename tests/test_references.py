@@ -69,7 +69,9 @@ def test_av1_theta_is_the_raw_world_heading(av1_table: pa.Table, av1_dir: Path) 
         heading = _documented_heading(agent[:20])
         theta = av1_table[S.THETA_RAD][i].as_py()
         assert abs(_wrap(theta - (math.pi / 2 - heading))) < 1e-9
-        assert (av1_table[S.ORIGIN_X_M][i].as_py(), av1_table[S.ORIGIN_Y_M][i].as_py()) == pytest.approx(tuple(agent[19]))
+        assert (av1_table[S.ORIGIN_X_M][i].as_py(), av1_table[S.ORIGIN_Y_M][i].as_py()) == pytest.approx(
+            tuple(agent[19])
+        )
         origin = tuple(agent[19])
         future = row_array(av1_table.column(S.TARGET_FUTURE), i)
         history = row_array(av1_table.column(S.TARGET_HISTORY), i)

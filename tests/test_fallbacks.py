@@ -1,0 +1,73 @@
+"""Fallback and refusal branches: lane filtering that keeps no goal, test splits without a future."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
+from dtnt_pipeline.evaluation.schema import predictions_table
+from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
+from dtnt_pipeline.model.inference import goal_keep_mask
+from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+
+
+def test_goal_keep_mask_falls_back_to_every_goal_when_no_kept_lane_has_one() -> None:
+    # sample 0: goals on lane slots 0, 1, 1 and one without a lane; sample 1: goals on slots 1 and 2 only
+    batch: Any = SimpleNamespace(
+        goal_lane_slot=torch.tensor([0, 1, 1, -1, 1, 2]), goal_sample=torch.tensor([0, 0, 0, 0, 1, 1]), num_samples=2
+    )
+    lane_keep = torch.tensor([[False, True, False], [True, False, False]])
+    assert goal_keep_mask(batch, lane_keep).tolist() == [False, True, True, False, True, True]
+    # sample 0 keeps its goals on lane 1 only; sample 1 has none on its kept lane 0: it keeps all its goals
+    lane_keep = torch.tensor([[False, True, False], [False, False, True]])
+    assert goal_keep_mask(batch, lane_keep).tolist() == [False, True, True, False, False, True]
+
+
+@pytest.fixture(scope="module")
+def test_split(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Three real Argoverse 1 sequences cut to their 20 observed timestamps (the test-split form), preprocessed
+    with goals (written to a temporary directory only)."""
+    raw = tmp_path_factory.mktemp("test_split_raw")
+    for path in sorted((av1_dir / "forecasting_sample").rglob("*.csv"))[:3]:
+        with open(path, newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        times = sorted({float(r["TIMESTAMP"]) for r in rows})[:20]
+        keep = [r for r in rows if float(r["TIMESTAMP"]) <= times[-1]]
+        with open(raw / path.name, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(keep)
+    work = tmp_path_factory.mktemp("test_split")
+    result = preprocess(PreprocessConfig("argoverse1", (str(raw),), str(av1_dir / "map_files")), work, progress=False)
+    assert result.num_skipped == 0
+    sample_goals_stage(GoalConfig(), work, progress=False)
+    return work
+
+
+def test_training_on_a_test_split_is_refused(test_split: Path, tmp_path: Path) -> None:
+    gt = load_ground_truth(test_split / "vectors")
+    assert len(gt.sample_ids) == 3 and gt.future_m.shape[1] == 0
+    with pytest.raises(StageError, match="no future trajectories to train on"):
+        train_stage1(test_split, tmp_path / "run", TrainConfig(epochs=1, device="cpu"))
+    assert not (tmp_path / "run" / "model.pt").exists()
+
+
+def test_evaluating_a_test_split_is_refused(test_split: Path, tmp_path: Path) -> None:
+    gt = load_ground_truth(test_split / "vectors")
+    n = len(gt.sample_ids)
+    trajectories = [np.zeros((1, 30, 2)) for _ in range(n)]
+    table = predictions_table(list(gt.sample_ids), list(gt.scenario_ids), ["t"] * n, trajectories,
+                              [np.ones(1)] * n, [t[:, -1] for t in trajectories], "test")  # fmt: skip
+    pq.write_table(table, tmp_path / "p.parquet")
+    with pytest.raises(StageError, match="predictions have 30 steps, the data's future has 0"):
+        evaluate(test_split / "vectors", tmp_path / "p.parquet")
