@@ -41,17 +41,24 @@ class Mutant:
 
 
 # fmt: off
-FRAME = ("tests/test_references.py",)
-LABELS = ("tests/test_goals.py::test_labels_equal_bruteforce", "tests/test_goals.py::test_unknown_future_gives_missing_labels",
-          "tests/test_goals.py::test_lane_label_uses_points_not_segments", "tests/test_label_reference.py")
-OBJECTIVE = ("tests/test_objective_reference.py", "tests/test_optimize.py")
+R = "tests/test_references.py::"
+FRAME = (R + "test_to_world_and_to_normalised_on_hand_worked_points", R + "test_estimate_heading_window_fallback_and_stationary",
+         "tests/test_references.py")
+LABELS = ("tests/test_label_reference.py", "tests/test_goals.py::test_unknown_future_gives_missing_labels",
+          "tests/test_goals.py::test_lane_label_uses_points_not_segments", "tests/test_goals.py::test_labels_equal_bruteforce")
+OPT = "tests/test_optimize.py::"
+OBJECTIVE = ("tests/test_objective_reference.py", OPT + "test_prepare_heatmap_subdivides_and_normalises",
+             OPT + "test_miss_is_strictly_beyond_the_threshold", OPT + "test_six_peaks_minfde_objective", OPT + "test_single_peak",
+             OPT + "test_all_cells_below_min_prob_still_returns_k_goals", OPT + "test_neighbourhood_search")
 TARGETS = ("tests/test_objective_reference.py", "tests/test_setpred.py::test_matching_undoes_a_permutation")
-METRICS = ("tests/test_metrics.py", "tests/test_waymo_reference.py")
+METRICS = ("tests/test_waymo_reference.py", "tests/test_metrics.py")
 EVALUATE = ("tests/test_waymo_reference.py", "tests/test_evaluate.py")
-SELECT = ("tests/test_objective_reference.py", "tests/test_selection_reference.py",
+SELECT = ("tests/test_selection_reference.py", "tests/test_objective_reference.py::test_optimize_selector_passes_its_settings_through",
           "tests/test_predict.py::test_goal_probabilities_explained_mass_and_nms")
-ABLATION = ("tests/test_ablation_rows.py", "tests/test_objective_reference.py")
-FALLBACK = ("tests/test_fallbacks.py", "tests/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
+NMS = ("tests/test_selection_reference.py", "tests/test_metrics.py")
+ABLATION = ("tests/test_ablation_rows.py", "tests/test_objective_reference.py::test_ablation_selectors_carry_the_budget_and_k")
+FALLBACK = ("tests/test_fallbacks.py::test_goal_keep_mask_falls_back_to_every_goal_when_no_kept_lane_has_one",
+            "tests/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
 
 M = Mutant
 MUTANTS: tuple[Mutant, ...] = (
@@ -167,11 +174,11 @@ MUTANTS: tuple[Mutant, ...] = (
       EVALUATE, "Waymo branch never taken"),
     M("evaluation/evaluate.py", "gt.heading_rad[w],", "gt.heading_rad[w] * 0,", EVALUATE, "Waymo heading dropped"),
     # ---- selections (evaluation/nms.py, evaluation/selectors.py, evaluation/ablation.py)
-    M("evaluation/nms.py", "< threshold_m\n", "<= threshold_m\n", SELECT + METRICS[:1], "NMS suppression not strict"),
+    M("evaluation/nms.py", "< threshold_m\n", "<= threshold_m\n", NMS, "NMS suppression not strict"),
     M("evaluation/nms.py", "j = np.argmax(np.where(alive, score, -np.inf), axis=1)",
-      "j = np.argmin(np.where(alive, score, np.inf), axis=1)", SELECT + METRICS[:1], "least probable first"),
+      "j = np.argmin(np.where(alive, score, np.inf), axis=1)", NMS, "least probable first"),
     M("evaluation/nms.py", 'order = np.argsort(-np.where(candidates, score, -np.inf), axis=1, kind="stable")',
-      'order = np.argsort(np.where(candidates, score, np.inf), axis=1, kind="stable")', SELECT + METRICS[:1],
+      'order = np.argsort(np.where(candidates, score, np.inf), axis=1, kind="stable")', NMS,
       "fill with the least probable"),
     M("evaluation/selectors.py", "k=selector.k, mr_weight=selector.mr_weight, time_ms",
       "k=selector.k, mr_weight=1.0, time_ms", SELECT, "optimize selector drops mr_weight"),
@@ -212,15 +219,15 @@ def apply(mutant: Mutant, root: Path) -> str:
     return text
 
 
-def run_tests(tests: tuple[str, ...], root: Path, timeout_s: float) -> int:
-    """pytest's exit status on `tests` with the sources at `root` (124 on a timeout)."""
+def run_tests(tests: tuple[str, ...], root: Path, timeout_s: float) -> tuple[int, str]:
+    """pytest's exit status on `tests` with the sources at `root` (124 on a timeout) and its output's tail."""
     env = {**os.environ, "PYTHONPATH": str(root), "PYTHONDONTWRITEBYTECODE": "1"}
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
     try:
         done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, timeout=timeout_s, check=False)
     except subprocess.TimeoutExpired:
-        return 124
-    return done.returncode
+        return 124, "timeout"
+    return done.returncode, (done.stdout + done.stderr).decode(errors="replace")[-3000:]
 
 
 def main() -> None:
@@ -240,18 +247,22 @@ def main() -> None:
         root = Path(tmp) / "src"
         shutil.copytree(REPO / "src", root, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
         for tests in sorted({m.tests for m in mutants}):
-            status = run_tests(tests, root, args.timeout_s)
+            status, tail = run_tests(tests, root, args.timeout_s)
+            print(f"baseline exit {status}: {' '.join(tests)}", flush=True)
             if status != 0:
+                print(tail)
                 sys.exit(f"baseline is not green (exit {status}) on {' '.join(tests)}")
         results = []
         for i, m in enumerate(mutants):
             original = apply(m, root)
             start = time.perf_counter()
             try:
-                status = run_tests(m.tests, root, args.timeout_s)
+                status, tail = run_tests(m.tests, root, args.timeout_s)
             finally:
                 (root / PKG / m.path).write_text(original)
             verdict = {0: "SURVIVED", 1: "caught"}.get(status, f"error {status}")
+            if status not in (0, 1):
+                print(tail[-1500:])
             results.append({"module": m.path, "what": m.what, "verdict": verdict})
             print(f"{i:3d} {verdict:9s} {time.perf_counter() - start:6.1f}s {m.path:28s} {m.what}", flush=True)
     per_module: dict[str, list[int]] = defaultdict(lambda: [0, 0])
