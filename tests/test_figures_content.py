@@ -51,7 +51,7 @@ def _pixel(fig, ax, xy: tuple[float, float]) -> np.ndarray:
     fig.canvas.draw()
     image = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
     x, y = ax.transData.transform(xy)
-    return image[image.shape[0] - int(round(y)), int(round(x))]
+    return image[image.shape[0] - int(np.rint(y)), int(np.rint(x))]
 
 
 def test_plot_scene_draws_every_layer_with_its_data() -> None:

@@ -33,6 +33,7 @@ from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.loss import completion_error
 from dtnt_pipeline.model.setpred import SetPredictorConfig
+from dtnt_pipeline.model.setpred_checkpoint import read_setpred_checkpoint
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.data import open_dataset, read_pair
@@ -270,12 +271,15 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
     assert code == 0, output
     stage1 = str(tmp_path / "s1" / "model.pt")
     code, output = invoke(["pseudo-label", "--data", str(data), "--checkpoint", stage1, "--max-evals", "100",
+                           "--k", "4", "--mr-weight", "0.5", "--device", "cpu"])  # fmt: skip
+    assert code == 0, output
+    _check_pseudo_labels(data, k=4, mr_weight=0.5, threshold=2.0)
+    code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", stage1, "--out", str(tmp_path / "s2"),
+                           "--epochs", "1", "--batch-size", "8", "--hidden", "16", "--heads", "3", "--k", "4",
+                           "--mr-weight", "0.5", "--label-source", "offline", "--val-data", str(data),
                            "--device", "cpu"])  # fmt: skip
     assert code == 0, output
-    code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", stage1, "--out", str(tmp_path / "s2"),
-                           "--epochs", "1", "--batch-size", "8", "--hidden", "16", "--heads", "3",
-                           "--label-source", "offline", "--val-data", str(data), "--device", "cpu"])  # fmt: skip
-    assert code == 0, output
+    assert read_setpred_checkpoint(tmp_path / "s2" / "model.pt")["train_config"]["mr_weight"] == 0.5
     assert "epoch 1:" in output and "val E[MR]" in output and "offline optimum" in output
     assert (tmp_path / "s2" / "loss_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", str(tmp_path / "other.pt"),
@@ -286,6 +290,16 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
                            "--out", str(predictions), "--device", "cpu", "--workers", "2"])  # fmt: skip
     assert code == 0, output
     assert "16 predictions (setpred) for 16 samples" in output
+    assert {len(t) for t in pq.read_table(predictions).column(P.TRAJECTORIES).to_pylist()} == {4}
+    for args, k in ((["--selector", "nms", "--k", "2", "--nms-threshold-m", "4"], 2),
+                    (["--selector", "optimize", "--k", "3", "--mr-weight", "0", "--time-ms", "5"], 3)):  # fmt: skip
+        code, output = invoke(["predict", "--data", str(data), "--checkpoint", stage1, "--out",
+                               str(tmp_path / "other.parquet"), "--device", "cpu", *args])  # fmt: skip
+        assert code == 0, output
+        goals = P.padded_vectors(pq.read_table(tmp_path / "other.parquet").column(P.GOALS), 2)
+        assert goals.shape[1:] == (k, 2) and np.isfinite(goals).all()
+        if k == 2:  # NMS at 4 m: the two goals of every sample are at least 4 m apart
+            assert (np.hypot(*(goals[:, 0] - goals[:, 1]).T) >= 4.0 - 1e-4).all()
     code, output = invoke(["evaluate", "--data", str(data), "--predictions", str(predictions)])
     assert code == 0 and json.loads(output)["num_predicted"] == 16
     code, output = invoke(["predict", "--data", str(data), "--checkpoint", str(tmp_path / "s1" / "model.pt"),
@@ -296,6 +310,42 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
                            "--device", "cpu"])  # fmt: skip
     assert code == 0, output
     assert "goal set predictor (online)" in (tmp_path / "abl" / "ablation.md").read_text()
+
+
+def _check_pseudo_labels(data: Path, *, k: int, mr_weight: float, threshold: float) -> None:
+    """Every pseudo-label has k goals and reports its brute-force expected errors on its heatmap."""
+    from dtnt_pipeline.heatmaps import schema as H
+    from dtnt_pipeline.optimize import pseudo_label_schema as PL
+
+    heat = {r[H.SAMPLE_ID]: r for r in read_table(data / "heatmaps").to_pylist()}
+    labels = read_table(data / "pseudo_labels").to_pylist()
+    assert len(labels) == len(heat)
+    for row in labels:
+        goals = np.asarray(row[PL.GOALS], dtype=np.float64)
+        assert goals.shape == (k, 2) and row[PL.MR_WEIGHT] == mr_weight
+        cells = np.asarray(heat[row[PL.SAMPLE_ID]][H.GOALS], dtype=np.float64)
+        probs = np.asarray(heat[row[PL.SAMPLE_ID]][H.PROBS], dtype=np.float64)
+        probs = probs / probs.sum()
+        keep = (probs >= 1e-3) | (np.arange(len(probs)) == np.argmax(probs))
+        offsets = np.array([(a, b) for a in (-1 / 3, 0, 1 / 3) for b in (-1 / 3, 0, 1 / 3)])
+        points = (cells[keep][:, None] + offsets[None]).reshape(-1, 2)
+        weights = np.repeat(probs[keep], 9) / (9 * probs[keep].sum())
+        d = np.hypot(*(points[:, None] - goals[None]).transpose(2, 0, 1)).min(axis=1)
+        miss, fde = float(weights @ (d > threshold)), float(weights @ d)
+        assert row[PL.EXPECTED_MISS_RATE] == pytest.approx(miss, abs=1e-6)
+        assert row[PL.EXPECTED_FDE_M] == pytest.approx(fde, rel=1e-5)
+        assert row[PL.EXPECTED_COST] == pytest.approx(mr_weight * miss + (1 - mr_weight) * fde, rel=1e-5, abs=1e-6)
+
+
+def test_pseudo_label_cli_miss_threshold(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    for stage in ("vectors", "goals"):
+        shutil.copytree(work / stage, data / stage)
+    code, output = invoke(["pseudo-label", "--data", str(data), "--checkpoint", str(runs["stage1"]),
+                           "--max-evals", "200", "--k", "2", "--mr-weight", "1", "--miss-threshold-m", "3.5",
+                           "--device", "cpu"])  # fmt: skip
+    assert code == 0, output
+    _check_pseudo_labels(data, k=2, mr_weight=1.0, threshold=3.5)
 
 
 def test_train_setpred_refuses_heatmaps_of_another_stage1(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
