@@ -102,6 +102,17 @@ def test_each_selector_writes_world_frame_predictions(
     assert np.abs(local).max() < 200 and np.linalg.norm(origin, axis=1).min() > 200  # near the agent, city frame
     if selector == "nms":  # NMS picks candidates: back in the sample frame they sit exactly on the lattice
         assert np.abs(local - np.round(local)).max() < 1e-6
+    # rotated back by hand (c dx - s dy, s dx + c dy), NMS goals are goal candidates of their own sample and the
+    # optimiser's lie among them: a wrong rotation or a sample mix-up puts them elsewhere
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    dx, dy = goals[..., 0] - origin[:, :1], goals[..., 1] - origin[:, 1:]
+    by_hand = np.stack([c * dx - s * dy, s * dx + c * dy], axis=-1)
+    np.testing.assert_allclose(by_hand, local, atol=1e-6)
+    if selector != "setpred":
+        cands = read_table(work / "goals", columns=["sample_id", "goals"]).sort_by("sample_id")
+        for b, cand in enumerate(cands.column("goals").to_pylist()):
+            d = np.hypot(*(np.asarray(cand)[None] - by_hand[b][:, None]).transpose(2, 0, 1)).min(axis=1)
+            assert d.max() < (1e-4 if selector == "nms" else 1.5)
     report = evaluate(work / "vectors", out)
     assert report["num_predicted"] == 16 and np.isfinite(report["k6"]["minFDE"])
 
