@@ -219,6 +219,12 @@ def apply(mutant: Mutant, root: Path) -> str:
     return text
 
 
+def clear_numba_cache(root: Path) -> None:
+    """Remove numba's cached compilations under `root` (the next run recompiles from the sources there)."""
+    for path in [*root.rglob("*.nbi"), *root.rglob("*.nbc")]:
+        path.unlink()
+
+
 def run_tests(tests: tuple[str, ...], root: Path, timeout_s: float) -> tuple[int, str]:
     """pytest's exit status on `tests` with the sources at `root` (124 on a timeout) and its output's tail."""
     env = {**os.environ, "PYTHONPATH": str(root), "PYTHONDONTWRITEBYTECODE": "1"}
@@ -254,12 +260,16 @@ def main() -> None:
                 sys.exit(f"baseline is not green (exit {status}) on {' '.join(tests)}")
         results = []
         for i, m in enumerate(mutants):
+            if "numba" in (root / PKG / m.path).read_text():
+                clear_numba_cache(root)  # numba's cache does not see changes in the jitted functions a caller uses
             original = apply(m, root)
             start = time.perf_counter()
             try:
                 status, tail = run_tests(m.tests, root, args.timeout_s)
             finally:
                 (root / PKG / m.path).write_text(original)
+                if "numba" in original:
+                    clear_numba_cache(root)
             verdict = {0: "SURVIVED", 1: "caught"}.get(status, f"error {status}")
             if status not in (0, 1):
                 print(tail[-1500:])
