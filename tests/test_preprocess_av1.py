@@ -14,7 +14,6 @@ from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.errors_log import read_errors
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors import to_world
-from dtnt_pipeline.vectors.frame import estimate_heading
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
 from tests.helpers import stage_rows
 
@@ -46,10 +45,13 @@ def test_origin_heading_and_world_round_trip(av1_work: Path, av1_dir: Path) -> N
         history = row_array(table.column(S.TARGET_HISTORY), i)
         future = row_array(table.column(S.TARGET_FUTURE), i)
         assert np.abs(history[-1]).max() < 1e-4
-        heading = estimate_heading(history, np.isfinite(history[:, 0]))
-        assert abs(heading - np.pi / 2) < 1e-6 or np.hypot(*(history[-1] - history[0])) < 0.2
         raw = pd.read_csv(paths[table.column(S.SCENARIO_ID)[i].as_py()])
         agent = raw[raw.OBJECT_TYPE == "AGENT"].sort_values("TIMESTAMP")
+        # the heading from the raw world positions (last step minus 5 steps earlier), not the normalised ones
+        xy = agent[["X", "Y"]].to_numpy()[:20]
+        delta = xy[19] - xy[14] if np.hypot(*(xy[19] - xy[14])) >= 0.2 else xy[19] - xy[0]
+        theta = table[S.THETA_RAD][i].as_py()
+        assert abs((theta - (np.pi / 2 - np.arctan2(delta[1], delta[0])) + np.pi) % (2 * np.pi) - np.pi) < 1e-9
         assert len(future) == 30
         world = to_world(
             future,
