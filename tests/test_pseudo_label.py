@@ -106,3 +106,25 @@ def test_mr_against_budget_curve(trained: tuple[Path, Path], tmp_path: Path) -> 
     assert set(curves) == {"optimiser (default)", "hill-climb", "NMS"}
     assert len(curves["optimiser (default)"]) == 2 and len(curves["NMS"]) == 1
     assert all(0.0 <= v <= 1.0 for values in curves.values() for v in values)
+    # the NMS value by hand: greedy picks (strictly closer than 2 m suppressed), then the most probable left
+    from dtnt_pipeline.evaluation.evaluate import load_ground_truth
+    from dtnt_pipeline.io.manifest import read_table
+
+    rows = read_table(work / "heatmaps").slice(0, 6).to_pylist()
+    gt = load_ground_truth(work / "vectors")
+    misses = []
+    for row in rows:
+        goals, probs = np.asarray(row["goals"], dtype=np.float64), np.asarray(row["probs"], dtype=np.float64)
+        b = list(gt.sample_ids).index(row["sample_id"])
+        valid = np.flatnonzero(gt.valid[b])
+        if not len(valid) or not len(goals):
+            continue
+        alive, picked = sorted(range(len(goals)), key=lambda i: (-probs[i], i)), []
+        while alive and len(picked) < 6:
+            j = alive.pop(0)
+            picked.append(j)
+            alive = [i for i in alive if np.hypot(*(goals[i] - goals[j])) >= 2.0]
+        rest = sorted((i for i in range(len(goals)) if i not in picked), key=lambda i: (-probs[i], i))
+        picked += rest[: 6 - len(picked)]
+        misses.append(np.hypot(*(goals[picked] - gt.future_m[b, valid[-1]]).T).min() > 2.0)
+    assert misses and curves["NMS"] == [pytest.approx(np.mean(misses))]
