@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
-from dtnt_pipeline.evaluation.metrics import waymo_miss, waymo_report
+from dtnt_pipeline.evaluation.metrics import waymo_miss, waymo_report, waymo_speed_scale
 from dtnt_pipeline.evaluation.schema import predictions_table
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
@@ -63,7 +63,7 @@ def _run(cases: list[tuple[float, float, float]], k: int = 6) -> dict[str, np.nd
 
 @pytest.mark.parametrize("speed, scale", [(0.5, 0.5), (6.2, 0.75), (20.0, 1.0)])
 def test_turning_corners_hit_and_beyond_them_miss(speed: float, scale: float) -> None:
-    assert _scale(speed) == pytest.approx(scale)
+    assert _scale(speed) == pytest.approx(scale) and waymo_speed_scale(speed) == pytest.approx(scale)
     inside = [(speed, a * 0.97, b * 0.97) for a in (1, -1) for b in (1, -1)]  # the four corners of the box
     outside = [(speed, 1.05, 0.5), (speed, -1.05, -0.5), (speed, 0.5, 1.05), (speed, -0.5, -1.05)]
     out = _run(inside + outside)
@@ -71,6 +71,13 @@ def test_turning_corners_hit_and_beyond_them_miss(speed: float, scale: float) ->
         np.testing.assert_array_equal(out[key], [0.0] * 4 + [1.0] * 4)
     report = waymo_report(out)
     assert report == {"MR_3s": 0.5, "MR_5s": 0.5, "MR_8s": 0.5, "MR_mean": 0.5}
+
+
+def test_speed_scale_by_hand() -> None:
+    speeds = np.array([0.0, 1.4, 3.8, 6.2, 8.6, 11.0, 30.0, np.nan])
+    want = [0.5, 0.5, 0.625, 0.75, 0.875, 1.0, 1.0]
+    np.testing.assert_allclose(waymo_speed_scale(speeds)[:-1], want, atol=1e-12)
+    assert np.isnan(waymo_speed_scale(speeds)[-1])
 
 
 def test_the_heading_is_taken_at_the_horizon_step_not_before() -> None:
