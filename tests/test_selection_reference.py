@@ -39,6 +39,13 @@ def test_select_nms_follows_threshold_and_k(threshold: float, k: int) -> None:
     np.testing.assert_allclose(p[0].numpy(), probs[want] / probs[want].sum(), rtol=1e-5)
 
 
+def test_a_goal_exactly_at_the_threshold_is_not_suppressed() -> None:
+    goals = np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 0.0]])
+    probs = np.array([0.5, 0.3, 0.2])
+    assert nms_select(goals, probs, k=2, threshold_m=1.0).tolist() == [0, 1] == _reference_nms(goals, probs, 2, 1.0)
+    assert nms_select(goals, probs, k=2, threshold_m=1.01).tolist() == [0, 2] == _reference_nms(goals, probs, 2, 1.01)
+
+
 def test_nms_threshold_changes_the_picks() -> None:
     goals = np.array([[0.0, 0.0], [1.5, 0.0], [3.0, 0.0], [10.0, 0.0]])
     probs = np.array([0.4, 0.3, 0.2, 0.1])
