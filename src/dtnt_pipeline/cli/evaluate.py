@@ -49,7 +49,8 @@ from dtnt_pipeline.io.atomic import write_json_atomic
 )
 def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float,
              plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
-    """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); Waymo MR for Waymo data.
+    """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); for Waymo data the
+    Waymo Open Motion metrics (minADE, minFDE, MR, mAP, soft mAP per object type at 3, 5 and 8 s).
 
     \b
     Example:

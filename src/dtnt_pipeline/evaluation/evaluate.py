@@ -21,17 +21,17 @@ from dtnt_pipeline.evaluation.metrics import (
     displacement_metrics,
     expected_goal_metrics,
     summarise,
-    waymo_miss,
-    waymo_report,
 )
+from dtnt_pipeline.evaluation.waymo_section import waymo_section
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import read_table, require_stage
+from dtnt_pipeline.io.manifest import read_table, require_stage, shard_files
 from dtnt_pipeline.vectors import schema as S
 
 GT_COLUMNS = [
     S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
-    S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD,
+    S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD, S.TARGET_TYPE,
 ]  # fmt: skip
+OPTIONAL_GT_COLUMNS = [S.TARGET_FUTURE_SPEED_MPS]  # absent in work directories written before it existed
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,8 @@ class GroundTruth:
     future_m: np.ndarray  # (B, T, 2)
     valid: np.ndarray  # (B, T)
     heading_rad: np.ndarray  # (B, T)
+    object_type: np.ndarray | None = None  # (B,) AgentType
+    future_speed_mps: np.ndarray | None = None  # (B, T), NaN unknown
 
 
 def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.float64) -> np.ndarray:
@@ -63,7 +65,9 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
     require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
-    table = read_table(vectors_dir, columns=GT_COLUMNS)
+    names = set(pq.read_schema(shard_files(vectors_dir)[0]).names)
+    table = read_table(vectors_dir, columns=GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
+    speeds = table.column(S.TARGET_FUTURE_SPEED_MPS) if S.TARGET_FUTURE_SPEED_MPS in names else None
     valid = _padded(table.column(S.TARGET_FUTURE_VALID), 0, False, bool)
     return GroundTruth(
         sample_ids=np.asarray(table.column(S.SAMPLE_ID).to_pylist(), dtype=object),
@@ -76,6 +80,8 @@ def load_ground_truth(vectors_dir: Path) -> GroundTruth:
         future_m=_padded(table.column(S.TARGET_FUTURE), 2, np.nan),
         valid=valid,
         heading_rad=_padded(table.column(S.TARGET_FUTURE_HEADING_RAD), 0, np.nan),
+        object_type=table.column(S.TARGET_TYPE).to_numpy(),
+        future_speed_mps=None if speeds is None else _padded(speeds, 0, np.nan),
     )
 
 
@@ -125,6 +131,14 @@ def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarr
     return rows, local, probs
 
 
+def _waymo(gt: GroundTruth, rows: np.ndarray, pred: np.ndarray, probs: np.ndarray) -> dict[str, Any] | None:
+    """The Waymo Open Motion section (`waymo_section`) of the samples ``rows``; None without 8 s futures."""
+    speeds = None if gt.future_speed_mps is None else gt.future_speed_mps[rows]
+    kinds = np.zeros(len(rows), dtype=np.int8) if gt.object_type is None else gt.object_type[rows]
+    return waymo_section(pred, probs, gt.future_m[rows], gt.valid[rows], gt.heading_rad[rows], gt.speed_mps[rows],
+                         speeds, kinds, gt.dt_s[rows])  # fmt: skip
+
+
 def evaluate(
     vectors_dir: Path, predictions_path: Path, truth_path: Path | None = None, *, miss_threshold_m: float = 2.0
 ) -> dict[str, Any]:
@@ -143,10 +157,9 @@ def evaluate(
     report["miss_threshold_m"] = miss_threshold_m
     waymo = gt.datasets[rows] == "waymo"
     if waymo.any():
-        w = rows[waymo]
-        per_w = waymo_miss(pred[waymo], probs[waymo], gt.future_m[w], gt.valid[w], gt.heading_rad[w],
-                           gt.speed_mps[w], gt.dt_s[w], k=6)  # fmt: skip
-        report["waymo"] = waymo_report(per_w)
+        section = _waymo(gt, rows[waymo], pred[waymo], probs[waymo])
+        if section is not None:
+            report["waymo"] = section
     if truth_path is not None:
         draws = _truth_draws(Path(truth_path), gt, rows)
         expected = {}

@@ -98,12 +98,15 @@ def _target_arrays(scenario: Scenario, target: int, origin: np.ndarray, theta: f
         speed = float(np.hypot(vel[0], vel[1]))
     else:
         speed = _speed_from_positions(tracks.positions_m[target, :n_obs], valid[:n_obs], tracks.timestamps_s[:n_obs])
+    future_speed = np.hypot(tracks.velocities_mps[target, n_obs:, 0], tracks.velocities_mps[target, n_obs:, 1])
+    future_speed[~valid[n_obs:]] = np.nan
     return {
         S.TARGET_HISTORY: pos[:n_obs],
         S.TARGET_FUTURE: pos[n_obs:],
         S.TARGET_FUTURE_VALID: valid[n_obs:],
         S.TARGET_FUTURE_HEADING_RAD: heading[n_obs:],
         S.TARGET_SPEED_MPS: speed,
+        S.TARGET_FUTURE_SPEED_MPS: future_speed,
     }
 
 

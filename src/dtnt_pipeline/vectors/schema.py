@@ -45,6 +45,7 @@ TARGET_FUTURE = "target_future"  # (T_future, 2) float64; empty when the input h
 TARGET_FUTURE_VALID = "target_future_valid"  # (T_future,) bool
 TARGET_FUTURE_HEADING_RAD = "target_future_heading_rad"  # (T_future,) float64 normalised yaw from +x, NaN unknown
 TIMESTAMPS_S = "timestamps_s"  # (num_observed_steps + T_future,) relative to the last observed step
+TARGET_FUTURE_SPEED_MPS = "target_future_speed_mps"  # (T_future,) float64 |velocity|, NaN unknown (Waymo mAP)
 
 # Agents
 AGENT_VECTORS = "agent_vectors"
@@ -102,5 +103,6 @@ ARROW_SCHEMA = pa.schema(
         (MAP_HAS_TRAFFIC_CONTROL, pa.list_(pa.bool_())),
         (MAP_LANE_TYPE, pa.list_(pa.int8())),
         (MAP_PARENT_POLYLINE, pa.list_(pa.int32())),
+        (TARGET_FUTURE_SPEED_MPS, pa.list_(pa.float64())),
     ]
 )
