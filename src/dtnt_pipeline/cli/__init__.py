@@ -15,6 +15,7 @@ def main() -> None:
 
 def _register() -> None:
     from dtnt_pipeline.cli import evaluate, goals, merge, preprocess, synth, train
+    from dtnt_pipeline.cli import export as export_cli
     from dtnt_pipeline.cli import plot as plot_cli
     from dtnt_pipeline.cli import predict as predict_cli
     from dtnt_pipeline.cli import pseudo_label as pseudo_label_cli
@@ -26,6 +27,7 @@ def _register() -> None:
     main.add_command(train.train_stage1_command)
     main.add_command(pseudo_label_cli.pseudo_label)
     main.add_command(evaluate.evaluate)
+    main.add_command(export_cli.export)
     main.add_command(plot_cli.plot)
     main.add_command(merge.merge_manifests)
     main.add_command(setpred_cli.train_setpred_command)

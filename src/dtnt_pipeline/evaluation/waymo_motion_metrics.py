@@ -220,7 +220,7 @@ def _ap_samples(stats: StepStats, soft: bool) -> tuple[np.ndarray, np.ndarray, n
     else:
         keep = stats.measured
         value = tp & ~found_before
-    measured: np.ndarray = stats.measured.any(axis=1)
+    measured = np.asarray(stats.measured.any(axis=1), dtype=bool)
     return keep, value, measured
 
 

@@ -92,7 +92,7 @@ def last_valid(values: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.nd
     """The value at each row's last valid step: ((B, ...) values, (B,) bool has one) from (B, T, ...) / (B, T)."""
     valid = np.asarray(valid, dtype=bool)
     b, t = valid.shape
-    has: np.ndarray = valid.any(axis=1)
+    has = np.asarray(valid.any(axis=1), dtype=bool)
     if not t:
         return np.full((b, *np.shape(values)[2:]), np.nan), has
     index = t - 1 - np.argmax(valid[:, ::-1], axis=1)

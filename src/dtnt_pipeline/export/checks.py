@@ -1,0 +1,183 @@
+"""What every submission format needs from predictions.parquet + WORK_DIR/vectors/, and the refusals.
+
+`load_submission` joins the predictions with the samples of the vectors stage (the ids the leaderboards
+expect come from there: scenario id, target track id, dataset, whether the sample has a future) and refuses,
+with a `StageError` naming the first offenders, an export the leaderboard would reject:
+
+- a sample of ``--data`` without a prediction, or a prediction for a sample not in ``--data``;
+- data of another dataset than the format's;
+- more candidates than the format scores (K limit), none, or candidates with non-finite points;
+- trajectories with another number of steps than the format's future;
+- the wrong split: ``split="test"`` needs samples without a future (the leaderboards score the test split,
+  whose raw files hold no future), ``split="validation"`` samples with one;
+- probabilities that are negative, non-finite or all zero. Probabilities that do not sum to 1 (tolerance
+  1e-6) are normalised, and a warning says how many rows were.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.io.manifest import read_table, require_stage
+from dtnt_pipeline.vectors import schema as S
+
+SPLITS = ("test", "validation")
+PROBABILITY_TOLERANCE = 1e-6
+_SAMPLE_COLUMNS = [S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.TARGET_TRACK_ID, S.TARGET_TYPE, S.TARGET_FUTURE_VALID]
+
+
+@dataclass(frozen=True)
+class FormatSpec:
+    """A leaderboard format: its dataset, future steps (10 Hz) and the most candidates it scores."""
+
+    dataset: str
+    num_future_steps: int
+    max_candidates: int | None
+
+
+@dataclass(frozen=True)
+class Submission:
+    """B samples in the order of the vectors stage, checked; K candidates each (the same K for every row).
+
+    scenario_ids, track_ids: (B,) str; object_types: (B,) int8 AgentType; trajectories_m: (B, K, T, 2)
+    float64 WORLD frame; probabilities: (B, K) float64 summing to 1 per row; warnings: for a person.
+    """
+
+    scenario_ids: np.ndarray
+    track_ids: np.ndarray
+    object_types: np.ndarray
+    trajectories_m: np.ndarray
+    probabilities: np.ndarray
+    warnings: list[str] = field(default_factory=list)
+
+
+def _examples(values: Sequence[object] | np.ndarray, limit: int = 3) -> str:
+    shown = ", ".join(str(v) for v in list(values)[:limit])
+    return shown + (", ..." if len(values) > limit else "")
+
+
+def _load_samples(vectors_dir: Path) -> dict[str, np.ndarray]:
+    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
+    table = read_table(vectors_dir, columns=_SAMPLE_COLUMNS)
+    valid = table.column(S.TARGET_FUTURE_VALID).combine_chunks()
+    offsets = valid.offsets.to_numpy().astype(np.int64)
+    flat = np.concatenate([[0], np.cumsum(valid.flatten().to_numpy(zero_copy_only=False).astype(np.int64))])
+    has_future = flat[offsets[1:] - offsets[0]] > flat[offsets[:-1] - offsets[0]]
+    return {
+        "sample_id": np.asarray(table.column(S.SAMPLE_ID).to_pylist(), dtype=object),
+        "scenario_id": np.asarray(table.column(S.SCENARIO_ID).to_pylist(), dtype=object),
+        "dataset": np.asarray(table.column(S.DATASET).to_pylist(), dtype=object),
+        "track_id": np.asarray(table.column(S.TARGET_TRACK_ID).to_pylist(), dtype=object),
+        "object_type": table.column(S.TARGET_TYPE).to_numpy().astype(np.int8),
+        "has_future": has_future,
+    }
+
+
+def _match_rows(samples: dict[str, np.ndarray], prediction_ids: list[str]) -> np.ndarray:
+    """(B,) index into the predictions of each sample; refuses missing, unknown and duplicate predictions."""
+    if len(set(prediction_ids)) != len(prediction_ids):
+        raise StageError("the predictions hold more than one row for some samples")
+    index = {sid: i for i, sid in enumerate(prediction_ids)}
+    known = set(samples["sample_id"])
+    unknown = [s for s in prediction_ids if s not in known]
+    if unknown:
+        raise StageError(f"{len(unknown)} prediction(s) are for samples not in --data, e.g. {_examples(unknown)}")
+    missing = [i for i, s in enumerate(samples["sample_id"]) if s not in index]
+    if missing:
+        pairs = [f"scenario {samples['scenario_id'][i]} track {samples['track_id'][i]}" for i in missing]
+        raise StageError(
+            f"{len(missing)} sample(s) of --data have no prediction ({_examples(pairs)}): the leaderboard "
+            "needs one for every target; predict them all"
+        )
+    return np.array([index[s] for s in samples["sample_id"]], dtype=np.int64)
+
+
+def _check_split(samples: dict[str, np.ndarray], split: str) -> None:
+    if split not in SPLITS:
+        raise StageError(f"unknown split {split!r}, expected one of {SPLITS}")
+    has = samples["has_future"]
+    wrong = np.flatnonzero(has if split == "test" else ~has)
+    if len(wrong) == 0:
+        return
+    ids = samples["scenario_id"][wrong]
+    if split == "test":
+        raise StageError(
+            f"{len(wrong)} sample(s) of --data have a ground-truth future (e.g. scenario {_examples(ids)}): "
+            "the leaderboard scores the test split, whose files have none; preprocess the test split, or "
+            "pass --split validation to export a labelled split"
+        )
+    raise StageError(f"{len(wrong)} sample(s) of --data have no future (e.g. {_examples(ids)}), not a validation split")
+
+
+def normalise_probabilities(probabilities: np.ndarray) -> tuple[np.ndarray, int]:
+    """(B, K) probabilities scaled to sum to 1 per row and the number of rows that needed it.
+
+    Refuses (StageError) negative or non-finite values and rows that sum to 0.
+    """
+    p = np.asarray(probabilities, dtype=np.float64)
+    if not np.isfinite(p).all() or (p < 0).any():
+        bad = np.flatnonzero(~np.isfinite(p).all(axis=1) | (p < 0).any(axis=1))
+        raise StageError(f"{len(bad)} prediction row(s) have negative or non-finite probabilities")
+    total = p.sum(axis=1)
+    if (total <= 0).any():
+        raise StageError(f"{int((total <= 0).sum())} prediction row(s) have probabilities summing to 0")
+    off = np.abs(total - 1.0) > PROBABILITY_TOLERANCE
+    return p / total[:, None], int(off.sum())
+
+
+def _check_trajectories(trajectories: np.ndarray, probs: np.ndarray, spec: FormatSpec) -> None:
+    k, t = trajectories.shape[1:3]
+    if k == 0 or (np.isnan(probs).all(axis=1)).any():
+        raise StageError("some prediction rows have no candidate")
+    if np.isnan(probs).any():
+        raise StageError("the prediction rows have different numbers of candidates; export needs the same K")
+    if spec.max_candidates is not None and k > spec.max_candidates:
+        raise StageError(
+            f"the predictions have K = {k} candidates per target, the {spec.dataset} leaderboard scores at most "
+            f"{spec.max_candidates}: predict with --k {spec.max_candidates} (or fewer)"
+        )
+    if t != spec.num_future_steps:
+        raise StageError(
+            f"the predictions have {t} steps, the {spec.dataset} format needs {spec.num_future_steps} (10 Hz)"
+        )
+    if not np.isfinite(trajectories).all():
+        rows = np.flatnonzero(~np.isfinite(trajectories).all(axis=(1, 2, 3)))
+        raise StageError(f"{len(rows)} prediction row(s) have non-finite trajectory points")
+
+
+def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec, split: str = "test") -> Submission:
+    """The checked submission of every sample of ``vectors_dir`` (see the module docstring for the refusals)."""
+    samples = _load_samples(Path(vectors_dir))
+    other = sorted(set(samples["dataset"]) - {spec.dataset})
+    if other:
+        raise StageError(f"--data holds {', '.join(other)} samples; this format takes {spec.dataset} data only")
+    if not Path(predictions_path).exists():
+        raise StageError(f"predictions file {predictions_path} not found: run `dtnt predict` first")
+    table = pq.read_table(predictions_path, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
+    rows = _match_rows(samples, table.column(P.SAMPLE_ID).to_pylist())
+    _check_split(samples, split)
+    try:
+        trajectories = P.padded_trajectories(table.column(P.TRAJECTORIES))[rows]
+    except ValueError as exc:
+        raise StageError(f"{predictions_path}: {exc}") from exc
+    probs = P.padded_vectors(table.column(P.PROBABILITIES))[rows]
+    _check_trajectories(trajectories, probs, spec)
+    probs, renormalised = normalise_probabilities(probs)
+    warnings = []
+    if renormalised:
+        warnings.append(f"{renormalised} prediction row(s) had probabilities not summing to 1; normalised them")
+    return Submission(
+        scenario_ids=samples["scenario_id"],
+        track_ids=samples["track_id"],
+        object_types=samples["object_type"],
+        trajectories_m=trajectories,
+        probabilities=probs,
+        warnings=warnings,
+    )
