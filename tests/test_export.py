@@ -139,7 +139,7 @@ def _check_av2(table: pa.Table, work: Path, made: dict[str, Any]) -> None:
     k = made["probs"].shape[1]
     assert table.num_rows == len(samples) * k
     rows = table.to_pylist()
-    for b, sample in enumerate(samples):
+    for sample in samples:
         mine = [r for r in rows if r["scenario_id"] == sample["scenario_id"]]
         assert [r["track_id"] for r in mine] == [sample["target_track_id"]] * k
         i = made["sample_ids"].index(sample["sample_id"])
@@ -240,8 +240,10 @@ def _official_submission_class() -> Any:
     message("SingleObjectPrediction", [("object_id", 1, f.TYPE_INT32, "", False),
                                        ("trajectories", 2, f.TYPE_MESSAGE, ".t.ScoredTrajectory", True)])  # fmt: skip
     message("PredictionSet", [("predictions", 1, f.TYPE_MESSAGE, ".t.SingleObjectPrediction", True)])
-    message("ChallengeScenarioPredictions", [("scenario_id", 1, f.TYPE_STRING, "", False),
-                                             ("single_predictions", 2, f.TYPE_MESSAGE, ".t.PredictionSet", False)])  # fmt: skip
+    message("ChallengeScenarioPredictions", [
+        ("scenario_id", 1, f.TYPE_STRING, "", False),
+        ("single_predictions", 2, f.TYPE_MESSAGE, ".t.PredictionSet", False),
+    ])  # fmt: skip
     message("MotionChallengeSubmission", [
         ("scenario_predictions", 1, f.TYPE_MESSAGE, ".t.ChallengeScenarioPredictions", True),
         ("submission_type", 2, f.TYPE_INT32, "", False),  # an enum on the wire: a varint
