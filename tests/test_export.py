@@ -378,3 +378,18 @@ def test_argoverse1_without_h5py_says_how_to_install(
     with pytest.raises(StageError, match=r"dtnt-pipeline\[argoverse1\]"):
         _run(work, tmp_path / "p.parquet", "argoverse1", tmp_path / "sub.h5", split="validation")
     assert not (tmp_path / "sub.h5").exists()
+
+
+def test_inputs_skipped_by_preprocess_are_warned_about(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    (raw / "broken.tfrecord").write_bytes(b"\x01\x02\x03")  # a truncated record: skipped by preprocess
+    run_synth(SynthConfig(format="waymo", num_scenarios=1, out_dir=str(tmp_path / "syn"), seed=2, num_futures=2))
+    for f in (tmp_path / "syn").glob("synthetic.tfrecord-*"):
+        shutil.copy(f, raw / f.name)
+    work = tmp_path / "w"
+    preprocess(PreprocessConfig("waymo", (str(raw),)), work, progress=False)
+    _predictions(work, 80, 6, tmp_path / "p.parquet")
+    result = _run(work, tmp_path / "p.parquet", "waymo", tmp_path / "s.tar.gz", "validation")
+    assert len(result.warnings) == 1 and "1 input(s) were skipped" in result.warnings[0]
+    assert "broken.tfrecord" in result.warnings[0]

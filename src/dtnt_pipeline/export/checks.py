@@ -12,6 +12,8 @@ with a `StageError` naming the first offenders, an export the leaderboard would 
   whose raw files hold no future), ``split="validation"`` samples with one;
 - probabilities that are negative, non-finite or all zero. Probabilities that do not sum to 1 (tolerance
   1e-6) are normalised, and a warning says how many rows were.
+
+A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/errors.jsonl``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
 from dtnt_pipeline.io.manifest import read_table, require_stage
 from dtnt_pipeline.vectors import schema as S
 
@@ -152,6 +155,19 @@ def _check_trajectories(trajectories: np.ndarray, probs: np.ndarray, spec: Forma
         raise StageError(f"{len(rows)} prediction row(s) have non-finite trajectory points")
 
 
+def _skipped_inputs(vectors_dir: Path) -> list[str]:
+    """A warning when `dtnt preprocess` skipped inputs: their scenarios cannot be in the submission."""
+    path = vectors_dir / ERRORS_FILE
+    errors = read_errors(path) if path.exists() else []
+    if not errors:
+        return []
+    ids = sorted({str(e.get("scenario_id") or e.get("path")) for e in errors})
+    return [
+        f"{len(errors)} input(s) were skipped by `dtnt preprocess` (see {path}, e.g. {_examples(ids)}); "
+        "their scenarios are not in the submission and the leaderboard may reject it"
+    ]
+
+
 def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec, split: str = "test") -> Submission:
     """The checked submission of every sample of ``vectors_dir`` (see the module docstring for the refusals)."""
     samples = _load_samples(Path(vectors_dir))
@@ -170,7 +186,7 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
     probs = P.padded_vectors(table.column(P.PROBABILITIES))[rows]
     _check_trajectories(trajectories, probs, spec)
     probs, renormalised = normalise_probabilities(probs)
-    warnings = []
+    warnings = _skipped_inputs(Path(vectors_dir))
     if renormalised:
         warnings.append(f"{renormalised} prediction row(s) had probabilities not summing to 1; normalised them")
     return Submission(
