@@ -14,7 +14,8 @@ Run from the repository root:
 
 It takes the real one-scenario record (shared/real_samples/waymo) and `--synth` generated Waymo scenarios,
 preprocesses them, makes K = 6 predictions per target (the ground truth plus noise growing with time, its
-scale varied over candidates and samples; random probabilities), computes the metrics with `dtnt_pipeline.evaluation.evaluate`, feeds the same predictions
+scale varied over candidates and samples; random probabilities), computes the metrics with
+`dtnt_pipeline.evaluation.evaluate`, feeds the same predictions
 (world frame, the 16 points at 2 Hz, float32) and the raw tracks (all of them, with boxes) to
 `py_metrics_ops.motion_metrics` with the challenge config, and prints every figure side by side.
 The op outputs minADE, minFDE, miss rate, overlap rate and mAP per (object type, measurement step); it has no
