@@ -290,3 +290,25 @@ def test_evaluate_on_the_real_waymo_record(waymo_file: Path, tmp_path: Path) -> 
     assert report["num_objects"] == n
     assert report["mAP_mean"] == 1.0 and report["soft_mAP_mean"] == 1.0 and report["MR_mean"] == 0.0
     assert report["minADE_mean"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_end_speed_falls_back_to_the_last_two_valid_steps() -> None:
+    """Without target_future_speed_mps (older work directories) the end speed comes from the positions."""
+    from dtnt_pipeline.evaluation.waymo_section import trajectory_types
+
+    slow = _straight(0.2)  # 1.6 m in 8 s: stationary when the end speed is known to be small
+    fast_end = slow.copy()
+    fast_end[-1] = fast_end[-2] + np.array([0.0, 0.25])  # 2.5 m/s over the last step, 1.85 m in all
+    valid = np.ones((2, T), bool)
+    valid[1, -2] = False  # the last two VALID steps of row 1 are indices 77 and 79: 0.2 s apart
+    futures = np.stack([slow, fast_end])
+    heading = np.full((2, T), np.pi / 2)
+    speeds = np.full(2, 0.2)
+    known = trajectory_types(futures, valid, heading, speeds, np.full((2, T), 0.2), np.full(2, 0.1))
+    assert known.tolist() == [TrajectoryType.STATIONARY] * 2
+    estimated = trajectory_types(futures, valid, heading, speeds, None, np.full(2, 0.1))
+    # row 0: 0.2 m/s -> stationary; row 1: (0.25 + 0.02) m over 0.2 s = 1.35 m/s -> still stationary
+    assert estimated.tolist() == [TrajectoryType.STATIONARY] * 2
+    fast_end[-1] = fast_end[-3] + np.array([0.0, 0.5])  # 0.5 m over 0.2 s = 2.5 m/s -> straight
+    estimated = trajectory_types(np.stack([slow, fast_end]), valid, heading, speeds, None, np.full(2, 0.1))
+    assert estimated.tolist() == [TrajectoryType.STATIONARY, TrajectoryType.STRAIGHT]
