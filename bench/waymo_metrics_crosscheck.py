@@ -12,8 +12,9 @@ Run from the repository root:
     PYTHONPATH=src python bench/waymo_metrics_crosscheck.py --official-python /work/venvs/waymo-tf/bin/python \\
         [--synth 40] [--seed 0] [--out-dir DIR]
 
-It takes the real one-scenario record (shared/real_samples/waymo) and `--synth` generated Waymo scenarios,
-preprocesses them, makes K = 6 predictions per target (the ground truth plus noise growing with time, its
+It takes the real one-scenario record (shared/real_samples/waymo) and `--synth` generated Waymo scenarios
+(their targets relabelled vehicle, pedestrian, cyclist in turn, so each type is compared), preprocesses them,
+makes K = 6 predictions per target (the ground truth plus noise growing with time, its
 scale varied over candidates and samples; random probabilities), computes the metrics with
 `dtnt_pipeline.evaluation.evaluate`, feeds the same predictions
 (world frame, the 16 points at 2 Hz, float32) and the raw tracks (all of them, with boxes) to
@@ -97,6 +98,24 @@ def _real_record() -> Path:
         if candidate.is_file():
             return candidate
     raise SystemExit("shared/real_samples/waymo/motion_data_one_scenario.tfrecord not found")
+
+
+def _relabel_targets(records: list[Path]) -> None:
+    """Give the generated targets every object type (vehicle, pedestrian, cyclist in turn, by scenario), in place,
+    so that each per-type figure is compared on many objects (synth targets are vehicles)."""
+    from dtnt_pipeline.raw import waymo_proto
+    from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
+
+    n = 0
+    for path in records:
+        payloads = []
+        for record in iter_tfrecord(path):
+            scenario = waymo_proto.decode_scenario(record.data)
+            for required in scenario.tracks_to_predict:
+                scenario.tracks[required.track_index].object_type = 1 + n % 3
+            n += 1
+            payloads.append(waymo_proto.encode_scenario(scenario))
+        write_tfrecord(path, payloads)
 
 
 def _filled(future: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -219,7 +238,9 @@ def main() -> None:
         synth_dir = out / "synth"
         run_synth(SynthConfig(format="waymo", num_scenarios=args.synth, out_dir=str(synth_dir), seed=args.seed,
                               num_futures=2, overwrite=True))  # fmt: skip
-        records += sorted(synth_dir.glob("synthetic.tfrecord-*"))
+        generated = sorted(synth_dir.glob("synthetic.tfrecord-*"))
+        _relabel_targets(generated)
+        records += generated
     work = out / "work"
     preprocess(PreprocessConfig("waymo", tuple(str(r) for r in records)), work, progress=False, overwrite=True)
     _make_predictions(work, out / "predictions.parquet", args.seed)
