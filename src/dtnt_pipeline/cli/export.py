@@ -7,9 +7,8 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.export import FORMATS
 from dtnt_pipeline.export.checks import SPLITS
-
-FORMATS = ("argoverse2", "waymo", "argoverse1")
 
 
 @click.command("export")

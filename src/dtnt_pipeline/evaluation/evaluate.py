@@ -65,7 +65,8 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
     require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
-    names = set(pq.read_schema(shard_files(vectors_dir)[0]).names)
+    shards = shard_files(vectors_dir)
+    names = set(pq.read_schema(shards[0]).names) if shards else set()
     table = read_table(vectors_dir, columns=GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
     speeds = table.column(S.TARGET_FUTURE_SPEED_MPS) if S.TARGET_FUTURE_SPEED_MPS in names else None
     valid = _padded(table.column(S.TARGET_FUTURE_VALID), 0, False, bool)

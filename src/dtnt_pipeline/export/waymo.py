@@ -12,6 +12,7 @@ submission with the same header (account, method, ...) and a share of the scenar
 from __future__ import annotations
 
 import io
+import itertools
 import tarfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -98,25 +99,33 @@ def header_message(header: WaymoHeader) -> Any:
     return message
 
 
-def submission_shards(submission: Submission, header: WaymoHeader, scenarios_per_shard: int) -> list[bytes]:
-    """Serialised MotionChallengeSubmission shards of at most ``scenarios_per_shard`` scenarios each."""
+def submission_shards(submission: Submission, header: WaymoHeader, scenarios_per_shard: int) -> Iterator[bytes]:
+    """Serialised MotionChallengeSubmission shards of at most ``scenarios_per_shard`` scenarios each, made one
+    at a time (a shard's messages are freed before the next is built)."""
     if scenarios_per_shard < 1:
         raise StageError("--scenarios-per-shard must be at least 1")
-    scenarios = list(_scenario_messages(submission))
-    shards = []
-    for start in range(0, max(len(scenarios), 1), scenarios_per_shard):
+    scenarios = _scenario_messages(submission)
+    while True:
         message = header_message(header)
-        message.scenario_predictions.extend(scenarios[start : start + scenarios_per_shard])
-        shards.append(bytes(message.SerializeToString(deterministic=True)))
-    return shards
+        message.scenario_predictions.extend(itertools.islice(scenarios, scenarios_per_shard))
+        if not len(message.scenario_predictions):
+            return
+        yield bytes(message.SerializeToString(deterministic=True))
+
+
+def num_shards(submission: Submission, scenarios_per_shard: int) -> int:
+    """How many shards `submission_shards` makes (at least one scenario each)."""
+    return -(-len(set(submission.scenario_ids)) // scenarios_per_shard)
 
 
 def write_waymo(submission: Submission, out: Path, header: WaymoHeader, scenarios_per_shard: int = 10_000) -> Path:
     """Write ``out`` (.tar.gz) holding ``submission.binproto-<k>-of-<n>``; returns ``out``."""
-    shards = submission_shards(submission, header, scenarios_per_shard)
+    if len(submission.scenario_ids) == 0:
+        raise StageError("--data holds no samples: nothing to submit")
+    count = num_shards(submission, scenarios_per_shard)
     with open_atomic(Path(out), "wb") as handle, tarfile.open(fileobj=handle, mode="w:gz") as archive:
-        for k, data in enumerate(shards):
-            info = tarfile.TarInfo(f"{SHARD_NAME}-{k:05d}-of-{len(shards):05d}")
+        for k, data in enumerate(submission_shards(submission, header, scenarios_per_shard)):
+            info = tarfile.TarInfo(f"{SHARD_NAME}-{k:05d}-of-{count:05d}")
             info.size = len(data)
             info.mode = 0o644
             archive.addfile(info, io.BytesIO(data))
