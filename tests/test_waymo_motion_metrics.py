@@ -312,3 +312,27 @@ def test_end_speed_falls_back_to_the_last_two_valid_steps() -> None:
     fast_end[-1] = fast_end[-3] + np.array([0.0, 0.5])  # 0.5 m over 0.2 s = 2.5 m/s -> straight
     estimated = trajectory_types(np.stack([slow, fast_end]), valid, heading, speeds, None, np.full(2, 0.1))
     assert estimated.tolist() == [TrajectoryType.STATIONARY, TrajectoryType.STRAIGHT]
+
+
+def test_work_directory_without_the_future_speed_column(waymo_file: Path, tmp_path: Path) -> None:
+    """A vectors stage written before target_future_speed_mps existed still evaluates (speeds from positions)."""
+    import shutil
+
+    work = tmp_path / "w"
+    preprocess(PreprocessConfig("waymo", (str(waymo_file),)), work, progress=False)
+    old = tmp_path / "old"
+    shutil.copytree(work, old)
+    for shard in (old / "vectors").glob("part-*.parquet"):
+        table = pq.read_table(shard)
+        pq.write_table(table.drop(["target_future_speed_mps"]), shard)
+    gt_old, gt_new = load_ground_truth(old / "vectors"), load_ground_truth(work / "vectors")
+    assert gt_old.future_speed_mps is None and gt_new.future_speed_mps is not None
+    local = [np.nan_to_num(gt_new.future_m[b])[None] for b in range(len(gt_new.sample_ids))]
+    world = [to_world(x, *gt_new.origin_m[b], gt_new.theta_rad[b]) for b, x in enumerate(local)]
+    n = len(world)
+    table = predictions_table(list(gt_new.sample_ids), list(gt_new.scenario_ids), ["t"] * n, world,
+                              [np.ones(1)] * n, [w[:, -1] for w in world], "test")  # fmt: skip
+    pq.write_table(table, tmp_path / "p.parquet")
+    before = evaluate(old / "vectors", tmp_path / "p.parquet")["waymo"]
+    after = evaluate(work / "vectors", tmp_path / "p.parquet")["waymo"]
+    assert before["mAP_mean"] == after["mAP_mean"] == 1.0 and before["num_objects"] == after["num_objects"] == n
