@@ -393,3 +393,46 @@ def test_inputs_skipped_by_preprocess_are_warned_about(tmp_path: Path) -> None:
     result = _run(work, tmp_path / "p.parquet", "waymo", tmp_path / "s.tar.gz", "validation")
     assert len(result.warnings) == 1 and "1 input(s) were skipped" in result.warnings[0]
     assert "broken.tfrecord" in result.warnings[0]
+
+
+def test_rows_with_fewer_candidates(synth_work: dict[str, Path], tmp_path: Path) -> None:
+    """Rows may hold different K (e.g. NMS finding fewer goals): each exports its own candidates."""
+    work = synth_work["waymo"]
+    made = _predictions(work, 80, 6, tmp_path / "p.parquet", seed=9)
+    ks = [1 + (i % 6) for i in range(len(made["sample_ids"]))]
+    trajectories = [t[:k] for t, k in zip(made["trajectories"], ks, strict=True)]
+    probs = [np.arange(1.0, k + 1.0) for k in ks]  # not normalised: a warning, then p / sum(p) per row
+    ids = made["sample_ids"]
+    table = predictions_table(ids, ["-"] * len(ids), ["-"] * len(ids), trajectories, probs,
+                              [t[:, -1] for t in trajectories], "test")  # fmt: skip
+    pq.write_table(table, tmp_path / "ragged.parquet")
+    result = _run(work, tmp_path / "ragged.parquet", "waymo", tmp_path / "s.tar.gz", "validation")
+    assert any("normalised" in w for w in result.warnings)
+    shards = _read_waymo_archive(tmp_path / "s.tar.gz")
+    samples = _vectors(work).to_pylist()
+    for scenario in shards[0].scenario_predictions:
+        for obj in scenario.single_predictions.predictions:
+            sample = next(s for s in samples if s["scenario_id"] == scenario.scenario_id
+                          and int(s["target_track_id"]) == obj.object_id)  # fmt: skip
+            i = ids.index(sample["sample_id"])
+            want = probs[i] / probs[i].sum()
+            assert [t.confidence for t in obj.trajectories] == pytest.approx(want.tolist(), rel=1e-6)
+            index = (np.arange(16) + 1) * 5 - 1
+            for j, scored in enumerate(obj.trajectories):
+                assert np.array_equal(np.array(scored.trajectory.center_x, np.float32),
+                                      trajectories[i][j, index, 0].astype(np.float32))  # fmt: skip
+    _run(synth_work["argoverse2"], _ragged_av2(synth_work["argoverse2"], tmp_path), "argoverse2",
+         tmp_path / "s.parquet", "validation")  # fmt: skip
+    counts = pq.read_table(tmp_path / "s.parquet").group_by("scenario_id").aggregate([("probability", "count")])
+    assert sorted(counts.column("probability_count").to_pylist()) == [1, 2, 3]
+
+
+def _ragged_av2(work: Path, tmp_path: Path) -> Path:
+    made = _predictions(work, 60, 3, tmp_path / "p3.parquet", seed=4)
+    ids = made["sample_ids"]
+    trajectories = [t[: 1 + i] for i, t in enumerate(made["trajectories"])]
+    probs = [np.full(1 + i, 1.0 / (1 + i)) for i in range(len(ids))]
+    table = predictions_table(ids, ["-"] * len(ids), ["-"] * len(ids), trajectories, probs,
+                              [t[:, -1] for t in trajectories], "test")  # fmt: skip
+    pq.write_table(table, tmp_path / "ragged_av2.parquet")
+    return tmp_path / "ragged_av2.parquet"

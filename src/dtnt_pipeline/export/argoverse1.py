@@ -23,14 +23,16 @@ DATASET_NAME = "argoverse_forecasting"
 
 
 def forecasting_rows(submission: Submission) -> np.ndarray:
-    """(B * K * 30, 4) float64 rows [sequence id, x, y, probability] in the order generate_forecasting_h5 writes."""
+    """(candidates * 30, 4) float64 rows [sequence id, x, y, probability], as generate_forecasting_h5 writes."""
     try:
         keys = np.array([int(s) for s in submission.scenario_ids], dtype=np.float64)
     except ValueError as exc:
         raise StageError(f"an Argoverse 1 sequence id is not an integer ({exc})") from exc
-    b, k, t, _ = submission.trajectories_m.shape
-    xy = submission.trajectories_m.astype(np.float32).astype(np.float64).reshape(b * k * t, 2)
-    return np.column_stack([np.repeat(keys, k * t), xy, np.repeat(submission.probabilities.reshape(-1), t)])
+    t = submission.trajectories_m.shape[2]
+    present = submission.present
+    xy = submission.trajectories_m[present].astype(np.float32).astype(np.float64).reshape(-1, 2)
+    per_row = present.sum(axis=1) * t
+    return np.column_stack([np.repeat(keys, per_row), xy, np.repeat(submission.probabilities[present], t)])
 
 
 def write_argoverse1(submission: Submission, out: Path) -> Path:

@@ -33,17 +33,19 @@ ARROW_SCHEMA = pa.schema(
 
 
 def submission_table(submission: Submission) -> pa.Table:
-    """The ChallengeSubmission table: B * K rows, scenario by scenario, candidates in their stored order."""
+    """The ChallengeSubmission table: a row per present candidate, scenario by scenario, in the stored order."""
     scenarios = submission.scenario_ids
     if len(set(scenarios)) != len(scenarios):
         raise StageError("some scenarios have more than one target; the Argoverse 2 export takes the focal track only")
-    b, k, t, _ = submission.trajectories_m.shape
-    flat = submission.trajectories_m.reshape(b * k, t, 2)
-    offsets = pa.array(np.arange(b * k + 1, dtype=np.int32) * t)
+    present = submission.present
+    t = submission.trajectories_m.shape[2]
+    flat = submission.trajectories_m[present]  # (rows, T, 2), row-major: scenario by scenario
+    counts = present.sum(axis=1)
+    offsets = pa.array(np.arange(len(flat) + 1, dtype=np.int32) * t)
     columns = [
-        pa.array(np.repeat(scenarios, k).tolist(), pa.string()),
-        pa.array(np.repeat(submission.track_ids, k).tolist(), pa.string()),
-        pa.array(submission.probabilities.reshape(-1), pa.float64()),
+        pa.array(np.repeat(scenarios, counts).tolist(), pa.string()),
+        pa.array(np.repeat(submission.track_ids, counts).tolist(), pa.string()),
+        pa.array(submission.probabilities[present], pa.float64()),
         pa.ListArray.from_arrays(offsets, pa.array(flat[..., 0].reshape(-1), pa.float64())),
         pa.ListArray.from_arrays(offsets, pa.array(flat[..., 1].reshape(-1), pa.float64())),
     ]

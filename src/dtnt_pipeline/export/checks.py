@@ -6,7 +6,8 @@ with a `StageError` naming the first offenders, an export the leaderboard would 
 
 - a sample of ``--data`` without a prediction, or a prediction for a sample not in ``--data``;
 - data of another dataset than the format's;
-- more candidates than the format scores (K limit), none, or candidates with non-finite points;
+- more candidates than the format scores (K limit), none, or candidates with non-finite points (rows may
+  have different numbers of candidates);
 - trajectories with another number of steps than the format's future;
 - the wrong split: ``split="test"`` needs samples without a future (the leaderboards score the test split,
   whose raw files hold no future), ``split="validation"`` samples with one;
@@ -23,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
@@ -47,10 +49,12 @@ class FormatSpec:
 
 @dataclass(frozen=True)
 class Submission:
-    """B samples in the order of the vectors stage, checked; K candidates each (the same K for every row).
+    """B samples in the order of the vectors stage, checked; up to K candidates each.
 
     scenario_ids, track_ids: (B,) str; object_types: (B,) int8 AgentType; trajectories_m: (B, K, T, 2)
-    float64 WORLD frame; probabilities: (B, K) float64 summing to 1 per row; warnings: for a person.
+    float64 WORLD frame; probabilities: (B, K) float64 summing to 1 per row over the present candidates;
+    present: (B, K) bool, the row's own candidates (a row with fewer than K is padded with NaN); warnings: for
+    a person.
     """
 
     scenario_ids: np.ndarray
@@ -58,6 +62,7 @@ class Submission:
     object_types: np.ndarray
     trajectories_m: np.ndarray
     probabilities: np.ndarray
+    present: np.ndarray
     warnings: list[str] = field(default_factory=list)
 
 
@@ -119,40 +124,47 @@ def _check_split(samples: dict[str, np.ndarray], split: str) -> None:
     raise StageError(f"{len(wrong)} sample(s) of --data have no future (e.g. {_examples(ids)}), not a validation split")
 
 
-def normalise_probabilities(probabilities: np.ndarray) -> tuple[np.ndarray, int]:
-    """(B, K) probabilities scaled to sum to 1 per row and the number of rows that needed it.
-
-    Refuses (StageError) negative or non-finite values and rows that sum to 0.
-    """
+def normalise_probabilities(probabilities: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, int]:
+    """(B, K) probabilities scaled to sum to 1 over each row's present candidates ((B, K) bool; absent ones stay
+    NaN) and the number of rows that needed it. Refuses (StageError) negative or non-finite values and rows
+    that sum to 0."""
     p = np.asarray(probabilities, dtype=np.float64)
-    if not np.isfinite(p).all() or (p < 0).any():
-        bad = np.flatnonzero(~np.isfinite(p).all(axis=1) | (p < 0).any(axis=1))
-        raise StageError(f"{len(bad)} prediction row(s) have negative or non-finite probabilities")
-    total = p.sum(axis=1)
+    bad = present & (~np.isfinite(p) | (p < 0))
+    if bad.any():
+        raise StageError(f"{int(bad.any(axis=1).sum())} prediction row(s) have negative or non-finite probabilities")
+    total = np.where(present, p, 0.0).sum(axis=1)
     if (total <= 0).any():
         raise StageError(f"{int((total <= 0).sum())} prediction row(s) have probabilities summing to 0")
     off = np.abs(total - 1.0) > PROBABILITY_TOLERANCE
-    return p / total[:, None], int(off.sum())
+    return np.where(present, p / total[:, None], np.nan), int(off.sum())
 
 
-def _check_trajectories(trajectories: np.ndarray, probs: np.ndarray, spec: FormatSpec) -> None:
+def _check_trajectories(trajectories: np.ndarray, counts: np.ndarray, spec: FormatSpec) -> np.ndarray:
+    """(B, K) bool present candidates; refuses rows without one, K over the limit, wrong steps, NaN points."""
     k, t = trajectories.shape[1:3]
-    if k == 0 or (np.isnan(probs).all(axis=1)).any():
-        raise StageError("some prediction rows have no candidate")
-    if np.isnan(probs).any():
-        raise StageError("the prediction rows have different numbers of candidates; export needs the same K")
+    if len(counts) and counts.min() == 0:
+        raise StageError(f"{int((counts == 0).sum())} prediction row(s) have no candidate")
     if spec.max_candidates is not None and k > spec.max_candidates:
         raise StageError(
-            f"the predictions have K = {k} candidates per target, the {spec.dataset} leaderboard scores at most "
-            f"{spec.max_candidates}: predict with --k {spec.max_candidates} (or fewer)"
+            f"the predictions have up to K = {k} candidates per target, the {spec.dataset} leaderboard scores at "
+            f"most {spec.max_candidates}: predict with --k {spec.max_candidates} (or fewer)"
         )
     if t != spec.num_future_steps:
         raise StageError(
             f"the predictions have {t} steps, the {spec.dataset} format needs {spec.num_future_steps} (10 Hz)"
         )
-    if not np.isfinite(trajectories).all():
-        rows = np.flatnonzero(~np.isfinite(trajectories).all(axis=(1, 2, 3)))
+    present = np.arange(k)[None, :] < counts[:, None]
+    finite = np.isfinite(trajectories).all(axis=(2, 3))
+    if (present & ~finite).any():
+        rows = np.flatnonzero((present & ~finite).any(axis=1))
         raise StageError(f"{len(rows)} prediction row(s) have non-finite trajectory points")
+    return present
+
+
+def _list_lengths(column: pa.ChunkedArray) -> np.ndarray:
+    """(R,) int64 number of elements of each row of a list column."""
+    offsets = column.combine_chunks().offsets.to_numpy().astype(np.int64)
+    return np.diff(offsets)
 
 
 def _skipped_inputs(vectors_dir: Path) -> list[str]:
@@ -184,8 +196,11 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
     except ValueError as exc:
         raise StageError(f"{predictions_path}: {exc}") from exc
     probs = P.padded_vectors(table.column(P.PROBABILITIES))[rows]
-    _check_trajectories(trajectories, probs, spec)
-    probs, renormalised = normalise_probabilities(probs)
+    counts = _list_lengths(table.column(P.TRAJECTORIES))[rows]
+    if not np.array_equal(counts, _list_lengths(table.column(P.PROBABILITIES))[rows]):
+        raise StageError("some prediction rows have a different number of trajectories and probabilities")
+    present = _check_trajectories(trajectories, counts, spec)
+    probs, renormalised = normalise_probabilities(probs, present)
     warnings = _skipped_inputs(Path(vectors_dir))
     if renormalised:
         warnings.append(f"{renormalised} prediction row(s) had probabilities not summing to 1; normalised them")
@@ -195,5 +210,6 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
         object_types=samples["object_type"],
         trajectories_m=trajectories,
         probabilities=probs,
+        present=present,
         warnings=warnings,
     )

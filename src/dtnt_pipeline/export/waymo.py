@@ -71,7 +71,7 @@ def _scenario_messages(submission: Submission) -> Iterator[Any]:
         predictions = message.single_predictions.predictions
         for row in rows:
             obj = predictions.add(object_id=int(ids[row]))
-            for k in range(points.shape[1]):
+            for k in np.flatnonzero(submission.present[row]):
                 scored = obj.trajectories.add(confidence=float(submission.probabilities[row, k]))
                 scored.trajectory.center_x.extend(points[row, k, :, 0].tolist())
                 scored.trajectory.center_y.extend(points[row, k, :, 1].tolist())
