@@ -31,6 +31,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
+from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.evaluation.predict import BatchPrediction, Predictor, to_world_frame
 from dtnt_pipeline.evaluation.selectors import Selector, select_goals
 from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
@@ -38,8 +39,8 @@ from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, stage1_from_payload
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
-from dtnt_pipeline.train.data import open_dataset, read_pair
-from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.train.configs import Stage1TrainConfig
+from dtnt_pipeline.train.stage1 import train_stage1
 from dtnt_pipeline.vectors import schema as vs
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
 
@@ -195,7 +196,7 @@ def main() -> None:
         torch.manual_seed(0)
         report("stage 1 untrained (hidden 128: lane filtering keeps most lanes)",
                predictor_for(Stage1Model(Stage1Config())), data, frames, args.repeat)  # fmt: skip
-        config = TrainConfig(epochs=args.train_epochs, batch_size=8, lr_step=3, device="cpu")
+        config = Stage1TrainConfig(epochs=args.train_epochs, batch_size=8, lr_step=3, device="cpu")
         train_stage1(work, Path(tmp) / "stage1", config, Stage1Config())
         payload = torch.load(Path(tmp) / "stage1" / "model.pt", weights_only=True)
         trained = stage1_from_payload(payload)

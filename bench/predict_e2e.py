@@ -20,8 +20,8 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.evaluation.predict import PredictConfig, predict
 from dtnt_pipeline.evaluation.selectors import Selector
-from dtnt_pipeline.heatmaps.run import threads_per_worker
 from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.runtime.device import threads_per_worker
 
 
 def timed_predict(data: Path, checkpoint: Path, out: Path, config: PredictConfig, workers: int) -> float:

@@ -24,8 +24,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
-from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.evaluation.nms import nms_select
+from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
@@ -34,7 +34,8 @@ from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
 from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig, pseudo_label
 from dtnt_pipeline.train.checkpoint import save_checkpoint
-from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+from dtnt_pipeline.train.configs import SetpredTrainConfig
+from dtnt_pipeline.train.setpred import train_setpred
 from dtnt_pipeline.train.setpred_data import open_heatmaps
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from heatmaps import synthetic_heatmaps

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
+from dtnt_pipeline.dataset.pairs import check_dataset, ordered_batches
 from dtnt_pipeline.model.inference import load_stage1, read_checkpoint
-from dtnt_pipeline.train.data import check_dataset, ordered_batches
 from dtnt_pipeline.train.validate import evaluate
 
 

@@ -23,12 +23,13 @@ import numpy as np
 import pyarrow as pa
 import torch
 
+from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
 from dtnt_pipeline.model.loss import stage1_loss
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
-from dtnt_pipeline.train.data import open_dataset, read_pair
-from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.train.configs import Stage1TrainConfig
+from dtnt_pipeline.train.stage1 import train_stage1
 
 
 def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> tuple[float, float]:
@@ -99,7 +100,7 @@ def end_to_end(data: Path, threads: int, copies: int, batch_size: int, hidden: i
     torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory() as tmp:
         work = copy_shards(data, copies, Path(tmp) / "work")
-        config = TrainConfig(epochs=1, batch_size=batch_size, device="cpu")
+        config = Stage1TrainConfig(epochs=1, batch_size=batch_size, device="cpu")
         result = train_stage1(work, Path(tmp) / "run", config, Stage1Config(hidden=hidden), progress=False)
         return float(result.last_record["train"]["samples_per_s"])
 

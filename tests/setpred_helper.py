@@ -90,7 +90,8 @@ def write_pseudo_labels(work: Path, *, k: int = 6, mr_weight: float = 1.0, max_e
 
 def stage1_heatmaps(work: Path, checkpoint: Path) -> Path:
     """WORK/heatmaps/ by the heatmaps stage of `dtnt pseudo-label` (stage 1 over WORK/vectors + goals)."""
-    from dtnt_pipeline.heatmaps.run import HeatmapConfig, file_sha256, heatmaps_stage
+    from dtnt_pipeline.hashing import file_sha256
+    from dtnt_pipeline.heatmaps.run import HeatmapConfig, heatmaps_stage
 
     config = HeatmapConfig(checkpoint=str(checkpoint), checkpoint_sha256=file_sha256(Path(checkpoint)),
                            data_dir=str(work), min_prob=MIN_PROB, batch_size=16, device="cpu")  # fmt: skip

@@ -14,21 +14,22 @@ import pyarrow as pa
 import pytest
 import torch
 
-from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.runtime.distributed import DistContext, from_environment, rank_slices
 from dtnt_pipeline.train.checkpoint import save_checkpoint
-from dtnt_pipeline.train.distributed import DistContext, from_environment, rank_slices
+from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
 from dtnt_pipeline.train.metrics import read_metrics
-from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
-from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.train.setpred import train_setpred
+from dtnt_pipeline.train.stage1 import train_stage1
 from tests.setpred_helper import synthetic_work, write_pseudo_labels
 from tests.stage1_data import av1_work_dir
 
 STAGE1_ARGS = ["--epochs", "2", "--batch-size", "8", "--lr", "3e-3", "--lr-step", "1", "--hidden", "16",
                "--device", "cpu", "--seed", "3"]  # fmt: skip
-STAGE1_CONFIG = TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu")
+STAGE1_CONFIG = Stage1TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu")
 SETPRED_ARGS = ["--epochs", "2", "--batch-size", "16", "--k", "3", "--heads", "4", "--hidden", "16",
                 "--perturbations", "10", "--label-source", "offline", "--device", "cpu", "--seed", "1"]  # fmt: skip
 SETPRED_CONFIG = SetpredTrainConfig(epochs=2, batch_size=16, num_perturbations=10, label_source="offline",

@@ -9,6 +9,7 @@ import pyarrow as pa
 import pytest
 import torch
 
+from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
 from dtnt_pipeline.model.goal import pruned_softmax
@@ -21,7 +22,6 @@ from dtnt_pipeline.model.inference import (
 from dtnt_pipeline.model.loss import goal_nll, stage1_loss
 from dtnt_pipeline.model.segments import chunk_layout, segment_argmax, segment_log_softmax, to_padded
 from dtnt_pipeline.model.stage1 import MASKED_LOGIT, Stage1Config, Stage1Model
-from dtnt_pipeline.train.data import open_dataset, read_pair
 from tests.stage1_data import av1_work_dir
 
 SMALL = Stage1Config(hidden=32)

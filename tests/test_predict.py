@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
@@ -35,9 +36,9 @@ from dtnt_pipeline.model.loss import completion_error
 from dtnt_pipeline.model.setpred import SetPredictorConfig
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import save_checkpoint
-from dtnt_pipeline.train.data import open_dataset, read_pair
-from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
-from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
+from dtnt_pipeline.train.setpred import train_setpred
+from dtnt_pipeline.train.stage1 import train_stage1
 from dtnt_pipeline.vectors import schema as vs
 from tests.helpers import invoke
 from tests.setpred_helper import stage1_heatmaps
@@ -64,7 +65,9 @@ def work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
 def runs(work: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A 1-epoch tiny stage 1, its heatmaps in WORK/heatmaps, and a 1-epoch set predictor on them."""
     base = tmp_path_factory.mktemp("runs")
-    train_stage1(work, base / "stage1", TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=16))
+    train_stage1(
+        work, base / "stage1", Stage1TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=16)
+    )
     stage1 = base / "stage1" / "model.pt"
     stage1_heatmaps(work, stage1)
     train_setpred(work, stage1, base / "setpred", SetpredTrainConfig(epochs=1, batch_size=8, device="cpu"), SETPRED)

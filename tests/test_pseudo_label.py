@@ -98,7 +98,7 @@ def test_mismatched_checkpoint_is_refused(trained: tuple[Path, Path], tmp_path: 
 
 
 def test_mr_against_budget_curve(trained: tuple[Path, Path], tmp_path: Path) -> None:
-    from dtnt_pipeline.evaluation.report_plots import BUDGETS_MS, mr_against_budget
+    from dtnt_pipeline.viz.report import BUDGETS_MS, mr_against_budget
 
     work, checkpoint = trained
     _pseudo_label(work, checkpoint)

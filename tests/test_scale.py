@@ -295,11 +295,14 @@ def test_sigkilled_pseudo_label_worker_then_rerun_gives_the_same_rows(
 ) -> None:
     from dtnt_pipeline.model.stage1 import Stage1Config
     from dtnt_pipeline.optimize import pseudo_label as pl_run
-    from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+    from dtnt_pipeline.train.configs import Stage1TrainConfig
+    from dtnt_pipeline.train.stage1 import train_stage1
     from tests.stage1_data import av1_work_dir
 
     shared = av1_work_dir(tmp_path, av1_dir, "av1_16x4", limit=16, shard_size=4)  # 4 shards
-    train_stage1(shared, tmp_path / "s1", TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=8))
+    train_stage1(
+        shared, tmp_path / "s1", Stage1TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=8)
+    )
     works = {}
     checkpoint = str(tmp_path / "s1" / "model.pt")
     for name in ("uninterrupted", "work"):

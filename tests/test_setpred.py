@@ -8,16 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, encoder_inputs
 from dtnt_pipeline.model.setpred_checkpoint import load_predictor, read_setpred_checkpoint
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize import expected_cost, prepare_heatmap
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
+from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.metrics import read_metrics
-from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+from dtnt_pipeline.train.setpred import train_setpred
 from dtnt_pipeline.train.setpred_data import heatmap_batches, open_heatmaps
 from dtnt_pipeline.train.setpred_labels import Objective, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred

@@ -12,17 +12,18 @@ import torch
 from click.testing import CliRunner
 
 from dtnt_pipeline.cli import main
+from dtnt_pipeline.dataset.pairs import Stage1Stream, check_dataset, make_loader, open_dataset
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.model.inference import load_stage1, read_checkpoint
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
-from dtnt_pipeline.train.data import Stage1Stream, check_dataset, make_loader, open_dataset
+from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.metrics import read_metrics
-from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.train.stage1 import train_stage1
 from tests.stage1_data import av1_work_dir
 
 TINY = Stage1Config(hidden=16)
-FAST = TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu", shuffle_buffer=8)
+FAST = Stage1TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu", shuffle_buffer=8)
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -70,7 +71,7 @@ def test_fixed_seed_gives_identical_loss_curves(small_work: Path, tmp_path: Path
 
 def test_resume_equals_uninterrupted(small_work: Path, tmp_path: Path) -> None:
     train_stage1(small_work, tmp_path / "full", FAST, TINY)
-    one = TrainConfig(**{**FAST.__dict__, "epochs": 1})
+    one = Stage1TrainConfig(**{**FAST.__dict__, "epochs": 1})
     train_stage1(small_work, tmp_path / "cut", one, TINY)
     result = train_stage1(small_work, tmp_path / "cut", FAST, TINY, resume=True)
     assert result.epochs_run == 1
@@ -79,13 +80,15 @@ def test_resume_equals_uninterrupted(small_work: Path, tmp_path: Path) -> None:
     cut = read_checkpoint(tmp_path / "cut" / "model.pt")["state_dict"]
     assert all(torch.equal(full[k], cut[k]) for k in full)
     with pytest.raises(StageError, match="training settings differ"):
-        train_stage1(small_work, tmp_path / "cut", TrainConfig(**{**FAST.__dict__, "lr": 1e-2}), TINY, resume=True)
+        train_stage1(
+            small_work, tmp_path / "cut", Stage1TrainConfig(**{**FAST.__dict__, "lr": 1e-2}), TINY, resume=True
+        )
     with pytest.raises(StageError, match="already holds a training run"):
         train_stage1(small_work, tmp_path / "cut", FAST, TINY)
 
 
 def test_checkpoint_round_trip_gives_the_same_outputs(small_work: Path, tmp_path: Path) -> None:
-    train_stage1(small_work, tmp_path / "run", TrainConfig(**{**FAST.__dict__, "epochs": 1}), TINY)
+    train_stage1(small_work, tmp_path / "run", Stage1TrainConfig(**{**FAST.__dict__, "epochs": 1}), TINY)
     meta = read_checkpoint(tmp_path / "run" / "model.pt")
     assert meta["model_config"]["future_steps"] == 30 and meta["schema_versions"] == {
         "vectors": 1,

@@ -65,7 +65,7 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
         write_json_atomic(out, report)
     click.echo(json.dumps(report, indent=2, sort_keys=True))
     if plots_dir is not None:
-        from dtnt_pipeline.evaluation.report_plots import write_report_plots
+        from dtnt_pipeline.viz.report import write_report_plots
 
         with stage_errors():
             for path in write_report_plots(data_dir, [predictions, *also], plots_dir):

@@ -47,9 +47,8 @@ def predict(
     from dtnt_pipeline.evaluation.predict import PredictConfig, Predictor
     from dtnt_pipeline.evaluation.predict import predict as run_predict
     from dtnt_pipeline.evaluation.selectors import Selector
-    from dtnt_pipeline.heatmaps.run import threads_per_worker
     from dtnt_pipeline.io.executor import make_executor
-    from dtnt_pipeline.train.loop import resolve_device
+    from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
 
     with stage_errors():
         if k is None:

@@ -70,9 +70,11 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
     """
     import torch
 
-    from dtnt_pipeline.heatmaps.run import HeatmapConfig, file_sha256, heatmaps_stage, threads_per_worker
+    from dtnt_pipeline.hashing import file_sha256
+    from dtnt_pipeline.heatmaps.run import HeatmapConfig, heatmaps_stage
     from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig
     from dtnt_pipeline.optimize.pseudo_label import pseudo_label as run_pseudo_label
+    from dtnt_pipeline.runtime.device import threads_per_worker
 
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"

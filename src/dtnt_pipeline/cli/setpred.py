@@ -85,8 +85,9 @@ def train_setpred_command(
     model data-parallel; --batch-size stays the global batch.
     """
     from dtnt_pipeline.model.setpred import SetPredictorConfig
-    from dtnt_pipeline.train.distributed import from_environment
-    from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+    from dtnt_pipeline.runtime.distributed import from_environment
+    from dtnt_pipeline.train.configs import SetpredTrainConfig
+    from dtnt_pipeline.train.setpred import train_setpred
 
     config = SetpredTrainConfig(
         epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,

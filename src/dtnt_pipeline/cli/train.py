@@ -80,10 +80,11 @@ def train_stage1_command(
     model data-parallel (gloo on CPU, nccl on CUDA); --batch-size stays the global batch.
     """
     from dtnt_pipeline.model.stage1 import Stage1Config
-    from dtnt_pipeline.train.distributed import from_environment
-    from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+    from dtnt_pipeline.runtime.distributed import from_environment
+    from dtnt_pipeline.train.configs import Stage1TrainConfig
+    from dtnt_pipeline.train.stage1 import train_stage1
 
-    config = TrainConfig(
+    config = Stage1TrainConfig(
         epochs=epochs,
         batch_size=batch_size,
         lr=lr,

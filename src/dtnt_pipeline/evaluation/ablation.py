@@ -18,13 +18,13 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.evaluation.predict import Predictor, iter_batches, open_data, prediction_table, to_world_frame
 from dtnt_pipeline.evaluation.selectors import Selector
+from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
-from dtnt_pipeline.train.loop import resolve_device
+from dtnt_pipeline.runtime.device import resolve_device
 
 
 @dataclass(frozen=True)

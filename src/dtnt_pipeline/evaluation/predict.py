@@ -24,10 +24,11 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from dtnt_pipeline.dataset.pairs import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
-from dtnt_pipeline.heatmaps.run import file_sha256, torch_threads
+from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
 from dtnt_pipeline.io.progress import progress_bar
@@ -36,8 +37,7 @@ from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
-from dtnt_pipeline.train.data import DatasetInfo, check_dataset, read_pair
-from dtnt_pipeline.train.loop import resolve_device
+from dtnt_pipeline.runtime.device import resolve_device, torch_threads
 from dtnt_pipeline.vectors import schema as vs
 from dtnt_pipeline.vectors.frame import to_world
 

@@ -17,7 +17,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.goals.labels import sample_labels
@@ -28,6 +27,7 @@ from dtnt_pipeline.goals.lattice import (
     goal_candidates,
     lanes_from_map_vectors,
 )
+from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
 from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files

@@ -6,12 +6,8 @@ is loaded once per worker process; each worker uses `threads_per_worker` torch t
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import hashlib
 import itertools
-import os
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +18,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.runtime.device import torch_threads
 
 STAGE_DIR = "heatmaps"
 
@@ -37,15 +34,6 @@ class HeatmapConfig:
     batch_size: int = 64
     device: str = "cpu"
     threads_per_worker: int = 1
-
-
-def file_sha256(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes (names a checkpoint in manifests)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 @functools.lru_cache(maxsize=2)
@@ -73,9 +61,9 @@ def _rows(sample_ids: list[str], heatmaps: list[tuple[np.ndarray, np.ndarray]], 
 
 def process_shard(task: ShardTask) -> ShardOutput:
     """Heatmaps of every sample of one (vectors, goals) shard pair."""
+    from dtnt_pipeline.dataset.pairs import GOALS_DIR, VECTORS_DIR, read_pair
     from dtnt_pipeline.model.batch import collate
     from dtnt_pipeline.model.inference import heatmap_tensors
-    from dtnt_pipeline.train.data import GOALS_DIR, VECTORS_DIR, read_pair
 
     config: HeatmapConfig = task.config
     rows: list[dict[str, Any]] = []
@@ -107,8 +95,8 @@ def heatmaps_stage(
     num_shards: int | None = None,
 ) -> StageResult:
     """Run stage 1 over `config.data_dir` into `data_dir/heatmaps/`."""
+    from dtnt_pipeline.dataset.pairs import check_dataset
     from dtnt_pipeline.model.inference import read_checkpoint
-    from dtnt_pipeline.train.data import check_dataset
 
     data_dir = Path(config.data_dir)
     try:
@@ -131,23 +119,3 @@ def heatmaps_stage(
         num_shards=num_shards,
     )
     return run_stage(run, executor=executor, overwrite=overwrite, progress=progress)
-
-
-def threads_per_worker(workers: int) -> int:
-    """Torch threads for each of `workers` processes so that they share the machine's cores."""
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
-
-
-@contextlib.contextmanager
-def torch_threads(threads: int) -> Iterator[None]:
-    """Run the block with `threads` torch intra-op threads (0: unchanged); the previous count is restored, so a
-    task run in the calling process leaves its setting alone."""
-    import torch
-
-    before = torch.get_num_threads()
-    if threads:
-        torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)

@@ -11,8 +11,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.hashing import stable_hash
 
 MANIFEST_FILE = "manifest.json"
 PARTIAL_MANIFEST_PATTERN = "manifest.shard-{index}-of-{count}.json"

@@ -22,14 +22,11 @@ last does the same (an idempotent, atomic write: two jobs merging at once write 
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import json
 import os
-import re
 import shutil
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,80 +34,30 @@ from typing import Any
 import pyarrow as pa
 
 from dtnt_pipeline import __version__
-from dtnt_pipeline.config import config_dict, stable_hash
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.hashing import config_dict, stable_hash
 from dtnt_pipeline.io.atomic import (
-    INCOMPLETE_SUFFIX,
-    open_atomic,
     write_json_atomic,
-    write_jsonl_atomic,
-    write_parquet_atomic,
 )
-from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
+from dtnt_pipeline.io.errors_log import ERRORS_FILE
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
+from dtnt_pipeline.io.merge import merge_when_complete
 from dtnt_pipeline.io.progress import progress_bar
-
-SHARD_PATTERN = "part-{index:05d}.parquet"
-NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)
-_SHARD_RE = re.compile(r"^part-(?P<index>\d+)\.parquet$")
-
-
-@dataclass(frozen=True)
-class ShardTask:
-    """One shard's work: its index, its input units and everything `process` needs (picklable)."""
-
-    index: int
-    units: tuple[str, ...]
-    config: Any
-    out_dir: str
-
-
-@dataclass
-class ShardOutput:
-    """What `process` returns: the rows, the error records and how many inputs it consumed."""
-
-    table: pa.Table
-    errors: list[ErrorRecord] = field(default_factory=list)
-    num_inputs: int = 0
-
-
-@dataclass(frozen=True)
-class ShardSummary:
-    """What a worker reports back after committing a shard (small, so results stream cheaply)."""
-
-    index: int
-    rows: int
-    num_inputs: int
-    num_skipped: int
-    num_warnings: int
-    first_error: str | None
-
-
-@dataclass(frozen=True)
-class StageResult:
-    """Counts of a finished run (of this job's shards only, for one job of several).
-
-    manifest_path: the manifest this run wrote (`manifest.json`, or the job's `manifest.shard-I-of-N.json`);
-    complete: whether `manifest.json` now describes the whole stage (False for a job whose siblings are not
-    all done yet: run `dtnt merge-manifests` when they are).
-    """
-
-    out_dir: Path
-    num_inputs: int
-    num_rows: int
-    num_skipped: int
-    num_warnings: int
-    num_shards: int
-    num_shards_reused: int
-    elapsed_s: float
-    manifest_path: Path | None = None
-    complete: bool = True
-
-    @property
-    def error_rate(self) -> float:
-        """Share of inputs skipped."""
-        return self.num_skipped / self.num_inputs if self.num_inputs else 0.0
+from dtnt_pipeline.io.shards import (
+    SHARD_PATTERN,
+    ShardOutput,
+    ShardSummary,
+    ShardTask,
+    StageResult,
+    execute_shard,
+    os_reason,
+    shard_errors_path,
+    shard_path,
+    summarise_shards,
+    write_complete_manifest,
+    writing,
+)
 
 
 @dataclass(frozen=True)
@@ -135,61 +82,6 @@ class StageRun:
     upstream: dict[str, str] = field(default_factory=dict)
     shard_index: int | None = None
     num_shards: int | None = None
-
-
-def shard_path(out_dir: Path, index: int) -> Path:
-    """Path of shard `index`."""
-    return Path(out_dir) / SHARD_PATTERN.format(index=index)
-
-
-def shard_errors_path(out_dir: Path, index: int) -> Path:
-    """Path of shard `index`'s error sidecar."""
-    return Path(out_dir) / SHARD_PATTERN.format(index=index).replace(".parquet", ".errors.jsonl")
-
-
-def shard_indices_present(out_dir: Path) -> list[int]:
-    """Indices of the committed shards (`part-NNNNN.parquet`) in a stage directory, sorted."""
-    found = (_SHARD_RE.match(p.name) for p in Path(out_dir).glob("part-*.parquet"))
-    return sorted(int(m["index"]) for m in found if m)
-
-
-def _os_reason(exc: OSError) -> str:
-    reason = exc.strerror or str(exc) or type(exc).__name__
-    return f"{reason} ({exc.filename})" if exc.filename else reason
-
-
-@contextlib.contextmanager
-def writing(directory: Path) -> Iterator[None]:
-    """Turn an OSError (disk full, read-only, permission) met while writing into `directory` into a StageError."""
-    try:
-        yield
-    except OSError as exc:
-        raise StageError(
-            f"cannot write to {directory}: {_os_reason(exc)}. Shards already written are kept: free some space "
-            "or fix the permissions, then run the same command again to resume"
-        ) from exc
-
-
-def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, schema: pa.Schema) -> ShardSummary:
-    """Run `process` on one shard and commit its error sidecar, then its parquet (the commit point)."""
-    output = process(task)
-    table = output.table.cast(schema) if output.table.schema != schema else output.table
-    metadata = {**(table.schema.metadata or {}), NUM_INPUTS_KEY: str(output.num_inputs).encode()}
-    table = table.replace_schema_metadata(metadata)
-    out_dir = Path(task.out_dir)
-    with writing(out_dir):
-        write_jsonl_atomic(shard_errors_path(out_dir, task.index), (e.to_json() for e in output.errors))
-        write_parquet_atomic(shard_path(out_dir, task.index), table)
-    skipped = [e for e in output.errors if e.skipped]
-    first = output.errors[0] if output.errors else None
-    return ShardSummary(
-        index=task.index,
-        rows=table.num_rows,
-        num_inputs=output.num_inputs,
-        num_skipped=len(skipped),
-        num_warnings=len(output.errors) - len(skipped),
-        first_error=f"{first.path}: {first.reason}" if first else None,
-    )
 
 
 def _config_payload(run: StageRun) -> dict[str, Any]:
@@ -246,7 +138,7 @@ def _prepare_out_dir(run: StageRun, overwrite: bool, config_hash: str) -> None:
             _remove_previous(run)
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise StageError(f"cannot create output directory {out}: {_os_reason(exc)}") from exc
+        raise StageError(f"cannot create output directory {out}: {os_reason(exc)}") from exc
     if not overwrite:
         _check_existing(run, config_hash)
 
@@ -319,6 +211,20 @@ def run_stage(
     return finalize_stage(run, all_tasks, config_hash, reused, time.perf_counter() - start)
 
 
+__all__ = [
+    "SHARD_PATTERN",
+    "ShardOutput",
+    "ShardSummary",
+    "ShardTask",
+    "StageResult",
+    "StageRun",
+    "plan_tasks",
+    "run_stage",
+    "shard_errors_path",
+    "shard_path",
+]
+
+
 def _run_tasks(
     run: StageRun,
     executor: Any,
@@ -344,65 +250,6 @@ def _run_tasks(
         if close is not None:
             close()  # stop the executor's remaining work at once
         bar.close()
-
-
-def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[list[dict[str, Any]], dict[str, int]]:
-    """(manifest shard entries, counts) of committed shards given as (index, number of input units).
-
-    A shard's input count is the one its `process` reported (kept in the Parquet metadata), else its units.
-
-    Reads only Parquet footers and the error sidecars, one record at a time (memory does not grow with the
-    dataset). StageError when a shard is missing.
-    """
-    import pyarrow.parquet as pq
-
-    entries: list[dict[str, Any]] = []
-    skipped = warnings = 0
-    for index, inputs in shards:
-        path = shard_path(out_dir, index)
-        if not path.exists():
-            raise StageError(f"{out_dir} lacks shard {path.name}: run the stage again to write it")
-        file = pq.ParquetFile(path)
-        recorded = (file.schema_arrow.metadata or {}).get(NUM_INPUTS_KEY)
-        entries.append({"name": path.name, "rows": file.metadata.num_rows,
-                        "inputs": int(recorded) if recorded is not None else inputs})  # fmt: skip
-        for record in iter_errors(shard_errors_path(out_dir, index)):
-            skipped += 1 if record.get("skipped", True) else 0
-            warnings += 0 if record.get("skipped", True) else 1
-    counts = {
-        "inputs": sum(e["inputs"] for e in entries),
-        "rows": sum(e["rows"] for e in entries),
-        "skipped": skipped,
-        "warnings": warnings,
-        "shards": len(entries),
-    }
-    return entries, counts
-
-
-def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:
-    """Concatenate the shards' error sidecars, in shard order, into `errors.jsonl` (streamed, atomic)."""
-    with open_atomic(Path(out_dir) / ERRORS_FILE) as sink:
-        for index in indices:
-            for record in iter_errors(shard_errors_path(out_dir, index)):
-                sink.write(json.dumps(record, sort_keys=True, default=str) + "\n")
-
-
-def remove_stale_temp_files(out_dir: Path) -> None:
-    """Delete shard temp files left by killed workers (call only when no shard write can be in flight)."""
-    for path in Path(out_dir).glob(f"part-*{INCOMPLETE_SUFFIX}"):
-        path.unlink(missing_ok=True)
-
-
-def write_complete_manifest(
-    out_dir: Path, manifest: dict[str, Any], shards: Sequence[tuple[int, int]]
-) -> dict[str, Any]:
-    """Write `errors.jsonl` and the complete `manifest.json` (base `manifest` + counts + shards); return it."""
-    entries, counts = summarise_shards(out_dir, shards)
-    write_errors_log(out_dir, [index for index, _ in shards])
-    full = {**manifest, "complete": True, "counts": counts, "shards": entries}
-    write_json_atomic(Path(out_dir) / MANIFEST_FILE, full)
-    remove_stale_temp_files(out_dir)
-    return full
 
 
 def finalize_stage(
@@ -444,7 +291,5 @@ def _partial_manifest(run: StageRun, config_hash: str, shards: Sequence[tuple[in
 
 def _merge_if_last(run: StageRun) -> bool:
     """Merge the jobs' manifests when every job of this split is complete; whether manifest.json now is."""
-    from dtnt_pipeline.io.merge import merge_when_complete
-
     assert run.num_shards is not None
     return merge_when_complete(run.out_dir, run.num_shards)

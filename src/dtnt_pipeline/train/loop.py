@@ -3,7 +3,7 @@
 A run directory holds model.pt, checkpoints/epoch-NNN.pt (atomic, after every epoch) and metrics.jsonl
 (train/checkpoint.py, train/metrics.py). `run_epochs` runs the remaining epochs of a `LoopState` (fresh, or
 restored from the last checkpoint by `restore`), saving a checkpoint and a metrics record after each one.
-In a data-parallel run (train/distributed.py) `start_run` prepares and restores on rank 0 and shares the state;
+In a data-parallel run (runtime/distributed.py) `start_run` prepares and restores on rank 0 and shares the state;
 only rank 0 writes.
 """
 
@@ -18,6 +18,7 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, barrier, broadcast, on_main, wrap
 from dtnt_pipeline.train.checkpoint import (
     CHECKPOINT_DIR,
     MODEL_FILE,
@@ -25,7 +26,6 @@ from dtnt_pipeline.train.checkpoint import (
     latest_checkpoint,
     save_checkpoint,
 )
-from dtnt_pipeline.train.distributed import SINGLE, DistContext, barrier, broadcast, on_main, rank_device, wrap
 from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 
 # Payload sections compared on resume; a training-config key listed in `resumable` may differ.
@@ -80,18 +80,6 @@ def new_state(model: ModelT, lr: float, lr_step: int, lr_decay: float) -> LoopSt
     optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=lr_step, gamma=lr_decay)
     return LoopState(model, optimizer, scheduler)
-
-
-def resolve_device(name: str, ctx: DistContext = SINGLE) -> torch.device:
-    """`auto` -> cuda when available, else cpu; otherwise the named device (StageError if cuda is missing).
-
-    With several ranks in `ctx`, a plain `cuda` becomes this rank's cuda:LOCAL_RANK.
-    """
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise StageError("--device cuda was asked for but no CUDA device is available")
-    return rank_device(torch.device(name), ctx)
 
 
 def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:

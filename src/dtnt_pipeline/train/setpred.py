@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +19,8 @@ import numpy as np
 import torch
 
 from dtnt_pipeline import __version__
-from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.heatmaps.run import file_sha256
+from dtnt_pipeline.hashing import config_dict, file_sha256
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, encoder_inputs, head_loss, set_loss
@@ -33,7 +31,8 @@ from dtnt_pipeline.model.setpred_checkpoint import (
     load_payload,
     read_setpred_checkpoint,
 )
-from dtnt_pipeline.train.distributed import (
+from dtnt_pipeline.runtime.device import resolve_device
+from dtnt_pipeline.runtime.distributed import (
     SINGLE,
     DistContext,
     global_sum,
@@ -41,35 +40,12 @@ from dtnt_pipeline.train.distributed import (
     reduce_max,
     reduce_sums,
 )
-from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
+from dtnt_pipeline.train.configs import SetpredTrainConfig
+from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
 from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
-from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
+from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.train.stage1 import TrainResult
-
-
-@dataclass(frozen=True)
-class SetpredTrainConfig:
-    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations)."""
-
-    epochs: int = 6
-    batch_size: int = 64
-    lr: float = 1e-3
-    lr_decay: float = 0.3
-    lr_step: int = 1
-    seed: int = 0
-    device: str = "auto"
-    label_source: str = "neighbourhood"
-    mr_weight: float = 1.0
-    miss_threshold_m: float = 2.0
-    num_perturbations: int = 100
-    shuffle_buffer: int = 1024
-
-    @property
-    def objective(self) -> Objective:
-        """The expected-error objective of the labels and of the best-head choice."""
-        return Objective(mr_weight=self.mr_weight, miss_threshold_m=self.miss_threshold_m,
-                         num_perturbations=self.num_perturbations)  # fmt: skip
 
 
 def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, data: HeatmapDataset) -> None:
@@ -240,7 +216,7 @@ def train_setpred(
 ) -> TrainResult:
     """Train the goal set predictor on DATA/heatmaps (+ DATA/pseudo_labels) into RUN_DIR.
 
-    `dist`: this process's rank in a data-parallel run (train/distributed.py), joined here; config.batch_size
+    `dist`: this process's rank in a data-parallel run (runtime/distributed.py), joined here; config.batch_size
     is the global batch.
 
     Writes RUN_DIR/model.pt (weights, configs, data hashes, the embedded stage-1 checkpoint), an atomic

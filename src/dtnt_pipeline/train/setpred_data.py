@@ -16,13 +16,13 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from dtnt_pipeline.dataset.pairs import buffered_batches
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, require_stage, shard_files
 from dtnt_pipeline.optimize import pseudo_label_schema as PL
-from dtnt_pipeline.train.data import buffered_batches
-from dtnt_pipeline.train.distributed import SINGLE, DistContext, rank_slices
+from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
 
 HEATMAPS_DIR = "heatmaps"
 PSEUDO_LABELS_DIR = "pseudo_labels"

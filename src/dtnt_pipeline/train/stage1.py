@@ -12,39 +12,26 @@ from typing import Any
 import torch
 
 from dtnt_pipeline import __version__
-from dtnt_pipeline.config import config_dict
+from dtnt_pipeline.dataset.pairs import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals import schema as gs
+from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
-from dtnt_pipeline.train.checkpoint import load_checkpoint
-from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
-from dtnt_pipeline.train.distributed import (
+from dtnt_pipeline.runtime.device import resolve_device
+from dtnt_pipeline.runtime.distributed import (
     SINGLE,
     DistContext,
     global_sum,
     process_group,
     reduce_max,
 )
-from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
+from dtnt_pipeline.train.checkpoint import load_checkpoint
+from dtnt_pipeline.train.configs import Stage1TrainConfig
+from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Optimisation settings (paper: batch 64, 16 epochs, lr 1e-3 decayed x0.3 every 5 epochs)."""
-
-    epochs: int = 16
-    batch_size: int = 64
-    lr: float = 1e-3
-    lr_decay: float = 0.3
-    lr_step: int = 5
-    seed: int = 0
-    device: str = "auto"
-    loader_workers: int = 0
-    shuffle_buffer: int = 1024
 
 
 @dataclass(frozen=True)
@@ -56,7 +43,7 @@ class TrainResult:
     last_record: dict[str, Any]
 
 
-def _new_state(model_config: Stage1Config, config: TrainConfig, device: torch.device) -> LoopState[Stage1Model]:
+def _new_state(model_config: Stage1Config, config: Stage1TrainConfig, device: torch.device) -> LoopState[Stage1Model]:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         model = Stage1Model(model_config).to(device)
@@ -64,7 +51,7 @@ def _new_state(model_config: Stage1Config, config: TrainConfig, device: torch.de
 
 
 def _meta(
-    model_config: Stage1Config, config: TrainConfig, info: DatasetInfo, val: DatasetInfo | None
+    model_config: Stage1Config, config: Stage1TrainConfig, info: DatasetInfo, val: DatasetInfo | None
 ) -> dict[str, Any]:
     return {
         "model_config": config_dict(model_config),
@@ -116,7 +103,7 @@ def train_epoch(
 def train_stage1(
     data_dir: Path,
     run_dir: Path,
-    config: TrainConfig | None = None,
+    config: Stage1TrainConfig | None = None,
     model_config: Stage1Config | None = None,
     *,
     val_dir: Path | None = None,
@@ -129,11 +116,11 @@ def train_stage1(
     """Train stage 1 on DATA (vectors + goals) into RUN_DIR; resume from its last checkpoint with `resume`.
 
     model_config.future_steps is replaced by the data's future length. `dist`: this process's rank in a
-    data-parallel run (train/distributed.py; torchrun's environment via `from_environment`), joined here; the
+    data-parallel run (runtime/distributed.py; torchrun's environment via `from_environment`), joined here; the
     global batch is config.batch_size whatever the number of ranks. Raises StageError on unusable data or a
     run directory that does not match.
     """
-    config = config or TrainConfig()
+    config = config or Stage1TrainConfig()
     model_config = model_config or Stage1Config()
     ctx = dist or SINGLE
     run_dir = Path(run_dir)
@@ -165,7 +152,7 @@ class _EpochRun:
 
     state: LoopState[Stage1Model]
     stream: Stage1Stream
-    config: TrainConfig
+    config: Stage1TrainConfig
     device: torch.device
     val: DatasetInfo | None
     progress: bool | None

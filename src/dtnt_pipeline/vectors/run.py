@@ -7,8 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import InputError, StageError
+from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage

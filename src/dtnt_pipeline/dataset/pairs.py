@@ -3,7 +3,7 @@
 Memory is bounded by the shuffle buffer (a few shards), never by the dataset: shards are read one at a time.
 Per epoch the shard order is permuted with numpy.random.default_rng((seed, epoch)); rows are permuted within
 a buffer of at least `buffer_rows` rows; each loader worker reads a disjoint share of the shards. In a
-data-parallel run (train/distributed.py) every rank reads the same global batches and collates its own slice.
+data-parallel run (runtime/distributed.py) every rank reads the same global batches and collates its own slice.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
-from dtnt_pipeline.train.distributed import SINGLE, DistContext, rank_slices
+from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
 from dtnt_pipeline.vectors import schema as vs
 
 VECTORS_DIR = "vectors"

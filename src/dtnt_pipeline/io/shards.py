@@ -1,0 +1,204 @@
+"""Stage-directory pieces shared by the stage runner (io/stage.py) and the manifest merge (io/merge.py).
+
+Shard naming (`part-00000.parquet` + its `.errors.jsonl` sidecar), committing one shard, the per-shard
+summaries, the run counts (`StageResult`) and the complete `manifest.json` + `errors.jsonl`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.atomic import (
+    INCOMPLETE_SUFFIX,
+    open_atomic,
+    write_json_atomic,
+    write_jsonl_atomic,
+    write_parquet_atomic,
+)
+from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
+from dtnt_pipeline.io.manifest import MANIFEST_FILE
+
+SHARD_PATTERN = "part-{index:05d}.parquet"
+NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)
+_SHARD_RE = re.compile(r"^part-(?P<index>\d+)\.parquet$")
+
+
+@dataclass(frozen=True)
+class ShardTask:
+    """One shard's work: its index, its input units and everything `process` needs (picklable)."""
+
+    index: int
+    units: tuple[str, ...]
+    config: Any
+    out_dir: str
+
+
+@dataclass
+class ShardOutput:
+    """What `process` returns: the rows, the error records and how many inputs it consumed."""
+
+    table: pa.Table
+    errors: list[ErrorRecord] = field(default_factory=list)
+    num_inputs: int = 0
+
+
+@dataclass(frozen=True)
+class ShardSummary:
+    """What a worker reports back after committing a shard (small, so results stream cheaply)."""
+
+    index: int
+    rows: int
+    num_inputs: int
+    num_skipped: int
+    num_warnings: int
+    first_error: str | None
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """Counts of a finished run (of this job's shards only, for one job of several).
+
+    manifest_path: the manifest this run wrote (`manifest.json`, or the job's `manifest.shard-I-of-N.json`);
+    complete: whether `manifest.json` now describes the whole stage (False for a job whose siblings are not
+    all done yet: run `dtnt merge-manifests` when they are).
+    """
+
+    out_dir: Path
+    num_inputs: int
+    num_rows: int
+    num_skipped: int
+    num_warnings: int
+    num_shards: int
+    num_shards_reused: int
+    elapsed_s: float
+    manifest_path: Path | None = None
+    complete: bool = True
+
+    @property
+    def error_rate(self) -> float:
+        """Share of inputs skipped."""
+        return self.num_skipped / self.num_inputs if self.num_inputs else 0.0
+
+
+def shard_path(out_dir: Path, index: int) -> Path:
+    """Path of shard `index`."""
+    return Path(out_dir) / SHARD_PATTERN.format(index=index)
+
+
+def shard_errors_path(out_dir: Path, index: int) -> Path:
+    """Path of shard `index`'s error sidecar."""
+    return Path(out_dir) / SHARD_PATTERN.format(index=index).replace(".parquet", ".errors.jsonl")
+
+
+def shard_indices_present(out_dir: Path) -> list[int]:
+    """Indices of the committed shards (`part-NNNNN.parquet`) in a stage directory, sorted."""
+    found = (_SHARD_RE.match(p.name) for p in Path(out_dir).glob("part-*.parquet"))
+    return sorted(int(m["index"]) for m in found if m)
+
+
+def os_reason(exc: OSError) -> str:
+    """An OSError as a short human reason, with the file it concerns."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return f"{reason} ({exc.filename})" if exc.filename else reason
+
+
+@contextlib.contextmanager
+def writing(directory: Path) -> Iterator[None]:
+    """Turn an OSError (disk full, read-only, permission) met while writing into `directory` into a StageError."""
+    try:
+        yield
+    except OSError as exc:
+        raise StageError(
+            f"cannot write to {directory}: {os_reason(exc)}. Shards already written are kept: free some space "
+            "or fix the permissions, then run the same command again to resume"
+        ) from exc
+
+
+def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, schema: pa.Schema) -> ShardSummary:
+    """Run `process` on one shard and commit its error sidecar, then its parquet (the commit point)."""
+    output = process(task)
+    table = output.table.cast(schema) if output.table.schema != schema else output.table
+    metadata = {**(table.schema.metadata or {}), NUM_INPUTS_KEY: str(output.num_inputs).encode()}
+    table = table.replace_schema_metadata(metadata)
+    out_dir = Path(task.out_dir)
+    with writing(out_dir):
+        write_jsonl_atomic(shard_errors_path(out_dir, task.index), (e.to_json() for e in output.errors))
+        write_parquet_atomic(shard_path(out_dir, task.index), table)
+    skipped = [e for e in output.errors if e.skipped]
+    first = output.errors[0] if output.errors else None
+    return ShardSummary(
+        index=task.index,
+        rows=table.num_rows,
+        num_inputs=output.num_inputs,
+        num_skipped=len(skipped),
+        num_warnings=len(output.errors) - len(skipped),
+        first_error=f"{first.path}: {first.reason}" if first else None,
+    )
+
+
+def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[list[dict[str, Any]], dict[str, int]]:
+    """(manifest shard entries, counts) of committed shards given as (index, number of input units).
+
+    A shard's input count is the one its `process` reported (kept in the Parquet metadata), else its units.
+
+    Reads only Parquet footers and the error sidecars, one record at a time (memory does not grow with the
+    dataset). StageError when a shard is missing.
+    """
+    import pyarrow.parquet as pq
+
+    entries: list[dict[str, Any]] = []
+    skipped = warnings = 0
+    for index, inputs in shards:
+        path = shard_path(out_dir, index)
+        if not path.exists():
+            raise StageError(f"{out_dir} lacks shard {path.name}: run the stage again to write it")
+        file = pq.ParquetFile(path)
+        recorded = (file.schema_arrow.metadata or {}).get(NUM_INPUTS_KEY)
+        entries.append({"name": path.name, "rows": file.metadata.num_rows,
+                        "inputs": int(recorded) if recorded is not None else inputs})  # fmt: skip
+        for record in iter_errors(shard_errors_path(out_dir, index)):
+            skipped += 1 if record.get("skipped", True) else 0
+            warnings += 0 if record.get("skipped", True) else 1
+    counts = {
+        "inputs": sum(e["inputs"] for e in entries),
+        "rows": sum(e["rows"] for e in entries),
+        "skipped": skipped,
+        "warnings": warnings,
+        "shards": len(entries),
+    }
+    return entries, counts
+
+
+def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:
+    """Concatenate the shards' error sidecars, in shard order, into `errors.jsonl` (streamed, atomic)."""
+    with open_atomic(Path(out_dir) / ERRORS_FILE) as sink:
+        for index in indices:
+            for record in iter_errors(shard_errors_path(out_dir, index)):
+                sink.write(json.dumps(record, sort_keys=True, default=str) + "\n")
+
+
+def remove_stale_temp_files(out_dir: Path) -> None:
+    """Delete shard temp files left by killed workers (call only when no shard write can be in flight)."""
+    for path in Path(out_dir).glob(f"part-*{INCOMPLETE_SUFFIX}"):
+        path.unlink(missing_ok=True)
+
+
+def write_complete_manifest(
+    out_dir: Path, manifest: dict[str, Any], shards: Sequence[tuple[int, int]]
+) -> dict[str, Any]:
+    """Write `errors.jsonl` and the complete `manifest.json` (base `manifest` + counts + shards); return it."""
+    entries, counts = summarise_shards(out_dir, shards)
+    write_errors_log(out_dir, [index for index, _ in shards])
+    full = {**manifest, "complete": True, "counts": counts, "shards": entries}
+    write_json_atomic(Path(out_dir) / MANIFEST_FILE, full)
+    remove_stale_temp_files(out_dir)
+    return full

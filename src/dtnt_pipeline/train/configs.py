@@ -1,0 +1,46 @@
+"""Training settings of both stages: the shared optimisation fields and each stage's own."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dtnt_pipeline.train.setpred_labels import Objective
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings every training run has: epochs, batch, step-decayed Adam learning rate, seed, device, shuffle."""
+
+    epochs: int = 16
+    batch_size: int = 64
+    lr: float = 1e-3
+    lr_decay: float = 0.3
+    lr_step: int = 5
+    seed: int = 0
+    device: str = "auto"
+    shuffle_buffer: int = 1024
+
+
+@dataclass(frozen=True)
+class Stage1TrainConfig(TrainConfig):
+    """Stage-1 settings (paper: batch 64, 16 epochs, lr 1e-3 decayed x0.3 every 5 epochs)."""
+
+    loader_workers: int = 0
+
+
+@dataclass(frozen=True)
+class SetpredTrainConfig(TrainConfig):
+    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations)."""
+
+    epochs: int = 6
+    lr_step: int = 1
+    label_source: str = "neighbourhood"
+    mr_weight: float = 1.0
+    miss_threshold_m: float = 2.0
+    num_perturbations: int = 100
+
+    @property
+    def objective(self) -> Objective:
+        """The expected-error objective of the labels and of the best-head choice."""
+        return Objective(mr_weight=self.mr_weight, miss_threshold_m=self.miss_threshold_m,
+                         num_perturbations=self.num_perturbations)  # fmt: skip
