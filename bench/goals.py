@@ -26,10 +26,12 @@ import numpy as np
 import pyarrow as pa
 import shapely
 
-from dtnt_pipeline.goals.lattice import goal_candidates, lanes_from_map_vectors, vector_polyline_points
+from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, vector_polyline_points
+from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, goals_table, iter_samples, sample_goals
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import WorkDir
 
 
 def default_real_samples() -> Path:
@@ -51,7 +53,7 @@ def load_samples(real: Path, fmt: str = "argoverse1") -> tuple[pa.Table, list[Sa
         else:
             config = PreprocessConfig(format=fmt, inputs=(str(real),))
         preprocess(config, Path(tmp), progress=False)
-        table = read_table(Path(tmp) / "vectors")
+        table = read_table(WorkDir(tmp).vectors)
     return table, list(iter_samples(table))
 
 

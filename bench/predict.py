@@ -32,16 +32,16 @@ import pyarrow.parquet as pq
 import torch
 
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
-from dtnt_pipeline.evaluation.predict import BatchPrediction, Predictor, to_world_frame
-from dtnt_pipeline.evaluation.selectors import Selector, select_goals
 from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
 from dtnt_pipeline.model.batch import Stage1Batch, collate
-from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, stage1_from_payload
-from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
+from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
+from dtnt_pipeline.predict.run import BatchPrediction, Predictor, to_world_frame
+from dtnt_pipeline.predict.selectors import Selector, select_goals
+from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.train.configs import Stage1TrainConfig
-from dtnt_pipeline.train.stage1 import train_stage1
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.train.stage1_trainer import train_stage1
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
 
 CPU = torch.device("cpu")

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.evaluation.predict import PredictConfig, predict
-from dtnt_pipeline.evaluation.selectors import Selector
 from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.predict.run import PredictConfig, predict
+from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import threads_per_worker
 
 

@@ -18,10 +18,11 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth, world_to_sample_frames
-from dtnt_pipeline.evaluation.metrics import expected_goal_metrics
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.metrics.expected import expected_goal_metrics
 from dtnt_pipeline.optimize import optimize_goal_set
+from dtnt_pipeline.workdir import WorkDir
 
 
 def _truth_draws(truth_path: Path, scenario_ids: np.ndarray, origin: np.ndarray, theta: np.ndarray) -> list:
@@ -44,8 +45,8 @@ def main() -> None:
     parser.add_argument("--time-ms", type=float, default=100.0)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    labels = read_table(args.data / "pseudo_labels", columns=["sample_id", "goals"])
-    gt = load_ground_truth(args.data / "vectors")
+    labels = read_table(WorkDir(args.data).pseudo_labels, columns=["sample_id", "goals"])
+    gt = load_ground_truth(WorkDir(args.data).vectors)
     index = {sid: i for i, sid in enumerate(gt.sample_ids)}
     rows = np.array([index[s] for s in labels.column("sample_id").to_pylist()])
     _, goals = ragged(labels.column("goals"))

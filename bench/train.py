@@ -27,9 +27,10 @@ from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
 from dtnt_pipeline.model.loss import stage1_loss
-from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.train.configs import Stage1TrainConfig
-from dtnt_pipeline.train.stage1 import train_stage1
+from dtnt_pipeline.train.stage1_trainer import train_stage1
+from dtnt_pipeline.workdir import GOALS, VECTORS
 
 
 def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> tuple[float, float]:
@@ -84,7 +85,7 @@ def bench(
 
 def copy_shards(data: Path, copies: int, work: Path) -> Path:
     """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat; manifests copied as they are)."""
-    for stage in ("vectors", "goals"):
+    for stage in (VECTORS.name, GOALS.name):
         (work / stage).mkdir(parents=True)
         shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
         shards = sorted((data / stage).glob("part-*.parquet"))

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from dtnt_pipeline.train.metrics import read_metrics
+from dtnt_pipeline.train.metrics_log import read_metrics
 from train import copy_shards  # bench/train.py (this directory is on sys.path)
 
 

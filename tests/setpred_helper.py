@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
-from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig, pseudo_label
+from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, pseudo_label
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.workdir import WorkDir
 
 MIN_PROB = 1e-5
 
@@ -60,7 +61,7 @@ def write_heatmaps(work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]
     run = StageRun(
         stage=H.STAGE,
         schema_version=H.SCHEMA_VERSION,
-        out_dir=Path(work) / "heatmaps",
+        out_dir=WorkDir(work).heatmaps,
         units=units,
         process=_process,
         config={"helper": "tests.setpred_helper"},
@@ -69,7 +70,7 @@ def write_heatmaps(work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]
         input_fingerprint=f"test-{len(heatmaps)}",
     )
     run_stage(run, progress=False)
-    return Path(work) / "heatmaps"
+    return WorkDir(work).heatmaps
 
 
 def synthetic_work(work: Path, count: int, seed: int = 0, *, prefix: str = "s", forked: bool = False) -> Path:
@@ -82,18 +83,18 @@ def synthetic_work(work: Path, count: int, seed: int = 0, *, prefix: str = "s", 
 
 def write_pseudo_labels(work: Path, *, k: int = 6, mr_weight: float = 1.0, max_evals: int = 3000) -> Path:
     """WORK/pseudo_labels/ by the offline optimiser (evaluation budget, so reproducible)."""
-    config = PseudoLabelConfig(heatmaps_dir=str(Path(work) / "heatmaps"), k=k, mr_weight=mr_weight,
+    config = PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), k=k, mr_weight=mr_weight,
                                time_ms=None, max_evals=max_evals)  # fmt: skip
     pseudo_label(config, Path(work), progress=False)
-    return Path(work) / "pseudo_labels"
+    return WorkDir(work).pseudo_labels
 
 
 def stage1_heatmaps(work: Path, checkpoint: Path) -> Path:
     """WORK/heatmaps/ by the heatmaps stage of `dtnt pseudo-label` (stage 1 over WORK/vectors + goals)."""
     from dtnt_pipeline.hashing import file_sha256
-    from dtnt_pipeline.heatmaps.run import HeatmapConfig, heatmaps_stage
+    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, heatmaps_stage
 
     config = HeatmapConfig(checkpoint=str(checkpoint), checkpoint_sha256=file_sha256(Path(checkpoint)),
                            data_dir=str(work), min_prob=MIN_PROB, batch_size=16, device="cpu")  # fmt: skip
     heatmaps_stage(config, progress=False)
-    return Path(work) / "heatmaps"
+    return WorkDir(work).heatmaps

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import WorkDir
 
 
 def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None, shard_size: int = 8) -> Path:
@@ -14,7 +15,7 @@ def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None,
     Reused when it already exists (the session's tmp base is shared by the test modules).
     """
     work = base / name
-    if (work / "goals" / "manifest.json").exists():
+    if (WorkDir(work).goals / "manifest.json").exists():
         return work
     csvs = sorted(av1_dir.rglob("*.csv"))[:limit]
     config = PreprocessConfig(

@@ -35,7 +35,7 @@ def test_the_command_line_starts_without_torch_or_numba() -> None:
 
 
 def test_label_source_choices_are_the_librarys() -> None:
-    from dtnt_pipeline.cli.setpred import train_setpred_command
+    from dtnt_pipeline.cli.train_setpred import train_setpred_command
     from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES
 
     option = next(p for p in train_setpred_command.params if p.name == "label_source")

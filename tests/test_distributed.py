@@ -16,14 +16,14 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import config_dict
-from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig
-from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
+from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.runtime.distributed import DistContext, from_environment, rank_slices
 from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
-from dtnt_pipeline.train.metrics import read_metrics
-from dtnt_pipeline.train.setpred import train_setpred
-from dtnt_pipeline.train.stage1 import train_stage1
+from dtnt_pipeline.train.metrics_log import read_metrics
+from dtnt_pipeline.train.setpred_trainer import train_setpred
+from dtnt_pipeline.train.stage1_trainer import train_stage1
 from tests.setpred_helper import synthetic_work, write_pseudo_labels
 from tests.stage1_data import av1_work_dir
 

@@ -11,9 +11,10 @@ import pytest
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
-from dtnt_pipeline.evaluation.schema import predictions_table
+from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import invoke
 
 
@@ -27,7 +28,7 @@ def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _write(work: Path, offsets_m: list[tuple[float, float]], probs: list[float], name: str) -> Path:
     """Predictions = the ground truth shifted laterally by each offset, in the sample's own frame."""
-    gt = load_ground_truth(work / "vectors")
+    gt = load_ground_truth(WorkDir(work).vectors)
     trajectories, goals = [], []
     for b in range(len(gt.sample_ids)):
         local = np.stack([gt.future_m[b] + np.array(o) for o in offsets_m])
@@ -45,7 +46,7 @@ def _write(work: Path, offsets_m: list[tuple[float, float]], probs: list[float],
 def test_metrics_of_shifted_ground_truth(work: Path) -> None:
     # candidate 0: 3 m off, p=0.5; candidate 1: 1.5 m off, p=0.3; candidate 2: 2.5 m off, p=0.2
     path = _write(work, [(3.0, 0.0), (0.0, 1.5), (2.5, 0.0)], [0.5, 0.3, 0.2], "p.parquet")
-    report = evaluate(work / "vectors", path)
+    report = evaluate(WorkDir(work).vectors, path)
     assert report["num_samples"] == report["num_predicted"] == 5
     k6, k1 = report["k6"], report["k1"]
     assert k6["minFDE"] == pytest.approx(1.5) and k6["minADE"] == pytest.approx(1.5)
@@ -56,7 +57,7 @@ def test_metrics_of_shifted_ground_truth(work: Path) -> None:
 
 def test_truth_draws_give_expected_metrics(work: Path, tmp_path: Path) -> None:
     path = _write(work, [(0.0, 0.0)], [1.0], "exact.parquet")
-    gt = load_ground_truth(work / "vectors")
+    gt = load_ground_truth(WorkDir(work).vectors)
     # truth: half of the draws at the real endpoint, half 10 m to the side -> E[MR] = 0.5, E[minFDE] = 5
     endpoints = []
     for b in range(len(gt.sample_ids)):
@@ -81,7 +82,7 @@ def test_unknown_sample_is_refused(work: Path, tmp_path: Path) -> None:
     table = predictions_table(["nope"], ["x"], ["t"], [np.zeros((1, 30, 2))], [np.ones(1)], [np.zeros((1, 2))], "t")
     pq.write_table(table, tmp_path / "bad.parquet")
     with pytest.raises(StageError, match="not in the data"):
-        evaluate(work / "vectors", tmp_path / "bad.parquet")
+        evaluate(WorkDir(work).vectors, tmp_path / "bad.parquet")
 
 
 def _png_size(path: Path) -> tuple[int, int]:

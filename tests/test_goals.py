@@ -19,15 +19,17 @@ from click.testing import CliRunner
 
 from dtnt_pipeline.cli import main
 from dtnt_pipeline.errors import InputError, StageError
-from dtnt_pipeline.goals import lattice
-from dtnt_pipeline.goals import schema as gs
+from dtnt_pipeline.goals import grid_search, lattice, ragged, rasterise
 from dtnt_pipeline.goals.labels import endpoint, in_rings, sample_labels
-from dtnt_pipeline.goals.lattice import goal_candidates, lanes_from_map_vectors, lanes_from_polylines
+from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, lanes_from_polylines
+from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, iter_samples, sample_goals, sample_goals_stage
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, read_table
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.schemas import goals as gs
+from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import VECTORS, WorkDir
 
 RADIUS = 3.0
 
@@ -50,7 +52,7 @@ def av1_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def av1_table(av1_work: Path) -> pa.Table:
     """All vectors rows of the real samples."""
-    return read_table(av1_work / "vectors")
+    return read_table(WorkDir(av1_work).vectors)
 
 
 @pytest.fixture(scope="session")
@@ -64,12 +66,12 @@ def av1_goals(av1_work: Path) -> pa.Table:
     """The goals stage output (default config) of the real samples."""
     result = sample_goals_stage(GoalConfig(), av1_work, progress=False)
     assert result.num_skipped == 0
-    return read_table(av1_work / "goals")
+    return read_table(WorkDir(av1_work).goals)
 
 
 def _fresh_work(av1_work: Path, tmp_path: Path) -> Path:
     """A private copy of the session's vectors/ (so a test may write goals/ freely)."""
-    shutil.copytree(av1_work / "vectors", tmp_path / "vectors")
+    shutil.copytree(WorkDir(av1_work).vectors, WorkDir(tmp_path).vectors)
     return tmp_path
 
 
@@ -245,8 +247,8 @@ def test_chunked_and_sorted_paths_agree(monkeypatch: pytest.MonkeyPatch, av1_sam
         sample.map_vectors, sample.map_vector_polyline, sample.map_polyline_kind, sample.map_parent_polyline
     )
     base = goal_candidates(lanes)
-    monkeypatch.setattr(lattice, "MAX_PAIRS_PER_CHUNK", 257)
-    monkeypatch.setattr(lattice, "MAX_DENSE_CELLS", 0)
+    monkeypatch.setattr(ragged, "MAX_PAIRS_PER_CHUNK", 257)
+    monkeypatch.setattr(grid_search, "MAX_DENSE_CELLS", 0)
     other = goal_candidates(lanes)
     np.testing.assert_array_equal(base.cells, other.cells)
     np.testing.assert_array_equal(base.lane, other.lane)
@@ -275,7 +277,7 @@ def test_polygon_cells_equal_shapely_covers() -> None:
         if not polygon.is_valid:
             continue
         spacing = (1.0, 0.5)[trial % 2]
-        cells = lattice.polygon_cells(ring, np.array([0, len(ring)]), spacing)
+        cells = rasterise.polygon_cells(ring, np.array([0, len(ring)]), spacing)
         lo, hi = np.floor(ring.min(0) / spacing) - 2, np.ceil(ring.max(0) / spacing) + 2
         ii, jj = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
         grid = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.int64)
@@ -393,7 +395,7 @@ def test_unknown_future_gives_missing_labels() -> None:
 
 def _write_vectors_shard(work: Path, rows: list[dict]) -> None:
     """Replace the vectors output of `work` by one shard of these rows (manifest kept, counts updated)."""
-    vectors = work / "vectors"
+    vectors = WorkDir(work).vectors
     for path in vectors.glob("part-*.parquet"):
         path.unlink()
     pq.write_table(rows_to_table(rows, vs.ARROW_SCHEMA), vectors / "part-00000.parquet")
@@ -416,12 +418,12 @@ def test_no_lane_and_no_goal_samples_give_error_records(av1_work: Path, av1_tabl
     _write_vectors_shard(work, rows)
     result = sample_goals_stage(GoalConfig(radius_m=0.3), work, progress=False)
     assert (result.num_inputs, result.num_rows, result.num_skipped) == (4, 2, 2)
-    errors = [json.loads(line) for line in (work / "goals" / "errors.jsonl").read_text().splitlines()]
+    errors = [json.loads(line) for line in (WorkDir(work).goals / "errors.jsonl").read_text().splitlines()]
     assert [(e["kind"], e["sample_id"], e["skipped"]) for e in errors] == [
         ("no_lanes", rows[1][vs.SAMPLE_ID], True),
         ("no_goals", rows[2][vs.SAMPLE_ID], True),
     ]
-    out = read_table(work / "goals")
+    out = read_table(WorkDir(work).goals)
     assert out[gs.SAMPLE_ID].to_pylist() == [rows[0][vs.SAMPLE_ID], rows[3][vs.SAMPLE_ID]]
     assert out[gs.GOAL_LABEL].to_pylist()[1] == -1 and out[gs.LANE_LABEL].to_pylist()[1] == -1
     assert min(out[gs.NUM_GOALS].to_pylist()) > 0
@@ -434,28 +436,28 @@ def test_resume_and_overwrite(av1_work: Path, tmp_path: Path) -> None:
     work = _fresh_work(av1_work, tmp_path)
     first = sample_goals_stage(GoalConfig(), work, progress=False)
     assert first.num_shards == 3 and first.num_shards_reused == 0
-    shard = work / "goals" / "part-00001.parquet"
-    stamp = (work / "goals" / "part-00000.parquet").stat().st_mtime_ns
+    shard = WorkDir(work).goals / "part-00001.parquet"
+    stamp = (WorkDir(work).goals / "part-00000.parquet").stat().st_mtime_ns
     shard.unlink()
     again = sample_goals_stage(GoalConfig(), work, progress=False)
     assert again.num_shards_reused == 2 and again.num_rows == first.num_rows and shard.exists()
-    assert (work / "goals" / "part-00000.parquet").stat().st_mtime_ns == stamp
+    assert (WorkDir(work).goals / "part-00000.parquet").stat().st_mtime_ns == stamp
     with pytest.raises(StageError, match="different configuration"):
         sample_goals_stage(GoalConfig(spacing_m=2.0), work, progress=False)
     new = sample_goals_stage(GoalConfig(spacing_m=2.0), work, overwrite=True, progress=False)
     assert new.num_shards_reused == 0
-    manifest = read_manifest(work / "goals")
+    manifest = read_manifest(WorkDir(work).goals)
     assert manifest is not None and manifest["config"]["spacing_m"] == 2.0 and manifest["complete"]
     for name in ("part-00000.parquet", "part-00001.parquet", "part-00002.parquet"):
-        goals = pq.read_table(work / "goals" / name)
-        vectors = pq.read_table(work / "vectors" / name, columns=[vs.SAMPLE_ID])
+        goals = pq.read_table(WorkDir(work).goals / name)
+        vectors = pq.read_table(WorkDir(work).vectors / name, columns=[vs.SAMPLE_ID])
         assert goals[gs.SAMPLE_ID].to_pylist() == vectors[vs.SAMPLE_ID].to_pylist()
 
 
 def test_upstream_checks(av1_work: Path, tmp_path: Path) -> None:
     """A vectors output of another schema version, an incomplete one, or one with gaps is refused."""
     work = _fresh_work(av1_work, tmp_path)
-    path = work / "vectors" / "manifest.json"
+    path = WorkDir(work).vectors / "manifest.json"
     good = json.loads(path.read_text())
     path.write_text(json.dumps({**good, "schema_version": vs.SCHEMA_VERSION + 1}))
     with pytest.raises(StageError, match="schema version"):
@@ -464,7 +466,7 @@ def test_upstream_checks(av1_work: Path, tmp_path: Path) -> None:
     with pytest.raises(StageError, match="incomplete"):
         sample_goals_stage(GoalConfig(), work, progress=False)
     path.write_text(json.dumps(good))
-    (work / "vectors" / "part-00001.parquet").unlink()
+    (WorkDir(work).vectors / "part-00001.parquet").unlink()
     with pytest.raises(StageError, match="gaps"):
         sample_goals_stage(GoalConfig(), work, progress=False)
     with pytest.raises(StageError, match="no manifest"):
@@ -478,12 +480,12 @@ def test_cli_end_to_end(av1_work: Path, av1_table: pa.Table, tmp_path: Path) -> 
     result = runner.invoke(main, ["sample-goals", "--data", str(work), "--workers", "1"])
     assert result.exit_code == 0, result.output
     assert f"{av1_table.num_rows} samples written from {av1_table.num_rows} inputs, 0 skipped" in result.output
-    manifest = read_manifest(work / "goals")
-    vectors_manifest = read_manifest(work / "vectors")
+    manifest = read_manifest(WorkDir(work).goals)
+    vectors_manifest = read_manifest(WorkDir(work).vectors)
     assert manifest is not None and vectors_manifest is not None
-    assert manifest["upstream"] == {"vectors": manifest_hash(vectors_manifest)}
+    assert manifest["upstream"] == {VECTORS.name: manifest_hash(vectors_manifest)}
     assert manifest["config"] == {"spacing_m": 1.0, "radius_m": 3.0, "region": "centerline", "shard_size": 1}
-    assert read_table(work / "goals").num_rows == av1_table.num_rows
+    assert read_table(WorkDir(work).goals).num_rows == av1_table.num_rows
     again = runner.invoke(main, ["sample-goals", "--data", str(work)])
     assert again.exit_code == 0 and "3 shards reused" in again.output
     clash = runner.invoke(main, ["sample-goals", "--data", str(work), "--region", "both"])

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from dtnt_pipeline.evaluation.metrics import (
+from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
     expected_goal_metrics,
@@ -17,7 +17,7 @@ from dtnt_pipeline.evaluation.metrics import (
     waymo_report,
     waymo_speed_scale,
 )
-from dtnt_pipeline.evaluation.nms import nms_select, nms_select_batch
+from dtnt_pipeline.predict.nms import nms_select, nms_select_batch
 
 # ----------------------------------------------------------------------------------------------------------
 # Argoverse-style displacement metrics, hand-computed

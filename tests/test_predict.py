@@ -15,10 +15,15 @@ import torch
 
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.evaluation.evaluate import evaluate, world_to_sample_frames
-from dtnt_pipeline.evaluation.predict import (
+from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.model.inference import read_checkpoint
+from dtnt_pipeline.model.loss import completion_error
+from dtnt_pipeline.model.setpred_net import SetPredictorConfig
+from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
+from dtnt_pipeline.predict.run import (
     BatchPrediction,
     PredictConfig,
     Predictor,
@@ -28,18 +33,14 @@ from dtnt_pipeline.evaluation.predict import (
     predict,
     to_world_frame,
 )
-from dtnt_pipeline.evaluation.selectors import Heatmaps, Selector, explained_mass, select_nms
-from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.manifest import read_table
-from dtnt_pipeline.model.inference import read_checkpoint
-from dtnt_pipeline.model.loss import completion_error
-from dtnt_pipeline.model.setpred import SetPredictorConfig
-from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.predict.selectors import Heatmaps, Selector, explained_mass, select_nms
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
-from dtnt_pipeline.train.setpred import train_setpred
-from dtnt_pipeline.train.stage1 import train_stage1
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.train.setpred_trainer import train_setpred
+from dtnt_pipeline.train.stage1_trainer import train_stage1
+from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
 from tests.helpers import invoke
 from tests.setpred_helper import stage1_heatmaps
 from tests.stage1_data import av1_work_dir
@@ -56,7 +57,7 @@ def work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
     """A private copy of 16 real samples (vectors + goals, two shards) to add heatmaps to."""
     shared = av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_16", limit=16)
     path = tmp_path_factory.mktemp("predict") / "work"
-    for stage in ("vectors", "goals"):
+    for stage in (VECTORS.name, GOALS.name):
         shutil.copytree(shared / stage, path / stage)
     return path
 
@@ -75,9 +76,9 @@ def runs(work: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
 
 
 def _ground_truth(work: Path) -> pa.Table:
-    return read_table(work / "vectors", columns=[vs.SAMPLE_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]).sort_by(
-        vs.SAMPLE_ID
-    )
+    return read_table(
+        WorkDir(work).vectors, columns=[vs.SAMPLE_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
+    ).sort_by(vs.SAMPLE_ID)
 
 
 @pytest.mark.parametrize("selector", ["setpred", "optimize", "nms"])
@@ -104,7 +105,7 @@ def test_each_selector_writes_world_frame_predictions(
     assert np.abs(local).max() < 200 and np.linalg.norm(origin, axis=1).min() > 200  # near the agent, city frame
     if selector == "nms":  # NMS picks candidates: back in the sample frame they sit exactly on the lattice
         assert np.abs(local - np.round(local)).max() < 1e-6
-    report = evaluate(work / "vectors", out)
+    report = evaluate(WorkDir(work).vectors, out)
     assert report["num_predicted"] == 16 and np.isfinite(report["k6"]["minFDE"])
 
 
@@ -171,7 +172,7 @@ def _overfit_completion(work: Path, like: Path, out: Path) -> Path:
 
 def _csv_endpoints(work: Path) -> dict[str, np.ndarray]:
     """sample_id -> the AGENT's last position in the raw Argoverse 1 CSV (world frame, metres)."""
-    table = read_table(work / "vectors", columns=[vs.SAMPLE_ID, vs.SOURCE_PATH]).to_pydict()
+    table = read_table(WorkDir(work).vectors, columns=[vs.SAMPLE_ID, vs.SOURCE_PATH]).to_pydict()
     out = {}
     for sid, path in zip(table[vs.SAMPLE_ID], table[vs.SOURCE_PATH], strict=True):
         frame = pd.read_csv(path)
@@ -227,13 +228,13 @@ def test_selector_and_dataset_mismatches_are_stage_errors(work: Path, runs: dict
     with pytest.raises(StageError, match="vectors"):
         predict(tmp_path, runs["stage1"], out, PredictConfig(Selector("nms"), device="cpu"))
     with pytest.raises(StageError, match="checkpoint"):
-        predict(work, work / "vectors" / "manifest.json", out, PredictConfig(Selector("nms"), device="cpu"))
+        predict(work, WorkDir(work).vectors / "manifest.json", out, PredictConfig(Selector("nms"), device="cpu"))
     assert not out.exists()
 
 
 def _truth_file(work: Path, path: Path) -> Path:
     """A truth.parquet (scenario_id, future_endpoints world) around each sample's true endpoint."""
-    table = read_table(work / "vectors").to_pydict()
+    table = read_table(WorkDir(work).vectors).to_pydict()
     rng = np.random.default_rng(0)
     rows = []
     for sid, scenario, path_csv in zip(table[vs.SAMPLE_ID], table[vs.SCENARIO_ID], table[vs.SOURCE_PATH], strict=True):
@@ -261,12 +262,12 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     text = (tmp_path / "abl" / "ablation.md").read_text()
     assert "| goal set predictor (online) | setpred |" in text and "E[MR]" in text
     assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][4]["selector"] == "setpred"
-    assert len(list((tmp_path / "abl" / "predictions").glob("*.parquet"))) == 6
+    assert len(list((WorkDir(tmp_path / "abl").predictions).glob("*.parquet"))) == 6
 
 
 def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
     data = tmp_path / "data"
-    for stage in ("vectors", "goals"):
+    for stage in (VECTORS.name, GOALS.name):
         shutil.copytree(work / stage, data / stage)
     code, output = invoke(["train-stage1", "--data", str(data), "--out", str(tmp_path / "s1"), "--epochs", "1",
                            "--batch-size", "8", "--hidden", "16", "--device", "cpu"])  # fmt: skip

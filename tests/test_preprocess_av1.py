@@ -12,10 +12,11 @@ import shapely
 
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.errors_log import read_errors
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.frame import estimate_heading
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import stage_rows
 
 
@@ -33,14 +34,14 @@ def _raw_csvs(av1_dir: Path) -> list[Path]:
 
 
 def test_counts_match_inputs(av1_work: Path, av1_dir: Path) -> None:
-    table = stage_rows(av1_work / "vectors")
+    table = stage_rows(WorkDir(av1_work).vectors)
     assert table.num_rows == len(_raw_csvs(av1_dir)) == 43
-    assert read_errors(av1_work / "vectors" / "errors.jsonl") == []
+    assert read_errors(WorkDir(av1_work).vectors / "errors.jsonl") == []
     assert len(set(table.column(S.SAMPLE_ID).to_pylist())) == 43
 
 
 def test_origin_heading_and_world_round_trip(av1_work: Path, av1_dir: Path) -> None:
-    table = stage_rows(av1_work / "vectors")
+    table = stage_rows(WorkDir(av1_work).vectors)
     paths = {p.stem: p for p in _raw_csvs(av1_dir)}
     for i in range(table.num_rows):
         history = row_array(table.column(S.TARGET_HISTORY), i)
@@ -68,7 +69,7 @@ def test_origin_heading_and_world_round_trip(av1_work: Path, av1_dir: Path) -> N
 
 
 def test_agent_vectors_use_only_the_past(av1_work: Path) -> None:
-    table = stage_rows(av1_work / "vectors")
+    table = stage_rows(WorkDir(av1_work).vectors)
     for i in range(table.num_rows):
         vectors = row_array(table.column(S.AGENT_VECTORS), i)
         assert vectors[:, 5].max() <= 1e-6  # t1 <= 0: no future leaks into the inputs
@@ -85,7 +86,7 @@ def _city_centerlines(xml_path: Path) -> dict[str, np.ndarray]:
 
 
 def test_map_window_is_exact(av1_work: Path, av1_dir: Path) -> None:
-    table = stage_rows(av1_work / "vectors")
+    table = stage_rows(WorkDir(av1_work).vectors)
     maps = {p.name.split("_")[2]: p for p in (av1_dir / "map_files").glob("*.xml")}
     city_lanes = {city: _city_centerlines(path) for city, path in maps.items()}
     for i in range(0, table.num_rows, 4):

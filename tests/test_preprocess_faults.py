@@ -14,6 +14,7 @@ from dtnt_pipeline.io.errors_log import read_errors
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.stage import shard_path
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import invoke, same_table, stage_rows
 
 GOOD = ["1", "2", "3"]
@@ -32,8 +33,8 @@ def _raw(av1_dir: Path) -> pd.DataFrame:
 def _run(inputs: Path, maps: Path, work: Path) -> tuple[set[str], list[dict]]:
     config = PreprocessConfig(format="argoverse1", inputs=(str(inputs),), map_dir=str(maps))
     preprocess(config, work, progress=False)
-    ids = set(stage_rows(work / "vectors").column("scenario_id").to_pylist())
-    return ids, read_errors(work / "vectors" / "errors.jsonl")
+    ids = set(stage_rows(WorkDir(work).vectors).column("scenario_id").to_pylist())
+    return ids, read_errors(WorkDir(work).vectors / "errors.jsonl")
 
 
 def _bad_variants(raw: pd.DataFrame) -> dict[str, tuple[str, str]]:
@@ -77,7 +78,7 @@ def test_each_bad_input_is_recorded_and_good_ones_survive(av1_dir: Path, tmp_pat
         assert len(record["reason"]) > 20
     assert "Y" in by_file["missing_column.csv"]["reason"]
     assert "ATL" in by_file["unknown_city.csv"]["reason"]
-    manifest = json.loads((tmp_path / "work" / "vectors" / "manifest.json").read_text())
+    manifest = json.loads((WorkDir(tmp_path / "work").vectors / "manifest.json").read_text())
     assert manifest["counts"]["skipped"] == len(variants)
     assert manifest["counts"]["rows"] == len(GOOD)
 
@@ -151,20 +152,20 @@ def _config(av1_dir: Path, shard_size: int = 7) -> PreprocessConfig:
 def test_two_workers_equal_one(av1_dir: Path, tmp_path: Path) -> None:
     preprocess(_config(av1_dir), tmp_path / "serial", progress=False)
     preprocess(_config(av1_dir), tmp_path / "parallel", executor=LocalExecutor(2), progress=False)
-    serial = stage_rows(tmp_path / "serial" / "vectors")
-    parallel = stage_rows(tmp_path / "parallel" / "vectors")
+    serial = stage_rows(WorkDir(tmp_path / "serial").vectors)
+    parallel = stage_rows(WorkDir(tmp_path / "parallel").vectors)
     assert serial.num_rows == 43 and same_table(serial, parallel)
     for i in range(7):  # shards hold the same rows, in the same order
-        a = (tmp_path / "serial" / "vectors" / f"part-{i:05d}.parquet").read_bytes()
-        b = (tmp_path / "parallel" / "vectors" / f"part-{i:05d}.parquet").read_bytes()
+        a = (WorkDir(tmp_path / "serial").vectors / f"part-{i:05d}.parquet").read_bytes()
+        b = (WorkDir(tmp_path / "parallel").vectors / f"part-{i:05d}.parquet").read_bytes()
         assert a == b
 
 
 def test_interrupted_run_resumes_to_the_same_result(av1_dir: Path, tmp_path: Path) -> None:
     work = tmp_path / "work"
     full = preprocess(_config(av1_dir), work, progress=False)
-    reference = stage_rows(work / "vectors")
-    out = work / "vectors"
+    reference = stage_rows(WorkDir(work).vectors)
+    out = WorkDir(work).vectors
     # simulate a crash: two shards missing, a half-written temp file, an incomplete manifest
     shard_path(out, 2).unlink()
     shard_path(out, 5).unlink()
@@ -183,7 +184,7 @@ def test_changed_config_is_refused_without_overwrite(av1_dir: Path, tmp_path: Pa
     with pytest.raises(StageError, match="--overwrite"):
         preprocess(_config(av1_dir, shard_size=11), tmp_path, progress=False)
     result = preprocess(_config(av1_dir, shard_size=11), tmp_path, overwrite=True, progress=False)
-    assert result.num_shards == 4 and not shard_path(tmp_path / "vectors", 5).exists()
+    assert result.num_shards == 4 and not shard_path(WorkDir(tmp_path).vectors, 5).exists()
 
 
 def test_cli_error_rate_and_fail_fast(av1_dir: Path, tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 from tests.helpers import invoke, same_table, stage_rows
 
 
@@ -41,8 +42,8 @@ def _pseudo_label(work: Path, checkpoint: Path, *extra: str) -> None:
 def test_heatmaps_are_thresholded_candidates(trained: tuple[Path, Path]) -> None:
     work, checkpoint = trained
     _pseudo_label(work, checkpoint)
-    heat = stage_rows(work / "heatmaps")
-    goals = stage_rows(work / "goals")
+    heat = stage_rows(WorkDir(work).heatmaps)
+    goals = stage_rows(WorkDir(work).goals)
     assert heat.column("sample_id").to_pylist() == goals.column("sample_id").to_pylist()
     for i in range(heat.num_rows):
         probs = row_array(heat.column("probs"), i)
@@ -52,15 +53,15 @@ def test_heatmaps_are_thresholded_candidates(trained: tuple[Path, Path]) -> None
         as_set = {tuple(p) for p in np.round(candidates, 3)}
         assert all(tuple(p) in as_set for p in np.round(points, 3))
         assert heat.column("num_candidates")[i].as_py() == len(candidates)
-    manifest = read_manifest(work / "pseudo_labels")
+    manifest = read_manifest(WorkDir(work).pseudo_labels)
     assert manifest is not None and manifest["complete"] and manifest["counts"]["rows"] == 12
 
 
 def test_pseudo_labels_have_k_goals_and_true_expected_errors(trained: tuple[Path, Path]) -> None:
     work, checkpoint = trained
     _pseudo_label(work, checkpoint)
-    labels = stage_rows(work / "pseudo_labels")
-    heat = stage_rows(work / "heatmaps")
+    labels = stage_rows(WorkDir(work).pseudo_labels)
+    heat = stage_rows(WorkDir(work).heatmaps)
     for i in range(labels.num_rows):
         goal_set = row_array(labels.column("goals"), i).astype(np.float64)
         assert goal_set.shape == (6, 2)
@@ -76,17 +77,17 @@ def test_pseudo_labels_have_k_goals_and_true_expected_errors(trained: tuple[Path
 def test_workers_do_not_change_pseudo_labels(trained: tuple[Path, Path], tmp_path: Path) -> None:
     work, checkpoint = trained
     copy = tmp_path / "copy"
-    shutil.copytree(work, copy, ignore=shutil.ignore_patterns("heatmaps", "pseudo_labels"))
+    shutil.copytree(work, copy, ignore=shutil.ignore_patterns(HEATMAPS.name, PSEUDO_LABELS.name))
     _pseudo_label(work, checkpoint, "--workers", "1")
     _pseudo_label(copy, checkpoint, "--workers", "2")
-    for stage in ("heatmaps", "pseudo_labels"):
+    for stage in (HEATMAPS.name, PSEUDO_LABELS.name):
         a, b = stage_rows(work / stage), stage_rows(copy / stage)
-        if stage == "pseudo_labels":  # wall-clock time differs, everything else must not
+        if stage == PSEUDO_LABELS.name:  # wall-clock time differs, everything else must not
             a, b = a.drop_columns(["time_ms"]), b.drop_columns(["time_ms"])
         assert same_table(a, b), stage
-    files = sorted(p.name for p in (copy / "pseudo_labels").glob("part-*.parquet"))
+    files = sorted(p.name for p in (WorkDir(copy).pseudo_labels).glob("part-*.parquet"))
     assert files == ["part-00000.parquet", "part-00001.parquet", "part-00002.parquet"]
-    assert pq.ParquetFile(copy / "pseudo_labels" / files[0]).metadata.num_rows == 4
+    assert pq.ParquetFile(WorkDir(copy).pseudo_labels / files[0]).metadata.num_rows == 4
 
 
 def test_mismatched_checkpoint_is_refused(trained: tuple[Path, Path], tmp_path: Path) -> None:

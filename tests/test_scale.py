@@ -23,9 +23,10 @@ from dtnt_pipeline.io.atomic import temp_path, write_json_atomic
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.manifest import read_manifest, read_partial_manifests
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, shard_path
-from dtnt_pipeline.optimize import pseudo_label_schema as PL
+from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.vectors import run as vectors_run
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess, process_shard
+from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
 from tests.helpers import invoke, same_table, stage_rows
 
 SHARD_SIZE = 7  # 43 samples -> 7 shards
@@ -53,7 +54,7 @@ def reference(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("reference")
     result = preprocess(_config(av1_dir), work, progress=False)
     assert result.num_rows == 43 and result.num_shards == NUM_SHARDS
-    return work / "vectors"
+    return WorkDir(work).vectors
 
 
 def _names(directory: Path, pattern: str) -> list[str]:
@@ -96,13 +97,13 @@ def test_dask_local_cluster_gives_the_same_shards(
         executor = DaskExecutor(cluster.scheduler_address)
         result = preprocess(_config(av1_dir), tmp_path / "work", executor=executor, progress=False)
         assert result.num_rows == 43 and result.num_shards == NUM_SHARDS
-        _assert_same_output(tmp_path / "work" / "vectors", reference)
+        _assert_same_output(WorkDir(tmp_path / "work").vectors, reference)
         # errors are per task: a worker's full disk comes back as that task's StageError (the workers are threads
         # of this process here, so the patched writer reaches them)
         monkeypatch.setattr(atomic.pq, "write_table", _disk_full_at_shard_2(atomic.pq.write_table))
         with pytest.raises(StageError, match="No space left on device"):
             preprocess(_config(av1_dir), tmp_path / "full", executor=executor, progress=False)
-    assert not shard_path(tmp_path / "full" / "vectors", 2).exists()
+    assert not shard_path(WorkDir(tmp_path / "full").vectors, 2).exists()
 
 
 def _free_port() -> int:
@@ -140,11 +141,11 @@ def split_run(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
     work = tmp_path_factory.mktemp("split")
     outputs = []
     for index in range(3):
-        assert not (work / "vectors" / "manifest.json").exists()  # jobs never write the stage manifest...
+        assert not (WorkDir(work).vectors / "manifest.json").exists()  # jobs never write the stage manifest...
         code, out = _cli(av1_dir, work, "--shard-index", str(index), "--num-shards", "3")
         assert code == 0, out
         outputs.append(out)
-    return work / "vectors", outputs  # ...except the last one, which merges
+    return WorkDir(work).vectors, outputs  # ...except the last one, which merges
 
 
 def test_array_jobs_cover_every_input_once_and_merge_like_one_run(split_run: tuple, reference: Path) -> None:
@@ -160,7 +161,7 @@ def test_array_jobs_cover_every_input_once_and_merge_like_one_run(split_run: tup
 
 
 def test_merge_manifests_cli_is_idempotent(split_run: tuple, reference: Path, tmp_path: Path) -> None:
-    out = tmp_path / "vectors"
+    out = WorkDir(tmp_path).vectors
     shutil.copytree(split_run[0], out)
     (out / "manifest.json").unlink()
     (out / "errors.jsonl").unlink()
@@ -202,7 +203,7 @@ def _break_config(out: Path) -> str:
     [_break_missing_shard, _break_stray_shard, _break_missing_job, _break_unfinished_job, _break_config],
 )
 def test_merge_manifests_refuses_an_incomplete_or_mixed_stage(split_run: tuple, tmp_path: Path, damage) -> None:
-    out = tmp_path / "vectors"
+    out = WorkDir(tmp_path).vectors
     shutil.copytree(split_run[0], out)
     expected = damage(out)
     code, text = invoke(["merge-manifests", "--stage-dir", str(out)])
@@ -213,16 +214,16 @@ def test_a_job_with_another_config_is_refused_then_overwrites_only_its_own(
     av1_dir: Path, split_run: tuple, tmp_path: Path
 ) -> None:
     work = tmp_path / "work"
-    shutil.copytree(split_run[0], work / "vectors")
+    shutil.copytree(split_run[0], WorkDir(work).vectors)
     other = ["--shard-index", "1", "--num-shards", "3", "--window-m", "40"]
     code, text = _cli(av1_dir, work, *other)
     assert code == 1 and "different configuration" in text
-    before = {i: shard_path(work / "vectors", i).read_bytes() for i in (0, 2, 3)}
+    before = {i: shard_path(WorkDir(work).vectors, i).read_bytes() for i in (0, 2, 3)}
     code, text = _cli(av1_dir, work, *other, "--overwrite")
     assert code == 0 and "run `dtnt merge-manifests" in text  # the jobs now disagree: no merge
-    assert not (work / "vectors" / "manifest.json").exists()
-    assert before == {i: shard_path(work / "vectors", i).read_bytes() for i in (0, 2, 3)}
-    code, text = invoke(["merge-manifests", "--stage-dir", str(work / "vectors")])
+    assert not (WorkDir(work).vectors / "manifest.json").exists()
+    assert before == {i: shard_path(WorkDir(work).vectors, i).read_bytes() for i in (0, 2, 3)}
+    code, text = invoke(["merge-manifests", "--stage-dir", str(WorkDir(work).vectors)])
     assert code == 1 and "disagree on config_hash" in text
     code, text = _cli(av1_dir, work, "--shard-index", "1")
     assert code == 1 and "--shard-index needs --num-shards" in text
@@ -270,10 +271,10 @@ def test_sigkilled_worker_then_rerun_gives_the_same_rows(
     base = _pittsburgh(av1_dir, tmp_path)
     code, out = invoke([*base, "--data", str(tmp_path / "uninterrupted")])
     assert code == 0 and "21 samples written from 21 inputs" in out, out
-    expected = tmp_path / "uninterrupted" / "vectors"
+    expected = WorkDir(tmp_path / "uninterrupted").vectors
     flag = tmp_path / "killed"
     monkeypatch.setattr(vectors_run, "process_shard", KillOnce(str(flag), 3, os.getpid()))
-    out_dir = tmp_path / "work" / "vectors"
+    out_dir = WorkDir(tmp_path / "work").vectors
     command = [*base, "--data", str(tmp_path / "work"), "--workers", "2"]
     code, out = invoke(command)
     assert flag.exists(), "the worker was not killed"
@@ -293,10 +294,10 @@ def test_sigkilled_worker_then_rerun_gives_the_same_rows(
 def test_sigkilled_pseudo_label_worker_then_rerun_gives_the_same_rows(
     av1_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from dtnt_pipeline.model.stage1 import Stage1Config
-    from dtnt_pipeline.optimize import pseudo_label as pl_run
+    from dtnt_pipeline.model.stage1_net import Stage1Config
+    from dtnt_pipeline.pseudolabel import goal_sets as pl_run
     from dtnt_pipeline.train.configs import Stage1TrainConfig
-    from dtnt_pipeline.train.stage1 import train_stage1
+    from dtnt_pipeline.train.stage1_trainer import train_stage1
     from tests.stage1_data import av1_work_dir
 
     shared = av1_work_dir(tmp_path, av1_dir, "av1_16x4", limit=16, shard_size=4)  # 4 shards
@@ -306,16 +307,16 @@ def test_sigkilled_pseudo_label_worker_then_rerun_gives_the_same_rows(
     works = {}
     checkpoint = str(tmp_path / "s1" / "model.pt")
     for name in ("uninterrupted", "work"):
-        for stage in ("vectors", "goals"):
+        for stage in (VECTORS.name, GOALS.name):
             shutil.copytree(shared / stage, tmp_path / name / stage)
         works[name] = ["pseudo-label", "--data", str(tmp_path / name), "--checkpoint", checkpoint,
                        "--max-evals", "100", "--k", "3", "--device", "cpu"]  # fmt: skip
     code, out = invoke(works["uninterrupted"])
     assert code == 0, out
-    expected = tmp_path / "uninterrupted" / "pseudo_labels"
+    expected = WorkDir(tmp_path / "uninterrupted").pseudo_labels
     flag = tmp_path / "killed"
     monkeypatch.setattr(pl_run, "process_shard", KillOnce(str(flag), 2, os.getpid(), pl_run.process_shard))
-    out_dir = tmp_path / "work" / "pseudo_labels"
+    out_dir = WorkDir(tmp_path / "work").pseudo_labels
     code, out = invoke([*works["work"], "--workers", "2"])
     assert flag.exists(), "the worker was not killed"
     assert code == 1 and "error: a worker process died" in out and "run the same command again" in out, out
@@ -346,7 +347,7 @@ def test_full_disk_is_a_clear_error_and_keeps_earlier_shards(
     av1_dir: Path, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(atomic.pq, "write_table", _disk_full_at_shard_2(atomic.pq.write_table))
-    out_dir = tmp_path / "work" / "vectors"
+    out_dir = WorkDir(tmp_path / "work").vectors
     code, out = _cli(av1_dir, tmp_path / "work")
     assert code == 1 and f"error: cannot write to {out_dir}: No space left on device" in out, out
     assert "Traceback" not in out and not list(out_dir.glob("*.incomplete"))

@@ -8,20 +8,21 @@ import numpy as np
 import pytest
 import torch
 
+from dtnt_pipeline.dataset.heatmap_sets import heatmap_batches, open_heatmaps
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.manifest import read_table
-from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, encoder_inputs
 from dtnt_pipeline.model.setpred_checkpoint import load_predictor, read_setpred_checkpoint
-from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs
+from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize import expected_cost, prepare_heatmap
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig
-from dtnt_pipeline.train.metrics import read_metrics
-from dtnt_pipeline.train.setpred import train_setpred
-from dtnt_pipeline.train.setpred_data import heatmap_batches, open_heatmaps
+from dtnt_pipeline.train.metrics_log import read_metrics
 from dtnt_pipeline.train.setpred_labels import Objective, build_targets, match_labels
+from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
+from dtnt_pipeline.workdir import WorkDir
 from tests.setpred_helper import synthetic_heatmap, synthetic_work, write_pseudo_labels
 
 SMALL = SetPredictorConfig(heads=4, k=3, hidden=32, max_goals=128)
@@ -125,7 +126,7 @@ def test_targets_pick_the_cheapest_head_and_labels_never_worse(work: Path) -> No
 
 def test_offline_labels_come_from_the_cache(work: Path) -> None:
     data = open_heatmaps(work, need_labels=True)
-    labels = read_table(work / "pseudo_labels").to_pydict()
+    labels = read_table(WorkDir(work).pseudo_labels).to_pydict()
     cached = {sid: np.asarray(g, dtype=np.float32) for sid, g in zip(labels["sample_id"], labels["goals"], strict=True)}
     seen = 0
     for batch in heatmap_batches(data, 20, need_labels=True):
@@ -212,4 +213,4 @@ def test_bad_inputs_are_stage_errors(work: Path, stage1_checkpoint: Path, tmp_pa
     with pytest.raises(StageError, match="heatmaps"):
         train_setpred(tmp_path / "nothing", stage1_checkpoint, tmp_path / "c", FAST, SMALL)
     with pytest.raises(StageError, match="--checkpoint"):
-        train_setpred(work, work / "heatmaps" / "manifest.json", tmp_path / "d", FAST, SMALL)
+        train_setpred(work, WorkDir(work).heatmaps / "manifest.json", tmp_path / "d", FAST, SMALL)

@@ -19,6 +19,7 @@ from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.argoverse1_map import find_city_maps
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
+from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.synth.agents import spawn_core, spawn_rest
 from dtnt_pipeline.synth.layouts import LAYOUTS, STOP_PROB
 from dtnt_pipeline.synth.naming import TIME_BASES
@@ -27,9 +28,9 @@ from dtnt_pipeline.synth.scenario import generate
 from dtnt_pipeline.synth.simulate import observe
 from dtnt_pipeline.synth.sites import make_site, scenario_rng
 from dtnt_pipeline.synth.stats import summarise
-from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import invoke, stage_rows
 
 FORMATS = ("argoverse1", "argoverse2", "waymo")
@@ -161,7 +162,7 @@ def test_preprocess_round_trip(fmt: str, synth_sets: dict[str, Path], tmp_path: 
     )
     result = preprocess(config, tmp_path, progress=False)
     assert result.num_skipped == 0 and result.num_warnings == 0
-    table = stage_rows(tmp_path / "vectors")
+    table = stage_rows(WorkDir(tmp_path).vectors)
     truth = _truth(out)
     ids = table.column(S.SCENARIO_ID).to_pylist()
     assert sorted(ids) == sorted(truth)

@@ -15,11 +15,12 @@ from dtnt_pipeline.cli import main
 from dtnt_pipeline.dataset.pairs import Stage1Stream, check_dataset, make_loader, open_dataset
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.model.inference import load_stage1, read_checkpoint
-from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
 from dtnt_pipeline.train.configs import Stage1TrainConfig
-from dtnt_pipeline.train.metrics import read_metrics
-from dtnt_pipeline.train.stage1 import train_stage1
+from dtnt_pipeline.train.metrics_log import read_metrics
+from dtnt_pipeline.train.stage1_trainer import train_stage1
+from dtnt_pipeline.workdir import WorkDir
 from tests.stage1_data import av1_work_dir
 
 TINY = Stage1Config(hidden=16)
@@ -113,7 +114,7 @@ def test_checkpoint_round_trip_gives_the_same_outputs(small_work: Path, tmp_path
 def test_mismatched_schema_version_is_refused(small_work: Path, tmp_path: Path) -> None:
     work = tmp_path / "work"
     shutil.copytree(small_work, work)
-    manifest_path = work / "goals" / "manifest.json"
+    manifest_path = WorkDir(work).goals / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
     manifest_path.write_text(json.dumps({**manifest, "schema_version": 99}))
     with pytest.raises(StageError, match="goals schema version 99, this code reads version 1"):

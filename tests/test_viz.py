@@ -12,14 +12,15 @@ import pytest
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
-from dtnt_pipeline.evaluation.schema import predictions_table
-from dtnt_pipeline.goals import schema as G
-from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.schemas import goals as G
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
 from dtnt_pipeline.viz import figures, load, scene
+from dtnt_pipeline.workdir import GOALS, WorkDir
 from tests.helpers import invoke
 
 # (lateral, longitudinal) endpoint offsets in the sample's frame, growing linearly along the future
@@ -44,7 +45,7 @@ def expected_px(size_in: tuple[float, float]) -> tuple[int, int]:
 
 def _write_heatmaps(work: Path) -> None:
     """A heatmap per sample on the map vectors' start points: a bump at the true endpoint."""
-    table = read_table(work / "vectors", columns=["sample_id", "map_vectors", "target_future"])
+    table = read_table(WorkDir(work).vectors, columns=["sample_id", "map_vectors", "target_future"])
     rows = []
     for sid, vectors, future in zip(*(table.column(c).to_pylist() for c in table.column_names), strict=True):
         goals = np.asarray(vectors, dtype=np.float32)[:, :2]
@@ -52,13 +53,13 @@ def _write_heatmaps(work: Path) -> None:
         p = np.exp(-(d**2) / 8.0) + 1e-5
         rows.append({H.SAMPLE_ID: sid, H.GOALS: goals, H.PROBS: (p / p.sum()).astype(np.float32),
                      H.NUM_CANDIDATES: len(goals), H.LANES_KEPT: 0})  # fmt: skip
-    (work / "heatmaps").mkdir()
-    pq.write_table(rows_to_table(rows, H.ARROW_SCHEMA), work / "heatmaps" / "part-00000.parquet")
+    (WorkDir(work).heatmaps).mkdir()
+    pq.write_table(rows_to_table(rows, H.ARROW_SCHEMA), WorkDir(work).heatmaps / "part-00000.parquet")
 
 
 def _write_predictions(work: Path, selector: str) -> Path:
     """The ground truth with each endpoint offset (reached linearly along the future), in the world frame."""
-    gt = load_ground_truth(work / "vectors")
+    gt = load_ground_truth(WorkDir(work).vectors)
     offsets, probs = OFFSETS[selector]
     ramp = np.linspace(1.0 / gt.future_m.shape[1], 1.0, gt.future_m.shape[1])[:, None]
     trajectories = []
@@ -86,7 +87,7 @@ def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def ids(work: Path) -> list[str]:
-    return load.all_sample_ids(work / "vectors")
+    return load.all_sample_ids(WorkDir(work).vectors)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -119,13 +120,15 @@ def test_goals_only_selection_is_scored_on_its_endpoint(work: Path, ids: list[st
 def test_goal_candidates_come_from_the_goals_stage(work: Path, ids: list[str], tmp_path: Path) -> None:
     data = tmp_path / "data"
     data.mkdir()
-    (data / "vectors").symlink_to(work / "vectors")
+    (WorkDir(data).vectors).symlink_to(WorkDir(work).vectors)
     goals = np.array([[0.0, 5.0], [1.0, 6.0]], dtype=np.float32)
     row = {G.SAMPLE_ID: ids[2], G.NUM_GOALS: 2, G.GOALS: goals, G.GOAL_LANE: np.zeros(2, np.int32), G.GOAL_LABEL: 0,
            G.GOAL_LABEL_DIST_M: 0.0, G.LANE_LABEL: 0, G.LANE_LABEL_DIST_M: 0.0, G.ENDPOINT_IN_REGION: True}  # fmt: skip
-    (data / "goals").mkdir()
-    pq.write_table(rows_to_table([row], G.ARROW_SCHEMA), data / "goals" / "part-00000.parquet")
-    (data / "goals" / "manifest.json").write_text(json.dumps({"stage": "goals", "schema_version": 1, "complete": True}))
+    (WorkDir(data).goals).mkdir()
+    pq.write_table(rows_to_table([row], G.ARROW_SCHEMA), WorkDir(data).goals / "part-00000.parquet")
+    (WorkDir(data).goals / "manifest.json").write_text(
+        json.dumps({"stage": GOALS.name, "schema_version": GOALS.schema_version, "complete": True})
+    )
     s = load.load_scene(data, ids[2])
     assert s.heatmap is None and s.candidates is not None
     np.testing.assert_array_equal(s.candidates, goals)
@@ -145,7 +148,7 @@ def test_missing_sample_id_is_a_clear_error(work: Path, ids: list[str]) -> None:
 def test_required_heatmaps_and_unknown_selectors_are_errors(work: Path, ids: list[str], tmp_path: Path) -> None:
     data = tmp_path / "data"
     data.mkdir()
-    (data / "vectors").symlink_to(work / "vectors")
+    (WorkDir(data).vectors).symlink_to(WorkDir(work).vectors)
     with pytest.raises(StageError, match="no heatmaps: run `dtnt pseudo-label`"):
         load.load_scene(data, ids[0], heatmaps=True)
     args = ["plot", "--data", str(work), "--sample-id", ids[0], "--out", str(tmp_path / "x.png")]
@@ -159,10 +162,10 @@ def test_required_heatmaps_and_unknown_selectors_are_errors(work: Path, ids: lis
 
 
 def test_random_ids_are_deterministic_by_seed(work: Path, ids: list[str]) -> None:
-    first = load.random_sample_ids(work / "vectors", 3, seed=7)
-    assert first == load.random_sample_ids(work / "vectors", 3, seed=7) and len(set(first)) == 3
+    first = load.random_sample_ids(WorkDir(work).vectors, 3, seed=7)
+    assert first == load.random_sample_ids(WorkDir(work).vectors, 3, seed=7) and len(set(first)) == 3
     assert set(first) <= set(ids)
-    assert sorted(load.random_sample_ids(work / "vectors", 99, seed=0)) == sorted(ids)
+    assert sorted(load.random_sample_ids(WorkDir(work).vectors, 99, seed=0)) == sorted(ids)
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -14,11 +14,12 @@ def main() -> None:
 
 
 def _register() -> None:
-    from dtnt_pipeline.cli import evaluate, goals, merge, preprocess, synth, train
+    from dtnt_pipeline.cli import evaluate, goals, merge, preprocess, synth
     from dtnt_pipeline.cli import plot as plot_cli
     from dtnt_pipeline.cli import predict as predict_cli
     from dtnt_pipeline.cli import pseudo_label as pseudo_label_cli
-    from dtnt_pipeline.cli import setpred as setpred_cli
+    from dtnt_pipeline.cli import train_setpred as setpred_cli
+    from dtnt_pipeline.cli import train_stage1 as train
 
     main.add_command(synth.synth)
     main.add_command(preprocess.preprocess)

@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.io.atomic import write_json_atomic
+from dtnt_pipeline.workdir import WorkDir
 
 
 @click.command()
@@ -59,7 +60,7 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
     from dtnt_pipeline.evaluation.evaluate import evaluate as run_evaluate
 
     with stage_errors():
-        report = run_evaluate(data_dir / "vectors", predictions, truth, miss_threshold_m=miss_threshold_m)
+        report = run_evaluate(WorkDir(data_dir).vectors, predictions, truth, miss_threshold_m=miss_threshold_m)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out, report)

@@ -44,10 +44,10 @@ def predict(
     Example:
       dtnt predict --data work/val --checkpoint runs/setpred/model.pt --out predictions.parquet --workers 2
     """
-    from dtnt_pipeline.evaluation.predict import PredictConfig, Predictor
-    from dtnt_pipeline.evaluation.predict import predict as run_predict
-    from dtnt_pipeline.evaluation.selectors import Selector
     from dtnt_pipeline.io.executor import make_executor
+    from dtnt_pipeline.predict.run import PredictConfig, Predictor
+    from dtnt_pipeline.predict.run import predict as run_predict
+    from dtnt_pipeline.predict.selectors import Selector
     from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
 
     with stage_errors():

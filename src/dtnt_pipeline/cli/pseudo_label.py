@@ -71,9 +71,9 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
     import torch
 
     from dtnt_pipeline.hashing import file_sha256
-    from dtnt_pipeline.heatmaps.run import HeatmapConfig, heatmaps_stage
-    from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig
-    from dtnt_pipeline.optimize.pseudo_label import pseudo_label as run_pseudo_label
+    from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig
+    from dtnt_pipeline.pseudolabel.goal_sets import pseudo_label as run_pseudo_label
+    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, heatmaps_stage
     from dtnt_pipeline.runtime.device import threads_per_worker
 
     if device == "auto":

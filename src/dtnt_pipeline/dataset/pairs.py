@@ -20,15 +20,16 @@ import pyarrow.parquet as pq
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals import schema as gs
-from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
+from dtnt_pipeline.io.manifest import manifest_hash, shard_files
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.schemas import goals as gs
+from dtnt_pipeline.schemas import vectors as vs
+from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
 
-VECTORS_DIR = "vectors"
-GOALS_DIR = "goals"
+VECTORS_DIR = VECTORS.name
+GOALS_DIR = GOALS.name
 
 
 @dataclass(frozen=True)
@@ -68,9 +69,9 @@ def open_dataset(data_dir: Path) -> DatasetInfo:
     Raises StageError naming what is wrong.
     """
     data_dir = Path(data_dir)
-    vectors_dir, goals_dir = data_dir / VECTORS_DIR, data_dir / GOALS_DIR
-    vectors = require_stage(vectors_dir, vs.STAGE, vs.SCHEMA_VERSION)
-    goals = require_stage(goals_dir, gs.STAGE, gs.SCHEMA_VERSION)
+    vectors_dir, goals_dir = WorkDir(data_dir).vectors, WorkDir(data_dir).goals
+    vectors = VECTORS.require(vectors_dir)
+    goals = GOALS.require(goals_dir)
     hashes = {VECTORS_DIR: manifest_hash(vectors), GOALS_DIR: manifest_hash(goals)}
     upstream = goals.get("upstream", {}).get(vs.STAGE)
     if upstream is not None and upstream != hashes[VECTORS_DIR]:
@@ -90,7 +91,7 @@ def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = Fal
     checkpoint's; with `same_data` the manifests must be the ones it was trained on (resume, pseudo-labels).
     """
     stored = meta.get("schema_versions", {})
-    current = {VECTORS_DIR: vs.SCHEMA_VERSION, GOALS_DIR: gs.SCHEMA_VERSION}
+    current = {VECTORS.name: VECTORS.schema_version, GOALS.name: GOALS.schema_version}
     for stage, version in current.items():
         if stored.get(stage) != version:
             raise StageError(

@@ -18,13 +18,14 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.evaluate import evaluate
-from dtnt_pipeline.evaluation.predict import Predictor, iter_batches, open_data, prediction_table, to_world_frame
-from dtnt_pipeline.evaluation.selectors import Selector
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
+from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, prediction_table, to_world_frame
+from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import resolve_device
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.workdir import WorkDir
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,7 @@ def write_predictions(
     """One pass over DATA writing each selector's predictions file; per selector {path, ms_per_sample}."""
     info = open_data(predictor, data_dir)
     cfg = predictor.stage1.config
-    paths = {s: out_dir / "predictions" / _file_name(s) for s in selectors}
+    paths = {s: WorkDir(out_dir).predictions / _file_name(s) for s in selectors}
     paths[selectors[0]].parent.mkdir(parents=True, exist_ok=True)
     seconds = dict.fromkeys(selectors, 0.0)
     samples = 0
@@ -136,7 +137,7 @@ def run_ablation(
     written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size)
     sweep = []
     for s in selectors:
-        report = evaluate(Path(data_dir) / "vectors", Path(written[s]["path"]), truth)
+        report = evaluate(WorkDir(data_dir).vectors, Path(written[s]["path"]), truth)
         sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, **written[s], **report})
     rows = summary_rows(sweep)
     payload = {

@@ -15,8 +15,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
-from dtnt_pipeline.evaluation.metrics import (
+from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
     expected_goal_metrics,
@@ -24,9 +25,9 @@ from dtnt_pipeline.evaluation.metrics import (
     waymo_miss,
     waymo_report,
 )
-from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import read_table, require_stage
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.schemas import vectors as S
+from dtnt_pipeline.workdir import VECTORS
 
 GT_COLUMNS = [
     S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
@@ -62,7 +63,7 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
-    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
+    VECTORS.require(vectors_dir)
     table = read_table(vectors_dir, columns=GT_COLUMNS)
     valid = _padded(table.column(S.TARGET_FUTURE_VALID), 0, False, bool)
     return GroundTruth(

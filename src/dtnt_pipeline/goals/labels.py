@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dtnt_pipeline.goals.lattice import TOL_M, Candidates, LaneGeometry, ring_edges, segment_d2
+from dtnt_pipeline.goals.lane_geometry import TOL_M, LaneGeometry, ring_edges, segment_d2
+from dtnt_pipeline.goals.lattice import Candidates
 
 
 @dataclass(frozen=True)

@@ -18,19 +18,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import InputError, StageError
-from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.goals.labels import sample_labels
-from dtnt_pipeline.goals.lattice import (
-    REGIONS,
-    Candidates,
-    LaneGeometry,
-    goal_candidates,
-    lanes_from_map_vectors,
-)
+from dtnt_pipeline.goals.lane_geometry import LaneGeometry, lanes_from_map_vectors
+from dtnt_pipeline.goals.lattice import REGIONS, Candidates, goal_candidates
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
-from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
+from dtnt_pipeline.io.manifest import manifest_hash, shard_files
 from dtnt_pipeline.io.stage import (
     SHARD_PATTERN,
     ShardOutput,
@@ -39,7 +33,9 @@ from dtnt_pipeline.io.stage import (
     StageRun,
     run_stage,
 )
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.schemas import goals as gs
+from dtnt_pipeline.schemas import vectors as vs
+from dtnt_pipeline.workdir import VECTORS, WorkDir
 
 STAGE_DIR = gs.STAGE
 UPSTREAM_DIR = vs.STAGE
@@ -240,13 +236,13 @@ def sample_goals_stage(
     The result's num_inputs is the number of vectors rows read (samples), not of shards, so its error_rate is
     the share of samples skipped (each shard reports its row count as its inputs).
     """
-    vectors_dir = Path(data_dir) / UPSTREAM_DIR
-    manifest = require_stage(vectors_dir, vs.STAGE, vs.SCHEMA_VERSION)
+    vectors_dir = WorkDir(data_dir).vectors
+    manifest = VECTORS.require(vectors_dir)
     units = vectors_units(vectors_dir)
     run = StageRun(
         stage=gs.STAGE,
         schema_version=gs.SCHEMA_VERSION,
-        out_dir=Path(data_dir) / STAGE_DIR,
+        out_dir=WorkDir(data_dir).goals,
         units=units,
         process=process_shard,
         config=config,

@@ -25,10 +25,10 @@ import numpy as np
 import pyarrow as pa
 import torch
 
-from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.schemas import goals as gs
+from dtnt_pipeline.schemas import vectors as vs
 
 VECTOR_COLUMNS = [
     vs.SAMPLE_ID,

@@ -16,7 +16,7 @@ import torch
 
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.segments import segment_log_softmax
-from dtnt_pipeline.model.stage1 import Context, Stage1Config, Stage1Model
+from dtnt_pipeline.model.stage1_net import Context, Stage1Config, Stage1Model
 
 CHECKPOINT_FORMAT = "dtnt-stage1"
 CHECKPOINT_FORMAT_VERSION = 1

@@ -9,7 +9,7 @@ from torch.nn import functional as fn
 
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.segments import segment_log_softmax
-from dtnt_pipeline.model.stage1 import Stage1Output
+from dtnt_pipeline.model.stage1_net import Stage1Output
 
 
 @dataclass

@@ -17,8 +17,8 @@ from typing import Any
 import torch
 
 from dtnt_pipeline.model.inference import CHECKPOINT_FORMAT, config_from_dict, read_checkpoint
-from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig
-from dtnt_pipeline.model.stage1 import Stage1Model
+from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
+from dtnt_pipeline.model.stage1_net import Stage1Model
 
 SETPRED_FORMAT = "dtnt-setpred"
 SETPRED_FORMAT_VERSION = 1

@@ -4,7 +4,7 @@ Layout of RUN_DIR::
 
     model.pt                      final weights + model config + schema versions + data manifest hashes
     checkpoints/epoch-001.pt      the same plus optimiser, scheduler and epoch, after each epoch
-    metrics.jsonl                 one record per finished epoch (train/metrics.py)
+    metrics.jsonl                 one record per finished epoch (train/metrics_log.py)
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The epoch machinery shared by `dtnt train-stage1` and `dtnt train-setpred`.
 
 A run directory holds model.pt, checkpoints/epoch-NNN.pt (atomic, after every epoch) and metrics.jsonl
-(train/checkpoint.py, train/metrics.py). `run_epochs` runs the remaining epochs of a `LoopState` (fresh, or
+(train/checkpoint.py, train/metrics_log.py). `run_epochs` runs the remaining epochs of a `LoopState` (fresh, or
 restored from the last checkpoint by `restore`), saving a checkpoint and a metrics record after each one.
 In a data-parallel run (runtime/distributed.py) `start_run` prepares and restores on rank 0 and shares the state;
 only rank 0 writes.
@@ -26,7 +26,7 @@ from dtnt_pipeline.train.checkpoint import (
     latest_checkpoint,
     save_checkpoint,
 )
-from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
+from dtnt_pipeline.train.metrics_log import METRICS_FILE, MetricsLog
 
 # Payload sections compared on resume; a training-config key listed in `resumable` may differ.
 RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "model_config"),

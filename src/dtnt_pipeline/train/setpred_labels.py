@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch
 from dtnt_pipeline.optimize import expected_cost, expected_errors, neighbourhood_search, prepare_heatmap
 from dtnt_pipeline.train import LABEL_SOURCES
-from dtnt_pipeline.train.setpred_data import HeatmapBatch
 
 
 @dataclass(frozen=True)

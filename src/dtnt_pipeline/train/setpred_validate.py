@@ -7,10 +7,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from dtnt_pipeline.model.setpred import GoalSetPredictor, encoder_inputs, head_loss, set_loss
+from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, HeatmapDataset, heatmap_batches
+from dtnt_pipeline.model.setpred_net import GoalSetPredictor, encoder_inputs, head_loss, set_loss
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, reduce_sums
 from dtnt_pipeline.train.configs import SetpredTrainConfig
-from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches
 from dtnt_pipeline.train.setpred_labels import build_targets, match_labels, set_errors
 
 VAL_EPOCH = 2**32 - 1  # the neighbourhood search's generator stream for validation (the same labels every epoch)

@@ -10,7 +10,7 @@ from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.loss import goal_nll, stage1_loss
 from dtnt_pipeline.model.segments import segment_argmax
-from dtnt_pipeline.model.stage1 import Stage1Model
+from dtnt_pipeline.model.stage1_net import Stage1Model
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, reduce_sums
 
 TOTALS = ("loss_sum", "lane_sum", "goal_sum", "completion_sum", "goal_nll_sum", "top1_fde_sum", "survived_sum",

@@ -10,7 +10,7 @@ import numpy as np
 from dtnt_pipeline.errors import InputError
 from dtnt_pipeline.raw.map_index import MapIndex
 from dtnt_pipeline.raw.scenario import MapPolylines, Scenario
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.frame import estimate_heading, theta_for_heading, to_normalised, wrap_angle
 
 

@@ -14,10 +14,11 @@ from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+from dtnt_pipeline.workdir import WorkDir
 
-STAGE_DIR = "vectors"
+STAGE_DIR = S.STAGE
 
 
 @dataclass(frozen=True)
@@ -131,7 +132,7 @@ def preprocess(
     run = StageRun(
         stage=S.STAGE,
         schema_version=S.SCHEMA_VERSION,
-        out_dir=Path(data_dir) / STAGE_DIR,
+        out_dir=WorkDir(data_dir).vectors,
         units=units,
         process=process_shard,
         config=config,

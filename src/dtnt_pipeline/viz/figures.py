@@ -23,10 +23,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth, world_to_sample_frames
-from dtnt_pipeline.evaluation.metrics import MISS_THRESHOLD_M, displacement_metrics
 from dtnt_pipeline.io.atomic import write_bytes_atomic
+from dtnt_pipeline.metrics.displacement import MISS_THRESHOLD_M, displacement_metrics
+from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.viz.load import Scene, Selection, load_scenes, load_selections
 from dtnt_pipeline.viz.scene import (
     MAX_LEGEND_ENTRIES,
@@ -37,6 +37,7 @@ from dtnt_pipeline.viz.scene import (
     selection_metrics,
     view_box,
 )
+from dtnt_pipeline.workdir import WorkDir
 
 DPI = 100
 SCENE_SIZE_IN = (8.5, 6.5)
@@ -349,7 +350,7 @@ def plot_loss_curves(metrics_jsonl_path: Path, out: Path | None = None) -> Figur
 
 def per_sample_min_fde(data_dir: Path, predictions: Path) -> dict[str, float]:
     """{sample_id: minFDE (K=6, metres)} of every prediction with a future (NaN ones left out)."""
-    gt = load_ground_truth(Path(data_dir) / "vectors")
+    gt = load_ground_truth(WorkDir(data_dir).vectors)
     if not Path(predictions).exists():
         raise StageError(f"predictions file {predictions} not found: run `dtnt predict` first")
     table = pq.read_table(predictions, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])

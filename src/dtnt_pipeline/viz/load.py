@@ -17,13 +17,14 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
-from dtnt_pipeline.goals import schema as G
-from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.manifest import iter_batches, read_manifest, require_stage, shard_files
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.io.manifest import iter_batches, read_manifest, shard_files
+from dtnt_pipeline.schemas import goals as G
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.frame import to_normalised
+from dtnt_pipeline.workdir import GOALS, HEATMAPS, VECTORS, WorkDir
 
 DEFAULT_WINDOW_HALF_WIDTH_M = 50.0
 EXAMPLE_IDS = 3
@@ -111,7 +112,7 @@ def first_sample_ids(vectors_dir: Path, n: int = EXAMPLE_IDS) -> list[str]:
 
 def all_sample_ids(vectors_dir: Path) -> list[str]:
     """Every sample id of a vectors directory, in shard order (reads only the id column)."""
-    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
+    VECTORS.require(vectors_dir)
     return [str(s) for b in iter_batches(vectors_dir, columns=[S.SAMPLE_ID]) for s in b.column(0).to_pylist()]
 
 
@@ -169,10 +170,10 @@ def _scene_from_row(table: pa.Table, row: int, window_half_width_m: float) -> Sc
 
 def _goal_candidates(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, np.ndarray]:
     """Goal candidates per sample from WORK/goals when that stage has run (empty dict otherwise)."""
-    goals_dir = Path(data_dir) / G.STAGE
+    goals_dir = WorkDir(data_dir).goals
     if read_manifest(goals_dir) is None:
         return {}
-    require_stage(goals_dir, G.STAGE, G.SCHEMA_VERSION)
+    GOALS.require(goals_dir)
     table = filter_rows(goals_dir, sample_ids, [G.SAMPLE_ID, G.GOALS])
     column = table.column(G.GOALS)
     return {sid: row_array(column, i).astype(np.float64) for sid, i in _index(table, G.SAMPLE_ID).items()}
@@ -180,7 +181,7 @@ def _goal_candidates(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, np.
 
 def heatmaps_present(data_dir: Path) -> bool:
     """Whether WORK/heatmaps holds shards."""
-    return bool(shard_files(Path(data_dir) / H.STAGE))
+    return bool(shard_files(WorkDir(data_dir).heatmaps))
 
 
 def load_heatmaps(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, Heatmap]:
@@ -189,11 +190,11 @@ def load_heatmaps(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, Heatma
     Shards are read as they are (hand-made tables need only sample_id, goals, probs); a manifest, when there
     is one, must be that of a complete heatmaps stage of this schema version.
     """
-    heat_dir = Path(data_dir) / H.STAGE
+    heat_dir = WorkDir(data_dir).heatmaps
     if not heatmaps_present(data_dir):
         raise StageError(f"{heat_dir} has no heatmaps: run `dtnt pseudo-label` first")
     if read_manifest(heat_dir) is not None:
-        require_stage(heat_dir, H.STAGE, H.SCHEMA_VERSION)
+        HEATMAPS.require(heat_dir)
     table = filter_rows(heat_dir, sample_ids, [H.SAMPLE_ID, H.GOALS, H.PROBS])
     goals, probs = table.column(H.GOALS), table.column(H.PROBS)
     return {
@@ -212,8 +213,8 @@ def load_scenes(data_dir: Path, sample_ids: Sequence[str], heatmaps: bool | None
     Raises StageError naming the first missing ids and a few ids that do exist.
     """
     data_dir = Path(data_dir)
-    vectors_dir = data_dir / S.STAGE
-    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
+    vectors_dir = WorkDir(data_dir).vectors
+    VECTORS.require(vectors_dir)
     table = filter_rows(vectors_dir, sample_ids, SCENE_COLUMNS)
     index = _index(table, S.SAMPLE_ID)
     missing = [s for s in sample_ids if s not in index]
@@ -231,7 +232,7 @@ def _scene_heatmaps(data_dir: Path, sample_ids: Sequence[str], heatmaps: bool | 
     heat = load_heatmaps(data_dir, sample_ids)
     missing = [s for s in sample_ids if s not in heat]
     if heatmaps and missing:
-        raise StageError(f"{Path(data_dir) / H.STAGE} has no heatmap for {', '.join(missing[:EXAMPLE_IDS])}")
+        raise StageError(f"{WorkDir(data_dir).heatmaps} has no heatmap for {', '.join(missing[:EXAMPLE_IDS])}")
     return heat
 
 

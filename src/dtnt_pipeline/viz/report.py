@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
-from dtnt_pipeline.evaluation.nms import nms_select
-from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.predict.nms import nms_select
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.workdir import WorkDir
 
 BUDGETS_MS = (5.0, 20.0, 50.0, 100.0)
 
@@ -35,8 +36,8 @@ def mr_against_budget(
     """
     from dtnt_pipeline.optimize import optimize_goal_set
 
-    heat = read_table(Path(data_dir) / H.STAGE, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS]).slice(0, max_samples)
-    gt = load_ground_truth(Path(data_dir) / "vectors")
+    heat = read_table(WorkDir(data_dir).heatmaps, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS]).slice(0, max_samples)
+    gt = load_ground_truth(WorkDir(data_dir).vectors)
     row_of = {sid: i for i, sid in enumerate(gt.sample_ids)}
     goal_off, goal_xy = ragged(heat.column(H.GOALS))
     prob_off, prob = ragged(heat.column(H.PROBS))
@@ -77,7 +78,7 @@ def write_report_plots(data_dir: Path, predictions: Sequence[Path], out_dir: Pat
     written = [out_dir / "fde_histogram.png"]
     plot_fde_histogram(fde, written[0])
     written += plot_best_worst(data_dir, predictions[0], out_dir)
-    if (Path(data_dir) / H.STAGE / "manifest.json").exists():
+    if (WorkDir(data_dir).heatmaps / "manifest.json").exists():
         plot_mr_vs_budget(list(BUDGETS_MS), mr_against_budget(data_dir), out_dir / "mr_vs_budget.png")
         written.append(out_dir / "mr_vs_budget.png")
     return written

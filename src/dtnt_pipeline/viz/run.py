@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.viz.figures import plot_comparison, plot_grid, plot_scene, save_figure
 from dtnt_pipeline.viz.load import (
     Selection,
@@ -16,6 +15,7 @@ from dtnt_pipeline.viz.load import (
     pick_selections,
     random_sample_ids,
 )
+from dtnt_pipeline.workdir import WorkDir
 
 
 @dataclass(frozen=True)
@@ -66,9 +66,9 @@ def _grid_selection(found: dict[str, Selection], compare: tuple[str, ...] | None
 
 
 def _plot_random(config: PlotConfig, count: int) -> None:
-    ids = random_sample_ids(Path(config.data_dir) / S.STAGE, count, config.seed)
+    ids = random_sample_ids(WorkDir(config.data_dir).vectors, count, config.seed)
     if not ids:
-        raise StageError(f"{Path(config.data_dir) / S.STAGE} holds no samples")
+        raise StageError(f"{WorkDir(config.data_dir).vectors} holds no samples")
     scenes = load_scenes(config.data_dir, ids, heatmaps=config.heatmaps)
     found = load_selections(config.predictions, scenes)
     save_figure(plot_grid(scenes, [_grid_selection(f, config.compare) for f in found]), config.out)

@@ -18,14 +18,15 @@ import torch
 
 from dtnt_pipeline.dataset.pairs import buffered_batches
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, require_stage, shard_files
-from dtnt_pipeline.optimize import pseudo_label_schema as PL
+from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, shard_files
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas import pseudo_labels as PL
+from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 
-HEATMAPS_DIR = "heatmaps"
-PSEUDO_LABELS_DIR = "pseudo_labels"
+HEATMAPS_DIR = HEATMAPS.name
+PSEUDO_LABELS_DIR = PSEUDO_LABELS.name
 
 
 @dataclass(frozen=True)
@@ -46,8 +47,8 @@ def open_heatmaps(data_dir: Path, *, need_labels: bool = False) -> HeatmapDatase
     need_labels: StageError unless DATA/pseudo_labels is there, complete and made from these heatmaps.
     """
     data_dir = Path(data_dir)
-    heat_dir, label_dir = data_dir / HEATMAPS_DIR, data_dir / PSEUDO_LABELS_DIR
-    manifest = require_stage(heat_dir, H.STAGE, H.SCHEMA_VERSION)
+    heat_dir, label_dir = WorkDir(data_dir).heatmaps, WorkDir(data_dir).pseudo_labels
+    manifest = HEATMAPS.require(heat_dir)
     hashes = {HEATMAPS_DIR: manifest_hash(manifest)}
     shards = tuple(shard_files(heat_dir))
     if not shards:
@@ -56,7 +57,7 @@ def open_heatmaps(data_dir: Path, *, need_labels: bool = False) -> HeatmapDatase
     if need_labels or read_manifest(label_dir) is not None:
         labels = _label_shards(label_dir, hashes[HEATMAPS_DIR], required=need_labels)
         if labels is not None:
-            hashes[PSEUDO_LABELS_DIR] = manifest_hash(require_stage(label_dir, PL.STAGE, PL.SCHEMA_VERSION))
+            hashes[PSEUDO_LABELS_DIR] = manifest_hash(PSEUDO_LABELS.require(label_dir))
     rows = int(manifest.get("counts", {}).get("rows", 0))
     return HeatmapDataset(data_dir, shards, labels, hashes, rows, dict(manifest.get("config", {})))
 
@@ -64,7 +65,7 @@ def open_heatmaps(data_dir: Path, *, need_labels: bool = False) -> HeatmapDatase
 def _label_shards(label_dir: Path, heatmaps_hash: str, *, required: bool) -> dict[str, Path] | None:
     """name -> pseudo-label shard; None (or StageError when required) if unusable."""
     try:
-        manifest = require_stage(label_dir, PL.STAGE, PL.SCHEMA_VERSION)
+        manifest = PSEUDO_LABELS.require(label_dir)
     except StageError:
         if required:
             raise
@@ -91,7 +92,7 @@ def read_shard(dataset: HeatmapDataset, shard: Path, *, need_labels: bool) -> tu
     path = dataset.labels.get(shard.name) if dataset.labels is not None else None
     if path is None:
         if need_labels:
-            raise StageError(f"{shard.name} has no pseudo-label shard in {dataset.data_dir / PSEUDO_LABELS_DIR}")
+            raise StageError(f"{shard.name} has no pseudo-label shard in {WorkDir(dataset.data_dir).pseudo_labels}")
         return heat, heat.select([H.SAMPLE_ID])
     labels = pq.read_table(path, columns=[PL.SAMPLE_ID, PL.GOALS])
     where = pc.index_in(heat.column(H.SAMPLE_ID), value_set=labels.column(PL.SAMPLE_ID))

@@ -17,14 +17,15 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
-from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
+from dtnt_pipeline.io.manifest import manifest_hash, shard_files
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
-from dtnt_pipeline.optimize import pseudo_label_schema as PL
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas import pseudo_labels as PL
+from dtnt_pipeline.workdir import HEATMAPS, VECTORS, WorkDir
 
-STAGE_DIR = "pseudo_labels"
+STAGE_DIR = PL.STAGE
 
 
 @dataclass(frozen=True)
@@ -132,21 +133,21 @@ def pseudo_label(
     """
     heatmaps_dir = Path(config.heatmaps_dir)
     if num_shards is None:
-        upstream = require_stage(heatmaps_dir, H.STAGE, H.SCHEMA_VERSION)
+        upstream = HEATMAPS.require(heatmaps_dir)
         units = [p.name for p in shard_files(heatmaps_dir)]
         upstream_hash = manifest_hash(upstream)
         upstream_hashes = {H.STAGE: upstream_hash, **upstream.get("upstream", {})}
     else:
-        vectors = require_stage(Path(data_dir) / "vectors", "vectors", 1)
-        units = [p.name for p in shard_files(Path(data_dir) / "vectors")]
+        vectors = VECTORS.require(WorkDir(data_dir).vectors)
+        units = [p.name for p in shard_files(WorkDir(data_dir).vectors)]
         upstream_hash = f"split:{manifest_hash(vectors)}"
-        upstream_hashes = {"vectors": manifest_hash(vectors)}
+        upstream_hashes = {VECTORS.name: manifest_hash(vectors)}
     if not units:
         raise StageError(f"{heatmaps_dir} holds no heatmap shards")
     run = StageRun(
         stage=PL.STAGE,
         schema_version=PL.SCHEMA_VERSION,
-        out_dir=Path(data_dir) / STAGE_DIR,
+        out_dir=WorkDir(data_dir).pseudo_labels,
         units=units,
         process=process_shard,
         config=config,

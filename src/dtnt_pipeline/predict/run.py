@@ -1,6 +1,6 @@
 """`dtnt predict`: WORK_DIR/vectors + goals -> predictions.parquet, end to end.
 
-Per batch: stage 1 (one encoder pass) gives the lane-filtered heatmap; a selector (evaluation/selectors.py)
+Per batch: stage 1 (one encoder pass) gives the lane-filtered heatmap; a selector (predict/selectors.py)
 picks K goals; stage 1's completion head completes a trajectory to each goal from the same encoding; the
 trajectories and goals go to the world frame (vectors.frame.to_world, each sample's origin and theta).
 Samples without any goal candidate are left out (`dtnt evaluate` counts them as unpredicted). Each vectors
@@ -26,8 +26,6 @@ import torch
 
 from dtnt_pipeline.dataset.pairs import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
-from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
@@ -37,8 +35,10 @@ from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
+from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.runtime.device import resolve_device, torch_threads
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.frame import to_world
 
 META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]

@@ -79,10 +79,10 @@ def train_stage1_command(
     Under torchrun (e.g. torchrun --nproc-per-node 2 -m dtnt_pipeline train-stage1 ...) the processes train one
     model data-parallel (gloo on CPU, nccl on CUDA); --batch-size stays the global batch.
     """
-    from dtnt_pipeline.model.stage1 import Stage1Config
+    from dtnt_pipeline.model.stage1_net import Stage1Config
     from dtnt_pipeline.runtime.distributed import from_environment
     from dtnt_pipeline.train.configs import Stage1TrainConfig
-    from dtnt_pipeline.train.stage1 import train_stage1
+    from dtnt_pipeline.train.stage1_trainer import train_stage1
 
     config = Stage1TrainConfig(
         epochs=epochs,

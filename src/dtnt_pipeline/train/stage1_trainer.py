@@ -14,11 +14,10 @@ import torch
 from dtnt_pipeline import __version__
 from dtnt_pipeline.dataset.pairs import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
-from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.runtime.distributed import (
     SINGLE,
@@ -31,7 +30,7 @@ from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
 from dtnt_pipeline.train.validate import evaluate
-from dtnt_pipeline.vectors import schema as vs
+from dtnt_pipeline.workdir import GOALS, VECTORS
 
 
 @dataclass(frozen=True)
@@ -56,7 +55,7 @@ def _meta(
     return {
         "model_config": config_dict(model_config),
         "train_config": config_dict(config),
-        "schema_versions": {"vectors": vs.SCHEMA_VERSION, "goals": gs.SCHEMA_VERSION},
+        "schema_versions": {VECTORS.name: VECTORS.schema_version, GOALS.name: GOALS.schema_version},
         "data_hashes": info.hashes,
         "val_data_hashes": val.hashes if val else None,
         "data_dir": str(info.data_dir),

@@ -19,11 +19,11 @@ import numpy as np
 import torch
 
 from dtnt_pipeline import __version__
+from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import config_dict, file_sha256
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
-from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, encoder_inputs, head_loss, set_loss
 from dtnt_pipeline.model.setpred_checkpoint import (
     SETPRED_FORMAT,
     SETPRED_FORMAT_VERSION,
@@ -31,6 +31,7 @@ from dtnt_pipeline.model.setpred_checkpoint import (
     load_payload,
     read_setpred_checkpoint,
 )
+from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs, head_loss, set_loss
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.runtime.distributed import (
     SINGLE,
@@ -42,10 +43,10 @@ from dtnt_pipeline.runtime.distributed import (
 )
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
-from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
-from dtnt_pipeline.train.stage1 import TrainResult
+from dtnt_pipeline.train.stage1_trainer import TrainResult
+from dtnt_pipeline.workdir import WorkDir
 
 
 def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, data: HeatmapDataset) -> None:
@@ -53,7 +54,7 @@ def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, 
         raise StageError(f"--label-source must be one of {LABEL_SOURCES}, got {config.label_source!r}")
     if config.label_source != "offline" or data.labels is None:
         return
-    stored = (read_manifest(data.data_dir / "pseudo_labels") or {}).get("config", {})
+    stored = (read_manifest(WorkDir(data.data_dir).pseudo_labels) or {}).get("config", {})
     if stored.get("k", model_config.k) != model_config.k:
         raise StageError(f"the pseudo-labels hold sets of {stored['k']} goals, --k is {model_config.k}")
     if stored.get("mr_weight", config.mr_weight) != config.mr_weight:

@@ -8,7 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
-from dtnt_pipeline.cli.train import write_loss_curves
+from dtnt_pipeline.cli.train_stage1 import write_loss_curves
 from dtnt_pipeline.train import LABEL_SOURCES
 
 _DIR = click.Path(file_okay=False, path_type=Path)
@@ -84,10 +84,10 @@ def train_setpred_command(
     Under torchrun (e.g. torchrun --nproc-per-node 2 -m dtnt_pipeline train-setpred ...) the processes train one
     model data-parallel; --batch-size stays the global batch.
     """
-    from dtnt_pipeline.model.setpred import SetPredictorConfig
+    from dtnt_pipeline.model.setpred_net import SetPredictorConfig
     from dtnt_pipeline.runtime.distributed import from_environment
     from dtnt_pipeline.train.configs import SetpredTrainConfig
-    from dtnt_pipeline.train.setpred import train_setpred
+    from dtnt_pipeline.train.setpred_trainer import train_setpred
 
     config = SetpredTrainConfig(
         epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,

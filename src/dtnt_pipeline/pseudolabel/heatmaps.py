@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.runtime.device import torch_threads
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.workdir import WorkDir
 
-STAGE_DIR = "heatmaps"
+STAGE_DIR = H.STAGE
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ def _rows(sample_ids: list[str], heatmaps: list[tuple[np.ndarray, np.ndarray]], 
 
 def process_shard(task: ShardTask) -> ShardOutput:
     """Heatmaps of every sample of one (vectors, goals) shard pair."""
-    from dtnt_pipeline.dataset.pairs import GOALS_DIR, VECTORS_DIR, read_pair
+    from dtnt_pipeline.dataset.pairs import read_pair
     from dtnt_pipeline.model.batch import collate
     from dtnt_pipeline.model.inference import heatmap_tensors
 
@@ -70,8 +71,8 @@ def process_shard(task: ShardTask) -> ShardOutput:
     with torch_threads(config.threads_per_worker):
         model = _model(config.checkpoint, config.checkpoint_sha256, config.device)
         for name in task.units:
-            vectors, goals = read_pair(Path(config.data_dir) / VECTORS_DIR / name,
-                                       Path(config.data_dir) / GOALS_DIR / name)  # fmt: skip
+            work = WorkDir(config.data_dir)
+            vectors, goals = read_pair(work.vectors / name, work.goals / name)
             for start in range(0, vectors.num_rows, config.batch_size):
                 batch = collate(vectors.slice(start, config.batch_size), goals.slice(start, config.batch_size),
                                 model.config.future_steps, model.config.layout).to(config.device)  # fmt: skip
@@ -107,7 +108,7 @@ def heatmaps_stage(
     run = StageRun(
         stage=H.STAGE,
         schema_version=H.SCHEMA_VERSION,
-        out_dir=data_dir / STAGE_DIR,
+        out_dir=WorkDir(data_dir).heatmaps,
         units=[vectors.name for vectors, _ in info.pairs],
         process=process_shard,
         config=config,

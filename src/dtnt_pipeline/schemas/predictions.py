@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow as pa
 
 SCHEMA_VERSION = 1
+STAGE = "predictions"  # the folder of `dtnt ablation` (OUT/predictions/<selector>.parquet)
 
 SAMPLE_ID = "sample_id"
 SCENARIO_ID = "scenario_id"

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dtnt_pipeline.evaluation.nms import nms_select_batch
-from dtnt_pipeline.model.setpred import GoalSetPredictor
+from dtnt_pipeline.model.setpred_net import GoalSetPredictor
 from dtnt_pipeline.optimize import optimize_goal_set
-from dtnt_pipeline.optimize.pseudo_label import sample_seed
+from dtnt_pipeline.predict.nms import nms_select_batch
+from dtnt_pipeline.pseudolabel.goal_sets import sample_seed
 
 SELECTORS = ("setpred", "optimize", "nms")
 

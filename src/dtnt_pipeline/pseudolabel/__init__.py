@@ -1,0 +1,2 @@
+"""The `dtnt pseudo-label` stage: stage-1 heatmaps (WORK/heatmaps) and their optimised goal sets
+(WORK/pseudo_labels)."""
