@@ -30,7 +30,8 @@ from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, vector_pol
 from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, goals_table, iter_samples, sample_goals
 from dtnt_pipeline.io.manifest import read_table
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 
 
@@ -52,7 +53,7 @@ def load_samples(real: Path, fmt: str = "argoverse1") -> tuple[pa.Table, list[Sa
             config = PreprocessConfig(format=fmt, inputs=(str(av1),), map_dir=str(av1 / "map_files"))
         else:
             config = PreprocessConfig(format=fmt, inputs=(str(real),))
-        preprocess(config, Path(tmp), progress=False)
+        run_preprocess(config, Path(tmp), RunOptions(progress=False))
         table = read_table(WorkDir(tmp).vectors)
     return table, list(iter_samples(table))
 

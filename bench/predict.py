@@ -32,7 +32,8 @@ import pyarrow.parquet as pq
 import torch
 
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
-from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
+from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, stage1_from_payload
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
@@ -42,7 +43,7 @@ from dtnt_pipeline.predict.selectors import Selector, select_goals
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.stage1_trainer import train_stage1
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 
 CPU = torch.device("cpu")
 
@@ -59,9 +60,12 @@ def default_real_samples() -> Path:
 def build_work(real: Path, work: Path) -> None:
     """WORK/vectors + WORK/goals of the real Argoverse 1 samples."""
     av1 = real / "argoverse1"
-    preprocess(PreprocessConfig(format="argoverse1", inputs=(str(av1),), map_dir=str(av1 / "map_files")), work,
-               progress=False)  # fmt: skip
-    sample_goals_stage(GoalConfig(), work, progress=False)
+    run_preprocess(
+        PreprocessConfig(format="argoverse1", inputs=(str(av1),), map_dir=str(av1 / "map_files")),
+        work,
+        RunOptions(progress=False),
+    )
+    run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
 
 
 def load_rows(work: Path) -> tuple[pa.Table, pa.Table, dict[str, tuple[float, float, float]]]:

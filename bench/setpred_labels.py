@@ -27,12 +27,13 @@ import torch
 from dtnt_pipeline.dataset.heatmap_sets import open_heatmaps
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
 from dtnt_pipeline.predict.nms import nms_select
-from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, pseudo_label
+from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig
@@ -63,7 +64,7 @@ def write_heatmaps(work: Path, count: int, seed: int, shard_size: int = 256) -> 
     run = StageRun(stage=H.STAGE, schema_version=H.SCHEMA_VERSION, out_dir=WorkDir(work).heatmaps, units=units,
                    process=_read_unit, config={"bench": "setpred_labels", "seed": seed}, schema=H.ARROW_SCHEMA,
                    shard_size=1, input_fingerprint=f"synthetic-{count}-{seed}")  # fmt: skip
-    run_stage(run, progress=False)
+    run_stage(run, RunOptions(progress=False))
     return maps
 
 
@@ -101,8 +102,16 @@ def main() -> None:
         write_heatmaps(base / "train", args.train, seed=0)
         val_maps = write_heatmaps(base / "val", args.val, seed=1)
         for work in (base / "train", base / "val"):
-            pseudo_label(PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), mr_weight=args.mr_weight,
-                                           time_ms=None, max_evals=args.max_evals), work, progress=False)  # fmt: skip
+            run_pseudo_labels(
+                PseudoLabelConfig(
+                    heatmaps_dir=str(WorkDir(work).heatmaps),
+                    mr_weight=args.mr_weight,
+                    time_ms=None,
+                    max_evals=args.max_evals,
+                ),
+                work,
+                RunOptions(progress=False),
+            )
         print(f"data and offline labels: {time.perf_counter() - start:.0f} s")
         stage1 = base / "stage1.pt"
         tiny = Stage1Config(hidden=8)

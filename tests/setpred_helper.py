@@ -8,8 +8,9 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
-from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, pseudo_label
+from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.workdir import WorkDir
 
@@ -69,7 +70,7 @@ def write_heatmaps(work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]
         shard_size=1,
         input_fingerprint=f"test-{len(heatmaps)}",
     )
-    run_stage(run, progress=False)
+    run_stage(run, RunOptions(progress=False))
     return WorkDir(work).heatmaps
 
 
@@ -85,16 +86,16 @@ def write_pseudo_labels(work: Path, *, k: int = 6, mr_weight: float = 1.0, max_e
     """WORK/pseudo_labels/ by the offline optimiser (evaluation budget, so reproducible)."""
     config = PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), k=k, mr_weight=mr_weight,
                                time_ms=None, max_evals=max_evals)  # fmt: skip
-    pseudo_label(config, Path(work), progress=False)
+    run_pseudo_labels(config, Path(work), RunOptions(progress=False))
     return WorkDir(work).pseudo_labels
 
 
 def stage1_heatmaps(work: Path, checkpoint: Path) -> Path:
     """WORK/heatmaps/ by the heatmaps stage of `dtnt pseudo-label` (stage 1 over WORK/vectors + goals)."""
     from dtnt_pipeline.hashing import file_sha256
-    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, heatmaps_stage
+    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
 
     config = HeatmapConfig(checkpoint=str(checkpoint), checkpoint_sha256=file_sha256(Path(checkpoint)),
                            data_dir=str(work), min_prob=MIN_PROB, batch_size=16, device="cpu")  # fmt: skip
-    heatmaps_stage(config, progress=False)
+    run_heatmaps(config, RunOptions(progress=False))
     return WorkDir(work).heatmaps

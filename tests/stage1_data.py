@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
+from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 
 
@@ -24,6 +25,6 @@ def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None,
         map_dir=str(av1_dir / "map_files"),
         shard_size=shard_size,
     )
-    preprocess(config, work, progress=False)
-    sample_goals_stage(GoalConfig(), work, progress=False)
+    run_preprocess(config, work, RunOptions(progress=False))
+    run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     return work

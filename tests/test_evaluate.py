@@ -11,9 +11,10 @@ import pytest
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import invoke
 
@@ -22,7 +23,7 @@ from tests.helpers import invoke
 def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("eval")
     inputs = (str(av1_dir / "forecasting_sample"),)
-    preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, progress=False)
+    run_preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, RunOptions(progress=False))
     return out
 
 

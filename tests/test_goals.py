@@ -23,12 +23,13 @@ from dtnt_pipeline.goals import grid_search, lattice, ragged, rasterise
 from dtnt_pipeline.goals.labels import endpoint, in_rings, sample_labels
 from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, lanes_from_polylines
 from dtnt_pipeline.goals.lattice import goal_candidates
-from dtnt_pipeline.goals.run import GoalConfig, SampleInput, iter_samples, sample_goals, sample_goals_stage
+from dtnt_pipeline.goals.run import GoalConfig, SampleInput, iter_samples, run_sample_goals, sample_goals
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, read_table
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import VECTORS, WorkDir
 
 RADIUS = 3.0
@@ -44,7 +45,7 @@ def av1_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
     config = PreprocessConfig(
         format="argoverse1", inputs=(str(av1_dir),), map_dir=str(av1_dir / "map_files"), shard_size=16
     )
-    result = preprocess(config, work, progress=False)
+    result = run_preprocess(config, work, RunOptions(progress=False))
     assert result.num_rows > 0
     return work
 
@@ -64,7 +65,7 @@ def av1_samples(av1_table: pa.Table) -> list[SampleInput]:
 @pytest.fixture(scope="session")
 def av1_goals(av1_work: Path) -> pa.Table:
     """The goals stage output (default config) of the real samples."""
-    result = sample_goals_stage(GoalConfig(), av1_work, progress=False)
+    result = run_sample_goals(GoalConfig(), av1_work, RunOptions(progress=False))
     assert result.num_skipped == 0
     return read_table(WorkDir(av1_work).goals)
 
@@ -416,7 +417,7 @@ def test_no_lane_and_no_goal_samples_give_error_records(av1_work: Path, av1_tabl
     rows[2] = tiny
     rows[3][vs.TARGET_FUTURE_VALID] = [False] * len(rows[3][vs.TARGET_FUTURE_VALID])
     _write_vectors_shard(work, rows)
-    result = sample_goals_stage(GoalConfig(radius_m=0.3), work, progress=False)
+    result = run_sample_goals(GoalConfig(radius_m=0.3), work, RunOptions(progress=False))
     assert (result.num_inputs, result.num_rows, result.num_skipped) == (4, 2, 2)
     errors = [json.loads(line) for line in (WorkDir(work).goals / "errors.jsonl").read_text().splitlines()]
     assert [(e["kind"], e["sample_id"], e["skipped"]) for e in errors] == [
@@ -434,17 +435,17 @@ def test_no_lane_and_no_goal_samples_give_error_records(av1_work: Path, av1_tabl
 def test_resume_and_overwrite(av1_work: Path, tmp_path: Path) -> None:
     """A second run reuses committed shards; a lost shard is redone; a new config needs --overwrite."""
     work = _fresh_work(av1_work, tmp_path)
-    first = sample_goals_stage(GoalConfig(), work, progress=False)
+    first = run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     assert first.num_shards == 3 and first.num_shards_reused == 0
     shard = WorkDir(work).goals / "part-00001.parquet"
     stamp = (WorkDir(work).goals / "part-00000.parquet").stat().st_mtime_ns
     shard.unlink()
-    again = sample_goals_stage(GoalConfig(), work, progress=False)
+    again = run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     assert again.num_shards_reused == 2 and again.num_rows == first.num_rows and shard.exists()
     assert (WorkDir(work).goals / "part-00000.parquet").stat().st_mtime_ns == stamp
     with pytest.raises(StageError, match="different configuration"):
-        sample_goals_stage(GoalConfig(spacing_m=2.0), work, progress=False)
-    new = sample_goals_stage(GoalConfig(spacing_m=2.0), work, overwrite=True, progress=False)
+        run_sample_goals(GoalConfig(spacing_m=2.0), work, RunOptions(progress=False))
+    new = run_sample_goals(GoalConfig(spacing_m=2.0), work, RunOptions(overwrite=True, progress=False))
     assert new.num_shards_reused == 0
     manifest = read_manifest(WorkDir(work).goals)
     assert manifest is not None and manifest["config"]["spacing_m"] == 2.0 and manifest["complete"]
@@ -461,16 +462,16 @@ def test_upstream_checks(av1_work: Path, tmp_path: Path) -> None:
     good = json.loads(path.read_text())
     path.write_text(json.dumps({**good, "schema_version": vs.SCHEMA_VERSION + 1}))
     with pytest.raises(StageError, match="schema version"):
-        sample_goals_stage(GoalConfig(), work, progress=False)
+        run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     path.write_text(json.dumps({**good, "complete": False}))
     with pytest.raises(StageError, match="incomplete"):
-        sample_goals_stage(GoalConfig(), work, progress=False)
+        run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     path.write_text(json.dumps(good))
     (WorkDir(work).vectors / "part-00001.parquet").unlink()
     with pytest.raises(StageError, match="gaps"):
-        sample_goals_stage(GoalConfig(), work, progress=False)
+        run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     with pytest.raises(StageError, match="no manifest"):
-        sample_goals_stage(GoalConfig(), tmp_path / "nowhere", progress=False)
+        run_sample_goals(GoalConfig(), tmp_path / "nowhere", RunOptions(progress=False))
 
 
 def test_cli_end_to_end(av1_work: Path, av1_table: pa.Table, tmp_path: Path) -> None:

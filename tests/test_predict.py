@@ -23,6 +23,7 @@ from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.loss import completion_error
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
+from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.run import (
     BatchPrediction,
     PredictConfig,
@@ -248,7 +249,12 @@ def _truth_file(work: Path, path: Path) -> Path:
 
 def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
     truth = _truth_file(work, tmp_path / "truth.parquet")
-    config = AblationConfig(nms_thresholds_m=(1.0, 2.0, 3.0), time_ms=None, max_evals=100, batch_size=16, device="cpu")
+    config = AblationConfig(
+        nms_thresholds_m=(1.0, 2.0, 3.0),
+        optimizer=OptimizerSettings(time_ms=None, max_evals=100),
+        batch_size=16,
+        device="cpu",
+    )
     payload = run_ablation(work, runs["setpred"], tmp_path / "abl", config, truth)
     methods = [r["method"] for r in payload["rows"]]
     assert methods == ["NMS (threshold best for minFDE)", "NMS (threshold best for MR)",

@@ -12,10 +12,11 @@ import shapely
 
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.errors_log import read_errors
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.frame import estimate_heading
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import stage_rows
 
@@ -24,7 +25,7 @@ from tests.helpers import stage_rows
 def av1_work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("av1")
     config = PreprocessConfig(format="argoverse1", inputs=(str(av1_dir),), map_dir=str(av1_dir / "map_files"))
-    result = preprocess(config, work, progress=False)
+    result = run_preprocess(config, work, RunOptions(progress=False))
     assert result.num_skipped == 0
     return work
 

@@ -12,8 +12,9 @@ import pytest
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.errors_log import read_errors
 from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import shard_path
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import invoke, same_table, stage_rows
 
@@ -32,7 +33,7 @@ def _raw(av1_dir: Path) -> pd.DataFrame:
 
 def _run(inputs: Path, maps: Path, work: Path) -> tuple[set[str], list[dict]]:
     config = PreprocessConfig(format="argoverse1", inputs=(str(inputs),), map_dir=str(maps))
-    preprocess(config, work, progress=False)
+    run_preprocess(config, work, RunOptions(progress=False))
     ids = set(stage_rows(WorkDir(work).vectors).column("scenario_id").to_pylist())
     return ids, read_errors(WorkDir(work).vectors / "errors.jsonl")
 
@@ -150,8 +151,8 @@ def _config(av1_dir: Path, shard_size: int = 7) -> PreprocessConfig:
 
 
 def test_two_workers_equal_one(av1_dir: Path, tmp_path: Path) -> None:
-    preprocess(_config(av1_dir), tmp_path / "serial", progress=False)
-    preprocess(_config(av1_dir), tmp_path / "parallel", executor=LocalExecutor(2), progress=False)
+    run_preprocess(_config(av1_dir), tmp_path / "serial", RunOptions(progress=False))
+    run_preprocess(_config(av1_dir), tmp_path / "parallel", RunOptions(executor=LocalExecutor(2), progress=False))
     serial = stage_rows(WorkDir(tmp_path / "serial").vectors)
     parallel = stage_rows(WorkDir(tmp_path / "parallel").vectors)
     assert serial.num_rows == 43 and same_table(serial, parallel)
@@ -163,7 +164,7 @@ def test_two_workers_equal_one(av1_dir: Path, tmp_path: Path) -> None:
 
 def test_interrupted_run_resumes_to_the_same_result(av1_dir: Path, tmp_path: Path) -> None:
     work = tmp_path / "work"
-    full = preprocess(_config(av1_dir), work, progress=False)
+    full = run_preprocess(_config(av1_dir), work, RunOptions(progress=False))
     reference = stage_rows(WorkDir(work).vectors)
     out = WorkDir(work).vectors
     # simulate a crash: two shards missing, a half-written temp file, an incomplete manifest
@@ -173,17 +174,17 @@ def test_interrupted_run_resumes_to_the_same_result(av1_dir: Path, tmp_path: Pat
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["complete"] = False
     (out / "manifest.json").write_text(json.dumps(manifest))
-    resumed = preprocess(_config(av1_dir), work, progress=False)
+    resumed = run_preprocess(_config(av1_dir), work, RunOptions(progress=False))
     assert resumed.num_shards_reused == full.num_shards - 2
     assert same_table(stage_rows(out), reference)
     assert json.loads((out / "manifest.json").read_text())["complete"]
 
 
 def test_changed_config_is_refused_without_overwrite(av1_dir: Path, tmp_path: Path) -> None:
-    preprocess(_config(av1_dir), tmp_path, progress=False)
+    run_preprocess(_config(av1_dir), tmp_path, RunOptions(progress=False))
     with pytest.raises(StageError, match="--overwrite"):
-        preprocess(_config(av1_dir, shard_size=11), tmp_path, progress=False)
-    result = preprocess(_config(av1_dir, shard_size=11), tmp_path, overwrite=True, progress=False)
+        run_preprocess(_config(av1_dir, shard_size=11), tmp_path, RunOptions(progress=False))
+    result = run_preprocess(_config(av1_dir, shard_size=11), tmp_path, RunOptions(overwrite=True, progress=False))
     assert result.num_shards == 4 and not shard_path(WorkDir(tmp_path).vectors, 5).exists()
 
 

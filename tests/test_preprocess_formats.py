@@ -10,17 +10,18 @@ import pyarrow as pa
 import shapely
 
 from dtnt_pipeline.io.arrow import row_array
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors import to_world
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import stage_rows
 
 
 def _run(fmt: str, path: Path, work: Path) -> pa.Table:
-    result = preprocess(PreprocessConfig(format=fmt, inputs=(str(path),)), work, progress=False)
+    result = run_preprocess(PreprocessConfig(format=fmt, inputs=(str(path),)), work, RunOptions(progress=False))
     assert result.num_skipped == 0
     return stage_rows(WorkDir(work).vectors)
 

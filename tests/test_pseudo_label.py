@@ -9,11 +9,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
+from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.manifest import read_manifest
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 from tests.helpers import invoke, same_table, stage_rows
 
@@ -23,9 +24,12 @@ def trained(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Pa
     """(work dir with vectors + goals of 12 real samples in 3 shards, a 1-epoch stage-1 checkpoint)."""
     base = tmp_path_factory.mktemp("pl")
     csvs = tuple(str(p) for p in sorted((av1_dir / "train_like").glob("*.csv"))[:12])
-    preprocess(PreprocessConfig("argoverse1", csvs, str(av1_dir / "map_files"), shard_size=4), base / "work",
-               progress=False)  # fmt: skip
-    sample_goals_stage(GoalConfig(), base / "work", progress=False)
+    run_preprocess(
+        PreprocessConfig("argoverse1", csvs, str(av1_dir / "map_files"), shard_size=4),
+        base / "work",
+        RunOptions(progress=False),
+    )
+    run_sample_goals(GoalConfig(), base / "work", RunOptions(progress=False))
     code, out = invoke(["train-stage1", "--data", str(base / "work"), "--out", str(base / "run"), "--epochs", "1",
                         "--hidden", "16", "--batch-size", "4", "--device", "cpu"])  # fmt: skip
     assert code == 0, out

@@ -22,10 +22,11 @@ from dtnt_pipeline.io import atomic
 from dtnt_pipeline.io.atomic import temp_path, write_json_atomic
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.manifest import read_manifest, read_partial_manifests
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, shard_path
 from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.vectors import run as vectors_run
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess, process_shard
+from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard, run_preprocess
 from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
 from tests.helpers import invoke, same_table, stage_rows
 
@@ -52,7 +53,7 @@ def _cli(av1_dir: Path, work: Path, *extra: str) -> tuple[int, str]:
 def reference(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """`vectors/` of one uninterrupted serial run: what every other way of running must reproduce."""
     work = tmp_path_factory.mktemp("reference")
-    result = preprocess(_config(av1_dir), work, progress=False)
+    result = run_preprocess(_config(av1_dir), work, RunOptions(progress=False))
     assert result.num_rows == 43 and result.num_shards == NUM_SHARDS
     return WorkDir(work).vectors
 
@@ -95,14 +96,14 @@ def test_dask_local_cluster_gives_the_same_shards(
     )
     with cluster:
         executor = DaskExecutor(cluster.scheduler_address)
-        result = preprocess(_config(av1_dir), tmp_path / "work", executor=executor, progress=False)
+        result = run_preprocess(_config(av1_dir), tmp_path / "work", RunOptions(executor=executor, progress=False))
         assert result.num_rows == 43 and result.num_shards == NUM_SHARDS
         _assert_same_output(WorkDir(tmp_path / "work").vectors, reference)
         # errors are per task: a worker's full disk comes back as that task's StageError (the workers are threads
         # of this process here, so the patched writer reaches them)
         monkeypatch.setattr(atomic.pq, "write_table", _disk_full_at_shard_2(atomic.pq.write_table))
         with pytest.raises(StageError, match="No space left on device"):
-            preprocess(_config(av1_dir), tmp_path / "full", executor=executor, progress=False)
+            run_preprocess(_config(av1_dir), tmp_path / "full", RunOptions(executor=executor, progress=False))
     assert not shard_path(WorkDir(tmp_path / "full").vectors, 2).exists()
 
 

@@ -15,6 +15,7 @@ import pytest
 from scipy import stats as scipy_stats
 
 from dtnt_pipeline.io.arrow import row_array
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.argoverse1_map import find_city_maps
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
@@ -29,7 +30,7 @@ from dtnt_pipeline.synth.simulate import observe
 from dtnt_pipeline.synth.sites import make_site, scenario_rng
 from dtnt_pipeline.synth.stats import summarise
 from dtnt_pipeline.vectors import to_world
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.helpers import invoke, stage_rows
 
@@ -160,7 +161,7 @@ def test_preprocess_round_trip(fmt: str, synth_sets: dict[str, Path], tmp_path: 
     config = PreprocessConfig(
         format=fmt, inputs=inputs, map_dir=str(out / "map_files") if fmt == "argoverse1" else None
     )
-    result = preprocess(config, tmp_path, progress=False)
+    result = run_preprocess(config, tmp_path, RunOptions(progress=False))
     assert result.num_skipped == 0 and result.num_warnings == 0
     table = stage_rows(WorkDir(tmp_path).vectors)
     truth = _truth(out)

@@ -14,11 +14,12 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.schemas import goals as G
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
-from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.viz import figures, load, scene
 from dtnt_pipeline.workdir import GOALS, WorkDir
 from tests.helpers import invoke
@@ -78,7 +79,7 @@ def _write_predictions(work: Path, selector: str) -> Path:
 def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("viz")
     inputs = (str(av1_dir / "forecasting_sample"),)
-    preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, progress=False)
+    run_preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, RunOptions(progress=False))
     _write_heatmaps(out)
     for selector in OFFSETS:
         _write_predictions(out, selector)

@@ -3,19 +3,23 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import click
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import StageResult
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
 def run_options(func: F) -> F:
-    """--workers, --overwrite, --max-error-rate, --fail-fast, --executor, --scheduler, sharding, --shard-size."""
+    """--workers, --overwrite, --max-error-rate, --fail-fast, --executor, --scheduler, --shard-index, --num-shards,
+    passed to the command as one `options: RunOptions` (its executor built here, once)."""
     options = [
         click.option(
             "--workers",
@@ -54,9 +58,31 @@ def run_options(func: F) -> F:
             help="Number of independent jobs the stage is split into (with --shard-index).",
         ),
     ]
+
+    @functools.wraps(func)
+    def command(*args: Any, **kwargs: Any) -> Any:
+        return func(*args, options=build_run_options(kwargs), **kwargs)
+
     for option in reversed(options):
-        func = option(func)
-    return func
+        command = option(command)
+    return command  # type: ignore[return-value]
+
+
+def build_run_options(kwargs: dict[str, Any]) -> RunOptions:
+    """Pop the shared run options out of a command's keyword arguments into a RunOptions."""
+    workers = kwargs.pop("workers")
+    executor, scheduler = kwargs.pop("executor"), kwargs.pop("scheduler")
+    with stage_errors():
+        pool = make_executor(executor, workers, scheduler)
+    return RunOptions(
+        executor=pool,
+        overwrite=kwargs.pop("overwrite"),
+        fail_fast=kwargs.pop("fail_fast"),
+        shard_index=kwargs.pop("shard_index"),
+        num_shards=kwargs.pop("num_shards"),
+        workers=workers,
+        max_error_rate=kwargs.pop("max_error_rate"),
+    )
 
 
 def report(result: StageResult, max_error_rate: float, noun: str = "samples") -> None:

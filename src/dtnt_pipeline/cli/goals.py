@@ -8,8 +8,8 @@ import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.goals.lattice import REGIONS
-from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
-from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
+from dtnt_pipeline.io.options import RunOptions
 
 
 @click.command("sample-goals")
@@ -49,14 +49,7 @@ def sample_goals(
     spacing_m: float,
     radius_m: float,
     region: str,
-    workers: int,
-    overwrite: bool,
-    max_error_rate: float,
-    fail_fast: bool,
-    executor: str,
-    scheduler: str | None,
-    shard_index: int | None,
-    num_shards: int | None,
+    options: RunOptions,
 ) -> None:
     """Dense goal candidates near the lanes of every sample, with goal and lane labels, to DATA/goals/.
 
@@ -66,13 +59,9 @@ def sample_goals(
     """
     with stage_errors():
         config = GoalConfig(spacing_m=spacing_m, radius_m=radius_m, region=region)
-        result = sample_goals_stage(
+        result = run_sample_goals(
             config,
             data_dir,
-            executor=make_executor(executor, workers, scheduler),
-            overwrite=overwrite,
-            fail_fast=fail_fast,
-            shard_index=shard_index,
-            num_shards=num_shards,
+            options,
         )
-    report(result, max_error_rate)
+    report(result, options.max_error_rate)

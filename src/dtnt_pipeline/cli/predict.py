@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS, OptimizerSettings
 
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -20,7 +21,7 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--out", "out_path", required=True, type=_FILE, help="predictions.parquet to write.")
 @click.option("--selector", type=click.Choice(["setpred", "optimize", "nms"]), default="setpred", show_default=True)
 @click.option("--k", type=click.IntRange(min=1), default=None, help="Goals per sample [default: the model's, or 6].")
-@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
+@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_TIME_MS, show_default=True,
               help="optimize: time budget per sample.")  # fmt: skip
 @click.option("--mr-weight", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
@@ -72,7 +73,7 @@ def predict(
               help="Directory for ablation.md, ablation.json and predictions/.")  # fmt: skip
 @click.option("--truth", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="truth.parquet from `dtnt synth`: expected MR / minFDE over the true distribution.")  # fmt: skip
-@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
+@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_TIME_MS, show_default=True,
               help="Optimiser time budget per sample.")  # fmt: skip
 @click.option("--nms-thresholds-m", default="1.0,1.5,2.0,2.5,3.0,3.5,4.0", show_default=True,
               help="Comma-separated NMS thresholds of the sweep.")  # fmt: skip
@@ -95,8 +96,8 @@ def ablation(
         thresholds = tuple(float(t) for t in nms_thresholds_m.split(",") if t.strip())
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--nms-thresholds-m") from exc
-    config = AblationConfig(nms_thresholds_m=thresholds, time_ms=time_ms, seed=seed, batch_size=batch_size,
-                            device=device)  # fmt: skip
+    config = AblationConfig(nms_thresholds_m=thresholds, optimizer=OptimizerSettings(time_ms=time_ms, seed=seed),
+                            batch_size=batch_size, device=device)  # fmt: skip
     with stage_errors():
         payload = run_ablation(data_dir, checkpoint, out_dir, config, truth)
     click.echo((out_dir / "ablation.md").read_text())

@@ -8,10 +8,9 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
-from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import FORMATS
-from dtnt_pipeline.vectors.run import PreprocessConfig
-from dtnt_pipeline.vectors.run import preprocess as run_preprocess
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 
 
 @click.command()
@@ -59,14 +58,7 @@ def preprocess(
     data_dir: Path,
     window_m: float,
     shard_size: int,
-    workers: int,
-    overwrite: bool,
-    max_error_rate: float,
-    fail_fast: bool,
-    executor: str,
-    scheduler: str | None,
-    shard_index: int | None,
-    num_shards: int | None,
+    options: RunOptions,
 ) -> None:
     """Read raw scenarios, normalise them and write VectorNet vectors to DATA/vectors/.
 
@@ -85,10 +77,6 @@ def preprocess(
         result = run_preprocess(
             config,
             data_dir,
-            executor=make_executor(executor, workers, scheduler),
-            overwrite=overwrite,
-            fail_fast=fail_fast,
-            shard_index=shard_index,
-            num_shards=num_shards,
+            options,
         )
-    report(result, max_error_rate)
+    report(result, options.max_error_rate)

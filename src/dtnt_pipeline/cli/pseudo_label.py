@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS
 
 
 @click.command("pseudo-label")
@@ -29,7 +32,7 @@ from dtnt_pipeline.io.executor import make_executor
     "--time-ms",
     type=click.FloatRange(min=0.0, min_open=True),
     default=None,
-    help="Optimiser wall-clock budget per sample [default: 100, or none when --max-evals is given].",
+    help=f"Optimiser wall-clock budget per sample [default: {DEFAULT_TIME_MS:g}, or none when --max-evals is given].",
 )
 @click.option(
     "--max-evals",
@@ -59,8 +62,7 @@ from dtnt_pipeline.io.executor import make_executor
 @run_options
 def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_evals: int | None, mr_weight: float,
                  k: int, method: str, miss_threshold_m: float, seed: int, device: str, batch_size: int,
-                 workers: int, overwrite: bool, max_error_rate: float, fail_fast: bool, executor: str,
-                 scheduler: str | None, shard_index: int | None, num_shards: int | None) -> None:  # fmt: skip
+                 options: RunOptions) -> None:  # fmt: skip
     """Stage-1 heatmaps (DATA/heatmaps/) and the offline optimiser's goal sets (DATA/pseudo_labels/).
 
     \b
@@ -71,25 +73,22 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
     import torch
 
     from dtnt_pipeline.hashing import file_sha256
-    from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig
-    from dtnt_pipeline.pseudolabel.goal_sets import pseudo_label as run_pseudo_label
-    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, heatmaps_stage
+    from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
+    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
     from dtnt_pipeline.runtime.device import threads_per_worker
 
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    budget = time_ms if time_ms is not None or max_evals is not None else 100.0
-    pool = make_executor(executor, workers, scheduler)
+    budget = time_ms if time_ms is not None or max_evals is not None else DEFAULT_TIME_MS
     with stage_errors():
         heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
                                  data_dir=os.path.abspath(data_dir), batch_size=batch_size, device=device,
-                                 threads_per_worker=threads_per_worker(workers))  # fmt: skip
-        heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if device == "cuda" else pool,
-                              overwrite=overwrite, shard_index=shard_index, num_shards=num_shards)  # fmt: skip
-        report(heat, max_error_rate, noun="heatmaps")
+                                 threads_per_worker=threads_per_worker(options.workers))  # fmt: skip
+        heat_options = replace(options, executor=make_executor("local", 1)) if device == "cuda" else options
+        heat = run_heatmaps(heat_cfg, replace(heat_options, fail_fast=False))
+        report(heat, options.max_error_rate, noun="heatmaps")
         label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,
                                       mr_weight=mr_weight, time_ms=budget, max_evals=max_evals, seed=seed,
                                       method=method)  # fmt: skip
-        labels = run_pseudo_label(label_cfg, data_dir, executor=pool, overwrite=overwrite, fail_fast=fail_fast,
-                                  shard_index=shard_index, num_shards=num_shards)  # fmt: skip
-    report(labels, max_error_rate, noun="pseudo-labels")
+        labels = run_pseudo_labels(label_cfg, data_dir, options)
+    report(labels, options.max_error_rate, noun="pseudo-labels")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
+from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, prediction_table, to_world_frame
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import resolve_device
@@ -30,23 +31,22 @@ from dtnt_pipeline.workdir import WorkDir
 
 @dataclass(frozen=True)
 class AblationConfig:
-    """Sweep and budgets: NMS thresholds (metres), the optimiser's time (ms per sample) or evaluations."""
+    """Sweep and budgets: NMS thresholds (metres); the optimiser's settings (k, budget, seed; its mr_weight is
+    swept over 0 and 1)."""
 
     nms_thresholds_m: tuple[float, ...] = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
-    k: int = 6
-    time_ms: float | None = 100.0
-    max_evals: int | None = None
-    seed: int = 0
+    optimizer: OptimizerSettings = DEFAULT_SETTINGS
     batch_size: int = 64
     device: str = "auto"
 
 
 def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:
     """NMS at every threshold, the optimiser with both objectives, and the set predictor if there is one."""
-    budget = {"time_ms": config.time_ms, "max_evals": config.max_evals, "seed": config.seed}
-    selectors = [Selector("nms", k=config.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
-    selectors += [Selector("optimize", k=config.k, mr_weight=w, **budget) for w in (0.0, 1.0)]  # type: ignore[arg-type]
-    return selectors + ([Selector("setpred", k=config.k)] if has_setpred else [])
+    opt = config.optimizer
+    selectors = [Selector("nms", k=opt.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
+    budget = {f.name: getattr(opt, f.name) for f in fields(OptimizerSettings) if f.name != "mr_weight"}
+    selectors += [Selector("optimize", mr_weight=w, **budget) for w in (0.0, 1.0)]
+    return selectors + ([Selector("setpred", k=opt.k)] if has_setpred else [])
 
 
 def _file_name(selector: Selector) -> str:
@@ -147,5 +147,5 @@ def run_ablation(
     }  # fmt: skip
     write_json_atomic(out_dir / "ablation.json", payload)
     with open_atomic(out_dir / "ablation.md", "w") as handle:
-        handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.k})"))
+        handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.optimizer.k})"))
     return payload

@@ -25,6 +25,7 @@ from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
 from dtnt_pipeline.io.manifest import manifest_hash, shard_files
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import (
     SHARD_PATTERN,
     ShardOutput,
@@ -220,16 +221,10 @@ def input_fingerprint(vectors_dir: Path, manifest: dict[str, Any], units: list[s
     return stable_hash([manifest_hash(manifest), sizes])
 
 
-def sample_goals_stage(
+def run_sample_goals(
     config: GoalConfig,
     data_dir: Path,
-    *,
-    executor: Any = None,
-    overwrite: bool = False,
-    fail_fast: bool = False,
-    progress: bool | None = None,
-    shard_index: int | None = None,
-    num_shards: int | None = None,
+    options: RunOptions = DEFAULTS,
 ) -> StageResult:
     """Run `dtnt sample-goals` on `data_dir/vectors/` into `data_dir/goals/` and return the counts.
 
@@ -250,7 +245,7 @@ def sample_goals_stage(
         shard_size=config.shard_size,
         input_fingerprint=input_fingerprint(vectors_dir, manifest, units),
         upstream={vs.STAGE: manifest_hash(manifest)},
-        shard_index=shard_index,
-        num_shards=num_shards,
+        shard_index=options.shard_index,
+        num_shards=options.num_shards,
     )
-    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
+    return run_stage(run, options)

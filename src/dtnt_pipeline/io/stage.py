@@ -43,6 +43,7 @@ from dtnt_pipeline.io.errors_log import ERRORS_FILE
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
 from dtnt_pipeline.io.merge import merge_when_complete
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.progress import progress_bar
 from dtnt_pipeline.io.shards import (
     SHARD_PATTERN,
@@ -184,22 +185,16 @@ def plan_tasks(run: StageRun) -> list[ShardTask]:
     return tasks
 
 
-def run_stage(
-    run: StageRun,
-    *,
-    executor: Any = None,
-    overwrite: bool = False,
-    fail_fast: bool = False,
-    progress: bool | None = None,
-) -> StageResult:
+def run_stage(run: StageRun, options: RunOptions = DEFAULTS) -> StageResult:
     """Run (or resume) a stage, or one job of it; return its counts.
 
     Raises StageError on a mismatched existing output, an unwritable directory or a lost worker. With
-    fail_fast, the first skipped input raises StageError (shards already written stay valid).
-    progress: None shows a bar only on a terminal.
+    options.fail_fast, the first skipped input raises StageError (shards already written stay valid).
+    options.progress: None shows a bar only on a terminal. (The job split is `run.shard_index/num_shards`.)
     """
     start = time.perf_counter()
-    executor = executor or LocalExecutor(1)
+    executor = options.executor or LocalExecutor(1)
+    overwrite, fail_fast, progress = options.overwrite, options.fail_fast, options.progress
     config_hash = stable_hash(_config_payload(run))
     all_tasks = plan_tasks(run)
     _prepare_out_dir(run, overwrite, config_hash)

@@ -5,10 +5,36 @@ pseudo-labels), `expected_cost` (many sets at once, numpy), `prepare_heatmap`, a
 reference `exact_miss_optimum` (MILP). Knows heatmaps, nothing about models.
 """
 
-from dtnt_pipeline.optimize.api import METHODS, neighbourhood_search, optimize_goal_set
-from dtnt_pipeline.optimize.exact import ExactResult, exact_miss_optimum
-from dtnt_pipeline.optimize.objective import expected_cost, expected_errors, prepare_heatmap
-from dtnt_pipeline.optimize.result import GoalSetResult
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from dtnt_pipeline.optimize.api import METHODS, neighbourhood_search, optimize_goal_set
+    from dtnt_pipeline.optimize.exact import ExactResult, exact_miss_optimum
+    from dtnt_pipeline.optimize.objective import expected_cost, expected_errors, prepare_heatmap
+    from dtnt_pipeline.optimize.result import GoalSetResult
+
+# Loaded on first use (PEP 562), so that `optimize.settings` is importable without numba (the command line).
+_HOMES = {
+    "METHODS": "api",
+    "neighbourhood_search": "api",
+    "optimize_goal_set": "api",
+    "ExactResult": "exact",
+    "exact_miss_optimum": "exact",
+    "expected_cost": "objective",
+    "expected_errors": "objective",
+    "prepare_heatmap": "objective",
+    "GoalSetResult": "result",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_HOMES[name]}"), name)
+
 
 __all__ = [
     "METHODS",

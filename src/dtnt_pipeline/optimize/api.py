@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+from typing import Any
+
 import numpy as np
 
 from dtnt_pipeline.optimize import _rng
@@ -15,6 +18,7 @@ from dtnt_pipeline.optimize.objective import (
     validate_objective,
 )
 from dtnt_pipeline.optimize.result import GoalSetResult
+from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 
 METHODS = ("default", "hill-climb")
 
@@ -46,18 +50,10 @@ def _result(
 def optimize_goal_set(
     goals: np.ndarray,
     probs: np.ndarray,
+    settings: OptimizerSettings = DEFAULT_SETTINGS,
     *,
-    k: int = 6,
-    miss_threshold_m: float = 2.0,
-    mr_weight: float = 1.0,
-    time_ms: float | None = 100.0,
-    max_evals: int | None = None,
-    seed: int = 0,
-    method: str = "default",
-    min_prob: float = 1e-3,
-    subdivide: int = 3,
-    cell_size_m: float = 1.0,
     restarts: int = 8,
+    **overrides: Any,
 ) -> GoalSetResult:
     """A set of k goals minimising mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] under a heatmap.
 
@@ -70,18 +66,25 @@ def optimize_goal_set(
     method: "default" (see `default`) or "hill-climb" (the paper's Algorithm 1 with `restarts` restarts
     sharing the budget, see `hill_climb`). Returns a GoalSetResult with goals (k, 2) metres.
     ValueError on invalid input.
+
+    The settings are `settings` (optimize/settings.py) with any of its fields overridden by keyword
+    (`optimize_goal_set(goals, probs, k=3, max_evals=500, time_ms=None)`).
     """
-    budget = Budget(time_ms, max_evals)
+    s = replace(settings, **overrides) if overrides else settings
+    k, miss_threshold_m, mr_weight, method = s.k, s.miss_threshold_m, s.mr_weight, s.method
+    budget = Budget(s.time_ms, s.max_evals)
     validate_objective(k, miss_threshold_m, mr_weight)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    points, weights = prepare_heatmap(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
-    rng = np.random.default_rng(seed)
+    points, weights = prepare_heatmap(
+        goals, probs, min_prob=s.min_prob, subdivide=s.subdivide, cell_size_m=s.cell_size_m
+    )
+    rng = np.random.default_rng(s.seed)
     t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
     if k >= points.shape[0]:
         out = _every_point(points, weights, int(k))
     elif method == "default":
-        cells = cell_centres(points, int(subdivide))
+        cells = cell_centres(points, int(s.subdivide))
         out = default_goals(points, weights, k=int(k), t2=t2, mr=mr, budget=budget, rng=rng, cells=cells)
     else:
         out, _ = hill_climb(points, weights, k=int(k), budget=budget, rng=rng, t2=t2, mr=mr, restarts=restarts)

@@ -14,13 +14,14 @@ A sample with fewer than K usable goals (NMS) repeats its most probable goal wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
 
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor
 from dtnt_pipeline.optimize import optimize_goal_set
+from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.nms import nms_select_batch
 from dtnt_pipeline.pseudolabel.goal_sets import sample_seed
 
@@ -28,22 +29,23 @@ SELECTORS = ("setpred", "optimize", "nms")
 
 
 @dataclass(frozen=True)
-class Selector:
+class Selector(OptimizerSettings):
     """One goal-selection method and its settings.
 
-    name: "setpred" | "optimize" | "nms"; k: goals per set (setpred: the model's K); mr_weight, time_ms,
-    max_evals, seed: the optimiser's objective and budget (per sample); nms_threshold_m: NMS radius, metres;
-    radius_m: the radius of the goal probabilities (see the module docstring).
+    name: "setpred" | "optimize" | "nms"; k: goals per set (setpred: the model's K); the other fields of
+    OptimizerSettings (keyword-only): the optimiser's objective and budget (per sample; the seed is mixed with
+    the sample id); nms_threshold_m: NMS radius, metres; radius_m: the radius of the goal probabilities (see
+    the module docstring).
     """
 
     name: str
-    k: int = 6
-    mr_weight: float = 1.0
-    time_ms: float | None = 100.0
-    max_evals: int | None = None
-    seed: int = 0
     nms_threshold_m: float = 2.0
     radius_m: float = 2.0
+
+    @property
+    def optimizer(self) -> OptimizerSettings:
+        """The optimiser settings of this selector (for "optimize")."""
+        return OptimizerSettings(**{f.name: getattr(self, f.name) for f in fields(OptimizerSettings)})
 
     @property
     def label(self) -> str:
@@ -96,10 +98,7 @@ def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, t
     for b, sid in enumerate(heat.sample_ids):
         if not bool(heat.mask[b].any()):
             continue  # no goal: nothing to optimise (the predictor drops the sample)
-        result = optimize_goal_set(
-            *heat.numpy_sample(b), k=selector.k, mr_weight=selector.mr_weight, time_ms=selector.time_ms,
-            max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid),
-        )  # fmt: skip
+        result = optimize_goal_set(*heat.numpy_sample(b), selector.optimizer, seed=sample_seed(selector.seed, sid))
         out[b] = result.goals
     goals = torch.from_numpy(out).to(device=heat.goals.device, dtype=torch.float32)
     return goals, explained_mass(heat, goals, selector.radius_m)

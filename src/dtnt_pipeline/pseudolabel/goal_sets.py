@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,9 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import manifest_hash, shard_files
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.workdir import HEATMAPS, VECTORS, WorkDir
@@ -29,20 +31,11 @@ STAGE_DIR = PL.STAGE
 
 
 @dataclass(frozen=True)
-class PseudoLabelConfig:
-    """Optimiser settings (hashed into the manifest); time_ms=None with max_evals gives exact reproducibility."""
+class PseudoLabelConfig(OptimizerSettings):
+    """The heatmaps to label and the optimiser settings (all hashed into the manifest; the fields of
+    OptimizerSettings are keyword-only); time_ms=None with max_evals gives exact reproducibility."""
 
     heatmaps_dir: str
-    k: int = 6
-    miss_threshold_m: float = 2.0
-    mr_weight: float = 1.0
-    time_ms: float | None = 100.0
-    max_evals: int | None = None
-    seed: int = 0
-    method: str = "default"
-    min_prob: float = 1e-3
-    subdivide: int = 3
-    cell_size_m: float = 1.0
 
 
 def sample_seed(seed: int, sample_id: str) -> int:
@@ -54,12 +47,8 @@ def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs:
     from dtnt_pipeline.optimize import optimize_goal_set
 
     seed = sample_seed(config.seed, sid)
-    result = optimize_goal_set(
-        goals.astype(np.float64), probs.astype(np.float64), k=config.k, miss_threshold_m=config.miss_threshold_m,
-        mr_weight=config.mr_weight, time_ms=config.time_ms, max_evals=config.max_evals, seed=seed,
-        method=config.method, min_prob=config.min_prob, subdivide=config.subdivide,
-        cell_size_m=config.cell_size_m,
-    )  # fmt: skip
+    settings = OptimizerSettings(**{f.name: getattr(config, f.name) for f in fields(OptimizerSettings)})
+    result = optimize_goal_set(goals.astype(np.float64), probs.astype(np.float64), settings, seed=seed)
     return {
         PL.SAMPLE_ID: sid,
         PL.GOALS: np.asarray(result.goals, dtype=np.float32),
@@ -115,16 +104,10 @@ def process_shard(task: ShardTask) -> ShardOutput:
     return ShardOutput(table=rows_to_table(rows, PL.ARROW_SCHEMA), errors=errors, num_inputs=num_samples)
 
 
-def pseudo_label(
+def run_pseudo_labels(
     config: PseudoLabelConfig,
     data_dir: Path,
-    *,
-    executor: Any = None,
-    overwrite: bool = False,
-    fail_fast: bool = False,
-    progress: bool | None = None,
-    shard_index: int | None = None,
-    num_shards: int | None = None,
+    options: RunOptions = DEFAULTS,
 ) -> StageResult:
     """Run the optimiser over `config.heatmaps_dir` into `data_dir/pseudo_labels/`.
 
@@ -132,7 +115,7 @@ def pseudo_label(
     shards, which its heatmap step has just written, so it does not wait for the other jobs' heatmaps.
     """
     heatmaps_dir = Path(config.heatmaps_dir)
-    if num_shards is None:
+    if options.num_shards is None:
         upstream = HEATMAPS.require(heatmaps_dir)
         units = [p.name for p in shard_files(heatmaps_dir)]
         upstream_hash = manifest_hash(upstream)
@@ -155,7 +138,7 @@ def pseudo_label(
         shard_size=1,
         input_fingerprint=upstream_hash,
         upstream=upstream_hashes,
-        shard_index=shard_index,
-        num_shards=num_shards,
+        shard_index=options.shard_index,
+        num_shards=options.num_shards,
     )
-    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
+    return run_stage(run, options)

@@ -16,6 +16,7 @@ import numpy as np
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.runtime.device import torch_threads
 from dtnt_pipeline.schemas import heatmaps as H
@@ -86,14 +87,9 @@ def process_shard(task: ShardTask) -> ShardOutput:
     return ShardOutput(table=rows_to_table(rows, H.ARROW_SCHEMA), num_inputs=len(rows))
 
 
-def heatmaps_stage(
+def run_heatmaps(
     config: HeatmapConfig,
-    *,
-    executor: Any = None,
-    overwrite: bool = False,
-    progress: bool | None = None,
-    shard_index: int | None = None,
-    num_shards: int | None = None,
+    options: RunOptions = DEFAULTS,
 ) -> StageResult:
     """Run stage 1 over `config.data_dir` into `data_dir/heatmaps/`."""
     from dtnt_pipeline.dataset.pairs import check_dataset
@@ -116,7 +112,7 @@ def heatmaps_stage(
         shard_size=1,
         input_fingerprint=f"{info.hashes}|{config.checkpoint_sha256}",
         upstream=dict(info.hashes),
-        shard_index=shard_index,
-        num_shards=num_shards,
+        shard_index=options.shard_index,
+        num_shards=options.num_shards,
     )
-    return run_stage(run, executor=executor, overwrite=overwrite, progress=progress)
+    return run_stage(run, options)

@@ -11,6 +11,7 @@ from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
@@ -112,16 +113,10 @@ def input_fingerprint(units: list[str]) -> str:
     return stable_hash([(u, os.path.getsize(u)) for u in units])
 
 
-def preprocess(
+def run_preprocess(
     config: PreprocessConfig,
     data_dir: Path,
-    *,
-    executor: Any = None,
-    overwrite: bool = False,
-    fail_fast: bool = False,
-    progress: bool | None = None,
-    shard_index: int | None = None,
-    num_shards: int | None = None,
+    options: RunOptions = DEFAULTS,
 ) -> StageResult:
     """Run `dtnt preprocess` into `data_dir/vectors/` and return the counts."""
     units = find_inputs(config.format, [Path(p) for p in config.inputs])
@@ -139,7 +134,7 @@ def preprocess(
         schema=S.ARROW_SCHEMA,
         shard_size=config.shard_size,
         input_fingerprint=fingerprint,
-        shard_index=shard_index,
-        num_shards=num_shards,
+        shard_index=options.shard_index,
+        num_shards=options.num_shards,
     )
-    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
+    return run_stage(run, options)

@@ -1,0 +1,35 @@
+"""The optimiser's settings: objective, budget, seed, method and heatmap preparation, with their one default.
+
+Used by `optimize_goal_set` and by every caller that configures it: the pseudo-label stage
+(`pseudolabel.goal_sets.PseudoLabelConfig`), the prediction selectors (`predict.selectors.Selector`) and the
+ablation (`evaluation.ablation.AblationConfig`). Fields are keyword-only, so that a config adding its own
+positional fields can extend it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DEFAULT_TIME_MS = 100.0  # the paper's per-sample budget (Algorithm 1 runs 100 ms)
+
+
+@dataclass(frozen=True, kw_only=True)
+class OptimizerSettings:
+    """k goals minimising mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] (a miss: distance >
+    miss_threshold_m metres); budget time_ms wall-clock milliseconds and/or max_evals evaluations (time_ms=None
+    with max_evals: reproducible); seed; method "default" or "hill-climb"; heatmap cells below min_prob dropped,
+    each kept cell (side cell_size_m metres) split into subdivide x subdivide sub-goals."""
+
+    k: int = 6
+    miss_threshold_m: float = 2.0
+    mr_weight: float = 1.0
+    time_ms: float | None = DEFAULT_TIME_MS
+    max_evals: int | None = None
+    seed: int = 0
+    method: str = "default"
+    min_prob: float = 1e-3
+    subdivide: int = 3
+    cell_size_m: float = 1.0
+
+
+DEFAULT_SETTINGS = OptimizerSettings()
