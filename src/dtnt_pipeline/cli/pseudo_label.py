@@ -12,6 +12,7 @@ from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS
+from dtnt_pipeline.workdir import HEATMAPS
 
 
 @click.command("pseudo-label")
@@ -86,7 +87,7 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
                                  threads_per_worker=threads_per_worker(options.workers))  # fmt: skip
         heat_options = replace(options, executor=make_executor("local", 1)) if device == "cuda" else options
         heat = run_heatmaps(heat_cfg, replace(heat_options, fail_fast=False))
-        report(heat, options.max_error_rate, noun="heatmaps")
+        report(heat, options.max_error_rate, noun=HEATMAPS.name)
         label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,
                                       mr_weight=mr_weight, time_ms=budget, max_evals=max_evals, seed=seed,
                                       method=method)  # fmt: skip

@@ -103,7 +103,7 @@ def _check_stage1(record: dict[str, Any], data: HeatmapDataset) -> None:
     made_with = data.stage1.get("checkpoint_sha256")
     if made_with is not None and made_with != record["sha256"]:
         raise StageError(
-            f"{data.data_dir / 'heatmaps'} was made by another stage-1 checkpoint (sha256 {made_with}) than "
+            f"{WorkDir(data.data_dir).heatmaps} was made by another stage-1 checkpoint (sha256 {made_with}) than "
             f"{record['path']} ({record['sha256']})"
         )
 

@@ -21,7 +21,7 @@ from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics
 from dtnt_pipeline.train.stage1_trainer import train_stage1
 from dtnt_pipeline.workdir import WorkDir
-from tests.stage1_data import av1_work_dir
+from tests.support import av1_work_dir
 
 TINY = Stage1Config(hidden=16)
 FAST = Stage1TrainConfig(epochs=2, batch_size=8, lr=3e-3, lr_step=1, seed=3, device="cpu", shuffle_buffer=8)

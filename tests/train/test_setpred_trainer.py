@@ -23,7 +23,7 @@ from dtnt_pipeline.train.setpred_labels import Objective, build_targets, match_l
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.workdir import WorkDir
-from tests.setpred_helper import synthetic_heatmap, synthetic_work, write_pseudo_labels
+from tests.support import synthetic_heatmap, synthetic_work, write_pseudo_labels
 
 SMALL = SetPredictorConfig(heads=4, k=3, hidden=32, max_goals=128)
 FAST = SetpredTrainConfig(epochs=2, batch_size=16, lr=3e-3, lr_decay=0.5, device="cpu", num_perturbations=30)

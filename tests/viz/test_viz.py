@@ -22,7 +22,7 @@ from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.viz import figures, load, scene
 from dtnt_pipeline.workdir import GOALS, WorkDir
-from tests.helpers import invoke
+from tests.support import invoke
 
 # (lateral, longitudinal) endpoint offsets in the sample's frame, growing linearly along the future
 OFFSETS = {

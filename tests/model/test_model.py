@@ -22,7 +22,7 @@ from dtnt_pipeline.model.inference import (
 from dtnt_pipeline.model.loss import goal_nll, stage1_loss
 from dtnt_pipeline.model.segments import chunk_layout, segment_argmax, segment_log_softmax, to_padded
 from dtnt_pipeline.model.stage1_net import MASKED_LOGIT, Stage1Config, Stage1Model
-from tests.stage1_data import av1_work_dir
+from tests.support import av1_work_dir
 
 SMALL = Stage1Config(hidden=32)
 

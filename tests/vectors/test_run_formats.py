@@ -17,7 +17,7 @@ from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
-from tests.helpers import stage_rows
+from tests.support import stage_rows
 
 
 def _run(fmt: str, path: Path, work: Path) -> pa.Table:

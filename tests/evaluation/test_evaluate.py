@@ -16,7 +16,7 @@ from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
-from tests.helpers import invoke
+from tests.support import invoke
 
 
 @pytest.fixture(scope="module")

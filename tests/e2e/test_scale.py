@@ -28,7 +28,7 @@ from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.vectors import run as vectors_run
 from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard, run_preprocess
 from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
-from tests.helpers import invoke, same_table, stage_rows
+from tests.support import invoke, same_table, stage_rows
 
 SHARD_SIZE = 7  # 43 samples -> 7 shards
 NUM_SHARDS = 7
@@ -299,7 +299,7 @@ def test_sigkilled_pseudo_label_worker_then_rerun_gives_the_same_rows(
     from dtnt_pipeline.pseudolabel import goal_sets as pl_run
     from dtnt_pipeline.train.configs import Stage1TrainConfig
     from dtnt_pipeline.train.stage1_trainer import train_stage1
-    from tests.stage1_data import av1_work_dir
+    from tests.support import av1_work_dir
 
     shared = av1_work_dir(tmp_path, av1_dir, "av1_16x4", limit=16, shard_size=4)  # 4 shards
     train_stage1(
@@ -365,7 +365,7 @@ def test_unwritable_output_directory_is_a_clear_error(av1_dir: Path, tmp_path: P
     blocker = tmp_path / "a-regular-file"  # root may write anywhere, but not below a file
     blocker.write_text("")
     code, out = _cli(av1_dir, blocker / "work")
-    expected = f"error: cannot create output directory {blocker / 'work' / 'vectors'}: Not a directory"
+    expected = f"error: cannot create output directory {WorkDir(blocker / 'work').vectors}: Not a directory"
     assert code == 1 and expected in out and "Traceback" not in out, out
 
 

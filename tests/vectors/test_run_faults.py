@@ -16,7 +16,7 @@ from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import shard_path
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
-from tests.helpers import invoke, same_table, stage_rows
+from tests.support import invoke, same_table, stage_rows
 
 GOOD = ["1", "2", "3"]
 

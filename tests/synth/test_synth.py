@@ -32,7 +32,7 @@ from dtnt_pipeline.synth.stats import summarise
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
-from tests.helpers import invoke, stage_rows
+from tests.support import invoke, stage_rows
 
 FORMATS = ("argoverse1", "argoverse2", "waymo")
 N = 16

@@ -18,7 +18,7 @@ from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.frame import estimate_heading
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
-from tests.helpers import stage_rows
+from tests.support import stage_rows
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
-from tests.helpers import invoke, same_table, stage_rows
+from tests.support import invoke, same_table, stage_rows
 
 
 @pytest.fixture(scope="module")

@@ -24,8 +24,7 @@ from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.stage1_trainer import train_stage1
-from tests.setpred_helper import synthetic_work, write_pseudo_labels
-from tests.stage1_data import av1_work_dir
+from tests.support import av1_work_dir, synthetic_work, write_pseudo_labels
 
 STAGE1_ARGS = ["--epochs", "2", "--batch-size", "8", "--lr", "3e-3", "--lr-step", "1", "--hidden", "16",
                "--device", "cpu", "--seed", "3"]  # fmt: skip

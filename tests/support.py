@@ -1,18 +1,73 @@
-"""Heatmap and pseudo-label stages for the stage-2 tests: synthetic heatmaps with known modes, or stage-1 ones."""
+"""Helpers shared by the tests (no fixtures here; see conftest.py): stage tables and the CLI, real Argoverse 1
+work directories for the stage-1 tests, and the heatmap / pseudo-label stages for the stage-2 tests
+(synthetic heatmaps with known modes, or stage-1 ones)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
+
+
+def stage_rows(stage_dir: Path) -> pa.Table:
+    """All rows of a stage, sorted by sample_id (order-independent comparisons)."""
+    table = read_table(stage_dir)
+    return table.sort_by("sample_id")
+
+
+def invoke(args: list[str]) -> tuple[int, str]:
+    """Run the `dtnt` CLI in-process; return (exit code, combined output)."""
+    from click.testing import CliRunner
+
+    from dtnt_pipeline.cli import main
+
+    result = CliRunner().invoke(main, args, catch_exceptions=False)
+    return result.exit_code, result.output
+
+
+def same_table(a: pa.Table, b: pa.Table) -> bool:
+    """Exact equality, NaN included (compares the Arrow IPC serialisation)."""
+
+    def to_bytes(table: pa.Table) -> bytes:
+        sink = pa.BufferOutputStream()
+        with pa.ipc.new_stream(sink, table.schema) as writer:
+            writer.write_table(table.combine_chunks())
+        return sink.getvalue().to_pybytes()
+
+    return a.schema == b.schema and to_bytes(a) == to_bytes(b)
+
+
+def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None, shard_size: int = 8) -> Path:
+    """BASE/NAME with vectors/ and goals/ of the first `limit` Argoverse 1 CSVs (all when None).
+
+    Reused when it already exists (the session's tmp base is shared by the test modules).
+    """
+    work = base / name
+    if (WorkDir(work).goals / "manifest.json").exists():
+        return work
+    csvs = sorted(av1_dir.rglob("*.csv"))[:limit]
+    config = PreprocessConfig(
+        format="argoverse1",
+        inputs=tuple(str(p) for p in csvs),
+        map_dir=str(av1_dir / "map_files"),
+        shard_size=shard_size,
+    )
+    run_preprocess(config, work, RunOptions(progress=False))
+    run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
+    return work
+
 
 MIN_PROB = 1e-5
 

@@ -9,7 +9,7 @@ import sys
 from dtnt_pipeline import __version__
 from dtnt_pipeline.cli import main
 from tests.conftest import REPO
-from tests.helpers import invoke
+from tests.support import invoke
 
 
 def test_version() -> None:

@@ -42,9 +42,7 @@ from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.stage1_trainer import train_stage1
 from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
-from tests.helpers import invoke
-from tests.setpred_helper import stage1_heatmaps
-from tests.stage1_data import av1_work_dir
+from tests.support import av1_work_dir, invoke, stage1_heatmaps
 
 CPU = torch.device("cpu")
 SETPRED = SetPredictorConfig(heads=4, k=6, hidden=16, max_goals=64)

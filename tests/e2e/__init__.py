@@ -1,0 +1,1 @@
+"""End-to-end and scale tests: whole stage chains, split jobs, interrupted runs, data-parallel training."""

@@ -1,0 +1,1 @@
+"""Tests of dtnt_pipeline.viz."""
