@@ -1,6 +1,6 @@
 """Stage-1 throughput: training and inference samples per second on real Argoverse 1 samples (repeated).
 
-Usage: python bench/train.py --data WORK_DIR [--threads 1 2] [--batch-size 64] [--hidden 128] [--steps 6]
+Usage: python -m bench.throughput.train --data WORK_DIR [--threads 1 2] [--batch-size 64] [--hidden 128] [--steps 6]
        [--e2e-copies N]
 WORK_DIR needs vectors/ and goals/ (dtnt preprocess + dtnt sample-goals). Batches are the real samples
 repeated to batch size. Reports, per thread count: collate (Arrow -> tensors), a training step (forward,
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import statistics
 import tempfile
 import time
@@ -23,6 +22,7 @@ import numpy as np
 import pyarrow as pa
 import torch
 
+from bench.common import copy_shards
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
@@ -30,7 +30,6 @@ from dtnt_pipeline.model.loss import stage1_loss
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.stage1_trainer import train_stage1
-from dtnt_pipeline.workdir import GOALS, VECTORS
 
 
 def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> tuple[float, float]:
@@ -81,18 +80,6 @@ def bench(
     kept = heatmap_tensors(model, batch).kept
     result["goals"] = (len(batch.goals) / batch_size, float(kept.sum()) / batch_size)
     return result
-
-
-def copy_shards(data: Path, copies: int, work: Path) -> Path:
-    """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat; manifests copied as they are)."""
-    for stage in (VECTORS.name, GOALS.name):
-        (work / stage).mkdir(parents=True)
-        shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
-        shards = sorted((data / stage).glob("part-*.parquet"))
-        for i in range(copies):
-            for j, shard in enumerate(shards):
-                shutil.copy(shard, work / stage / f"part-{i * len(shards) + j:05d}.parquet")
-    return work
 
 
 def end_to_end(data: Path, threads: int, copies: int, batch_size: int, hidden: int) -> float:

@@ -1,4 +1,6 @@
-"""Synthetic goal heatmaps for the optimiser benchmark: mixtures of elongated blobs along curved lanes.
+"""Helpers shared by the benchmarks: the repository paths, synthetic goal heatmaps, copies of stage shards.
+
+Synthetic goal heatmaps (the optimiser and set-predictor benchmarks): mixtures of elongated blobs along curved lanes.
 
 A sample: 2 to 4 lanes leaving the origin heading +y (straight, turning, drifting), each 40-70 m long;
 goal candidates on a 1 m lattice within 3 m of a lane; 1 to 6 Gaussian modes centred on lanes and
@@ -8,9 +10,14 @@ Also a reader for real heatmaps: parquet files with list columns `goals` ([x, y]
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
+
+from dtnt_pipeline.workdir import GOALS, VECTORS
+
+REPO = Path(__file__).resolve().parents[1]  # the repository root
 
 
 def _lane(rng: np.random.Generator) -> np.ndarray:
@@ -83,3 +90,23 @@ def read_heatmaps(directory: Path, limit: int | None = None) -> list[tuple[str, 
             if limit is not None and len(out) >= limit:
                 return out
     return out
+
+
+def copy_shards(data: Path, copies: int, work: Path) -> Path:
+    """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat; manifests copied as they are)."""
+    for stage in (VECTORS.name, GOALS.name):
+        (work / stage).mkdir(parents=True)
+        shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
+        shards = sorted((data / stage).glob("part-*.parquet"))
+        for i in range(copies):
+            for j, shard in enumerate(shards):
+                shutil.copy(shard, work / stage / f"part-{i * len(shards) + j:05d}.parquet")
+    return work
+
+
+def default_real_samples() -> Path:
+    """The nearest shared/real_samples above the repository (as tests/conftest.py finds it)."""
+    for base in [REPO, *REPO.parents]:
+        if (base / "shared" / "real_samples").is_dir():
+            return base / "shared" / "real_samples"
+    return REPO / "shared" / "real_samples"

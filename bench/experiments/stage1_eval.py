@@ -1,6 +1,6 @@
 """Stage-1 validation figures of a checkpoint on any work directory (e.g. the real Argoverse 1 samples).
 
-Usage: python bench/stage1_eval.py --data WORK_DIR --checkpoint RUN/model.pt [--batch-size 64]
+Usage: python -m bench.experiments.stage1_eval --data WORK_DIR --checkpoint RUN/model.pt [--batch-size 64]
 Prints the validation record `dtnt train-stage1 --val-data` logs: goal NLL (nats), top-1 goal FDE (metres,
 lane-filtered argmax vs the true endpoint), lane-filter recall, loss parts, samples.
 """

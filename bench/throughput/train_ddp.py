@@ -1,6 +1,6 @@
 """Data-parallel stage-1 training on one machine: torchrun with N gloo processes against one process.
 
-Usage: python bench/train_ddp.py --data WORK_DIR [--copies 9] [--nproc 2] [--epochs 2] [--hidden 128]
+Usage: python -m bench.throughput.train_ddp --data WORK_DIR [--copies 9] [--nproc 2] [--epochs 2] [--hidden 128]
 WORK_DIR needs vectors/ and goals/ (e.g. the 43 real Argoverse 1 samples). The shards are copied --copies times;
 then `dtnt train-stage1` runs (a) as one process with N threads, (b) as one process with one thread and (c) under
 `torchrun --standalone --nproc-per-node N` with one thread per process, each for --epochs epochs at batch 64.
@@ -20,8 +20,8 @@ from pathlib import Path
 
 import torch
 
+from bench.common import copy_shards
 from dtnt_pipeline.train.metrics_log import read_metrics
-from train import copy_shards  # bench/train.py (this directory is on sys.path)
 
 
 def run(command: list[str], threads: int) -> float:

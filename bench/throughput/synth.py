@@ -1,6 +1,6 @@
 """dtnt synth throughput: wall time of a large Argoverse 1 set, and scenarios per second per core per format.
 
-Usage: python bench/synth.py [--scenarios 10000] [--workers 2] [--per-format 300] [--out DIR]
+Usage: python -m bench.throughput.synth [--scenarios 10000] [--workers 2] [--per-format 300] [--out DIR]
 The large run goes through `run_synth` exactly as `dtnt synth` does (city maps, CSVs, truth.parquet); the
 per-format figures run one process (`--workers 1`), so they are per core. Output directories are deleted.
 """

@@ -1,6 +1,6 @@
 """Online prediction speed: latency per sample at batch 1 on one core, throughput at batch 64.
 
-Usage: PYTHONPATH=src python bench/predict.py [--real-samples ../shared/real_samples] [--repeat 3]
+Usage: python -m bench.throughput.predict [--real-samples ../shared/real_samples] [--repeat 3]
        [--train-epochs 8] [--threads 1]
 
 Preprocesses the 43 real Argoverse 1 samples (and their dense goals) into a temporary directory, builds a
@@ -31,6 +31,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
+from bench.common import REPO
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.options import RunOptions
@@ -50,7 +51,7 @@ CPU = torch.device("cpu")
 
 def default_real_samples() -> Path:
     """The nearest shared/real_samples above this file (as tests/conftest.py finds it)."""
-    here = Path(__file__).resolve().parents[1]
+    here = REPO
     for base in [here, *here.parents]:
         if (base / "shared" / "real_samples").is_dir():
             return base / "shared" / "real_samples"

@@ -1,6 +1,6 @@
 """Preprocess throughput: scenarios per second per core, excluding the one-off city map load.
 
-Usage: python bench/preprocess.py [--real-samples ../shared/real_samples] [--repeat 20]
+Usage: python -m bench.throughput.preprocess [--real-samples ../shared/real_samples] [--repeat 20]
 Runs the per-shard function the workers run in one process; "per CPU second" is the per-core figure (robust
 to other jobs on the machine), wall seconds are shown beside it.
 """
@@ -12,6 +12,7 @@ import os
 import time
 from pathlib import Path
 
+from bench.common import REPO
 from dtnt_pipeline.io.stage import ShardTask
 from dtnt_pipeline.raw.argoverse1_map import find_city_maps, parse_city_map
 from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard
@@ -63,9 +64,7 @@ def bench_other(real: Path, fmt: str, pattern: str, repeat: int) -> None:
 def main() -> None:
     """Parse arguments and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument(
-        "--real-samples", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "real_samples"
-    )
+    parser.add_argument("--real-samples", type=Path, default=REPO.parent / "shared" / "real_samples")
     parser.add_argument("--repeat", type=int, default=20)
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")

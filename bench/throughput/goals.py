@@ -1,6 +1,6 @@
 """Dense-goal throughput: candidates/s and samples/s per core on the real Argoverse 1 samples.
 
-Usage: PYTHONPATH=src python bench/goals.py [--real-samples ../shared/real_samples] [--rounds 5] [--repeat 5]
+Usage: python -m bench.throughput.goals [--real-samples ../shared/real_samples] [--rounds 5] [--repeat 5]
 
 Preprocesses the real samples once into a temporary directory, then runs the goal computation in this one
 process (one core) many times. Figures per round = samples / CPU seconds (time.process_time, robust to other
@@ -26,6 +26,7 @@ import numpy as np
 import pyarrow as pa
 import shapely
 
+from bench.common import REPO
 from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, vector_polyline_points
 from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, goals_table, iter_samples, sample_goals
@@ -37,7 +38,7 @@ from dtnt_pipeline.workdir import WorkDir
 
 def default_real_samples() -> Path:
     """The nearest shared/real_samples above this file (as tests/conftest.py finds it)."""
-    here = Path(__file__).resolve().parents[1]
+    here = REPO
     for base in [here, *here.parents]:
         if (base / "shared" / "real_samples").is_dir():
             return base / "shared" / "real_samples"

@@ -1,6 +1,6 @@
 """Waymo reader throughput: the real one-scenario record written N times into a temporary TFRecord.
 
-Run from the repository root: `PYTHONPATH=src python bench/waymo_read.py [--copies 50] [--rounds 3]`.
+Run from the repository root: `python -m bench.throughput.waymo_read [--copies 50] [--rounds 3]`.
 Prints records/s and MB/s (file bytes) for each layer: framing + CRCs; + full protobuf decode; the
 conversion through the protobuf message API (decode + scenario_from_proto); read_waymo (header parse +
 numba wire walk + numpy). Best of `--rounds`.

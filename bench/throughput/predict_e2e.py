@@ -1,6 +1,6 @@
 """`dtnt predict` end to end on a whole work directory: samples per second with 1, 2, ... worker processes.
 
-Usage: python bench/predict_e2e.py --data WORK_DIR --checkpoint SETPRED_RUN/model.pt [--workers 1 2]
+Usage: python -m bench.throughput.predict_e2e --data WORK_DIR --checkpoint SETPRED_RUN/model.pt [--workers 1 2]
        [--selector setpred] [--batch-size 64] [--repeat 2]
 Runs evaluation.predict.predict (shard reading, collate, stage 1, goal selection, completion, world frame,
 Parquet writing) over every sample of WORK_DIR, once per worker count (local executor, the machine's cores

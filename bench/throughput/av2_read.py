@@ -1,6 +1,6 @@
 """Benchmark: Argoverse 2 scenarios read per second (parquet + map archive -> Scenario).
 
-Usage: PYTHONPATH=src python bench/av2_read.py [--input DIR_OR_FILE] [--repeat N] [--rounds R]
+Usage: python -m bench.throughput.av2_read [--input DIR_OR_FILE] [--repeat N] [--rounds R]
 Reads the scenario(s) N times per round, R rounds, and prints the best and median round as
 scenarios/s, plus the time split between the parquet part and the map-archive part.
 """
@@ -13,13 +13,14 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from bench.common import REPO
 from dtnt_pipeline.raw.argoverse2 import find_inputs, read_argoverse2
 from dtnt_pipeline.raw.argoverse2_map import find_map_file, read_av2_map
 
 
 def default_input() -> Path:
     """shared/real_samples/argoverse2 in the nearest folder above the repository that has one."""
-    repo = Path(__file__).resolve().parents[1]
+    repo = REPO
     for base in [repo, *repo.parents]:
         candidate = base / "shared" / "real_samples" / "argoverse2"
         if candidate.is_dir():

@@ -1,9 +1,9 @@
 """Which pseudo-labels train the goal set predictor better: the paper's neighbourhood search or the offline optimum?
 
-Usage: PYTHONPATH=src python bench/setpred_labels.py [--train 2048] [--val 256] [--epochs 8] [--batch-size 32]
+Usage: python -m bench.experiments.setpred_labels [--train 2048] [--val 256] [--epochs 8] [--batch-size 32]
        [--lr 1e-3] [--lr-decay 0.7] [--hidden 128] [--max-evals 1000] [--mr-weight 1.0]
 
-Synthetic heatmaps (bench/heatmaps.py: lattice goals along 2-4 curved lanes, 1-6 elongated modes) are written as
+Synthetic heatmaps (bench/common.py: lattice goals along 2-4 curved lanes, 1-6 elongated modes) are written as
 WORK/heatmaps stages (train and validation), the offline optimiser writes WORK/pseudo_labels (--max-evals per
 sample, reproducible), then `train_setpred` runs once per label source with the same seed and schedule. Printed
 per epoch: the validation expected MR / minFDE (on the heatmaps, the optimiser's objective) of the most confident
@@ -24,6 +24,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
+from bench.common import synthetic_heatmaps
 from dtnt_pipeline.dataset.heatmap_sets import open_heatmaps
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.arrow import rows_to_table
@@ -40,7 +41,6 @@ from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.workdir import WorkDir
-from heatmaps import synthetic_heatmaps
 
 MIN_PROB = 1e-5
 

@@ -1,6 +1,6 @@
 """Peak resident memory of the stages as the dataset grows (target: flat, under 1.5 GB for preprocess).
 
-Usage: python bench/memory.py [--sizes 2000 20000] [--workers 2] [--real-samples ../shared/real_samples]
+Usage: python -m bench.throughput.memory [--sizes 2000 20000] [--workers 2] [--real-samples ../shared/real_samples]
        [--stages preprocess sample-goals train-stage1] [--train-hidden 128]
 
 Builds a dataset of N Argoverse 1 scenarios in a temp directory (symlinks to the 43 real sample CSVs under
@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import psutil
+
+from bench.common import REPO
 
 MIB = 1024 * 1024
 
@@ -116,7 +118,7 @@ def stage_command(stage: str, real_av1: Path, inputs: Path, work: Path, workers:
 def bench_stages(real_av1: Path, size: int, workers: int, stages: list[str], hidden: int) -> dict[str, Figures]:
     """Measure each stage in turn over `size` scenarios (each stage reads the previous one's output)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE",
-           "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}  # fmt: skip
+           "PYTHONPATH": str(REPO / "src")}  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="dtnt-memory-") as tmp:
         make_dataset(real_av1, size, Path(tmp) / "in")
         work = Path(tmp) / "work"

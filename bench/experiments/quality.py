@@ -1,7 +1,8 @@
 """Stage-1 quality on synthetic data with known truth: the optimiser's 6 goals on the predicted heatmaps vs the
 same optimiser on the true future distribution.
 
-Usage: python bench/quality.py --data VAL_WORK --truth synth_val/truth.parquet [--stage1-run RUN] [--time-ms 100]
+Usage: python -m bench.experiments.quality --data VAL_WORK --truth synth_val/truth.parquet [--stage1-run RUN]
+       [--time-ms 100]
 VAL_WORK needs vectors/, heatmaps/ and pseudo_labels/ (dtnt pseudo-label with the stage-1 model). Prints, per
 sample mean: the pseudo-labels' miss rate against the recorded endpoint, their expected MR / minFDE over the
 truth draws, and the oracle (the optimiser run on the truth draws themselves) expected MR / minFDE; and the

@@ -1,0 +1,1 @@
+"""Experiments: quality of labels, the set predictor and stage 1 on given data (minutes to hours)."""

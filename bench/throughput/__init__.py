@@ -1,0 +1,1 @@
+"""Throughput and memory of the stages (quick at small sizes: `make bench`)."""
