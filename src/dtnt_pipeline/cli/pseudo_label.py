@@ -71,15 +71,12 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --time-ms 100 --workers 2
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --max-evals 20000 --seed 0
     """
-    import torch
-
     from dtnt_pipeline.hashing import file_sha256
     from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
     from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
-    from dtnt_pipeline.runtime.device import threads_per_worker
+    from dtnt_pipeline.runtime.device import device_name, threads_per_worker
 
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = device_name(device)
     budget = time_ms if time_ms is not None or max_evals is not None else DEFAULT_TIME_MS
     with stage_errors():
         heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),

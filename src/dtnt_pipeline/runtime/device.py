@@ -12,13 +12,19 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_device
 
 
+def device_name(name: str) -> str:
+    """`auto` -> "cuda" when a CUDA device is available, else "cpu"; any other name as it is."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name
+
+
 def resolve_device(name: str, ctx: DistContext = SINGLE) -> torch.device:
     """`auto` -> cuda when available, else cpu; otherwise the named device (StageError if cuda is missing).
 
     With several ranks in `ctx`, a plain `cuda` becomes this rank's cuda:LOCAL_RANK.
     """
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
+    name = device_name(name)
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise StageError("--device cuda was asked for but no CUDA device is available")
     return rank_device(torch.device(name), ctx)
