@@ -31,14 +31,14 @@ format: $(STAMP)
 demo: $(STAMP)
 	bash data_samples/run_demo.sh $(DEMO_DIR)
 
-# The quick throughput scripts at small sizes (a smoke run of bench/throughput/, about a minute or two);
-# figures for docs/ come from the full-size runs described in docs/benchmarks.md.
+# The quick throughput scripts at small sizes (a smoke run of bench/throughput/, a few minutes); figures for docs/
+# come from the full-size runs in docs/benchmarks.md. bench.throughput.optimizer is left out: its exact (MILP)
+# reference takes up to --milp-time-limit (120 s) per heatmap.
 bench: $(STAMP)
 	$(BIN)/python -m bench.throughput.preprocess --repeat 2
 	$(BIN)/python -m bench.throughput.goals --rounds 1 --repeat 1
 	$(BIN)/python -m bench.throughput.av2_read --repeat 5 --rounds 1
 	$(BIN)/python -m bench.throughput.waymo_read --copies 5 --rounds 1
-	$(BIN)/python -m bench.throughput.optimizer --count 4 --budgets 5,20 --milp-time-limit 2
 	$(BIN)/python -m bench.throughput.synth --scenarios 40 --per-format 10 --workers 1
 
 clean:
