@@ -2,7 +2,7 @@
 
 Usage: python -m bench.throughput.predict_e2e --data WORK_DIR --checkpoint SETPRED_RUN/model.pt [--workers 1 2]
        [--selector setpred] [--batch-size 64] [--repeat 2]
-Runs evaluation.predict.predict (shard reading, collate, stage 1, goal selection, completion, world frame,
+Runs predict.run.predict (shard reading, collate, stage 1, goal selection, completion, world frame,
 Parquet writing) over every sample of WORK_DIR, once per worker count (local executor, the machine's cores
 shared between the workers: threads_per_worker), after one warm-up run; prints wall-clock samples/s (best of
 --repeat), the ratio to one worker, and checks that every run wrote the same table.

@@ -45,7 +45,7 @@ def load_stage1(path: Path | str, device: torch.device | str = "cpu") -> Stage1M
     """The stage-1 model stored at `path` (model.pt or an epoch checkpoint), on `device`, in eval mode.
 
     The checkpoint's metadata (schema versions, data manifest hashes, configs) is in
-    `read_checkpoint(path)`; check it against a dataset with `train.data.check_dataset`.
+    `read_checkpoint(path)`; check it against a dataset with `dataset.pairs.check_dataset`.
     """
     payload = read_checkpoint(path, device)
     model = Stage1Model(config_from_dict(payload["model_config"]))

@@ -47,7 +47,7 @@ MIN_PROB = 1e-5
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """`dtnt predict` settings: the selector (see evaluation/selectors.Selector), batch size and device."""
+    """`dtnt predict` settings: the selector (see predict/selectors.Selector), batch size and device."""
 
     selector: Selector = field(default_factory=lambda: Selector("setpred"))
     batch_size: int = 64
@@ -172,7 +172,7 @@ def iter_batches(info: DatasetInfo, batch_size: int, future_steps: int, layout: 
 
 
 def prediction_table(pred: BatchPrediction, ids: dict[str, tuple[str, str]], selector: Selector) -> pa.Table:
-    """The fixed predictions columns (evaluation.schema) of one world-frame batch; selector column: the plain
+    """The fixed predictions columns (schemas.predictions) of one world-frame batch; selector column: the plain
     method name (setpred, optimize, nms), which `dtnt plot --compare` uses for its panels."""
     return P.predictions_table(
         pred.sample_ids, [ids[s][0] for s in pred.sample_ids], [ids[s][1] for s in pred.sample_ids],
@@ -215,7 +215,7 @@ class PredictTask:
 
 @dataclass(frozen=True)
 class ShardPredictions:
-    """A task's result: its index, its prediction rows (evaluation.schema) and how many samples it read."""
+    """A task's result: its index, its prediction rows (schemas.predictions) and how many samples it read."""
 
     index: int
     table: pa.Table
