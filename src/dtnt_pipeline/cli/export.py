@@ -9,6 +9,7 @@ import click
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.export import FORMATS
 from dtnt_pipeline.export.checks import SPLITS
+from dtnt_pipeline.workdir import WorkDir
 
 
 @click.command("export")
@@ -75,7 +76,7 @@ def export(predictions: Path, data_dir: Path, fmt: str, out: Path, split: str, a
         method_link=method_link,
         num_model_parameters=num_model_parameters,
     )
-    config = ExportConfig(data_dir / "vectors", predictions, fmt, out, split, header, scenarios_per_shard)
+    config = ExportConfig(WorkDir(data_dir).vectors, predictions, fmt, out, split, header, scenarios_per_shard)
     with stage_errors():
         result = run_export(config)
     for warning in result.warnings:

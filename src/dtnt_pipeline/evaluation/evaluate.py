@@ -15,17 +15,18 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
-from dtnt_pipeline.evaluation.metrics import (
+from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.manifest import read_table, shard_files
+from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
     expected_goal_metrics,
     summarise,
 )
-from dtnt_pipeline.evaluation.waymo_section import waymo_section
-from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import read_table, require_stage, shard_files
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.metrics.waymo_section import waymo_section
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.schemas import vectors as S
+from dtnt_pipeline.workdir import VECTORS
 
 GT_COLUMNS = [
     S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
@@ -64,7 +65,7 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
-    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
+    VECTORS.require(vectors_dir)
     shards = shard_files(vectors_dir)
     names = set(pq.read_schema(shards[0]).names) if shards else set()
     table = read_table(vectors_dir, columns=GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])

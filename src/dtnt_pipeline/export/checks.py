@@ -28,10 +28,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
-from dtnt_pipeline.io.manifest import read_table, require_stage
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.schemas import vectors as S
+from dtnt_pipeline.workdir import VECTORS
 
 SPLITS = ("test", "validation")
 PROBABILITY_TOLERANCE = 1e-6
@@ -72,7 +73,7 @@ def _examples(values: Sequence[object] | np.ndarray, limit: int = 3) -> str:
 
 
 def _load_samples(vectors_dir: Path) -> dict[str, np.ndarray]:
-    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
+    VECTORS.require(vectors_dir)
     table = read_table(vectors_dir, columns=_SAMPLE_COLUMNS)
     valid = table.column(S.TARGET_FUTURE_VALID).combine_chunks()
     offsets = valid.offsets.to_numpy().astype(np.int64)

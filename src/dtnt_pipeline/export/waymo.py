@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation.waymo_motion_metrics import prediction_future_indices
 from dtnt_pipeline.export import waymo_proto
 from dtnt_pipeline.export.checks import FormatSpec, Submission
 from dtnt_pipeline.io.atomic import open_atomic
+from dtnt_pipeline.metrics.waymo_motion import prediction_future_indices
 
 SPEC = FormatSpec(dataset="waymo", num_future_steps=80, max_candidates=6)
 SHARD_NAME = "submission.binproto"

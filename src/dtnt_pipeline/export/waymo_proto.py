@@ -26,37 +26,37 @@ MOTION_PREDICTION = 1  # MotionChallengeSubmission.SubmissionType
 
 _F = descriptor_pb2.FieldDescriptorProto
 _SCALARS = {"float": _F.TYPE_FLOAT, "int32": _F.TYPE_INT32, "bool": _F.TYPE_BOOL, "string": _F.TYPE_STRING}
-# message -> [(name, number, type or message, repeated, packed, oneof index)]
-_MESSAGES: dict[str, list[tuple[str, int, str, bool, bool, int | None]]] = {
-    "Trajectory": [("center_x", 2, "float", True, True, None), ("center_y", 3, "float", True, True, None)],
-    "ScoredTrajectory": [
-        ("trajectory", 1, "Trajectory", False, False, None),
-        ("confidence", 2, "float", False, False, None),
-    ],
-    "SingleObjectPrediction": [
-        ("object_id", 1, "int32", False, False, None),
-        ("trajectories", 2, "ScoredTrajectory", True, False, None),
-    ],
-    "PredictionSet": [("predictions", 1, "SingleObjectPrediction", True, False, None)],
-    "ChallengeScenarioPredictions": [
-        ("scenario_id", 1, "string", False, False, None),
-        ("single_predictions", 2, "PredictionSet", False, False, 0),
-    ],
-    "MotionChallengeSubmission": [
-        ("scenario_predictions", 1, "ChallengeScenarioPredictions", True, False, None),
-        ("submission_type", 2, "int32", False, False, None),
-        ("account_name", 3, "string", False, False, None),
-        ("unique_method_name", 4, "string", False, False, None),
-        ("authors", 5, "string", True, False, None),
-        ("affiliation", 6, "string", False, False, None),
-        ("description", 7, "string", False, False, None),
-        ("method_link", 8, "string", False, False, None),
-        ("uses_lidar_data", 9, "bool", False, False, None),
-        ("uses_camera_data", 10, "bool", False, False, None),
-        ("uses_public_model_pretraining", 11, "bool", False, False, None),
-        ("num_model_parameters", 12, "string", False, False, None),
-        ("public_model_names", 13, "string", True, False, None),
-    ],
+# message -> {field name: (number, type or message, repeated, packed, oneof index)}
+_MESSAGES: dict[str, dict[str, tuple[int, str, bool, bool, int | None]]] = {
+    "Trajectory": {"center_x": (2, "float", True, True, None), "center_y": (3, "float", True, True, None)},
+    "ScoredTrajectory": {
+        "trajectory": (1, "Trajectory", False, False, None),
+        "confidence": (2, "float", False, False, None),
+    },
+    "SingleObjectPrediction": {
+        "object_id": (1, "int32", False, False, None),
+        "trajectories": (2, "ScoredTrajectory", True, False, None),
+    },
+    "PredictionSet": {"predictions": (1, "SingleObjectPrediction", True, False, None)},
+    "ChallengeScenarioPredictions": {
+        "scenario_id": (1, "string", False, False, None),
+        "single_predictions": (2, "PredictionSet", False, False, 0),
+    },
+    "MotionChallengeSubmission": {
+        "scenario_predictions": (1, "ChallengeScenarioPredictions", True, False, None),
+        "submission_type": (2, "int32", False, False, None),
+        "account_name": (3, "string", False, False, None),
+        "unique_method_name": (4, "string", False, False, None),
+        "authors": (5, "string", True, False, None),
+        "affiliation": (6, "string", False, False, None),
+        "description": (7, "string", False, False, None),
+        "method_link": (8, "string", False, False, None),
+        "uses_lidar_data": (9, "bool", False, False, None),
+        "uses_camera_data": (10, "bool", False, False, None),
+        "uses_public_model_pretraining": (11, "bool", False, False, None),
+        "num_model_parameters": (12, "string", False, False, None),
+        "public_model_names": (13, "string", True, False, None),
+    },
 }
 _ONEOFS = {"ChallengeScenarioPredictions": ["prediction_set"]}
 
@@ -66,7 +66,7 @@ def build_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     file_proto = descriptor_pb2.FileDescriptorProto(name=FILE_NAME, package=PACKAGE, syntax="proto2")
     for message_name, fields in _MESSAGES.items():
         message = file_proto.message_type.add(name=message_name)
-        for name, number, kind, repeated, packed, oneof in fields:
+        for name, (number, kind, repeated, packed, oneof) in fields.items():
             label = _F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL
             field = message.field.add(name=name, number=number, label=label)
             if kind in _SCALARS:
