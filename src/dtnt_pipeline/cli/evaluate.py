@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.io.atomic import write_json_atomic
+from dtnt_pipeline.workdir import WorkDir
 
 
 @click.command()
@@ -49,7 +50,8 @@ from dtnt_pipeline.io.atomic import write_json_atomic
 )
 def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float,
              plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
-    """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); Waymo MR for Waymo data.
+    """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); for Waymo data the
+    Waymo Open Motion metrics (minADE, minFDE, MR, mAP, soft mAP per object type at 3, 5 and 8 s).
 
     \b
     Example:
@@ -59,13 +61,13 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
     from dtnt_pipeline.evaluation.evaluate import evaluate as run_evaluate
 
     with stage_errors():
-        report = run_evaluate(data_dir / "vectors", predictions, truth, miss_threshold_m=miss_threshold_m)
+        report = run_evaluate(WorkDir(data_dir).vectors, predictions, truth, miss_threshold_m=miss_threshold_m)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out, report)
     click.echo(json.dumps(report, indent=2, sort_keys=True))
     if plots_dir is not None:
-        from dtnt_pipeline.evaluation.report_plots import write_report_plots
+        from dtnt_pipeline.viz.report import write_report_plots
 
         with stage_errors():
             for path in write_report_plots(data_dir, [predictions, *also], plots_dir):
