@@ -8,7 +8,8 @@ Conventions of the Scenario this reader returns:
 - target_indices follow `tracks_to_predict` order; `num_observed_steps = current_time_index + 1`;
 - map: lane centerlines (lane_type = LaneCenter.type), road lines, road edges and crosswalk polygons
   (closed: the first point repeated at the end); `has_traffic_control` is True for lanes named by a stop
-  sign or by a traffic signal state; `turn_direction`/`is_intersection` are not in the data (NONE/False);
+  sign or by a traffic signal state of the observed steps 0..current_time_index (never a later step);
+  `turn_direction`/`is_intersection` are not in the data (NONE/False);
 - `extra`: "difficulty" (S,) int8 per target, "sdc_track_index" int, "objects_of_interest" (K,) int64
   track ids, "polyline_types" (P,) int8 Waymo type code of each polyline (lane, road-line or road-edge
   type; 0 for crosswalks), "record_index" int, "warnings" list of (kind, sentence).
@@ -176,7 +177,7 @@ def _convert(
     targets, difficulty = _targets(meta, tracks, current, scenario_id)
     warnings: list[Warning_] = []
     tracks = _drop_non_finite_states(tracks, targets, warnings, scenario_id)
-    map_polylines, polyline_types = _map(meta, map_columns, warnings)
+    map_polylines, polyline_types = _map(meta, map_columns, current, warnings)
     extra: dict[str, object] = {
         "difficulty": difficulty,
         "sdc_track_index": int(meta.sdc_track_index),
@@ -318,9 +319,13 @@ def _drop_non_finite_states(tracks: Tracks, targets: np.ndarray, warnings: list[
 
 
 # --------------------------------------------------------------------------------------------- map
-def _traffic_controlled_lanes(meta: Any, map_columns: MapColumns) -> set[int]:
-    """Lane feature ids named by a stop sign or by any traffic signal state."""
-    lanes = {state.lane for dynamic in meta.dynamic_map_states for state in dynamic.lane_states}
+def _traffic_controlled_lanes(meta: Any, map_columns: MapColumns, current: int) -> set[int]:
+    """Lane feature ids named by a stop sign or by a traffic signal state of steps 0..current.
+
+    Later steps are the future: the test split does not carry them, and the inputs must not read them.
+    """
+    observed = meta.dynamic_map_states[: current + 1]
+    lanes = {state.lane for dynamic in observed for state in dynamic.lane_states}
     for index in np.flatnonzero(map_columns.which == FEATURE_NUMBERS["stop_sign"]).tolist():
         lanes.update(meta.map_features[index].stop_sign.lane)
     return lanes
@@ -358,8 +363,10 @@ def _polyline_points(map_columns: MapColumns, keep: np.ndarray, closed: np.ndarr
     return points_m[index], offsets
 
 
-def _map(meta: Any, map_columns: MapColumns, warnings: list[Warning_]) -> tuple[MapPolylines, np.ndarray]:
+def _map(meta: Any, map_columns: MapColumns, current: int, warnings: list[Warning_]) -> tuple[MapPolylines, np.ndarray]:
     """Lane centerlines, road lines, road edges and (closed) crosswalks; (P,) int8 Waymo type codes.
+
+    Signal states count only up to step `current` (current_time_index).
 
     Polylines with too few points (lanes: "bad_lane") or non-finite points ("non_finite") are dropped,
     each with a (kind, sentence) appended to `warnings`.
@@ -370,7 +377,7 @@ def _map(meta: Any, map_columns: MapColumns, warnings: list[Warning_]) -> tuple[
     types = map_columns.types[keep].astype(np.int8)
     feature_ids = map_columns.ids[keep]
     is_lane = kinds == PolylineKind.LANE_CENTERLINE
-    controlled = np.array(sorted(_traffic_controlled_lanes(meta, map_columns)), dtype=np.int64)
+    controlled = np.array(sorted(_traffic_controlled_lanes(meta, map_columns, current)), dtype=np.int64)
     points_m, offsets = _polyline_points(map_columns, keep, kinds == PolylineKind.CROSSWALK)
     count = len(keep)
     map_polylines = MapPolylines(
