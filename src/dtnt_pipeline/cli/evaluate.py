@@ -34,6 +34,12 @@ from dtnt_pipeline.io.atomic import write_json_atomic
 )
 @click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
 @click.option(
+    "--allow-missing",
+    is_flag=True,
+    help="Evaluate although some samples with a future lack a prediction (exit 1 otherwise); MR_all_samples "
+    "counts each as a miss.",
+)
+@click.option(
     "--plots",
     "plots_dir",
     type=click.Path(file_okay=False, path_type=Path),
@@ -48,8 +54,11 @@ from dtnt_pipeline.io.atomic import write_json_atomic
     help="More predictions files (other selectors) to add to the FDE histogram of --plots.",
 )
 def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float,
-             plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
+             allow_missing: bool, plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
     """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); Waymo MR for Waymo data.
+
+    Exits 1 when a sample of --data with a future has no prediction, unless --allow-missing (then
+    MR_all_samples counts each such sample as a miss, beside MR over the predicted samples).
 
     \b
     Example:
@@ -59,7 +68,9 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
     from dtnt_pipeline.evaluation.evaluate import evaluate as run_evaluate
 
     with stage_errors():
-        report = run_evaluate(data_dir / "vectors", predictions, truth, miss_threshold_m=miss_threshold_m)
+        report = run_evaluate(
+            data_dir / "vectors", predictions, truth, miss_threshold_m=miss_threshold_m, allow_missing=allow_missing
+        )
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out, report)

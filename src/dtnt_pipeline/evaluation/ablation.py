@@ -112,10 +112,12 @@ def _fmt(value: Any, percent: bool = False) -> str:
 def markdown(rows: list[dict[str, Any]], title: str) -> str:
     """The Markdown table of `summary_rows` (expected columns only when the rows carry them)."""
     truth = any("expected_MR" in r for r in rows)
-    head = ["goal selection", "selector", "minADE", "minFDE", "MR"] + (["E[MR]", "E[minFDE]"] if truth else [])
+    head = ["goal selection", "selector", "minADE", "minFDE", "MR", "MR (all samples)"]
+    head += ["E[MR]", "E[minFDE]"] if truth else []
     lines = [f"## {title}", "", "| " + " | ".join([*head, "ms/sample"]) + " |", "|" + "---|" * (len(head) + 1)]
     for r in rows:
         cells = [r["method"], r["selector"], _fmt(r["minADE"]), _fmt(r["minFDE"]), _fmt(r["MR"], True)]
+        cells.append(_fmt(r.get("MR_all_samples"), True))
         if truth:
             cells += [_fmt(r.get("expected_MR"), True), _fmt(r.get("expected_minFDE"))]
         lines.append("| " + " | ".join([*cells, f"{r['ms_per_sample']:.1f}"]) + " |")
@@ -136,7 +138,7 @@ def run_ablation(
     written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size)
     sweep = []
     for s in selectors:
-        report = evaluate(Path(data_dir) / "vectors", Path(written[s]["path"]), truth)
+        report = evaluate(Path(data_dir) / "vectors", Path(written[s]["path"]), truth, allow_missing=True)
         sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, **written[s], **report})
     rows = summary_rows(sweep)
     payload = {

@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.coverage import all_samples_miss_rate, coverage, require_complete
 from dtnt_pipeline.evaluation.metrics import (
     RaggedPoints,
     displacement_metrics,
@@ -126,9 +127,19 @@ def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarr
 
 
 def evaluate(
-    vectors_dir: Path, predictions_path: Path, truth_path: Path | None = None, *, miss_threshold_m: float = 2.0
+    vectors_dir: Path,
+    predictions_path: Path,
+    truth_path: Path | None = None,
+    *,
+    miss_threshold_m: float = 2.0,
+    allow_missing: bool = False,
 ) -> dict[str, Any]:
-    """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}."""
+    """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}.
+
+    Each "kK" section holds MR over the predicted samples ("MR", "num_evaluated") beside "MR_all_samples"
+    over every sample with a future, a missing prediction counted as a miss ("num_with_future").
+    Raises StageError when a sample with a future lacks a prediction, unless `allow_missing`.
+    """
     gt = load_ground_truth(vectors_dir)
     rows, pred, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
@@ -137,9 +148,18 @@ def evaluate(
     report: dict[str, Any] = {"num_samples": len(gt.sample_ids), "num_predicted": len(rows)}
     report["num_without_prediction"] = len(gt.sample_ids) - len(rows)
     report["num_without_future"] = int((~valid.any(axis=1)).sum())
+    has_future = gt.valid.any(axis=1)
     for k in (6, 1):
         per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)
-        report[f"k{k}"] = summarise(per)
+        cover = coverage(has_future, rows, per["evaluated"])
+        if not allow_missing:
+            require_complete(cover, gt.sample_ids)
+        report[f"k{k}"] = summarise(per) | {
+            "num_evaluated": len(cover.predicted),
+            "MR_all_samples": all_samples_miss_rate(per["miss"], per["evaluated"], cover),
+            "num_with_future": cover.num_with_future,
+        }
+    report["num_missing_with_future"] = len(cover.missing)
     report["miss_threshold_m"] = miss_threshold_m
     waymo = gt.datasets[rows] == "waymo"
     if waymo.any():
