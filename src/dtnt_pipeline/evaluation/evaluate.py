@@ -148,7 +148,7 @@ def evaluate(
     report: dict[str, Any] = {"num_samples": len(gt.sample_ids), "num_predicted": len(rows)}
     report["num_without_prediction"] = len(gt.sample_ids) - len(rows)
     report["num_without_future"] = int((~valid.any(axis=1)).sum())
-    has_future = gt.valid.any(axis=1)
+    has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)
     for k in (6, 1):
         per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)
         cover = coverage(has_future, rows, per["evaluated"])
