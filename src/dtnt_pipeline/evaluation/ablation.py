@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.evaluation.predict import Predictor, iter_batches, open_data, prediction_table, to_world_frame
 from dtnt_pipeline.evaluation.selectors import Selector
+from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
 from dtnt_pipeline.train.loop import resolve_device
 
@@ -133,7 +134,8 @@ def run_ablation(
     an unusable checkpoint or dataset.
     """
     predictor = Predictor.load(checkpoint, resolve_device(config.device))
-    selectors = ablation_selectors(config, predictor.setpred is not None)
+    spacing = goal_spacing_m(Path(data_dir))
+    selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]
     out_dir = Path(out_dir)
     written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size)
     sweep = []

@@ -11,6 +11,7 @@ executor or the number of workers.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from collections.abc import Iterator
@@ -27,6 +28,7 @@ import torch
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
 from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
+from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.heatmaps.run import file_sha256, torch_threads
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
@@ -280,6 +282,8 @@ def predict(
     predictor = _worker_predictor(source, sha256, config.device, config.min_prob)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
+    selector = dataclasses.replace(config.selector, cell_size_m=goal_spacing_m(Path(data_dir)))
+    config = dataclasses.replace(config, selector=selector)
     tasks = [PredictTask(i, str(v), str(g), source, sha256, config, threads_per_worker)
              for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
     pool = executor or LocalExecutor(1)

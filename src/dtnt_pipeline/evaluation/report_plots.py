@@ -33,6 +33,7 @@ def mr_against_budget(
     Returns {"optimiser (default)": [MR per budget], "hill-climb": [...], "NMS": [MR]} over the first
     `max_samples` samples with a heatmap and a future (the goals' endpoint error, so no trajectory model is run).
     """
+    from dtnt_pipeline.goals.spacing import goal_spacing_m
     from dtnt_pipeline.optimize import optimize_goal_set
 
     heat = read_table(Path(data_dir) / H.STAGE, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS]).slice(0, max_samples)
@@ -47,6 +48,7 @@ def mr_against_budget(
         if len(valid) and goal_off[i + 1] > goal_off[i]:
             rows.append(i)
             ends.append(gt.future_m[b, valid[-1]])
+    cell = goal_spacing_m(Path(data_dir))
     curves: dict[str, list[float]] = {"optimiser (default)": [], "hill-climb": []}
     for method, name in (("default", "optimiser (default)"), ("hill-climb", "hill-climb")):
         for budget in budgets_ms:
@@ -55,7 +57,7 @@ def mr_against_budget(
                 goals = goal_xy[goal_off[i] : goal_off[i + 1]].astype(np.float64)
                 probs = prob[prob_off[i] : prob_off[i + 1]].astype(np.float64)
                 result = optimize_goal_set(goals, probs, k=k, time_ms=budget, method=method, seed=seed,
-                                           miss_threshold_m=miss_threshold_m)  # fmt: skip
+                                           miss_threshold_m=miss_threshold_m, cell_size_m=cell)  # fmt: skip
                 misses.append(np.linalg.norm(result.goals - end, axis=1).min() > miss_threshold_m)
             curves[name].append(float(np.mean(misses)) if misses else float("nan"))
     nms = []

@@ -33,7 +33,9 @@ class Selector:
 
     name: "setpred" | "optimize" | "nms"; k: goals per set (setpred: the model's K); mr_weight, time_ms,
     max_evals, seed: the optimiser's objective and budget (per sample); nms_threshold_m: NMS radius, metres;
-    radius_m: the radius of the goal probabilities (see the module docstring).
+    radius_m: the radius of the goal probabilities (see the module docstring); cell_size_m: the heatmap cell
+    size of the optimiser's 3 x 3 sub-goal split, the goals' lattice spacing (`dtnt predict` and `dtnt
+    ablation` set it from the goals manifest).
     """
 
     name: str
@@ -44,6 +46,7 @@ class Selector:
     seed: int = 0
     nms_threshold_m: float = 2.0
     radius_m: float = 2.0
+    cell_size_m: float = 1.0
 
     @property
     def label(self) -> str:
@@ -98,7 +101,7 @@ def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, t
             continue  # no goal: nothing to optimise (the predictor drops the sample)
         result = optimize_goal_set(
             *heat.numpy_sample(b), k=selector.k, mr_weight=selector.mr_weight, time_ms=selector.time_ms,
-            max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid),
+            max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid), cell_size_m=selector.cell_size_m,
         )  # fmt: skip
         out[b] = result.goals
     goals = torch.from_numpy(out).to(device=heat.goals.device, dtype=torch.float32)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
@@ -29,7 +30,11 @@ STAGE_DIR = "pseudo_labels"
 
 @dataclass(frozen=True)
 class PseudoLabelConfig:
-    """Optimiser settings (hashed into the manifest); time_ms=None with max_evals gives exact reproducibility."""
+    """Optimiser settings (hashed into the manifest); time_ms=None with max_evals gives exact reproducibility.
+
+    cell_size_m: the heatmap cell size for the 3 x 3 sub-goal split; None: the goals manifest's spacing_m,
+    resolved by `pseudo_label` (the manifest records the value used).
+    """
 
     heatmaps_dir: str
     k: int = 6
@@ -41,7 +46,7 @@ class PseudoLabelConfig:
     method: str = "default"
     min_prob: float = 1e-3
     subdivide: int = 3
-    cell_size_m: float = 1.0
+    cell_size_m: float | None = None
 
 
 def sample_seed(seed: int, sample_id: str) -> int:
@@ -52,6 +57,8 @@ def sample_seed(seed: int, sample_id: str) -> int:
 def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs: np.ndarray) -> dict[str, Any]:
     from dtnt_pipeline.optimize import optimize_goal_set
 
+    if config.cell_size_m is None:
+        raise ValueError("cell_size_m is unresolved: run through pseudo_label(), which reads the goals manifest")
     seed = sample_seed(config.seed, sid)
     result = optimize_goal_set(
         goals.astype(np.float64), probs.astype(np.float64), k=config.k, miss_threshold_m=config.miss_threshold_m,
@@ -131,6 +138,8 @@ def pseudo_label(
     shards, which its heatmap step has just written, so it does not wait for the other jobs' heatmaps.
     """
     heatmaps_dir = Path(config.heatmaps_dir)
+    if config.cell_size_m is None:
+        config = replace(config, cell_size_m=goal_spacing_m(Path(data_dir)))
     if num_shards is None:
         upstream = require_stage(heatmaps_dir, H.STAGE, H.SCHEMA_VERSION)
         units = [p.name for p in shard_files(heatmaps_dir)]

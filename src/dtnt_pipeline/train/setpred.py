@@ -9,6 +9,7 @@ resume are the shared machinery of train/loop.py.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from collections.abc import Callable, Iterable
@@ -22,6 +23,7 @@ import torch
 from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.spacing import same_spacing_m
 from dtnt_pipeline.heatmaps.run import file_sha256
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
@@ -64,12 +66,14 @@ class SetpredTrainConfig:
     miss_threshold_m: float = 2.0
     num_perturbations: int = 100
     shuffle_buffer: int = 1024
+    cell_size_m: float | None = None  # sub-goal cell size; None: the goals manifest's spacing_m (train_setpred)
 
     @property
     def objective(self) -> Objective:
         """The expected-error objective of the labels and of the best-head choice."""
+        cell = 1.0 if self.cell_size_m is None else self.cell_size_m
         return Objective(mr_weight=self.mr_weight, miss_threshold_m=self.miss_threshold_m,
-                         num_perturbations=self.num_perturbations)  # fmt: skip
+                         num_perturbations=self.num_perturbations, cell_size_m=cell)  # fmt: skip
 
 
 def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, data: HeatmapDataset) -> None:
@@ -80,6 +84,11 @@ def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, 
     stored = (read_manifest(data.data_dir / "pseudo_labels") or {}).get("config", {})
     if stored.get("k", model_config.k) != model_config.k:
         raise StageError(f"the pseudo-labels hold sets of {stored['k']} goals, --k is {model_config.k}")
+    if stored.get("cell_size_m", config.cell_size_m) != config.cell_size_m:
+        raise StageError(
+            f"the pseudo-labels split cells of {stored['cell_size_m']} m, the goals are {config.cell_size_m} m "
+            "apart: re-run 'dtnt pseudo-label'"
+        )
     if stored.get("mr_weight", config.mr_weight) != config.mr_weight:
         raise StageError(
             f"the pseudo-labels were optimised with mr_weight {stored['mr_weight']}, --mr-weight is "
@@ -250,6 +259,9 @@ def train_setpred(
     config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
     data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
     val = open_heatmaps(val_dir) if val_dir is not None else None
+    if config.cell_size_m is None:
+        spacing = same_spacing_m([Path(data_dir)] + ([Path(val_dir)] if val_dir is not None else []))
+        config = dataclasses.replace(config, cell_size_m=spacing)
     _check_config(config, model_config, data)
     try:
         stage1 = stage1_record(stage1_checkpoint, embed=False)

@@ -1,8 +1,9 @@
 """Stage-2 training targets: each head's expected error, the best head, its pseudo-label and the matching.
 
 The expected error is the offline optimiser's objective (optimize.objective): mr_weight * E[miss] +
-(1 - mr_weight) * E[minFDE] over the heatmap (cells with h >= 1e-3, each split into 3 x 3 sub-goals), so the
-online model is trained towards what the optimiser minimises. Per sample: numpy over all heads at once, then
+(1 - mr_weight) * E[minFDE] over the heatmap (cells with h >= 1e-3, each split into 3 x 3 sub-goals; the cell
+is Objective.cell_size_m, the goals' lattice spacing), so the online model is trained towards what the
+optimiser minimises. Per sample: numpy over all heads at once, then
 the numba neighbourhood search (optimize.neighbourhood_search) for the best head only.
 """
 
@@ -21,13 +22,17 @@ from dtnt_pipeline.train.setpred_data import HeatmapBatch
 
 @dataclass(frozen=True)
 class Objective:
-    """The expected-error objective (defaults: the optimiser's) and the neighbourhood search's length L."""
+    """The expected-error objective (defaults: the optimiser's) and the neighbourhood search's length L.
+
+    cell_size_m: the heatmap cell size of the sub-goal split, the goals' lattice spacing.
+    """
 
     mr_weight: float = 1.0
     miss_threshold_m: float = 2.0
     min_prob: float = 1e-3
     subdivide: int = 3
     num_perturbations: int = 100
+    cell_size_m: float = 1.0
 
 
 @dataclass
@@ -46,7 +51,7 @@ def head_costs(goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective)
     costs = np.empty(goal_sets.shape[:2])
     for b in range(batch.num_samples):
         points, weights = prepare_heatmap(*batch.heatmap(b), min_prob=objective.min_prob,
-                                          subdivide=objective.subdivide)  # fmt: skip
+                                          subdivide=objective.subdivide, cell_size_m=objective.cell_size_m)  # fmt: skip
         costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=objective.miss_threshold_m,
                                  mr_weight=objective.mr_weight)  # fmt: skip
     return costs
@@ -59,7 +64,7 @@ def set_errors(goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective)
         if not np.isfinite(goal_sets[b]).all():
             continue
         points, weights = prepare_heatmap(*batch.heatmap(b), min_prob=objective.min_prob,
-                                          subdivide=objective.subdivide)  # fmt: skip
+                                          subdivide=objective.subdivide, cell_size_m=objective.cell_size_m)  # fmt: skip
         m, f = expected_errors(goal_sets[b][None], points, weights, miss_threshold_m=objective.miss_threshold_m)
         miss[b], fde[b] = m[0], f[0]
     return miss, fde
@@ -82,6 +87,7 @@ def neighbourhood_labels(
             starts[b], *batch.heatmap(b), num_perturbations=objective.num_perturbations,
             rng=sample_rng(seed, epoch, sid), miss_threshold_m=objective.miss_threshold_m,
             mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide=objective.subdivide,
+            cell_size_m=objective.cell_size_m,
         )  # fmt: skip
         labels[b], costs[b] = result.goals, result.expected_cost
     return labels, costs

@@ -1,0 +1,122 @@
+"""The 3 x 3 sub-goal split follows the goals' lattice spacing (issue 13, item 4), on real Argoverse 1 samples.
+
+Goals are sampled at --spacing-m 2; every place that splits heatmap cells (the offline optimiser of
+`dtnt pseudo-label`, the set-predictor targets, the `optimize` selector of `dtnt predict` / `dtnt ablation`)
+must put the nine sub-goals of a cell at offsets {-2/3, 0, 2/3} m, so their 2/3 m sub-cells tile it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import dtnt_pipeline.optimize.api as optimize_api
+import dtnt_pipeline.train.setpred_labels as setpred_labels
+from dtnt_pipeline.config import config_dict
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
+from dtnt_pipeline.evaluation.predict import PredictConfig, predict
+from dtnt_pipeline.evaluation.selectors import Selector
+from dtnt_pipeline.goals.run import GoalConfig, sample_goals_stage
+from dtnt_pipeline.goals.spacing import NO_GOALS_SPACING_M, goal_spacing_m
+from dtnt_pipeline.model.setpred import SetPredictorConfig
+from dtnt_pipeline.model.stage1 import Stage1Config
+from dtnt_pipeline.optimize.objective import prepare_heatmap
+from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig, pseudo_label, warm_up
+from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.vectors.run import PreprocessConfig, preprocess
+from tests.setpred_helper import stage1_heatmaps
+
+SPACING_M = 2.0
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The 5 forecasting_sample sequences: vectors, goals at 2 m, a 1-epoch tiny stage 1 and its heatmaps."""
+    out = tmp_path_factory.mktemp("spacing2") / "work"
+    inputs = (str(av1_dir / "forecasting_sample"),)
+    preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, progress=False)
+    sample_goals_stage(GoalConfig(spacing_m=SPACING_M), out, progress=False)
+    train_stage1(out, out / "stage1", TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=8))
+    stage1_heatmaps(out, out / "stage1" / "model.pt")
+    return out
+
+
+Call = tuple[np.ndarray, np.ndarray]
+
+
+@pytest.fixture
+def splits(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Call]]:
+    """Every (cell centres, sub-goal points) of prepare_heatmap calls by the optimiser and the setpred targets."""
+    calls: list[Call] = []
+    warm_up("default")  # the once-per-process numba warm-up runs on its own 1 m grid, before the spy
+
+    def spy(goals: np.ndarray, probs: np.ndarray, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
+        points, weights = prepare_heatmap(goals, probs, **kwargs)
+        calls.append((np.asarray(goals, dtype=np.float64), points))
+        return points, weights
+
+    monkeypatch.setattr(optimize_api, "prepare_heatmap", spy)
+    monkeypatch.setattr(setpred_labels, "prepare_heatmap", spy)
+    yield calls
+
+
+def _assert_tiles(calls: list[Call], spacing_m: float) -> None:
+    """Each cell's sub-goals (grouped by nearest cell centre, brute force) sit at {-1, 0, 1} * spacing / 3."""
+    assert calls
+    step = spacing_m / 3
+    expected = np.array([(i * step, j * step) for i in (-1, 0, 1) for j in (-1, 0, 1)])
+    for centres, points in calls:
+        nearest = np.argmin(((points[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+        for cell in np.unique(nearest):
+            offsets = points[nearest == cell] - centres[cell]
+            got = offsets[np.lexsort((offsets[:, 1], offsets[:, 0]))]
+            np.testing.assert_allclose(got, expected, atol=1e-5)
+
+
+def test_pseudo_label_splits_2m_cells(work: Path, splits: list[Call]) -> None:
+    config = PseudoLabelConfig(heatmaps_dir=str(work / "heatmaps"), time_ms=None, max_evals=30)
+    pseudo_label(config, work, overwrite=True, progress=False)
+    _assert_tiles(splits, SPACING_M)
+    manifest = json.loads((work / "pseudo_labels" / "manifest.json").read_text())
+    assert manifest["config"]["cell_size_m"] == SPACING_M
+
+
+def test_setpred_targets_split_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
+    config = SetpredTrainConfig(epochs=1, batch_size=8, device="cpu", num_perturbations=3)
+    model_config = SetPredictorConfig(heads=2, k=6, hidden=8, max_goals=64)
+    train_setpred(work, work / "stage1" / "model.pt", tmp_path / "run", config, model_config, progress=False)
+    _assert_tiles(splits, SPACING_M)
+    assert config_dict(config)["cell_size_m"] is None  # resolved from the manifest inside train_setpred
+
+
+def test_optimize_selector_splits_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
+    selector = Selector("optimize", time_ms=None, max_evals=30)
+    predict(work, work / "stage1" / "model.pt", tmp_path / "p.parquet", PredictConfig(selector, device="cpu"))
+    _assert_tiles(splits, SPACING_M)
+
+
+def test_ablation_optimiser_splits_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
+    config = AblationConfig(nms_thresholds_m=(2.0,), time_ms=None, max_evals=30, device="cpu")
+    run_ablation(work, work / "stage1" / "model.pt", tmp_path / "abl", config)
+    _assert_tiles(splits, SPACING_M)
+
+
+def test_goal_spacing_fallbacks(work: Path, tmp_path: Path) -> None:
+    assert goal_spacing_m(work) == SPACING_M
+    assert goal_spacing_m(tmp_path) == NO_GOALS_SPACING_M  # no goals stage: hand-made heatmaps
+    (tmp_path / "goals").mkdir()
+    with pytest.raises(StageError, match="manifest"):
+        goal_spacing_m(tmp_path)
+    manifest = json.loads((work / "goals" / "manifest.json").read_text())
+    manifest["config"]["spacing_m"] = -1
+    (tmp_path / "goals" / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(StageError, match="spacing_m"):
+        goal_spacing_m(tmp_path)
