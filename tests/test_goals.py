@@ -178,10 +178,10 @@ def test_labels_equal_bruteforce(av1_goals: pa.Table, av1_samples: list[SampleIn
         assert row[gs.GOAL_LABEL] == int(np.argmin(d_goal))
         assert row[gs.GOAL_LABEL_DIST_M] == pytest.approx(d_goal.min(), abs=1e-9)
         lines = _centerlines(sample)
-        d_lane = {i: min(float(np.sum((p - y) ** 2)) for p in pts) for i, pts in lines.items()}
-        best = min(d_lane.values())
-        assert row[gs.LANE_LABEL] == min(i for i, d in d_lane.items() if d == best)
-        assert row[gs.LANE_LABEL_DIST_M] == pytest.approx(np.sqrt(best), abs=1e-9)
+        d_lane = {i: shapely.distance(shapely.Point(y), shapely.LineString(pts)) for i, pts in lines.items()}
+        best = min(d_lane.values())  # segment distance, as goal_lane (issue 13)
+        assert row[gs.LANE_LABEL] == min(i for i, d in d_lane.items() if d <= best + 1e-9)
+        assert row[gs.LANE_LABEL_DIST_M] == pytest.approx(best, abs=1e-9)
         union = shapely.MultiLineString([shapely.LineString(p) for p in lines.values()])
         assert row[gs.ENDPOINT_IN_REGION] == bool(shapely.distance(shapely.Point(y), union) <= RADIUS)
 
@@ -355,18 +355,19 @@ def test_boundaries_from_vectors_row_make_the_polygon(av1_table: pa.Table) -> No
     center = sample_goals(sample, GoalConfig())
     assert set(np.unique(np.asarray(center[gs.GOALS])[:, 0])) == {-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0}
     assert center[gs.ENDPOINT_IN_REGION] is True
-    assert center[gs.LANE_LABEL] == 0 and center[gs.LANE_LABEL_DIST_M] == pytest.approx(np.hypot(2.7, 0.2))
+    assert center[gs.LANE_LABEL] == 0 and center[gs.LANE_LABEL_DIST_M] == pytest.approx(2.7)  # segment distance
+    assert (np.asarray(poly[gs.GOAL_COVER_COUNT]) == 1).all() and not np.any(poly[gs.GOAL_COVER_LANES])
     assert np.asarray(center[gs.GOALS])[center[gs.GOAL_LABEL]].tolist() == [3.0, 12.0]
 
 
-def test_lane_label_uses_points_not_segments() -> None:
-    """d(l, y) is the min over the lane's points: a long segment passing close does not win."""
+def test_lane_label_uses_segments_like_goal_lane() -> None:
+    """lane_label is by segment distance, as goal_lane: a long segment passing close wins over a near vertex."""
     long_lane = np.array([[-50.0, 0.0], [50.0, 0.0]])  # segment 0.5 m from y, points 50 m away
     short_lane = np.array([[0.0, 3.0], [0.0, 4.0]])  # a point 2.5 m from y
     lanes = lanes_from_polylines([long_lane, short_lane])
     cand = goal_candidates(lanes, 1.0, 3.0)
     labels = sample_labels(cand, lanes, np.array([[0.0, 0.0], [0.0, 0.5]]), np.array([True, True]), 3.0, "centerline")
-    assert labels.lane_label == 1 and labels.lane_label_dist_m == pytest.approx(2.5)
+    assert labels.lane_label == 0 and labels.lane_label_dist_m == pytest.approx(0.5)
     assert labels.endpoint_in_region and labels.goal_label_dist_m == pytest.approx(0.5)
 
 

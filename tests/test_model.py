@@ -217,7 +217,11 @@ def test_predict_heatmaps_and_completion(tables: tuple[pa.Table, pa.Table]) -> N
         kept = heat.kept[a:b].numpy()
         assert (probs[~kept] == 0).all() and (probs[kept] > 0).all() and not kept.all()
         keep_slots = torch.nonzero(heat.lane_keep[i])[:, 0]
-        assert bool(torch.isin(batch.goal_lane_slot[a:b][kept], keep_slots).all())
+        mine = (batch.goal_cover_goal >= a) & (batch.goal_cover_goal < b)
+        covered = torch.zeros(b - a, dtype=torch.bool)
+        hit = torch.isin(batch.goal_cover_slot[mine], keep_slots)
+        covered[batch.goal_cover_goal[mine][hit] - a] = True
+        assert bool((covered.numpy() == kept).all())  # kept iff some lane covering it is kept
     for _, probs in predict_heatmaps(net, batch, keep_prob=1.0):
         assert (probs > 0).all() and probs.sum() == pytest.approx(1.0, abs=1e-5)
     trajectories = complete_trajectories(net, batch, np.zeros((2, 6, 2), np.float32))

@@ -89,7 +89,7 @@ def test_checkpoint_round_trip_gives_the_same_outputs(small_work: Path, tmp_path
     meta = read_checkpoint(tmp_path / "run" / "model.pt")
     assert meta["model_config"]["future_steps"] == 30 and meta["schema_versions"] == {
         "vectors": 1,
-        "goals": 1,
+        "goals": 2,
     }
     assert meta["data_hashes"] == open_dataset(small_work).hashes
     with torch.random.fork_rng(devices=[]):
@@ -113,14 +113,14 @@ def test_mismatched_schema_version_is_refused(small_work: Path, tmp_path: Path) 
     manifest_path = work / "goals" / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
     manifest_path.write_text(json.dumps({**manifest, "schema_version": 99}))
-    with pytest.raises(StageError, match="goals schema version 99, this code reads version 1"):
+    with pytest.raises(StageError, match="goals schema version 99, this code reads version 2"):
         train_stage1(work, tmp_path / "run", FAST, TINY)
     result = CliRunner().invoke(main, ["train-stage1", "--data", str(work), "--out", str(tmp_path / "cli")])
     assert result.exit_code == 1 and "schema version 99" in result.output
     meta = {"schema_versions": {"vectors": 1, "goals": 0}, "model_config": {"future_steps": 30}}
     with pytest.raises(StageError, match="trained on goals schema version 0"):
         check_dataset(meta, small_work)
-    good = {**meta, "schema_versions": {"vectors": 1, "goals": 1}, "data_hashes": {"vectors": "x"}}
+    good = {**meta, "schema_versions": {"vectors": 1, "goals": 2}, "data_hashes": {"vectors": "x"}}
     assert check_dataset(good, small_work).future_steps == 30
     with pytest.raises(StageError, match="not the dataset the checkpoint was trained on"):
         check_dataset(good, small_work, same_data=True)

@@ -121,11 +121,13 @@ def test_goal_candidates_come_from_the_goals_stage(work: Path, ids: list[str], t
     data.mkdir()
     (data / "vectors").symlink_to(work / "vectors")
     goals = np.array([[0.0, 5.0], [1.0, 6.0]], dtype=np.float32)
-    row = {G.SAMPLE_ID: ids[2], G.NUM_GOALS: 2, G.GOALS: goals, G.GOAL_LANE: np.zeros(2, np.int32), G.GOAL_LABEL: 0,
+    row = {G.SAMPLE_ID: ids[2], G.NUM_GOALS: 2, G.GOALS: goals, G.GOAL_LANE: np.zeros(2, np.int32),
+           G.GOAL_COVER_COUNT: np.ones(2, np.int32), G.GOAL_COVER_LANES: np.zeros(2, np.int32), G.GOAL_LABEL: 0,
            G.GOAL_LABEL_DIST_M: 0.0, G.LANE_LABEL: 0, G.LANE_LABEL_DIST_M: 0.0, G.ENDPOINT_IN_REGION: True}  # fmt: skip
     (data / "goals").mkdir()
     pq.write_table(rows_to_table([row], G.ARROW_SCHEMA), data / "goals" / "part-00000.parquet")
-    (data / "goals" / "manifest.json").write_text(json.dumps({"stage": "goals", "schema_version": 1, "complete": True}))
+    manifest = {"stage": "goals", "schema_version": G.SCHEMA_VERSION, "complete": True}
+    (data / "goals" / "manifest.json").write_text(json.dumps(manifest))
     s = load.load_scene(data, ids[2])
     assert s.heatmap is None and s.candidates is not None
     np.testing.assert_array_equal(s.candidates, goals)

@@ -4,8 +4,11 @@ The endpoint ``y`` is the last valid, finite point of the target's future (norma
 one every label is unknown (-1 / NaN / False).
 
 - ``goal_label``: index of the candidate nearest ``y`` (Euclidean; ties: the lowest index), with its distance.
-- ``lane_label``: the lane ``l`` minimising the paper's ``d(l, y) = min_i ||l_i - y||^2`` over the lane's
-  points (vertices, not segments; ties: the lowest lane id), with ``sqrt(d)`` as its distance.
+- ``lane_label``: the lane whose centerline is nearest ``y`` by point-to-segment distance (ties: the lowest
+  lane id), with that distance: the same definition as the candidates' ``goal_lane`` and the lane filter's
+  sampling radius (`goals.lane_cover`), so the lane the scorer learns is one whose region holds ``y`` when any
+  does. (The paper's ``min_i ||l_i - y||^2`` over vertices, `nearest_lane`, disagrees with it on long
+  segments.)
 - ``endpoint_in_region``: whether ``y`` lies in the candidate region of `lattice.goal_candidates` (same tie
   rule and tolerance: within radius + TOL_M of a centerline, or inside / within TOL_M of a lane polygon).
 """
@@ -16,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dtnt_pipeline.goals.lane_cover import nearest_lane_by_segment
 from dtnt_pipeline.goals.lattice import TOL_M, Candidates, LaneGeometry, ring_edges, segment_d2
 
 
@@ -108,7 +112,7 @@ def sample_labels(
     if y is None:
         return Labels()
     goal, goal_dist = nearest_goal(candidates.points_m, y)
-    lane, lane_dist = nearest_lane(lanes, y)
+    lane, lane_dist = nearest_lane_by_segment(lanes, y)
     return Labels(
         goal_label=goal,
         goal_label_dist_m=goal_dist,

@@ -21,6 +21,7 @@ from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.goals.labels import sample_labels
+from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lattice import (
     REGIONS,
     Candidates,
@@ -155,11 +156,14 @@ def sample_goals(sample: SampleInput, config: GoalConfig) -> dict[str, Any]:
     labels = sample_labels(
         candidates, lanes, sample.target_future, sample.target_future_valid, config.radius_m, config.region
     )
+    cover_offsets, cover_lanes = covering_lanes(candidates, lanes, config.radius_m, config.region)
     return {
         gs.SAMPLE_ID: sample.sample_id,
         gs.NUM_GOALS: candidates.num,
         gs.GOALS: candidates.points_m.astype(np.float32),
         gs.GOAL_LANE: candidates.lane,
+        gs.GOAL_COVER_COUNT: np.diff(cover_offsets).astype(np.int32),
+        gs.GOAL_COVER_LANES: cover_lanes,
         gs.GOAL_LABEL: labels.goal_label,
         gs.GOAL_LABEL_DIST_M: labels.goal_label_dist_m,
         gs.LANE_LABEL: labels.lane_label,

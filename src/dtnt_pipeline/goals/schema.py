@@ -10,12 +10,16 @@ For a sample with N >= 1 candidates, its M map polylines indexed as in its vecto
 - ``num_goals``: N.
 - ``goals``: (N, 2) float32 metres, lattice points ``(i, j) * spacing_m`` (the manifest's config), sorted by
   ``j`` then ``i``; within ``radius_m`` of a centerline (``--region centerline``) and/or inside lane polygons.
-- ``goal_lane``: (N,) int32 map-polyline index of the nearest lane centerline (ties: the lowest index); used
-  for lane filtering at inference.
+- ``goal_lane``: (N,) int32 map-polyline index of the nearest lane centerline (ties: the lowest index).
+- ``goal_cover_count`` (N,) int32 and ``goal_cover_lanes`` (C,) int32, C = sum of the counts: a ragged list
+  per candidate, flattened in candidate order: candidate n's lanes are the next ``goal_cover_count[n]``
+  map-polyline indices (ascending) of ``goal_cover_lanes``: the lanes whose sampling region (``radius_m`` of
+  the centerline, or the lane polygon per ``--region``; `goals.lane_cover`) holds the candidate; at least
+  one. Lane filtering at inference keeps a candidate when ANY of its lanes is kept.
 - ``goal_label``: index into ``goals`` of the candidate nearest the ground-truth endpoint (the last valid
   point of ``target_future``); ``goal_label_dist_m``: its distance in metres.
-- ``lane_label``: map-polyline index of the centerline minimising the paper's d(l, y) = min_i ||l_i - y||^2
-  over its points; ``lane_label_dist_m``: sqrt of that minimum, metres.
+- ``lane_label``: map-polyline index of the centerline nearest the endpoint by point-to-segment distance, the
+  definition of ``goal_lane`` (ties: the lowest index); ``lane_label_dist_m``: that distance, metres.
 - ``endpoint_in_region``: whether the endpoint lies in the candidate region (within radius_m of a centerline /
   inside a lane polygon, per --region).
 
@@ -27,16 +31,18 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: goal_cover_count / goal_cover_lanes; lane_label by segment distance
 STAGE = "goals"
 
 SAMPLE_ID = "sample_id"
 GOALS = "goals"
 GOAL_LANE = "goal_lane"
+GOAL_COVER_COUNT = "goal_cover_count"
+GOAL_COVER_LANES = "goal_cover_lanes"
 GOAL_LABEL = "goal_label"
 GOAL_LABEL_DIST_M = "goal_label_dist_m"
 LANE_LABEL = "lane_label"
-LANE_LABEL_DIST_M = "lane_label_dist_m"  # sqrt of the paper's d(l, y)
+LANE_LABEL_DIST_M = "lane_label_dist_m"  # segment distance to the lane_label centerline
 ENDPOINT_IN_REGION = "endpoint_in_region"
 NUM_GOALS = "num_goals"
 
@@ -46,6 +52,8 @@ ARROW_SCHEMA = pa.schema(
         (NUM_GOALS, pa.int32()),
         (GOALS, pa.list_(pa.list_(pa.float32(), 2))),
         (GOAL_LANE, pa.list_(pa.int32())),
+        (GOAL_COVER_COUNT, pa.list_(pa.int32())),
+        (GOAL_COVER_LANES, pa.list_(pa.int32())),
         (GOAL_LABEL, pa.int32()),
         (GOAL_LABEL_DIST_M, pa.float64()),
         (LANE_LABEL, pa.int32()),

@@ -10,7 +10,8 @@ Layout for B samples with P polylines, V vectors and G goals in all:
   ``polyline_is_lane`` (P,) marks lane centerlines (kind 0), the lane-scoring candidates.
 - goals, flat and sample-major: ``goals`` (G, 2) float32 metres, ``goal_sample`` (G,),
   ``goal_offsets`` (B + 1,), ``goal_lane_slot`` (G,) padded-grid slot of each goal's nearest centerline
-  (-1 none).
+  (-1 none); ``goal_cover_goal`` (C,) flat goal index and ``goal_cover_slot`` (C,) padded-grid lane slot of
+  every (goal, lane whose sampling region holds the goal) pair, for lane filtering.
 - labels: ``goal_label`` (B,) index within the sample's goals, ``lane_label_slot`` (B,) slot, -1 unknown;
   ``future`` (B, T, 2) float32 metres, ``future_valid`` (B, T) bool, ``endpoint`` (B, 2) (the last valid
   future point), ``has_future`` (B,) bool.
@@ -46,7 +47,8 @@ VECTOR_COLUMNS = [
     vs.MAP_HAS_TRAFFIC_CONTROL,
     vs.MAP_LANE_TYPE,
 ]
-GOAL_COLUMNS = [gs.SAMPLE_ID, gs.GOALS, gs.GOAL_LANE, gs.GOAL_LABEL, gs.LANE_LABEL]
+GOAL_COLUMNS = [gs.SAMPLE_ID, gs.GOALS, gs.GOAL_LANE, gs.GOAL_COVER_COUNT, gs.GOAL_COVER_LANES, gs.GOAL_LABEL,
+                gs.LANE_LABEL]  # fmt: skip
 
 
 @dataclass
@@ -66,6 +68,8 @@ class Stage1Batch:
     goal_sample: torch.Tensor
     goal_offsets: torch.Tensor
     goal_lane_slot: torch.Tensor
+    goal_cover_goal: torch.Tensor
+    goal_cover_slot: torch.Tensor
     goal_label: torch.Tensor
     lane_label_slot: torch.Tensor
     future: torch.Tensor
@@ -202,11 +206,15 @@ def _goals(goals: pa.Table, num_agents: np.ndarray) -> dict[str, np.ndarray]:
     goal_sample = _owner(goal_off)
     goal_lane = _values(goals, gs.GOAL_LANE).astype(np.int64)
     lane_label = goals.column(gs.LANE_LABEL).to_numpy().astype(np.int64)
+    cover_goal = _owner(np.concatenate([[0], np.cumsum(_values(goals, gs.GOAL_COVER_COUNT))]))
+    cover_lane = _values(goals, gs.GOAL_COVER_LANES).astype(np.int64)
     return {
         "goals": goal_xy.astype(np.float32).reshape(-1, 2),
         "goal_sample": goal_sample.astype(np.int64),
         "goal_offsets": goal_off.astype(np.int64),
         "goal_lane_slot": np.where(goal_lane >= 0, num_agents[goal_sample] + goal_lane, -1).astype(np.int64),
+        "goal_cover_goal": cover_goal.astype(np.int64),
+        "goal_cover_slot": (num_agents[goal_sample[cover_goal]] + cover_lane).astype(np.int64),
         "goal_label": goals.column(gs.GOAL_LABEL).to_numpy().astype(np.int64),
         "lane_label_slot": np.where(lane_label >= 0, num_agents + lane_label, -1).astype(np.int64),
     }

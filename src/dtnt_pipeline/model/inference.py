@@ -68,10 +68,12 @@ def lane_keep_mask(lane_logits: torch.Tensor, lane_mask: torch.Tensor, keep_prob
 
 
 def goal_keep_mask(batch: Stage1Batch, lane_keep: torch.Tensor) -> torch.Tensor:
-    """(G,) bool: goals whose nearest lane is kept; a sample with no such goal keeps all its goals."""
-    slot = batch.goal_lane_slot
-    flat = batch.goal_sample * lane_keep.shape[1] + slot.clamp_min(0)
-    keep = (slot >= 0) & lane_keep.reshape(-1)[flat]
+    """(G,) bool: goals in the sampling region of ANY kept lane (`goal_cover_*` pairs, the paper's rule); a
+    sample with no such goal keeps all its goals."""
+    pair_sample = batch.goal_sample.index_select(0, batch.goal_cover_goal)
+    pair_kept = lane_keep.reshape(-1)[pair_sample * lane_keep.shape[1] + batch.goal_cover_slot]
+    hits = torch.zeros(len(batch.goal_sample), dtype=torch.long, device=lane_keep.device)
+    keep = hits.index_add(0, batch.goal_cover_goal, pair_kept.long()) > 0
     kept = torch.zeros(batch.num_samples, dtype=torch.long, device=keep.device)
     kept = kept.index_add(0, batch.goal_sample, keep.long())
     return keep | (kept == 0)[batch.goal_sample]
