@@ -40,9 +40,10 @@ from dtnt_pipeline.vectors.run import preprocess as run_preprocess
 @click.option(
     "--window-m",
     type=click.FloatRange(min=1.0),
-    default=50.0,
-    show_default=True,
-    help="Half-width of the square map window around the target (argoverse-api's Manhattan range).",
+    default=None,
+    help="Half-width of the square map window around the target (argoverse-api's Manhattan range), the same "
+    "for every sample. Default: per sample max(50, observed speed x horizon + 20) m, with the format's "
+    "horizon (Argoverse 1 3 s, Argoverse 2 6 s, Waymo 8 s); the manifest records the rule.",
 )
 @click.option(
     "--shard-size",
@@ -57,7 +58,7 @@ def preprocess(
     inputs: tuple[Path, ...],
     map_dir: Path | None,
     data_dir: Path,
-    window_m: float,
+    window_m: float | None,
     shard_size: int,
     workers: int,
     overwrite: bool,

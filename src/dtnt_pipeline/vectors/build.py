@@ -12,13 +12,20 @@ from dtnt_pipeline.raw.map_index import MapIndex
 from dtnt_pipeline.raw.scenario import MapPolylines, Scenario
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors.frame import estimate_heading, theta_for_heading, to_normalised, wrap_angle
+from dtnt_pipeline.vectors.window import half_width_m
 
 
 @dataclass(frozen=True)
 class VectorConfig:
-    """Vectorisation settings: the map window half-width (argoverse-api's 'Manhattan' range)."""
+    """Vectorisation settings: the map window (argoverse-api's 'Manhattan' range; see vectors.window).
+
+    window_half_width_m: the half-width, or with window_horizon_s the least half-width of the speed rule
+    max(window_half_width_m, speed * window_horizon_s + window_margin_m).
+    """
 
     window_half_width_m: float = 50.0
+    window_horizon_s: float | None = None
+    window_margin_m: float = 0.0
 
 
 def sample_id(dataset: str, scenario_id: str, track_id: str) -> str:
@@ -115,13 +122,16 @@ def _speed_from_positions(positions: np.ndarray, valid: np.ndarray, times: np.nd
     return float(np.hypot(*(positions[b] - positions[a])) / (times[b] - times[a]))
 
 
-def _map_columns(scenario: Scenario, origin: np.ndarray, theta: float, config: VectorConfig) -> dict[str, Any]:
+def _map_columns(
+    scenario: Scenario, origin: np.ndarray, theta: float, config: VectorConfig, speed_mps: float
+) -> dict[str, Any]:
     index = scenario.map_index if isinstance(scenario.map_index, MapIndex) else MapIndex(scenario.map_polylines)
-    window = index.window(origin, config.window_half_width_m)
+    half = half_width_m(speed_mps, config.window_half_width_m, config.window_horizon_s, config.window_margin_m)
+    window = index.window(origin, half)
     if not np.any(scenario.map_polylines.kinds[window] == 0):
         raise InputError(
             "no_lanes",
-            f"no lane centerline crosses the {config.window_half_width_m:g} m window around the target's last "
+            f"no lane centerline crosses the {half:g} m window around the target's last "
             f"observed position ({origin[0]:.1f}, {origin[1]:.1f}) in {scenario.source_path}",
             scenario_id=scenario.scenario_id,
         )
@@ -179,5 +189,5 @@ def vectorise_sample(scenario: Scenario, target: int, config: VectorConfig) -> d
         S.AGENT_IS_TARGET: kept_rows == target,
     }
     row.update(_target_arrays(scenario, target, origin, theta))
-    row.update(_map_columns(scenario, origin, theta, config))
+    row.update(_map_columns(scenario, origin, theta, config, row[S.TARGET_SPEED_MPS]))
     return row

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,19 +17,48 @@ from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, format_horizon_s
 
 STAGE_DIR = "vectors"
 
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """Everything that decides the vectors output (hashed into the manifest)."""
+    """Everything that decides the vectors output (hashed into the manifest).
+
+    window_half_width_m: a fixed map-window half-width (`--window-m`); None: the horizon rule of
+    vectors.window, whose parameters `preprocess` resolves into window_min_m, window_margin_m and
+    window_horizon_s (the format's horizon; None for a fixed window) so the manifest records them.
+    """
 
     format: str
     inputs: tuple[str, ...]
     map_dir: str | None = None
-    window_half_width_m: float = 50.0
+    window_half_width_m: float | None = None
     shard_size: int = 256
+    window_min_m: float = WINDOW_MIN_M
+    window_margin_m: float = WINDOW_MARGIN_M
+    window_horizon_s: float | None = None
+
+
+def resolve_window(config: PreprocessConfig) -> PreprocessConfig:
+    """`config` with the window rule made explicit: the format's horizon (auto), or none (fixed window)."""
+    if config.window_half_width_m is not None:
+        return dataclasses.replace(config, window_horizon_s=None)
+    if config.window_horizon_s is not None:
+        return config
+    try:
+        return dataclasses.replace(config, window_horizon_s=format_horizon_s(config.format))
+    except ValueError as exc:
+        raise StageError(str(exc)) from exc
+
+
+def vector_config(config: PreprocessConfig) -> VectorConfig:
+    """The per-sample vectorisation settings of a (resolved) preprocess config."""
+    if config.window_half_width_m is not None:
+        return VectorConfig(window_half_width_m=config.window_half_width_m)
+    return VectorConfig(window_half_width_m=config.window_min_m, window_horizon_s=config.window_horizon_s,
+                        window_margin_m=config.window_margin_m)  # fmt: skip
 
 
 def city_maps_for(config: PreprocessConfig) -> dict[str, str]:
@@ -83,7 +113,7 @@ def process_shard(task: ShardTask) -> ShardOutput:
     """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it)."""
     config: PreprocessConfig = task.config
     city_maps = city_maps_for(config)
-    vcfg = VectorConfig(window_half_width_m=config.window_half_width_m)
+    vcfg = vector_config(resolve_window(config))
     rows: list[dict[str, Any]] = []
     errors: list[ErrorRecord] = []
     num_inputs = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
@@ -123,6 +153,7 @@ def preprocess(
     num_shards: int | None = None,
 ) -> StageResult:
     """Run `dtnt preprocess` into `data_dir/vectors/` and return the counts."""
+    config = resolve_window(config)
     units = find_inputs(config.format, [Path(p) for p in config.inputs])
     if not units:
         raise StageError(f"no {config.format} input files found under {', '.join(config.inputs)}")

@@ -24,6 +24,7 @@ from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.manifest import iter_batches, read_manifest, require_stage, shard_files
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors.frame import to_normalised
+from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, half_width_m
 
 DEFAULT_WINDOW_HALF_WIDTH_M = 50.0
 EXAMPLE_IDS = 3
@@ -31,7 +32,7 @@ EXAMPLE_IDS = 3
 SCENE_COLUMNS = [
     S.SAMPLE_ID, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.TARGET_HISTORY, S.TARGET_FUTURE, S.TARGET_FUTURE_VALID,
     S.AGENT_VECTORS, S.AGENT_VECTOR_POLYLINE, S.AGENT_IS_TARGET, S.MAP_VECTORS, S.MAP_VECTOR_POLYLINE,
-    S.MAP_POLYLINE_KIND,
+    S.MAP_POLYLINE_KIND, S.TARGET_SPEED_MPS,
 ]  # fmt: skip
 
 
@@ -137,18 +138,24 @@ def _missing_error(vectors_dir: Path, missing: list[str]) -> StageError:
 # Scenes
 
 
-def _window_half_width_m(vectors_dir: Path) -> float:
-    manifest = read_manifest(vectors_dir) or {}
-    value = manifest.get("config", {}).get("window_half_width_m", DEFAULT_WINDOW_HALF_WIDTH_M)
-    return float(value)
+def _window_half_width_m(vectors_dir: Path, speed_mps: float) -> float:
+    """The map window of a sample as the vectors manifest records it (fixed, or the horizon rule)."""
+    config = (read_manifest(vectors_dir) or {}).get("config", {})
+    fixed = config.get("window_half_width_m", DEFAULT_WINDOW_HALF_WIDTH_M)
+    if fixed is not None:
+        return float(fixed)
+    return half_width_m(speed_mps, config.get("window_min_m", WINDOW_MIN_M), config.get("window_horizon_s"),
+                        config.get("window_margin_m", WINDOW_MARGIN_M))  # fmt: skip
 
 
-def _scene_from_row(table: pa.Table, row: int, window_half_width_m: float) -> Scene:
+def _scene_from_row(table: pa.Table, row: int, vectors_dir: Path) -> Scene:
     def col(name: str) -> np.ndarray:
         return row_array(table.column(name), row)
 
     def scalar(name: str) -> float:
         return float(table.column(name)[row].as_py())
+
+    window_half_width_m = _window_half_width_m(vectors_dir, scalar(S.TARGET_SPEED_MPS))
 
     return Scene(
         sample_id=str(table.column(S.SAMPLE_ID)[row].as_py()),
@@ -219,10 +226,10 @@ def load_scenes(data_dir: Path, sample_ids: Sequence[str], heatmaps: bool | None
     missing = [s for s in sample_ids if s not in index]
     if missing:
         raise _missing_error(vectors_dir, missing)
-    window = _window_half_width_m(vectors_dir)
     candidates = _goal_candidates(data_dir, sample_ids)
     heat = _scene_heatmaps(data_dir, sample_ids, heatmaps)
-    return [_with_extras(_scene_from_row(table, index[s], window), candidates.get(s), heat.get(s)) for s in sample_ids]
+    return [_with_extras(_scene_from_row(table, index[s], vectors_dir), candidates.get(s), heat.get(s))
+            for s in sample_ids]  # fmt: skip
 
 
 def _scene_heatmaps(data_dir: Path, sample_ids: Sequence[str], heatmaps: bool | None) -> dict[str, Heatmap]:
