@@ -91,7 +91,8 @@ def test_map_window_is_exact(av1_work: Path, av1_dir: Path) -> None:
     for i in range(0, table.num_rows, 4):
         city = table[S.CITY][i].as_py()
         ox, oy = table[S.ORIGIN_X_M][i].as_py(), table[S.ORIGIN_Y_M][i].as_py()
-        box = shapely.box(ox - 50, oy - 50, ox + 50, oy + 50)
+        half = max(50.0, table[S.TARGET_SPEED_MPS][i].as_py() * 3.0 + 20.0)  # the default horizon rule, 3 s
+        box = shapely.box(ox - half, oy - half, ox + half, oy + half)
         expected = {lid for lid, pts in city_lanes[city].items() if shapely.LineString(pts).intersects(box)}
         kept = set(table[S.MAP_POLYLINE_ID][i].as_py())
         assert kept == expected

@@ -80,7 +80,8 @@ def test_waymo_map_window(waymo_file: Path, tmp_path: Path) -> None:
     polylines = scenario.map_polylines
     for i in range(table.num_rows):
         ox, oy = table[S.ORIGIN_X_M][i].as_py(), table[S.ORIGIN_Y_M][i].as_py()
-        box = shapely.box(ox - 50, oy - 50, ox + 50, oy + 50)
+        half = max(50.0, table[S.TARGET_SPEED_MPS][i].as_py() * 8.0 + 20.0)  # the default horizon rule, 8 s
+        box = shapely.box(ox - half, oy - half, ox + half, oy + half)
         expected = {
             (str(polylines.ids[j]), int(polylines.kinds[j]))
             for j in range(polylines.num_polylines)
