@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dtnt_pipeline.goals.lattice import Candidates, LaneGeometry, near_pairs, nearest_centerline, polygon_cells
+from dtnt_pipeline.goals.grid_search import near_pairs
+from dtnt_pipeline.goals.lane_geometry import LaneGeometry
+from dtnt_pipeline.goals.lattice import Candidates, nearest_centerline
+from dtnt_pipeline.goals.rasterise import polygon_cells
 
 
 def _pairs_to_csr(cand: np.ndarray, lane: np.ndarray, num: int) -> tuple[np.ndarray, np.ndarray]:

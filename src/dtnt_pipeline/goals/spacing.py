@@ -11,10 +11,8 @@ import math
 from pathlib import Path
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals import schema as G
-from dtnt_pipeline.io.manifest import require_stage
+from dtnt_pipeline.workdir import GOALS, WorkDir
 
-GOALS_DIR = "goals"
 # heatmaps written without a goals stage (DATA/goals absent: external or hand-made heatmaps) are on this lattice
 NO_GOALS_SPACING_M = 1.0
 
@@ -25,10 +23,10 @@ def goal_spacing_m(data_dir: Path) -> float:
     NO_GOALS_SPACING_M when DATA/goals does not exist at all. Raises StageError when DATA/goals exists but is
     not a complete goals stage, or its manifest names no valid spacing.
     """
-    goals_dir = Path(data_dir) / GOALS_DIR
+    goals_dir = WorkDir(data_dir).goals
     if not goals_dir.exists():
         return NO_GOALS_SPACING_M
-    manifest = require_stage(goals_dir, G.STAGE, G.SCHEMA_VERSION)
+    manifest = GOALS.require(goals_dir)
     spacing = manifest.get("config", {}).get("spacing_m")
     if not isinstance(spacing, int | float) or not math.isfinite(spacing) or spacing <= 0:
         raise StageError(f"{goals_dir}/manifest.json records no valid spacing_m (got {spacing!r})")
