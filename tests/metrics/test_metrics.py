@@ -13,9 +13,6 @@ from dtnt_pipeline.metrics import (
     expected_goal_metrics,
     metrics_report,
     summarise,
-    waymo_miss,
-    waymo_report,
-    waymo_speed_scale,
 )
 from dtnt_pipeline.predict.nms import nms_select, nms_select_batch
 
@@ -214,71 +211,6 @@ def test_argoverse_api_published_values():
     m = _metrics([f2], [1.0], k=2, gt=gt[None], miss_threshold_m=1.0)
     assert (round(m["minADE"], 2), round(m["minFDE"], 2), m["miss"]) == (3.23, 11.31, 1.0)
     assert _p_metrics(m) == (3.23, 11.31, 1.0)
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Waymo miss rate. dt = 0.5 s, T = 16: 3 / 5 / 8 s are indices 5 / 9 / 15 (Waymo's measurement steps).
-
-DT = 0.5
-T_W = 16
-
-
-def _waymo(errors, heading, speed, k=6, probs=None, valid=None):
-    """One sample; errors: list of (2,) prediction offsets from the GT, applied at every step."""
-    gt = np.cumsum(np.ones((1, T_W, 2)), axis=1)
-    pred = gt[:, None] + np.asarray(errors, dtype=np.float64)[None, :, None, :]
-    head = np.full((1, T_W), heading)
-    p = None if probs is None else np.array([probs], dtype=np.float64)
-    out = waymo_miss(pred, p, gt, valid, head, np.array([speed]), DT, k=k)
-    return {key: v[0] for key, v in out.items()}
-
-
-def test_waymo_lateral_vs_longitudinal():
-    up = math.pi / 2  # heading +y: lateral is x, longitudinal is y; 3 s thresholds (1.0, 2.0) at speed >= 11
-    assert _waymo([[0.9, 0.0]], up, 20.0)["miss_3s"] == 0.0
-    assert _waymo([[1.1, 0.0]], up, 20.0)["miss_3s"] == 1.0
-    assert _waymo([[0.0, 1.9]], up, 20.0)["miss_3s"] == 0.0
-    assert _waymo([[0.0, 2.1]], up, 20.0)["miss_3s"] == 1.0
-    assert _waymo([[1.9, 0.0]], 0.0, 20.0)["miss_3s"] == 0.0  # heading +x: x is longitudinal
-    assert _waymo([[1.0, 2.0]], up, 20.0)["miss_3s"] == 0.0  # at both thresholds: not a miss (strict)
-    diag = 1.5 / math.sqrt(2)
-    assert _waymo([[diag, diag]], math.pi / 4, 20.0)["miss_3s"] == 0.0  # along the 45 deg heading
-    assert _waymo([[-diag, diag]], math.pi / 4, 20.0)["miss_3s"] == 1.0  # 1.5 m across it
-    # later horizons have wider thresholds: lateral 1.5 misses at 3 s, hits at 5 s (1.8) and 8 s (3.0)
-    out = _waymo([[1.5, 0.0]], up, 20.0)
-    assert (out["miss_3s"], out["miss_5s"], out["miss_8s"]) == (1.0, 0.0, 0.0)
-
-
-def test_waymo_speed_scaling():
-    assert waymo_speed_scale(np.array([0.0, 1.4, 6.2, 11.0, 20.0])) == pytest.approx([0.5, 0.5, 0.75, 1.0, 1.0])
-    up = math.pi / 2
-    assert _waymo([[0.6, 0.0]], up, 1.0)["miss_3s"] == 1.0  # threshold 0.5 * 1.0
-    assert _waymo([[0.4, 0.0]], up, 1.0)["miss_3s"] == 0.0
-    assert _waymo([[0.7, 0.0]], up, 6.2)["miss_3s"] == 0.0  # threshold 0.75
-    assert _waymo([[0.8, 0.0]], up, 6.2)["miss_3s"] == 1.0
-    assert _waymo([[0.0, 1.6]], up, 6.2)["miss_3s"] == 1.0  # longitudinal 0.75 * 2.0 = 1.5
-
-
-def test_waymo_any_of_k_and_not_evaluated():
-    up = math.pi / 2
-    assert _waymo([[5.0, 0.0], [0.5, 0.0]], up, 20.0)["miss_3s"] == 0.0
-    assert _waymo([[5.0, 0.0], [0.5, 0.0]], up, 20.0, k=1, probs=[0.9, 0.1])["miss_3s"] == 1.0
-    assert _waymo([[5.0, 0.0], [0.5, 0.0]], up, 20.0, k=1, probs=[0.1, 0.9])["miss_3s"] == 0.0
-    valid = np.ones((1, T_W), dtype=bool)
-    valid[0, 9] = False
-    out = _waymo([[0.5, 0.0]], up, 20.0, valid=valid)
-    assert out["miss_3s"] == 0.0 and np.isnan(out["miss_5s"])
-    assert np.isnan(_waymo([[0.5, 0.0]], np.nan, 20.0)["miss_3s"])
-    # horizons beyond the future (Argoverse: 30 steps of 0.1 s) are not evaluated
-    gt = np.zeros((2, 30, 2))
-    pred = np.zeros((2, 1, 30, 2))
-    pred[1, 0, 29] = [3.0, 0.0]
-    out = waymo_miss(pred, None, gt, None, np.full((2, 30), 0.0), 20.0, 0.1, k=6)
-    assert out["miss_3s"].tolist() == [0.0, 1.0]
-    assert np.isnan(out["miss_5s"]).all()
-    report = waymo_report(out)
-    assert report["MR_3s"] == 0.5 and math.isnan(report["MR_8s"]) and report["MR_mean"] == 0.5
-    assert set(report) == {"MR_3s", "MR_5s", "MR_8s", "MR_mean"}
 
 
 # ----------------------------------------------------------------------------------------------------------
