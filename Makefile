@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= build/demo
 
-.PHONY: install test lint format demo bench clean
+.PHONY: install test lint format demo clean
 
 install: $(STAMP)
 

@@ -2,30 +2,53 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+REAL_SAMPLES_ENV = "DTNT_REAL_SAMPLES"  # a path to the real public samples
+REQUIRE_ENV = "DTNT_REQUIRE_REAL_SAMPLES"  # "1": a missing samples folder fails the tests instead of skipping them
+HOW_TO_GET = (
+    "real public samples not found: set DTNT_REAL_SAMPLES=/path/to/real_samples or put them in "
+    "../shared/real_samples (argoverse1/: argoverse-api's forecasting_sample + map_files; argoverse2/: the "
+    "av2-api test scenario tests/unit/test_data/forecasting_scenarios/; waymo/motion_data_one_scenario.tfrecord: "
+    "waymo-open-dataset's src/waymo_open_dataset/utils/testdata/; see the README, 'Install, demo, test')"
+)
 
 
-def _find_real_samples() -> Path | None:
-    for base in [REPO, *REPO.parents]:
+def find_real_samples(environ: dict[str, str], repo: Path) -> Path | None:
+    """The real samples folder: $DTNT_REAL_SAMPLES when set (even if missing: None then), else the first
+    `shared/real_samples` beside the repository or one of its parents; None when there is none."""
+    given = environ.get(REAL_SAMPLES_ENV)
+    if given:
+        return Path(given) if Path(given).is_dir() else None
+    for base in [repo, *repo.parents]:
         candidate = base / "shared" / "real_samples"
         if candidate.is_dir():
             return candidate
     return None
 
 
-REAL_SAMPLES = _find_real_samples()
+REAL_SAMPLES = find_real_samples(dict(os.environ), REPO)
+
+
+def missing_real_samples(environ: dict[str, str]) -> None:
+    """Skip the calling test with the one reason (how to get the samples); fail it under DTNT_REQUIRE_REAL_SAMPLES=1."""
+    if environ.get(REQUIRE_ENV, "") not in ("", "0"):
+        pytest.fail(f"{REQUIRE_ENV}=1 but {HOW_TO_GET}")
+    pytest.skip(HOW_TO_GET)
 
 
 @pytest.fixture(scope="session")
 def real_samples() -> Path:
-    """Root of ../shared/real_samples (tests that need it fail loudly when it is missing)."""
+    """Root of the real public samples ($DTNT_REAL_SAMPLES or ../shared/real_samples); the tests that need it
+    are skipped with the reason above when neither exists, and fail under DTNT_REQUIRE_REAL_SAMPLES=1."""
     if REAL_SAMPLES is None:
-        pytest.fail("../shared/real_samples not found beside the repository")
+        missing_real_samples(dict(os.environ))
+    assert REAL_SAMPLES is not None
     return REAL_SAMPLES
 
 
