@@ -14,7 +14,7 @@ def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None,
     Reused when it already exists (the session's tmp base is shared by the test modules).
     """
     work = base / name
-    if (work / "goals" / "manifest.json").exists():
+    if (work / "goals" / "_manifest.json").exists():
         return work
     csvs = sorted(av1_dir.rglob("*.csv"))[:limit]
     config = PreprocessConfig(

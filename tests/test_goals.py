@@ -400,7 +400,7 @@ def _write_vectors_shard(work: Path, rows: list[dict]) -> None:
     manifest = read_manifest(vectors)
     assert manifest is not None
     manifest["shards"] = [{"name": "part-00000.parquet", "rows": len(rows), "inputs": len(rows)}]
-    (vectors / "manifest.json").write_text(json.dumps(manifest))
+    (vectors / "_manifest.json").write_text(json.dumps(manifest))
 
 
 def test_no_lane_and_no_goal_samples_give_error_records(av1_work: Path, av1_table: pa.Table, tmp_path: Path) -> None:
@@ -416,7 +416,7 @@ def test_no_lane_and_no_goal_samples_give_error_records(av1_work: Path, av1_tabl
     _write_vectors_shard(work, rows)
     result = sample_goals_stage(GoalConfig(radius_m=0.3), work, progress=False)
     assert (result.num_inputs, result.num_rows, result.num_skipped) == (4, 2, 2)
-    errors = [json.loads(line) for line in (work / "goals" / "errors.jsonl").read_text().splitlines()]
+    errors = [json.loads(line) for line in (work / "goals" / "_errors.jsonl").read_text().splitlines()]
     assert [(e["kind"], e["sample_id"], e["skipped"]) for e in errors] == [
         ("no_lanes", rows[1][vs.SAMPLE_ID], True),
         ("no_goals", rows[2][vs.SAMPLE_ID], True),
@@ -455,7 +455,7 @@ def test_resume_and_overwrite(av1_work: Path, tmp_path: Path) -> None:
 def test_upstream_checks(av1_work: Path, tmp_path: Path) -> None:
     """A vectors output of another schema version, an incomplete one, or one with gaps is refused."""
     work = _fresh_work(av1_work, tmp_path)
-    path = work / "vectors" / "manifest.json"
+    path = work / "vectors" / "_manifest.json"
     good = json.loads(path.read_text())
     path.write_text(json.dumps({**good, "schema_version": vs.SCHEMA_VERSION + 1}))
     with pytest.raises(StageError, match="schema version"):
@@ -467,7 +467,7 @@ def test_upstream_checks(av1_work: Path, tmp_path: Path) -> None:
     (work / "vectors" / "part-00001.parquet").unlink()
     with pytest.raises(StageError, match="gaps"):
         sample_goals_stage(GoalConfig(), work, progress=False)
-    with pytest.raises(StageError, match="no manifest"):
+    with pytest.raises(StageError, match="no _manifest.json: run `dtnt preprocess` first"):
         sample_goals_stage(GoalConfig(), tmp_path / "nowhere", progress=False)
 
 

@@ -224,7 +224,7 @@ def test_selector_and_dataset_mismatches_are_stage_errors(work: Path, runs: dict
     with pytest.raises(StageError, match="vectors"):
         predict(tmp_path, runs["stage1"], out, PredictConfig(Selector("nms"), device="cpu"))
     with pytest.raises(StageError, match="checkpoint"):
-        predict(work, work / "vectors" / "manifest.json", out, PredictConfig(Selector("nms"), device="cpu"))
+        predict(work, work / "vectors" / "_manifest.json", out, PredictConfig(Selector("nms"), device="cpu"))
     assert not out.exists()
 
 

@@ -35,7 +35,7 @@ def _raw_csvs(av1_dir: Path) -> list[Path]:
 def test_counts_match_inputs(av1_work: Path, av1_dir: Path) -> None:
     table = stage_rows(av1_work / "vectors")
     assert table.num_rows == len(_raw_csvs(av1_dir)) == 43
-    assert read_errors(av1_work / "vectors" / "errors.jsonl") == []
+    assert read_errors(av1_work / "vectors" / "_errors.jsonl") == []
     assert len(set(table.column(S.SAMPLE_ID).to_pylist())) == 43
 
 

@@ -33,7 +33,7 @@ def _run(inputs: Path, maps: Path, work: Path) -> tuple[set[str], list[dict]]:
     config = PreprocessConfig(format="argoverse1", inputs=(str(inputs),), map_dir=str(maps))
     preprocess(config, work, progress=False)
     ids = set(stage_rows(work / "vectors").column("scenario_id").to_pylist())
-    return ids, read_errors(work / "vectors" / "errors.jsonl")
+    return ids, read_errors(work / "vectors" / "_errors.jsonl")
 
 
 def _bad_variants(raw: pd.DataFrame) -> dict[str, tuple[str, str]]:
@@ -77,7 +77,7 @@ def test_each_bad_input_is_recorded_and_good_ones_survive(av1_dir: Path, tmp_pat
         assert len(record["reason"]) > 20
     assert "Y" in by_file["missing_column.csv"]["reason"]
     assert "ATL" in by_file["unknown_city.csv"]["reason"]
-    manifest = json.loads((tmp_path / "work" / "vectors" / "manifest.json").read_text())
+    manifest = json.loads((tmp_path / "work" / "vectors" / "_manifest.json").read_text())
     assert manifest["counts"]["skipped"] == len(variants)
     assert manifest["counts"]["rows"] == len(GOOD)
 
@@ -168,14 +168,14 @@ def test_interrupted_run_resumes_to_the_same_result(av1_dir: Path, tmp_path: Pat
     # simulate a crash: two shards missing, a half-written temp file, an incomplete manifest
     shard_path(out, 2).unlink()
     shard_path(out, 5).unlink()
-    (out / "part-00002.parquet.incomplete").write_bytes(b"partial")
-    manifest = json.loads((out / "manifest.json").read_text())
+    (out / ".part-00002.parquet.1-abcd.incomplete").write_bytes(b"partial")
+    manifest = json.loads((out / "_manifest.json").read_text())
     manifest["complete"] = False
-    (out / "manifest.json").write_text(json.dumps(manifest))
+    (out / "_manifest.json").write_text(json.dumps(manifest))
     resumed = preprocess(_config(av1_dir), work, progress=False)
     assert resumed.num_shards_reused == full.num_shards - 2
     assert same_table(stage_rows(out), reference)
-    assert json.loads((out / "manifest.json").read_text())["complete"]
+    assert json.loads((out / "_manifest.json").read_text())["complete"]
 
 
 def test_changed_config_is_refused_without_overwrite(av1_dir: Path, tmp_path: Path) -> None:

@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io import atomic
+from dtnt_pipeline.io import shard_writer
 from dtnt_pipeline.io.atomic import temp_path, write_json_atomic
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.manifest import read_manifest, read_partial_manifests
@@ -65,12 +65,12 @@ def _assert_same_output(out: Path, reference: Path) -> None:
     for i in range(NUM_SHARDS):
         assert shard_path(out, i).read_bytes() == shard_path(reference, i).read_bytes(), i
     assert _names(out, "part-*") == _names(reference, "part-*")
-    assert (out / "errors.jsonl").read_bytes() == (reference / "errors.jsonl").read_bytes()
+    assert (out / "_errors.jsonl").read_bytes() == (reference / "_errors.jsonl").read_bytes()
     assert read_manifest(out) == read_manifest(reference)
     rows = stage_rows(out)
     ids = rows.column("sample_id").to_pylist()
     assert len(ids) == len(set(ids)) == 43 and same_table(rows, stage_rows(reference))
-    assert not list(out.glob("*.incomplete"))
+    assert not list(out.glob(".*.incomplete"))
 
 
 # --- dask ---------------------------------------------------------------------------------------------------
@@ -99,7 +99,7 @@ def test_dask_local_cluster_gives_the_same_shards(
         _assert_same_output(tmp_path / "work" / "vectors", reference)
         # errors are per task: a worker's full disk comes back as that task's StageError (the workers are threads
         # of this process here, so the patched writer reaches them)
-        monkeypatch.setattr(atomic.pq, "write_table", _disk_full_at_shard_2(atomic.pq.write_table))
+        monkeypatch.setattr(shard_writer.ShardWriter, "commit", _disk_full_at_shard_2(shard_writer.ShardWriter.commit))
         with pytest.raises(StageError, match="No space left on device"):
             preprocess(_config(av1_dir), tmp_path / "full", executor=executor, progress=False)
     assert not shard_path(tmp_path / "full" / "vectors", 2).exists()
@@ -140,7 +140,7 @@ def split_run(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
     work = tmp_path_factory.mktemp("split")
     outputs = []
     for index in range(3):
-        assert not (work / "vectors" / "manifest.json").exists()  # jobs never write the stage manifest...
+        assert not (work / "vectors" / "_manifest.json").exists()  # jobs never write the stage manifest...
         code, out = _cli(av1_dir, work, "--shard-index", str(index), "--num-shards", "3")
         assert code == 0, out
         outputs.append(out)
@@ -149,7 +149,7 @@ def split_run(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
 
 def test_array_jobs_cover_every_input_once_and_merge_like_one_run(split_run: tuple, reference: Path) -> None:
     out, outputs = split_run
-    assert "manifest.shard-0-of-3.json written; when every job has finished run `dtnt merge-manifests" in outputs[0]
+    assert "_manifest.shard-0-of-3.json written; when every job has finished run `dtnt merge-manifests" in outputs[0]
     assert "every job has finished" in outputs[2]
     jobs = read_partial_manifests(out)
     assert sorted(jobs) == [(0, 3), (1, 3), (2, 3)]
@@ -162,8 +162,8 @@ def test_array_jobs_cover_every_input_once_and_merge_like_one_run(split_run: tup
 def test_merge_manifests_cli_is_idempotent(split_run: tuple, reference: Path, tmp_path: Path) -> None:
     out = tmp_path / "vectors"
     shutil.copytree(split_run[0], out)
-    (out / "manifest.json").unlink()
-    (out / "errors.jsonl").unlink()
+    (out / "_manifest.json").unlink()
+    (out / "_errors.jsonl").unlink()
     for _ in range(2):
         code, text = invoke(["merge-manifests", "--stage-dir", str(out)])
         assert code == 0 and "complete, 43 rows from 43 inputs in 7 shards, 0 skipped" in text
@@ -181,18 +181,18 @@ def _break_stray_shard(out: Path) -> str:
 
 
 def _break_missing_job(out: Path) -> str:
-    (out / "manifest.shard-2-of-3.json").unlink()
+    (out / "_manifest.shard-2-of-3.json").unlink()
     return "job(s) 2 of 3 have no manifest"
 
 
 def _break_unfinished_job(out: Path) -> str:
-    path = out / "manifest.shard-1-of-3.json"
+    path = out / "_manifest.shard-1-of-3.json"
     path.write_text(json.dumps({**json.loads(path.read_text()), "complete": False}))
-    return "manifest.shard-1-of-3.json did not finish"
+    return "_manifest.shard-1-of-3.json did not finish"
 
 
 def _break_config(out: Path) -> str:
-    path = out / "manifest.shard-0-of-3.json"
+    path = out / "_manifest.shard-0-of-3.json"
     path.write_text(json.dumps({**json.loads(path.read_text()), "config_hash": "0123456789abcdef"}))
     return "disagree on config_hash (0123456789abcdef in job(s) 0;"
 
@@ -220,7 +220,7 @@ def test_a_job_with_another_config_is_refused_then_overwrites_only_its_own(
     before = {i: shard_path(work / "vectors", i).read_bytes() for i in (0, 2, 3)}
     code, text = _cli(av1_dir, work, *other, "--overwrite")
     assert code == 0 and "run `dtnt merge-manifests" in text  # the jobs now disagree: no merge
-    assert not (work / "vectors" / "manifest.json").exists()
+    assert not (work / "vectors" / "_manifest.json").exists()
     assert before == {i: shard_path(work / "vectors", i).read_bytes() for i in (0, 2, 3)}
     code, text = invoke(["merge-manifests", "--stage-dir", str(work / "vectors")])
     assert code == 1 and "disagree on config_hash" in text
@@ -285,7 +285,7 @@ def test_sigkilled_worker_then_rerun_gives_the_same_rows(
     assert _names(out_dir, "part-*") == _names(expected, "part-*")
     for path in expected.glob("part-*.parquet"):
         assert (out_dir / path.name).read_bytes() == path.read_bytes(), path.name
-    assert read_manifest(out_dir) == read_manifest(expected) and not list(out_dir.glob("*.incomplete"))
+    assert read_manifest(out_dir) == read_manifest(expected) and not list(out_dir.glob(".*.incomplete"))
     ids = stage_rows(out_dir).column("sample_id").to_pylist()
     assert len(ids) == len(set(ids)) == 21
 
@@ -324,29 +324,28 @@ def test_sigkilled_pseudo_label_worker_then_rerun_gives_the_same_rows(
         a, b = (pq.read_table(f).drop_columns([PL.TIME_MS]) for f in (out_dir / path.name, path))
         assert same_table(a, b), path.name
     ids = stage_rows(out_dir).column("sample_id").to_pylist()
-    assert len(ids) == len(set(ids)) == 16 and not list(out_dir.glob("*.incomplete"))
+    assert len(ids) == len(set(ids)) == 16 and not list(out_dir.glob(".*.incomplete"))
 
 
-def _disk_full_at_shard_2(real_write: Callable[..., None]) -> Callable[..., None]:
-    """A Parquet writer that fills the disk half-way through shard 2 (and writes the others normally)."""
+def _disk_full_at_shard_2(real_commit: Callable[..., None]) -> Callable[..., None]:
+    """A shard commit that finds the disk full half-way through shard 2 (and commits the others normally)."""
 
-    def write(table: object, where: object, **kwargs: object) -> None:
-        if "part-00002" in str(where):
-            Path(str(where)).write_bytes(b"PAR1 partial")
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(where))
-        real_write(table, where, **kwargs)
+    def commit(self: shard_writer.ShardWriter, metadata: object = None) -> None:
+        if "part-00002" in str(self.path):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.path))
+        real_commit(self, metadata)
 
-    return write
+    return commit
 
 
 def test_full_disk_is_a_clear_error_and_keeps_earlier_shards(
     av1_dir: Path, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(atomic.pq, "write_table", _disk_full_at_shard_2(atomic.pq.write_table))
+    monkeypatch.setattr(shard_writer.ShardWriter, "commit", _disk_full_at_shard_2(shard_writer.ShardWriter.commit))
     out_dir = tmp_path / "work" / "vectors"
     code, out = _cli(av1_dir, tmp_path / "work")
     assert code == 1 and f"error: cannot write to {out_dir}: No space left on device" in out, out
-    assert "Traceback" not in out and not list(out_dir.glob("*.incomplete"))
+    assert "Traceback" not in out and not list(out_dir.glob(".*.incomplete"))
     assert _names(out_dir, "part-*.parquet") == ["part-00000.parquet", "part-00001.parquet"]
     for i in (0, 1):
         assert shard_path(out_dir, i).read_bytes() == shard_path(reference, i).read_bytes()
@@ -365,7 +364,7 @@ def test_unwritable_output_directory_is_a_clear_error(av1_dir: Path, tmp_path: P
 
 
 def test_concurrent_atomic_writers_never_collide(tmp_path: Path) -> None:
-    target = tmp_path / "manifest.json"
+    target = tmp_path / "_manifest.json"
     payloads = [{"writer": i, "padding": "x" * 20_000} for i in range(4)]
 
     def write_many(payload: dict) -> None:

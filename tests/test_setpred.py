@@ -211,4 +211,4 @@ def test_bad_inputs_are_stage_errors(work: Path, stage1_checkpoint: Path, tmp_pa
     with pytest.raises(StageError, match="heatmaps"):
         train_setpred(tmp_path / "nothing", stage1_checkpoint, tmp_path / "c", FAST, SMALL)
     with pytest.raises(StageError, match="--checkpoint"):
-        train_setpred(work, work / "heatmaps" / "manifest.json", tmp_path / "d", FAST, SMALL)
+        train_setpred(work, work / "heatmaps" / "_manifest.json", tmp_path / "d", FAST, SMALL)

@@ -110,7 +110,7 @@ def test_checkpoint_round_trip_gives_the_same_outputs(small_work: Path, tmp_path
 def test_mismatched_schema_version_is_refused(small_work: Path, tmp_path: Path) -> None:
     work = tmp_path / "work"
     shutil.copytree(small_work, work)
-    manifest_path = work / "goals" / "manifest.json"
+    manifest_path = work / "goals" / "_manifest.json"
     manifest = json.loads(manifest_path.read_text())
     manifest_path.write_text(json.dumps({**manifest, "schema_version": 99}))
     with pytest.raises(StageError, match="goals schema version 99, this code reads version 1"):

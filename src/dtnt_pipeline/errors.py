@@ -1,7 +1,7 @@
 """Error types shared by every stage.
 
 `InputError` marks a problem with one input (a scenario, a file, a record): the stage records it in
-`errors.jsonl` and goes on with the other inputs. Anything else is a bug or an environment problem.
+`_errors.jsonl` and goes on with the other inputs. Anything else is a bug or an environment problem.
 """
 
 from __future__ import annotations

@@ -45,7 +45,7 @@ def run_options(func: F) -> F:
             "--shard-index",
             type=click.IntRange(min=0),
             default=None,
-            help="Run only shards with index %% num-shards == shard-index (array jobs).",
+            help="Run only shards with index % num-shards == shard-index (array jobs).",
         ),
         click.option(
             "--num-shards",
@@ -69,7 +69,7 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
     )
     _report_job(result)
     if result.num_skipped:
-        click.echo(f"see {result.out_dir / 'errors.jsonl'} for the reasons", err=True)
+        click.echo(f"see {result.out_dir / '_errors.jsonl'} for the reasons", err=True)
     if result.error_rate > max_error_rate:
         click.echo(
             f"error: {result.error_rate:.1%} of inputs were skipped, above --max-error-rate {max_error_rate:.1%}",
@@ -80,10 +80,10 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
 
 def _report_job(result: StageResult) -> None:
     """For one job of several (--num-shards): whether the stage is now complete, or what to run when it is."""
-    if result.manifest_path is None or result.manifest_path.name == "manifest.json":
+    if result.manifest_path is None or result.manifest_path.name == "_manifest.json":
         return
     if result.complete:
-        click.echo(f"every job has finished: {result.out_dir / 'manifest.json'} written")
+        click.echo(f"every job has finished: {result.out_dir / '_manifest.json'} written")
     else:
         click.echo(
             f"job manifest {result.manifest_path.name} written; when every job has finished run "

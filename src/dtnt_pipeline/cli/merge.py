@@ -27,7 +27,7 @@ def merge_manifests(stage_dir: Path, num_shards: int | None) -> None:
     """Check the jobs of a stage split with --shard-index/--num-shards and write its complete manifest.
 
     Refuses (exit 1) when a job is missing or unfinished, a planned shard is missing, a stray shard is present
-    or the jobs ran with different configurations; otherwise writes STAGE_DIR/manifest.json and errors.jsonl,
+    or the jobs ran with different configurations; otherwise writes STAGE_DIR/_manifest.json and _errors.jsonl,
     the same files one uninterrupted run writes. Safe to run again.
 
     \b

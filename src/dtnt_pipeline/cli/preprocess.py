@@ -10,6 +10,7 @@ import click
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.raw import FORMATS
+from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS
 from dtnt_pipeline.vectors.run import PreprocessConfig
 from dtnt_pipeline.vectors.run import preprocess as run_preprocess
 
@@ -45,11 +46,19 @@ from dtnt_pipeline.vectors.run import preprocess as run_preprocess
     help="Half-width of the square map window around the target (argoverse-api's Manhattan range).",
 )
 @click.option(
+    "--shard-rows",
+    type=click.IntRange(min=1),
+    default=DEFAULT_SHARD_ROWS,
+    show_default=True,
+    help="At most this many samples per output shard (rows are streamed into it; one Waymo file may feed "
+    "several shards, assuming at most 8 tracks_to_predict per scenario).",
+)
+@click.option(
     "--shard-size",
     type=click.IntRange(min=1),
-    default=256,
-    show_default=True,
-    help="Input files per output shard.",
+    default=None,
+    help="Scenarios per output shard, overriding --shard-rows (default: --shard-rows for Argoverse, "
+    "--shard-rows / 8 for Waymo).",
 )
 @run_options
 def preprocess(
@@ -58,7 +67,8 @@ def preprocess(
     map_dir: Path | None,
     data_dir: Path,
     window_m: float,
-    shard_size: int,
+    shard_rows: int,
+    shard_size: int | None,
     workers: int,
     overwrite: bool,
     max_error_rate: float,
@@ -80,6 +90,7 @@ def preprocess(
         map_dir=os.path.abspath(map_dir) if map_dir else None,
         window_half_width_m=window_m,
         shard_size=shard_size,
+        shard_rows=shard_rows,
     )
     with stage_errors():
         result = run_preprocess(

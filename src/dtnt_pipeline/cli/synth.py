@@ -24,11 +24,34 @@ from dtnt_pipeline.synth.naming import FORMATS
     show_default=True,
     help="Truth draws of the target's future per scenario (DIR/truth.parquet future_endpoints).",
 )
+@click.option(
+    "--scenarios-per-file",
+    type=click.IntRange(min=1),
+    default=500,
+    show_default=True,
+    help="Waymo: scenarios per TFRecord file (the real files hold about 500).",
+)
+@click.option(
+    "--max-targets",
+    type=click.IntRange(1, 8),
+    default=8,
+    show_default=True,
+    help="Waymo: tracks_to_predict per scenario, at most (the target, then other vehicles tracked at every step).",
+)
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes.")
 @click.option("--stats", "show_stats", is_flag=True, help="Print statistics and write DIR/stats.json.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous dtnt synth output in DIR.")
 def synth(
-    fmt: str, scenarios: int, out_dir: Path, seed: int, futures: int, workers: int, show_stats: bool, overwrite: bool
+    fmt: str,
+    scenarios: int,
+    out_dir: Path,
+    seed: int,
+    futures: int,
+    scenarios_per_file: int,
+    max_targets: int,
+    workers: int,
+    show_stats: bool,
+    overwrite: bool,
 ) -> None:
     """Generate synthetic driving scenarios with a known future distribution, in a real raw format.
 
@@ -43,7 +66,7 @@ def synth(
     Layout of DIR:
       argoverse1  data/<id>.csv, map_files/pruned_argoverse_SYN<c>_<90000+c>_vector_map.xml
       argoverse2  <scenario_id>/scenario_<id>.parquet + log_map_archive_<id>.json
-      waymo       synthetic.tfrecord-<k>-of-<n>
+      waymo       synthetic.tfrecord-<k>-of-<n> (--scenarios-per-file each, up to --max-targets targets)
       all         truth.parquet, synth.json, stats.json (--stats)
 
     \b
@@ -62,6 +85,7 @@ def synth(
         workers=workers,
         stats=show_stats,
         overwrite=overwrite,
+        **({"chunk_size": scenarios_per_file, "max_targets": max_targets} if fmt == "waymo" else {}),
     )
     with stage_errors():
         summary = run_synth(config)

@@ -77,7 +77,7 @@ def write_report_plots(data_dir: Path, predictions: Sequence[Path], out_dir: Pat
     written = [out_dir / "fde_histogram.png"]
     plot_fde_histogram(fde, written[0])
     written += plot_best_worst(data_dir, predictions[0], out_dir)
-    if (Path(data_dir) / H.STAGE / "manifest.json").exists():
+    if (Path(data_dir) / H.STAGE / "_manifest.json").exists():
         plot_mr_vs_budget(list(BUDGETS_MS), mr_against_budget(data_dir), out_dir / "mr_vs_budget.png")
         written.append(out_dir / "mr_vs_budget.png")
     return written

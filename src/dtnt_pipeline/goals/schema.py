@@ -2,7 +2,7 @@
 
 Made by `dtnt sample-goals` (goals/run.py): ``goals/part-0000k.parquet`` comes from
 ``vectors/part-0000k.parquet`` and keeps its row order, but a sample with no lane or no candidate gets an
-error record in ``errors.jsonl`` (kind ``no_lanes`` / ``no_goals``) and no row, so a goals shard may hold
+error record in ``_errors.jsonl`` (kind ``no_lanes`` / ``no_goals``) and no row, so a goals shard may hold
 fewer rows than its vectors shard: loaders must join the two on ``sample_id``, never zip them by position.
 
 For a sample with N >= 1 candidates, its M map polylines indexed as in its vectors row:

@@ -1,4 +1,4 @@
-"""Atomic file writes: write to a unique `<name>.<pid>-<token>.incomplete`, fsync, then rename over the name.
+"""Atomic file writes: write to a unique hidden `.<name>.<pid>-<token>.incomplete`, fsync, then rename over the name.
 
 The temporary name is unique per writer, so two processes writing the same file at once (a retried task, two
 array jobs finishing together) never write into each other's temporary file: the last rename wins and readers
@@ -18,12 +18,14 @@ from typing import IO, Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-INCOMPLETE_SUFFIX = ".incomplete"
+from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX, temp_name
+
+__all__ = ["INCOMPLETE_SUFFIX", "open_atomic", "temp_path", "write_json_atomic", "write_parquet_atomic"]
 
 
 def temp_path(path: Path) -> Path:
-    """A temporary name beside `path`, unique to this process and call, ending in INCOMPLETE_SUFFIX."""
-    return path.with_name(f"{path.name}.{os.getpid()}-{secrets.token_hex(4)}{INCOMPLETE_SUFFIX}")
+    """A hidden temporary name beside `path` (Parquet readers skip it), unique to this process and call."""
+    return path.with_name(temp_name(path.name, f"{os.getpid()}-{secrets.token_hex(4)}"))
 
 
 def _commit(tmp: Path, final: Path) -> None:

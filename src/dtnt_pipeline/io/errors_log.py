@@ -10,8 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from dtnt_pipeline.errors import InputError
+from dtnt_pipeline.io.naming import ERRORS_FILE
 
-ERRORS_FILE = "errors.jsonl"
+__all__ = ["ERRORS_FILE", "ErrorRecord", "iter_errors", "read_errors", "record_from_exception"]
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,7 @@ def record_from_exception(stage: str, path: str, exc: BaseException, **ids: str 
 
 
 def iter_errors(path: Path) -> Iterator[dict[str, Any]]:
-    """The records of an errors.jsonl file one at a time (none when missing); memory bounded by one line."""
+    """The records of an _errors.jsonl file one at a time (none when missing); memory bounded by one line."""
     if not Path(path).exists():
         return
     with open(path) as handle:
@@ -70,5 +71,5 @@ def iter_errors(path: Path) -> Iterator[dict[str, Any]]:
 
 
 def read_errors(path: Path) -> list[dict[str, Any]]:
-    """All records of an errors.jsonl file (empty when missing)."""
+    """All records of an _errors.jsonl file (empty when missing)."""
     return list(iter_errors(path))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -13,10 +12,17 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.naming import (
+    MANIFEST_FILE,
+    PARTIAL_MANIFEST_GLOB,
+    PARTIAL_MANIFEST_PATTERN,
+    PARTIAL_MANIFEST_RE,
+    check_layout,
+)
 
-MANIFEST_FILE = "manifest.json"
-PARTIAL_MANIFEST_PATTERN = "manifest.shard-{index}-of-{count}.json"
-_PARTIAL_RE = re.compile(r"^manifest\.shard-(?P<index>\d+)-of-(?P<count>\d+)\.json$")
+__all__ = ["MANIFEST_FILE", "PARTIAL_MANIFEST_PATTERN", "read_manifest", "read_partial_manifests", "require_stage"]
+STAGE_COMMANDS = {"vectors": "dtnt preprocess", "goals": "dtnt sample-goals", "heatmaps": "dtnt pseudo-label",
+                  "pseudo_labels": "dtnt pseudo-label"}  # fmt: skip
 
 
 def read_manifest(stage_dir: Path) -> dict[str, Any] | None:
@@ -35,8 +41,8 @@ def partial_manifest_path(stage_dir: Path, shard_index: int, num_shards: int) ->
 def read_partial_manifests(stage_dir: Path) -> dict[tuple[int, int], dict[str, Any]]:
     """(shard_index, num_shards) -> manifest of every job manifest (`manifest.shard-I-of-N.json`) present."""
     found: dict[tuple[int, int], dict[str, Any]] = {}
-    for path in sorted(Path(stage_dir).glob("manifest.shard-*-of-*.json")):
-        match = _PARTIAL_RE.match(path.name)
+    for path in sorted(Path(stage_dir).glob(PARTIAL_MANIFEST_GLOB)):
+        match = PARTIAL_MANIFEST_RE.match(path.name)
         if match:
             found[(int(match["index"]), int(match["count"]))] = json.loads(path.read_text())
     return found
@@ -50,18 +56,20 @@ def manifest_hash(manifest: dict[str, Any]) -> str:
 def require_stage(stage_dir: Path, stage: str, schema_version: int) -> dict[str, Any]:
     """The manifest of a complete upstream stage, or a StageError saying what is wrong."""
     stage_dir = Path(stage_dir)
+    command = STAGE_COMMANDS.get(stage, f"the '{stage}' stage")
+    check_layout(stage_dir)
     manifest = read_manifest(stage_dir)
     if manifest is None:
-        raise StageError(f"{stage_dir} has no {MANIFEST_FILE}: run the '{stage}' stage first")
+        raise StageError(f"{stage_dir} has no {MANIFEST_FILE}: run `{command}` first")
     if manifest.get("stage") != stage:
         raise StageError(f"{stage_dir} holds '{manifest.get('stage')}' output, expected '{stage}'")
     if manifest.get("schema_version") != schema_version:
         raise StageError(
             f"{stage_dir} has {stage} schema version {manifest.get('schema_version')}, this code reads "
-            f"version {schema_version}: re-run '{stage}' with --overwrite"
+            f"version {schema_version}: re-run `{command}` with --overwrite"
         )
     if not manifest.get("complete"):
-        raise StageError(f"{stage_dir} is incomplete (an interrupted run?): re-run '{stage}' to finish it")
+        raise StageError(f"{stage_dir} is incomplete (an interrupted run?): re-run `{command}` to finish it")
     return manifest
 
 

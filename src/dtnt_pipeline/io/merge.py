@@ -1,9 +1,9 @@
 """Merging the job manifests of a stage split into N independent jobs (`dtnt merge-manifests`).
 
 Job I of N (`--shard-index I --num-shards N`) writes the shards whose index % N == I and its own
-`manifest.shard-I-of-N.json`. Merging checks that every job finished with the same configuration, inputs and
-code, that every planned shard is present and that no other shard is, then writes `errors.jsonl` and a
-`manifest.json` identical to the one a single uninterrupted run writes.
+`_manifest.shard-I-of-N.json`. Merging checks that every job finished with the same configuration, inputs and
+code, that every planned shard is present and that no other shard is, then writes `_errors.jsonl` and a
+`_manifest.json` identical to the one a single uninterrupted run writes.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def _choose_split(found: dict[tuple[int, int], dict[str, Any]], stage_dir: Path,
     splits = sorted({count for _, count in found})
     if not splits:
         raise StageError(
-            f"{stage_dir} holds no job manifest (manifest.shard-I-of-N.json): run the stage with "
+            f"{stage_dir} holds no job manifest (_manifest.shard-I-of-N.json): run the stage with "
             "--shard-index I --num-shards N first"
         )
     if num_shards is None and len(splits) > 1:
@@ -130,7 +130,7 @@ def check_shards(stage_dir: Path, jobs: dict[int, dict[str, Any]], planned: int)
 
 
 def merge_stage(stage_dir: Path, num_shards: int | None = None) -> StageResult:
-    """Check the jobs of a split stage and write its complete `manifest.json` and `errors.jsonl`."""
+    """Check the jobs of a split stage and write its complete `_manifest.json` and `_errors.jsonl`."""
     start = time.perf_counter()
     stage_dir = Path(stage_dir)
     if not stage_dir.is_dir():

@@ -3,20 +3,24 @@
 A stage supplies a list of input units (file paths, or upstream shard names), a picklable top-level
 `process(task) -> ShardOutput` function and its config. The runner groups units into fixed shards (by sorted
 order, so the output does not depend on the number of workers or jobs), skips shards already written, runs the
-rest on an executor, and writes `manifest.json` and `errors.jsonl`.
+rest on an executor, and writes `_manifest.json` and `_errors.jsonl`.
 
-Layout of a stage directory::
+Layout of a stage directory (names owned by io/naming.py; every non-shard name starts with `_` or `.`, so any
+Parquet reader opens the directory as one dataset)::
 
-    part-00000.parquet          # committed by rename; its presence marks the shard done
-    part-00000.errors.jsonl     # the shard's error records, written before the parquet
-    manifest.json               # config, fingerprints, counts, versions; "complete": true at the end
-    errors.jsonl                # all shards' records, in shard order
-    manifest.shard-1-of-3.json  # only with --shard-index 1 --num-shards 3: that job's own manifest
+    part-00000.parquet           # committed by rename; its presence marks the shard done
+    _errors/part-00000.jsonl     # the shard's error records, written before the parquet
+    _manifest.json               # config, fingerprints, counts, versions; "complete": true at the end
+    _errors.jsonl                # all shards' records, in shard order
+    _manifest.shard-1-of-3.json  # only with --shard-index 1 --num-shards 3: that job's own manifest
+
+A shard's rows may come from `process` as one table or as an iterator of tables (`ShardOutput.batches`),
+streamed into the Parquet file one row group at a time (io/shard_writer.py).
 
 A stage split into N independent jobs (`shard_index`/`num_shards`) runs the shards whose index % N equals its
-shard index. Each job writes only its shards and its own `manifest.shard-I-of-N.json`, never `manifest.json`,
+shard index. Each job writes only its shards and its own `_manifest.shard-I-of-N.json`, never `_manifest.json`,
 so jobs on a shared filesystem never clobber each other. `io.merge.merge_stage` (`dtnt merge-manifests`)
-checks that every planned shard is there and writes `manifest.json` + `errors.jsonl`; the job that finishes
+checks that every planned shard is there and writes `_manifest.json` + `_errors.jsonl`; the job that finishes
 last does the same (an idempotent, atomic write: two jobs merging at once write identical files).
 """
 
@@ -29,7 +33,7 @@ import os
 import re
 import shutil
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,17 +43,13 @@ import pyarrow as pa
 from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict, stable_hash
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.atomic import (
-    INCOMPLETE_SUFFIX,
-    open_atomic,
-    write_json_atomic,
-    write_jsonl_atomic,
-    write_parquet_atomic,
-)
+from dtnt_pipeline.io import naming
+from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, open_atomic, write_json_atomic, write_jsonl_atomic
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.io.shard_writer import ShardWriter
 
 SHARD_PATTERN = "part-{index:05d}.parquet"
 NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)
@@ -68,11 +68,16 @@ class ShardTask:
 
 @dataclass
 class ShardOutput:
-    """What `process` returns: the rows, the error records and how many inputs it consumed."""
+    """What `process` returns: the rows, the error records and how many inputs it consumed.
+
+    batches: instead of `table`, an iterator of tables streamed into the shard (memory: one row group); it may
+    append to `errors` and add to `num_inputs` while it is consumed (the runner reads both afterwards).
+    """
 
     table: pa.Table
     errors: list[ErrorRecord] = field(default_factory=list)
     num_inputs: int = 0
+    batches: Iterable[pa.Table] | None = None
 
 
 @dataclass(frozen=True)
@@ -91,8 +96,8 @@ class ShardSummary:
 class StageResult:
     """Counts of a finished run (of this job's shards only, for one job of several).
 
-    manifest_path: the manifest this run wrote (`manifest.json`, or the job's `manifest.shard-I-of-N.json`);
-    complete: whether `manifest.json` now describes the whole stage (False for a job whose siblings are not
+    manifest_path: the manifest this run wrote (`_manifest.json`, or the job's `_manifest.shard-I-of-N.json`);
+    complete: whether `_manifest.json` now describes the whole stage (False for a job whose siblings are not
     all done yet: run `dtnt merge-manifests` when they are).
     """
 
@@ -143,8 +148,8 @@ def shard_path(out_dir: Path, index: int) -> Path:
 
 
 def shard_errors_path(out_dir: Path, index: int) -> Path:
-    """Path of shard `index`'s error sidecar."""
-    return Path(out_dir) / SHARD_PATTERN.format(index=index).replace(".parquet", ".errors.jsonl")
+    """Path of shard `index`'s error file (`_errors/part-NNNNN.jsonl`)."""
+    return naming.shard_errors_path(Path(out_dir), SHARD_PATTERN.format(index=index))
 
 
 def shard_indices_present(out_dir: Path) -> list[int]:
@@ -171,20 +176,22 @@ def writing(directory: Path) -> Iterator[None]:
 
 
 def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, schema: pa.Schema) -> ShardSummary:
-    """Run `process` on one shard and commit its error sidecar, then its parquet (the commit point)."""
+    """Run `process` on one shard, streaming its rows into the shard's hidden temporary file, then commit its
+    error file and then its parquet (the rename is the commit point)."""
     output = process(task)
-    table = output.table.cast(schema) if output.table.schema != schema else output.table
-    metadata = {**(table.schema.metadata or {}), NUM_INPUTS_KEY: str(output.num_inputs).encode()}
-    table = table.replace_schema_metadata(metadata)
+    schema = schema.with_metadata({**(output.table.schema.metadata or {}), **(schema.metadata or {})})
     out_dir = Path(task.out_dir)
-    with writing(out_dir):
-        write_jsonl_atomic(shard_errors_path(out_dir, task.index), (e.to_json() for e in output.errors))
-        write_parquet_atomic(shard_path(out_dir, task.index), table)
+    with writing(out_dir), ShardWriter(shard_path(out_dir, task.index), schema) as writer:
+        writer.write_all(output.batches if output.batches is not None else [output.table])
+        errors_path = shard_errors_path(out_dir, task.index)
+        errors_path.parent.mkdir(exist_ok=True)
+        write_jsonl_atomic(errors_path, (e.to_json() for e in output.errors))
+        writer.commit({NUM_INPUTS_KEY: str(output.num_inputs).encode()})
     skipped = [e for e in output.errors if e.skipped]
     first = output.errors[0] if output.errors else None
     return ShardSummary(
         index=task.index,
-        rows=table.num_rows,
+        rows=writer.rows,
         num_inputs=output.num_inputs,
         num_skipped=len(skipped),
         num_warnings=len(output.errors) - len(skipped),
@@ -202,7 +209,7 @@ def is_partial(run: StageRun) -> bool:
 
 
 def run_manifest_path(run: StageRun) -> Path:
-    """The manifest this run writes: `manifest.json`, or its job's `manifest.shard-I-of-N.json`."""
+    """The manifest this run writes: `_manifest.json`, or its job's `_manifest.shard-I-of-N.json`."""
     if run.num_shards is None or run.shard_index is None:
         return run.out_dir / MANIFEST_FILE
     return partial_manifest_path(run.out_dir, run.shard_index, run.num_shards)
@@ -241,6 +248,8 @@ def _check_existing(run: StageRun, config_hash: str) -> None:
 
 def _prepare_out_dir(run: StageRun, overwrite: bool, config_hash: str) -> None:
     out = run.out_dir
+    if not (overwrite and not is_partial(run)):
+        naming.check_layout(out)  # an old-layout directory is replaced only by a full --overwrite run
     try:
         if overwrite:
             _remove_previous(run)
@@ -363,7 +372,7 @@ def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[
         if not path.exists():
             raise StageError(f"{out_dir} lacks shard {path.name}: run the stage again to write it")
         file = pq.ParquetFile(path)
-        recorded = (file.schema_arrow.metadata or {}).get(NUM_INPUTS_KEY)
+        recorded = (file.metadata.metadata or {}).get(NUM_INPUTS_KEY)
         entries.append({"name": path.name, "rows": file.metadata.num_rows,
                         "inputs": int(recorded) if recorded is not None else inputs})  # fmt: skip
         for record in iter_errors(shard_errors_path(out_dir, index)):
@@ -380,7 +389,7 @@ def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[
 
 
 def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:
-    """Concatenate the shards' error sidecars, in shard order, into `errors.jsonl` (streamed, atomic)."""
+    """Concatenate the shards' error files, in shard order, into `_errors.jsonl` (streamed, atomic)."""
     with open_atomic(Path(out_dir) / ERRORS_FILE) as sink:
         for index in indices:
             for record in iter_errors(shard_errors_path(out_dir, index)):
@@ -389,14 +398,15 @@ def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:
 
 def remove_stale_temp_files(out_dir: Path) -> None:
     """Delete shard temp files left by killed workers (call only when no shard write can be in flight)."""
-    for path in Path(out_dir).glob(f"part-*{INCOMPLETE_SUFFIX}"):
-        path.unlink(missing_ok=True)
+    for folder in (Path(out_dir), Path(out_dir) / naming.ERRORS_DIR):
+        for path in folder.glob(f"{naming.TEMP_PREFIX}*{INCOMPLETE_SUFFIX}"):
+            path.unlink(missing_ok=True)
 
 
 def write_complete_manifest(
     out_dir: Path, manifest: dict[str, Any], shards: Sequence[tuple[int, int]]
 ) -> dict[str, Any]:
-    """Write `errors.jsonl` and the complete `manifest.json` (base `manifest` + counts + shards); return it."""
+    """Write `_errors.jsonl` and the complete `_manifest.json` (base `manifest` + counts + shards); return it."""
     entries, counts = summarise_shards(out_dir, shards)
     write_errors_log(out_dir, [index for index, _ in shards])
     full = {**manifest, "complete": True, "counts": counts, "shards": entries}
@@ -408,7 +418,7 @@ def write_complete_manifest(
 def finalize_stage(
     run: StageRun, tasks: list[ShardTask], config_hash: str, reused: int, elapsed_s: float
 ) -> StageResult:
-    """Write the complete manifest and errors.jsonl (for one job: its own manifest, then merge if it is last)."""
+    """Write the complete manifest and _errors.jsonl (for one job: its own manifest, then merge if it is last)."""
     shards = [(t.index, len(t.units)) for t in tasks]
     complete = True
     with writing(run.out_dir):
@@ -433,7 +443,7 @@ def finalize_stage(
 
 
 def _partial_manifest(run: StageRun, config_hash: str, shards: Sequence[tuple[int, int]]) -> dict[str, Any]:
-    """Write this job's complete `manifest.shard-I-of-N.json` (its shards, counts and the planned total)."""
+    """Write this job's complete `_manifest.shard-I-of-N.json` (its shards, counts and the planned total)."""
     entries, counts = summarise_shards(run.out_dir, shards)
     manifest = _manifest(run, config_hash, True, counts)
     manifest["shards"] = entries
@@ -443,7 +453,7 @@ def _partial_manifest(run: StageRun, config_hash: str, shards: Sequence[tuple[in
 
 
 def _merge_if_last(run: StageRun) -> bool:
-    """Merge the jobs' manifests when every job of this split is complete; whether manifest.json now is."""
+    """Merge the jobs' manifests when every job of this split is complete; whether _manifest.json now is."""
     from dtnt_pipeline.io.merge import merge_when_complete
 
     assert run.num_shards is not None

@@ -107,20 +107,21 @@ def _read_payload(handle: BinaryIO, path: Path, index: int, offset: int, length:
     return data
 
 
-def iter_tfrecord(path: str | os.PathLike[str]) -> Iterator[TFRecord]:
+def iter_tfrecord(path: str | os.PathLike[str], start: tuple[int, int] = (0, 0)) -> Iterator[TFRecord]:
     """Stream the records of a TFRecord file, checking the length CRC and the data CRC of each.
 
     Yields `TFRecord(index, offset, data)` in file order. Raises `InputError` with kind "empty_file"
     (zero bytes), "truncated_record" (the file ends inside a record) or "crc_mismatch"; records before
-    the bad one have already been yielded, nothing after it is read.
+    the bad one have already been yielded, nothing after it is read. `start` (index, offset) begins at a
+    record other than the first (its offset from `raw.tfrecord_index.record_offsets`).
     """
     path = Path(path)
     with open(path, "rb") as handle:
         file_size = os.fstat(handle.fileno()).st_size
         if file_size == 0:
             raise InputError("empty_file", f"{path}: the file is empty (0 bytes), no TFRecord records")
-        offset = 0
-        index = 0
+        index, offset = start  # (record index, byte offset) to start at: see raw/tfrecord_index.py
+        handle.seek(offset)
         while offset < file_size:
             length = _read_header(handle, path, index, offset, file_size)
             data = _read_payload(handle, path, index, offset, length)

@@ -16,6 +16,7 @@ Conventions of the Scenario this reader returns:
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -86,15 +87,16 @@ def find_inputs(paths: Sequence[Path]) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------- reading
-def read_waymo(path: str) -> Iterator[Scenario | InputError]:
+def read_waymo(path: str, start: tuple[int, int] = (0, 0), count: int | None = None) -> Iterator[Scenario | InputError]:
     """Read one Waymo Motion TFRecord file: one Scenario (or one InputError) per record, in file order.
 
     A bad record (kinds "undecodable", "no_target", "too_few_observed", "non_finite", "bad_value",
     "duplicate_timestamp") is yielded as an InputError and reading goes on with the next record. A
     framing problem ("empty_file", "truncated_record", "crc_mismatch") is yielded and ends the file.
+    start (record index, byte offset) and count: read only `count` records from that one on.
     """
-    records = iter_tfrecord(path)
-    while True:
+    records = iter_tfrecord(path, start)
+    for _ in itertools.count() if count is None else range(count):
         try:
             record = next(records)
         except StopIteration:

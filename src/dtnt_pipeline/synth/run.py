@@ -76,6 +76,7 @@ class SynthConfig:
     stats: bool = False
     overwrite: bool = False
     chunk_size: int = CHUNK_SIZE
+    max_targets: int = 1  # Waymo: tracks_to_predict per scenario (the target, then fully tracked vehicles)
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,7 @@ class ChunkTask:
     stop: int
     num_chunks: int
     out_dir: str
+    max_targets: int = 1
 
 
 def generate_chunk(task: ChunkTask) -> tuple[int, list[Truth], list[str]]:
@@ -117,7 +119,8 @@ def generate_chunk(task: ChunkTask) -> tuple[int, list[Truth], list[str]]:
             argoverse2.write_scenario(s, out, i) for s, i in zip(synths, range(task.start, task.stop), strict=True)
         ]
     else:
-        paths = [waymo.write_records(out / waymo.file_name(task.index, task.num_chunks), synths)]
+        path = out / waymo.file_name(task.index, task.num_chunks)
+        paths = [waymo.write_records(path, synths, task.max_targets)]
     return task.index, [s.truth for s in synths], [str(p.relative_to(out)) for p in paths]
 
 
@@ -160,7 +163,7 @@ def truth_table(truths: list[Truth]) -> pa.Table:
 def _prepare(config: SynthConfig) -> Path:
     if config.format not in naming.FORMATS:
         raise StageError(f"unknown format {config.format!r}; choose one of {', '.join(naming.FORMATS)}")
-    if min(config.num_scenarios, config.num_futures, config.workers, config.chunk_size) < 1:
+    if min(config.num_scenarios, config.num_futures, config.workers, config.chunk_size, config.max_targets) < 1:
         raise StageError("--scenarios, --futures, --workers and the chunk size must be at least 1")
     out = Path(config.out_dir)
     if out.exists() and any(out.iterdir()):
@@ -190,6 +193,7 @@ def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
             min(s + config.chunk_size, config.num_scenarios),
             len(starts),
             str(out),
+            config.max_targets,
         )
         for k, s in enumerate(starts)
     ]
@@ -197,7 +201,9 @@ def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
 
 def _manifest(config: SynthConfig, files: int, complete: bool) -> dict[str, Any]:
     tb = naming.TIME_BASES[config.format]
-    layout = {"scenarios_per_file": config.chunk_size} if config.format == "waymo" else {}
+    layout = (
+        {"scenarios_per_file": config.chunk_size, "max_targets": config.max_targets} if config.format == "waymo" else {}
+    )
     return {
         **layout,
         "tool": "dtnt synth",

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import pyarrow as pa
 
 from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import InputError, StageError
@@ -16,6 +19,7 @@ from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS, Run, runs, scenario_units, scenarios_per_shard
 
 STAGE_DIR = "vectors"
 
@@ -28,7 +32,12 @@ class PreprocessConfig:
     inputs: tuple[str, ...]
     map_dir: str | None = None
     window_half_width_m: float = 50.0
-    shard_size: int = 256
+    shard_size: int | None = None  # scenarios per shard; None: from shard_rows (vectors/plan.py)
+    shard_rows: int = DEFAULT_SHARD_ROWS
+
+    def scenarios_per_shard(self) -> int:
+        """Scenarios per output shard: `shard_size` when given, else as many as keep a shard <= shard_rows."""
+        return self.shard_size or scenarios_per_shard(self.format, self.shard_rows)
 
 
 def city_maps_for(config: PreprocessConfig) -> dict[str, str]:
@@ -79,31 +88,50 @@ def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[st
     return rows, errors
 
 
-def process_shard(task: ShardTask) -> ShardOutput:
-    """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it)."""
+def _read_run(config: PreprocessConfig, run: Run, city_maps: dict[str, str]) -> Iterator[Scenario | InputError]:
+    if config.format == "waymo" and run.count:
+        from dtnt_pipeline.raw.waymo import read_waymo
+
+        return read_waymo(run.path, run.start, run.count)
+    return read_unit(config.format, run.path, city_maps)
+
+
+def _stream_rows(task: ShardTask, output: ShardOutput) -> Iterator[pa.Table]:
+    """One table per scenario (its samples), in unit order; records and input counts go to `output`."""
     config: PreprocessConfig = task.config
     city_maps = city_maps_for(config)
     vcfg = VectorConfig(window_half_width_m=config.window_half_width_m)
-    rows: list[dict[str, Any]] = []
-    errors: list[ErrorRecord] = []
-    num_inputs = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
-    for unit in task.units:
-        num_inputs += 1
-        first = True
+    seen: set[ErrorRecord] = set()  # a city map's warnings repeat for each of its scenarios
+
+    def record(error: ErrorRecord) -> None:
+        if error not in seen:
+            seen.add(error)
+            output.errors.append(error)
+
+    for run in runs(task.units):
+        attempted = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
         try:
-            for item in read_unit(config.format, unit, city_maps):
-                num_inputs += 0 if first else 1
-                first = False
+            for item in _read_run(config, run, city_maps):
+                attempted += 1
                 if isinstance(item, InputError):
-                    errors.append(record_from_exception(STAGE_DIR, unit, item))
+                    record(record_from_exception(STAGE_DIR, run.path, item))
                     continue
-                new_rows, new_errors = _scenario_rows(item, vcfg)
-                rows.extend(new_rows)
-                errors.extend(new_errors)
+                rows, errors = _scenario_rows(item, vcfg)
+                for error in errors:
+                    record(error)
+                if rows:
+                    yield rows_to_table(rows, S.ARROW_SCHEMA)
         except Exception as exc:  # one bad input must never stop the others
-            errors.append(record_from_exception(STAGE_DIR, unit, exc, scenario_id=Path(unit).stem))
-    errors = list(dict.fromkeys(errors))  # a city map's warnings repeat for each of its scenarios
-    return ShardOutput(table=rows_to_table(rows, S.ARROW_SCHEMA), errors=errors, num_inputs=num_inputs)
+            record(record_from_exception(STAGE_DIR, run.path, exc, scenario_id=Path(run.path).stem))
+        output.num_inputs += max(attempted, run.count, 1)
+
+
+def process_shard(task: ShardTask) -> ShardOutput:
+    """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it); the rows
+    stream into the shard one scenario at a time (`ShardOutput.batches`)."""
+    output = ShardOutput(table=S.ARROW_SCHEMA.empty_table())
+    output.batches = _stream_rows(task, output)
+    return output
 
 
 def input_fingerprint(units: list[str]) -> str:
@@ -123,11 +151,12 @@ def preprocess(
     num_shards: int | None = None,
 ) -> StageResult:
     """Run `dtnt preprocess` into `data_dir/vectors/` and return the counts."""
-    units = find_inputs(config.format, [Path(p) for p in config.inputs])
-    if not units:
+    files = find_inputs(config.format, [Path(p) for p in config.inputs])
+    if not files:
         raise StageError(f"no {config.format} input files found under {', '.join(config.inputs)}")
     maps = city_maps_for(config)
-    fingerprint = input_fingerprint(units + sorted(maps.values()))
+    fingerprint = input_fingerprint(files + sorted(maps.values()))
+    units = scenario_units(config.format, files)
     run = StageRun(
         stage=S.STAGE,
         schema_version=S.SCHEMA_VERSION,
@@ -136,7 +165,7 @@ def preprocess(
         process=process_shard,
         config=config,
         schema=S.ARROW_SCHEMA,
-        shard_size=config.shard_size,
+        shard_size=config.scenarios_per_shard(),
         input_fingerprint=fingerprint,
         shard_index=shard_index,
         num_shards=num_shards,

@@ -15,12 +15,16 @@ M map polylines and V_m map vectors:
   ``map_is_intersection``, ``map_has_traffic_control``, ``map_lane_type``, ``map_parent_polyline``
   (boundary -> index of its centerline polyline, else -1).
 
+Enum columns hold int8 codes; their names are in the schema metadata `dtnt.enums` (vectors/enums.py).
+
 A lane centerline's points are the ``(x0, y0)`` of its vectors followed by the ``(x1, y1)`` of its last vector.
 """
 
 from __future__ import annotations
 
 import pyarrow as pa
+
+from dtnt_pipeline.vectors.enums import enum_metadata
 
 SCHEMA_VERSION = 1
 STAGE = "vectors"
@@ -102,5 +106,6 @@ ARROW_SCHEMA = pa.schema(
         (MAP_HAS_TRAFFIC_CONTROL, pa.list_(pa.bool_())),
         (MAP_LANE_TYPE, pa.list_(pa.int8())),
         (MAP_PARENT_POLYLINE, pa.list_(pa.int32())),
-    ]
+    ],
+    metadata=enum_metadata(),  # code -> name of the enum columns, for readers without this package
 )

@@ -3,7 +3,8 @@
 Layout: `DIR/synthetic.tfrecord-<k>-of-<n>` (five digits each), one file per chunk of scenarios (64) in
 scenario order. Each Scenario: 91 timestamps (0.0 .. 9.0 s), current_time_index 10, one track per agent
 (object_type 1 vehicle, 2 pedestrian; invalid states zero-filled with valid=false), sdc_track_index the ego,
-tracks_to_predict = [the target], 91 empty dynamic_map_states, and map features within MAP_CROP_RADIUS_M of
+tracks_to_predict = [the target, then up to max_targets - 1 nearby vehicles tracked over the whole past],
+91 empty dynamic_map_states, and map features within MAP_CROP_RADIUS_M of
 the target: lane centers (entry/exit lanes, neighbours, boundary references), road lines between
 same-direction lanes, road edges / centre lines on the outer sides, crosswalks and a stop sign at every
 stop line (which the reader turns into has_traffic_control).
@@ -31,6 +32,7 @@ HEIGHT_M, PEDESTRIAN_HEIGHT_M = 1.6, 1.75
 _OBJECT_TYPES: dict[int, int] = {AgentType.VEHICLE: 1, AgentType.AV: 1, AgentType.PEDESTRIAN: 2, AgentType.CYCLIST: 3}
 MPS_TO_MPH = 2.236936
 LANE_SPACING_M = 1.0
+TARGET_RADIUS_M = 50.0  # extra targets near the target: the map is cropped around it
 STOP_SIGN_ID_BASE, CROSSWALK_ID_BASE = 950_000_000, 960_000_000
 
 
@@ -137,8 +139,21 @@ def _map(proto: Any, synth: SynthScenario) -> None:
             _polyline(cw.polygon, quad)
 
 
-def scenario_proto(synth: SynthScenario) -> Any:
-    """The Waymo `Scenario` message of one synthetic scenario."""
+def predicted_tracks(synth: SynthScenario, max_targets: int = 1) -> list[int]:
+    """Track indices for `tracks_to_predict`: the target (track 0), then up to `max_targets - 1` other vehicles
+    (not the ego) valid at every observed step and within TARGET_RADIUS_M of the target now (so the cropped map covers
+    their map window), in track order (like the real files, several targets per scenario)."""
+    tracks = synth.scenario.tracks
+    ego = int(synth.scenario.extra["ego_index"])  # type: ignore[call-overload]
+    now = synth.scenario.num_observed_steps - 1
+    near = np.hypot(*(tracks.positions_m[:, now] - tracks.positions_m[0, now]).T) <= TARGET_RADIUS_M
+    others = [a for a in range(1, tracks.num_tracks) if a != ego and near[a]
+              and tracks.object_types[a] == AgentType.VEHICLE and bool(tracks.valid[a, : now + 1].all())]  # fmt: skip
+    return [0, *others[: max(0, max_targets - 1)]]
+
+
+def scenario_proto(synth: SynthScenario, max_targets: int = 1) -> Any:
+    """The Waymo `Scenario` message of one synthetic scenario (`max_targets`: see predicted_tracks)."""
     sc = synth.scenario
     proto = wp.Scenario()
     proto.scenario_id = sc.scenario_id
@@ -150,12 +165,13 @@ def scenario_proto(synth: SynthScenario) -> Any:
         proto.dynamic_map_states.add()
     _map(proto, synth)
     proto.sdc_track_index = int(sc.extra["ego_index"])  # type: ignore[call-overload]
-    proto.tracks_to_predict.add(track_index=0, difficulty=1)
+    for track in predicted_tracks(synth, max_targets):
+        proto.tracks_to_predict.add(track_index=track, difficulty=1)
     return proto
 
 
-def write_records(path: Path, synths: list[SynthScenario]) -> Path:
-    """Write the scenarios, in order, as one TFRecord file at `path`."""
+def write_records(path: Path, synths: list[SynthScenario], max_targets: int = 1) -> Path:
+    """Write the scenarios, in order, as one TFRecord file at `path` (`max_targets`: see predicted_tracks)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_tfrecord(path, (wp.encode_scenario(scenario_proto(s)) for s in synths))
+    write_tfrecord(path, (wp.encode_scenario(scenario_proto(s, max_targets)) for s in synths))
     return path

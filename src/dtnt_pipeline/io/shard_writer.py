@@ -1,0 +1,84 @@
+"""A streaming, atomic Parquet shard writer: rows go to disk one row group at a time.
+
+A stage's `process` may hand its rows over as an iterator of small tables (one scenario's samples, say); the
+writer buffers at most `row_group_rows` rows, writes them as one row group of a hidden temporary file and
+renames the file to its final name on `commit`. Memory is bounded by one row group, whatever the shard size.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from types import TracebackType
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.io.atomic import temp_path
+
+ROW_GROUP_ROWS = 256  # rows per Parquet row group: what readers and the writer hold at once
+
+
+class ShardWriter:
+    """Write one Parquet shard from a stream of tables with `schema` (cast when only the types differ).
+
+    Use as a context manager: `commit(metadata)` closes the file, adds the key-value metadata and renames it to
+    `path`; leaving the block without a commit (an exception) deletes the temporary file.
+    """
+
+    def __init__(self, path: Path, schema: pa.Schema, *, row_group_rows: int = ROW_GROUP_ROWS,
+                 compression: str = "zstd") -> None:  # fmt: skip
+        self.path = Path(path)
+        self.schema = schema
+        self.row_group_rows = max(1, row_group_rows)
+        self.rows = 0
+        self._tmp = temp_path(self.path)
+        self._writer = pq.ParquetWriter(self._tmp, schema, compression=compression)
+        self._pending: list[pa.Table] = []
+        self._pending_rows = 0
+
+    def write(self, table: pa.Table) -> None:
+        """Add rows; a full row group is written at once."""
+        if table.num_rows == 0:
+            return
+        if table.schema != self.schema:
+            table = table.cast(self.schema)
+        self._pending.append(table)
+        self._pending_rows += table.num_rows
+        self.rows += table.num_rows
+        while self._pending_rows >= self.row_group_rows:
+            self._flush(self.row_group_rows)
+
+    def write_all(self, tables: Iterable[pa.Table]) -> None:
+        """`write` every table of an iterable (consumed lazily)."""
+        for table in tables:
+            self.write(table)
+
+    def _flush(self, rows: int) -> None:
+        merged = pa.concat_tables(self._pending).combine_chunks()
+        self._writer.write_table(merged.slice(0, rows).replace_schema_metadata(self.schema.metadata),
+                                 row_group_size=rows)  # fmt: skip
+        rest = merged.slice(rows)
+        self._pending = [rest] if rest.num_rows else []
+        self._pending_rows = rest.num_rows
+
+    def commit(self, metadata: dict[bytes, bytes] | None = None) -> None:
+        """Write the last row group and the footer (with `metadata` added), fsync, and rename into place."""
+        if self._pending_rows:
+            self._flush(self._pending_rows)
+        if metadata:
+            self._writer.add_key_value_metadata(metadata)
+        self._writer.close()
+        with open(self._tmp, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(self._tmp, self.path)
+
+    def __enter__(self) -> ShardWriter:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        if self._tmp.exists():
+            if self._writer.is_open:
+                self._writer.close()
+            self._tmp.unlink(missing_ok=True)
