@@ -467,7 +467,7 @@ def test_upstream_checks(av1_work: Path, tmp_path: Path) -> None:
     (work / "vectors" / "part-00001.parquet").unlink()
     with pytest.raises(StageError, match="gaps"):
         sample_goals_stage(GoalConfig(), work, progress=False)
-    with pytest.raises(StageError, match="no _manifest.json: run `dtnt preprocess` first"):
+    with pytest.raises(StageError, match=r"no _manifest\.json: run `dtnt preprocess` first"):
         sample_goals_stage(GoalConfig(), tmp_path / "nowhere", progress=False)
 
 

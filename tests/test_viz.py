@@ -125,7 +125,8 @@ def test_goal_candidates_come_from_the_goals_stage(work: Path, ids: list[str], t
            G.GOAL_LABEL_DIST_M: 0.0, G.LANE_LABEL: 0, G.LANE_LABEL_DIST_M: 0.0, G.ENDPOINT_IN_REGION: True}  # fmt: skip
     (data / "goals").mkdir()
     pq.write_table(rows_to_table([row], G.ARROW_SCHEMA), data / "goals" / "part-00000.parquet")
-    (data / "goals" / "_manifest.json").write_text(json.dumps({"stage": "goals", "schema_version": 1, "complete": True}))
+    manifest = {"stage": "goals", "schema_version": 1, "complete": True}
+    (data / "goals" / "_manifest.json").write_text(json.dumps(manifest))
     s = load.load_scene(data, ids[2])
     assert s.heatmap is None and s.candidates is not None
     np.testing.assert_array_equal(s.candidates, goals)

@@ -10,6 +10,7 @@ A reader with no project code finds them under the key `dtnt.enums` of any vecto
 from __future__ import annotations
 
 import json
+from typing import Any
 from enum import IntEnum
 
 from dtnt_pipeline.raw.scenario import AgentType, PolylineKind, TurnDirection
@@ -28,7 +29,7 @@ def _table(enum: type[IntEnum]) -> dict[str, str]:
     return {str(int(member)): member.name for member in enum}
 
 
-def enum_tables() -> dict[str, dict[str, object]]:
+def enum_tables() -> dict[str, Any]:
     """Column name -> {code (as a string): name}; `map_lane_type` -> dataset -> {code: name}."""
     agent = _table(AgentType)
     return {
