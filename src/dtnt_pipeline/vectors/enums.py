@@ -10,8 +10,8 @@ A reader with no project code finds them under the key `dtnt.enums` of any vecto
 from __future__ import annotations
 
 import json
-from typing import Any
 from enum import IntEnum
+from typing import Any
 
 from dtnt_pipeline.raw.scenario import AgentType, PolylineKind, TurnDirection
 
