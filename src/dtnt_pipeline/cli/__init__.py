@@ -9,8 +9,26 @@ from dtnt_pipeline import __version__
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
 @click.version_option(__version__, prog_name="dtnt")
-def main() -> None:
-    """DenseTNT pipeline: preprocess -> sample-goals -> train-stage1 -> pseudo-label -> train-setpred -> predict."""
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars or progress lines; warnings and errors only.")
+@click.option(
+    "-v", "--verbose", count=True, help="Log level DEBUG (default INFO: progress lines when stderr is not a terminal)."
+)
+@click.option(
+    "--progress-interval",
+    type=click.FloatRange(min=0.0),
+    default=30.0,
+    show_default=True,
+    help="Seconds between progress lines when stderr is not a terminal (batch jobs, nohup).",
+)
+def main(quiet: bool, verbose: int, progress_interval: float) -> None:
+    """DenseTNT pipeline: preprocess -> sample-goals -> train-stage1 -> pseudo-label -> train-setpred -> predict.
+
+    Options before the command apply to every command, e.g. `dtnt -q preprocess ...` or
+    `dtnt --progress-interval 60 train-stage1 ...`.
+    """
+    from dtnt_pipeline.io.progress_log import configure_logging
+
+    configure_logging(verbose=verbose, quiet=quiet, interval_s=progress_interval)
 
 
 def _register() -> None:

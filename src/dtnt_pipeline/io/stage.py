@@ -344,8 +344,8 @@ def _run_tasks(
     try:
         for summary in results:
             rows_done += summary.rows
-            bar.update(1)
             bar.set_postfix(rows=rows_done, refresh=False)
+            bar.update(1)
             if fail_fast and summary.num_skipped:
                 raise StageError(f"--fail-fast: {summary.first_error}")
     finally:
