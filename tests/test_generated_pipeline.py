@@ -236,3 +236,27 @@ def test_legacy_readers_of_a_single_file_still_work(raw: Path) -> None:
     offsets = record_offsets(path)
     part = [s.scenario_id for s in read_waymo(path, (2, offsets[2]), 2)]  # type: ignore[union-attr]
     assert len(offsets) == 5 and part == everything[2:4]
+
+
+def test_map_style_dataset_matches_the_shards(work: Path) -> None:
+    """WorkDirDataset[i] is the i-th (vectors, goals) pair in shard order; its collate_fn equals collate()."""
+    import torch
+
+    from dtnt_pipeline.model.batch import collate
+    from dtnt_pipeline.model.features import FeatureLayout
+    from dtnt_pipeline.train.data import read_pair
+    from dtnt_pipeline.train.work_dataset import WorkDirDataset
+
+    dataset = WorkDirDataset(work, cache_shards=1)
+    goals_ids = [i for p in shard_files(work / "goals") for i in pq.read_table(p).column("sample_id").to_pylist()]
+    assert [dataset[i].sample_id for i in range(len(dataset))] == goals_ids
+    assert dataset[-1].sample_id == goals_ids[-1]
+    with pytest.raises(IndexError):
+        dataset[len(dataset)]
+    vectors, goals = read_pair(*dataset.pairs[1])
+    first = len(pq.read_table(shard_files(work / "goals")[0]))
+    picked = [dataset[first], dataset[first + 1], dataset[0]]  # crosses shards: the cache reloads
+    batch = dataset.collate_fn(picked)
+    expected = collate(vectors.slice(0, 2), goals.slice(0, 2), dataset.future_steps, FeatureLayout())
+    assert batch.sample_ids[:2] == expected.sample_ids and batch.sample_ids[2] == goals_ids[0]
+    assert torch.equal(batch.goals[: expected.goals.shape[0]], expected.goals)
