@@ -59,6 +59,11 @@ def run_options(func: F) -> F:
     return func
 
 
+def plural(count: int, noun: str) -> str:
+    """'1 epoch', '2 epochs'."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
+
+
 def report(result: StageResult, max_error_rate: float, noun: str = "samples") -> None:
     """Print the one-line summary; exit 1 when the skipped share exceeds `max_error_rate`."""
     reused = f", {result.num_shards_reused} shards reused" if result.num_shards_reused else ""

@@ -32,7 +32,8 @@ from dtnt_pipeline.io.atomic import write_json_atomic
     default=None,
     help="Write the report here as JSON (it is always printed).",
 )
-@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
+@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
+              help="A sample misses when its minFDE exceeds this (metres; Argoverse: 2.0).")  # fmt: skip
 @click.option(
     "--plots",
     "plots_dir",

@@ -18,14 +18,18 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--checkpoint", required=True, type=_FILE,
               help="train-setpred's model.pt (or a stage-1 model.pt for --selector optimize|nms).")  # fmt: skip
 @click.option("--out", "out_path", required=True, type=_FILE, help="predictions.parquet to write.")
-@click.option("--selector", type=click.Choice(["setpred", "optimize", "nms"]), default="setpred", show_default=True)
+@click.option("--selector", type=click.Choice(["setpred", "optimize", "nms"]), default="setpred", show_default=True,
+              help="setpred: the trained goal-set predictor; optimize: the offline optimiser on stage-1 "
+              "heatmaps; nms: greedy non-maximum suppression of the heatmap.")  # fmt: skip
 @click.option("--k", type=click.IntRange(min=1), default=None, help="Goals per sample [default: the model's, or 6].")
 @click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
               help="optimize: time budget per sample.")  # fmt: skip
 @click.option("--mr-weight", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
-@click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True)
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True,
+              help='nms: goals closer than this to a chosen one are suppressed (metres).')  # fmt: skip
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help='Samples per model forward pass.')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
 @click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
@@ -77,9 +81,12 @@ def predict(
               help="Optimiser time budget per sample.")  # fmt: skip
 @click.option("--nms-thresholds-m", default="1.0,1.5,2.0,2.5,3.0,3.5,4.0", show_default=True,
               help="Comma-separated NMS thresholds of the sweep.")  # fmt: skip
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="auto", show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help='Samples per model forward pass.')  # fmt: skip
+@click.option("--seed", type=int, default=0, show_default=True,
+              help='Seed of the optimiser (each sample derives its own).')  # fmt: skip
+@click.option("--device", default="auto", show_default=True,
+              help='auto (cuda when available), cpu or cuda[:N].')  # fmt: skip
 def ablation(
     data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float, nms_thresholds_m: str,
     batch_size: int, seed: int, device: str,

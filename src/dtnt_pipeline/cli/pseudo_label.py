@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
+
+
+def check_device(value: str) -> str:
+    """auto, cpu, cuda or cuda:N; click.BadParameter otherwise."""
+    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", value):
+        raise click.BadParameter(f"expected auto, cpu, cuda or cuda:N, got {value!r}")
+    return value
 
 
 @click.command("pseudo-label")
@@ -45,17 +53,20 @@ from dtnt_pipeline.io.executor import make_executor
     help="Objective: mr_weight x E[miss] + (1 - mr_weight) x E[minFDE].",
 )
 @click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
-@click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True)
-@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
+@click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True,
+              help="Goal-set optimiser: default (the paper's, with restarts) or hill-climb.")  # fmt: skip
+@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
+              help='A goal set misses a future endpoint farther than this from every goal (metres).')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="Base seed (each sample derives its own).")
 @click.option(
     "--device",
-    type=click.Choice(["auto", "cpu", "cuda"]),
     default="auto",
     show_default=True,
-    help="Where stage 1 runs (the optimiser runs on the CPU workers).",
+    callback=lambda ctx, param, value: check_device(value),
+    help="Where stage 1 runs: auto (cuda when available), cpu, cuda or cuda:N (the optimiser runs on the CPU workers).",
 )
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help='Samples per stage-1 forward pass.')  # fmt: skip
 @run_options
 def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_evals: int | None, mr_weight: float,
                  k: int, method: str, miss_threshold_m: float, seed: int, device: str, batch_size: int,
@@ -82,7 +93,7 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
         heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
                                  data_dir=os.path.abspath(data_dir), batch_size=batch_size, device=device,
                                  threads_per_worker=threads_per_worker(workers))  # fmt: skip
-        heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if device == "cuda" else pool,
+        heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if device.startswith("cuda") else pool,
                               overwrite=overwrite, shard_index=shard_index, num_shards=num_shards)  # fmt: skip
         report(heat, max_error_rate, noun="heatmaps")
         label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.common import plural, stage_errors
 from dtnt_pipeline.cli.train import write_loss_curves
 from dtnt_pipeline.train import LABEL_SOURCES
 
@@ -41,7 +41,8 @@ def describe(record: dict[str, Any]) -> str:
 )
 @click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
 @click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory with heatmaps/ to validate on.")
-@click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True)
+@click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True,
+              help='Training epochs in total (a resumed run trains the missing ones).')  # fmt: skip
 @click.option(
     "--label-source",
     type=click.Choice(LABEL_SOURCES),
@@ -49,7 +50,8 @@ def describe(record: dict[str, Any]) -> str:
     show_default=True,
     help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/.",
 )
-@click.option("--heads", type=click.IntRange(min=1), default=12, show_default=True)
+@click.option("--heads", type=click.IntRange(min=1), default=12, show_default=True,
+              help='Prediction heads (each proposes a goal set with a confidence).')  # fmt: skip
 @click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
 @click.option(
     "--mr-weight",
@@ -59,14 +61,17 @@ def describe(record: dict[str, Any]) -> str:
     help="Objective: mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].",
 )
 @click.option("--perturbations", type=click.IntRange(min=0), default=100, show_default=True, help="L.")
-@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True)
+@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True,
+              help='Hidden width of the set predictor.')  # fmt: skip
 @click.option("--max-goals", type=click.IntRange(min=1), default=512, show_default=True,
               help="The most probable heatmap goals the encoder sees.")  # fmt: skip
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
-@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help='Samples per optimisation step.')  # fmt: skip
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True,
+              help='Initial Adam learning rate.')  # fmt: skip
 @click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,
               help="Learning-rate factor applied after every epoch.")  # fmt: skip
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of initialisation and shuffling.")
 @click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
@@ -100,6 +105,7 @@ def train_setpred_command(
     if not dist.is_main:
         return
     click.echo(
-        f"{result.run_dir / 'model.pt'}: goal set predictor after {config.epochs} epochs ({result.epochs_run} run now)"
+        f"{result.run_dir / 'model.pt'}: goal set predictor after {plural(config.epochs, 'epoch')} "
+        f"({result.epochs_run} run now)"
     )
     write_loss_curves(result.run_dir)

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.common import plural, stage_errors
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -31,9 +31,12 @@ def _describe(record: dict[str, Any]) -> str:
 @click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with vectors/ and goals/.")
 @click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
 @click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory to validate on each epoch.")
-@click.option("--epochs", type=click.IntRange(min=1), default=16, show_default=True)
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
-@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True)
+@click.option("--epochs", type=click.IntRange(min=1), default=16, show_default=True,
+              help='Training epochs in total (a resumed run trains the missing ones).')  # fmt: skip
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help='Samples per optimisation step.')  # fmt: skip
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True,
+              help='Initial Adam learning rate.')  # fmt: skip
 @click.option(
     "--lr-decay",
     type=click.FloatRange(min=0, min_open=True),
@@ -41,10 +44,11 @@ def _describe(record: dict[str, Any]) -> str:
     show_default=True,
     help="Learning-rate factor applied every --lr-step epochs.",
 )
-@click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True)
+@click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True,
+              help='Epochs between learning-rate decays (x --lr-decay).')  # fmt: skip
 @click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even).")
 @click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of initialisation and shuffling.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 @click.option(
@@ -111,7 +115,8 @@ def train_stage1_command(
     if not dist.is_main:
         return
     click.echo(
-        f"{result.run_dir / 'model.pt'}: stage-1 model after {config.epochs} epochs ({result.epochs_run} run now)"
+        f"{result.run_dir / 'model.pt'}: stage-1 model after {plural(config.epochs, 'epoch')} "
+        f"({result.epochs_run} run now)"
     )
     write_loss_curves(result.run_dir)
 

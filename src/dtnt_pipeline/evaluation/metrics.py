@@ -3,7 +3,7 @@
 Every coordinate argument is in one common frame (normally the sample's normalised frame, metres); the
 metrics are invariant to the choice as long as predictions, ground truth and headings share it.
 
-Argoverse 1 leaderboard conventions (docs/method_notes.md "Metric conventions"; argoverse-api
+Argoverse 1 leaderboard conventions (argoverse-api
 ``argoverse/evaluation/eval_forecasting.py``, ``get_displacement_errors_and_miss_rate``):
 
 - with probabilities, candidates are sorted by probability, descending and stable (equal probabilities keep

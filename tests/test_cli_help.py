@@ -1,0 +1,45 @@
+"""The command line explains itself: every option has help text, no stray `%%`, device names, plurals."""
+
+from __future__ import annotations
+
+import click
+import pytest
+
+from dtnt_pipeline.cli import main
+from dtnt_pipeline.cli.common import plural
+from dtnt_pipeline.cli.pseudo_label import check_device
+from tests.helpers import invoke
+
+
+def test_every_option_of_every_command_has_help_text() -> None:
+    missing = [f"{name} {'/'.join(p.opts)}" for name, cmd in sorted(main.commands.items()) for p in cmd.params
+               if isinstance(p, click.Option) and not p.help]  # fmt: skip
+    missing += ["dtnt " + "/".join(p.opts) for p in main.params if isinstance(p, click.Option) and not p.help]
+    assert missing == []
+
+
+@pytest.mark.parametrize("command", sorted(main.commands))
+def test_help_renders_without_printf_escapes(command: str) -> None:
+    code, text = invoke([command, "--help"])
+    assert code == 0 and "%%" not in text
+    if "--shard-index INTEGER" in text:
+        assert "index % num-shards == shard-index" in " ".join(text.split())
+
+
+def test_pseudo_label_device_accepts_cuda_n() -> None:
+    assert [check_device(d) for d in ("auto", "cpu", "cuda", "cuda:1", "cuda:12")] == [
+        "auto", "cpu", "cuda", "cuda:1", "cuda:12"]  # fmt: skip
+    for bad in ("gpu", "cuda:", "cuda:x", "cpu:0"):
+        with pytest.raises(click.BadParameter):
+            check_device(bad)
+    code, text = invoke(["pseudo-label", "--data", ".", "--checkpoint", __file__, "--device", "tpu"])
+    assert code == 2 and "expected auto, cpu, cuda or cuda:N" in text
+
+
+def test_plurals() -> None:
+    assert [plural(1, "epoch"), plural(2, "epoch"), plural(0, "epoch")] == ["1 epoch", "2 epochs", "0 epochs"]
+
+
+def test_top_level_logging_options_are_documented() -> None:
+    code, text = invoke(["--help"])
+    assert code == 0 and "--quiet" in text and "--verbose" in text and "--progress-interval" in text
