@@ -23,6 +23,7 @@ import numpy as np
 import pyarrow as pa
 import torch
 
+from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
 from dtnt_pipeline.model.loss import stage1_loss
@@ -85,7 +86,7 @@ def copy_shards(data: Path, copies: int, work: Path) -> Path:
     """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat; manifests copied as they are)."""
     for stage in ("vectors", "goals"):
         (work / stage).mkdir(parents=True)
-        shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
+        shutil.copy(data / stage / MANIFEST_FILE, work / stage / MANIFEST_FILE)
         shards = sorted((data / stage).glob("part-*.parquet"))
         for i in range(copies):
             for j, shard in enumerate(shards):
