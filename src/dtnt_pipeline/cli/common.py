@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import click
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.io.naming import ERRORS_FILE, MANIFEST_FILE
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import StageResult
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
 def run_options(func: F) -> F:
-    """--workers, --overwrite, --max-error-rate, --fail-fast, --executor, --scheduler, sharding, --shard-size."""
+    """--workers, --overwrite, --max-error-rate, --fail-fast, --executor, --scheduler, --shard-index, --num-shards,
+    passed to the command as one `options: RunOptions` (its executor built here, once)."""
     options = [
         click.option(
             "--workers",
@@ -54,9 +59,31 @@ def run_options(func: F) -> F:
             help="Number of independent jobs the stage is split into (with --shard-index).",
         ),
     ]
+
+    @functools.wraps(func)
+    def command(*args: Any, **kwargs: Any) -> Any:
+        return func(*args, options=build_run_options(kwargs), **kwargs)
+
     for option in reversed(options):
-        func = option(func)
-    return func
+        command = option(command)
+    return command  # type: ignore[return-value]
+
+
+def build_run_options(kwargs: dict[str, Any]) -> RunOptions:
+    """Pop the shared run options out of a command's keyword arguments into a RunOptions."""
+    workers = kwargs.pop("workers")
+    executor, scheduler = kwargs.pop("executor"), kwargs.pop("scheduler")
+    with stage_errors():
+        pool = make_executor(executor, workers, scheduler)
+    return RunOptions(
+        executor=pool,
+        overwrite=kwargs.pop("overwrite"),
+        fail_fast=kwargs.pop("fail_fast"),
+        shard_index=kwargs.pop("shard_index"),
+        num_shards=kwargs.pop("num_shards"),
+        workers=workers,
+        max_error_rate=kwargs.pop("max_error_rate"),
+    )
 
 
 def plural(count: int, noun: str) -> str:
@@ -74,7 +101,7 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
     )
     _report_job(result)
     if result.num_skipped:
-        click.echo(f"see {result.out_dir / '_errors.jsonl'} for the reasons", err=True)
+        click.echo(f"see {result.out_dir / ERRORS_FILE} for the reasons", err=True)
     if result.error_rate > max_error_rate:
         click.echo(
             f"error: {result.error_rate:.1%} of inputs were skipped, above --max-error-rate {max_error_rate:.1%}",
@@ -85,10 +112,10 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
 
 def _report_job(result: StageResult) -> None:
     """For one job of several (--num-shards): whether the stage is now complete, or what to run when it is."""
-    if result.manifest_path is None or result.manifest_path.name == "_manifest.json":
+    if result.manifest_path is None or result.manifest_path.name == MANIFEST_FILE:
         return
     if result.complete:
-        click.echo(f"every job has finished: {result.out_dir / '_manifest.json'} written")
+        click.echo(f"every job has finished: {result.out_dir / MANIFEST_FILE} written")
     else:
         click.echo(
             f"job manifest {result.manifest_path.name} written; when every job has finished run "

@@ -10,8 +10,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.naming import (
     MANIFEST_FILE,
     PARTIAL_MANIFEST_GLOB,
@@ -21,8 +21,6 @@ from dtnt_pipeline.io.naming import (
 )
 
 __all__ = ["MANIFEST_FILE", "PARTIAL_MANIFEST_PATTERN", "read_manifest", "read_partial_manifests", "require_stage"]
-STAGE_COMMANDS = {"vectors": "dtnt preprocess", "goals": "dtnt sample-goals", "heatmaps": "dtnt pseudo-label",
-                  "pseudo_labels": "dtnt pseudo-label"}  # fmt: skip
 
 
 def read_manifest(stage_dir: Path) -> dict[str, Any] | None:
@@ -39,7 +37,7 @@ def partial_manifest_path(stage_dir: Path, shard_index: int, num_shards: int) ->
 
 
 def read_partial_manifests(stage_dir: Path) -> dict[tuple[int, int], dict[str, Any]]:
-    """(shard_index, num_shards) -> manifest of every job manifest (`manifest.shard-I-of-N.json`) present."""
+    """(shard_index, num_shards) -> manifest of every job manifest (`_manifest.shard-I-of-N.json`) present."""
     found: dict[tuple[int, int], dict[str, Any]] = {}
     for path in sorted(Path(stage_dir).glob(PARTIAL_MANIFEST_GLOB)):
         match = PARTIAL_MANIFEST_RE.match(path.name)
@@ -53,10 +51,11 @@ def manifest_hash(manifest: dict[str, Any]) -> str:
     return stable_hash({k: v for k, v in manifest.items() if k != "created_at"})
 
 
-def require_stage(stage_dir: Path, stage: str, schema_version: int) -> dict[str, Any]:
-    """The manifest of a complete upstream stage, or a StageError saying what is wrong."""
+def require_stage(stage_dir: Path, stage: str, schema_version: int, command: str | None = None) -> dict[str, Any]:
+    """The manifest of a complete upstream stage, or a StageError saying what is wrong (and which `command`
+    writes the stage: the fix the message names)."""
     stage_dir = Path(stage_dir)
-    command = STAGE_COMMANDS.get(stage, f"the '{stage}' stage")
+    command = command or f"the '{stage}' stage"
     check_layout(stage_dir)
     manifest = read_manifest(stage_dir)
     if manifest is None:

@@ -10,18 +10,22 @@ from typing import Any
 
 import pyarrow as pa
 
-from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import InputError, StageError
+from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+from dtnt_pipeline.vectors.enums import enum_metadata
 from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS, Run, runs, scenario_units, scenarios_per_shard
+from dtnt_pipeline.workdir import WorkDir
 
-STAGE_DIR = "vectors"
+STAGE_DIR = S.STAGE
+SHARD_SCHEMA = S.ARROW_SCHEMA.with_metadata(enum_metadata())  # + code -> name of the enum columns, for any reader
 
 
 @dataclass(frozen=True)
@@ -139,16 +143,10 @@ def input_fingerprint(units: list[str]) -> str:
     return stable_hash([(u, os.path.getsize(u)) for u in units])
 
 
-def preprocess(
+def run_preprocess(
     config: PreprocessConfig,
     data_dir: Path,
-    *,
-    executor: Any = None,
-    overwrite: bool = False,
-    fail_fast: bool = False,
-    progress: bool | None = None,
-    shard_index: int | None = None,
-    num_shards: int | None = None,
+    options: RunOptions = DEFAULTS,
 ) -> StageResult:
     """Run `dtnt preprocess` into `data_dir/vectors/` and return the counts."""
     files = find_inputs(config.format, [Path(p) for p in config.inputs])
@@ -160,14 +158,14 @@ def preprocess(
     run = StageRun(
         stage=S.STAGE,
         schema_version=S.SCHEMA_VERSION,
-        out_dir=Path(data_dir) / STAGE_DIR,
+        out_dir=WorkDir(data_dir).vectors,
         units=units,
         process=process_shard,
         config=config,
-        schema=S.ARROW_SCHEMA,
+        schema=SHARD_SCHEMA,
         shard_size=config.scenarios_per_shard(),
         input_fingerprint=fingerprint,
-        shard_index=shard_index,
-        num_shards=num_shards,
+        shard_index=options.shard_index,
+        num_shards=options.num_shards,
     )
-    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
+    return run_stage(run, options)

@@ -1,0 +1,112 @@
+"""`dtnt train-setpred`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from dtnt_pipeline.cli.common import plural, stage_errors
+from dtnt_pipeline.cli.train_stage1 import write_loss_curves
+from dtnt_pipeline.train import LABEL_SOURCES
+
+_DIR = click.Path(file_okay=False, path_type=Path)
+
+
+def describe(record: dict[str, Any]) -> str:
+    """One line per epoch: train losses and label search time; validation expected MR / minFDE."""
+    t = record["train"]
+    text = (
+        f"epoch {record['epoch']}: loss {t['loss']:.3f} (set {t['set']:.3f}, head {t['head']:.3f}), "
+        f"best-head E[cost] {t['best_head_cost']:.3f}, labels {t['label_ms_per_sample']:.1f} ms/sample, "
+        f"{t['samples_per_s']:.0f} samples/s"
+    )
+    if "val" in record:
+        v = record["val"]
+        text += f"; val E[MR] {v['expected_MR']:.1%}, E[minFDE] {v['expected_minFDE']:.2f} m"
+        if "offline_expected_MR" in v:
+            text += f" (offline optimum {v['offline_expected_MR']:.1%}, {v['offline_expected_minFDE']:.2f} m)"
+    return text
+
+
+@click.command("train-setpred")
+@click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with heatmaps/ (+ pseudo_labels/).")
+@click.option(
+    "--checkpoint",
+    "stage1",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The stage-1 model.pt that made the heatmaps (embedded in the output).",
+)
+@click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
+@click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory with heatmaps/ to validate on.")
+@click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True,
+              help='Training epochs in total (a resumed run trains the missing ones).')  # fmt: skip
+@click.option(
+    "--label-source",
+    type=click.Choice(LABEL_SOURCES),
+    default="neighbourhood",
+    show_default=True,
+    help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/.",
+)
+@click.option("--heads", type=click.IntRange(min=1), default=12, show_default=True,
+              help='Prediction heads (each proposes a goal set with a confidence).')  # fmt: skip
+@click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
+@click.option(
+    "--mr-weight",
+    type=click.FloatRange(0.0, 1.0),
+    default=1.0,
+    show_default=True,
+    help="Objective: mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].",
+)
+@click.option("--perturbations", type=click.IntRange(min=0), default=100, show_default=True, help="L.")
+@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True,
+              help='Hidden width of the set predictor.')  # fmt: skip
+@click.option("--max-goals", type=click.IntRange(min=1), default=512, show_default=True,
+              help="The most probable heatmap goals the encoder sees.")  # fmt: skip
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help='Samples per optimisation step.')  # fmt: skip
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True,
+              help='Initial Adam learning rate.')  # fmt: skip
+@click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,
+              help="Learning-rate factor applied after every epoch.")  # fmt: skip
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of initialisation and shuffling.")
+@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
+def train_setpred_command(
+    data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str, heads: int,
+    k: int, mr_weight: float, perturbations: int, hidden: int, max_goals: int, batch_size: int, lr: float,
+    lr_decay: float, seed: int, device: str, resume: bool, overwrite: bool,
+) -> None:  # fmt: skip
+    """Train the goal set predictor (stage 2) on DATA/heatmaps; stage 1 stays frozen.
+
+    \b
+    Example:
+      dtnt train-setpred --data work/train --val-data work/val --checkpoint runs/stage1/model.pt --out runs/setpred
+
+    Under torchrun (e.g. torchrun --nproc-per-node 2 -m dtnt_pipeline train-setpred ...) the processes train one
+    model data-parallel; --batch-size stays the global batch.
+    """
+    from dtnt_pipeline.model.setpred_net import SetPredictorConfig
+    from dtnt_pipeline.runtime.distributed import from_environment
+    from dtnt_pipeline.train.configs import SetpredTrainConfig
+    from dtnt_pipeline.train.setpred_trainer import train_setpred
+
+    config = SetpredTrainConfig(
+        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,
+        label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
+    )  # fmt: skip
+    model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals)
+    with stage_errors():
+        dist = from_environment()
+        result = train_setpred(data_dir, stage1, run_dir, config, model_config, val_dir=val_dir, resume=resume,
+                               overwrite=overwrite, on_epoch=lambda r: click.echo(describe(r)), dist=dist)  # fmt: skip
+    if not dist.is_main:
+        return
+    click.echo(
+        f"{result.run_dir / 'model.pt'}: goal set predictor after {plural(config.epochs, 'epoch')} "
+        f"({result.epochs_run} run now)"
+    )
+    write_loss_curves(result.run_dir)
