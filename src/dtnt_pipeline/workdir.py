@@ -28,10 +28,12 @@ from dtnt_pipeline.schemas import vectors as vs
 
 @dataclass(frozen=True)
 class Stage:
-    """One stage's output: its folder / manifest name and the schema version it writes."""
+    """One stage's output: its folder / manifest name, the schema version it writes and the command that
+    writes it (named in the messages that ask for it)."""
 
     name: str
     schema_version: int
+    command: str
 
     def dir(self, work_dir: Path | str) -> Path:
         """This stage's folder inside `work_dir`."""
@@ -39,14 +41,14 @@ class Stage:
 
     def require(self, stage_dir: Path) -> dict[str, Any]:
         """The complete manifest of `stage_dir`, checked to be this stage at this schema version (StageError)."""
-        return require_stage(stage_dir, self.name, self.schema_version)
+        return require_stage(stage_dir, self.name, self.schema_version, self.command)
 
 
-VECTORS = Stage(vs.STAGE, vs.SCHEMA_VERSION)
-GOALS = Stage(gs.STAGE, gs.SCHEMA_VERSION)
-HEATMAPS = Stage(hs.STAGE, hs.SCHEMA_VERSION)
-PSEUDO_LABELS = Stage(pls.STAGE, pls.SCHEMA_VERSION)
-PREDICTIONS = Stage(ps.STAGE, ps.SCHEMA_VERSION)
+VECTORS = Stage(vs.STAGE, vs.SCHEMA_VERSION, "dtnt preprocess")
+GOALS = Stage(gs.STAGE, gs.SCHEMA_VERSION, "dtnt sample-goals")
+HEATMAPS = Stage(hs.STAGE, hs.SCHEMA_VERSION, "dtnt pseudo-label")
+PSEUDO_LABELS = Stage(pls.STAGE, pls.SCHEMA_VERSION, "dtnt pseudo-label")
+PREDICTIONS = Stage(ps.STAGE, ps.SCHEMA_VERSION, "dtnt ablation")
 STAGES = (VECTORS, GOALS, HEATMAPS, PSEUDO_LABELS, PREDICTIONS)
 
 

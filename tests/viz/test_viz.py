@@ -128,7 +128,7 @@ def test_goal_candidates_come_from_the_goals_stage(work: Path, ids: list[str], t
            G.GOAL_LABEL_DIST_M: 0.0, G.LANE_LABEL: 0, G.LANE_LABEL_DIST_M: 0.0, G.ENDPOINT_IN_REGION: True}  # fmt: skip
     (WorkDir(data).goals).mkdir()
     pq.write_table(rows_to_table([row], G.ARROW_SCHEMA), WorkDir(data).goals / "part-00000.parquet")
-    (WorkDir(data).goals / "manifest.json").write_text(
+    (WorkDir(data).goals / "_manifest.json").write_text(
         json.dumps({"stage": GOALS.name, "schema_version": GOALS.schema_version, "complete": True})
     )
     s = load.load_scene(data, ids[2])

@@ -10,6 +10,7 @@ import click
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import FORMATS
+from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 
 
@@ -45,11 +46,19 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
     "horizon (Argoverse 1 3 s, Argoverse 2 6 s, Waymo 8 s); the manifest records the rule.",
 )
 @click.option(
+    "--shard-rows",
+    type=click.IntRange(min=1),
+    default=DEFAULT_SHARD_ROWS,
+    show_default=True,
+    help="At most this many samples per output shard (rows are streamed into it; one Waymo file may feed "
+    "several shards, assuming at most 8 tracks_to_predict per scenario).",
+)
+@click.option(
     "--shard-size",
     type=click.IntRange(min=1),
-    default=256,
-    show_default=True,
-    help="Input files per output shard.",
+    default=None,
+    help="Scenarios per output shard, overriding --shard-rows (default: --shard-rows for Argoverse, "
+    "--shard-rows / 8 for Waymo).",
 )
 @run_options
 def preprocess(
@@ -58,7 +67,8 @@ def preprocess(
     map_dir: Path | None,
     data_dir: Path,
     window_m: float | None,
-    shard_size: int,
+    shard_rows: int,
+    shard_size: int | None,
     options: RunOptions,
 ) -> None:
     """Read raw scenarios, normalise them and write VectorNet vectors to DATA/vectors/.
@@ -73,11 +83,8 @@ def preprocess(
         map_dir=os.path.abspath(map_dir) if map_dir else None,
         window_half_width_m=window_m,
         shard_size=shard_size,
+        shard_rows=shard_rows,
     )
     with stage_errors():
-        result = run_preprocess(
-            config,
-            data_dir,
-            options,
-        )
+        result = run_preprocess(config, data_dir, options)
     report(result, options.max_error_rate)

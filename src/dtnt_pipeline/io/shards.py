@@ -1,7 +1,8 @@
 """Stage-directory pieces shared by the stage runner (io/stage.py) and the manifest merge (io/merge.py).
 
-Shard naming (`part-00000.parquet` + its `.errors.jsonl` sidecar), committing one shard, the per-shard
-summaries, the run counts (`StageResult`) and the complete `manifest.json` + `errors.jsonl`.
+Shard naming (`part-00000.parquet` + its `_errors/part-00000.jsonl` error file; the metadata names are owned by
+io/naming.py), committing one shard (its rows streamed into io/shard_writer.py), the per-shard summaries, the run
+counts (`StageResult`) and the complete `_manifest.json` + `_errors.jsonl`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import re
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,15 +18,11 @@ from typing import Any
 import pyarrow as pa
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.atomic import (
-    INCOMPLETE_SUFFIX,
-    open_atomic,
-    write_json_atomic,
-    write_jsonl_atomic,
-    write_parquet_atomic,
-)
+from dtnt_pipeline.io import naming
+from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, open_atomic, write_json_atomic, write_jsonl_atomic
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
 from dtnt_pipeline.io.manifest import MANIFEST_FILE
+from dtnt_pipeline.io.shard_writer import ShardWriter
 
 SHARD_PATTERN = "part-{index:05d}.parquet"
 NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)
@@ -44,11 +41,16 @@ class ShardTask:
 
 @dataclass
 class ShardOutput:
-    """What `process` returns: the rows, the error records and how many inputs it consumed."""
+    """What `process` returns: the rows, the error records and how many inputs it consumed.
+
+    batches: instead of `table`, an iterator of tables streamed into the shard (memory: one row group); it may
+    append to `errors` and add to `num_inputs` while it is consumed (the runner reads both afterwards).
+    """
 
     table: pa.Table
     errors: list[ErrorRecord] = field(default_factory=list)
     num_inputs: int = 0
+    batches: Iterable[pa.Table] | None = None
 
 
 @dataclass(frozen=True)
@@ -67,8 +69,8 @@ class ShardSummary:
 class StageResult:
     """Counts of a finished run (of this job's shards only, for one job of several).
 
-    manifest_path: the manifest this run wrote (`manifest.json`, or the job's `manifest.shard-I-of-N.json`);
-    complete: whether `manifest.json` now describes the whole stage (False for a job whose siblings are not
+    manifest_path: the manifest this run wrote (`_manifest.json`, or the job's `_manifest.shard-I-of-N.json`);
+    complete: whether `_manifest.json` now describes the whole stage (False for a job whose siblings are not
     all done yet: run `dtnt merge-manifests` when they are).
     """
 
@@ -95,8 +97,8 @@ def shard_path(out_dir: Path, index: int) -> Path:
 
 
 def shard_errors_path(out_dir: Path, index: int) -> Path:
-    """Path of shard `index`'s error sidecar."""
-    return Path(out_dir) / SHARD_PATTERN.format(index=index).replace(".parquet", ".errors.jsonl")
+    """Path of shard `index`'s error file (`_errors/part-NNNNN.jsonl`)."""
+    return naming.shard_errors_path(Path(out_dir), SHARD_PATTERN.format(index=index))
 
 
 def shard_indices_present(out_dir: Path) -> list[int]:
@@ -124,20 +126,22 @@ def writing(directory: Path) -> Iterator[None]:
 
 
 def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, schema: pa.Schema) -> ShardSummary:
-    """Run `process` on one shard and commit its error sidecar, then its parquet (the commit point)."""
+    """Run `process` on one shard, streaming its rows into the shard's hidden temporary file, then commit its
+    error file and then its parquet (the rename is the commit point)."""
     output = process(task)
-    table = output.table.cast(schema) if output.table.schema != schema else output.table
-    metadata = {**(table.schema.metadata or {}), NUM_INPUTS_KEY: str(output.num_inputs).encode()}
-    table = table.replace_schema_metadata(metadata)
+    schema = schema.with_metadata({**(output.table.schema.metadata or {}), **(schema.metadata or {})})
     out_dir = Path(task.out_dir)
-    with writing(out_dir):
-        write_jsonl_atomic(shard_errors_path(out_dir, task.index), (e.to_json() for e in output.errors))
-        write_parquet_atomic(shard_path(out_dir, task.index), table)
+    with writing(out_dir), ShardWriter(shard_path(out_dir, task.index), schema) as writer:
+        writer.write_all(output.batches if output.batches is not None else [output.table])
+        errors_path = shard_errors_path(out_dir, task.index)
+        errors_path.parent.mkdir(exist_ok=True)
+        write_jsonl_atomic(errors_path, (e.to_json() for e in output.errors))
+        writer.commit({NUM_INPUTS_KEY: str(output.num_inputs).encode()})
     skipped = [e for e in output.errors if e.skipped]
     first = output.errors[0] if output.errors else None
     return ShardSummary(
         index=task.index,
-        rows=table.num_rows,
+        rows=writer.rows,
         num_inputs=output.num_inputs,
         num_skipped=len(skipped),
         num_warnings=len(output.errors) - len(skipped),
@@ -150,7 +154,7 @@ def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[
 
     A shard's input count is the one its `process` reported (kept in the Parquet metadata), else its units.
 
-    Reads only Parquet footers and the error sidecars, one record at a time (memory does not grow with the
+    Reads only Parquet footers and the error files, one record at a time (memory does not grow with the
     dataset). StageError when a shard is missing.
     """
     import pyarrow.parquet as pq
@@ -162,7 +166,7 @@ def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[
         if not path.exists():
             raise StageError(f"{out_dir} lacks shard {path.name}: run the stage again to write it")
         file = pq.ParquetFile(path)
-        recorded = (file.schema_arrow.metadata or {}).get(NUM_INPUTS_KEY)
+        recorded = (file.metadata.metadata or {}).get(NUM_INPUTS_KEY)
         entries.append({"name": path.name, "rows": file.metadata.num_rows,
                         "inputs": int(recorded) if recorded is not None else inputs})  # fmt: skip
         for record in iter_errors(shard_errors_path(out_dir, index)):
@@ -179,7 +183,7 @@ def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[
 
 
 def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:
-    """Concatenate the shards' error sidecars, in shard order, into `errors.jsonl` (streamed, atomic)."""
+    """Concatenate the shards' error files, in shard order, into `_errors.jsonl` (streamed, atomic)."""
     with open_atomic(Path(out_dir) / ERRORS_FILE) as sink:
         for index in indices:
             for record in iter_errors(shard_errors_path(out_dir, index)):
@@ -188,14 +192,15 @@ def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:
 
 def remove_stale_temp_files(out_dir: Path) -> None:
     """Delete shard temp files left by killed workers (call only when no shard write can be in flight)."""
-    for path in Path(out_dir).glob(f"part-*{INCOMPLETE_SUFFIX}"):
-        path.unlink(missing_ok=True)
+    for folder in (Path(out_dir), Path(out_dir) / naming.ERRORS_DIR):
+        for path in folder.glob(f"{naming.TEMP_PREFIX}*{INCOMPLETE_SUFFIX}"):
+            path.unlink(missing_ok=True)
 
 
 def write_complete_manifest(
     out_dir: Path, manifest: dict[str, Any], shards: Sequence[tuple[int, int]]
 ) -> dict[str, Any]:
-    """Write `errors.jsonl` and the complete `manifest.json` (base `manifest` + counts + shards); return it."""
+    """Write `_errors.jsonl` and the complete `_manifest.json` (base `manifest` + counts + shards); return it."""
     entries, counts = summarise_shards(out_dir, shards)
     write_errors_log(out_dir, [index for index, _ in shards])
     full = {**manifest, "complete": True, "counts": counts, "shards": entries}

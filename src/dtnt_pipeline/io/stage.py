@@ -3,20 +3,24 @@
 A stage supplies a list of input units (file paths, or upstream shard names), a picklable top-level
 `process(task) -> ShardOutput` function and its config. The runner groups units into fixed shards (by sorted
 order, so the output does not depend on the number of workers or jobs), skips shards already written, runs the
-rest on an executor, and writes `manifest.json` and `errors.jsonl`.
+rest on an executor, and writes `_manifest.json` and `_errors.jsonl`.
 
-Layout of a stage directory::
+Layout of a stage directory (names owned by io/naming.py; every non-shard name starts with `_` or `.`, so any
+Parquet reader opens the directory as one dataset)::
 
-    part-00000.parquet          # committed by rename; its presence marks the shard done
-    part-00000.errors.jsonl     # the shard's error records, written before the parquet
-    manifest.json               # config, fingerprints, counts, versions; "complete": true at the end
-    errors.jsonl                # all shards' records, in shard order
-    manifest.shard-1-of-3.json  # only with --shard-index 1 --num-shards 3: that job's own manifest
+    part-00000.parquet           # committed by rename; its presence marks the shard done
+    _errors/part-00000.jsonl     # the shard's error records, written before the parquet
+    _manifest.json               # config, fingerprints, counts, versions; "complete": true at the end
+    _errors.jsonl                # all shards' records, in shard order
+    _manifest.shard-1-of-3.json  # only with --shard-index 1 --num-shards 3: that job's own manifest
+
+A shard's rows may come from `process` as one table or as an iterator of tables (`ShardOutput.batches`),
+streamed into the Parquet file one row group at a time (io/shard_writer.py).
 
 A stage split into N independent jobs (`shard_index`/`num_shards`) runs the shards whose index % N equals its
-shard index. Each job writes only its shards and its own `manifest.shard-I-of-N.json`, never `manifest.json`,
+shard index. Each job writes only its shards and its own `_manifest.shard-I-of-N.json`, never `_manifest.json`,
 so jobs on a shared filesystem never clobber each other. `io.merge.merge_stage` (`dtnt merge-manifests`)
-checks that every planned shard is there and writes `manifest.json` + `errors.jsonl`; the job that finishes
+checks that every planned shard is there and writes `_manifest.json` + `_errors.jsonl`; the job that finishes
 last does the same (an idempotent, atomic write: two jobs merging at once write identical files).
 """
 
@@ -36,9 +40,8 @@ import pyarrow as pa
 from dtnt_pipeline import __version__
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import config_dict, stable_hash
-from dtnt_pipeline.io.atomic import (
-    write_json_atomic,
-)
+from dtnt_pipeline.io import naming
+from dtnt_pipeline.io.atomic import write_json_atomic
 from dtnt_pipeline.io.errors_log import ERRORS_FILE
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
@@ -95,7 +98,7 @@ def is_partial(run: StageRun) -> bool:
 
 
 def run_manifest_path(run: StageRun) -> Path:
-    """The manifest this run writes: `manifest.json`, or its job's `manifest.shard-I-of-N.json`."""
+    """The manifest this run writes: `_manifest.json`, or its job's `_manifest.shard-I-of-N.json`."""
     if run.num_shards is None or run.shard_index is None:
         return run.out_dir / MANIFEST_FILE
     return partial_manifest_path(run.out_dir, run.shard_index, run.num_shards)
@@ -134,6 +137,8 @@ def _check_existing(run: StageRun, config_hash: str) -> None:
 
 def _prepare_out_dir(run: StageRun, overwrite: bool, config_hash: str) -> None:
     out = run.out_dir
+    if not (overwrite and not is_partial(run)):
+        naming.check_layout(out)  # an old-layout directory is replaced only by a full --overwrite run
     try:
         if overwrite:
             _remove_previous(run)
@@ -236,8 +241,8 @@ def _run_tasks(
     try:
         for summary in results:
             rows_done += summary.rows
-            bar.update(1)
             bar.set_postfix(rows=rows_done, refresh=False)
+            bar.update(1)
             if fail_fast and summary.num_skipped:
                 raise StageError(f"--fail-fast: {summary.first_error}")
     finally:
@@ -250,7 +255,7 @@ def _run_tasks(
 def finalize_stage(
     run: StageRun, tasks: list[ShardTask], config_hash: str, reused: int, elapsed_s: float
 ) -> StageResult:
-    """Write the complete manifest and errors.jsonl (for one job: its own manifest, then merge if it is last)."""
+    """Write the complete manifest and _errors.jsonl (for one job: its own manifest, then merge if it is last)."""
     shards = [(t.index, len(t.units)) for t in tasks]
     complete = True
     with writing(run.out_dir):
@@ -275,7 +280,7 @@ def finalize_stage(
 
 
 def _partial_manifest(run: StageRun, config_hash: str, shards: Sequence[tuple[int, int]]) -> dict[str, Any]:
-    """Write this job's complete `manifest.shard-I-of-N.json` (its shards, counts and the planned total)."""
+    """Write this job's complete `_manifest.shard-I-of-N.json` (its shards, counts and the planned total)."""
     entries, counts = summarise_shards(run.out_dir, shards)
     manifest = _manifest(run, config_hash, True, counts)
     manifest["shards"] = entries
@@ -285,6 +290,6 @@ def _partial_manifest(run: StageRun, config_hash: str, shards: Sequence[tuple[in
 
 
 def _merge_if_last(run: StageRun) -> bool:
-    """Merge the jobs' manifests when every job of this split is complete; whether manifest.json now is."""
+    """Merge the jobs' manifests when every job of this split is complete; whether _manifest.json now is."""
     assert run.num_shards is not None
     return merge_when_complete(run.out_dir, run.num_shards)
