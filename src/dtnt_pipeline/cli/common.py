@@ -11,6 +11,7 @@ import click
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.io.naming import ERRORS_FILE, MANIFEST_FILE
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import StageResult
 
@@ -49,7 +50,7 @@ def run_options(func: F) -> F:
             "--shard-index",
             type=click.IntRange(min=0),
             default=None,
-            help="Run only shards with index %% num-shards == shard-index (array jobs).",
+            help="Run only shards with index % num-shards == shard-index (array jobs).",
         ),
         click.option(
             "--num-shards",
@@ -85,6 +86,11 @@ def build_run_options(kwargs: dict[str, Any]) -> RunOptions:
     )
 
 
+def plural(count: int, noun: str) -> str:
+    """'1 epoch', '2 epochs'."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
+
+
 def report(result: StageResult, max_error_rate: float, noun: str = "samples") -> None:
     """Print the one-line summary; exit 1 when the skipped share exceeds `max_error_rate`."""
     reused = f", {result.num_shards_reused} shards reused" if result.num_shards_reused else ""
@@ -95,7 +101,7 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
     )
     _report_job(result)
     if result.num_skipped:
-        click.echo(f"see {result.out_dir / 'errors.jsonl'} for the reasons", err=True)
+        click.echo(f"see {result.out_dir / ERRORS_FILE} for the reasons", err=True)
     if result.error_rate > max_error_rate:
         click.echo(
             f"error: {result.error_rate:.1%} of inputs were skipped, above --max-error-rate {max_error_rate:.1%}",
@@ -106,10 +112,10 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
 
 def _report_job(result: StageResult) -> None:
     """For one job of several (--num-shards): whether the stage is now complete, or what to run when it is."""
-    if result.manifest_path is None or result.manifest_path.name == "manifest.json":
+    if result.manifest_path is None or result.manifest_path.name == MANIFEST_FILE:
         return
     if result.complete:
-        click.echo(f"every job has finished: {result.out_dir / 'manifest.json'} written")
+        click.echo(f"every job has finished: {result.out_dir / MANIFEST_FILE} written")
     else:
         click.echo(
             f"job manifest {result.manifest_path.name} written; when every job has finished run "

@@ -14,7 +14,7 @@ with a `StageError` naming the first offenders, an export the leaderboard would 
 - probabilities that are negative, non-finite or all zero. Probabilities that do not sum to 1 (tolerance
   1e-6) are normalised, and a warning says how many rows were.
 
-A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/errors.jsonl``).
+A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/_errors.jsonl``).
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.goals.labels import sample_labels
+from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lane_geometry import LaneGeometry, lanes_from_map_vectors
 from dtnt_pipeline.goals.lattice import REGIONS, Candidates, goal_candidates
 from dtnt_pipeline.hashing import stable_hash
@@ -152,11 +153,14 @@ def sample_goals(sample: SampleInput, config: GoalConfig) -> dict[str, Any]:
     labels = sample_labels(
         candidates, lanes, sample.target_future, sample.target_future_valid, config.radius_m, config.region
     )
+    cover_offsets, cover_lanes = covering_lanes(candidates, lanes, config.radius_m, config.region)
     return {
         gs.SAMPLE_ID: sample.sample_id,
         gs.NUM_GOALS: candidates.num,
         gs.GOALS: candidates.points_m.astype(np.float32),
         gs.GOAL_LANE: candidates.lane,
+        gs.GOAL_COVER_COUNT: np.diff(cover_offsets).astype(np.int32),
+        gs.GOAL_COVER_LANES: cover_lanes,
         gs.GOAL_LABEL: labels.goal_label,
         gs.GOAL_LABEL_DIST_M: labels.goal_label_dist_m,
         gs.LANE_LABEL: labels.lane_label,

@@ -34,8 +34,9 @@ class Selector(OptimizerSettings):
 
     name: "setpred" | "optimize" | "nms"; k: goals per set (setpred: the model's K); the other fields of
     OptimizerSettings (keyword-only): the optimiser's objective and budget (per sample; the seed is mixed with
-    the sample id); nms_threshold_m: NMS radius, metres; radius_m: the radius of the goal probabilities (see
-    the module docstring).
+    the sample id) and cell_size_m, the heatmap cell size of its 3 x 3 sub-goal split, the goals' lattice
+    spacing (`dtnt predict` and `dtnt ablation` set it from the goals manifest); nms_threshold_m: NMS radius,
+    metres; radius_m: the radius of the goal probabilities (see the module docstring).
     """
 
     name: str

@@ -15,6 +15,9 @@ M map polylines and V_m map vectors:
   ``map_is_intersection``, ``map_has_traffic_control``, ``map_lane_type``, ``map_parent_polyline``
   (boundary -> index of its centerline polyline, else -1).
 
+Enum columns hold int8 codes; their names are in the shards' schema metadata `dtnt.enums` (vectors/enums.py,
+added by vectors/run.py: this leaf module imports nothing of the project).
+
 A lane centerline's points are the ``(x0, y0)`` of its vectors followed by the ``(x1, y1)`` of its last vector.
 """
 

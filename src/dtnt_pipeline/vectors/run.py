@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import pyarrow as pa
 
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.hashing import stable_hash
@@ -17,20 +21,57 @@ from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+from dtnt_pipeline.vectors.enums import enum_metadata
+from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS, Run, runs, scenario_units, scenarios_per_shard
+from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, format_horizon_s
 from dtnt_pipeline.workdir import WorkDir
 
 STAGE_DIR = S.STAGE
+SHARD_SCHEMA = S.ARROW_SCHEMA.with_metadata(enum_metadata())  # + code -> name of the enum columns, for any reader
 
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """Everything that decides the vectors output (hashed into the manifest)."""
+    """Everything that decides the vectors output (hashed into the manifest).
+
+    window_half_width_m: a fixed map-window half-width (`--window-m`); None: the horizon rule of
+    vectors.window, whose parameters `preprocess` resolves into window_min_m, window_margin_m and
+    window_horizon_s (the format's horizon; None for a fixed window) so the manifest records them.
+    """
 
     format: str
     inputs: tuple[str, ...]
     map_dir: str | None = None
-    window_half_width_m: float = 50.0
-    shard_size: int = 256
+    window_half_width_m: float | None = None
+    shard_size: int | None = None  # scenarios per shard; None: from shard_rows (vectors/plan.py)
+    shard_rows: int = DEFAULT_SHARD_ROWS
+    window_min_m: float = WINDOW_MIN_M
+    window_margin_m: float = WINDOW_MARGIN_M
+    window_horizon_s: float | None = None
+
+    def scenarios_per_shard(self) -> int:
+        """Scenarios per output shard: `shard_size` when given, else as many as keep a shard <= shard_rows."""
+        return self.shard_size or scenarios_per_shard(self.format, self.shard_rows)
+
+
+def resolve_window(config: PreprocessConfig) -> PreprocessConfig:
+    """`config` with the window rule made explicit: the format's horizon (auto), or none (fixed window)."""
+    if config.window_half_width_m is not None:
+        return dataclasses.replace(config, window_horizon_s=None)
+    if config.window_horizon_s is not None:
+        return config
+    try:
+        return dataclasses.replace(config, window_horizon_s=format_horizon_s(config.format))
+    except ValueError as exc:
+        raise StageError(str(exc)) from exc
+
+
+def vector_config(config: PreprocessConfig) -> VectorConfig:
+    """The per-sample vectorisation settings of a (resolved) preprocess config."""
+    if config.window_half_width_m is not None:
+        return VectorConfig(window_half_width_m=config.window_half_width_m)
+    return VectorConfig(window_half_width_m=config.window_min_m, window_horizon_s=config.window_horizon_s,
+                        window_margin_m=config.window_margin_m)  # fmt: skip
 
 
 def city_maps_for(config: PreprocessConfig) -> dict[str, str]:
@@ -81,31 +122,50 @@ def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[st
     return rows, errors
 
 
-def process_shard(task: ShardTask) -> ShardOutput:
-    """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it)."""
+def _read_run(config: PreprocessConfig, run: Run, city_maps: dict[str, str]) -> Iterator[Scenario | InputError]:
+    if config.format == "waymo" and run.count:
+        from dtnt_pipeline.raw.waymo import read_waymo
+
+        return read_waymo(run.path, run.start, run.count)
+    return read_unit(config.format, run.path, city_maps)
+
+
+def _stream_rows(task: ShardTask, output: ShardOutput) -> Iterator[pa.Table]:
+    """One table per scenario (its samples), in unit order; records and input counts go to `output`."""
     config: PreprocessConfig = task.config
     city_maps = city_maps_for(config)
-    vcfg = VectorConfig(window_half_width_m=config.window_half_width_m)
-    rows: list[dict[str, Any]] = []
-    errors: list[ErrorRecord] = []
-    num_inputs = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
-    for unit in task.units:
-        num_inputs += 1
-        first = True
+    vcfg = vector_config(resolve_window(config))
+    seen: set[ErrorRecord] = set()  # a city map's warnings repeat for each of its scenarios
+
+    def record(error: ErrorRecord) -> None:
+        if error not in seen:
+            seen.add(error)
+            output.errors.append(error)
+
+    for run in runs(task.units):
+        attempted = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
         try:
-            for item in read_unit(config.format, unit, city_maps):
-                num_inputs += 0 if first else 1
-                first = False
+            for item in _read_run(config, run, city_maps):
+                attempted += 1
                 if isinstance(item, InputError):
-                    errors.append(record_from_exception(STAGE_DIR, unit, item))
+                    record(record_from_exception(STAGE_DIR, run.path, item))
                     continue
-                new_rows, new_errors = _scenario_rows(item, vcfg)
-                rows.extend(new_rows)
-                errors.extend(new_errors)
+                rows, errors = _scenario_rows(item, vcfg)
+                for error in errors:
+                    record(error)
+                if rows:
+                    yield rows_to_table(rows, S.ARROW_SCHEMA)
         except Exception as exc:  # one bad input must never stop the others
-            errors.append(record_from_exception(STAGE_DIR, unit, exc, scenario_id=Path(unit).stem))
-    errors = list(dict.fromkeys(errors))  # a city map's warnings repeat for each of its scenarios
-    return ShardOutput(table=rows_to_table(rows, S.ARROW_SCHEMA), errors=errors, num_inputs=num_inputs)
+            record(record_from_exception(STAGE_DIR, run.path, exc, scenario_id=Path(run.path).stem))
+        output.num_inputs += max(attempted, run.count, 1)
+
+
+def process_shard(task: ShardTask) -> ShardOutput:
+    """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it); the rows
+    stream into the shard one scenario at a time (`ShardOutput.batches`)."""
+    output = ShardOutput(table=S.ARROW_SCHEMA.empty_table())
+    output.batches = _stream_rows(task, output)
+    return output
 
 
 def input_fingerprint(units: list[str]) -> str:
@@ -119,11 +179,13 @@ def run_preprocess(
     options: RunOptions = DEFAULTS,
 ) -> StageResult:
     """Run `dtnt preprocess` into `data_dir/vectors/` and return the counts."""
-    units = find_inputs(config.format, [Path(p) for p in config.inputs])
-    if not units:
+    config = resolve_window(config)
+    files = find_inputs(config.format, [Path(p) for p in config.inputs])
+    if not files:
         raise StageError(f"no {config.format} input files found under {', '.join(config.inputs)}")
     maps = city_maps_for(config)
-    fingerprint = input_fingerprint(units + sorted(maps.values()))
+    fingerprint = input_fingerprint(files + sorted(maps.values()))
+    units = scenario_units(config.format, files)
     run = StageRun(
         stage=S.STAGE,
         schema_version=S.SCHEMA_VERSION,
@@ -131,8 +193,8 @@ def run_preprocess(
         units=units,
         process=process_shard,
         config=config,
-        schema=S.ARROW_SCHEMA,
-        shard_size=config.shard_size,
+        schema=SHARD_SCHEMA,
+        shard_size=config.scenarios_per_shard(),
         input_fingerprint=fingerprint,
         shard_index=options.shard_index,
         num_shards=options.num_shards,

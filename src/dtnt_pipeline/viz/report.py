@@ -12,6 +12,7 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
@@ -34,6 +35,7 @@ def mr_against_budget(
     Returns {"optimiser (default)": [MR per budget], "hill-climb": [...], "NMS": [MR]} over the first
     `max_samples` samples with a heatmap and a future (the goals' endpoint error, so no trajectory model is run).
     """
+    from dtnt_pipeline.goals.spacing import goal_spacing_m
     from dtnt_pipeline.optimize import optimize_goal_set
 
     heat = read_table(WorkDir(data_dir).heatmaps, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS]).slice(0, max_samples)
@@ -48,6 +50,7 @@ def mr_against_budget(
         if len(valid) and goal_off[i + 1] > goal_off[i]:
             rows.append(i)
             ends.append(gt.future_m[b, valid[-1]])
+    cell = goal_spacing_m(Path(data_dir))
     curves: dict[str, list[float]] = {"optimiser (default)": [], "hill-climb": []}
     for method, name in (("default", "optimiser (default)"), ("hill-climb", "hill-climb")):
         for budget in budgets_ms:
@@ -56,7 +59,7 @@ def mr_against_budget(
                 goals = goal_xy[goal_off[i] : goal_off[i + 1]].astype(np.float64)
                 probs = prob[prob_off[i] : prob_off[i + 1]].astype(np.float64)
                 result = optimize_goal_set(goals, probs, k=k, time_ms=budget, method=method, seed=seed,
-                                           miss_threshold_m=miss_threshold_m)  # fmt: skip
+                                           miss_threshold_m=miss_threshold_m, cell_size_m=cell)  # fmt: skip
                 misses.append(np.linalg.norm(result.goals - end, axis=1).min() > miss_threshold_m)
             curves[name].append(float(np.mean(misses)) if misses else float("nan"))
     nms = []
@@ -78,7 +81,7 @@ def write_report_plots(data_dir: Path, predictions: Sequence[Path], out_dir: Pat
     written = [out_dir / "fde_histogram.png"]
     plot_fde_histogram(fde, written[0])
     written += plot_best_worst(data_dir, predictions[0], out_dir)
-    if (WorkDir(data_dir).heatmaps / "manifest.json").exists():
+    if (WorkDir(data_dir).heatmaps / MANIFEST_FILE).exists():
         plot_mr_vs_budget(list(BUDGETS_MS), mr_against_budget(data_dir), out_dir / "mr_vs_budget.png")
         written.append(out_dir / "mr_vs_budget.png")
     return written
