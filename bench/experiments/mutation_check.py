@@ -49,7 +49,7 @@ FRAME = (R + "test_to_world_and_to_normalised_on_hand_worked_points", R + "test_
          "tests/vectors/test_frame_reference.py")
 G = "tests/goals/test_lattice.py::"
 LABELS = ("tests/goals/test_labels_reference.py", G + "test_unknown_future_gives_missing_labels",
-          G + "test_lane_label_uses_points_not_segments", G + "test_labels_equal_bruteforce")
+          G + "test_lane_label_uses_segments_like_goal_lane", G + "test_labels_equal_bruteforce")
 OPT = "tests/optimize/test_api.py::"
 OBJECTIVE = ("tests/optimize/test_objective_reference.py", OPT + "test_prepare_heatmap_subdivides_and_normalises",
              OPT + "test_miss_is_strictly_beyond_the_threshold", OPT + "test_six_peaks_minfde_objective", OPT + "test_single_peak",
@@ -215,6 +215,8 @@ MUTANTS: tuple[Mutant, ...] = (
     M("evaluation/ablation.py", 'Selector("nms", k=opt.k, nms_threshold_m=t)', 'Selector("nms", nms_threshold_m=t)',
       ABLATION, "NMS K not passed"),
     # ---- fallbacks (model/inference.py)
+    M("model/inference.py", "pair_kept.long()) > 0", "pair_kept.long()) > 1", FALLBACK,
+      "a goal needs two kept covering lanes"),
     M("model/inference.py", "return keep | (kept == 0)[batch.goal_sample]", "return keep", FALLBACK,
       "no-goal-kept fallback removed"),
     M("model/inference.py", "before = torch.cumsum(ordered, dim=1) - ordered", "before = torch.cumsum(ordered, dim=1)",

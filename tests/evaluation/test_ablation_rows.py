@@ -84,10 +84,11 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
     assert all("expected_MR" not in r for r in rows)
     text = markdown(rows, "T")
     lines = text.splitlines()
-    assert lines[0] == "## T" and lines[2] == "| goal selection | selector | minADE | minFDE | MR | ms/sample |"
-    assert lines[4] == "| NMS (threshold best for minFDE) | nms(3 m) | 1.08 | 1.08 | 20.0% | 12.0 |"
-    assert lines[5] == "| NMS (threshold best for MR) | nms(2 m) | 1.90 | 1.90 | 0.0% | 11.0 |"
-    assert lines[9] == "| goal set predictor (online) | setpred | 1.00 | 1.00 | 40.0% | 17.0 |"
+    assert lines[0] == "## T"
+    assert lines[2] == "| goal selection | selector | minADE | minFDE | MR | MR (all samples) | ms/sample |"
+    assert lines[4] == "| NMS (threshold best for minFDE) | nms(3 m) | 1.08 | 1.08 | 20.0% | 20.0% | 12.0 |"
+    assert lines[5] == "| NMS (threshold best for MR) | nms(2 m) | 1.90 | 1.90 | 0.0% | 0.0% | 11.0 |"
+    assert lines[9] == "| goal set predictor (online) | setpred | 1.00 | 1.00 | 40.0% | 40.0% | 17.0 |"
 
 
 def test_expected_columns_come_from_the_k6_expectations(sweep: list[dict]) -> None:

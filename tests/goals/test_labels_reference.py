@@ -53,11 +53,10 @@ def test_labels_equal_brute_force_at_spacing_and_radius(spacing: float, radius: 
         dist = np.hypot(*(cand.points_m - y).T)
         assert labels.goal_label == int(np.argmin(dist))
         assert labels.goal_label_dist_m == pytest.approx(dist.min(), abs=1e-12)
-        lane_d = [min(np.hypot(*(c - y).T)) for c in centerlines]
+        lane_d = [min(_segment_distance(y, c[i], c[i + 1]) for i in range(len(c) - 1)) for c in centerlines]
         assert labels.lane_label == int(np.argmin(lane_d))
         assert labels.lane_label_dist_m == pytest.approx(min(lane_d), abs=1e-12)
-        seg_d = min(_segment_distance(y, c[i], c[i + 1]) for c in centerlines for i in range(len(c) - 1))
-        assert labels.endpoint_in_region == (seg_d <= radius)
+        assert labels.endpoint_in_region == (min(lane_d) <= radius)
 
 
 def test_lane_ties_go_to_the_lowest_id_and_endpoint_skips_invalid_and_nan() -> None:
