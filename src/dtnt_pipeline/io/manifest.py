@@ -60,6 +60,8 @@ def require_stage(stage_dir: Path, stage: str, schema_version: int) -> dict[str,
             f"{stage_dir} has {stage} schema version {manifest.get('schema_version')}, this code reads "
             f"version {schema_version}: re-run '{stage}' with --overwrite"
         )
+    if manifest.get("error"):
+        raise StageError(f"{stage_dir} is unusable: {manifest['error']}")
     if not manifest.get("complete"):
         raise StageError(f"{stage_dir} is incomplete (an interrupted run?): re-run '{stage}' to finish it")
     return manifest

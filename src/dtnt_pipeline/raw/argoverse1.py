@@ -14,6 +14,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from dtnt_pipeline.errors import InputError
+from dtnt_pipeline.raw.argoverse1_grid import agent_time_base, check_file_size
 from dtnt_pipeline.raw.argoverse1_map import load_city_map
 from dtnt_pipeline.raw.scenario import AgentType, Scenario, Tracks
 
@@ -49,6 +50,7 @@ def find_inputs(paths: Sequence[Path]) -> list[str]:
 def read_argoverse1(path: str, city_maps: dict[str, str]) -> Iterator[Scenario]:
     """Read one forecasting CSV; `city_maps` maps city name -> vector-map XML path (see find_city_maps)."""
     scenario_id = Path(path).stem
+    check_file_size(path, scenario_id)
     table = _read_csv(path, scenario_id)
     yield _build_scenario(table, path, scenario_id, city_maps)
 
@@ -158,11 +160,11 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
     warnings: list[tuple[str, str]] = []
     target_id = _target_track(cols, path, sid)
     cols = _check_finite(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
-    times = np.unique(cols["TIMESTAMP"])
+    cols, times = agent_time_base(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
     if len(times) < NUM_OBSERVED_STEPS:
         raise InputError(
             "too_few_observed",
-            f"{path} has {len(times)} distinct timestamps, fewer than the "
+            f"{path} has {len(times)} distinct AGENT timestamps, fewer than the "
             f"{NUM_OBSERVED_STEPS} observed steps of Argoverse 1",
             scenario_id=sid,
         )

@@ -35,6 +35,12 @@ from dtnt_pipeline.raw.scenario import (
     TurnDirection,
 )
 from dtnt_pipeline.raw.tfrecord import TFRecord, iter_tfrecord
+from dtnt_pipeline.raw.waymo_checks import (
+    checked_difficulty,
+    checked_map_types,
+    checked_object_types,
+    unexpected_record_error,
+)
 from dtnt_pipeline.raw.waymo_columns import (
     FEATURE_NUMBERS,
     MapColumns,
@@ -113,6 +119,8 @@ def _record_to_scenario(record: TFRecord, path: str) -> Scenario | InputError:
         )
     except InputError as error:
         return error
+    except Exception as exc:  # one bad record must never lose the records after it
+        return unexpected_record_error(exc, path, record.index, record.offset)
 
 
 def scenario_from_bytes(
@@ -172,9 +180,9 @@ def _convert(
     scenario_id = _scenario_id(meta, source_path, record_index)
     timestamps_s = _timestamps(meta, scenario_id)
     current = _current_index(meta, len(timestamps_s), scenario_id)
-    tracks = _tracks(meta, track_columns, timestamps_s, scenario_id)
-    targets, difficulty = _targets(meta, tracks, current, scenario_id)
     warnings: list[Warning_] = []
+    tracks = _tracks(meta, track_columns, timestamps_s, scenario_id, warnings)
+    targets, difficulty = _targets(meta, tracks, current, scenario_id)
     tracks = _drop_non_finite_states(tracks, targets, warnings, scenario_id)
     map_polylines, polyline_types = _map(meta, map_columns, warnings)
     extra: dict[str, object] = {
@@ -239,7 +247,9 @@ def _state_grid(columns: TrackColumns, num_steps: int, scenario_id: str) -> dict
     return grid
 
 
-def _tracks(meta: Any, columns: TrackColumns, timestamps_s: np.ndarray, scenario_id: str) -> Tracks:
+def _tracks(
+    meta: Any, columns: TrackColumns, timestamps_s: np.ndarray, scenario_id: str, warnings: list[Warning_]
+) -> Tracks:
     """Tracks on the scenario's time grid; NaN positions/headings/velocities where a state is invalid."""
     grid = _state_grid(columns, len(timestamps_s), scenario_id)
     valid = grid["valid"]
@@ -252,7 +262,7 @@ def _tracks(meta: Any, columns: TrackColumns, timestamps_s: np.ndarray, scenario
     headings_rad[invalid] = np.nan
     return Tracks(
         track_ids=np.array([str(track_id) for track_id in columns.ids.tolist()], dtype=object),
-        object_types=_object_types(columns.object_types, meta),
+        object_types=_object_types(checked_object_types(columns.object_types, warnings), meta),
         positions_m=positions_m,
         valid=valid,
         headings_rad=headings_rad,
@@ -277,7 +287,7 @@ def _targets(meta: Any, tracks: Tracks, current: int, scenario_id: str) -> tuple
     if len(required) == 0:
         raise InputError("no_target", "tracks_to_predict is empty", scenario_id=scenario_id)
     targets = np.array([r.track_index for r in required], dtype=np.int64)
-    difficulty = np.array([r.difficulty for r in required], dtype=np.int8)
+    difficulty = checked_difficulty([int(r.difficulty) for r in required], scenario_id)
     outside = (targets < 0) | (targets >= tracks.num_tracks)
     if np.any(outside):
         message = f"tracks_to_predict names track index {targets[outside][0]} of {tracks.num_tracks} tracks"
@@ -367,7 +377,7 @@ def _map(meta: Any, map_columns: MapColumns, warnings: list[Warning_]) -> tuple[
     keep = _keep_features(map_columns, warnings)
     kind_of = {FEATURE_NUMBERS[name]: kind for name, (kind, _) in _MAP_KINDS.items()}
     kinds = np.array([kind_of[which] for which in map_columns.which[keep].tolist()], dtype=np.int8)
-    types = map_columns.types[keep].astype(np.int8)
+    types = checked_map_types(map_columns.types[keep], warnings)
     feature_ids = map_columns.ids[keep]
     is_lane = kinds == PolylineKind.LANE_CENTERLINE
     controlled = np.array(sorted(_traffic_controlled_lanes(meta, map_columns)), dtype=np.int64)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,8 +15,17 @@ from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
+from dtnt_pipeline.raw.validate import check_scenario
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+from dtnt_pipeline.vectors.check import check_row
+from dtnt_pipeline.vectors.duplicates import (
+    duplicate_input_record,
+    identical_inputs,
+    refuse_id_clashes,
+    repeated_target_records,
+    unique_targets,
+)
 
 STAGE_DIR = "vectors"
 
@@ -64,11 +74,19 @@ def _warnings(scenario: Scenario) -> list[ErrorRecord]:
 
 
 def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[str, Any]], list[ErrorRecord]]:
+    checked = check_scenario(scenario)
+    scenario = checked.scenario
     rows, errors = [], _warnings(scenario)
-    for target in scenario.target_indices:
+    targets, repeated = unique_targets(scenario)
+    errors.extend(repeated_target_records(scenario, repeated, STAGE_DIR))
+    for target in targets:
         track_id = str(scenario.tracks.track_ids[target])
         try:
-            rows.append(vectorise_sample(scenario, int(target), vcfg))
+            if target in checked.target_errors:
+                raise checked.target_errors[target]
+            row = vectorise_sample(scenario, int(target), vcfg)
+            check_row(row)
+            rows.append(row)
         except InputError as exc:
             sid = sample_id(scenario.dataset, scenario.scenario_id, track_id)
             errors.append(
@@ -79,8 +97,11 @@ def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[st
     return rows, errors
 
 
-def process_shard(task: ShardTask) -> ShardOutput:
-    """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it)."""
+def process_shard(task: ShardTask, copies: dict[str, str] | None = None) -> ShardOutput:
+    """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it).
+
+    copies: unit -> the earlier identical unit (`duplicates.identical_inputs`); such a unit is only recorded.
+    """
     config: PreprocessConfig = task.config
     city_maps = city_maps_for(config)
     vcfg = VectorConfig(window_half_width_m=config.window_half_width_m)
@@ -88,6 +109,9 @@ def process_shard(task: ShardTask) -> ShardOutput:
     errors: list[ErrorRecord] = []
     num_inputs = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
     for unit in task.units:
+        if copies and unit in copies:
+            errors.append(duplicate_input_record(unit, copies[unit], STAGE_DIR))
+            continue
         num_inputs += 1
         first = True
         try:
@@ -133,7 +157,7 @@ def preprocess(
         schema_version=S.SCHEMA_VERSION,
         out_dir=Path(data_dir) / STAGE_DIR,
         units=units,
-        process=process_shard,
+        process=functools.partial(process_shard, copies=identical_inputs(units)),
         config=config,
         schema=S.ARROW_SCHEMA,
         shard_size=config.shard_size,
@@ -141,4 +165,7 @@ def preprocess(
         shard_index=shard_index,
         num_shards=num_shards,
     )
-    return run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
+    result = run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
+    if result.complete:
+        refuse_id_clashes(run.out_dir)
+    return result
