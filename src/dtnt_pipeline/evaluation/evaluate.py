@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.check_predictions import json_safe, read_predictions_table, read_truth_table
 from dtnt_pipeline.evaluation.metrics import (
     RaggedPoints,
     displacement_metrics,
@@ -25,6 +25,7 @@ from dtnt_pipeline.evaluation.metrics import (
     waymo_report,
 )
 from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table, require_stage
 from dtnt_pipeline.vectors import schema as S
 
@@ -95,7 +96,7 @@ def _top_k_goals(trajectories: np.ndarray, probs: np.ndarray, k: int) -> np.ndar
 
 
 def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
-    truth = pq.read_table(truth_path, columns=["scenario_id", "future_endpoints"])
+    truth = read_truth_table(truth_path)
     index = {sid: i for i, sid in enumerate(truth.column("scenario_id").to_pylist())}
     missing = [sid for sid in gt.scenario_ids[rows] if sid not in index]
     if missing:
@@ -108,9 +109,7 @@ def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedP
 
 
 def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    if not Path(path).exists():
-        raise StageError(f"predictions file {path} not found: run `dtnt predict` first")
-    table = pq.read_table(path, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
+    table = read_predictions_table(path, [P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
     index = {sid: i for i, sid in enumerate(gt.sample_ids)}
     ids = table.column(P.SAMPLE_ID).to_pylist()
     unknown = [s for s in ids if s not in index]
@@ -130,6 +129,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}."""
     gt = load_ground_truth(vectors_dir)
+    check_fingerprint(predictions_path, vectors_dir)
     rows, pred, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
         raise StageError(f"predictions have {pred.shape[2]} steps, the data's future has {gt.future_m.shape[1]}")
@@ -154,4 +154,4 @@ def evaluate(
             per_e = expected_goal_metrics(_top_k_goals(pred, probs, k), draws, miss_threshold_m=miss_threshold_m)
             expected[f"k{k}"] = {key: float(np.nanmean(v)) for key, v in per_e.items()}
         report["expected"] = expected
-    return report
+    return json_safe(report)

@@ -26,10 +26,12 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.check_predictions import check_values
 from dtnt_pipeline.evaluation.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.heatmaps.run import file_sha256, torch_threads
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
+from dtnt_pipeline.io.fingerprint import with_fingerprint
 from dtnt_pipeline.io.progress import progress_bar
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
@@ -288,11 +290,12 @@ def predict(
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
     with (
         open_atomic(Path(out_path), "wb") as sink,
-        pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd") as writer,
+        pq.ParquetWriter(sink, with_fingerprint(P.ARROW_SCHEMA, info.hashes["vectors"]), compression="zstd") as writer,
         progress_bar(info.num_rows, "predict", "sample", progress, leave=False) as bar,
     ):
         for result in in_shard_order(pool.map(predict_shard, tasks)):
             if result.table.num_rows:
+                check_values(result.table, Path(out_path))
                 writer.write_table(result.table)
             rows, samples = rows + result.table.num_rows, samples + result.samples
             bar.update(result.samples)

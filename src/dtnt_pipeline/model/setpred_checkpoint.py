@@ -23,7 +23,8 @@ from dtnt_pipeline.model.stage1 import Stage1Model
 SETPRED_FORMAT = "dtnt-setpred"
 SETPRED_FORMAT_VERSION = 1
 STAGE1_PAYLOAD_KEYS = ("format", "format_version", "model_config", "train_config", "schema_versions",
-                       "data_hashes", "val_data_hashes", "data_dir", "code_version", "state_dict", "epoch")  # fmt: skip
+                       "data_hashes", "val_data_hashes", "data_dir", "code_version", "state_dict", "epoch",
+                       "time_base")  # fmt: skip
 
 
 def load_payload(path: Path | str, device: torch.device | str = "cpu") -> Any:

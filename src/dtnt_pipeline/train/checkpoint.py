@@ -18,6 +18,7 @@ import torch
 
 from dtnt_pipeline.io.atomic import write_bytes_atomic
 from dtnt_pipeline.model.inference import CHECKPOINT_FORMAT, CHECKPOINT_FORMAT_VERSION, read_checkpoint
+from dtnt_pipeline.train.finite import check_weights
 
 MODEL_FILE = "model.pt"
 CHECKPOINT_DIR = "checkpoints"
@@ -41,6 +42,7 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Atomically write `payload` (plus the format tag) with torch.save."""
+    check_weights(payload, path)
     path.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     torch.save({"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_FORMAT_VERSION, **payload}, buffer)

@@ -25,6 +25,7 @@ from dtnt_pipeline.io.manifest import manifest_hash, require_stage, shard_files
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
 from dtnt_pipeline.train.distributed import SINGLE, DistContext, rank_slices
+from dtnt_pipeline.train.time_base import check_time_base
 from dtnt_pipeline.vectors import schema as vs
 
 VECTORS_DIR = "vectors"
@@ -98,6 +99,7 @@ def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = Fal
                 f"version {version}: re-run the stages and retrain"
             )
     info = open_dataset(data_dir)
+    check_time_base(meta, Path(data_dir), Path(data_dir) / VECTORS_DIR)
     future = int(meta["model_config"]["future_steps"])
     if info.future_steps > future:
         raise StageError(

@@ -41,11 +41,13 @@ from dtnt_pipeline.train.distributed import (
     reduce_max,
     reduce_sums,
 )
+from dtnt_pipeline.train.finite import check_step
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
 from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.train.stage1 import TrainResult
+from dtnt_pipeline.train.time_base import KEY, data_time_base
 
 
 @dataclass(frozen=True)
@@ -156,6 +158,7 @@ def train_step(
     rows = global_sum(ctx, torch.tensor(float(batch.num_samples), device=l_set.device))
     state.optimizer.zero_grad(set_to_none=True)
     ((l_set + l_head) * (ctx.world_size / rows)).backward()
+    check_step(l_set + l_head, state.model, batch.sample_ids, epoch)
     state.optimizer.step()
     parts = torch.stack([l_set + l_head, l_set, l_head]).detach().cpu().tolist()
     known = np.isfinite(targets.label_cost)
@@ -258,7 +261,7 @@ def train_setpred(
     _check_stage1(stage1, data)
     ctx = dist or SINGLE
     device = resolve_device(config.device, ctx)
-    meta = _meta(model_config, config, data, val, stage1)
+    meta = {**_meta(model_config, config, data, val, stage1), KEY: data_time_base(Path(data_dir) / "vectors")}
     with process_group(ctx, device):
         state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)
         start_run(state, run_dir, meta, read_setpred_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)

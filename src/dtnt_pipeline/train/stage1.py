@@ -18,6 +18,7 @@ from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.train import time_base
 from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.train.distributed import (
@@ -27,6 +28,7 @@ from dtnt_pipeline.train.distributed import (
     process_group,
     reduce_max,
 )
+from dtnt_pipeline.train.finite import check_step
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
@@ -74,6 +76,7 @@ def _meta(
         "val_data_hashes": val.hashes if val else None,
         "data_dir": str(info.data_dir),
         "code_version": __version__,
+        time_base.KEY: time_base.data_time_base(info.data_dir / "vectors"),
     }
 
 
@@ -83,6 +86,7 @@ def train_epoch(
     device: torch.device,
     bar: Any,
     ctx: DistContext = SINGLE,
+    epoch: int = 0,
 ) -> dict[str, Any]:
     """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion.
 
@@ -98,6 +102,7 @@ def train_epoch(
         batch_means = part_sums / global_sum(ctx, part_counts).clamp_min(1)
         state.optimizer.zero_grad(set_to_none=True)
         (batch_means.sum() * ctx.world_size).backward()
+        check_step(batch_means.sum(), state.model, batch.sample_ids, epoch)
         state.optimizer.step()
         sums += part_sums.detach().cpu().double()
         counts += part_counts.cpu().double()
@@ -178,7 +183,7 @@ class _EpochRun:
         config, model = self.config, self.state.model
         with epoch_bar(self.total_rows, epoch + 1, config.epochs, self.progress) as bar:
             loader = make_loader(self.stream, config.loader_workers)
-            record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx)}
+            record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx, epoch)}
         if self.val is not None:
             batches = ordered_batches(self.val, config.batch_size, model.config.layout, model.config.future_steps,
                                       config.loader_workers, self.ctx)  # fmt: skip

@@ -18,9 +18,11 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation import schema as P
+from dtnt_pipeline.evaluation.check_predictions import check_values, read_predictions_table
 from dtnt_pipeline.goals import schema as G
 from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import row_array
+from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import iter_batches, read_manifest, require_stage, shard_files
 from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.vectors.frame import to_normalised
@@ -248,11 +250,14 @@ def load_scene(data_dir: Path, sample_id: str, heatmaps: bool | None = None) -> 
 # Predictions
 
 
-def _read_prediction_rows(path: Path, sample_ids: Sequence[str]) -> pa.Table:
-    if not Path(path).exists():
-        raise StageError(f"predictions file {path} not found: run `dtnt predict` first")
+def _read_prediction_rows(path: Path, sample_ids: Sequence[str], vectors_dir: Path | None = None) -> pa.Table:
     columns = [P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES, P.GOALS, P.SELECTOR]
-    return pq.read_table(path, columns=columns, filters=[(P.SAMPLE_ID, "in", list(sample_ids))])
+    read_predictions_table(path, [P.SAMPLE_ID])  # one-line refusals for a missing / non-Parquet file
+    if vectors_dir is not None:
+        check_fingerprint(path, vectors_dir)
+    table = pq.read_table(path, columns=columns, filters=[(P.SAMPLE_ID, "in", list(sample_ids))])
+    check_values(table, path)
+    return table
 
 
 def _selection_from_row(table: pa.Table, row: int, scene: Scene) -> Selection:
@@ -265,17 +270,20 @@ def _selection_from_row(table: pa.Table, row: int, scene: Scene) -> Selection:
     )
 
 
-def load_selections(prediction_paths: Sequence[Path], scenes: Sequence[Scene]) -> list[dict[str, Selection]]:
+def load_selections(
+    prediction_paths: Sequence[Path], scenes: Sequence[Scene], vectors_dir: Path | None = None
+) -> list[dict[str, Selection]]:
     """Per scene, {selector: Selection} from predictions files (world frame) rotated into the scene's frame.
 
     Each file's ``selector`` column names the panel; panels keep file order. Two files (or rows) giving the
     same selector for one sample raise StageError. A sample absent from every file gets an empty dict.
+    With `vectors_dir`, a file made from other data is refused (io.fingerprint.check_fingerprint).
     """
     ids = [s.sample_id for s in scenes]
     out: list[dict[str, Selection]] = [{} for _ in scenes]
     position = {sid: i for i, sid in enumerate(ids)}
     for path in prediction_paths:
-        table = _read_prediction_rows(Path(path), ids)
+        table = _read_prediction_rows(Path(path), ids, vectors_dir)
         selectors = table.column(P.SELECTOR).to_pylist()
         for row, sid in enumerate(table.column(P.SAMPLE_ID).to_pylist()):
             panels, name = out[position[sid]], str(selectors[row])

@@ -46,7 +46,7 @@ def _check(config: PlotConfig) -> None:
 
 def _plot_sample(config: PlotConfig, sample_id: str) -> None:
     scene = load_scene(config.data_dir, sample_id, heatmaps=config.heatmaps)
-    found = load_selections(config.predictions, [scene])[0]
+    found = load_selections(config.predictions, [scene], Path(config.data_dir) / S.STAGE)[0]
     if config.predictions and not found:
         files = ", ".join(str(p) for p in config.predictions)
         raise StageError(f"no prediction for {sample_id} in {files}")
@@ -70,7 +70,7 @@ def _plot_random(config: PlotConfig, count: int) -> None:
     if not ids:
         raise StageError(f"{Path(config.data_dir) / S.STAGE} holds no samples")
     scenes = load_scenes(config.data_dir, ids, heatmaps=config.heatmaps)
-    found = load_selections(config.predictions, scenes)
+    found = load_selections(config.predictions, scenes, Path(config.data_dir) / S.STAGE)
     save_figure(plot_grid(scenes, [_grid_selection(f, config.compare) for f in found]), config.out)
 
 
