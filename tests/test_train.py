@@ -16,6 +16,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.model.inference import load_stage1, read_checkpoint
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
+from dtnt_pipeline.train.time_base import data_time_base
 from dtnt_pipeline.train.data import Stage1Stream, check_dataset, make_loader, open_dataset
 from dtnt_pipeline.train.metrics import read_metrics
 from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
@@ -120,7 +121,8 @@ def test_mismatched_schema_version_is_refused(small_work: Path, tmp_path: Path) 
     meta = {"schema_versions": {"vectors": 1, "goals": 0}, "model_config": {"future_steps": 30}}
     with pytest.raises(StageError, match="trained on goals schema version 0"):
         check_dataset(meta, small_work)
-    good = {**meta, "schema_versions": {"vectors": 1, "goals": 1}, "data_hashes": {"vectors": "x"}}
+    good = {**meta, "schema_versions": {"vectors": 1, "goals": 1}, "data_hashes": {"vectors": "x"},
+            "time_base": data_time_base(small_work / "vectors")}  # fmt: skip
     assert check_dataset(good, small_work).future_steps == 30
     with pytest.raises(StageError, match="not the dataset the checkpoint was trained on"):
         check_dataset(good, small_work, same_data=True)

@@ -9,6 +9,7 @@ from typing import Any, TypeVar
 import click
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.os_errors import os_error_message
 from dtnt_pipeline.io.stage import StageResult
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -98,4 +99,7 @@ def stage_errors() -> Iterator[None]:
         yield
     except StageError as exc:
         click.echo(f"error: {exc}", err=True)
+        raise SystemExit(1) from exc
+    except OSError as exc:  # a full disk, a read-only directory: one line naming the file, not a traceback
+        click.echo(f"error: {os_error_message(exc)}", err=True)
         raise SystemExit(1) from exc

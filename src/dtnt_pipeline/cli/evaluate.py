@@ -60,9 +60,9 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
 
     with stage_errors():
         report = run_evaluate(data_dir / "vectors", predictions, truth, miss_threshold_m=miss_threshold_m)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(out, report)
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(out, report)
     click.echo(json.dumps(report, indent=2, sort_keys=True))
     if plots_dir is not None:
         from dtnt_pipeline.evaluation.report_plots import write_report_plots

@@ -82,8 +82,9 @@ class Predictor:
         """From a set-predictor model.pt or a stage-1 checkpoint; StageError when it is neither."""
         try:
             return cls(load_predictor(checkpoint, device), device, min_prob)
-        except (OSError, ValueError, RuntimeError) as exc:
-            raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
+        except (OSError, ValueError, RuntimeError, KeyError, TypeError, AttributeError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise StageError(f"--checkpoint {checkpoint}: {first}") from exc
 
     def default_k(self) -> int:
         """The set predictor's K, else 6."""

@@ -108,6 +108,7 @@ def heatmaps_stage(
 ) -> StageResult:
     """Run stage 1 over `config.data_dir` into `data_dir/heatmaps/`."""
     from dtnt_pipeline.model.inference import read_checkpoint
+    from dtnt_pipeline.model.verify import verify_stage1_payload
     from dtnt_pipeline.train.data import check_dataset
 
     data_dir = Path(config.data_dir)
@@ -115,6 +116,7 @@ def heatmaps_stage(
         meta = read_checkpoint(config.checkpoint)
     except Exception as exc:  # torch raises several unpickling error types for a damaged file
         raise StageError(f"cannot use --checkpoint {config.checkpoint}: {exc}") from exc
+    verify_stage1_payload(meta, config.checkpoint)
     info = check_dataset(meta, data_dir)
     run = StageRun(
         stage=H.STAGE,

@@ -48,8 +48,10 @@ from dtnt_pipeline.io.atomic import (
 )
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
 from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.io.lock import exclusive
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.io.shard_check import check_committed
 
 SHARD_PATTERN = "part-{index:05d}.parquet"
 NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)
@@ -310,13 +312,17 @@ def run_stage(
     executor = executor or LocalExecutor(1)
     config_hash = stable_hash(_config_payload(run))
     all_tasks = plan_tasks(run)
-    _prepare_out_dir(run, overwrite, config_hash)
-    with writing(run.out_dir):
-        write_json_atomic(run_manifest_path(run), _manifest(run, config_hash, False, {}))
-    todo = [t for t in all_tasks if not shard_path(run.out_dir, t.index).exists()]
-    reused = len(all_tasks) - len(todo)
-    _run_tasks(run, executor, todo, (reused, len(all_tasks)), fail_fast, progress)
-    return finalize_stage(run, all_tasks, config_hash, reused, time.perf_counter() - start)
+    job = f"shard-{run.shard_index}-of-{run.num_shards}" if is_partial(run) else ""
+    with exclusive(run.out_dir, job):
+        _prepare_out_dir(run, overwrite, config_hash)
+        with writing(run.out_dir):
+            write_json_atomic(run_manifest_path(run), _manifest(run, config_hash, False, {}))
+        todo = [t for t in all_tasks if not shard_path(run.out_dir, t.index).exists()]
+        reused = len(all_tasks) - len(todo)
+        pending = {t.index for t in todo}
+        check_committed([shard_path(run.out_dir, t.index) for t in all_tasks if t.index not in pending], run.stage)
+        _run_tasks(run, executor, todo, (reused, len(all_tasks)), fail_fast, progress)
+        return finalize_stage(run, all_tasks, config_hash, reused, time.perf_counter() - start)
 
 
 def _run_tasks(

@@ -39,6 +39,8 @@ from dtnt_pipeline.raw.waymo_checks import (
     checked_difficulty,
     checked_map_types,
     checked_object_types,
+    compression_error,
+    located,
     unexpected_record_error,
 )
 from dtnt_pipeline.raw.waymo_columns import (
@@ -99,6 +101,10 @@ def read_waymo(path: str) -> Iterator[Scenario | InputError]:
     "duplicate_timestamp") is yielded as an InputError and reading goes on with the next record. A
     framing problem ("empty_file", "truncated_record", "crc_mismatch") is yielded and ends the file.
     """
+    compressed = compression_error(path)
+    if compressed is not None:
+        yield compressed
+        return
     records = iter_tfrecord(path)
     while True:
         try:
@@ -118,7 +124,7 @@ def _record_to_scenario(record: TFRecord, path: str) -> Scenario | InputError:
             record.data, source_path=path, record_index=record.index, record_offset=record.offset
         )
     except InputError as error:
-        return error
+        return located(error, path, record.index, record.offset)
     except Exception as exc:  # one bad record must never lose the records after it
         return unexpected_record_error(exc, path, record.index, record.offset)
 

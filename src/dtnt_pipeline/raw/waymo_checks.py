@@ -8,9 +8,12 @@ object type or map-feature type outside its enum is recorded as a "bad_value" wa
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 
 from dtnt_pipeline.errors import InputError
+from dtnt_pipeline.raw.tfrecord import masked_crc32c
 
 DIFFICULTY_LEVELS = (0, 1, 2)  # NONE, LEVEL_1, LEVEL_2
 OBJECT_TYPES = range(0, 5)  # TYPE_UNSET, VEHICLE, PEDESTRIAN, CYCLIST, OTHER
@@ -66,4 +69,33 @@ def unexpected_record_error(exc: Exception, path: str, index: int, offset: int) 
     return InputError(
         "bad_record",
         f"{path}: record {index} at byte offset {offset} could not be converted ({type(exc).__name__}: {exc}); skipped",
+    )
+
+
+def located(error: InputError, path: str, index: int, offset: int) -> InputError:
+    """`error` with its message naming the file, record index and byte offset (when it does not already)."""
+    if "byte offset" in error.message:
+        return error
+    message = f"{path}: record {index} at byte offset {offset}: {error.message}"
+    return InputError(error.kind, message, scenario_id=error.scenario_id)
+
+
+_GZIP_MAGIC = b"\x1f\x8b"
+
+
+def compression_error(path: str) -> InputError | None:
+    """InputError("compressed") for a gzip-compressed TFRecord file (TFRecordWriter with GZIP options).
+
+    A file starting with the gzip magic bytes whose first TFRecord header fails its CRC is not a TFRecord.
+    """
+    with open(path, "rb") as handle:
+        head = handle.read(12)
+    if head[:2] != _GZIP_MAGIC or len(head) < 12:
+        return None
+    if masked_crc32c(head[:8]) == struct.unpack("<I", head[8:12])[0]:
+        return None  # a real record whose length happens to start with those bytes
+    return InputError(
+        "compressed",
+        f"{path} is a gzip-compressed TFRecord: decompress it first (gunzip -c {path} > NAME.tfrecord); this "
+        "reader takes uncompressed TFRecords",
     )

@@ -131,7 +131,13 @@ def restore(
     path = latest_checkpoint(run_dir)
     if path is None:
         return
-    saved = read(path, device)
+    try:
+        saved = read(path, device)
+    except Exception as exc:  # torch raises several error types for a damaged file
+        raise StageError(
+            f"cannot resume {run_dir}: {path} is damaged ({type(exc).__name__}); delete it to resume from the "
+            "epoch before, or pass --overwrite to start again"
+        ) from exc
     for name, key in RESUME_CHECKS:
         a, b = saved.get(key), meta.get(key)
         if key == "train_config":
