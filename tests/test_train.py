@@ -16,10 +16,10 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.model.inference import load_stage1, read_checkpoint
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
-from dtnt_pipeline.train.time_base import data_time_base
 from dtnt_pipeline.train.data import Stage1Stream, check_dataset, make_loader, open_dataset
 from dtnt_pipeline.train.metrics import read_metrics
 from dtnt_pipeline.train.stage1 import TrainConfig, train_stage1
+from dtnt_pipeline.train.time_base import data_time_base
 from tests.stage1_data import av1_work_dir
 
 TINY = Stage1Config(hidden=16)

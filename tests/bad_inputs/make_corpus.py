@@ -44,7 +44,7 @@ def real_av1(real: Path, name: tuple[str, ...] = AV1_SOURCE) -> pd.DataFrame:
 def _others_row(frame: pd.DataFrame) -> Any:
     """Index of an OTHERS row seen at the last observed timestamp (so it reaches the agent vectors)."""
     times = np.sort(frame.TIMESTAMP.unique())
-    others = frame[(frame.OBJECT_TYPE == "OTHERS") & (frame.TIMESTAMP == times[19])]
+    others = frame[(frame.OBJECT_TYPE == "OTHERS") & (times[19] == frame.TIMESTAMP)]
     return others.index[0]
 
 
@@ -54,7 +54,7 @@ def av1_value(real: Path, out: Path, who: str, column: str, value: float, step: 
     frame = real_av1(real)
     if who == "AGENT":
         times = np.sort(frame.TIMESTAMP.unique())
-        row = frame.index[(frame.OBJECT_TYPE == "AGENT") & (frame.TIMESTAMP == times[step])][0]
+        row = frame.index[(frame.OBJECT_TYPE == "AGENT") & (times[step] == frame.TIMESTAMP)][0]
     else:
         row = _others_row(frame)
     frame[column] = frame[column].astype(np.float64)
@@ -80,8 +80,16 @@ def av1_many_agent_steps(real: Path, out: Path, steps: int) -> Path:
     frame = real_av1(real)
     agent = frame[frame.OBJECT_TYPE == "AGENT"].iloc[0]
     t = agent.TIMESTAMP + 0.1 * np.arange(steps)
-    rows = pd.DataFrame({"TIMESTAMP": t, "TRACK_ID": agent.TRACK_ID, "OBJECT_TYPE": "AGENT",
-                         "X": agent.X + 0.5 * np.arange(steps), "Y": agent.Y, "CITY_NAME": agent.CITY_NAME})  # fmt: skip
+    rows = pd.DataFrame(
+        {
+            "TIMESTAMP": t,
+            "TRACK_ID": agent.TRACK_ID,
+            "OBJECT_TYPE": "AGENT",
+            "X": agent.X + 0.5 * np.arange(steps),
+            "Y": agent.Y,
+            "CITY_NAME": agent.CITY_NAME,
+        }
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     rows.to_csv(out, index=False)
     return out
@@ -91,8 +99,16 @@ def av1_many_tracks(real: Path, out: Path, tracks: int) -> Path:
     """The real CSV plus `tracks` one-row OTHERS tracks at one timestamp (past the per-file grid bound)."""
     frame = real_av1(real)
     first = frame.iloc[0]
-    extra = pd.DataFrame({"TIMESTAMP": first.TIMESTAMP, "TRACK_ID": [f"x-{i}" for i in range(tracks)],
-                          "OBJECT_TYPE": "OTHERS", "X": first.X, "Y": first.Y, "CITY_NAME": first.CITY_NAME})  # fmt: skip
+    extra = pd.DataFrame(
+        {
+            "TIMESTAMP": first.TIMESTAMP,
+            "TRACK_ID": [f"x-{i}" for i in range(tracks)],
+            "OBJECT_TYPE": "OTHERS",
+            "X": first.X,
+            "Y": first.Y,
+            "CITY_NAME": first.CITY_NAME,
+        }
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     pd.concat([frame, extra]).to_csv(out, index=False)
     return out

@@ -47,7 +47,7 @@ from dtnt_pipeline.train.setpred_data import HeatmapBatch, HeatmapDataset, heatm
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, Objective, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.train.stage1 import TrainResult
-from dtnt_pipeline.train.time_base import KEY, data_time_base
+from dtnt_pipeline.train.time_base import KEY, time_base_or_none
 
 
 @dataclass(frozen=True)
@@ -261,7 +261,7 @@ def train_setpred(
     _check_stage1(stage1, data)
     ctx = dist or SINGLE
     device = resolve_device(config.device, ctx)
-    meta = {**_meta(model_config, config, data, val, stage1), KEY: data_time_base(Path(data_dir) / "vectors")}
+    meta = {**_meta(model_config, config, data, val, stage1), KEY: time_base_or_none(Path(data_dir) / "vectors")}
     with process_group(ctx, device):
         state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)
         start_run(state, run_dir, meta, read_setpred_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)

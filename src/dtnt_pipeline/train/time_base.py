@@ -61,3 +61,10 @@ def check_time_base(meta: dict[str, Any], data_dir: Path, vectors_dir: Path) -> 
             f"the checkpoint was trained on {_describe(trained)}; {data_dir} holds {_describe(data)}: "
             "use a model trained on this dataset"
         )
+
+
+def time_base_or_none(vectors_dir: Path) -> dict[str, Any] | None:
+    """`data_time_base`, or None for a work directory without vectors (heatmaps made elsewhere)."""
+    if not shard_files(Path(vectors_dir)):
+        return None
+    return data_time_base(vectors_dir)

@@ -14,7 +14,6 @@ import hashlib
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
@@ -99,19 +98,22 @@ def duplicate_input_record(unit: str, original: str, stage: str) -> ErrorRecord:
     )
 
 
-def find_id_clashes(vectors_dir: Path) -> list[tuple[str, str, str]]:
-    """(sample_id, first source path, second source path) of (up to 10) sample ids written more than once."""
-    ids: list[str] = []
-    paths: list[str] = []
+def find_id_clashes(vectors_dir: Path, limit: int = 10) -> list[tuple[str, str, str]]:
+    """(id, first source path, second source path) of up to `limit` clashes: a sample id written twice, or
+    one scenario id read from two different files."""
+    first_sample: dict[str, str] = {}
+    first_scenario: dict[str, str] = {}
+    clashes: list[tuple[str, str, str]] = []
     for shard in shard_files(vectors_dir):
-        table = pq.read_table(shard, columns=[S.SAMPLE_ID, S.SOURCE_PATH])
-        ids.extend(table.column(S.SAMPLE_ID).to_pylist())
-        paths.extend(table.column(S.SOURCE_PATH).to_pylist())
-    values, first, counts = np.unique(np.asarray(ids, dtype=object), return_index=True, return_counts=True)
-    clashes = []
-    for sid, start in list(zip(values[counts > 1].tolist(), first[counts > 1].tolist(), strict=True))[:10]:
-        second = next(i for i in range(len(ids)) if ids[i] == sid and i != start)
-        clashes.append((str(sid), paths[start], paths[second]))
+        table = pq.read_table(shard, columns=[S.SAMPLE_ID, S.SCENARIO_ID, S.SOURCE_PATH]).to_pydict()
+        for sid, scenario, path in zip(table[S.SAMPLE_ID], table[S.SCENARIO_ID], table[S.SOURCE_PATH], strict=True):
+            if sid in first_sample:
+                clashes.append((f"sample id {sid}", first_sample[sid], path))
+            elif first_scenario.setdefault(scenario, path) != path:
+                clashes.append((f"scenario id {scenario}", first_scenario[scenario], path))
+            first_sample[sid] = path
+            if len(clashes) >= limit:
+                return clashes
     return clashes
 
 
@@ -121,9 +123,9 @@ def refuse_id_clashes(vectors_dir: Path) -> None:
     clashes = find_id_clashes(vectors_dir)
     if not clashes:
         return
-    sid, first, second = clashes[0]
+    what, first, second = clashes[0]
     message = (
-        f"sample id {sid} comes from two different scenarios, {first} and {second} "
+        f"{what} comes from two different scenarios, {first} and {second} "
         f"({len(clashes)}{'+' if len(clashes) == 10 else ''} clashing id(s)): give each scenario its own file name "
         "or preprocess the two sets into separate work directories, then re-run with --overwrite"
     )
