@@ -122,22 +122,41 @@ def av1_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
     return av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_16", limit=16)
 
 
-def _synth_work(base: Path, seed: int) -> Path:
-    raw = base / f"synth-{seed}"
-    run_synth(SynthConfig(format="argoverse2", num_scenarios=6, out_dir=str(raw), seed=seed, num_futures=4))
-    work = base / f"work-{seed}"
-    preprocess(PreprocessConfig(format="argoverse2", inputs=(str(raw),)), work, progress=False)
+def _synth_work(base: Path, fmt: str, seed: int) -> Path:
+    raw = base / f"synth-{fmt}-{seed}"
+    run_synth(SynthConfig(format=fmt, num_scenarios=6, out_dir=str(raw), seed=seed, num_futures=4))
+    work = base / f"work-{fmt}-{seed}"
+    maps = str(raw / "map_files") if fmt == "argoverse1" else None
+    preprocess(
+        PreprocessConfig(format=fmt, inputs=(str(raw / "data") if maps else str(raw),), map_dir=maps),
+        work,
+        progress=False,
+    )
     sample_goals_stage(GoalConfig(), work, progress=False)
     return work
 
 
 @pytest.fixture(scope="module")
-def av2_synth(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Two synthetic Argoverse 2 work directories (seeds 0 and 1) and a 1-epoch stage 1 trained on the first."""
+def av2_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1-epoch tiny stage 1 trained on a synthetic Argoverse 2 set."""
     base = tmp_path_factory.mktemp("av2synth")
-    works = {"a": _synth_work(base, 0), "b": _synth_work(base, 1)}
-    train_stage1(works["a"], base / "run", FAST, TINY)
-    return {**works, "model": base / "run" / "model.pt"}
+    train_stage1(_synth_work(base, "argoverse2", 0), base / "run", FAST, TINY)
+    return base / "run" / "model.pt"
+
+
+@pytest.fixture(scope="module")
+def av1_synth(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Two synthetic Argoverse 1 work directories of the same sample ids (seeds 0 and 1)."""
+    base = tmp_path_factory.mktemp("av1synth")
+    return {"a": _synth_work(base, "argoverse1", 0), "b": _synth_work(base, "argoverse1", 1)}
+
+
+@pytest.fixture(scope="module")
+def av1_model(av1_work: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1-epoch tiny stage 1 on the Argoverse 1 samples (its run directory)."""
+    run = tmp_path_factory.mktemp("av1run") / "run"
+    train_stage1(av1_work, run, FAST, TINY)
+    return run
 
 
 # ------------------------------------------------------------------------------------------------ 1. bounds
@@ -298,12 +317,12 @@ def test_evaluate_never_writes_nan_into_json(av1_work: Path, tmp_path: Path) -> 
 
     report = json.loads(out.read_text(), parse_constant=refuse)
     assert report["k6"]["minFDE"] == pytest.approx(0.0, abs=1e-6)
-    assert report["expected"]["k6"]["MR"] is None
+    assert report["expected"]["k6"]["expected_MR"] is None
 
 
 # ------------------------------------------------------------------------------------------------ 2. time base
-def test_a_model_of_another_dataset_is_refused(av2_synth: dict[str, Path], av1_work: Path, tmp_path: Path) -> None:
-    model = av2_synth["model"]
+def test_a_model_of_another_dataset_is_refused(av2_model: Path, av1_work: Path, tmp_path: Path) -> None:
+    model = av2_model
     recorded = read_checkpoint(model)["time_base"]
     assert recorded == {"dataset": "argoverse2", "num_observed_steps": 50, "dt_s": 0.1, "future_steps": 60}
     with pytest.raises(StageError, match=r"trained on argoverse2, 50 observed \+ 60 future steps of 0\.1 s"):
@@ -319,14 +338,14 @@ def test_a_model_of_another_dataset_is_refused(av2_synth: dict[str, Path], av1_w
 
 # ------------------------------------------------------------------------------------------------ 3. fingerprint
 def test_predictions_of_another_work_directory_are_refused(
-    av2_synth: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    av1_synth: dict[str, Path], av1_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    a, b = av2_synth["a"], av2_synth["b"]
+    a, b = av1_synth["a"], av1_synth["b"]
     ids_a = set(read_table(a / "vectors", columns=[S.SAMPLE_ID]).column(0).to_pylist())
     ids_b = set(read_table(b / "vectors", columns=[S.SAMPLE_ID]).column(0).to_pylist())
     assert ids_a == ids_b  # the ids match, so only the fingerprint tells the two apart
     path = tmp_path / "p.parquet"
-    predict(a, av2_synth["model"], path, PredictConfig(Selector("nms"), device="cpu"))
+    predict(a, av1_model / "model.pt", path, PredictConfig(Selector("nms"), device="cpu"))
     stored = pq.ParquetFile(path).schema_arrow.metadata[FINGERPRINT_KEY].decode()
     assert stored == data_fingerprint(a / "vectors") != data_fingerprint(b / "vectors")
     assert evaluate(a / "vectors", path)["num_predicted"] == len(ids_a)
@@ -444,14 +463,6 @@ def test_a_gzip_compressed_tfrecord_says_so(waymo_file: Path, tmp_path: Path) ->
 
 
 # ------------------------------------------------------------------------------------------------ 7. messages
-@pytest.fixture(scope="module")
-def av1_model(av1_work: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 1-epoch tiny stage 1 on the Argoverse 1 samples."""
-    run = tmp_path_factory.mktemp("av1run") / "run"
-    train_stage1(av1_work, run, FAST, TINY)
-    return run
-
-
 def test_evaluate_and_plot_give_one_line_for_bad_files(av1_work: Path, tmp_path: Path) -> None:
     text = tmp_path / "p.txt"
     text.write_text("not parquet\n")

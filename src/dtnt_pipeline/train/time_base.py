@@ -2,8 +2,8 @@
 the data it is used on (`dtnt pseudo-label`, `dtnt train-setpred`, `dtnt predict`).
 
 A time base is {"dataset", "num_observed_steps", "dt_s", "future_steps"}, read from the first row of the first
-vectors shard (dt_s rounded to DT_DECIMALS). Data with no future (a test split) matches a model of any future
-length of the same dataset, observed steps and step.
+vectors shard (dt_s rounded to DT_DECIMALS, compared within DT_TOLERANCE). Data with no future (a test split)
+matches a model of any future length of the same dataset, observed steps and step.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from dtnt_pipeline.vectors import schema as vs
 
 KEY = "time_base"
 DT_DECIMALS = 3
+DT_TOLERANCE = 0.05  # relative: Argoverse 1 steps are not all exactly 0.1 s (a sample's median may be 0.099)
 _COLUMNS = [vs.DATASET, vs.NUM_OBSERVED_STEPS, vs.DT_S, vs.TARGET_FUTURE]
 
 
@@ -55,7 +56,9 @@ def check_time_base(meta: dict[str, Any], data_dir: Path, vectors_dir: Path) -> 
             "version): retrain it with this version"
         )
     data = data_time_base(vectors_dir)
-    same = all(trained.get(k) == data[k] for k in ("dataset", "num_observed_steps", "dt_s"))
+    same = all(trained.get(k) == data[k] for k in ("dataset", "num_observed_steps"))
+    step = trained.get("dt_s")
+    same = same and isinstance(step, int | float) and abs(step - data["dt_s"]) <= DT_TOLERANCE * data["dt_s"]
     if not same or data["future_steps"] not in (0, trained.get("future_steps")):
         raise StageError(
             f"the checkpoint was trained on {_describe(trained)}; {data_dir} holds {_describe(data)}: "
