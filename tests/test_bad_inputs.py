@@ -622,3 +622,18 @@ def test_a_second_run_on_one_work_directory_is_refused(av1_dir: Path, tmp_path: 
         _av1(inputs, av1_dir, work)
     table, _ = _av1(inputs, av1_dir, work)  # the lock goes with the run that held it
     assert table.num_rows == len(GOOD)
+
+
+def test_hostile_files_get_proper_kinds(av1_dir: Path, av2_dir: Path, tmp_path: Path) -> None:
+    inputs = _good_dir(av1_dir, tmp_path / "in")
+    corpus.av1_utf16(av1_dir.parent, inputs / "utf16.csv")
+    (inputs / "folder.csv").mkdir()
+    table, errors = _av1(inputs, av1_dir, tmp_path / "work")
+    assert sorted(table.column(S.SCENARIO_ID).to_pylist()) == list(GOOD)
+    assert [(e["kind"], Path(e["path"]).name) for e in errors] == [("bad_encoding", "utf16.csv")]
+    expected = {"bigint": "bad_lane", "nested": "undecodable", "directory": "missing_map", "successors": "bad_lane"}
+    for how, kind in expected.items():
+        scenario = corpus.av2_map_archive(av2_dir.parent, tmp_path / how, how)
+        _, errors = _run("argoverse2", scenario, tmp_path / f"work-{how}")
+        assert [e["kind"] for e in errors] == [kind], (how, errors)
+        assert "unexpected" not in errors[0]["reason"]

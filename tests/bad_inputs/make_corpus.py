@@ -13,12 +13,15 @@ Cases (function -> what it writes):
 - av2_value: the Argoverse 2 scenario with one value replaced (1e300, a NaN heading);
 - waymo_records: a Waymo TFRecord of several (mutated) copies of the real record;
 - gzip_tfrecord: the real TFRecord gzip-compressed;
-- av1_same_name_dirs: two folders holding different `1.csv` files; copies: one file under two names.
+- av1_same_name_dirs: two folders holding different `1.csv` files; copies: one file under two names;
+- av1_utf16, av2_map_archive: a UTF-16 CSV; a map archive with a 400-digit number, deep nesting, a directory
+  in its place, or `successors: 5`.
 """
 
 from __future__ import annotations
 
 import gzip
+import json
 import shutil
 import sys
 from collections.abc import Callable
@@ -199,6 +202,37 @@ def object_type(value: int) -> Callable[[Any], None]:
     return mutate
 
 
+def av1_utf16(real: Path, out: Path) -> Path:
+    """A real CSV re-encoded as UTF-16 (with its byte-order mark)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(real.joinpath(*AV1_OTHERS).read_text().encode("utf-16"))
+    return out
+
+
+def av2_map_archive(real: Path, out: Path, how: str) -> Path:
+    """A copy of the real Argoverse 2 scenario whose map archive is broken `how`: "bigint" (a 400-digit
+    coordinate), "nested" (JSON nested 100,000 deep), "directory" (the archive is a directory), "successors"
+    (a lane's successors is the number 5)."""
+    source = next(p for p in (real / "argoverse2").iterdir() if p.is_dir())
+    target = out / source.name
+    shutil.copytree(source, target)
+    archive = next(target.glob("log_map_archive_*.json"))
+    if how == "nested":
+        archive.write_text("[" * 100_000 + "]" * 100_000)
+    elif how == "directory":
+        archive.unlink()
+        archive.mkdir()
+    else:
+        data = json.loads(archive.read_text())
+        segment = next(iter(data["lane_segments"].values()))
+        if how == "bigint":
+            segment["centerline"][0]["x"] = int("9" * 400)
+        else:
+            segment["successors"] = 5
+        archive.write_text(json.dumps(data))
+    return target
+
+
 def write_all(real: Path, out: Path) -> list[Path]:
     """Every case of the corpus under OUT (for a look; the tests build what each needs)."""
     av1 = out / "argoverse1"
@@ -214,6 +248,11 @@ def write_all(real: Path, out: Path) -> list[Path]:
         waymo_records(real, out / "waymo" / "difficulty.tfrecord", [None, difficulty(1000), None]),
         waymo_records(real, out / "waymo" / "repeated_target.tfrecord", [repeat_first_target]),
         gzip_tfrecord(real, out / "waymo" / "gzip.tfrecord"),
+        av1_utf16(real, av1 / "utf16.csv"),
+        *(
+            av2_map_archive(real, out / f"argoverse2_map_{how}", how)
+            for how in ("bigint", "nested", "directory", "successors")
+        ),
     ]
     return made
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from dtnt_pipeline.errors import InputError
+from dtnt_pipeline.io.error_kinds import error_kind, error_reason
 
 ERRORS_FILE = "errors.jsonl"
 
@@ -45,6 +46,16 @@ def record_from_exception(stage: str, path: str, exc: BaseException, **ids: str 
             kind=exc.kind,
             reason=exc.message,
             scenario_id=exc.scenario_id or ids.get("scenario_id"),
+            sample_id=ids.get("sample_id"),
+        )
+    kind = error_kind(exc)
+    if kind is not None:
+        return ErrorRecord(
+            stage=stage,
+            path=path,
+            kind=kind,
+            reason=f"{path}: {error_reason(exc)}",
+            scenario_id=ids.get("scenario_id"),
             sample_id=ids.get("sample_id"),
         )
     frame = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None

@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from dtnt_pipeline.errors import InputError
-from dtnt_pipeline.raw.argoverse1_grid import agent_time_base, check_file_size
+from dtnt_pipeline.raw.argoverse1_grid import agent_time_base, check_encoding, check_file_size
 from dtnt_pipeline.raw.argoverse1_map import load_city_map
 from dtnt_pipeline.raw.scenario import AgentType, Scenario, Tracks
 
@@ -41,7 +41,7 @@ def find_inputs(paths: Sequence[Path]) -> list[str]:
     for path in paths:
         path = Path(path)
         if path.is_dir():
-            found.update(str(p) for p in path.rglob("*.csv"))
+            found.update(str(p) for p in path.rglob("*.csv") if p.is_file())
         else:
             found.add(str(path))
     return sorted(found)
@@ -51,6 +51,7 @@ def read_argoverse1(path: str, city_maps: dict[str, str]) -> Iterator[Scenario]:
     """Read one forecasting CSV; `city_maps` maps city name -> vector-map XML path (see find_city_maps)."""
     scenario_id = Path(path).stem
     check_file_size(path, scenario_id)
+    check_encoding(path, scenario_id)
     table = _read_csv(path, scenario_id)
     yield _build_scenario(table, path, scenario_id, city_maps)
 
@@ -141,7 +142,7 @@ def _dedupe(
         t = cols["TIMESTAMP"][np.isin(key, dup_keys[dup_keys // 1_000_000 == target])][0]
         raise InputError(
             "duplicate_timestamp",
-            f"{path}: the AGENT has more than one row at TIMESTAMP {t!r}",
+            f"{path}: the AGENT has more than one row at TIMESTAMP {float(t)}",
             scenario_id=sid,
         )
     warnings.append(
@@ -181,7 +182,8 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
     if not tracks.valid[target, NUM_OBSERVED_STEPS - 1]:
         raise InputError(
             "too_few_observed",
-            f"{path}: the AGENT has no position at the last observed timestamp ({times[NUM_OBSERVED_STEPS - 1]!r})",
+            f"{path}: the AGENT has no position at the last observed timestamp "
+            f"({float(times[NUM_OBSERVED_STEPS - 1])})",
             scenario_id=sid,
         )
     if tracks.valid[target, :NUM_OBSERVED_STEPS].sum() < 2:

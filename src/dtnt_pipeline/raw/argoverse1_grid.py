@@ -23,6 +23,8 @@ MAX_GRID_CELLS = 2_000_000  # tracks x steps (a real one: a few thousand)
 def check_file_size(path: str, sid: str) -> None:
     """InputError("too_large") for a file past MAX_FILE_BYTES (nothing is read)."""
     size = Path(path).stat().st_size
+    if Path(path).is_dir():
+        raise InputError("not_a_file", f"{path} is a directory, not a CSV file", scenario_id=sid)
     if size > MAX_FILE_BYTES:
         raise InputError(
             "too_large",
@@ -62,3 +64,19 @@ def agent_time_base(
             scenario_id=sid,
         )
     return cols, times
+
+
+_UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")
+
+
+def check_encoding(path: str, sid: str) -> None:
+    """InputError("bad_encoding") for a UTF-16 file (the CSVs are UTF-8 / ASCII)."""
+    with open(path, "rb") as handle:
+        head = handle.read(2)
+    if head in _UTF16_BOMS:
+        raise InputError(
+            "bad_encoding",
+            f"{path} is UTF-16 text; Argoverse 1 CSVs are UTF-8: convert it "
+            f"(iconv -f utf-16 -t utf-8 {path} > NAME.csv)",
+            scenario_id=sid,
+        )

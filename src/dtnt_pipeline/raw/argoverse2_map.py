@@ -147,9 +147,14 @@ def _load_json(path: Path, scenario_id: str | None) -> dict[str, Any]:
     try:
         with open(path, "rb") as handle:
             data = json.load(handle)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        reason = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
         raise InputError(
-            "undecodable", f"The map archive {path.name} is not valid JSON: {exc}.", scenario_id=scenario_id
+            "undecodable", f"The map archive {path.name} is not valid JSON: {reason}.", scenario_id=scenario_id
+        ) from exc
+    except IsADirectoryError as exc:
+        raise InputError(
+            "missing_map", f"The map archive {path} is a directory, not a JSON file.", scenario_id=scenario_id
         ) from exc
     if not isinstance(data, dict):
         raise InputError(
@@ -178,7 +183,7 @@ def points_xy(points: Any) -> np.ndarray:
     """[{"x", "y", ...}, ...] -> (n, 2) float64 metres; ValueError when a point is malformed or not finite."""
     try:
         xy = np.array([(p["x"], p["y"]) for p in points], dtype=np.float64).reshape(-1, 2)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"malformed point ({exc})") from exc
     if not np.isfinite(xy).all():
         raise ValueError("non-finite coordinate")
@@ -214,7 +219,9 @@ def _add_lane(builder: _Builder, graph: dict[str, list[Any]], key: str, segment:
 
 
 def _ids(values: Any) -> list[str]:
-    """A list of lane ids as str ([] for None)."""
+    """A list of lane ids as str ([] for None); InputError("bad_lane") for anything but a list."""
+    if values is not None and not isinstance(values, list):
+        raise InputError("bad_lane", f"a lane's successors / predecessors are a list of lane ids, not {values!r}")
     return [str(v) for v in (values or [])]
 
 
