@@ -637,3 +637,10 @@ def test_hostile_files_get_proper_kinds(av1_dir: Path, av2_dir: Path, tmp_path: 
         _, errors = _run("argoverse2", scenario, tmp_path / f"work-{how}")
         assert [e["kind"] for e in errors] == [kind], (how, errors)
         assert "unexpected" not in errors[0]["reason"]
+
+
+def test_a_second_training_run_on_one_run_directory_is_refused(av1_work: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    with exclusive(run, "train"), pytest.raises(StageError, match="another dtnt run"):
+        train_stage1(av1_work, run, FAST, TINY)
+    assert not (run / "model.pt").exists()

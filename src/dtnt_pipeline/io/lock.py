@@ -52,3 +52,8 @@ def exclusive(out_dir: Path, job: str = "") -> Iterator[None]:
             handle.seek(0)
             handle.truncate()
             fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+
+
+def exclusive_if(condition: bool, out_dir: Path, job: str = "") -> contextlib.AbstractContextManager[None]:
+    """`exclusive(out_dir, job)` when `condition` (rank 0 of a training run), else nothing."""
+    return exclusive(out_dir, job) if condition else contextlib.nullcontext()

@@ -23,6 +23,7 @@ from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.heatmaps.run import file_sha256
+from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, encoder_inputs, head_loss, set_loss
@@ -262,7 +263,7 @@ def train_setpred(
     ctx = dist or SINGLE
     device = resolve_device(config.device, ctx)
     meta = {**_meta(model_config, config, data, val, stage1), KEY: time_base_or_none(Path(data_dir) / "vectors")}
-    with process_group(ctx, device):
+    with exclusive_if(ctx.is_main, run_dir, "train"), process_group(ctx, device):
         state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)
         start_run(state, run_dir, meta, read_setpred_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
         start_epoch = state.epoch

@@ -15,6 +15,7 @@ from dtnt_pipeline import __version__
 from dtnt_pipeline.config import config_dict
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals import schema as gs
+from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
@@ -151,7 +152,7 @@ def train_stage1(
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
     device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, info, val)
-    with process_group(ctx, device):
+    with exclusive_if(ctx.is_main, run_dir, "train"), process_group(ctx, device):
         state = _new_state(model_config, config, device)
         start_run(state, run_dir, meta, load_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
         stream = Stage1Stream(info.pairs, config.batch_size, info.future_steps, model_config.layout,
