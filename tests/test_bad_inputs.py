@@ -644,3 +644,25 @@ def test_a_second_training_run_on_one_run_directory_is_refused(av1_work: Path, t
     with exclusive(run, "train"), pytest.raises(StageError, match="another dtnt run"):
         train_stage1(av1_work, run, FAST, TINY)
     assert not (run / "model.pt").exists()
+
+
+def test_step_speeds_match_a_brute_force_loop() -> None:
+    from dtnt_pipeline.raw.validate import step_speeds
+
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        tracks, steps = int(rng.integers(1, 6)), int(rng.integers(1, 12))
+        positions = rng.normal(size=(tracks, steps, 2)) * 10
+        valid = rng.random((tracks, steps)) < 0.6
+        times = np.cumsum(rng.uniform(0.05, 0.2, steps))
+        got = step_speeds(positions, valid, times)
+        for a in range(tracks):
+            seen = np.flatnonzero(valid[a])
+            want = max(
+                (
+                    np.hypot(*(positions[a, j] - positions[a, i])) / (times[j] - times[i])
+                    for i, j in zip(seen, seen[1:])
+                ),
+                default=0.0,
+            )
+            assert got[a] == pytest.approx(want)

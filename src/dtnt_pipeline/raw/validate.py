@@ -60,15 +60,21 @@ def point_ok(points: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None) -
 
 
 def step_speeds(positions_m: np.ndarray, valid: np.ndarray, times_s: np.ndarray) -> np.ndarray:
-    """(A,) the highest speed (m/s) between consecutive valid states of each track (0 with < 2 states)."""
-    fastest = np.zeros(positions_m.shape[0])
-    for row in np.flatnonzero(valid.sum(axis=1) >= 2):
-        idx = np.flatnonzero(valid[row])
-        dt = np.diff(times_s[idx])
-        dist = np.hypot(*np.diff(positions_m[row, idx], axis=0).T)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            speeds = np.where(dt > 0, dist / np.where(dt > 0, dt, 1.0), np.inf)
-        fastest[row] = float(np.max(speeds))
+    """(A,) the highest speed (m/s) between consecutive valid states of each track (0 with < 2 states).
+
+    Two valid states at one timestamp count as infinitely fast.
+    """
+    num_tracks, num_steps = valid.shape
+    last = np.maximum.accumulate(np.where(valid, np.arange(num_steps), -1), axis=1)
+    before = np.concatenate([np.full((num_tracks, 1), -1), last[:, :-1]], axis=1)
+    track, step = np.nonzero(valid & (before >= 0))
+    prev = before[track, step]
+    dist = np.hypot(*(positions_m[track, step] - positions_m[track, prev]).T)
+    dt = times_s[step] - times_s[prev]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speeds = np.where(dt > 0, dist / np.where(dt > 0, dt, 1.0), np.inf)
+    fastest = np.zeros(num_tracks)
+    np.maximum.at(fastest, track, speeds)
     return fastest
 
 
