@@ -7,6 +7,7 @@ of another work directory, duplicate ids, an off-grid timestamp, one bad Waymo r
 from __future__ import annotations
 
 import errno
+import itertools
 import json
 import shutil
 from pathlib import Path
@@ -661,7 +662,7 @@ def test_step_speeds_match_a_brute_force_loop() -> None:
             want = max(
                 (
                     np.hypot(*(positions[a, j] - positions[a, i])) / (times[j] - times[i])
-                    for i, j in zip(seen, seen[1:])
+                    for i, j in itertools.pairwise(seen)
                 ),
                 default=0.0,
             )
