@@ -43,19 +43,24 @@ def _num(value: float) -> str:
 def map_bounds(polylines: MapPolylines) -> tuple[np.ndarray, np.ndarray] | None:
     """(lo, hi) of the finite map points widened by MAP_MARGIN_M, or None for a map without points."""
     points = polylines.points_m
-    finite = np.all(np.isfinite(points), axis=1) & np.all(np.abs(points) <= MAX_ABS_COORD_M, axis=1)
-    if not finite.any():
+    ok = point_ok(points, None)
+    if not ok.any():
         return None
-    good = points[finite]
-    return good.min(axis=0) - MAP_MARGIN_M, good.max(axis=0) + MAP_MARGIN_M
+    # per column, no row mask: an axis-0 reduction or a boolean row index of an (N, 2) array is ~100x slower
+    x, y = points[:, 0], points[:, 1]
+    lo = np.array([np.where(ok, x, np.inf).min(), np.where(ok, y, np.inf).min()])
+    hi = np.array([np.where(ok, x, -np.inf).max(), np.where(ok, y, -np.inf).max()])
+    return lo - MAP_MARGIN_M, hi + MAP_MARGIN_M
 
 
 def point_ok(points: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
-    """(...,) bool: finite, within MAX_ABS_COORD_M and (with `bounds`) inside the widened map box."""
+    """(...,) bool for (..., 2) points: finite, within MAX_ABS_COORD_M and (with `bounds`) inside the box."""
+    x, y = points[..., 0], points[..., 1]
     with np.errstate(invalid="ignore"):
-        ok = np.all(np.isfinite(points), axis=-1) & np.all(np.abs(points) <= MAX_ABS_COORD_M, axis=-1)
+        ok = (np.abs(x) <= MAX_ABS_COORD_M) & (np.abs(y) <= MAX_ABS_COORD_M)  # False for NaN, inf
         if bounds is not None:
-            ok &= np.all((points >= bounds[0]) & (points <= bounds[1]), axis=-1)
+            (x0, y0), (x1, y1) = bounds
+            ok &= (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
     return ok
 
 
