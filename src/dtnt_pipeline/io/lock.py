@@ -31,7 +31,7 @@ def exclusive(out_dir: Path, job: str = "") -> Iterator[None]:
         path.parent.mkdir(parents=True, exist_ok=True)
         handle = open(path, "a+")  # noqa: SIM115 (held open for the whole run, closed below)
     except OSError as exc:
-        raise StageError(f"cannot create {path}: {exc.strerror or exc}") from exc
+        raise StageError(f"cannot create output directory {out_dir}: {exc.strerror or exc}") from exc
     with handle:
         try:
             fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)

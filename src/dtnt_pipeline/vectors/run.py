@@ -130,6 +130,11 @@ def process_shard(task: ShardTask, copies: dict[str, str] | None = None) -> Shar
     return ShardOutput(table=rows_to_table(rows, S.ARROW_SCHEMA), errors=errors, num_inputs=num_inputs)
 
 
+def _with_copies(copies: dict[str, str]) -> Any:
+    """process_shard, told which units are copies of earlier ones (when there are any)."""
+    return functools.partial(process_shard, copies=copies) if copies else process_shard
+
+
 def input_fingerprint(units: list[str]) -> str:
     """Hash of the input files' names and sizes (and the map files', for Argoverse 1)."""
     return stable_hash([(u, os.path.getsize(u)) for u in units])
@@ -157,7 +162,7 @@ def preprocess(
         schema_version=S.SCHEMA_VERSION,
         out_dir=Path(data_dir) / STAGE_DIR,
         units=units,
-        process=functools.partial(process_shard, copies=identical_inputs(units)),
+        process=_with_copies(identical_inputs(units)),
         config=config,
         schema=S.ARROW_SCHEMA,
         shard_size=config.shard_size,
