@@ -667,3 +667,17 @@ def test_step_speeds_match_a_brute_force_loop() -> None:
                 default=0.0,
             )
             assert got[a] == pytest.approx(want)
+
+
+def test_predict_refuses_to_write_non_finite_trajectories(av1_work: Path, av1_model: Path, tmp_path: Path) -> None:
+    payload = read_checkpoint(av1_model / "model.pt")
+    state = {k: v.clone() for k, v in payload["state_dict"].items()}
+    for name, tensor in state.items():
+        if "complet" in name and tensor.is_floating_point():
+            tensor.fill_(float("nan"))  # a diverged completion head, saved by some other tool
+    assert any(torch.isnan(t).any() for t in state.values() if t.is_floating_point())
+    torch.save({**payload, "state_dict": state}, tmp_path / "nan.pt")
+    out = tmp_path / "p.parquet"
+    with pytest.raises(StageError, match="non-finite trajectory point"):
+        predict(av1_work, tmp_path / "nan.pt", out, PredictConfig(Selector("nms"), device="cpu"))
+    assert not out.exists()
