@@ -49,9 +49,10 @@ def open_parquet(path: Path, what: str, fix: str) -> pq.ParquetFile:
         raise StageError(f"{what} {path} is not a readable Parquet file ({reason}): {fix}") from exc
 
 
-def file_fingerprint(path: Path) -> str | None:
-    """The fingerprint stored in a Parquet file's metadata, or None."""
-    metadata = open_parquet(path, "file", "give a Parquet file").schema_arrow.metadata or {}
+def file_fingerprint(path: Path, what: str = "predictions file") -> str | None:
+    """The fingerprint stored in a Parquet file's metadata, or None (StageError when it is not Parquet)."""
+    fix = "run `dtnt predict` first" if not Path(path).exists() else "give a predictions.parquet from `dtnt predict`"
+    metadata = open_parquet(path, what, fix).schema_arrow.metadata or {}
     value = metadata.get(FINGERPRINT_KEY)
     return value.decode() if value is not None else None
 

@@ -3,7 +3,7 @@
 A second `dtnt` run on the same work directory stops at once with a message naming the other run's process
 id, instead of both doing the whole work. Independent jobs of one split stage (--shard-index / --num-shards)
 take one lock each, so they still run side by side. The lock file lies next to the stage directory (which
---overwrite deletes) and goes when the run ends; the kernel drops the lock of a killed run.
+--overwrite deletes) and stays; the lock on it goes when the run ends (the kernel drops a killed run's).
 """
 
 from __future__ import annotations
