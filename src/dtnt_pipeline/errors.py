@@ -12,7 +12,8 @@ class InputError(Exception):
 
     Kinds in use: empty_file, missing_column, bad_value, non_finite, no_target, too_few_observed,
     duplicate_timestamp, unknown_city, missing_map, bad_lane, truncated_record, crc_mismatch,
-    undecodable, no_lanes, no_goals, bad_sample.
+    undecodable, no_lanes, no_goals, bad_sample; issue 18 added out_of_bounds, off_grid, too_large, duplicate,
+    bad_record, compressed, bad_encoding, not_a_file, unreadable.
     """
 
     def __init__(self, kind: str, message: str, *, scenario_id: str | None = None) -> None:
