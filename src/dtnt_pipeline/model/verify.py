@@ -13,7 +13,7 @@ FIX = "give a model.pt written by `dtnt train-stage1` (or retrain)"
 def verify_stage1_payload(payload: dict[str, Any], path: Path | str) -> None:
     """StageError in one line when `payload` has no model_config / state_dict or its tensors do not fit."""
     from dtnt_pipeline.model.inference import config_from_dict
-    from dtnt_pipeline.model.stage1 import Stage1Model
+    from dtnt_pipeline.model.stage1_net import Stage1Model
 
     for key in ("model_config", "state_dict"):
         if not isinstance(payload.get(key), dict):

@@ -4,7 +4,7 @@ A value outside the bounds is never cast into a float32 column: a row (one state
 marked invalid, a track moving faster than MAX_SPEED_MPS is dropped, a map polyline with a point outside them
 is dropped, each with a warning; a target outside them skips its sample with a reason (`target_errors`).
 
-Bounds (generous: the real samples stay far inside them, see tests/test_bad_inputs.py):
+Bounds (generous: the real samples stay far inside them, see tests/e2e/test_bad_inputs.py):
 - coordinates finite, |x|, |y| <= MAX_ABS_COORD_M, and within MAP_MARGIN_M of the map's bounding box;
 - speed between consecutive valid states <= MAX_SPEED_MPS, a given velocity <= MAX_SPEED_MPS;
 - a given heading finite (where the dataset has headings) and |heading| <= MAX_ABS_HEADING_RAD.

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from dtnt_pipeline.errors import InputError
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import vectors as S
 
 # Columns that must be finite everywhere.
 FINITE_COLUMNS = (

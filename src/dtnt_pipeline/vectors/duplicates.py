@@ -21,7 +21,7 @@ from dtnt_pipeline.io.atomic import write_json_atomic
 from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest, shard_files
 from dtnt_pipeline.raw.scenario import Scenario
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import vectors as S
 
 DUPLICATE = "duplicate"
 _CHUNK = 1 << 20

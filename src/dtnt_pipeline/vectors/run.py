@@ -8,15 +8,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dtnt_pipeline.config import stable_hash
 from dtnt_pipeline.errors import InputError, StageError
+from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.raw.validate import check_scenario
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
 from dtnt_pipeline.vectors.check import check_row
 from dtnt_pipeline.vectors.duplicates import (
@@ -26,8 +27,9 @@ from dtnt_pipeline.vectors.duplicates import (
     repeated_target_records,
     unique_targets,
 )
+from dtnt_pipeline.workdir import WorkDir
 
-STAGE_DIR = "vectors"
+STAGE_DIR = S.STAGE
 
 
 @dataclass(frozen=True)
@@ -140,16 +142,10 @@ def input_fingerprint(units: list[str]) -> str:
     return stable_hash([(u, os.path.getsize(u)) for u in units])
 
 
-def preprocess(
+def run_preprocess(
     config: PreprocessConfig,
     data_dir: Path,
-    *,
-    executor: Any = None,
-    overwrite: bool = False,
-    fail_fast: bool = False,
-    progress: bool | None = None,
-    shard_index: int | None = None,
-    num_shards: int | None = None,
+    options: RunOptions = DEFAULTS,
 ) -> StageResult:
     """Run `dtnt preprocess` into `data_dir/vectors/` and return the counts."""
     units = find_inputs(config.format, [Path(p) for p in config.inputs])
@@ -160,17 +156,17 @@ def preprocess(
     run = StageRun(
         stage=S.STAGE,
         schema_version=S.SCHEMA_VERSION,
-        out_dir=Path(data_dir) / STAGE_DIR,
+        out_dir=WorkDir(data_dir).vectors,
         units=units,
         process=_with_copies(identical_inputs(units)),
         config=config,
         schema=S.ARROW_SCHEMA,
         shard_size=config.shard_size,
         input_fingerprint=fingerprint,
-        shard_index=shard_index,
-        num_shards=num_shards,
+        shard_index=options.shard_index,
+        num_shards=options.num_shards,
     )
-    result = run_stage(run, executor=executor, overwrite=overwrite, fail_fast=fail_fast, progress=progress)
+    result = run_stage(run, options)
     if result.complete:
         refuse_id_clashes(run.out_dir)
     return result

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.vectors import schema as S
 from dtnt_pipeline.viz.figures import plot_comparison, plot_grid, plot_scene, save_figure
 from dtnt_pipeline.viz.load import (
     Selection,
@@ -16,6 +15,7 @@ from dtnt_pipeline.viz.load import (
     pick_selections,
     random_sample_ids,
 )
+from dtnt_pipeline.workdir import WorkDir
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ def _check(config: PlotConfig) -> None:
 
 def _plot_sample(config: PlotConfig, sample_id: str) -> None:
     scene = load_scene(config.data_dir, sample_id, heatmaps=config.heatmaps)
-    found = load_selections(config.predictions, [scene], Path(config.data_dir) / S.STAGE)[0]
+    found = load_selections(config.predictions, [scene], WorkDir(config.data_dir).vectors)[0]
     if config.predictions and not found:
         files = ", ".join(str(p) for p in config.predictions)
         raise StageError(f"no prediction for {sample_id} in {files}")
@@ -66,11 +66,11 @@ def _grid_selection(found: dict[str, Selection], compare: tuple[str, ...] | None
 
 
 def _plot_random(config: PlotConfig, count: int) -> None:
-    ids = random_sample_ids(Path(config.data_dir) / S.STAGE, count, config.seed)
+    ids = random_sample_ids(WorkDir(config.data_dir).vectors, count, config.seed)
     if not ids:
-        raise StageError(f"{Path(config.data_dir) / S.STAGE} holds no samples")
+        raise StageError(f"{WorkDir(config.data_dir).vectors} holds no samples")
     scenes = load_scenes(config.data_dir, ids, heatmaps=config.heatmaps)
-    found = load_selections(config.predictions, scenes, Path(config.data_dir) / S.STAGE)
+    found = load_selections(config.predictions, scenes, WorkDir(config.data_dir).vectors)
     save_figure(plot_grid(scenes, [_grid_selection(f, config.compare) for f in found]), config.out)
 
 

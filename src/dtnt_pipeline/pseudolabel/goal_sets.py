@@ -1,0 +1,144 @@
+"""The offline half of `dtnt pseudo-label`: heatmaps/ -> pseudo_labels/ with the goal-set optimiser.
+
+One pseudo-label shard per heatmap shard, rows in the same order. Each sample's optimiser seed is derived from
+(--seed, sample_id), so the output does not depend on the number of workers or on shard boundaries; with
+--max-evals and no time budget it is bit-for-bit reproducible.
+"""
+
+from __future__ import annotations
+
+import functools
+import zlib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.io.arrow import ragged, rows_to_table
+from dtnt_pipeline.io.errors_log import ErrorRecord
+from dtnt_pipeline.io.manifest import manifest_hash, shard_files
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
+from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas import pseudo_labels as PL
+from dtnt_pipeline.workdir import HEATMAPS, VECTORS, WorkDir
+
+STAGE_DIR = PL.STAGE
+
+
+@dataclass(frozen=True)
+class PseudoLabelConfig(OptimizerSettings):
+    """The heatmaps to label and the optimiser settings (all hashed into the manifest; the fields of
+    OptimizerSettings are keyword-only); time_ms=None with max_evals gives exact reproducibility."""
+
+    heatmaps_dir: str
+
+
+def sample_seed(seed: int, sample_id: str) -> int:
+    """A per-sample seed from the run seed and the sample id (stable across runs and machines)."""
+    return (seed * 1_000_003 + zlib.crc32(sample_id.encode())) % (2**32)
+
+
+def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs: np.ndarray) -> dict[str, Any]:
+    from dtnt_pipeline.optimize import optimize_goal_set
+
+    seed = sample_seed(config.seed, sid)
+    settings = OptimizerSettings(**{f.name: getattr(config, f.name) for f in fields(OptimizerSettings)})
+    result = optimize_goal_set(goals.astype(np.float64), probs.astype(np.float64), settings, seed=seed)
+    return {
+        PL.SAMPLE_ID: sid,
+        PL.GOALS: np.asarray(result.goals, dtype=np.float32),
+        PL.EXPECTED_MISS_RATE: float(result.expected_miss_rate),
+        PL.EXPECTED_FDE_M: float(result.expected_fde_m),
+        PL.EXPECTED_COST: float(result.expected_cost),
+        PL.EVALUATIONS: int(result.evaluations),
+        PL.TIME_MS: float(result.elapsed_ms),
+        PL.SEED: seed,
+        PL.MR_WEIGHT: config.mr_weight,
+    }
+
+
+@functools.lru_cache(maxsize=1)
+def warm_up(method: str) -> None:
+    """Compile (or load from cache) the optimiser's numba kernels once per process, outside any time budget."""
+    from dtnt_pipeline.optimize import optimize_goal_set
+
+    grid = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0)), axis=-1).reshape(-1, 2)
+    for mr_weight in (1.0, 0.5, 0.0):
+        optimize_goal_set(grid, np.full(len(grid), 1 / len(grid)), k=2, mr_weight=mr_weight, time_ms=None,
+                          max_evals=50, method=method)  # fmt: skip
+
+
+def process_shard(task: ShardTask) -> ShardOutput:
+    """Optimise the goal set of every heatmap in one shard."""
+    config: PseudoLabelConfig = task.config
+    warm_up(config.method)
+    rows: list[dict[str, Any]] = []
+    errors: list[ErrorRecord] = []
+    num_samples = 0
+    for name in task.units:
+        path = Path(config.heatmaps_dir) / name
+        table = pq.read_table(path, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS])
+        goal_off, goal_xy = ragged(table.column(H.GOALS))
+        prob_off, prob = ragged(table.column(H.PROBS))
+        num_samples += table.num_rows
+        for i, sid in enumerate(table.column(H.SAMPLE_ID).to_pylist()):
+            goals = goal_xy[goal_off[i] : goal_off[i + 1]]
+            probs = prob[prob_off[i] : prob_off[i + 1]]
+            if len(goals) == 0:
+                errors.append(
+                    ErrorRecord(
+                        stage=STAGE_DIR,
+                        path=str(path),
+                        kind="no_goals",
+                        sample_id=sid,
+                        reason=f"sample {sid} has an empty heatmap; no goal set to optimise",
+                    )
+                )
+                continue
+            rows.append(_optimise_row(config, sid, goals, probs))
+    return ShardOutput(table=rows_to_table(rows, PL.ARROW_SCHEMA), errors=errors, num_inputs=num_samples)
+
+
+def run_pseudo_labels(
+    config: PseudoLabelConfig,
+    data_dir: Path,
+    options: RunOptions = DEFAULTS,
+) -> StageResult:
+    """Run the optimiser over `config.heatmaps_dir` into `data_dir/pseudo_labels/`.
+
+    Heatmap shards carry the names of the vectors shards. A split job (--num-shards) reads only its own heatmap
+    shards, which its heatmap step has just written, so it does not wait for the other jobs' heatmaps.
+    """
+    heatmaps_dir = Path(config.heatmaps_dir)
+    if options.num_shards is None:
+        upstream = HEATMAPS.require(heatmaps_dir)
+        units = [p.name for p in shard_files(heatmaps_dir)]
+        upstream_hash = manifest_hash(upstream)
+        upstream_hashes = {H.STAGE: upstream_hash, **upstream.get("upstream", {})}
+    else:
+        vectors = VECTORS.require(WorkDir(data_dir).vectors)
+        units = [p.name for p in shard_files(WorkDir(data_dir).vectors)]
+        upstream_hash = f"split:{manifest_hash(vectors)}"
+        upstream_hashes = {VECTORS.name: manifest_hash(vectors)}
+    if not units:
+        raise StageError(f"{heatmaps_dir} holds no heatmap shards")
+    run = StageRun(
+        stage=PL.STAGE,
+        schema_version=PL.SCHEMA_VERSION,
+        out_dir=WorkDir(data_dir).pseudo_labels,
+        units=units,
+        process=process_shard,
+        config=config,
+        schema=PL.ARROW_SCHEMA,
+        shard_size=1,
+        input_fingerprint=upstream_hash,
+        upstream=upstream_hashes,
+        shard_index=options.shard_index,
+        num_shards=options.num_shards,
+    )
+    return run_stage(run, options)
