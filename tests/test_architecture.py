@@ -32,7 +32,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("dataset",),  # reading a work directory for the models
     ("pseudolabel", "train"),  # dtnt pseudo-label | dtnt train-stage1 / train-setpred
     ("predict",),  # selectors + dtnt predict
-    ("evaluation",),  # dtnt evaluate / ablation
+    ("evaluation", "export"),  # dtnt evaluate / ablation | dtnt export (leaderboard submission files)
     ("viz",),  # figures, dtnt plot, report plots
     ("cli",),  # the command line
     ("__main__",),  # python -m dtnt_pipeline

@@ -21,6 +21,8 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate
+from dtnt_pipeline.export import format_spec
+from dtnt_pipeline.export.checks import load_submission
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.errors_log import read_errors
 from dtnt_pipeline.io.fingerprint import FINGERPRINT_KEY, data_fingerprint
@@ -355,6 +357,10 @@ def test_predictions_of_another_work_directory_are_refused(
     assert evaluate(WorkDir(a).vectors, path)["num_predicted"] == len(ids_a)
     with pytest.raises(StageError, match="was made from other data"):
         evaluate(WorkDir(b).vectors, path)
+    spec = format_spec("argoverse1")
+    assert len(load_submission(WorkDir(a).vectors, path, spec, "validation").scenario_ids) == len(ids_a)
+    with pytest.raises(StageError, match="was made from other data"):
+        load_submission(WorkDir(b).vectors, path, spec, "validation")  # dtnt export
     sid = sorted(ids_a)[0]
     with pytest.raises(StageError, match="was made from other data"):
         plot(PlotConfig(data_dir=b, out=tmp_path / "f.png", sample_id=sid, predictions=(path,)))
@@ -364,6 +370,8 @@ def test_predictions_of_another_work_directory_are_refused(
     assert evaluate(WorkDir(b).vectors, plain)["num_predicted"] == len(ids_b)
     warned = [line for line in capsys.readouterr().err.splitlines() if "records no data fingerprint" in line]
     assert len(warned) == 1
+    assert len(load_submission(WorkDir(b).vectors, plain, spec, "validation").scenario_ids) == len(ids_b)
+    assert "records no data fingerprint" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------------------------ 4. duplicates

@@ -1,4 +1,4 @@
-"""Candidate selection shared by the Argoverse and Waymo metrics: input checks, top-k by probability, renormalising.
+"""Candidate selection of the Argoverse displacement metrics: input checks, top-k by probability, renormalising.
 
 The conventions are those of metrics/displacement.py (its docstring states them).
 """

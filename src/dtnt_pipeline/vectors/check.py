@@ -26,6 +26,8 @@ FINITE_COLUMNS = (
 )
 # Columns that are NaN at invalid steps only (their validity mask) and finite elsewhere.
 MASKED_COLUMNS = ((S.TARGET_HISTORY, None), (S.TARGET_FUTURE, S.TARGET_FUTURE_VALID))
+# Columns where NaN means unknown: never inf.
+NAN_UNKNOWN_COLUMNS = (S.TARGET_FUTURE_HEADING_RAD, S.TARGET_FUTURE_SPEED_MPS)
 
 
 def _history_valid(row: dict[str, Any]) -> np.ndarray:
@@ -45,5 +47,6 @@ def check_row(row: dict[str, Any]) -> None:
         valid = _history_valid(row) if mask_column is None else np.asarray(row[mask_column], dtype=bool)
         if not np.all(np.isfinite(values[valid])) or np.any(np.isinf(values)):
             raise InputError("non_finite", f"sample {sid}: column {column} would hold a non-finite value")
-    if np.any(np.isinf(np.asarray(row[S.TARGET_FUTURE_HEADING_RAD], dtype=np.float64))):
-        raise InputError("non_finite", f"sample {sid}: column {S.TARGET_FUTURE_HEADING_RAD} would hold inf")
+    for column in NAN_UNKNOWN_COLUMNS:
+        if np.any(np.isinf(np.asarray(row.get(column, ()), dtype=np.float64))):
+            raise InputError("non_finite", f"sample {sid}: column {column} would hold inf")
