@@ -24,7 +24,7 @@ from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.export import format_spec
 from dtnt_pipeline.export.checks import load_submission
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.io.errors_log import read_errors
+from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
 from dtnt_pipeline.io.fingerprint import FINGERPRINT_KEY, data_fingerprint
 from dtnt_pipeline.io.lock import exclusive
 from dtnt_pipeline.io.manifest import read_table
@@ -63,12 +63,12 @@ SCALARS = (S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS)
 def _av1(inputs: Path, av1_dir: Path, work: Path) -> tuple[pa.Table, list[dict]]:
     config = PreprocessConfig(format="argoverse1", inputs=(str(inputs),), map_dir=str(av1_dir / "map_files"))
     run_preprocess(config, work, QUIET)
-    return read_table(WorkDir(work).vectors), read_errors(WorkDir(work).vectors / "errors.jsonl")
+    return read_table(WorkDir(work).vectors), read_errors(WorkDir(work).vectors / ERRORS_FILE)
 
 
 def _run(fmt: str, inputs: Path, work: Path) -> tuple[pa.Table, list[dict]]:
     run_preprocess(PreprocessConfig(format=fmt, inputs=(str(inputs),)), work, QUIET)
-    errors = read_errors(WorkDir(work).vectors / "errors.jsonl")
+    errors = read_errors(WorkDir(work).vectors / ERRORS_FILE)
     try:
         return read_table(WorkDir(work).vectors), errors
     except StageError:  # no shard with rows

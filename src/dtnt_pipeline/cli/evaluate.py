@@ -33,7 +33,14 @@ from dtnt_pipeline.workdir import WorkDir
     default=None,
     help="Write the report here as JSON (it is always printed).",
 )
-@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
+@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
+              help="A sample misses when its minFDE exceeds this (metres; Argoverse: 2.0).")  # fmt: skip
+@click.option(
+    "--allow-missing",
+    is_flag=True,
+    help="Evaluate although some samples with a future lack a prediction (exit 1 otherwise); MR_all_samples "
+    "counts each as a miss.",
+)
 @click.option(
     "--plots",
     "plots_dir",
@@ -49,9 +56,12 @@ from dtnt_pipeline.workdir import WorkDir
     help="More predictions files (other selectors) to add to the FDE histogram of --plots.",
 )
 def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float,
-             plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
+             allow_missing: bool, plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
     """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); for Waymo data the
     Waymo Open Motion metrics (minADE, minFDE, MR, mAP, soft mAP per object type at 3, 5 and 8 s).
+
+    Exits 1 when a sample of --data with a future has no prediction, unless --allow-missing (then
+    MR_all_samples counts each such sample as a miss, beside MR over the predicted samples).
 
     \b
     Example:
@@ -61,7 +71,13 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
     from dtnt_pipeline.evaluation.evaluate import evaluate as run_evaluate
 
     with stage_errors():
-        report = run_evaluate(WorkDir(data_dir).vectors, predictions, truth, miss_threshold_m=miss_threshold_m)
+        report = run_evaluate(
+            WorkDir(data_dir).vectors,
+            predictions,
+            truth,
+            miss_threshold_m=miss_threshold_m,
+            allow_missing=allow_missing,
+        )
         if out is not None:
             out.parent.mkdir(parents=True, exist_ok=True)
             write_json_atomic(out, report)

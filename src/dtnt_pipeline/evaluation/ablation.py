@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import contextlib
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.evaluation.evaluate import evaluate
+from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
@@ -113,10 +114,12 @@ def _fmt(value: Any, percent: bool = False) -> str:
 def markdown(rows: list[dict[str, Any]], title: str) -> str:
     """The Markdown table of `summary_rows` (expected columns only when the rows carry them)."""
     truth = any("expected_MR" in r for r in rows)
-    head = ["goal selection", "selector", "minADE", "minFDE", "MR"] + (["E[MR]", "E[minFDE]"] if truth else [])
+    head = ["goal selection", "selector", "minADE", "minFDE", "MR", "MR (all samples)"]
+    head += ["E[MR]", "E[minFDE]"] if truth else []
     lines = [f"## {title}", "", "| " + " | ".join([*head, "ms/sample"]) + " |", "|" + "---|" * (len(head) + 1)]
     for r in rows:
         cells = [r["method"], r["selector"], _fmt(r["minADE"]), _fmt(r["minFDE"]), _fmt(r["MR"], True)]
+        cells.append(_fmt(r.get("MR_all_samples"), True))
         if truth:
             cells += [_fmt(r.get("expected_MR"), True), _fmt(r.get("expected_minFDE"))]
         lines.append("| " + " | ".join([*cells, f"{r['ms_per_sample']:.1f}"]) + " |")
@@ -132,12 +135,13 @@ def run_ablation(
     an unusable checkpoint or dataset.
     """
     predictor = Predictor.load(checkpoint, resolve_device(config.device))
-    selectors = ablation_selectors(config, predictor.setpred is not None)
+    spacing = goal_spacing_m(Path(data_dir))
+    selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]
     out_dir = Path(out_dir)
     written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size)
     sweep = []
     for s in selectors:
-        report = evaluate(WorkDir(data_dir).vectors, Path(written[s]["path"]), truth)
+        report = evaluate(WorkDir(data_dir).vectors, Path(written[s]["path"]), truth, allow_missing=True)
         sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, **written[s], **report})
     rows = summary_rows(sweep)
     payload = {

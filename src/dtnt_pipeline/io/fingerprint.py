@@ -1,6 +1,6 @@
 """Which data a predictions file was made from: the data fingerprint in its Parquet file metadata.
 
-The fingerprint is the hash of the work directory's `vectors/manifest.json` (`io.manifest.manifest_hash`,
+The fingerprint is the hash of the work directory's `vectors/_manifest.json` (`io.manifest.manifest_hash`,
 the same value checkpoints record as data_hashes["vectors"]). `dtnt predict` writes it; `dtnt evaluate`,
 `dtnt plot` and `dtnt export` call `check_fingerprint`, which refuses a file made from other data and warns
 once for a file without one (a user's own predictions in the documented columns).

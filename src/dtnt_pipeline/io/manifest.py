@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -13,10 +12,15 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import stable_hash
+from dtnt_pipeline.io.naming import (
+    MANIFEST_FILE,
+    PARTIAL_MANIFEST_GLOB,
+    PARTIAL_MANIFEST_PATTERN,
+    PARTIAL_MANIFEST_RE,
+    check_layout,
+)
 
-MANIFEST_FILE = "manifest.json"
-PARTIAL_MANIFEST_PATTERN = "manifest.shard-{index}-of-{count}.json"
-_PARTIAL_RE = re.compile(r"^manifest\.shard-(?P<index>\d+)-of-(?P<count>\d+)\.json$")
+__all__ = ["MANIFEST_FILE", "PARTIAL_MANIFEST_PATTERN", "read_manifest", "read_partial_manifests", "require_stage"]
 
 
 def read_manifest(stage_dir: Path) -> dict[str, Any] | None:
@@ -33,10 +37,10 @@ def partial_manifest_path(stage_dir: Path, shard_index: int, num_shards: int) ->
 
 
 def read_partial_manifests(stage_dir: Path) -> dict[tuple[int, int], dict[str, Any]]:
-    """(shard_index, num_shards) -> manifest of every job manifest (`manifest.shard-I-of-N.json`) present."""
+    """(shard_index, num_shards) -> manifest of every job manifest (`_manifest.shard-I-of-N.json`) present."""
     found: dict[tuple[int, int], dict[str, Any]] = {}
-    for path in sorted(Path(stage_dir).glob("manifest.shard-*-of-*.json")):
-        match = _PARTIAL_RE.match(path.name)
+    for path in sorted(Path(stage_dir).glob(PARTIAL_MANIFEST_GLOB)):
+        match = PARTIAL_MANIFEST_RE.match(path.name)
         if match:
             found[(int(match["index"]), int(match["count"]))] = json.loads(path.read_text())
     return found
@@ -47,23 +51,26 @@ def manifest_hash(manifest: dict[str, Any]) -> str:
     return stable_hash({k: v for k, v in manifest.items() if k != "created_at"})
 
 
-def require_stage(stage_dir: Path, stage: str, schema_version: int) -> dict[str, Any]:
-    """The manifest of a complete upstream stage, or a StageError saying what is wrong."""
+def require_stage(stage_dir: Path, stage: str, schema_version: int, command: str | None = None) -> dict[str, Any]:
+    """The manifest of a complete upstream stage, or a StageError saying what is wrong (and which `command`
+    writes the stage: the fix the message names)."""
     stage_dir = Path(stage_dir)
+    command = command or f"the '{stage}' stage"
+    check_layout(stage_dir)
     manifest = read_manifest(stage_dir)
     if manifest is None:
-        raise StageError(f"{stage_dir} has no {MANIFEST_FILE}: run the '{stage}' stage first")
+        raise StageError(f"{stage_dir} has no {MANIFEST_FILE}: run `{command}` first")
     if manifest.get("stage") != stage:
         raise StageError(f"{stage_dir} holds '{manifest.get('stage')}' output, expected '{stage}'")
     if manifest.get("schema_version") != schema_version:
         raise StageError(
             f"{stage_dir} has {stage} schema version {manifest.get('schema_version')}, this code reads "
-            f"version {schema_version}: re-run '{stage}' with --overwrite"
+            f"version {schema_version}: re-run `{command}` with --overwrite"
         )
     if manifest.get("error"):
         raise StageError(f"{stage_dir} is unusable: {manifest['error']}")
     if not manifest.get("complete"):
-        raise StageError(f"{stage_dir} is incomplete (an interrupted run?): re-run '{stage}' to finish it")
+        raise StageError(f"{stage_dir} is incomplete (an interrupted run?): re-run `{command}` to finish it")
     return manifest
 
 

@@ -9,6 +9,7 @@ resume are the shared machinery of train/loop.py.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from collections.abc import Callable, Iterable
@@ -22,6 +23,7 @@ from dtnt_pipeline import __version__
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
 from dtnt_pipeline.dataset.time_base import KEY, time_base_or_none
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.spacing import same_spacing_m
 from dtnt_pipeline.hashing import config_dict, file_sha256
 from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.io.manifest import read_manifest
@@ -60,6 +62,11 @@ def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, 
     stored = (read_manifest(WorkDir(data.data_dir).pseudo_labels) or {}).get("config", {})
     if stored.get("k", model_config.k) != model_config.k:
         raise StageError(f"the pseudo-labels hold sets of {stored['k']} goals, --k is {model_config.k}")
+    if stored.get("cell_size_m", config.cell_size_m) != config.cell_size_m:
+        raise StageError(
+            f"the pseudo-labels split cells of {stored['cell_size_m']} m, the goals are {config.cell_size_m} m "
+            "apart: re-run 'dtnt pseudo-label'"
+        )
     if stored.get("mr_weight", config.mr_weight) != config.mr_weight:
         raise StageError(
             f"the pseudo-labels were optimised with mr_weight {stored['mr_weight']}, --mr-weight is "
@@ -231,6 +238,9 @@ def train_setpred(
     config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
     data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
     val = open_heatmaps(val_dir) if val_dir is not None else None
+    if config.cell_size_m is None:
+        spacing = same_spacing_m([Path(data_dir)] + ([Path(val_dir)] if val_dir is not None else []))
+        config = dataclasses.replace(config, cell_size_m=spacing)
     _check_config(config, model_config, data)
     try:
         stage1 = stage1_record(stage1_checkpoint, embed=False)
