@@ -17,6 +17,7 @@ from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas import vectors as VS
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 
@@ -154,3 +155,16 @@ def stage1_heatmaps(work: Path, checkpoint: Path) -> Path:
                            data_dir=str(work), min_prob=MIN_PROB, batch_size=16, device="cpu")  # fmt: skip
     run_heatmaps(config, RunOptions(progress=False))
     return WorkDir(work).heatmaps
+
+
+def poison_first_shard(work: Path) -> str:
+    """Put inf into the agent vectors of the first sample of the first vectors shard (data an older version
+    could write); returns that sample's id."""
+    shard = sorted(WorkDir(work).vectors.glob("part-*.parquet"))[0]
+    table = pq.read_table(shard)
+    vectors = table.column(VS.AGENT_VECTORS).to_pylist()
+    vectors[0][0][0] = float("inf")
+    column = pa.array(vectors, type=VS.ARROW_SCHEMA.field(VS.AGENT_VECTORS).type)
+    index = table.schema.get_field_index(VS.AGENT_VECTORS)
+    pq.write_table(table.set_column(index, VS.AGENT_VECTORS, column), shard)
+    return str(table.column(VS.SAMPLE_ID)[0].as_py())

@@ -47,7 +47,7 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.viz.run import PlotConfig, plot
 from dtnt_pipeline.workdir import WorkDir
 from tests.e2e import make_corpus as corpus
-from tests.support import av1_work_dir, invoke
+from tests.support import av1_work_dir, invoke, poison_first_shard
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -223,24 +223,11 @@ def test_waymo_other_track_at_1e39_is_dropped(waymo_file: Path, tmp_path: Path) 
     assert ("out_of_bounds", False) in [(e["kind"], e["skipped"]) for e in errors]
 
 
-def _poison_first_shard(work: Path) -> str:
-    """Put inf into the agent vectors of the first sample of the first vectors shard (data an older version
-    could write); returns that sample's id."""
-    shard = sorted(WorkDir(work).vectors.glob("part-*.parquet"))[0]
-    table = pq.read_table(shard)
-    vectors = table.column(S.AGENT_VECTORS).to_pylist()
-    vectors[0][0][0] = float("inf")
-    column = pa.array(vectors, type=S.ARROW_SCHEMA.field(S.AGENT_VECTORS).type)
-    index = table.schema.get_field_index(S.AGENT_VECTORS)
-    pq.write_table(table.set_column(index, S.AGENT_VECTORS, column), shard)
-    return str(table.column(S.SAMPLE_ID)[0].as_py())
-
-
 def test_training_stops_at_a_non_finite_loss_and_writes_nothing(av1_work: Path, tmp_path: Path) -> None:
     work = tmp_path / "work"
     for stage in ("vectors", "goals"):
         shutil.copytree(av1_work / stage, work / stage)
-    poisoned = _poison_first_shard(work)
+    poisoned = poison_first_shard(work)
     run = tmp_path / "run"
     with pytest.raises(NonFiniteError, match="training stopped in epoch 1") as caught:
         train_stage1(work, run, Stage1TrainConfig(epochs=2, batch_size=4, device="cpu"), TINY)
@@ -292,6 +279,7 @@ def test_evaluate_refuses_non_finite_predictions(av1_work: Path, tmp_path: Path)
         evaluate(WorkDir(av1_work).vectors, path)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # nor warns about the empty means on its way
 def test_evaluate_never_writes_nan_into_json(av1_work: Path, tmp_path: Path) -> None:
     predictions = _truth_predictions(av1_work, tmp_path / "p.parquet")
     scenarios = read_table(WorkDir(av1_work).vectors, columns=[S.SCENARIO_ID]).column(S.SCENARIO_ID).to_pylist()
@@ -449,10 +437,10 @@ def test_an_unexpected_failure_in_one_record_keeps_the_others(
     path = corpus.waymo_records(waymo_file.parents[1], tmp_path / "three.tfrecord", [None, None, None])
     real = waymo._traffic_controlled_lanes
 
-    def failing(meta: object, columns: object) -> set[int]:
+    def failing(meta: object, columns: object, current: int) -> set[int]:
         if str(meta.scenario_id).endswith("-1"):  # type: ignore[attr-defined]
             raise ZeroDivisionError("injected")
-        return real(meta, columns)  # type: ignore[arg-type]
+        return real(meta, columns, current)  # type: ignore[arg-type]
 
     monkeypatch.setattr(waymo, "_traffic_controlled_lanes", failing)
     items = list(waymo.read_waymo(str(path)))
@@ -483,6 +471,8 @@ def test_evaluate_and_plot_give_one_line_for_bad_files(av1_work: Path, tmp_path:
     _one_line_error(*invoke(["evaluate", *data, "--predictions", str(tmp_path)]), "is a directory")
     good = _truth_predictions(av1_work, tmp_path / "good.parquet")
     _one_line_error(*invoke(["evaluate", *data, "--predictions", str(good), "--truth", str(text)]), str(text))
+    for truth, needle in ((tmp_path, "is a directory"), (tmp_path / "none.parquet", "not found")):
+        _one_line_error(*invoke(["evaluate", *data, "--predictions", str(good), "--truth", str(truth)]), needle)
     table = pq.read_table(good)
     pq.write_table(table.drop_columns([P.PROBABILITIES]), tmp_path / "noprob.parquet")
     _one_line_error(
@@ -643,12 +633,16 @@ def test_hostile_files_get_proper_kinds(av1_dir: Path, av2_dir: Path, tmp_path: 
     table, errors = _av1(inputs, av1_dir, tmp_path / "work")
     assert sorted(table.column(S.SCENARIO_ID).to_pylist()) == list(GOOD)
     assert [(e["kind"], Path(e["path"]).name) for e in errors] == [("bad_encoding", "utf16.csv")]
-    expected = {"bigint": "bad_lane", "nested": "undecodable", "directory": "missing_map", "successors": "bad_lane"}
-    for how, kind in expected.items():
+    # a broken lane drops that lane alone (a warning, the sample is written); a broken archive skips the scenario
+    expected = {"bigint": ("bad_lane", False), "nested": ("undecodable", True), "directory": ("missing_map", True),
+                "successors": ("bad_lane", False)}  # fmt: skip
+    for how, (kind, skipped) in expected.items():
         scenario = corpus.av2_map_archive(av2_dir.parent, tmp_path / how, how)
-        _, errors = _run("argoverse2", scenario, tmp_path / f"work-{how}")
-        assert [e["kind"] for e in errors] == [kind], (how, errors)
+        table, errors = _run("argoverse2", scenario, tmp_path / f"work-{how}")
+        assert [(e["kind"], e["skipped"]) for e in errors] == [(kind, skipped)], (how, errors)
+        assert table.num_rows == (0 if skipped else 1), how
         assert "unexpected" not in errors[0]["reason"]
+    assert "successors must be a list of lane ids, not 5" in errors[0]["reason"]
 
 
 def test_a_second_training_run_on_one_run_directory_is_refused(av1_work: Path, tmp_path: Path) -> None:

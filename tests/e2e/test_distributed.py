@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable
@@ -24,7 +25,8 @@ from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.stage1_trainer import train_stage1
-from tests.support import av1_work_dir, synthetic_work, write_pseudo_labels
+from dtnt_pipeline.workdir import WorkDir
+from tests.support import av1_work_dir, poison_first_shard, synthetic_work, write_pseudo_labels
 
 STAGE1_ARGS = ["--epochs", "2", "--batch-size", "8", "--lr", "3e-3", "--lr-step", "1", "--hidden", "16",
                "--device", "cpu", "--seed", "3"]  # fmt: skip
@@ -160,3 +162,21 @@ def test_a_refusal_on_rank_0_stops_every_rank(tmp_path: Path, av1_dir: Path) -> 
                                      "--device", "cpu"])  # fmt: skip
     assert done.returncode != 0
     assert done.stderr.count("already holds a training run") >= 2  # both ranks say why, neither hangs
+
+
+def test_a_non_finite_loss_on_one_rank_stops_every_rank(tmp_path: Path, av1_dir: Path) -> None:
+    """The poisoned sample is in one rank's share of a batch; gradients are all-reduced before the finite check,
+    so the other rank sees the same non-finite step and both stop with the message, neither waiting for the
+    other (torchrun's timeout would fail the test)."""
+    source = av1_work_dir(tmp_path, av1_dir, "av1_8", limit=8)
+    work = tmp_path / "poisoned"
+    for stage in (WorkDir(source).vectors, WorkDir(source).goals):
+        shutil.copytree(stage, work / stage.name)
+    poisoned = poison_first_shard(work)
+    run = tmp_path / "run"
+    done = torchrun("train-stage1", ["--data", str(work), "--out", str(run), "--epochs", "2", "--batch-size", "4",
+                                     "--hidden", "8", "--device", "cpu", "--seed", "3"])  # fmt: skip
+    assert done.returncode != 0
+    assert done.stderr.count("training stopped in epoch 1") >= 2, done.stderr[-3000:]
+    assert poisoned in done.stderr
+    assert not (run / "model.pt").exists() and not list(run.glob("checkpoints/*.pt"))

@@ -118,7 +118,7 @@ def test_rows_stream_in_row_groups(work: Path) -> None:
     ]
     assert same_table(file.read().replace_schema_metadata(None), table.replace_schema_metadata(None))
     assert file.metadata.metadata[b"k"] == b"v"
-    assert [p.name for p in work.glob(".*")] == []
+    assert [p.name for p in work.glob(".*") if not p.name.endswith(".lock")] == []  # locks: io/lock.py
 
 
 def test_workers_dask_and_split_jobs_write_the_same_shards(raw: Path, work: Path, tmp_path: Path) -> None:

@@ -27,16 +27,18 @@ def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def _write(work: Path, shifts_m: dict[int, float], name: str) -> Path:
-    """One candidate per listed sample: its ground truth shifted sideways by shifts_m[row]; others absent."""
+def _write(work: Path, shifts_m: dict[int, float | None], name: str) -> Path:
+    """One candidate per listed sample: its ground truth shifted sideways by shifts_m[row] (None: a row with no
+    candidate); others absent."""
     gt = load_ground_truth(WorkDir(work).vectors)
     rows = sorted(shifts_m)
     trajectories = []
     for b in rows:
-        local = gt.future_m[b][None] + np.array([0.0, shifts_m[b]])
+        shift = shifts_m[b]
+        local = np.zeros((0, *gt.future_m[b].shape)) if shift is None else gt.future_m[b][None] + np.array([0.0, shift])
         trajectories.append(to_world(local, gt.origin_m[b, 0], gt.origin_m[b, 1], gt.theta_rad[b]))
     table = predictions_table([gt.sample_ids[b] for b in rows], [gt.scenario_ids[b] for b in rows],
-                              ["t"] * len(rows), trajectories, [np.ones(1)] * len(rows),
+                              ["t"] * len(rows), trajectories, [np.ones(len(t)) for t in trajectories],
                               [t[:, -1] for t in trajectories], "test")  # fmt: skip
     path = work / name
     pq.write_table(table, path)
@@ -83,8 +85,13 @@ def test_complete_predictions_agree(work: Path) -> None:
 
 
 def test_empty_prediction_row_is_missing(work: Path) -> None:
-    """A row whose only candidate is NaN counts as missing too, not as evaluated."""
-    path = _write(work, {0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0, 4: float("nan")}, "nan.parquet")
+    """A row with no candidate counts as missing too, not as evaluated; a NaN candidate is refused outright
+    (a diverged model, issue 18), never counted."""
+    nan = _write(work, {0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0, 4: float("nan")}, "nan.parquet")
+    with pytest.raises(StageError, match="non-finite trajectory point"):
+        evaluate(WorkDir(work).vectors, nan, allow_missing=True)
+    path = _write(work, {0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0, 4: None}, "empty.parquet")
+    assert pq.read_table(path).column("probabilities")[4].as_py() == []
     with pytest.raises(StageError, match="1 of 5"):
         evaluate(WorkDir(work).vectors, path)
     report = evaluate(WorkDir(work).vectors, path, allow_missing=True)

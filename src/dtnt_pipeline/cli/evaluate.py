@@ -23,7 +23,7 @@ from dtnt_pipeline.workdir import WorkDir
 @click.option("--predictions", required=True, type=click.Path(path_type=Path), help="predictions.parquet.")
 @click.option(
     "--truth",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=click.Path(path_type=Path),  # checked by read_truth_table: one line, exit 1
     default=None,
     help="truth.parquet from `dtnt synth`: adds expected MR / minFDE over the true future distribution.",
 )

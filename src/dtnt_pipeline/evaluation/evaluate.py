@@ -105,6 +105,13 @@ def _top_k_goals(trajectories: np.ndarray, probs: np.ndarray, k: int) -> np.ndar
     return np.take_along_axis(ends, order[..., None], axis=1)
 
 
+def _finite_mean(values: np.ndarray) -> float:
+    """Mean of the finite entries; NaN (JSON null) when there are none, without numpy's empty-slice warning."""
+    finite = np.asarray(values, dtype=np.float64)
+    finite = finite[np.isfinite(finite)]
+    return float(finite.mean()) if len(finite) else float("nan")
+
+
 def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
     truth = read_truth_table(truth_path)
     index = {sid: i for i, sid in enumerate(truth.column("scenario_id").to_pylist())}
@@ -188,6 +195,6 @@ def evaluate(
         expected = {}
         for k in (6, 1):
             per_e = expected_goal_metrics(_top_k_goals(pred, probs, k), draws, miss_threshold_m=miss_threshold_m)
-            expected[f"k{k}"] = {key: float(np.nanmean(v)) for key, v in per_e.items()}
+            expected[f"k{k}"] = {key: _finite_mean(v) for key, v in per_e.items()}
         report["expected"] = expected
     return json_safe(report)

@@ -206,6 +206,7 @@ def _add_lane(builder: _Builder, graph: dict[str, list[Any]], key: str, segment:
         left = _boundary(segment, "left_lane_boundary")
         right = _boundary(segment, "right_lane_boundary")
         center = _centerline(segment, left, right)
+        links = (_ids(segment.get("successors"), "successors"), _ids(segment.get("predecessors"), "predecessors"))
     except ValueError as exc:
         return str(exc)
     lane_id = str(segment.get("id", key))
@@ -214,14 +215,14 @@ def _add_lane(builder: _Builder, graph: dict[str, list[Any]], key: str, segment:
     index = builder.add(lane_id, PolylineKind.LANE_CENTERLINE, center, inter, ltype, -1)
     builder.add(lane_id, PolylineKind.LANE_BOUNDARY_LEFT, left, inter, ltype, index)
     builder.add(lane_id, PolylineKind.LANE_BOUNDARY_RIGHT, right, inter, ltype, index)
-    _add_graph(graph, segment, lane_id, index)
+    _add_graph(graph, segment, lane_id, index, links)
     return None
 
 
-def _ids(values: Any) -> list[str]:
-    """A list of lane ids as str ([] for None); InputError("bad_lane") for anything but a list."""
+def _ids(values: Any, key: str) -> list[str]:
+    """A list of lane ids as str ([] for None); ValueError (the lane is dropped) for anything but a list."""
     if values is not None and not isinstance(values, list):
-        raise InputError("bad_lane", f"a lane's successors / predecessors are a list of lane ids, not {values!r}")
+        raise ValueError(f"its {key} must be a list of lane ids, not {values!r}")
     return [str(v) for v in (values or [])]
 
 
@@ -230,12 +231,14 @@ def _optional_id(value: Any) -> str | None:
     return None if value is None else str(value)
 
 
-def _add_graph(graph: dict[str, list[Any]], segment: dict[str, Any], lane_id: str, index: int) -> None:
-    """Record the lane's connectivity and marking types."""
+def _add_graph(
+    graph: dict[str, list[Any]], segment: dict[str, Any], lane_id: str, index: int, links: tuple[list[str], list[str]]
+) -> None:
+    """Record the lane's connectivity (links: successor and predecessor ids) and marking types."""
     graph["lane_ids"].append(lane_id)
     graph["centerline_index"].append(index)
-    graph["successors"].append(_ids(segment.get("successors")))
-    graph["predecessors"].append(_ids(segment.get("predecessors")))
+    graph["successors"].append(links[0])
+    graph["predecessors"].append(links[1])
     graph["left_neighbor"].append(_optional_id(segment.get("left_neighbor_id")))
     graph["right_neighbor"].append(_optional_id(segment.get("right_neighbor_id")))
     graph["left_mark_type"].append(segment.get("left_lane_mark_type"))
