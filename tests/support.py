@@ -23,6 +23,7 @@ from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_la
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
 from dtnt_pipeline.schemas import heatmaps as H
+from dtnt_pipeline.schemas import vectors as VS
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
@@ -252,3 +253,16 @@ def heatmap_batch(heatmaps: list[tuple[np.ndarray, np.ndarray]]) -> HeatmapBatch
     ids = [f"s{b}" for b in range(len(heatmaps))]
     return HeatmapBatch(ids, torch.from_numpy(padded_goals), torch.from_numpy(padded_probs),
                         torch.from_numpy(mask), offsets, goals, probs, None)  # fmt: skip
+
+
+def poison_first_shard(work: Path) -> str:
+    """Put inf into the agent vectors of the first sample of the first vectors shard (data an older version
+    could write); returns that sample's id."""
+    shard = sorted(WorkDir(work).vectors.glob("part-*.parquet"))[0]
+    table = pq.read_table(shard)
+    vectors = table.column(VS.AGENT_VECTORS).to_pylist()
+    vectors[0][0][0] = float("inf")
+    column = pa.array(vectors, type=VS.ARROW_SCHEMA.field(VS.AGENT_VECTORS).type)
+    index = table.schema.get_field_index(VS.AGENT_VECTORS)
+    pq.write_table(table.set_column(index, VS.AGENT_VECTORS, column), shard)
+    return str(table.column(VS.SAMPLE_ID)[0].as_py())

@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from dtnt_pipeline.cli import main
 from dtnt_pipeline.dataset.pairs import Stage1Stream, check_dataset, make_loader, open_dataset
+from dtnt_pipeline.dataset.time_base import data_time_base
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.model.inference import load_stage1, read_checkpoint
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
@@ -124,7 +125,8 @@ def test_mismatched_schema_version_is_refused(small_work: Path, tmp_path: Path) 
     meta = {"schema_versions": {"vectors": 1, "goals": 0}, "model_config": {"future_steps": 30}}
     with pytest.raises(StageError, match="trained on goals schema version 0"):
         check_dataset(meta, small_work)
-    good = {**meta, "schema_versions": {"vectors": 1, "goals": 2}, "data_hashes": {"vectors": "x"}}
+    good = {**meta, "schema_versions": {"vectors": 1, "goals": 2}, "data_hashes": {"vectors": "x"},
+            "time_base": data_time_base(WorkDir(small_work).vectors)}  # fmt: skip
     assert check_dataset(good, small_work).future_steps == 30
     with pytest.raises(StageError, match="not the dataset the checkpoint was trained on"):
         check_dataset(good, small_work, same_data=True)

@@ -13,6 +13,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.naming import ERRORS_FILE, MANIFEST_FILE
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.os_errors import os_error_message
 from dtnt_pipeline.io.stage import StageResult
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -130,4 +131,7 @@ def stage_errors() -> Iterator[None]:
         yield
     except StageError as exc:
         click.echo(f"error: {exc}", err=True)
+        raise SystemExit(1) from exc
+    except OSError as exc:  # a full disk, a read-only directory: one line naming the file, not a traceback
+        click.echo(f"error: {os_error_message(exc)}", err=True)
         raise SystemExit(1) from exc

@@ -23,7 +23,7 @@ from dtnt_pipeline.workdir import WorkDir
 @click.option("--predictions", required=True, type=click.Path(path_type=Path), help="predictions.parquet.")
 @click.option(
     "--truth",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=click.Path(path_type=Path),  # checked by read_truth_table: one line, exit 1
     default=None,
     help="truth.parquet from `dtnt synth`: adds expected MR / minFDE over the true future distribution.",
 )
@@ -78,9 +78,9 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
             miss_threshold_m=miss_threshold_m,
             allow_missing=allow_missing,
         )
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(out, report)
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(out, report)
     click.echo(json.dumps(report, indent=2, sort_keys=True))
     if plots_dir is not None:
         from dtnt_pipeline.viz.report import write_report_plots

@@ -19,6 +19,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from dtnt_pipeline.dataset.time_base import check_time_base
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.manifest import manifest_hash, shard_files
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
@@ -99,6 +100,7 @@ def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = Fal
                 f"version {version}: re-run the stages and retrain"
             )
     info = open_dataset(data_dir)
+    check_time_base(meta, Path(data_dir), WorkDir(data_dir).vectors)
     future = int(meta["model_config"]["future_steps"])
     if info.future_steps > future:
         raise StageError(

@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table, shard_files
 from dtnt_pipeline.metrics import (
     RaggedPoints,
@@ -25,6 +26,7 @@ from dtnt_pipeline.metrics import (
 )
 from dtnt_pipeline.metrics.coverage import all_samples_miss_rate, coverage, require_complete
 from dtnt_pipeline.metrics.waymo_section import waymo_section
+from dtnt_pipeline.predict.check_predictions import json_safe, read_predictions_table, read_truth_table
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.workdir import VECTORS
@@ -103,8 +105,15 @@ def _top_k_goals(trajectories: np.ndarray, probs: np.ndarray, k: int) -> np.ndar
     return np.take_along_axis(ends, order[..., None], axis=1)
 
 
+def _finite_mean(values: np.ndarray) -> float:
+    """Mean of the finite entries; NaN (JSON null) when there are none, without numpy's empty-slice warning."""
+    finite = np.asarray(values, dtype=np.float64)
+    finite = finite[np.isfinite(finite)]
+    return float(finite.mean()) if len(finite) else float("nan")
+
+
 def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
-    truth = pq.read_table(truth_path, columns=["scenario_id", "future_endpoints"])
+    truth = read_truth_table(truth_path)
     index = {sid: i for i, sid in enumerate(truth.column("scenario_id").to_pylist())}
     missing = [sid for sid in gt.scenario_ids[rows] if sid not in index]
     if missing:
@@ -117,9 +126,7 @@ def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedP
 
 
 def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    if not Path(path).exists():
-        raise StageError(f"predictions file {path} not found: run `dtnt predict` first")
-    table = pq.read_table(path, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
+    table = read_predictions_table(path, [P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
     index = {sid: i for i, sid in enumerate(gt.sample_ids)}
     ids = table.column(P.SAMPLE_ID).to_pylist()
     unknown = [s for s in ids if s not in index]
@@ -157,6 +164,7 @@ def evaluate(
     Raises StageError when a sample with a future lacks a prediction, unless `allow_missing`.
     """
     gt = load_ground_truth(vectors_dir)
+    check_fingerprint(predictions_path, vectors_dir)
     rows, pred, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
         raise StageError(f"predictions have {pred.shape[2]} steps, the data's future has {gt.future_m.shape[1]}")
@@ -187,6 +195,6 @@ def evaluate(
         expected = {}
         for k in (6, 1):
             per_e = expected_goal_metrics(_top_k_goals(pred, probs, k), draws, miss_threshold_m=miss_threshold_m)
-            expected[f"k{k}"] = {key: float(np.nanmean(v)) for key, v in per_e.items()}
+            expected[f"k{k}"] = {key: _finite_mean(v) for key, v in per_e.items()}
         report["expected"] = expected
-    return report
+    return json_safe(report)

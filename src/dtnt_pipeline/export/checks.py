@@ -15,6 +15,9 @@ with a `StageError` naming the first offenders, an export the leaderboard would 
   1e-6) are normalised, and a warning says how many rows were.
 
 A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/_errors.jsonl``).
+Predictions made from other data than the vectors stage are refused (`io.fingerprint.check_fingerprint`; a
+file without a fingerprint gets a warning on stderr, as in `dtnt evaluate`), and so is, in one line, a
+predictions path that is missing, a directory or not Parquet.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
+from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
@@ -187,8 +191,8 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
     other = sorted(set(samples["dataset"]) - {spec.dataset})
     if other:
         raise StageError(f"--data holds {', '.join(other)} samples; this format takes {spec.dataset} data only")
-    if not Path(predictions_path).exists():
-        raise StageError(f"predictions file {predictions_path} not found: run `dtnt predict` first")
+    # one line for a missing or non-Parquet file; refuses other data's predictions, warns (stderr) without a fingerprint
+    check_fingerprint(Path(predictions_path), Path(vectors_dir))
     table = pq.read_table(predictions_path, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
     rows = _match_rows(samples, table.column(P.SAMPLE_ID).to_pylist())
     _check_split(samples, split)

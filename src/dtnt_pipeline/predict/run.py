@@ -31,17 +31,20 @@ from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
+from dtnt_pipeline.io.fingerprint import with_fingerprint
 from dtnt_pipeline.io.progress import progress_bar
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
+from dtnt_pipeline.predict.check_predictions import check_values
 from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.runtime.device import resolve_device, torch_threads
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.frame import to_world
+from dtnt_pipeline.workdir import VECTORS
 
 META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
 MIN_PROB = 1e-5
@@ -82,8 +85,9 @@ class Predictor:
         """From a set-predictor model.pt or a stage-1 checkpoint; StageError when it is neither."""
         try:
             return cls(load_predictor(checkpoint, device), device, min_prob)
-        except (OSError, ValueError, RuntimeError) as exc:
-            raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
+        except (OSError, ValueError, RuntimeError, KeyError, TypeError, AttributeError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise StageError(f"--checkpoint {checkpoint}: {first}") from exc
 
     def default_k(self) -> int:
         """The set predictor's K, else 6."""
@@ -292,11 +296,14 @@ def predict(
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
     with (
         open_atomic(Path(out_path), "wb") as sink,
-        pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd") as writer,
+        pq.ParquetWriter(
+            sink, with_fingerprint(P.ARROW_SCHEMA, info.hashes[VECTORS.name]), compression="zstd"
+        ) as writer,
         progress_bar(info.num_rows, "predict", "sample", progress, leave=False) as bar,
     ):
         for result in in_shard_order(pool.map(predict_shard, tasks)):
             if result.table.num_rows:
+                check_values(result.table, Path(out_path))
                 writer.write_table(result.table)
             rows, samples = rows + result.table.num_rows, samples + result.samples
             bar.update(result.samples)

@@ -147,9 +147,14 @@ def _load_json(path: Path, scenario_id: str | None) -> dict[str, Any]:
     try:
         with open(path, "rb") as handle:
             data = json.load(handle)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        reason = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
         raise InputError(
-            "undecodable", f"The map archive {path.name} is not valid JSON: {exc}.", scenario_id=scenario_id
+            "undecodable", f"The map archive {path.name} is not valid JSON: {reason}.", scenario_id=scenario_id
+        ) from exc
+    except IsADirectoryError as exc:
+        raise InputError(
+            "missing_map", f"The map archive {path} is a directory, not a JSON file.", scenario_id=scenario_id
         ) from exc
     if not isinstance(data, dict):
         raise InputError(
@@ -178,7 +183,7 @@ def points_xy(points: Any) -> np.ndarray:
     """[{"x", "y", ...}, ...] -> (n, 2) float64 metres; ValueError when a point is malformed or not finite."""
     try:
         xy = np.array([(p["x"], p["y"]) for p in points], dtype=np.float64).reshape(-1, 2)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"malformed point ({exc})") from exc
     if not np.isfinite(xy).all():
         raise ValueError("non-finite coordinate")
@@ -201,6 +206,7 @@ def _add_lane(builder: _Builder, graph: dict[str, list[Any]], key: str, segment:
         left = _boundary(segment, "left_lane_boundary")
         right = _boundary(segment, "right_lane_boundary")
         center = _centerline(segment, left, right)
+        links = (_ids(segment.get("successors"), "successors"), _ids(segment.get("predecessors"), "predecessors"))
     except ValueError as exc:
         return str(exc)
     lane_id = str(segment.get("id", key))
@@ -209,12 +215,14 @@ def _add_lane(builder: _Builder, graph: dict[str, list[Any]], key: str, segment:
     index = builder.add(lane_id, PolylineKind.LANE_CENTERLINE, center, inter, ltype, -1)
     builder.add(lane_id, PolylineKind.LANE_BOUNDARY_LEFT, left, inter, ltype, index)
     builder.add(lane_id, PolylineKind.LANE_BOUNDARY_RIGHT, right, inter, ltype, index)
-    _add_graph(graph, segment, lane_id, index)
+    _add_graph(graph, segment, lane_id, index, links)
     return None
 
 
-def _ids(values: Any) -> list[str]:
-    """A list of lane ids as str ([] for None)."""
+def _ids(values: Any, key: str) -> list[str]:
+    """A list of lane ids as str ([] for None); ValueError (the lane is dropped) for anything but a list."""
+    if values is not None and not isinstance(values, list):
+        raise ValueError(f"its {key} must be a list of lane ids, not {values!r}")
     return [str(v) for v in (values or [])]
 
 
@@ -223,12 +231,14 @@ def _optional_id(value: Any) -> str | None:
     return None if value is None else str(value)
 
 
-def _add_graph(graph: dict[str, list[Any]], segment: dict[str, Any], lane_id: str, index: int) -> None:
-    """Record the lane's connectivity and marking types."""
+def _add_graph(
+    graph: dict[str, list[Any]], segment: dict[str, Any], lane_id: str, index: int, links: tuple[list[str], list[str]]
+) -> None:
+    """Record the lane's connectivity (links: successor and predecessor ids) and marking types."""
     graph["lane_ids"].append(lane_id)
     graph["centerline_index"].append(index)
-    graph["successors"].append(_ids(segment.get("successors")))
-    graph["predecessors"].append(_ids(segment.get("predecessors")))
+    graph["successors"].append(links[0])
+    graph["predecessors"].append(links[1])
     graph["left_neighbor"].append(_optional_id(segment.get("left_neighbor_id")))
     graph["right_neighbor"].append(_optional_id(segment.get("right_neighbor_id")))
     graph["left_mark_type"].append(segment.get("left_lane_mark_type"))

@@ -21,9 +21,11 @@ import torch
 
 from dtnt_pipeline import __version__
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, HeatmapDataset, heatmap_batches, open_heatmaps
+from dtnt_pipeline.dataset.time_base import KEY, time_base_or_none
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import same_spacing_m
 from dtnt_pipeline.hashing import config_dict, file_sha256
+from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.setpred_checkpoint import (
@@ -44,6 +46,7 @@ from dtnt_pipeline.runtime.distributed import (
     reduce_sums,
 )
 from dtnt_pipeline.train.configs import SetpredTrainConfig
+from dtnt_pipeline.train.finite import check_step
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
@@ -140,6 +143,7 @@ def train_step(
     rows = global_sum(ctx, torch.tensor(float(batch.num_samples), device=l_set.device))
     state.optimizer.zero_grad(set_to_none=True)
     ((l_set + l_head) * (ctx.world_size / rows)).backward()
+    check_step(l_set + l_head, state.model, batch.sample_ids, epoch)
     state.optimizer.step()
     parts = torch.stack([l_set + l_head, l_set, l_head]).detach().cpu().tolist()
     known = np.isfinite(targets.label_cost)
@@ -245,8 +249,8 @@ def train_setpred(
     _check_stage1(stage1, data)
     ctx = dist or SINGLE
     device = resolve_device(config.device, ctx)
-    meta = _meta(model_config, config, data, val, stage1)
-    with process_group(ctx, device):
+    meta = {**_meta(model_config, config, data, val, stage1), KEY: time_base_or_none(WorkDir(data_dir).vectors)}
+    with exclusive_if(ctx.is_main, run_dir, "train"), process_group(ctx, device):
         state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)
         start_run(state, run_dir, meta, read_setpred_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
         start_epoch = state.epoch

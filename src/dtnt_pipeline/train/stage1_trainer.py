@@ -12,9 +12,11 @@ from typing import Any
 import torch
 
 from dtnt_pipeline import __version__
+from dtnt_pipeline.dataset import time_base
 from dtnt_pipeline.dataset.pairs import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import config_dict
+from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
@@ -28,6 +30,7 @@ from dtnt_pipeline.runtime.distributed import (
 )
 from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.configs import Stage1TrainConfig
+from dtnt_pipeline.train.finite import check_step
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.workdir import GOALS, VECTORS
@@ -60,6 +63,7 @@ def _meta(
         "val_data_hashes": val.hashes if val else None,
         "data_dir": str(info.data_dir),
         "code_version": __version__,
+        time_base.KEY: time_base.data_time_base(VECTORS.dir(info.data_dir)),
     }
 
 
@@ -69,6 +73,7 @@ def train_epoch(
     device: torch.device,
     bar: Any,
     ctx: DistContext = SINGLE,
+    epoch: int = 0,
 ) -> dict[str, Any]:
     """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion.
 
@@ -84,6 +89,7 @@ def train_epoch(
         batch_means = part_sums / global_sum(ctx, part_counts).clamp_min(1)
         state.optimizer.zero_grad(set_to_none=True)
         (batch_means.sum() * ctx.world_size).backward()
+        check_step(batch_means.sum(), state.model, batch.sample_ids, epoch)
         state.optimizer.step()
         sums += part_sums.detach().cpu().double()
         counts += part_counts.cpu().double()
@@ -132,7 +138,7 @@ def train_stage1(
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
     device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, info, val)
-    with process_group(ctx, device):
+    with exclusive_if(ctx.is_main, run_dir, "train"), process_group(ctx, device):
         state = _new_state(model_config, config, device)
         start_run(state, run_dir, meta, load_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
         stream = Stage1Stream(info.pairs, config.batch_size, info.future_steps, model_config.layout,
@@ -164,7 +170,7 @@ class _EpochRun:
         config, model = self.config, self.state.model
         with epoch_bar(self.total_rows, epoch + 1, config.epochs, self.progress) as bar:
             loader = make_loader(self.stream, config.loader_workers)
-            record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx)}
+            record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx, epoch)}
         if self.val is not None:
             batches = ordered_batches(self.val, config.batch_size, model.config.layout, model.config.future_steps,
                                       config.loader_workers, self.ctx)  # fmt: skip

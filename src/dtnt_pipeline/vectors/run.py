@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -19,8 +20,17 @@ from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
+from dtnt_pipeline.raw.validate import check_scenario
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
+from dtnt_pipeline.vectors.check import check_row
+from dtnt_pipeline.vectors.duplicates import (
+    duplicate_input_record,
+    identical_inputs,
+    refuse_id_clashes,
+    repeated_target_records,
+    unique_targets,
+)
 from dtnt_pipeline.vectors.enums import enum_metadata
 from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS, Run, runs, scenario_units, scenarios_per_shard
 from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, format_horizon_s
@@ -107,11 +117,19 @@ def _warnings(scenario: Scenario) -> list[ErrorRecord]:
 
 
 def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[str, Any]], list[ErrorRecord]]:
+    checked = check_scenario(scenario)
+    scenario = checked.scenario
     rows, errors = [], _warnings(scenario)
-    for target in scenario.target_indices:
+    targets, repeated = unique_targets(scenario)
+    errors.extend(repeated_target_records(scenario, repeated, STAGE_DIR))
+    for target in targets:
         track_id = str(scenario.tracks.track_ids[target])
         try:
-            rows.append(vectorise_sample(scenario, int(target), vcfg))
+            if target in checked.target_errors:
+                raise checked.target_errors[target]
+            row = vectorise_sample(scenario, int(target), vcfg)
+            check_row(row)
+            rows.append(row)
         except InputError as exc:
             sid = sample_id(scenario.dataset, scenario.scenario_id, track_id)
             errors.append(
@@ -130,8 +148,12 @@ def _read_run(config: PreprocessConfig, run: Run, city_maps: dict[str, str]) -> 
     return read_unit(config.format, run.path, city_maps)
 
 
-def _stream_rows(task: ShardTask, output: ShardOutput) -> Iterator[pa.Table]:
-    """One table per scenario (its samples), in unit order; records and input counts go to `output`."""
+def _stream_rows(task: ShardTask, output: ShardOutput, copies: dict[str, str]) -> Iterator[pa.Table]:
+    """One table per scenario (its samples), in unit order; records and input counts go to `output`.
+
+    copies: input file -> the earlier identical file (`duplicates.identical_inputs`); such a file is only
+    recorded, by the shard that holds its first scenario.
+    """
     config: PreprocessConfig = task.config
     city_maps = city_maps_for(config)
     vcfg = vector_config(resolve_window(config))
@@ -143,6 +165,10 @@ def _stream_rows(task: ShardTask, output: ShardOutput) -> Iterator[pa.Table]:
             output.errors.append(error)
 
     for run in runs(task.units):
+        if run.path in copies:
+            if run.start[0] == 0:
+                record(duplicate_input_record(run.path, copies[run.path], STAGE_DIR))
+            continue
         attempted = 0  # scenarios attempted: one per file, one per record of a multi-scenario file
         try:
             for item in _read_run(config, run, city_maps):
@@ -160,12 +186,20 @@ def _stream_rows(task: ShardTask, output: ShardOutput) -> Iterator[pa.Table]:
         output.num_inputs += max(attempted, run.count, 1)
 
 
-def process_shard(task: ShardTask) -> ShardOutput:
+def process_shard(task: ShardTask, copies: dict[str, str] | None = None) -> ShardOutput:
     """Read, normalise and vectorise every input of one shard (top-level, so workers can pickle it); the rows
-    stream into the shard one scenario at a time (`ShardOutput.batches`)."""
+    stream into the shard one scenario at a time (`ShardOutput.batches`).
+
+    copies: input file -> the earlier identical file (`duplicates.identical_inputs`); such a file is only recorded.
+    """
     output = ShardOutput(table=S.ARROW_SCHEMA.empty_table())
-    output.batches = _stream_rows(task, output)
+    output.batches = _stream_rows(task, output, copies or {})
     return output
+
+
+def _with_copies(copies: dict[str, str]) -> Any:
+    """process_shard, told which units are copies of earlier ones (when there are any)."""
+    return functools.partial(process_shard, copies=copies) if copies else process_shard
 
 
 def input_fingerprint(units: list[str]) -> str:
@@ -191,7 +225,7 @@ def run_preprocess(
         schema_version=S.SCHEMA_VERSION,
         out_dir=WorkDir(data_dir).vectors,
         units=units,
-        process=process_shard,
+        process=_with_copies(identical_inputs(files)),
         config=config,
         schema=SHARD_SCHEMA,
         shard_size=config.scenarios_per_shard(),
@@ -199,4 +233,7 @@ def run_preprocess(
         shard_index=options.shard_index,
         num_shards=options.num_shards,
     )
-    return run_stage(run, options)
+    result = run_stage(run, options)
+    if result.complete:
+        refuse_id_clashes(run.out_dir)
+    return result
