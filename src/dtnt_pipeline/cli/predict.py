@@ -8,6 +8,8 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
 
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -27,7 +29,7 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
-@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Worker processes (joblib) for the local executor, one shard at a time each.")  # fmt: skip
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
@@ -79,7 +81,7 @@ def predict(
               help="Comma-separated NMS thresholds of the sweep.")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="auto", show_default=True)
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 def ablation(
     data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float, nms_thresholds_m: str,
     batch_size: int, seed: int, device: str,

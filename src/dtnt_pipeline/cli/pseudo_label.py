@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
 
 
 @click.command("pseudo-label")
@@ -50,10 +51,10 @@ from dtnt_pipeline.io.executor import make_executor
 @click.option("--seed", type=int, default=0, show_default=True, help="Base seed (each sample derives its own).")
 @click.option(
     "--device",
-    type=click.Choice(["auto", "cpu", "cuda"]),
+    type=DEVICE,
     default="auto",
     show_default=True,
-    help="Where stage 1 runs (the optimiser runs on the CPU workers).",
+    help="Where stage 1 runs: " + DEVICE_HELP + " The optimiser runs on the CPU workers.",
 )
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @run_options
@@ -68,21 +69,21 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --time-ms 100 --workers 2
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --max-evals 20000 --seed 0
     """
-    import torch
-
     from dtnt_pipeline.heatmaps.run import HeatmapConfig, file_sha256, heatmaps_stage, threads_per_worker
     from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig
     from dtnt_pipeline.optimize.pseudo_label import pseudo_label as run_pseudo_label
+    from dtnt_pipeline.train.devices import resolve_device
 
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
     budget = time_ms if time_ms is not None or max_evals is not None else 100.0
     pool = make_executor(executor, workers, scheduler)
     with stage_errors():
+        device = str(resolve_device(device))
+        on_gpu = device.startswith("cuda")
         heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
                                  data_dir=os.path.abspath(data_dir), batch_size=batch_size, device=device,
-                                 threads_per_worker=threads_per_worker(workers))  # fmt: skip
-        heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if device == "cuda" else pool,
+                                 threads_per_worker=0 if on_gpu else threads_per_worker(workers))  # fmt: skip
+        # one GPU process (the model is loaded once); the optimiser below uses the --workers CPU processes
+        heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if on_gpu else pool,
                               overwrite=overwrite, shard_index=shard_index, num_shards=num_shards)  # fmt: skip
         report(heat, max_error_rate, noun="heatmaps")
         label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,

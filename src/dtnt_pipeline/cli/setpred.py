@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
 from dtnt_pipeline.cli.train import write_loss_curves
 from dtnt_pipeline.train import LABEL_SOURCES
 
@@ -67,7 +68,7 @@ def describe(record: dict[str, Any]) -> str:
 @click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,
               help="Learning-rate factor applied after every epoch.")  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 def train_setpred_command(

@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -43,7 +44,7 @@ def _describe(record: dict[str, Any]) -> str:
 )
 @click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True)
 @click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even).")
-@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")

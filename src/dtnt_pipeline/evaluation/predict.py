@@ -268,8 +268,9 @@ def predict(
     """Write predictions.parquet for every sample of DATA; returns counts and timings.
 
     executor: where the shards run (default: in this process); threads_per_worker: torch threads in each
-    worker (0: unchanged). StageError on an unusable checkpoint, a dataset it cannot read, a selector it
-    cannot serve or an unwritable output.
+    worker (0: unchanged). On a CUDA device every shard runs in this process, on its one loaded model (one GPU
+    process per GPU, as `dtnt pseudo-label` does), whatever `executor`. StageError on an unusable checkpoint, a
+    dataset it cannot read, a selector it cannot serve or an unwritable output.
     """
     try:
         sha256 = file_sha256(Path(checkpoint))
@@ -280,9 +281,10 @@ def predict(
     predictor = _worker_predictor(source, sha256, config.device, config.min_prob)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
-    tasks = [PredictTask(i, str(v), str(g), source, sha256, config, threads_per_worker)
+    on_gpu = predictor.device.type == "cuda"
+    tasks = [PredictTask(i, str(v), str(g), source, sha256, config, 0 if on_gpu else threads_per_worker)
              for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
-    pool = executor or LocalExecutor(1)
+    pool = LocalExecutor(1) if on_gpu or executor is None else executor
     rows = samples = 0
     start = time.perf_counter()
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)

@@ -91,13 +91,20 @@ def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) 
 
 
 def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
-    """The offline optimiser's set per sample (numpy, one call per sample, seeded by sample id)."""
+    """The offline optimiser's set per sample (numpy, one call per sample, seeded by sample id).
+
+    The heatmaps are copied to the host once per batch (three copies), not once per sample.
+    """
     out = np.zeros((len(heat.sample_ids), selector.k, 2))
+    all_goals = heat.goals.cpu().numpy().astype(np.float64)
+    all_probs = heat.probs.cpu().numpy().astype(np.float64)
+    all_mask = heat.mask.cpu().numpy()
     for b, sid in enumerate(heat.sample_ids):
-        if not bool(heat.mask[b].any()):
+        keep = all_mask[b]
+        if not keep.any():
             continue  # no goal: nothing to optimise (the predictor drops the sample)
         result = optimize_goal_set(
-            *heat.numpy_sample(b), k=selector.k, mr_weight=selector.mr_weight, time_ms=selector.time_ms,
+            all_goals[b][keep], all_probs[b][keep], k=selector.k, mr_weight=selector.mr_weight, time_ms=selector.time_ms,
             max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid),
         )  # fmt: skip
         out[b] = result.goals

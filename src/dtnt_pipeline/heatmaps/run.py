@@ -21,6 +21,7 @@ import numpy as np
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.heatmaps import schema as H
 from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.execution import execution_field
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 
 STAGE_DIR = "heatmaps"
@@ -28,15 +29,16 @@ STAGE_DIR = "heatmaps"
 
 @dataclass(frozen=True)
 class HeatmapConfig:
-    """Settings of the heatmap stage (hashed into the manifest; the checkpoint by content hash)."""
+    """Settings of the heatmap stage (hashed into the manifest; the checkpoint by content hash; device and
+    threads_per_worker are execution-only: not hashed, so a run can resume on another device)."""
 
     checkpoint: str
     checkpoint_sha256: str
     data_dir: str
     min_prob: float = 1e-5
     batch_size: int = 64
-    device: str = "cpu"
-    threads_per_worker: int = 1
+    device: str = execution_field("cpu")
+    threads_per_worker: int = execution_field(1)
 
 
 def file_sha256(path: Path) -> str:

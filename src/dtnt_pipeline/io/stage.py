@@ -37,7 +37,8 @@ from typing import Any
 import pyarrow as pa
 
 from dtnt_pipeline import __version__
-from dtnt_pipeline.config import config_dict, stable_hash
+from dtnt_pipeline.config import stable_hash
+from dtnt_pipeline.io.execution import hashed_config
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.atomic import (
     INCOMPLETE_SUFFIX,
@@ -193,7 +194,7 @@ def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, 
 
 
 def _config_payload(run: StageRun) -> dict[str, Any]:
-    return {"stage": run.stage, "schema_version": run.schema_version, "config": config_dict(run.config)}
+    return {"stage": run.stage, "schema_version": run.schema_version, "config": hashed_config(run.config)}
 
 
 def is_partial(run: StageRun) -> bool:

@@ -28,6 +28,7 @@ import torch
 from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
+from dtnt_pipeline.model.goal_layout import GoalLayout, goal_layout
 from dtnt_pipeline.vectors import schema as vs
 
 VECTOR_COLUMNS = [
@@ -72,23 +73,37 @@ class Stage1Batch:
     future_valid: torch.Tensor
     endpoint: torch.Tensor
     has_future: torch.Tensor
+    goal_layout: GoalLayout | None = None  # host-made chunk layout of the goals (model.goal_layout), if any
 
     @property
     def num_samples(self) -> int:
         """B."""
         return len(self.sample_ids)
 
-    def to(self, device: torch.device | str) -> Stage1Batch:
-        """A copy with every tensor on `device`."""
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> Stage1Batch:
+        """A copy with every tensor (and the goal layout) on `device`; non_blocking: asynchronous copies (from
+        pinned memory, see `pin_memory`)."""
         moved = {
             f.name: (
-                getattr(self, f.name).to(device)
-                if isinstance(getattr(self, f.name), torch.Tensor)
+                getattr(self, f.name).to(device, non_blocking=non_blocking)
+                if isinstance(getattr(self, f.name), torch.Tensor | GoalLayout)
                 else getattr(self, f.name)
             )
             for f in dataclasses.fields(self)
         }
         return Stage1Batch(**moved)
+
+    def pin_memory(self) -> Stage1Batch:
+        """A copy in page-locked host memory (DataLoader(pin_memory=True) calls this in its pinning thread)."""
+        pinned = {
+            f.name: (
+                getattr(self, f.name).pin_memory()
+                if isinstance(getattr(self, f.name), torch.Tensor | GoalLayout)
+                else getattr(self, f.name)
+            )
+            for f in dataclasses.fields(self)
+        }
+        return Stage1Batch(**pinned)
 
 
 def _column(table: pa.Table, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -212,11 +227,18 @@ def _goals(goals: pa.Table, num_agents: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: FeatureLayout) -> Stage1Batch:
+def collate(
+    vectors: pa.Table,
+    goals: pa.Table,
+    future_steps: int,
+    layout: FeatureLayout,
+    goal_chunks: tuple[int, int] | None = None,
+) -> Stage1Batch:
     """A Stage1Batch from a vectors table and the goals table of the same samples in the same row order.
 
-    vectors needs VECTOR_COLUMNS, goals GOAL_COLUMNS. Raises ValueError when the rows do not line up or a
-    future is longer than `future_steps`.
+    vectors needs VECTOR_COLUMNS, goals GOAL_COLUMNS. goal_chunks: (goal_chunk, goal_key_buckets) of the model,
+    to compute the goal layout here with numpy (model/goal_layout.py; no host syncs in the model then). Raises
+    ValueError when the rows do not line up or a future is longer than `future_steps`.
     """
     sample_ids = vectors.column(vs.SAMPLE_ID).to_pylist()
     if sample_ids != goals.column(gs.SAMPLE_ID).to_pylist():
@@ -232,8 +254,12 @@ def collate(vectors: pa.Table, goals: pa.Table, future_steps: int, layout: Featu
         has_future=np.asarray(np.any(valid, axis=1)),
     )
     num_poly = np.diff(arrays["polyline_offsets"])
+    chunks = None
+    if goal_chunks is not None:
+        chunks = goal_layout(np.diff(arrays["goal_offsets"]), num_poly, goal_chunks[0], goal_chunks[1])
     return Stage1Batch(
         sample_ids=sample_ids,
         max_polylines=int(num_poly.max()) if len(num_poly) else 0,
         **{name: _tensor(value) for name, value in arrays.items()},
+        goal_layout=chunks,
     )

@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from dtnt_pipeline.model.context import Context
+from dtnt_pipeline.model.goal_layout import GoalLayout
 from dtnt_pipeline.model.segments import chunk_layout, key_buckets
 
 # Attention weights below this are set to 0 (a relative change far below float32 resolution) so that the
@@ -137,16 +138,23 @@ class GoalScorer(nn.Module):
         goal_sample: torch.Tensor,
         chunk: int,
         buckets: int = 3,
+        layout: GoalLayout | None = None,
     ) -> torch.Tensor:
         """(G,) logits of flat goals (G, 2) metres of samples goal_sample (G,) (sorted); equals `plain`.
 
-        chunk: goals per chunk; buckets: groups of chunks padded to their own key counts (speed only).
+        chunk: goals per chunk; buckets: groups of chunks padded to their own key counts (speed only); layout:
+        the same layout made on the host for these goals (model/goal_layout.py; no host sync), else it is
+        computed here from the device tensors.
         """
         t = self._tables(enc, ctx)
-        pos, chunk_sample = chunk_layout(goal_sample, ctx.polylines.shape[0], chunk)
+        if layout is not None:
+            pos, chunk_sample, groups = layout.position, layout.chunk_sample, layout.groups
+        else:
+            pos, chunk_sample = chunk_layout(goal_sample, ctx.polylines.shape[0], chunk)
+            groups = key_buckets(ctx.mask.sum(1).index_select(0, chunk_sample), buckets)
         xy = goals_m.new_zeros((len(chunk_sample) * chunk, 2)).index_copy(0, pos, goals_m).view(-1, chunk, 2)
         logits = goals_m.new_zeros((len(chunk_sample), chunk))
-        for ids, width in key_buckets(ctx.mask.sum(1).index_select(0, chunk_sample), buckets):
+        for ids, width in groups:
             sample = chunk_sample.index_select(0, ids)
             logits = logits.index_copy(0, ids, self._chunk_logits(enc, t, xy.index_select(0, ids), sample, width))
         return logits.view(-1).index_select(0, pos)

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from dtnt_pipeline.model.batch import Stage1Batch
+from dtnt_pipeline.model.precision import at_least_fp32
 from dtnt_pipeline.model.segments import segment_log_softmax
 from dtnt_pipeline.model.stage1 import Context, Stage1Config, Stage1Model
 
@@ -45,9 +46,10 @@ def load_stage1(path: Path | str, device: torch.device | str = "cpu") -> Stage1M
     """The stage-1 model stored at `path` (model.pt or an epoch checkpoint), on `device`, in eval mode.
 
     The checkpoint's metadata (schema versions, data manifest hashes, configs) is in
-    `read_checkpoint(path)`; check it against a dataset with `train.data.check_dataset`.
+    `read_checkpoint(path)`; check it against a dataset with `train.data.check_dataset`. The file is read onto
+    the CPU and the model moved to `device`.
     """
-    payload = read_checkpoint(path, device)
+    payload = read_checkpoint(path, "cpu")
     model = Stage1Model(config_from_dict(payload["model_config"]))
     model.load_state_dict(payload["state_dict"])
     return model.to(device).eval()
@@ -96,13 +98,28 @@ def heatmap_tensors(
     keep_prob = model.config.lane_keep_prob if keep_prob is None else keep_prob
     with torch.no_grad():
         ctx = ctx if ctx is not None else model.encode(batch)
-        lane_keep = lane_keep_mask(model.lane_logits(ctx), ctx.lane_mask, keep_prob)
+        lane_keep = lane_keep_mask(at_least_fp32(model.lane_logits(ctx)), ctx.lane_mask, keep_prob)
         kept = goal_keep_mask(batch, lane_keep)
         index = torch.nonzero(kept)[:, 0]
         sample = batch.goal_sample.index_select(0, index)
         logits = model.goal_logits(ctx, batch.goals.index_select(0, index), sample)
-        probs_kept = segment_log_softmax(logits, sample, batch.num_samples).exp()
+        probs_kept = segment_log_softmax(at_least_fp32(logits), sample, batch.num_samples).exp()
         probs = torch.zeros(len(kept), dtype=probs_kept.dtype, device=kept.device).index_copy(0, index, probs_kept)
+    return Heatmaps(probs, kept, lane_keep)
+
+
+def heatmaps_from_logits(
+    model: Stage1Model, batch: Stage1Batch, ctx: Context, goal_logits: torch.Tensor, keep_prob: float | None = None
+) -> Heatmaps:
+    """`heatmap_tensors` from the logits (G,) of every goal of the batch, already computed (validation): the
+    softmax runs over each sample's kept goals, without selecting them (no host sync)."""
+    keep_prob = model.config.lane_keep_prob if keep_prob is None else keep_prob
+    with torch.no_grad():
+        lane_keep = lane_keep_mask(at_least_fp32(model.lane_logits(ctx)), ctx.lane_mask, keep_prob)
+        kept = goal_keep_mask(batch, lane_keep)
+        logits = at_least_fp32(goal_logits)
+        logits = torch.where(kept, logits, torch.full_like(logits, float("-inf")))
+        probs = segment_log_softmax(logits, batch.goal_sample, batch.num_samples).exp()
     return Heatmaps(probs, kept, lane_keep)
 
 

@@ -8,6 +8,7 @@ import torch
 from torch.nn import functional as fn
 
 from dtnt_pipeline.model.batch import Stage1Batch
+from dtnt_pipeline.model.precision import at_least_fp32
 from dtnt_pipeline.model.segments import segment_log_softmax
 from dtnt_pipeline.model.stage1 import Stage1Output
 
@@ -33,23 +34,23 @@ class LossParts:
 
 def lane_nll(lane_logits: torch.Tensor, lane_label_slot: torch.Tensor) -> torch.Tensor:
     """(B,) -log p(true lane) from lane_logits (B, P); 0 where the label is -1."""
-    log_p = torch.log_softmax(lane_logits, dim=1)
+    log_p = torch.log_softmax(at_least_fp32(lane_logits), dim=1)  # fp32 under mixed precision
     picked = log_p.gather(1, lane_label_slot.clamp_min(0)[:, None])[:, 0]
     return -picked * (lane_label_slot >= 0)
 
 
 def goal_nll(goal_logits: torch.Tensor, batch: Stage1Batch) -> torch.Tensor:
     """(B,) -log p(true goal) under the softmax over each sample's goals; 0 where the label is -1."""
-    log_p = segment_log_softmax(goal_logits, batch.goal_sample, batch.num_samples)
+    log_p = segment_log_softmax(at_least_fp32(goal_logits), batch.goal_sample, batch.num_samples)
     has = (batch.goal_label >= 0) & (batch.goal_offsets.diff() > 0)
     flat = (batch.goal_offsets[:-1] + batch.goal_label.clamp_min(0)).clamp_max(max(len(goal_logits) - 1, 0))
-    picked = log_p[flat] if len(goal_logits) else goal_logits.new_zeros(batch.num_samples)
+    picked = log_p[flat] if len(goal_logits) else log_p.new_zeros(batch.num_samples)
     return torch.where(has, -picked, torch.zeros_like(picked))
 
 
 def completion_error(trajectory: torch.Tensor, batch: Stage1Batch) -> torch.Tensor:
     """(B,) mean over valid steps of the smooth-L1 (beta 1 m) error summed over x and y; 0 with no future."""
-    per_step = fn.smooth_l1_loss(trajectory, batch.future, reduction="none", beta=1.0).sum(-1)
+    per_step = fn.smooth_l1_loss(at_least_fp32(trajectory), batch.future, reduction="none", beta=1.0).sum(-1)
     valid = batch.future_valid.to(per_step.dtype)
     return (per_step * valid).sum(1) / valid.sum(1).clamp_min(1)
 
@@ -62,7 +63,7 @@ def stage1_loss_terms(output: Stage1Output, batch: Stage1Batch) -> tuple[torch.T
 
     A loss part's mean is its sum over its count; data-parallel training divides by counts summed over ranks.
     """
-    dtype = output.trajectory.dtype
+    dtype = torch.promote_types(output.trajectory.dtype, torch.float32)  # fp32 sums under mixed precision
     masks = torch.stack([(batch.lane_label_slot >= 0).to(dtype), (batch.goal_label >= 0).to(dtype),
                          batch.has_future.to(dtype)])  # fmt: skip
     values = torch.stack([lane_nll(output.lane_logits, batch.lane_label_slot), goal_nll(output.goal_logits, batch),

@@ -82,13 +82,13 @@ def load_predictor(path: Path | str, device: torch.device | str = "cpu") -> Load
     """Load a set-predictor model.pt (stage 1 from its embedded payload) or a plain stage-1 checkpoint.
 
     ValueError when the file is neither, or a set-predictor checkpoint without an embedded stage 1 (an epoch
-    checkpoint: use RUN_DIR/model.pt).
+    checkpoint: use RUN_DIR/model.pt). The file is read onto the CPU and the models are moved to `device`.
     """
-    payload = load_payload(path, device)
+    payload = load_payload(path, "cpu")
     if isinstance(payload, dict) and payload.get("format") == CHECKPOINT_FORMAT:
-        meta = read_checkpoint(path, device)
+        meta = read_checkpoint(path, "cpu")
         return LoadedPredictor(stage1_from_payload(meta, device), meta, None, None)
-    meta = read_setpred_checkpoint(path, device)
+    meta = read_setpred_checkpoint(path, "cpu")
     stage1 = meta.get("stage1", {}).get("payload")
     if stage1 is None:
         raise ValueError(f"{path} does not embed its stage-1 model (an epoch checkpoint?): use RUN_DIR/model.pt")

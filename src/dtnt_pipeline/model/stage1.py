@@ -19,10 +19,11 @@ from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.features import FeatureLayout
 from dtnt_pipeline.model.goal import GoalEncoder, GoalScorer
+from dtnt_pipeline.model.goal_layout import GoalLayout
+from dtnt_pipeline.model.precision import MASKED_LOGIT, masked_logit
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.vectornet import VectorNet, mlp_block
 
-MASKED_LOGIT = -1e9
 
 __all__ = ["MASKED_LOGIT", "Context", "Stage1Config", "Stage1Model", "Stage1Output"]
 
@@ -63,6 +64,11 @@ class Stage1Config:
     def layout(self) -> FeatureLayout:
         """The vector feature layout these settings imply."""
         return FeatureLayout(self.coord_scale_m, self.index_scale, self.lane_type_classes)
+
+    @property
+    def goal_chunks(self) -> tuple[int, int]:
+        """(goal_chunk, goal_key_buckets): what collate needs to make a batch's goal layout on the host."""
+        return self.goal_chunk, self.goal_key_buckets
 
 
 @dataclass
@@ -108,15 +114,21 @@ class Stage1Model(nn.Module):
         return Context(polylines, mask, lanes, polylines[:, 0])
 
     def lane_logits(self, ctx: Context) -> torch.Tensor:
-        """(B, P) lane logits, MASKED_LOGIT where the slot is not a lane centerline."""
+        """(B, P) lane logits, MASKED_LOGIT (fp32; precision.masked_logit of lower precisions) off the lanes."""
         target = ctx.target[:, None].expand_as(ctx.polylines)
         logits = self.lane_head(torch.cat([ctx.polylines, target], dim=-1))[..., 0]
-        return logits.masked_fill(~ctx.lane_mask, MASKED_LOGIT)
+        return logits.masked_fill(~ctx.lane_mask, masked_logit(logits.dtype))
 
-    def goal_logits(self, ctx: Context, goals_m: torch.Tensor, goal_sample: torch.Tensor) -> torch.Tensor:
-        """(G,) logits of flat goals (G, 2) metres owned by samples goal_sample (G,) (sorted)."""
+    def goal_logits(
+        self, ctx: Context, goals_m: torch.Tensor, goal_sample: torch.Tensor, layout: GoalLayout | None = None
+    ) -> torch.Tensor:
+        """(G,) logits of flat goals (G, 2) metres owned by samples goal_sample (G,) (sorted); layout: their
+        host-made chunk layout (used when it matches this model's goal_chunk and goal_key_buckets)."""
+        config = self.config
+        if layout is not None and not layout.matches(config.goal_chunk, config.goal_key_buckets):
+            layout = None
         return self.goal_scorer.folded(
-            self.goal_encoder, ctx, goals_m, goal_sample, self.config.goal_chunk, self.config.goal_key_buckets
+            self.goal_encoder, ctx, goals_m, goal_sample, config.goal_chunk, config.goal_key_buckets, layout
         )
 
     def goal_logits_plain(self, ctx: Context, goals_m: torch.Tensor) -> torch.Tensor:
@@ -133,7 +145,7 @@ class Stage1Model(nn.Module):
     def heads(self, ctx: Context, batch: Stage1Batch) -> Stage1Output:
         """Lane logits, logits of every goal, and the completion from the true endpoint (teacher forcing)."""
         trajectory = self.complete(ctx, batch.endpoint[:, None])[:, 0]
-        goal_logits = self.goal_logits(ctx, batch.goals, batch.goal_sample)
+        goal_logits = self.goal_logits(ctx, batch.goals, batch.goal_sample, batch.goal_layout)
         return Stage1Output(self.lane_logits(ctx), goal_logits, trajectory)
 
     def forward(self, batch: Stage1Batch) -> Stage1Output:

@@ -136,16 +136,18 @@ class Stage1Stream(IterableDataset):
         shuffle: bool = True,
         buffer_rows: int = 1024,
         dist: DistContext = SINGLE,
+        goal_chunks: tuple[int, int] | None = None,
     ) -> None:
         """Batches of `batch_size` rows (global batches; this rank's slice of each when `dist` has several ranks).
 
         With `shuffle` (training) a global batch smaller than the number of ranks is dropped so every rank takes
         the same number of steps; without it (evaluation) every sample is yielded once over all ranks.
+        goal_chunks: the model's (goal_chunk, goal_key_buckets), to collate each batch with its goal layout.
         """
         super().__init__()
         self.pairs, self.batch_size, self.future_steps = pairs, batch_size, future_steps
         self.layout, self.seed, self.shuffle, self.buffer_rows = layout, seed, shuffle, buffer_rows
-        self.dist = dist
+        self.dist, self.goal_chunks = dist, goal_chunks
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -166,7 +168,7 @@ class Stage1Stream(IterableDataset):
         tables = (read_pair(v, g) for v, g in self._my_pairs(shard_rng))
         batches = buffered_batches(tables, self.batch_size, self.buffer_rows, row_rng if self.shuffle else None)
         for vectors, goals in rank_slices(batches, self.dist, training=self.shuffle):
-            yield collate(vectors, goals, self.future_steps, self.layout)
+            yield collate(vectors, goals, self.future_steps, self.layout, self.goal_chunks)
 
 
 def _merge(held: list[tuple[pa.Table, pa.Table]]) -> tuple[pa.Table, pa.Table]:
@@ -213,8 +215,9 @@ def _identity(batch: Any) -> Any:
     return batch
 
 
-def make_loader(stream: Stage1Stream, workers: int = 0) -> DataLoader:
-    """A DataLoader over `stream` with `workers` processes (0: in the calling process)."""
+def make_loader(stream: Stage1Stream, workers: int = 0, pin_memory: bool = False) -> DataLoader:
+    """A DataLoader over `stream` with `workers` processes (0: in the calling process); pin_memory: batches in
+    page-locked memory (for non-blocking copies to a GPU)."""
     return DataLoader(
         stream,
         batch_size=None,
@@ -222,6 +225,7 @@ def make_loader(stream: Stage1Stream, workers: int = 0) -> DataLoader:
         collate_fn=_identity,
         persistent_workers=False,
         prefetch_factor=2 if workers else None,
+        pin_memory=pin_memory,
     )
 
 
@@ -232,13 +236,16 @@ def ordered_batches(
     future_steps: int,
     workers: int = 0,
     dist: DistContext = SINGLE,
+    goal_chunks: tuple[int, int] | None = None,
+    pin_memory: bool = False,
 ) -> DataLoader:
     """Every sample once (for validation, pseudo-labels and prediction; over all ranks of `dist`).
 
     In shard and row order with 0 workers; batches of different workers interleave otherwise (use the batches'
-    sample_ids).
+    sample_ids). goal_chunks, pin_memory: see Stage1Stream and make_loader.
     """
     stream = Stage1Stream(
-        info.pairs, batch_size, future_steps, layout, shuffle=False, buffer_rows=batch_size, dist=dist
-    )
-    return make_loader(stream, workers)
+        info.pairs, batch_size, future_steps, layout, shuffle=False, buffer_rows=batch_size, dist=dist,
+        goal_chunks=goal_chunks,
+    )  # fmt: skip
+    return make_loader(stream, workers, pin_memory)

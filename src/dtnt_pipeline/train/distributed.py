@@ -72,24 +72,30 @@ def from_environment(environ: Mapping[str, str] | None = None) -> DistContext:
 
 
 def rank_device(device: torch.device, ctx: DistContext) -> torch.device:
-    """The device this rank trains on: cuda:LOCAL_RANK when training on CUDA with several ranks."""
-    if ctx.enabled and device.type == "cuda" and device.index is None:
-        return torch.device("cuda", ctx.local_rank)
-    return device
+    """The device this rank trains on: cuda:LOCAL_RANK when training on CUDA with several ranks.
+
+    StageError for an explicit cuda:N with several ranks or a LOCAL_RANK past the GPU count (train/devices.py).
+    """
+    if not ctx.enabled or device.type != "cuda":
+        return device
+    from dtnt_pipeline.train.devices import resolve_device
+
+    return resolve_device(str(device), distributed=True, local_rank=ctx.local_rank)
 
 
 @contextmanager
 def process_group(ctx: DistContext, device: torch.device) -> Iterator[None]:
     """Join the process group of `ctx` for the duration (gloo on CPU, nccl on CUDA); nothing for one process.
 
-    Needs torchrun's MASTER_ADDR / MASTER_PORT; a group that is already initialised is used and left alone.
+    Needs torchrun's MASTER_ADDR / MASTER_PORT; a group that is already initialised is used and left alone (this
+    rank's CUDA device is made current either way, so its collectives do not all go to cuda:0).
     """
+    if ctx.enabled and device.type == "cuda":
+        torch.cuda.set_device(device)
     if not ctx.enabled or dist.is_initialized():
         yield
         return
     backend = "nccl" if device.type == "cuda" else "gloo"
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
     try:
         dist.init_process_group(backend=backend, rank=ctx.rank, world_size=ctx.world_size)
     except (RuntimeError, ValueError) as exc:

@@ -25,15 +25,16 @@ from dtnt_pipeline.train.checkpoint import (
     latest_checkpoint,
     save_checkpoint,
 )
-from dtnt_pipeline.train.distributed import SINGLE, DistContext, barrier, broadcast, on_main, rank_device, wrap
+from dtnt_pipeline.train import devices
+from dtnt_pipeline.train.distributed import SINGLE, DistContext, barrier, broadcast, on_main, wrap
 from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 
 # Payload sections compared on resume; a training-config key listed in `resumable` may differ.
 RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "model_config"),
                  ("training data", "data_hashes"))  # fmt: skip
 # Settings that may change when a run is resumed. The batch order depends on the seed, the epoch and the
-# number of loader workers, so the workers must stay; another device changes only float rounding.
-RESUMABLE_SETTINGS = ("epochs", "device")
+# number of loader workers, so the workers must stay; another device or precision changes only float rounding.
+RESUMABLE_SETTINGS = ("epochs", "device", "precision")
 
 
 ModelT = TypeVar("ModelT", bound=torch.nn.Module)
@@ -75,6 +76,11 @@ class LoopState(Generic[ModelT]):
         }
 
 
+def state_part(payload: dict[str, Any]) -> dict[str, Any]:
+    """The `LoopState.payload()` keys of a checkpoint payload (what other ranks need to resume)."""
+    return {k: payload[k] for k in ("state_dict", "optimizer", "scheduler", "epoch")}
+
+
 def new_state(model: ModelT, lr: float, lr_step: int, lr_decay: float) -> LoopState[ModelT]:
     """Adam (fused kernel) at `lr`, multiplied by `lr_decay` every `lr_step` epochs."""
     optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
@@ -83,15 +89,9 @@ def new_state(model: ModelT, lr: float, lr_step: int, lr_decay: float) -> LoopSt
 
 
 def resolve_device(name: str, ctx: DistContext = SINGLE) -> torch.device:
-    """`auto` -> cuda when available, else cpu; otherwise the named device (StageError if cuda is missing).
-
-    With several ranks in `ctx`, a plain `cuda` becomes this rank's cuda:LOCAL_RANK.
-    """
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise StageError("--device cuda was asked for but no CUDA device is available")
-    return rank_device(torch.device(name), ctx)
+    """`auto` -> cuda when available, else cpu; otherwise the named device (train/devices.py: StageError when
+    CUDA is missing or the index is unusable). With several ranks in `ctx`, `cuda` becomes cuda:LOCAL_RANK."""
+    return devices.resolve_device(name, distributed=ctx.enabled, local_rank=ctx.local_rank)
 
 
 def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
@@ -122,16 +122,19 @@ def restore(
     read: Callable[[Path, torch.device], dict[str, Any]],
     device: torch.device,
     resumable: Sequence[str],
-) -> None:
-    """Load the last epoch checkpoint of `run_dir` into `state` (nothing when there is none).
+) -> dict[str, Any] | None:
+    """Load the last epoch checkpoint of `run_dir` into `state` (nothing when there is none); returns its payload,
+    read onto the CPU (load_state_dict moves it to the model's and Adam's device), or None.
 
     StageError when its settings or data (RESUME_CHECKS sections of `meta`) differ, except the training
-    settings named in `resumable`.
+    settings named in `resumable`. `device` is not used for reading: a payload on the CPU can be shared with other
+    ranks, whose GPUs differ.
     """
+    del device
     path = latest_checkpoint(run_dir)
     if path is None:
-        return
-    saved = read(path, device)
+        return None
+    saved = read(path, torch.device("cpu"))
     for name, key in RESUME_CHECKS:
         a, b = saved.get(key), meta.get(key)
         if key == "train_config":
@@ -140,6 +143,7 @@ def restore(
         if a != b:
             raise StageError(f"cannot resume {run_dir}: its {name} differ ({a} vs {b})")
     state.load(saved)
+    return saved
 
 
 def start_run(
@@ -158,15 +162,18 @@ def start_run(
     parallelism (a fresh model needs no broadcast: DistributedDataParallel starts every rank from rank 0's weights
     and a fresh Adam state is the same everywhere)."""
 
-    def prepare_and_restore() -> None:
+    def prepare_and_restore() -> dict[str, Any] | None:
         prepare_run_dir(run_dir, resume, overwrite)
-        if resume:
-            restore(state, run_dir, meta, read, device, RESUMABLE_SETTINGS)
+        if not resume:
+            return None
+        saved = restore(state, run_dir, meta, read, device, RESUMABLE_SETTINGS)
+        return None if saved is None else devices.payload_to_cpu(state_part(saved))
 
-    on_main(ctx, prepare_and_restore)
+    restored = on_main(ctx, prepare_and_restore)
     if ctx.enabled and resume:
-        payload = broadcast(ctx, state.payload() if ctx.is_main else None)
-        if not ctx.is_main:
+        # a CPU payload: every rank unpickles it on the CPU and load_state_dict moves it to its own device
+        payload = broadcast(ctx, restored if ctx.is_main else None)
+        if payload is not None and not ctx.is_main:
             state.load(payload)
     replica = wrap(state.model, ctx, device)
     state.replica = None if replica is state.model else replica

@@ -17,6 +17,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals import schema as gs
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
+from dtnt_pipeline.model.precision import autocast, backward_step, grad_scaler, parse_precision
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
@@ -27,14 +28,17 @@ from dtnt_pipeline.train.distributed import (
     process_group,
     reduce_max,
 )
+from dtnt_pipeline.train.devices import pin_batches
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
+from dtnt_pipeline.train.progress_line import LossLine
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.vectors import schema as vs
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation settings (paper: batch 64, 16 epochs, lr 1e-3 decayed x0.3 every 5 epochs)."""
+    """Optimisation settings (paper: batch 64, 16 epochs, lr 1e-3 decayed x0.3 every 5 epochs); precision:
+    fp32, bf16 or fp16 forward passes (model/precision.py)."""
 
     epochs: int = 16
     batch_size: int = 64
@@ -45,6 +49,7 @@ class TrainConfig:
     device: str = "auto"
     loader_workers: int = 0
     shuffle_buffer: int = 1024
+    precision: str = "fp32"
 
 
 @dataclass(frozen=True)
@@ -83,31 +88,34 @@ def train_epoch(
     device: torch.device,
     bar: Any,
     ctx: DistContext = SINGLE,
+    precision: str = "fp32",
 ) -> dict[str, Any]:
-    """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion.
+    """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion (forward in `precision`).
 
     Each part is a mean over the global batch's samples that carry its label (counts summed over the ranks of
-    `ctx`). Returns the epoch's loss parts (sums over counts, all ranks), samples and samples/s.
+    `ctx`). The sums stay on `device` and are read once at the end (no host sync per step; the bar's loss is
+    read at most once a second, and only when the bar is shown). Returns the epoch's loss parts (sums over
+    counts, all ranks), samples and samples/s.
     """
     state.model.train()
-    sums, counts = torch.zeros(len(LOSS_PARTS), dtype=torch.float64), torch.zeros(len(LOSS_PARTS), dtype=torch.float64)
+    parts = len(LOSS_PARTS)
+    totals = torch.zeros(2 * parts, dtype=torch.float64, device=device)
+    scaler, line = grad_scaler(device, precision), LossLine(bar)
     samples, start = 0, time.perf_counter()
     for batch in batches:
-        batch = batch.to(device)
-        part_sums, part_counts = stage1_loss_terms(state.trainer(batch), batch)
+        batch = batch.to(device, non_blocking=True)
+        with autocast(device, precision):
+            output = state.trainer(batch)
+        part_sums, part_counts = stage1_loss_terms(output, batch)
         batch_means = part_sums / global_sum(ctx, part_counts).clamp_min(1)
-        state.optimizer.zero_grad(set_to_none=True)
-        (batch_means.sum() * ctx.world_size).backward()
-        state.optimizer.step()
-        sums += part_sums.detach().cpu().double()
-        counts += part_counts.cpu().double()
+        backward_step(batch_means.sum() * ctx.world_size, state.optimizer, scaler)
+        totals += torch.cat([part_sums.detach(), part_counts]).double()
         samples += batch.num_samples
         bar.update(batch.num_samples * ctx.world_size)
-        bar.set_postfix(loss=f"{float(batch_means.detach().sum()) * ctx.world_size:.3f}", refresh=False)
+        line.update(batch_means.sum(), ctx.world_size)
     elapsed = reduce_max(ctx, time.perf_counter() - start)
-    totals = global_sum(ctx, torch.cat([sums, counts, torch.tensor([float(samples)], dtype=torch.float64)]))
-    parts = len(LOSS_PARTS)
-    means = dict(zip(LOSS_PARTS, (totals[:parts] / totals[parts : 2 * parts].clamp_min(1)).tolist(), strict=True))
+    totals = global_sum(ctx, torch.cat([totals, totals.new_tensor([float(samples)])])).tolist()
+    means = {k: totals[i] / max(totals[parts + i], 1.0) for i, k in enumerate(LOSS_PARTS)}
     total = int(totals[-1])
     return {"loss": sum(means.values()), **means, "samples": total,
             "samples_per_s": total / elapsed if elapsed > 0 else 0.0}  # fmt: skip
@@ -144,13 +152,15 @@ def train_stage1(
     if val is not None and val.future_steps not in (0, info.future_steps):
         raise StageError(f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}")
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
+    parse_precision(config.precision)
     device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, info, val)
     with process_group(ctx, device):
         state = _new_state(model_config, config, device)
         start_run(state, run_dir, meta, load_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
         stream = Stage1Stream(info.pairs, config.batch_size, info.future_steps, model_config.layout,
-                              seed=config.seed, buffer_rows=config.shuffle_buffer, dist=ctx)  # fmt: skip
+                              seed=config.seed, buffer_rows=config.shuffle_buffer, dist=ctx,
+                              goal_chunks=model_config.goal_chunks)  # fmt: skip
         start_epoch = state.epoch
         epoch_run = _EpochRun(state, stream, config, device, val, progress if ctx.is_main else False,
                               info.num_rows, ctx)  # fmt: skip
@@ -177,10 +187,13 @@ class _EpochRun:
         self.stream.set_epoch(epoch)
         config, model = self.config, self.state.model
         with epoch_bar(self.total_rows, epoch + 1, config.epochs, self.progress) as bar:
-            loader = make_loader(self.stream, config.loader_workers)
-            record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx)}
+            loader = make_loader(self.stream, config.loader_workers, pin_batches(self.device))
+            record: dict[str, Any] = {
+                "train": train_epoch(self.state, loader, self.device, bar, self.ctx, config.precision)
+            }
         if self.val is not None:
             batches = ordered_batches(self.val, config.batch_size, model.config.layout, model.config.future_steps,
-                                      config.loader_workers, self.ctx)  # fmt: skip
-            record["val"] = evaluate(model, batches, self.device, self.ctx)
+                                      config.loader_workers, self.ctx, model.config.goal_chunks,
+                                      pin_batches(self.device))  # fmt: skip
+            record["val"] = evaluate(model, batches, self.device, self.ctx, config.precision)
         return record
