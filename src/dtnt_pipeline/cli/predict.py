@@ -51,9 +51,10 @@ def predict(
     from dtnt_pipeline.evaluation.selectors import Selector
     from dtnt_pipeline.heatmaps.run import threads_per_worker
     from dtnt_pipeline.io.executor import make_executor
-    from dtnt_pipeline.train.loop import resolve_device
+    from dtnt_pipeline.train.devices import resolve_device
 
     with stage_errors():
+        device = str(resolve_device(device))  # a clear error before any work when CUDA is asked for but absent
         if k is None:
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
         choice = Selector(selector, k=k, mr_weight=mr_weight, time_ms=time_ms, seed=seed,

@@ -108,21 +108,6 @@ def heatmap_tensors(
     return Heatmaps(probs, kept, lane_keep)
 
 
-def heatmaps_from_logits(
-    model: Stage1Model, batch: Stage1Batch, ctx: Context, goal_logits: torch.Tensor, keep_prob: float | None = None
-) -> Heatmaps:
-    """`heatmap_tensors` from the logits (G,) of every goal of the batch, already computed (validation): the
-    softmax runs over each sample's kept goals, without selecting them (no host sync)."""
-    keep_prob = model.config.lane_keep_prob if keep_prob is None else keep_prob
-    with torch.no_grad():
-        lane_keep = lane_keep_mask(at_least_fp32(model.lane_logits(ctx)), ctx.lane_mask, keep_prob)
-        kept = goal_keep_mask(batch, lane_keep)
-        logits = at_least_fp32(goal_logits)
-        logits = torch.where(kept, logits, torch.full_like(logits, float("-inf")))
-        probs = segment_log_softmax(logits, batch.goal_sample, batch.num_samples).exp()
-    return Heatmaps(probs, kept, lane_keep)
-
-
 def predict_heatmaps(
     model: Stage1Model, batch: Stage1Batch, keep_prob: float | None = None
 ) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -248,6 +248,8 @@ def train_setpred(
     unusable data, a stage-1 checkpoint that is not one, or a run directory that does not match.
     """
     config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
+    ctx = dist or SINGLE
+    device = resolve_device(config.device, ctx)
     data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
     val = open_heatmaps(val_dir) if val_dir is not None else None
     _check_config(config, model_config, data)
@@ -256,8 +258,6 @@ def train_setpred(
     except (OSError, ValueError) as exc:
         raise StageError(f"--checkpoint: {exc}") from exc
     _check_stage1(stage1, data)
-    ctx = dist or SINGLE
-    device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, data, val, stage1)
     with process_group(ctx, device):
         state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)

@@ -145,6 +145,8 @@ def train_stage1(
     model_config = model_config or Stage1Config()
     ctx = dist or SINGLE
     run_dir = Path(run_dir)
+    parse_precision(config.precision)
+    device = resolve_device(config.device, ctx)
     info = open_dataset(data_dir)
     val = open_dataset(val_dir) if val_dir is not None else None
     if info.future_steps == 0:
@@ -152,8 +154,6 @@ def train_stage1(
     if val is not None and val.future_steps not in (0, info.future_steps):
         raise StageError(f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}")
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
-    parse_precision(config.precision)
-    device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, info, val)
     with process_group(ctx, device):
         state = _new_state(model_config, config, device)

@@ -7,7 +7,7 @@ from collections.abc import Iterable
 import torch
 
 from dtnt_pipeline.model.batch import Stage1Batch
-from dtnt_pipeline.model.inference import heatmaps_from_logits
+from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.loss import goal_nll, stage1_loss_terms
 from dtnt_pipeline.model.precision import autocast
 from dtnt_pipeline.model.segments import segment_argmax
@@ -19,12 +19,12 @@ TOTALS = ("loss_sum", "lane_sum", "goal_sum", "completion_sum", "goal_nll_sum", 
 
 
 def batch_metrics(model: Stage1Model, batch: Stage1Batch, precision: str = "fp32") -> dict[str, torch.Tensor]:
-    """Per-batch sums (0-dim tensors on the batch's device; no host sync): loss parts x samples, goal NLL, top-1
-    goal FDE (m), GT goals surviving lane filtering.
+    """Per-batch sums (0-dim tensors on the batch's device): loss parts x samples, goal NLL, top-1 goal FDE (m),
+    GT goals surviving lane filtering.
 
     Goal NLL uses the softmax over all goals (the training objective); top-1 and survival use the
-    lane-filtered heatmap of inference (made from the same goal logits). Counts: "samples", "labelled" (has a
-    goal label), "with_future".
+    lane-filtered heatmap of inference (whose selection of the kept goals syncs with the host once per batch).
+    Counts: "samples", "labelled" (has a goal label), "with_future".
     """
     with autocast(batch.goals.device, precision):
         ctx = model.encode(batch)
@@ -32,7 +32,7 @@ def batch_metrics(model: Stage1Model, batch: Stage1Batch, precision: str = "fp32
     part_sums, part_counts = stage1_loss_terms(out, batch)
     n = float(batch.num_samples)
     means = part_sums / part_counts.clamp_min(1)
-    heat = heatmaps_from_logits(model, batch, ctx, out.goal_logits)
+    heat = heatmap_tensors(model, batch, ctx)
     labelled = (batch.goal_label >= 0) & (batch.goal_offsets.diff() > 0)
     nll = goal_nll(out.goal_logits, batch)
     best = segment_argmax(heat.probs, batch.goal_sample, batch.num_samples)
