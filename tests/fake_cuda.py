@@ -162,10 +162,15 @@ class FakeCuda(TorchFunctionMode):
         return out
 
     def _count_sync(self, name: str, args: Any, kwargs: dict[str, Any]) -> None:
-        if name in _SYNC_METHODS or name in _SIZE_FROM_DATA:
-            self.syncs[name] += 1
-        elif name == "repeat_interleave" and isinstance(args[1] if len(args) > 1 else kwargs.get("repeats"),
-                                                           torch.Tensor) and kwargs.get("output_size") is None:
+        if (
+            name in _SYNC_METHODS
+            or name in _SIZE_FROM_DATA
+            or (
+                name == "repeat_interleave"
+                and isinstance(args[1] if len(args) > 1 else kwargs.get("repeats"), torch.Tensor)
+                and kwargs.get("output_size") is None
+            )
+        ):
             self.syncs[name] += 1
         elif name == "__getitem__" and any(
             isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in tree_flatten(args[1])[0]

@@ -145,7 +145,7 @@ def test_stage1_training_steps_run_on_the_device_without_a_host_sync_per_step(wo
     batches = _batches(work, 3)
     (cpu_record, cpu_weights), _ = _epoch(work, CPU, batches)
     with fake_cuda_runtime(monkeypatch) as mode:
-        (one, _), syncs_one = _epoch(work, CUDA0, batches[:1], mode)
+        _, syncs_one = _epoch(work, CUDA0, batches[:1], mode)
         (three, weights), syncs_three = _epoch(work, CUDA0, batches, mode)
         assert all(w.device == CUDA0 for w in weights.values())
     assert syncs_three == syncs_one <= 2, mode.syncs  # the epoch's sums, read once at the end

@@ -47,7 +47,7 @@ def test_device_spellings(given: str, canonical: str) -> None:
 
 @pytest.mark.parametrize("bad", ["gpu", "cuda:", "cuda:-1", "cpu:0", "auto:1", "cuda:x", "mps", ""])
 def test_bad_device_spellings_are_refused(bad: str) -> None:
-    with pytest.raises(StageError, match="auto|cpu|cuda|cuda:N"):
+    with pytest.raises(StageError, match=r"auto\|cpu\|cuda\|cuda:N"):
         parse_device(bad)
 
 
@@ -144,8 +144,8 @@ def stage1_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> tupl
     base = tmp_path_factory.mktemp("devices")
     for stage in ("vectors", "goals"):
         shutil.copytree(shared / stage, base / "work" / stage)
-    train_stage1(base / "work", base / "run", TrainConfig(epochs=1, batch_size=8, device="cpu"), Stage1Config(hidden=16),
-                 progress=False)  # fmt: skip
+    config = TrainConfig(epochs=1, batch_size=8, device="cpu")
+    train_stage1(base / "work", base / "run", config, Stage1Config(hidden=16), progress=False)
     return base / "work", base / "run" / "model.pt"
 
 

@@ -8,8 +8,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
-from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
-from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -30,15 +29,18 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
+@click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
+              help="Stage 1 and the set predictor in fp32, or mixed bf16 / fp16 (opt-in).")  # fmt: skip
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Worker processes (joblib) for the local executor, one shard at a time each.")  # fmt: skip
+              help="Worker processes (joblib) for the local executor, one shard at a time each (CPU only: on a GPU "
+                   "every shard runs in one process).")  # fmt: skip
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
               help="Where shards run: local processes, or a dask.distributed cluster.")  # fmt: skip
 @click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
-    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str, workers: int,
-    executor: str, scheduler: str | None,
+    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str, precision: str,
+    workers: int, executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
 
@@ -61,8 +63,8 @@ def predict(
                           nms_threshold_m=nms_threshold_m)  # fmt: skip
         pool = make_executor(executor, workers, scheduler)
         threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
-        result = run_predict(data_dir, checkpoint, out_path, PredictConfig(choice, batch_size, device),
-                             executor=pool, threads_per_worker=threads)  # fmt: skip
+        config = PredictConfig(choice, batch_size, device, precision=precision)
+        result = run_predict(data_dir, checkpoint, out_path, config, executor=pool, threads_per_worker=threads)
     click.echo(
         f"{out_path}: {result['rows']} predictions ({choice.label}) for {result['samples']} samples, "
         f"{result['skipped']} without goal candidates, {result['ms_per_sample']:.1f} ms/sample"

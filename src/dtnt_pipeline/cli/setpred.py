@@ -8,9 +8,9 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
-from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
 from dtnt_pipeline.cli.train import write_loss_curves
 from dtnt_pipeline.train import LABEL_SOURCES
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 

@@ -8,7 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
-from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -45,6 +45,8 @@ def _describe(record: dict[str, Any]) -> str:
 @click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True)
 @click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even).")
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
+@click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
+              help="Forward passes in fp32, or mixed bf16 / fp16 (opt-in; see docs/scaling.md).")  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
@@ -70,6 +72,7 @@ def train_stage1_command(
     resume: bool,
     overwrite: bool,
     loader_workers: int,
+    precision: str = "fp32",
 ) -> None:
     """Train the stage-1 model (encoder, lane scoring, dense goals, completion) on DATA/vectors + DATA/goals.
 
@@ -93,6 +96,7 @@ def train_stage1_command(
         seed=seed,
         device=device,
         loader_workers=loader_workers,
+        precision=precision,
     )
     with stage_errors():
         if hidden % 2:

@@ -34,6 +34,7 @@ from dtnt_pipeline.io.progress import progress_bar
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
+from dtnt_pipeline.model.precision import autocast, parse_precision
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
 from dtnt_pipeline.train.data import DatasetInfo, check_dataset, read_pair
@@ -47,12 +48,14 @@ MIN_PROB = 1e-5
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """`dtnt predict` settings: the selector (see evaluation/selectors.Selector), batch size and device."""
+    """`dtnt predict` settings: the selector (see evaluation/selectors.Selector), batch size, device and the
+    forward passes' precision (model/precision.py)."""
 
     selector: Selector = field(default_factory=lambda: Selector("setpred"))
     batch_size: int = 64
     device: str = "auto"
     min_prob: float = MIN_PROB
+    precision: str = "fp32"
 
 
 @dataclass
@@ -70,8 +73,11 @@ class BatchPrediction:
 class Predictor:
     """Stage 1 + a goal selector + completion, batched (load with `Predictor.load`)."""
 
-    def __init__(self, loaded: LoadedPredictor, device: torch.device, min_prob: float = MIN_PROB) -> None:
+    def __init__(
+        self, loaded: LoadedPredictor, device: torch.device, min_prob: float = MIN_PROB, precision: str = "fp32"
+    ) -> None:
         self.loaded, self.device, self.min_prob = loaded, device, min_prob
+        self.precision = parse_precision(precision)
         self.stage1 = loaded.stage1.to(device).eval()
         self.setpred = loaded.setpred.to(device).eval() if loaded.setpred is not None else None
 
@@ -112,17 +118,19 @@ class Predictor:
         """
         batch = batch.to(self.device)
         has = (batch.goal_offsets.diff() > 0).cpu().numpy()
-        ctx, heat = self.heatmaps(batch)
+        with autocast(self.device, self.precision):
+            ctx, heat = self.heatmaps(batch)
+        heat = Heatmaps(heat.sample_ids, heat.goals.float(), heat.probs.float(), heat.mask)
         ids = [s for s, h in zip(batch.sample_ids, has, strict=True) if h]
         out = {}
         for selector in selectors:
             start = time.perf_counter()
-            goals, probs = select_goals(heat, selector, self.setpred)
-            paths = self.complete(ctx, goals).cpu().numpy().astype(np.float64)
-            out[selector] = BatchPrediction(
-                ids, paths[has], goals.cpu().numpy().astype(np.float64)[has],
-                probs.cpu().numpy().astype(np.float64)[has], time.perf_counter() - start,
-            )  # fmt: skip
+            with autocast(self.device, self.precision):
+                goals, probs = select_goals(heat, selector, self.setpred)
+                paths = self.complete(ctx, goals.float())
+            host_paths, host_goals, host_probs = (t.float().cpu().numpy().astype(np.float64)[has]
+                                                  for t in (paths, goals, probs))  # fmt: skip
+            out[selector] = BatchPrediction(ids, host_paths, host_goals, host_probs, time.perf_counter() - start)
         return out
 
 
@@ -223,16 +231,19 @@ class ShardPredictions:
 
 
 @functools.lru_cache(maxsize=2)
-def _worker_predictor(checkpoint: str, sha256: str, device: str, min_prob: float) -> Predictor:
+def _worker_predictor(checkpoint: str, sha256: str, device: str, min_prob: float, precision: str = "fp32") -> Predictor:
     del sha256  # part of the cache key: a replaced checkpoint is loaded again
-    return Predictor.load(Path(checkpoint), resolve_device(device), min_prob)
+    predictor = Predictor.load(Path(checkpoint), resolve_device(device), min_prob)
+    predictor.precision = parse_precision(precision)
+    return predictor
 
 
 def predict_shard(task: PredictTask) -> ShardPredictions:
     """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
     with torch_threads(task.threads):
         config = task.config
-        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, config.min_prob)
+        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, config.min_prob,
+                                      config.precision)  # fmt: skip
         model_config = predictor.stage1.config
         tables, samples = [], 0
         pair = (Path(task.vectors_shard), Path(task.goals_shard))
@@ -278,7 +289,7 @@ def predict(
         raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
     # the cached instance the in-process tasks use too: the checkpoint is loaded once
     source = str(Path(checkpoint).resolve())
-    predictor = _worker_predictor(source, sha256, config.device, config.min_prob)
+    predictor = _worker_predictor(source, sha256, config.device, config.min_prob, config.precision)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
     on_gpu = predictor.device.type == "cuda"

@@ -104,8 +104,8 @@ def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, t
         if not keep.any():
             continue  # no goal: nothing to optimise (the predictor drops the sample)
         result = optimize_goal_set(
-            all_goals[b][keep], all_probs[b][keep], k=selector.k, mr_weight=selector.mr_weight, time_ms=selector.time_ms,
-            max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid),
+            all_goals[b][keep], all_probs[b][keep], k=selector.k, mr_weight=selector.mr_weight,
+            time_ms=selector.time_ms, max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid),
         )  # fmt: skip
         out[b] = result.goals
     goals = torch.from_numpy(out).to(device=heat.goals.device, dtype=torch.float32)

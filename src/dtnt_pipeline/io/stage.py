@@ -38,7 +38,6 @@ import pyarrow as pa
 
 from dtnt_pipeline import __version__
 from dtnt_pipeline.config import stable_hash
-from dtnt_pipeline.io.execution import hashed_config
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.atomic import (
     INCOMPLETE_SUFFIX,
@@ -48,6 +47,7 @@ from dtnt_pipeline.io.atomic import (
     write_parquet_atomic,
 )
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
+from dtnt_pipeline.io.execution import hashed_config
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
 from dtnt_pipeline.io.progress import progress_bar

@@ -14,8 +14,8 @@ from typing import Any
 import torch
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.train.devices import PRECISIONS
 
-PRECISIONS = ("fp32", "bf16", "fp16")
 _DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 MASKED_LOGIT = -1e9  # the fp32 mask value; lower precisions use the most negative finite number of their dtype
 

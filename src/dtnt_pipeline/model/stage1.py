@@ -24,7 +24,6 @@ from dtnt_pipeline.model.precision import MASKED_LOGIT, masked_logit
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.vectornet import VectorNet, mlp_block
 
-
 __all__ = ["MASKED_LOGIT", "Context", "Stage1Config", "Stage1Model", "Stage1Output"]
 
 

@@ -7,7 +7,6 @@ the same GPU and NCCL fails with "Duplicate GPU detected"), a LOCAL_RANK past th
 
 Under torchrun with several ranks, `cuda` (or `auto` on a CUDA machine) maps rank r to cuda:LOCAL_RANK.
 """
-# ruff: noqa: PLC0415
 
 from __future__ import annotations
 
@@ -22,6 +21,7 @@ if TYPE_CHECKING:  # torch is imported where it is used, so the command line can
     import torch
 
 DEVICE_CHOICES = "auto|cpu|cuda|cuda:N"
+PRECISIONS = ("fp32", "bf16", "fp16")  # --precision (model/precision.py), here so the CLI needs no torch
 _SPELLING = re.compile(r"^(auto|cpu|cuda)(?::(\d+))?$")
 DEVICE_HELP = "auto (cuda when available), cpu, cuda or cuda:N (under torchrun: cuda, each rank on cuda:LOCAL_RANK)."
 

@@ -18,6 +18,7 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.train import devices
 from dtnt_pipeline.train.checkpoint import (
     CHECKPOINT_DIR,
     MODEL_FILE,
@@ -25,7 +26,6 @@ from dtnt_pipeline.train.checkpoint import (
     latest_checkpoint,
     save_checkpoint,
 )
-from dtnt_pipeline.train import devices
 from dtnt_pipeline.train.distributed import SINGLE, DistContext, barrier, broadcast, on_main, wrap
 from dtnt_pipeline.train.metrics import METRICS_FILE, MetricsLog
 

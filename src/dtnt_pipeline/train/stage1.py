@@ -21,6 +21,7 @@ from dtnt_pipeline.model.precision import autocast, backward_step, grad_scaler, 
 from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
 from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.data import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
+from dtnt_pipeline.train.devices import pin_batches
 from dtnt_pipeline.train.distributed import (
     SINGLE,
     DistContext,
@@ -28,7 +29,6 @@ from dtnt_pipeline.train.distributed import (
     process_group,
     reduce_max,
 )
-from dtnt_pipeline.train.devices import pin_batches
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, resolve_device, run_epochs, save_model, start_run
 from dtnt_pipeline.train.progress_line import LossLine
 from dtnt_pipeline.train.validate import evaluate
@@ -114,9 +114,9 @@ def train_epoch(
         bar.update(batch.num_samples * ctx.world_size)
         line.update(batch_means.sum(), ctx.world_size)
     elapsed = reduce_max(ctx, time.perf_counter() - start)
-    totals = global_sum(ctx, torch.cat([totals, totals.new_tensor([float(samples)])])).tolist()
-    means = {k: totals[i] / max(totals[parts + i], 1.0) for i, k in enumerate(LOSS_PARTS)}
-    total = int(totals[-1])
+    read: list[float] = global_sum(ctx, torch.cat([totals, totals.new_tensor([float(samples)])])).tolist()
+    means = {k: read[i] / max(read[parts + i], 1.0) for i, k in enumerate(LOSS_PARTS)}
+    total = int(read[-1])
     return {"loss": sum(means.values()), **means, "samples": total,
             "samples_per_s": total / elapsed if elapsed > 0 else 0.0}  # fmt: skip
 
