@@ -70,9 +70,8 @@ def chunk_layout(segment: torch.Tensor, num_segments: int, chunk: int) -> tuple[
     int64: the segment of each chunk). A segment of n rows takes ceil(n / chunk) chunks, so the grid wastes
     fewer than `chunk` slots per segment, unlike padding every segment to the longest.
     """
-    counts = segment.new_zeros(num_segments).index_add_(
-        0, segment, torch.ones_like(segment)
-    )  # no sync, unlike bincount
+    # index_add, not bincount: bincount syncs with the host to size its output
+    counts = segment.new_zeros(num_segments).index_add_(0, segment, torch.ones_like(segment))
     chunks = (counts + chunk - 1) // chunk
     chunk_start = torch.cumsum(chunks, 0) - chunks
     row_start = torch.cumsum(counts, 0) - counts
