@@ -1,4 +1,4 @@
-"""Mixed precision (on the CPU by default): stage-1 training speed and validation figures, predict speed and goal shifts.
+"""Mixed precision (CPU by default): stage-1 training speed and validation figures, predict speed, goal shifts.
 
 Usage: python bench/precision.py [--out build/precision] [--scenarios 300] [--val-scenarios 100] [--epochs 2]
        [--hidden 128] [--batch-size 32] [--threads 1] [--precisions fp32 bf16] [--device cpu|cuda]
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import torch
-
 from bench.gpu_check import dtnt
+
 from dtnt_pipeline.evaluation.predict import PredictConfig, predict
 from dtnt_pipeline.evaluation.selectors import Selector
 from dtnt_pipeline.model.stage1 import Stage1Config
