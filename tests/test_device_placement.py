@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import torch
 
@@ -278,3 +279,23 @@ def test_stage1_training_forward_and_backward_run_on_the_meta_device(work: Path)
     (sums / counts.clamp_min(1)).sum().backward()
     assert sums.device.type == "meta" and sums.shape == (3,)
     assert all(p.grad is not None and p.grad.device.type == "meta" for p in model.parameters())
+
+
+def test_predict_with_workers_on_the_device_runs_in_one_process(
+    work: Path, cpu_runs: dict[str, Path], tmp_path: Path, monkeypatch: Any
+) -> None:
+    """Worker processes would each load the model on the GPU (here: they have no GPU and would fail)."""
+    from dtnt_pipeline.evaluation.predict import PredictConfig, predict
+    from dtnt_pipeline.io.executor import LocalExecutor
+
+    config = PredictConfig(Selector("nms", k=6), batch_size=8, device="cpu")
+    predict(work, cpu_runs["setpred"], tmp_path / "cpu.parquet", config, progress=False)
+    with fake_cuda_runtime(monkeypatch):
+        gpu = dataclasses.replace(config, device="cuda")
+        done = predict(work, cpu_runs["setpred"], tmp_path / "gpu.parquet", gpu, executor=LocalExecutor(2),
+                       threads_per_worker=1, progress=False)  # fmt: skip
+    assert done["samples"] == 16
+    a, b = (pq.read_table(tmp_path / f"{n}.parquet") for n in ("gpu", "cpu"))
+    assert a.column("sample_id").equals(b.column("sample_id"))
+    np.testing.assert_allclose(np.asarray(a.column("goals").to_pylist()), np.asarray(b.column("goals").to_pylist()),
+                               rtol=1e-5, atol=1e-5)  # fmt: skip

@@ -42,9 +42,14 @@ def autocast(device: torch.device, precision: str) -> Any:
     return torch.autocast(device_type=device.type, dtype=_DTYPES[precision])
 
 
+# The stage-1 loss is about 10-30 nats: torch's default first scale (2**16) overflows fp16 (65504) and skips the
+# first steps while it halves; 2**10 keeps the scaled loss representable from the first step.
+FP16_INIT_SCALE = 2.0**10
+
+
 def grad_scaler(device: torch.device, precision: str) -> torch.amp.GradScaler:
     """A loss scaler, enabled for fp16 only (a pass-through otherwise)."""
-    return torch.amp.GradScaler(device.type, enabled=parse_precision(precision) == "fp16")
+    return torch.amp.GradScaler(device.type, init_scale=FP16_INIT_SCALE, enabled=parse_precision(precision) == "fp16")
 
 
 def backward_step(loss: torch.Tensor, optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler) -> None:

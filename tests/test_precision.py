@@ -1,0 +1,97 @@
+"""Opt-in mixed precision (model/precision.py): masking constants, fp32 softmax parts, a training step each way."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.model.loss import stage1_loss_terms
+from dtnt_pipeline.model.precision import MASKED_LOGIT, autocast, grad_scaler, masked_logit, parse_precision
+from dtnt_pipeline.model.stage1 import Stage1Config, Stage1Model
+from dtnt_pipeline.train.data import Stage1Stream, open_dataset
+from dtnt_pipeline.train.stage1 import TrainConfig, _new_state, train_epoch, train_stage1
+from tests.helpers import invoke
+from tests.stage1_data import av1_work_dir
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+CPU = torch.device("cpu")
+
+
+class _Bar:
+    disable = True
+
+    def update(self, n: int) -> None:
+        """Nothing."""
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
+    """16 real samples (vectors + goals)."""
+    return av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_16", limit=16)
+
+
+def test_masking_constants_fit_each_dtype() -> None:
+    assert masked_logit(torch.float32) == MASKED_LOGIT == -1e9
+    assert masked_logit(torch.bfloat16) == -1e9  # bf16 has float32's range
+    assert masked_logit(torch.float16) == -65504.0  # -1e9 would overflow fp16
+    for dtype in (torch.float16, torch.bfloat16, torch.float32):
+        assert torch.isfinite(torch.tensor([masked_logit(dtype)], dtype=dtype)).all()
+    assert parse_precision(" BF16 ") == "bf16"
+    with pytest.raises(StageError, match="fp32, bf16, fp16"):
+        parse_precision("fp8")
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp16"])
+def test_low_precision_forward_keeps_masks_and_loss_parts_in_fp32(work: Path, precision: str) -> None:
+    info = open_dataset(work)
+    config = dataclasses.replace(Stage1Config(hidden=16), future_steps=info.future_steps)
+    batch = next(iter(Stage1Stream(info.pairs, 8, info.future_steps, config.layout, goal_chunks=config.goal_chunks)))
+    torch.manual_seed(0)
+    model = Stage1Model(config)
+    with torch.no_grad():
+        reference, _ = stage1_loss_terms(model(batch), batch)
+        with autocast(CPU, precision):
+            out = model(batch)
+        sums, _ = stage1_loss_terms(out, batch)
+    low = {"bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+    assert out.lane_logits.dtype == low
+    masked = out.lane_logits[~model.encode(batch).lane_mask]
+    assert torch.isfinite(masked).all() and (masked == masked_logit(low)).all()
+    assert sums.dtype == torch.float32 and torch.isfinite(sums).all()
+    torch.testing.assert_close(sums, reference, rtol=0.05, atol=0.05)  # the same losses, to low precision
+
+
+def test_training_in_each_precision_takes_finite_steps(work: Path) -> None:
+    info = open_dataset(work)
+    config = dataclasses.replace(Stage1Config(hidden=16), future_steps=info.future_steps)
+    batches = list(Stage1Stream(info.pairs, 8, info.future_steps, config.layout, goal_chunks=config.goal_chunks))
+    losses = {}
+    for precision in ("fp32", "bf16", "fp16"):
+        state = _new_state(config, TrainConfig(), CPU)
+        before = [p.detach().clone() for p in state.model.parameters()]
+        record = train_epoch(state, batches, CPU, _Bar(), precision=precision)
+        moved = [not torch.equal(a, p) for a, p in zip(before, state.model.parameters(), strict=True)]
+        assert sum(moved) > len(moved) // 2, precision  # the optimiser stepped (fp16: the scaler let it)
+        assert all(torch.isfinite(p).all() for p in state.model.parameters())
+        losses[precision] = record["loss"]
+    assert grad_scaler(CPU, "fp16").is_enabled() and not grad_scaler(CPU, "bf16").is_enabled()
+    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.01)
+    assert losses["fp16"] == pytest.approx(losses["fp32"], rel=0.02)
+
+
+def test_a_run_resumes_in_another_precision(work: Path, tmp_path: Path) -> None:
+    config = TrainConfig(epochs=1, batch_size=8, device="cpu")
+    train_stage1(work, tmp_path / "run", config, Stage1Config(hidden=16), progress=False)
+    more = dataclasses.replace(config, epochs=2, precision="bf16")
+    done = train_stage1(work, tmp_path / "run", more, Stage1Config(hidden=16), resume=True, progress=False)
+    assert done.epochs_run == 1 and done.last_record["epoch"] == 2
+
+
+def test_cli_precision_option(tmp_path: Path, monkeypatch: Any) -> None:
+    code, output = invoke(["train-stage1", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--precision", "x"])
+    assert code == 2 and "fp32" in output
