@@ -88,8 +88,10 @@ def test_a_run_resumes_in_another_precision(work: Path, tmp_path: Path) -> None:
     config = TrainConfig(epochs=1, batch_size=8, device="cpu")
     train_stage1(work, tmp_path / "run", config, Stage1Config(hidden=16), progress=False)
     more = dataclasses.replace(config, epochs=2, precision="bf16")
-    done = train_stage1(work, tmp_path / "run", more, Stage1Config(hidden=16), resume=True, progress=False)
+    done = train_stage1(work, tmp_path / "run", more, Stage1Config(hidden=16), resume=True, val_dir=work,
+                        progress=False)  # fmt: skip
     assert done.epochs_run == 1 and done.last_record["epoch"] == 2
+    assert done.last_record["val"]["top1_fde_m"] > 0 and done.last_record["val"]["lane_filter_recall"] > 0.5
 
 
 def test_cli_precision_option(tmp_path: Path, monkeypatch: Any) -> None:

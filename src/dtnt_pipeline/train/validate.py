@@ -29,10 +29,10 @@ def batch_metrics(model: Stage1Model, batch: Stage1Batch, precision: str = "fp32
     with autocast(batch.goals.device, precision):
         ctx = model.encode(batch)
         out = model.heads(ctx, batch)
+        heat = heatmap_tensors(model, batch, ctx)
     part_sums, part_counts = stage1_loss_terms(out, batch)
     n = float(batch.num_samples)
     means = part_sums / part_counts.clamp_min(1)
-    heat = heatmap_tensors(model, batch, ctx)
     labelled = (batch.goal_label >= 0) & (batch.goal_offsets.diff() > 0)
     nll = goal_nll(out.goal_logits, batch)
     best = segment_argmax(heat.probs, batch.goal_sample, batch.num_samples)
