@@ -212,12 +212,14 @@ def test_validation_on_the_device_reads_its_sums_once_and_matches_the_cpu(
 # -- stage 2, heatmaps, predict -----------------------------------------------------------------------------------
 
 
-def test_setpred_training_on_the_device_matches_the_cpu(
+def test_setpred_training_and_validation_on_the_device_match_the_cpu(
     work: Path, cpu_runs: dict[str, Path], tmp_path: Path, monkeypatch: Any
 ) -> None:
     with fake_cuda_runtime(monkeypatch):
-        train_setpred(work, cpu_runs["stage1"], tmp_path / "setpred",
-                      SetpredTrainConfig(epochs=1, batch_size=8, device="cuda"), SETPRED, progress=False)  # fmt: skip
+        done = train_setpred(work, cpu_runs["stage1"], tmp_path / "setpred",
+                             SetpredTrainConfig(epochs=1, batch_size=8, device="cuda"), SETPRED, val_dir=work,
+                             progress=False)  # fmt: skip
+    assert np.isfinite(done.last_record["val"]["expected_minFDE"])
     for name, value in _weights(cpu_runs["setpred"]).items():
         torch.testing.assert_close(_weights(tmp_path / "setpred" / "model.pt")[name], value, rtol=1e-5, atol=1e-6)
 
