@@ -97,3 +97,26 @@ def test_a_run_resumes_in_another_precision(work: Path, tmp_path: Path) -> None:
 def test_cli_precision_option(tmp_path: Path, monkeypatch: Any) -> None:
     code, output = invoke(["train-stage1", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--precision", "x"])
     assert code == 2 and "fp32" in output
+
+
+def test_setpred_trains_in_each_precision_to_the_fp32_losses(tmp_path: Path) -> None:
+    from dtnt_pipeline.config import config_dict
+    from dtnt_pipeline.model.setpred import SetPredictorConfig
+    from dtnt_pipeline.train.checkpoint import save_checkpoint
+    from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
+    from tests.setpred_helper import synthetic_work
+
+    work = synthetic_work(tmp_path / "work", 32, seed=1)
+    stage1 = tmp_path / "stage1.pt"  # train-setpred only records and embeds it
+    save_checkpoint(stage1, {"model_config": config_dict(Stage1Config(hidden=8)),
+                             "state_dict": Stage1Model(Stage1Config(hidden=8)).state_dict()})  # fmt: skip
+    model = SetPredictorConfig(heads=3, k=3, hidden=16, max_goals=128)
+    losses = {}
+    for precision in ("fp32", "bf16", "fp16"):
+        config = SetpredTrainConfig(epochs=1, batch_size=16, device="cpu", num_perturbations=10, precision=precision)
+        done = train_setpred(work, stage1, tmp_path / precision, config, model, progress=False)
+        losses[precision] = done.last_record["train"]["loss"]
+    # the labels are searched from the predicted sets, so bf16's rounding of the goals (8 mantissa bits: ~4 cm at
+    # 10 m) also moves the labels; fp16 (11 bits) stays closer
+    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.05)
+    assert losses["fp16"] == pytest.approx(losses["fp32"], rel=0.02)

@@ -10,7 +10,7 @@ import click
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.cli.train import write_loss_curves
 from dtnt_pipeline.train import LABEL_SOURCES
-from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
+from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -69,12 +69,14 @@ def describe(record: dict[str, Any]) -> str:
               help="Learning-rate factor applied after every epoch.")  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
+@click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
+              help="Forward passes in fp32, or mixed bf16 / fp16 (opt-in; see docs/scaling.md).")  # fmt: skip
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 def train_setpred_command(
     data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str, heads: int,
     k: int, mr_weight: float, perturbations: int, hidden: int, max_goals: int, batch_size: int, lr: float,
-    lr_decay: float, seed: int, device: str, resume: bool, overwrite: bool,
+    lr_decay: float, seed: int, device: str, precision: str, resume: bool, overwrite: bool,
 ) -> None:  # fmt: skip
     """Train the goal set predictor (stage 2) on DATA/heatmaps; stage 1 stays frozen.
 
@@ -90,7 +92,7 @@ def train_setpred_command(
     from dtnt_pipeline.train.setpred import SetpredTrainConfig, train_setpred
 
     config = SetpredTrainConfig(
-        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,
+        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device, precision=precision,
         label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
     )  # fmt: skip
     model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals)

@@ -25,7 +25,15 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.heatmaps.run import file_sha256
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
-from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPredictorConfig, encoder_inputs, head_loss, set_loss
+from dtnt_pipeline.model.precision import at_least_fp32, autocast, backward_step, grad_scaler, parse_precision
+from dtnt_pipeline.model.setpred import (
+    GoalSetPredictor,
+    SetPrediction,
+    SetPredictorConfig,
+    encoder_inputs,
+    head_loss,
+    set_loss,
+)
 from dtnt_pipeline.model.setpred_checkpoint import (
     SETPRED_FORMAT,
     SETPRED_FORMAT_VERSION,
@@ -50,7 +58,8 @@ from dtnt_pipeline.train.stage1 import TrainResult
 
 @dataclass(frozen=True)
 class SetpredTrainConfig:
-    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations)."""
+    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations); precision:
+    the forward pass in fp32, bf16 or fp16 (model/precision.py; the losses in fp32)."""
 
     epochs: int = 6
     batch_size: int = 64
@@ -64,6 +73,7 @@ class SetpredTrainConfig:
     miss_threshold_m: float = 2.0
     num_perturbations: int = 100
     shuffle_buffer: int = 1024
+    precision: str = "fp32"
 
     @property
     def objective(self) -> Objective:
@@ -137,14 +147,18 @@ def train_step(
     config: SetpredTrainConfig,
     epoch: int,
     ctx: DistContext = SINGLE,
+    scaler: torch.amp.GradScaler | None = None,
 ) -> dict[str, float]:
     """One Adam step on one batch (L_set + L_head, means over the global batch of every rank of `ctx`).
 
     Returns this rank's sums over the batch: loss parts, best-head cost, label cost (and how many are known),
-    samples, and the label search time in seconds.
+    samples, and the label search time in seconds. scaler: fp16's loss scaler (made here when None).
     """
+    scaler = scaler or grad_scaler(batch.goals.device, config.precision)
     inputs = encoder_inputs(batch.goals, batch.probs, batch.mask, state.model.config)
-    prediction = state.trainer(inputs)
+    with autocast(batch.goals.device, config.precision):
+        raw = state.trainer(inputs)
+    prediction = SetPrediction(goals=at_least_fp32(raw.goals), logits=at_least_fp32(raw.logits))
     sets = prediction.goals.detach().cpu().numpy()
     start = time.perf_counter()
     targets = build_targets(sets, batch, config.objective, config.label_source, seed=config.seed, epoch=epoch)
@@ -154,9 +168,7 @@ def train_step(
     l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).sum()
     l_head = head_loss(prediction, best).sum()
     rows = global_sum(ctx, torch.tensor(float(batch.num_samples), device=l_set.device))
-    state.optimizer.zero_grad(set_to_none=True)
-    ((l_set + l_head) * (ctx.world_size / rows)).backward()
-    state.optimizer.step()
+    backward_step((l_set + l_head) * (ctx.world_size / rows), state.optimizer, scaler)
     parts = torch.stack([l_set + l_head, l_set, l_head]).detach().cpu().tolist()
     known = np.isfinite(targets.label_cost)
     return {"loss": parts[0], "set": parts[1], "head": parts[2], "best_head_cost": float(targets.head_cost.sum()),
@@ -179,8 +191,9 @@ def train_epoch(
     sums = dict.fromkeys(("loss", "set", "head", "best_head_cost", "label_cost", "label_count", "samples",
                           "label_s"), 0.0)  # fmt: skip
     start = time.perf_counter()
+    scaler = grad_scaler(device, config.precision)
     for batch in batches:
-        step = train_step(state, batch.to(device), config, epoch, ctx)
+        step = train_step(state, batch.to(device), config, epoch, ctx, scaler)
         for key, value in step.items():
             sums[key] += value
         bar.update(batch.num_samples * ctx.world_size)
@@ -249,6 +262,7 @@ def train_setpred(
     """
     config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
     ctx = dist or SINGLE
+    parse_precision(config.precision)
     device = resolve_device(config.device, ctx)
     data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
     val = open_heatmaps(val_dir) if val_dir is not None else None
