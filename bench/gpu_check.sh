@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The prepared GPU check (bench/gpu_check.py): synthetic data through every command on CUDA, compared with the CPU.
+# The prepared GPU check (bench/throughput/gpu_check.py): synthetic data through every command on CUDA, compared with the CPU.
 #
 #   bench/gpu_check.sh [OUT_DIR]                       one or more GPUs, a few minutes (1,200 scenarios, hidden 128)
 #   bench/gpu_check.sh --cpu [OUT_DIR] [--scenarios N] the same steps on the CPU, small (the test suite runs this)
@@ -21,4 +21,4 @@ out=${1:-build/gpu_check}
 out="$(mkdir -p "$out" && cd "$out" && pwd)"
 cd "$root"
 export OMP_WAIT_POLICY=PASSIVE
-exec "$py" -m bench.gpu_check --mode "$mode" --out "$out" "$@"
+exec "$py" -m bench.throughput.gpu_check --mode "$mode" --out "$out" "$@"

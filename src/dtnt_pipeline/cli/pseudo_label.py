@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
-from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
+from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS
+from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP
+from dtnt_pipeline.workdir import HEATMAPS
 
 
 @click.command("pseudo-label")
@@ -30,7 +34,7 @@ from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
     "--time-ms",
     type=click.FloatRange(min=0.0, min_open=True),
     default=None,
-    help="Optimiser wall-clock budget per sample [default: 100, or none when --max-evals is given].",
+    help=f"Optimiser wall-clock budget per sample [default: {DEFAULT_TIME_MS:g}, or none when --max-evals is given].",
 )
 @click.option(
     "--max-evals",
@@ -60,8 +64,7 @@ from dtnt_pipeline.train.devices import DEVICE, DEVICE_HELP
 @run_options
 def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_evals: int | None, mr_weight: float,
                  k: int, method: str, miss_threshold_m: float, seed: int, device: str, batch_size: int,
-                 workers: int, overwrite: bool, max_error_rate: float, fail_fast: bool, executor: str,
-                 scheduler: str | None, shard_index: int | None, num_shards: int | None) -> None:  # fmt: skip
+                 options: RunOptions) -> None:  # fmt: skip
     """Stage-1 heatmaps (DATA/heatmaps/) and the offline optimiser's goal sets (DATA/pseudo_labels/).
 
     \b
@@ -69,26 +72,24 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --time-ms 100 --workers 2
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --max-evals 20000 --seed 0
     """
-    from dtnt_pipeline.heatmaps.run import HeatmapConfig, file_sha256, heatmaps_stage, threads_per_worker
-    from dtnt_pipeline.optimize.pseudo_label import PseudoLabelConfig
-    from dtnt_pipeline.optimize.pseudo_label import pseudo_label as run_pseudo_label
-    from dtnt_pipeline.train.devices import resolve_device
+    from dtnt_pipeline.hashing import file_sha256
+    from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
+    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
+    from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
 
-    budget = time_ms if time_ms is not None or max_evals is not None else 100.0
-    pool = make_executor(executor, workers, scheduler)
+    budget = time_ms if time_ms is not None or max_evals is not None else DEFAULT_TIME_MS
     with stage_errors():
         device = str(resolve_device(device))
         on_gpu = device.startswith("cuda")
         heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
                                  data_dir=os.path.abspath(data_dir), batch_size=batch_size, device=device,
-                                 threads_per_worker=0 if on_gpu else threads_per_worker(workers))  # fmt: skip
+                                 threads_per_worker=0 if on_gpu else threads_per_worker(options.workers))  # fmt: skip
         # one GPU process (the model is loaded once); the optimiser below uses the --workers CPU processes
-        heat = heatmaps_stage(heat_cfg, executor=make_executor("local", 1) if on_gpu else pool,
-                              overwrite=overwrite, shard_index=shard_index, num_shards=num_shards)  # fmt: skip
-        report(heat, max_error_rate, noun="heatmaps")
+        heat_options = replace(options, executor=make_executor("local", 1)) if on_gpu else options
+        heat = run_heatmaps(heat_cfg, replace(heat_options, fail_fast=False))
+        report(heat, options.max_error_rate, noun=HEATMAPS.name)
         label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,
                                       mr_weight=mr_weight, time_ms=budget, max_evals=max_evals, seed=seed,
                                       method=method)  # fmt: skip
-        labels = run_pseudo_label(label_cfg, data_dir, executor=pool, overwrite=overwrite, fail_fast=fail_fast,
-                                  shard_index=shard_index, num_shards=num_shards)  # fmt: skip
-    report(labels, max_error_rate, noun="pseudo-labels")
+        labels = run_pseudo_labels(label_cfg, data_dir, options)
+    report(labels, options.max_error_rate, noun="pseudo-labels")

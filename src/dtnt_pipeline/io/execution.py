@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from dtnt_pipeline.config import config_dict
+from dtnt_pipeline.hashing import config_dict
 
 EXECUTION_ONLY = "execution_only"
 
