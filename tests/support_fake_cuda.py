@@ -1,4 +1,4 @@
-"""A simulated CUDA device for tests on machines without one (no fixtures here; see test_device_placement.py).
+"""A simulated CUDA device for tests on machines without one (no fixtures here; see tests/e2e/test_device_placement.py).
 
 Under `FakeCuda()` (a TorchFunctionMode) a tensor is "on cuda:0" when its storage was made there: by a factory
 given a CUDA device, by `.to(cuda)` / `.cuda()` (or Module.to, which moves parameters the same way), or as the
