@@ -1,8 +1,8 @@
-"""Metrics by family: Argoverse displacement (minADE/minFDE/MR), Waymo miss rate, expected goal-set errors."""
+"""Metrics by family: Argoverse displacement (minADE/minFDE/MR), expected goal-set errors; the Waymo Open Motion
+metrics (minADE, minFDE, MR, mAP, soft mAP) are in `metrics.waymo_motion` (`metrics.waymo_section` for evaluate)."""
 
 from dtnt_pipeline.metrics.displacement import MISS_THRESHOLD_M, displacement_metrics, metrics_report, summarise
 from dtnt_pipeline.metrics.expected import RaggedPoints, expected_goal_metrics
-from dtnt_pipeline.metrics.waymo import waymo_miss, waymo_report, waymo_speed_scale
 
 __all__ = [
     "MISS_THRESHOLD_M",
@@ -11,7 +11,4 @@ __all__ = [
     "expected_goal_metrics",
     "metrics_report",
     "summarise",
-    "waymo_miss",
-    "waymo_report",
-    "waymo_speed_scale",
 ]
