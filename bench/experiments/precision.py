@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 import torch
 
 from bench.throughput.gpu_check import dtnt
+from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
@@ -33,7 +34,7 @@ from dtnt_pipeline.workdir import WorkDir
 def synthetic(out: Path, scenarios: int, seed: int) -> Path:
     """OUT/work-SEED: vectors + goals of `scenarios` synthetic Argoverse 1 scenarios."""
     synth, work = out / f"synth-{seed}", out / f"work-{seed}"
-    if not (WorkDir(work).goals / "manifest.json").exists():
+    if not (WorkDir(work).goals / MANIFEST_FILE).exists():
         dtnt("synth", "--format", "argoverse1", "--scenarios", str(scenarios), "--seed", str(seed), "--out",
              str(synth), "--futures", "8", "--overwrite")  # fmt: skip
         dtnt("preprocess", "--format", "argoverse1", "--input", str(synth / "data"), "--map-dir",

@@ -10,6 +10,7 @@ import click
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import FORMATS
+from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 
 
@@ -39,16 +40,25 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 @click.option(
     "--window-m",
     type=click.FloatRange(min=1.0),
-    default=50.0,
+    default=None,
+    help="Half-width of the square map window around the target (argoverse-api's Manhattan range), the same "
+    "for every sample. Default: per sample max(50, observed speed x horizon + 20) m, with the format's "
+    "horizon (Argoverse 1 3 s, Argoverse 2 6 s, Waymo 8 s); the manifest records the rule.",
+)
+@click.option(
+    "--shard-rows",
+    type=click.IntRange(min=1),
+    default=DEFAULT_SHARD_ROWS,
     show_default=True,
-    help="Half-width of the square map window around the target (argoverse-api's Manhattan range).",
+    help="At most this many samples per output shard (rows are streamed into it; one Waymo file may feed "
+    "several shards, assuming at most 8 tracks_to_predict per scenario).",
 )
 @click.option(
     "--shard-size",
     type=click.IntRange(min=1),
-    default=256,
-    show_default=True,
-    help="Input files per output shard.",
+    default=None,
+    help="Scenarios per output shard, overriding --shard-rows (default: --shard-rows for Argoverse, "
+    "--shard-rows / 8 for Waymo).",
 )
 @run_options
 def preprocess(
@@ -56,8 +66,9 @@ def preprocess(
     inputs: tuple[Path, ...],
     map_dir: Path | None,
     data_dir: Path,
-    window_m: float,
-    shard_size: int,
+    window_m: float | None,
+    shard_rows: int,
+    shard_size: int | None,
     options: RunOptions,
 ) -> None:
     """Read raw scenarios, normalise them and write VectorNet vectors to DATA/vectors/.
@@ -72,11 +83,8 @@ def preprocess(
         map_dir=os.path.abspath(map_dir) if map_dir else None,
         window_half_width_m=window_m,
         shard_size=shard_size,
+        shard_rows=shard_rows,
     )
     with stage_errors():
-        result = run_preprocess(
-            config,
-            data_dir,
-            options,
-        )
+        result = run_preprocess(config, data_dir, options)
     report(result, options.max_error_rate)

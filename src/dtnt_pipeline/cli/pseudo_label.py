@@ -50,8 +50,10 @@ from dtnt_pipeline.workdir import HEATMAPS
     help="Objective: mr_weight x E[miss] + (1 - mr_weight) x E[minFDE].",
 )
 @click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
-@click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True)
-@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
+@click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True,
+              help="Goal-set optimiser: default (the paper's, with restarts) or hill-climb.")  # fmt: skip
+@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
+              help='A goal set misses a future endpoint farther than this from every goal (metres).')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="Base seed (each sample derives its own).")
 @click.option(
     "--device",
@@ -60,7 +62,8 @@ from dtnt_pipeline.workdir import HEATMAPS
     show_default=True,
     help="Where stage 1 runs: " + DEVICE_HELP + " The optimiser runs on the CPU workers.",
 )
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help='Samples per stage-1 forward pass.')  # fmt: skip
 @run_options
 def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_evals: int | None, mr_weight: float,
                  k: int, method: str, miss_threshold_m: float, seed: int, device: str, batch_size: int,

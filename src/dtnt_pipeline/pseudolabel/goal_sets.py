@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import zlib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import manifest_hash, shard_files
@@ -33,9 +34,14 @@ STAGE_DIR = PL.STAGE
 @dataclass(frozen=True)
 class PseudoLabelConfig(OptimizerSettings):
     """The heatmaps to label and the optimiser settings (all hashed into the manifest; the fields of
-    OptimizerSettings are keyword-only); time_ms=None with max_evals gives exact reproducibility."""
+    OptimizerSettings are keyword-only); time_ms=None with max_evals gives exact reproducibility.
+
+    cell_size_m: the heatmap cell size for the 3 x 3 sub-goal split; None: the goals manifest's spacing_m,
+    resolved by `run_pseudo_labels` (the manifest records the value used).
+    """
 
     heatmaps_dir: str
+    cell_size_m: float | None = field(default=None, kw_only=True)  # type: ignore[assignment]
 
 
 def sample_seed(seed: int, sample_id: str) -> int:
@@ -46,6 +52,8 @@ def sample_seed(seed: int, sample_id: str) -> int:
 def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs: np.ndarray) -> dict[str, Any]:
     from dtnt_pipeline.optimize import optimize_goal_set
 
+    if config.cell_size_m is None:
+        raise ValueError("cell_size_m is unresolved: run through run_pseudo_labels(), which reads the goals manifest")
     seed = sample_seed(config.seed, sid)
     settings = OptimizerSettings(**{f.name: getattr(config, f.name) for f in fields(OptimizerSettings)})
     result = optimize_goal_set(goals.astype(np.float64), probs.astype(np.float64), settings, seed=seed)
@@ -115,6 +123,8 @@ def run_pseudo_labels(
     shards, which its heatmap step has just written, so it does not wait for the other jobs' heatmaps.
     """
     heatmaps_dir = Path(config.heatmaps_dir)
+    if config.cell_size_m is None:
+        config = replace(config, cell_size_m=goal_spacing_m(Path(data_dir)))
     if options.num_shards is None:
         upstream = HEATMAPS.require(heatmaps_dir)
         units = [p.name for p in shard_files(heatmaps_dir)]

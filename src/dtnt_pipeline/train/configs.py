@@ -40,9 +40,11 @@ class SetpredTrainConfig(TrainConfig):
     mr_weight: float = 1.0
     miss_threshold_m: float = 2.0
     num_perturbations: int = 100
+    cell_size_m: float | None = None  # sub-goal cell size; None: the goals manifest's spacing_m (train_setpred)
 
     @property
     def objective(self) -> Objective:
         """The expected-error objective of the labels and of the best-head choice."""
+        cell = 1.0 if self.cell_size_m is None else self.cell_size_m
         return Objective(mr_weight=self.mr_weight, miss_threshold_m=self.miss_threshold_m,
-                         num_perturbations=self.num_perturbations)  # fmt: skip
+                         num_perturbations=self.num_perturbations, cell_size_m=cell)  # fmt: skip
