@@ -7,7 +7,7 @@ import pytest
 
 from dtnt_pipeline.cli import main
 from dtnt_pipeline.cli.common import plural
-from dtnt_pipeline.cli.pseudo_label import check_device
+from dtnt_pipeline.runtime.device_option import DEVICE
 from tests.support import invoke
 
 
@@ -26,6 +26,10 @@ def test_help_renders_without_printf_escapes(command: str) -> None:
         assert "index % num-shards == shard-index" in " ".join(text.split())
 
 
+def check_device(value: str) -> str:
+    return DEVICE.convert(value, None, None)  # the --device type of every command, pseudo-label's included
+
+
 def test_pseudo_label_device_accepts_cuda_n() -> None:
     assert [check_device(d) for d in ("auto", "cpu", "cuda", "cuda:1", "cuda:12")] == [
         "auto", "cpu", "cuda", "cuda:1", "cuda:12"]  # fmt: skip
@@ -33,7 +37,7 @@ def test_pseudo_label_device_accepts_cuda_n() -> None:
         with pytest.raises(click.BadParameter):
             check_device(bad)
     code, text = invoke(["pseudo-label", "--data", ".", "--checkpoint", __file__, "--device", "tpu"])
-    assert code == 2 and "expected auto, cpu, cuda or cuda:N" in text
+    assert code == 2 and "auto|cpu|cuda|cuda:N" in text
 
 
 def test_plurals() -> None:

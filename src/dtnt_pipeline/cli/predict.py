@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS, OptimizerSettings
+from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -32,16 +33,19 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
-@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
+@click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
+              help="Stage 1 and the set predictor in fp32, or mixed bf16 / fp16 (opt-in).")  # fmt: skip
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Worker processes (joblib) for the local executor, one shard at a time each.")  # fmt: skip
+              help="Worker processes (joblib) for the local executor, one shard at a time each (CPU only: on a GPU "
+                   "every shard runs in one process).")  # fmt: skip
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
               help="Where shards run: local processes, or a dask.distributed cluster.")  # fmt: skip
 @click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
-    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str, workers: int,
-    executor: str, scheduler: str | None,
+    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str, precision: str,
+    workers: int, executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
 
@@ -56,14 +60,15 @@ def predict(
     from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
 
     with stage_errors():
+        device = str(resolve_device(device))  # a clear error before any work when CUDA is asked for but absent
         if k is None:
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
         choice = Selector(selector, k=k, mr_weight=mr_weight, time_ms=time_ms, seed=seed,
                           nms_threshold_m=nms_threshold_m)  # fmt: skip
         pool = make_executor(executor, workers, scheduler)
         threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
-        result = run_predict(data_dir, checkpoint, out_path, PredictConfig(choice, batch_size, device),
-                             executor=pool, threads_per_worker=threads)  # fmt: skip
+        config = PredictConfig(choice, batch_size, device, precision=precision)
+        result = run_predict(data_dir, checkpoint, out_path, config, executor=pool, threads_per_worker=threads)
     click.echo(
         f"{out_path}: {result['rows']} predictions ({choice.label}) for {result['samples']} samples, "
         f"{result['skipped']} without goal candidates, {result['ms_per_sample']:.1f} ms/sample"
@@ -85,8 +90,7 @@ def predict(
               help='Samples per model forward pass.')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True,
               help='Seed of the optimiser (each sample derives its own).')  # fmt: skip
-@click.option("--device", default="auto", show_default=True,
-              help='auto (cuda when available), cpu or cuda[:N].')  # fmt: skip
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 def ablation(
     data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float, nms_thresholds_m: str,
     batch_size: int, seed: int, device: str,

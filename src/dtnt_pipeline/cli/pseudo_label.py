@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,14 +12,8 @@ from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS
+from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP
 from dtnt_pipeline.workdir import HEATMAPS
-
-
-def check_device(value: str) -> str:
-    """auto, cpu, cuda or cuda:N; click.BadParameter otherwise."""
-    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", value):
-        raise click.BadParameter(f"expected auto, cpu, cuda or cuda:N, got {value!r}")
-    return value
 
 
 @click.command("pseudo-label")
@@ -64,10 +57,10 @@ def check_device(value: str) -> str:
 @click.option("--seed", type=int, default=0, show_default=True, help="Base seed (each sample derives its own).")
 @click.option(
     "--device",
+    type=DEVICE,
     default="auto",
     show_default=True,
-    callback=lambda ctx, param, value: check_device(value),
-    help="Where stage 1 runs: auto (cuda when available), cpu, cuda or cuda:N (the optimiser runs on the CPU workers).",
+    help="Where stage 1 runs: " + DEVICE_HELP + " The optimiser runs on the CPU workers.",
 )
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
               help='Samples per stage-1 forward pass.')  # fmt: skip
@@ -85,15 +78,17 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
     from dtnt_pipeline.hashing import file_sha256
     from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
     from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
-    from dtnt_pipeline.runtime.device import device_name, threads_per_worker
+    from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
 
-    device = device_name(device)
     budget = time_ms if time_ms is not None or max_evals is not None else DEFAULT_TIME_MS
     with stage_errors():
+        device = str(resolve_device(device))
+        on_gpu = device.startswith("cuda")
         heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
                                  data_dir=os.path.abspath(data_dir), batch_size=batch_size, device=device,
-                                 threads_per_worker=threads_per_worker(options.workers))  # fmt: skip
-        heat_options = replace(options, executor=make_executor("local", 1)) if device.startswith("cuda") else options
+                                 threads_per_worker=0 if on_gpu else threads_per_worker(options.workers))  # fmt: skip
+        # one GPU process (the model is loaded once); the optimiser below uses the --workers CPU processes
+        heat_options = replace(options, executor=make_executor("local", 1)) if on_gpu else options
         heat = run_heatmaps(heat_cfg, replace(heat_options, fail_fast=False))
         report(heat, options.max_error_rate, noun=HEATMAPS.name)
         label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,

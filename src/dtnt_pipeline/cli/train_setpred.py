@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import plural, stage_errors
 from dtnt_pipeline.cli.train_stage1 import write_loss_curves
+from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 from dtnt_pipeline.train import LABEL_SOURCES
 
 _DIR = click.Path(file_okay=False, path_type=Path)
@@ -72,13 +73,15 @@ def describe(record: dict[str, Any]) -> str:
 @click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,
               help="Learning-rate factor applied after every epoch.")  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of initialisation and shuffling.")
-@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
+@click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
+              help="Forward passes in fp32, or mixed bf16 / fp16 (opt-in; see docs/scaling.md).")  # fmt: skip
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 def train_setpred_command(
     data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str, heads: int,
     k: int, mr_weight: float, perturbations: int, hidden: int, max_goals: int, batch_size: int, lr: float,
-    lr_decay: float, seed: int, device: str, resume: bool, overwrite: bool,
+    lr_decay: float, seed: int, device: str, precision: str, resume: bool, overwrite: bool,
 ) -> None:  # fmt: skip
     """Train the goal set predictor (stage 2) on DATA/heatmaps; stage 1 stays frozen.
 
@@ -95,7 +98,7 @@ def train_setpred_command(
     from dtnt_pipeline.train.setpred_trainer import train_setpred
 
     config = SetpredTrainConfig(
-        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device,
+        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device, precision=precision,
         label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
     )  # fmt: skip
     model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals)

@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import plural, stage_errors
+from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -47,7 +48,9 @@ def _describe(record: dict[str, Any]) -> str:
 @click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True,
               help='Epochs between learning-rate decays (x --lr-decay).')  # fmt: skip
 @click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even).")
-@click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
+@click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
+@click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
+              help="Forward passes in fp32, or mixed bf16 / fp16 (opt-in; see docs/scaling.md).")  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of initialisation and shuffling.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
@@ -73,6 +76,7 @@ def train_stage1_command(
     resume: bool,
     overwrite: bool,
     loader_workers: int,
+    precision: str = "fp32",
 ) -> None:
     """Train the stage-1 model (encoder, lane scoring, dense goals, completion) on DATA/vectors + DATA/goals.
 
@@ -97,6 +101,7 @@ def train_stage1_command(
         seed=seed,
         device=device,
         loader_workers=loader_workers,
+        precision=precision,
     )
     with stage_errors():
         if hidden % 2:

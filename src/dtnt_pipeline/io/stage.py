@@ -39,10 +39,11 @@ import pyarrow as pa
 
 from dtnt_pipeline import __version__
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.hashing import config_dict, stable_hash
+from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io import naming
 from dtnt_pipeline.io.atomic import write_json_atomic
 from dtnt_pipeline.io.errors_log import ERRORS_FILE
+from dtnt_pipeline.io.execution import hashed_config
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.lock import exclusive
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
@@ -91,7 +92,7 @@ class StageRun:
 
 
 def _config_payload(run: StageRun) -> dict[str, Any]:
-    return {"stage": run.stage, "schema_version": run.schema_version, "config": config_dict(run.config)}
+    return {"stage": run.stage, "schema_version": run.schema_version, "config": hashed_config(run.config)}
 
 
 def is_partial(run: StageRun) -> bool:

@@ -16,6 +16,7 @@ import numpy as np
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import rows_to_table
+from dtnt_pipeline.io.execution import execution_field
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.runtime.device import torch_threads
@@ -27,15 +28,16 @@ STAGE_DIR = H.STAGE
 
 @dataclass(frozen=True)
 class HeatmapConfig:
-    """Settings of the heatmap stage (hashed into the manifest; the checkpoint by content hash)."""
+    """Settings of the heatmap stage (hashed into the manifest; the checkpoint by content hash; device and
+    threads_per_worker are execution-only: not hashed, so a run can resume on another device)."""
 
     checkpoint: str
     checkpoint_sha256: str
     data_dir: str
     min_prob: float = 1e-5
     batch_size: int = 64
-    device: str = "cpu"
-    threads_per_worker: int = 1
+    device: str = execution_field("cpu")
+    threads_per_worker: int = execution_field(1)
 
 
 @functools.lru_cache(maxsize=2)

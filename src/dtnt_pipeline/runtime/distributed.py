@@ -8,7 +8,7 @@ Rank 0 alone writes the run directory (checkpoints, metrics.jsonl, model.pt); it
 start or resume and broadcasts that decision and the restored state, so only the training data has to be
 visible on every machine. Epoch metrics are sums and counts reduced over the ranks.
 
-Backends: gloo on CPU, nccl on CUDA (each rank on cuda:LOCAL_RANK).
+Backends: gloo on CPU, nccl on CUDA (each rank on cuda:LOCAL_RANK, runtime.device.resolve_device).
 """
 
 from __future__ import annotations
@@ -71,25 +71,19 @@ def from_environment(environ: Mapping[str, str] | None = None) -> DistContext:
     return DistContext(rank=rank, world_size=world, local_rank=local)
 
 
-def rank_device(device: torch.device, ctx: DistContext) -> torch.device:
-    """The device this rank trains on: cuda:LOCAL_RANK when training on CUDA with several ranks."""
-    if ctx.enabled and device.type == "cuda" and device.index is None:
-        return torch.device("cuda", ctx.local_rank)
-    return device
-
-
 @contextmanager
 def process_group(ctx: DistContext, device: torch.device) -> Iterator[None]:
     """Join the process group of `ctx` for the duration (gloo on CPU, nccl on CUDA); nothing for one process.
 
-    Needs torchrun's MASTER_ADDR / MASTER_PORT; a group that is already initialised is used and left alone.
+    Needs torchrun's MASTER_ADDR / MASTER_PORT; a group that is already initialised is used and left alone (this
+    rank's CUDA device is made current either way, so its collectives do not all go to cuda:0).
     """
+    if ctx.enabled and device.type == "cuda":
+        torch.cuda.set_device(device)
     if not ctx.enabled or dist.is_initialized():
         yield
         return
     backend = "nccl" if device.type == "cuda" else "gloo"
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
     try:
         dist.init_process_group(backend=backend, rank=ctx.rank, world_size=ctx.world_size)
     except (RuntimeError, ValueError) as exc:

@@ -9,7 +9,8 @@ from dtnt_pipeline.train.setpred_labels import Objective
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Settings every training run has: epochs, batch, step-decayed Adam learning rate, seed, device, shuffle."""
+    """Settings every training run has: epochs, batch, step-decayed Adam learning rate, seed, device, shuffle and
+    precision (fp32, bf16 or fp16 forward passes, model/precision.py; the losses in fp32)."""
 
     epochs: int = 16
     batch_size: int = 64
@@ -19,6 +20,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     shuffle_buffer: int = 1024
+    precision: str = "fp32"
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,10 @@
 """Training stops at the first non-finite loss or gradient, and no non-finite checkpoint is ever written.
 
 `check_step` runs after `backward()` and before `optimizer.step()`, so the weights are never updated with a
-NaN. Gradients are all-reduced before it runs, so in a data-parallel run every rank sees the same verdict and
-stops together. `check_weights` guards every checkpoint write (train/checkpoint.py).
+NaN (`model.precision.backward_step`; under fp16 loss scaling it checks the loss only, since an overflowing
+scaled gradient is the scaler's to skip). Gradients are all-reduced before it runs, so in a data-parallel run
+every rank sees the same verdict and stops together. The verdict is the one host sync of a training step.
+`check_weights` guards every checkpoint write (train/checkpoint.py).
 """
 
 from __future__ import annotations
@@ -28,9 +30,12 @@ def _ids(sample_ids: Sequence[str]) -> str:
     return shown + (f" (+{more} more)" if more > 0 else "")
 
 
-def check_step(loss: torch.Tensor, model: torch.nn.Module, sample_ids: Sequence[str], epoch: int) -> None:
-    """NonFiniteError naming the batch's sample ids when `loss` or any gradient of `model` is not finite."""
-    grads = [p.grad for p in model.parameters() if p.grad is not None]
+def check_step(
+    loss: torch.Tensor, model: torch.nn.Module, sample_ids: Sequence[str], epoch: int, gradients: bool = True
+) -> None:
+    """NonFiniteError naming the batch's sample ids when `loss` or (with `gradients`) any gradient of `model` is
+    not finite."""
+    grads = [p.grad for p in model.parameters() if p.grad is not None] if gradients else []
     norms = torch._foreach_norm(grads) if grads else []
     values = torch.stack([loss.detach().reshape(()).float(), *[n.float() for n in norms]])
     finite = torch.isfinite(values).cpu()

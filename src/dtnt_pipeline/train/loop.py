@@ -18,6 +18,7 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.runtime.device import payload_to_cpu
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, barrier, broadcast, on_main, wrap
 from dtnt_pipeline.train.checkpoint import (
     CHECKPOINT_DIR,
@@ -32,8 +33,8 @@ from dtnt_pipeline.train.metrics_log import METRICS_FILE, MetricsLog
 RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "model_config"),
                  ("training data", "data_hashes"))  # fmt: skip
 # Settings that may change when a run is resumed. The batch order depends on the seed, the epoch and the
-# number of loader workers, so the workers must stay; another device changes only float rounding.
-RESUMABLE_SETTINGS = ("epochs", "device")
+# number of loader workers, so the workers must stay; another device or precision changes only float rounding.
+RESUMABLE_SETTINGS = ("epochs", "device", "precision")
 
 
 ModelT = TypeVar("ModelT", bound=torch.nn.Module)
@@ -75,6 +76,11 @@ class LoopState(Generic[ModelT]):
         }
 
 
+def state_part(payload: dict[str, Any]) -> dict[str, Any]:
+    """The `LoopState.payload()` keys of a checkpoint payload (what other ranks need to resume)."""
+    return {k: payload[k] for k in ("state_dict", "optimizer", "scheduler", "epoch")}
+
+
 def new_state(model: ModelT, lr: float, lr_step: int, lr_decay: float) -> LoopState[ModelT]:
     """Adam (fused kernel) at `lr`, multiplied by `lr_decay` every `lr_step` epochs."""
     optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
@@ -110,17 +116,20 @@ def restore(
     read: Callable[[Path, torch.device], dict[str, Any]],
     device: torch.device,
     resumable: Sequence[str],
-) -> None:
-    """Load the last epoch checkpoint of `run_dir` into `state` (nothing when there is none).
+) -> dict[str, Any] | None:
+    """Load the last epoch checkpoint of `run_dir` into `state` (nothing when there is none); returns its payload,
+    read onto the CPU (load_state_dict moves it to the model's and Adam's device), or None.
 
     StageError when its settings or data (RESUME_CHECKS sections of `meta`) differ, except the training
-    settings named in `resumable`.
+    settings named in `resumable`. `device` is not used for reading: a payload on the CPU can be shared with other
+    ranks, whose GPUs differ.
     """
+    del device
     path = latest_checkpoint(run_dir)
     if path is None:
-        return
+        return None
     try:
-        saved = read(path, device)
+        saved = read(path, torch.device("cpu"))
     except Exception as exc:  # torch raises several error types for a damaged file
         raise StageError(
             f"cannot resume {run_dir}: {path} is damaged ({type(exc).__name__}); delete it to resume from the "
@@ -134,6 +143,7 @@ def restore(
         if a != b:
             raise StageError(f"cannot resume {run_dir}: its {name} differ ({a} vs {b})")
     state.load(saved)
+    return saved
 
 
 def start_run(
@@ -152,15 +162,18 @@ def start_run(
     parallelism (a fresh model needs no broadcast: DistributedDataParallel starts every rank from rank 0's weights
     and a fresh Adam state is the same everywhere)."""
 
-    def prepare_and_restore() -> None:
+    def prepare_and_restore() -> dict[str, Any] | None:
         prepare_run_dir(run_dir, resume, overwrite)
-        if resume:
-            restore(state, run_dir, meta, read, device, RESUMABLE_SETTINGS)
+        if not resume:
+            return None
+        saved = restore(state, run_dir, meta, read, device, RESUMABLE_SETTINGS)
+        return None if saved is None else payload_to_cpu(state_part(saved))
 
-    on_main(ctx, prepare_and_restore)
+    restored = on_main(ctx, prepare_and_restore)
     if ctx.enabled and resume:
-        payload = broadcast(ctx, state.payload() if ctx.is_main else None)
-        if not ctx.is_main:
+        # a CPU payload: every rank unpickles it on the CPU and load_state_dict moves it to its own device
+        payload = broadcast(ctx, restored if ctx.is_main else None)
+        if payload is not None and not ctx.is_main:
             state.load(payload)
     replica = wrap(state.model, ctx, device)
     state.replica = None if replica is state.model else replica

@@ -28,6 +28,7 @@ from dtnt_pipeline.hashing import config_dict, file_sha256
 from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
+from dtnt_pipeline.model.precision import at_least_fp32, autocast, backward_step, grad_scaler, parse_precision
 from dtnt_pipeline.model.setpred_checkpoint import (
     SETPRED_FORMAT,
     SETPRED_FORMAT_VERSION,
@@ -35,7 +36,14 @@ from dtnt_pipeline.model.setpred_checkpoint import (
     load_payload,
     read_setpred_checkpoint,
 )
-from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs, head_loss, set_loss
+from dtnt_pipeline.model.setpred_net import (
+    GoalSetPredictor,
+    SetPrediction,
+    SetPredictorConfig,
+    encoder_inputs,
+    head_loss,
+    set_loss,
+)
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.runtime.distributed import (
     SINGLE,
@@ -124,14 +132,18 @@ def train_step(
     config: SetpredTrainConfig,
     epoch: int,
     ctx: DistContext = SINGLE,
+    scaler: torch.amp.GradScaler | None = None,
 ) -> dict[str, float]:
     """One Adam step on one batch (L_set + L_head, means over the global batch of every rank of `ctx`).
 
     Returns this rank's sums over the batch: loss parts, best-head cost, label cost (and how many are known),
-    samples, and the label search time in seconds.
+    samples, and the label search time in seconds. scaler: fp16's loss scaler (made here when None).
     """
+    scaler = scaler or grad_scaler(batch.goals.device, config.precision)
     inputs = encoder_inputs(batch.goals, batch.probs, batch.mask, state.model.config)
-    prediction = state.trainer(inputs)
+    with autocast(batch.goals.device, config.precision):
+        raw = state.trainer(inputs)
+    prediction = SetPrediction(goals=at_least_fp32(raw.goals), logits=at_least_fp32(raw.logits))
     sets = prediction.goals.detach().cpu().numpy()
     start = time.perf_counter()
     targets = build_targets(sets, batch, config.objective, config.label_source, seed=config.seed, epoch=epoch)
@@ -141,10 +153,9 @@ def train_step(
     l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).sum()
     l_head = head_loss(prediction, best).sum()
     rows = global_sum(ctx, torch.tensor(float(batch.num_samples), device=l_set.device))
-    state.optimizer.zero_grad(set_to_none=True)
-    ((l_set + l_head) * (ctx.world_size / rows)).backward()
-    check_step(l_set + l_head, state.model, batch.sample_ids, epoch)
-    state.optimizer.step()
+    loss = l_set + l_head
+    backward_step(loss * (ctx.world_size / rows), state.optimizer, scaler,
+                  functools.partial(check_step, loss, state.model, batch.sample_ids, epoch))  # fmt: skip
     parts = torch.stack([l_set + l_head, l_set, l_head]).detach().cpu().tolist()
     known = np.isfinite(targets.label_cost)
     return {"loss": parts[0], "set": parts[1], "head": parts[2], "best_head_cost": float(targets.head_cost.sum()),
@@ -167,8 +178,9 @@ def train_epoch(
     sums = dict.fromkeys(("loss", "set", "head", "best_head_cost", "label_cost", "label_count", "samples",
                           "label_s"), 0.0)  # fmt: skip
     start = time.perf_counter()
+    scaler = grad_scaler(device, config.precision)
     for batch in batches:
-        step = train_step(state, batch.to(device), config, epoch, ctx)
+        step = train_step(state, batch.to(device), config, epoch, ctx, scaler)
         for key, value in step.items():
             sums[key] += value
         bar.update(batch.num_samples * ctx.world_size)
@@ -236,6 +248,9 @@ def train_setpred(
     unusable data, a stage-1 checkpoint that is not one, or a run directory that does not match.
     """
     config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
+    ctx = dist or SINGLE
+    parse_precision(config.precision)
+    device = resolve_device(config.device, ctx)
     data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
     val = open_heatmaps(val_dir) if val_dir is not None else None
     if config.cell_size_m is None:
@@ -247,8 +262,6 @@ def train_setpred(
     except (OSError, ValueError) as exc:
         raise StageError(f"--checkpoint: {exc}") from exc
     _check_stage1(stage1, data)
-    ctx = dist or SINGLE
-    device = resolve_device(config.device, ctx)
     meta = {**_meta(model_config, config, data, val, stage1), KEY: time_base_or_none(WorkDir(data_dir).vectors)}
     with exclusive_if(ctx.is_main, run_dir, "train"), process_group(ctx, device):
         state = new_state(_new_model(model_config, config.seed, device), config.lr, config.lr_step, config.lr_decay)

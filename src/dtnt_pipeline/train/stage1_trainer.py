@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -19,8 +20,9 @@ from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
+from dtnt_pipeline.model.precision import autocast, backward_step, grad_scaler, parse_precision
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
-from dtnt_pipeline.runtime.device import resolve_device
+from dtnt_pipeline.runtime.device import pin_batches, resolve_device
 from dtnt_pipeline.runtime.distributed import (
     SINGLE,
     DistContext,
@@ -32,6 +34,7 @@ from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.finite import check_step
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
+from dtnt_pipeline.train.progress_line import LossLine
 from dtnt_pipeline.train.validate import evaluate
 from dtnt_pipeline.workdir import GOALS, VECTORS
 
@@ -74,33 +77,38 @@ def train_epoch(
     bar: Any,
     ctx: DistContext = SINGLE,
     epoch: int = 0,
+    precision: str = "fp32",
 ) -> dict[str, Any]:
-    """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion.
+    """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion (forward in `precision`).
 
     Each part is a mean over the global batch's samples that carry its label (counts summed over the ranks of
-    `ctx`). Returns the epoch's loss parts (sums over counts, all ranks), samples and samples/s.
+    `ctx`). The sums stay on `device` and are read once at the end (the only host sync per step is the finite
+    check of train/finite.py; the bar's loss is read at most once a second, and only when the bar is shown).
+    Returns the epoch's loss parts (sums over counts, all ranks), samples and samples/s. `epoch` only names the
+    epoch in a non-finite error.
     """
     state.model.train()
-    sums, counts = torch.zeros(len(LOSS_PARTS), dtype=torch.float64), torch.zeros(len(LOSS_PARTS), dtype=torch.float64)
+    parts = len(LOSS_PARTS)
+    totals = torch.zeros(2 * parts, dtype=torch.float64, device=device)
+    scaler, line = grad_scaler(device, precision), LossLine(bar)
     samples, start = 0, time.perf_counter()
     for batch in batches:
-        batch = batch.to(device)
-        part_sums, part_counts = stage1_loss_terms(state.trainer(batch), batch)
+        batch = batch.to(device, non_blocking=True)
+        with autocast(device, precision):
+            output = state.trainer(batch)
+        part_sums, part_counts = stage1_loss_terms(output, batch)
         batch_means = part_sums / global_sum(ctx, part_counts).clamp_min(1)
-        state.optimizer.zero_grad(set_to_none=True)
-        (batch_means.sum() * ctx.world_size).backward()
-        check_step(batch_means.sum(), state.model, batch.sample_ids, epoch)
-        state.optimizer.step()
-        sums += part_sums.detach().cpu().double()
-        counts += part_counts.cpu().double()
+        loss = batch_means.sum()
+        backward_step(loss * ctx.world_size, state.optimizer, scaler,
+                      functools.partial(check_step, loss, state.model, batch.sample_ids, epoch))  # fmt: skip
+        totals += torch.cat([part_sums.detach(), part_counts]).double()
         samples += batch.num_samples
         bar.update(batch.num_samples * ctx.world_size)
-        bar.set_postfix(loss=f"{float(batch_means.detach().sum()) * ctx.world_size:.3f}", refresh=False)
+        line.update(batch_means.sum(), ctx.world_size)
     elapsed = reduce_max(ctx, time.perf_counter() - start)
-    totals = global_sum(ctx, torch.cat([sums, counts, torch.tensor([float(samples)], dtype=torch.float64)]))
-    parts = len(LOSS_PARTS)
-    means = dict(zip(LOSS_PARTS, (totals[:parts] / totals[parts : 2 * parts].clamp_min(1)).tolist(), strict=True))
-    total = int(totals[-1])
+    read: list[float] = global_sum(ctx, torch.cat([totals, totals.new_tensor([float(samples)])])).tolist()
+    means = {k: read[i] / max(read[parts + i], 1.0) for i, k in enumerate(LOSS_PARTS)}
+    total = int(read[-1])
     return {"loss": sum(means.values()), **means, "samples": total,
             "samples_per_s": total / elapsed if elapsed > 0 else 0.0}  # fmt: skip
 
@@ -129,6 +137,8 @@ def train_stage1(
     model_config = model_config or Stage1Config()
     ctx = dist or SINGLE
     run_dir = Path(run_dir)
+    parse_precision(config.precision)
+    device = resolve_device(config.device, ctx)
     info = open_dataset(data_dir)
     val = open_dataset(val_dir) if val_dir is not None else None
     if info.future_steps == 0:
@@ -136,13 +146,13 @@ def train_stage1(
     if val is not None and val.future_steps not in (0, info.future_steps):
         raise StageError(f"--val-data has {val.future_steps}-step futures, the training data {info.future_steps}")
     model_config = dataclasses.replace(model_config, future_steps=info.future_steps)
-    device = resolve_device(config.device, ctx)
     meta = _meta(model_config, config, info, val)
     with exclusive_if(ctx.is_main, run_dir, "train"), process_group(ctx, device):
         state = _new_state(model_config, config, device)
         start_run(state, run_dir, meta, load_checkpoint, device, resume=resume, overwrite=overwrite, ctx=ctx)
         stream = Stage1Stream(info.pairs, config.batch_size, info.future_steps, model_config.layout,
-                              seed=config.seed, buffer_rows=config.shuffle_buffer, dist=ctx)  # fmt: skip
+                              seed=config.seed, buffer_rows=config.shuffle_buffer, dist=ctx,
+                              goal_chunks=model_config.goal_chunks)  # fmt: skip
         start_epoch = state.epoch
         epoch_run = _EpochRun(state, stream, config, device, val, progress if ctx.is_main else False,
                               info.num_rows, ctx)  # fmt: skip
@@ -169,10 +179,13 @@ class _EpochRun:
         self.stream.set_epoch(epoch)
         config, model = self.config, self.state.model
         with epoch_bar(self.total_rows, epoch + 1, config.epochs, self.progress) as bar:
-            loader = make_loader(self.stream, config.loader_workers)
-            record: dict[str, Any] = {"train": train_epoch(self.state, loader, self.device, bar, self.ctx, epoch)}
+            loader = make_loader(self.stream, config.loader_workers, pin_batches(self.device))
+            record: dict[str, Any] = {
+                "train": train_epoch(self.state, loader, self.device, bar, self.ctx, epoch, config.precision)
+            }
         if self.val is not None:
             batches = ordered_batches(self.val, config.batch_size, model.config.layout, model.config.future_steps,
-                                      config.loader_workers, self.ctx)  # fmt: skip
-            record["val"] = evaluate(model, batches, self.device, self.ctx)
+                                      config.loader_workers, self.ctx, model.config.goal_chunks,
+                                      pin_batches(self.device))  # fmt: skip
+            record["val"] = evaluate(model, batches, self.device, self.ctx, config.precision)
         return record
