@@ -22,13 +22,13 @@ def _size_mb(root: Path) -> float:
 
 
 def _run(fmt: str, scenarios: int, workers: int, out: Path) -> tuple[float, float, float]:
-    """(wall s, MB written, share of targets with >= 2 plausible routes)."""
+    """(wall s, MB written, share of multimodal targets (two likely endpoints > 25 degrees apart))."""
     start = time.perf_counter()
     summary = run_synth(SynthConfig(format=fmt, num_scenarios=scenarios, out_dir=str(out), workers=workers))
     wall = time.perf_counter() - start
     size = _size_mb(out)
     shutil.rmtree(out)
-    return wall, size, summary.stats["plausible_routes"]["share_two_or_more"]
+    return wall, size, summary.stats["multimodal_endpoints"]["share"]
 
 
 def main() -> None:
@@ -43,14 +43,14 @@ def main() -> None:
     wall, size, share = _run("argoverse1", args.scenarios, args.workers, scratch / "large")
     print(
         f"argoverse1 x {args.scenarios} with --workers {args.workers}: {wall:.1f} s wall "
-        f"({args.scenarios / wall:.0f} scenarios/s), {size:.0f} MB, {share:.0%} with >= 2 plausible routes"
+        f"({args.scenarios / wall:.0f} scenarios/s), {size:.0f} MB, {share:.0%} multimodal"
     )
     for fmt in ("argoverse1", "argoverse2", "waymo"):
         wall, size, share = _run(fmt, args.per_format, 1, scratch / fmt)
         print(
             f"{fmt} x {args.per_format}, one process: {args.per_format / wall:.0f} scenarios/s "
             f"({1000 * wall / args.per_format:.1f} ms each, first-use costs included), "
-            f"{1000 * size / args.per_format:.0f} kB per scenario, {share:.0%} with >= 2 plausible routes"
+            f"{1000 * size / args.per_format:.0f} kB per scenario, {share:.0%} multimodal"
         )
     print(f"machine: load average {os.getloadavg()[0]:.1f} at the end")
     if args.out is None:

@@ -202,8 +202,9 @@ def test_target_past_does_not_depend_on_other_agents() -> None:
 # ----------------------------------------------------------------------------------- the distribution
 @pytest.fixture(scope="module")
 def many_truths() -> list:
-    """Truths of 360 Argoverse 1 scenarios (the shortest horizon, hence the hardest for diversity)."""
-    return [generate(11, i, "argoverse1", 96, 64).truth for i in range(360)]
+    """Truths of 640 Argoverse 1 scenarios (the shortest horizon, hence the hardest for diversity; targets sit
+    mostly before turns, so lane-change decisions need this many to be tested)."""
+    return [generate(11, i, "argoverse1", 96, 64).truth for i in range(640)]
 
 
 def test_branch_frequencies_match_stated(many_truths: list) -> None:
@@ -232,7 +233,7 @@ def test_draw_routes_match_route_probabilities(many_truths: list) -> None:
 
 
 def test_diversity(many_truths: list, synth_sets: dict[str, Path]) -> None:
-    assert summarise(many_truths)["plausible_routes"]["share_two_or_more"] >= 0.4
+    assert summarise(many_truths)["lane_sequences"]["share_two_or_more"] >= 0.4
     for fmt in ("argoverse2", "waymo"):
         plausible = pq.read_table(synth_sets[fmt] / "truth.parquet").column("num_plausible_routes").to_numpy()
         assert (plausible >= 2).mean() >= 0.4
@@ -271,7 +272,7 @@ def test_cli(tmp_path: Path) -> None:
     out = tmp_path / "set"
     args = ["synth", "--format", "waymo", "--scenarios", "3", "--out", str(out), "--futures", "8", "--stats"]
     code, text = invoke(args)
-    assert code == 0 and "branch frequencies" in text and "plausible routes" in text
+    assert code == 0 and "branch frequencies" in text and "lane sequences" in text and "multimodal targets" in text
     stats = json.loads((out / "stats.json").read_text())
     assert stats["scenarios"] == 3 and sum(stats["layouts"].values()) == 3
     assert json.loads((out / "synth.json").read_text())["complete"] is True

@@ -27,8 +27,23 @@ from dtnt_pipeline.synth.naming import FORMATS
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes.")
 @click.option("--stats", "show_stats", is_flag=True, help="Print statistics and write DIR/stats.json.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous dtnt synth output in DIR.")
+@click.option(
+    "--map-dir",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="argoverse1: simulate on the real city maps pruned_argoverse_*_vector_map.xml here (none are written; "
+    "preprocess with --map-dir MAPS).",
+)
 def synth(
-    fmt: str, scenarios: int, out_dir: Path, seed: int, futures: int, workers: int, show_stats: bool, overwrite: bool
+    fmt: str,
+    scenarios: int,
+    out_dir: Path,
+    seed: int,
+    futures: int,
+    workers: int,
+    show_stats: bool,
+    overwrite: bool,
+    map_dir: Path | None,
 ) -> None:
     """Generate synthetic driving scenarios with a known future distribution, in a real raw format.
 
@@ -50,6 +65,7 @@ def synth(
     Example:
       dtnt synth --format argoverse1 --scenarios 1000 --out synth_av1/ --seed 0 --workers 2 --stats
       dtnt preprocess --format argoverse1 --input synth_av1/data --map-dir synth_av1/map_files --data work/
+      dtnt synth --format argoverse1 --map-dir MAPS --scenarios 1000 --out real_av1/  # real city maps
     """
     from dtnt_pipeline.synth.run import SynthConfig, format_stats, run_synth
 
@@ -62,14 +78,15 @@ def synth(
         workers=workers,
         stats=show_stats,
         overwrite=overwrite,
+        map_dir=str(map_dir) if map_dir is not None else "",
     )
     with stage_errors():
         summary = run_synth(config)
     if show_stats:
         click.echo(format_stats(summary.stats))
         click.echo(f"statistics: {summary.out_dir / 'stats.json'}")
-    share = summary.stats["plausible_routes"]["share_two_or_more"]
+    share = summary.stats["multimodal_endpoints"]["share"]
     click.echo(
         f"{summary.out_dir}: {summary.num_scenarios} {fmt} scenarios in {len(summary.files)} files "
-        f"({share:.0%} of targets with >= 2 plausible routes) in {summary.elapsed_s:.1f} s"
+        f"({share:.0%} of targets multimodal: >= 2 likely endpoints > 25 degrees apart) in {summary.elapsed_s:.1f} s"
     )

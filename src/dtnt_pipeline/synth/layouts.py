@@ -27,7 +27,7 @@ from dtnt_pipeline.synth.lanegraph import LANE_WIDTH_M, GraphBuilder, LaneGraph
 from dtnt_pipeline.synth.roads import Road, connector, crosswalk, even_cuts, radial, two_way
 
 W = LANE_WIDTH_M
-LANE_CHANGE_PROB = {"straight": 0.15, "curve": 0.12, "merge": 0.06, "t_junction": 0.05, "four_way": 0.05}
+LANE_CHANGE_PROB = {"straight": 0.2, "curve": 0.15, "merge": 0.12, "t_junction": 0.1, "four_way": 0.1}
 BRANCH_PROBS: dict[str, dict[str, float]] = {
     "four_way_pocket": {"through": 0.7, "pocket": 0.3},
     "four_way_stop_line": {"straight": 0.6, "right": 0.4},
@@ -37,7 +37,7 @@ BRANCH_PROBS: dict[str, dict[str, float]] = {
     "roundabout_exit": {"exit": 0.35, "circulate": 0.65},
 }
 # Probability that a driver stops at the stop / yield line at the end of a lane flagged stop_at_end.
-STOP_PROB = {"four_way": 0.5, "t_junction": 0.7, "roundabout": 0.3}
+STOP_PROB = {"four_way": 0.35, "t_junction": 0.5, "roundabout": 0.3, "real_av1": 0.35}
 ARM_M = 170.0  # approach / exit road length of junction layouts
 
 
@@ -252,13 +252,13 @@ LAYOUTS: dict[str, Callable[[np.random.Generator], LaneGraph]] = {
     "merge": merge,
     "roundabout": roundabout,
 }
-LAYOUT_WEIGHTS = {
-    "straight": 0.12,
-    "curve": 0.12,
-    "t_junction": 0.2,
-    "four_way": 0.26,
-    "merge": 0.12,
-    "roundabout": 0.18,
+LAYOUT_WEIGHTS = {  # junction-heavy, as real data sets mined for interesting scenes (issue 16)
+    "straight": 0.08,
+    "curve": 0.08,
+    "t_junction": 0.26,
+    "four_way": 0.3,
+    "merge": 0.08,
+    "roundabout": 0.2,
 }
 
 

@@ -57,6 +57,7 @@ TRUTH_SCHEMA = pa.schema(
         ("desired_speed_mps", pa.float64()),
         ("num_agents", pa.int32()),
         ("decisions", pa.list_(pa.string())),  # recorded route, decisions open at "now": "branch=option"
+        ("target_now", _POINT),  # the target's recorded position at "now", world frame, metres
     ]
 )
 
@@ -76,6 +77,7 @@ class SynthConfig:
     stats: bool = False
     overwrite: bool = False
     chunk_size: int = CHUNK_SIZE
+    map_dir: str = ""  # argoverse1 only: simulate on the real city maps found here (none written)
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,7 @@ class ChunkTask:
     stop: int
     num_chunks: int
     out_dir: str
+    map_paths: tuple[str, ...] = ()
 
 
 def generate_chunk(task: ChunkTask) -> tuple[int, list[Truth], list[str]]:
@@ -109,7 +112,10 @@ def generate_chunk(task: ChunkTask) -> tuple[int, list[Truth], list[str]]:
     from dtnt_pipeline.synth.writers import argoverse1, argoverse2, waymo
 
     out = Path(task.out_dir)
-    synths = [generate(task.seed, i, task.fmt, task.n_sites, task.num_futures) for i in range(task.start, task.stop)]
+    synths = [
+        generate(task.seed, i, task.fmt, task.n_sites, task.num_futures, task.map_paths)
+        for i in range(task.start, task.stop)
+    ]
     if task.fmt == "argoverse1":
         paths = [argoverse1.write_scenario(s, out) for s in synths]
     elif task.fmt == "argoverse2":
@@ -151,6 +157,7 @@ def truth_table(truths: list[Truth]) -> pa.Table:
         "decisions": [[f"{b}={o}" for b, o, _ in t.decisions] for t in truths],
     }
     columns = {name: pa.array(values, type=TRUTH_SCHEMA.field(name).type) for name, values in scalar.items()}
+    columns["target_now"] = pa.array([list(t.position_now_m) for t in truths], type=_POINT)
     columns["future_endpoints"] = _nested([t.future_endpoints_m for t in truths], pa.float64(), 2)
     columns["draw_route"] = _nested([t.draw_route for t in truths], pa.int32())
     columns["route_probabilities"] = _nested([t.route_probs for t in truths], pa.float64())
@@ -176,9 +183,21 @@ def _prepare(config: SynthConfig) -> Path:
     return out
 
 
+def _map_paths(config: SynthConfig) -> tuple[str, ...]:
+    """The real city maps of the run (empty: synthetic maps); raises StageError for a bad --map-dir."""
+    if not config.map_dir:
+        return ()
+    if config.format != "argoverse1":
+        raise StageError("--map-dir takes Argoverse 1 city maps and goes with --format argoverse1")
+    from dtnt_pipeline.synth.realmap import find_map
+
+    return tuple(str(Path(p).resolve()) for p in find_map(Path(config.map_dir)))
+
+
 def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
     starts = list(range(0, config.num_scenarios, config.chunk_size))
     n_sites = num_sites(config.num_scenarios)
+    maps = _map_paths(config)
     return [
         ChunkTask(
             config.format,
@@ -190,6 +209,7 @@ def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
             min(s + config.chunk_size, config.num_scenarios),
             len(starts),
             str(out),
+            maps,
         )
         for k, s in enumerate(starts)
     ]
@@ -210,15 +230,17 @@ def _manifest(config: SynthConfig, files: int, complete: bool) -> dict[str, Any]
         "scenario_files": files,
         "truth": TRUTH_FILE,
         "complete": complete,
+        **({"map_dir": str(Path(config.map_dir).resolve())} if config.map_dir else {}),
     }
 
 
 def run_synth(config: SynthConfig) -> SynthSummary:
     """Generate, write and summarise; raises StageError for a bad config or a non-empty foreign DIR."""
     started = time.perf_counter()
+    _map_paths(config)  # a bad --map-dir fails before anything is written
     out = _prepare(config)
     files: list[str] = []
-    if config.format == "argoverse1":
+    if config.format == "argoverse1" and not config.map_dir:
         from dtnt_pipeline.synth.writers import argoverse1
 
         sites = [make_site(config.seed, j) for j in range(num_sites(config.num_scenarios))]

@@ -7,7 +7,7 @@ back equal the ones here bit for bit, and the recorded future's endpoint is lite
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -21,8 +21,9 @@ from dtnt_pipeline.synth.motion import place
 from dtnt_pipeline.synth.naming import TIME_BASES, TimeBase
 from dtnt_pipeline.synth.pedestrians import SIZE_M as PEDESTRIAN_SIZE_M
 from dtnt_pipeline.synth.pedestrians import walkers
+from dtnt_pipeline.synth.placement import TURN_MIN_DEG, TURN_SEEK_SHARE, TURN_SEEK_TRIES, has_turns, turn_spread_deg
 from dtnt_pipeline.synth.simulate import SimResult, draw_futures, next_open_decision_m, observe
-from dtnt_pipeline.synth.sites import Site, make_site, scenario_rng
+from dtnt_pipeline.synth.sites import Site, make_real_site, make_site, scenario_rng
 
 POSITION_DECIMALS = 4
 SENSOR_SIGMA_M = 0.04
@@ -42,7 +43,8 @@ class Truth:
     recorded_draw: the draw written as the ground truth; draw_route: (N,) index into the route lists;
     route_probs: (C,) exact probabilities of the routes compatible with the past; route_lanes: (C,) lane ids
     (map ids, space separated); route_decisions: (C,) the decisions still open at "now" ("branch=option;...");
-    num_plausible_routes: distinct lane sequences reached by at least PLAUSIBLE_SHARE of the draws;
+    num_plausible_routes: distinct lane sequences (the same road's next segment counts as another) reached by at
+    least PLAUSIBLE_SHARE of the draws; position_now_m: the target's recorded position at "now" (world);
     decisions: (branch, option, stated probability) of the decisions on the recorded route still open at "now"
     (drawn from the stated probabilities given the past; the past ones are shaped by where targets are placed).
     """
@@ -65,6 +67,7 @@ class Truth:
     desired_speed_mps: float
     num_agents: int
     decisions: list[tuple[str, str, float]] = field(default_factory=list)
+    position_now_m: tuple[float, float] = (float("nan"), float("nan"))
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,7 @@ def _truth(sid, fmt, site, agent, sim, endpoints, track_id, num_agents) -> Truth
     cand = [int(c) for c in sim.candidates]
     where = {c: i for i, c in enumerate(cand)}
     draw_route = np.array([where[int(r)] for r in sim.row_route[sim.target_rows]], dtype=np.int32)
-    lanes = [" ".join(str(naming.lane_id(site.index, lane)) for lane, _ in agent.routes[c].elements) for c in cand]
+    lanes = [" ".join(site.lane_id(lane) for lane, _ in agent.routes[c].elements) for c in cand]
     m = sim.committed
     decisions = [";".join(f"{b}={o}" for k, b, o, _ in agent.routes[c].decisions if k >= m) for c in cand]
     rec_route = agent.routes[cand[int(draw_route[sim.recorded_draw])]]
@@ -129,7 +132,7 @@ def _truth(sid, fmt, site, agent, sim, endpoints, track_id, num_agents) -> Truth
     return Truth(
         scenario_id=sid,
         dataset=fmt,
-        city=naming.city_name(fmt, site.city),
+        city=site.city_label(fmt),
         layout=site.kind,
         site=site.index,
         track_id=track_id,
@@ -167,7 +170,7 @@ def map_polylines(site: Site) -> MapPolylines:
         ):
             lines.append(pts)
             kinds.append(kind)
-            ids.append(f"{naming.lane_id(site.index, lane)}{suffix}")
+            ids.append(f"{site.lane_id(lane)}{suffix}")
             parent.append(-1 if not suffix else base)
             lane_of.append(lane)
     for c, quad in enumerate(g.crosswalks):
@@ -195,21 +198,36 @@ def map_polylines(site: Site) -> MapPolylines:
 
 
 def _place_core(site: Site, tb: TimeBase, p_stop: float, rng: np.random.Generator) -> list[Agent]:
-    """Target (+ leader), re-placed up to MAX_TRIES times until its observed past leaves a decision open within
-    reach of its future. The test looks at the past only, so the futures given the past are unaffected."""
-    for _ in range(MAX_TRIES):
+    """Target (+ leader), re-placed until its observed past leaves a decision open within reach of its future
+    (up to MAX_TRIES times) or, for TURN_SEEK_SHARE of the scenarios on maps with turns, until routes still
+    open part ways in direction within reach (up to TURN_SEEK_TRIES times; see placement.py). Both tests look
+    at the past only, so the futures given the past are unaffected."""
+    seek = has_turns(site.graph) and rng.random() < TURN_SEEK_SHARE
+    best: tuple[float, list[Agent]] | None = None
+    for _ in range(TURN_SEEK_TRIES if seek else MAX_TRIES):
         core = spawn_core(site.graph, tb, rng)
         past = observe(site.graph, core, p_stop).past_s_m[0]
-        reach = REACH_SHARE * (past[-1] - past[-2]) / tb.dt_s * tb.num_future * tb.dt_s - TRAVERSED_MARGIN_M
+        v_now = (past[-1] - past[-2]) / tb.dt_s
+        if seek:
+            spread = turn_spread_deg(site.graph, core[0], float(past[-1]), v_now * tb.num_future * tb.dt_s)
+            if best is None or spread > best[0]:
+                best = (spread, core)
+            if spread > TURN_MIN_DEG:
+                break
+            continue
+        reach = REACH_SHARE * v_now * tb.num_future * tb.dt_s - TRAVERSED_MARGIN_M
         if next_open_decision_m(site.graph, core[0], float(past[-1])) <= reach:
             break
-    return core
+    return best[1] if best is not None else core
 
 
-def generate(seed: int, index: int, fmt: str, n_sites: int, num_futures: int) -> SynthScenario:
-    """Scenario `index` of a run with `seed` in format `fmt`, with `num_futures` truth draws."""
+def generate(
+    seed: int, index: int, fmt: str, n_sites: int, num_futures: int, map_paths: tuple[str, ...] = ()
+) -> SynthScenario:
+    """Scenario `index` of a run with `seed` in format `fmt`, with `num_futures` truth draws; on the real
+    Argoverse 1 city maps `map_paths` where given (else on synthetic sites)."""
     rng = scenario_rng(seed, index)
-    site = make_site(seed, index % n_sites)
+    site = make_real_site(map_paths, seed, index % n_sites) if map_paths else make_site(seed, index % n_sites)
     tb = TIME_BASES[fmt]
     p_stop = STOP_PROB.get(site.kind, 0.0)
     agents = spawn_rest(site.graph, _place_core(site, tb, p_stop, rng), tb, rng)
@@ -239,10 +257,11 @@ def generate(seed: int, index: int, fmt: str, n_sites: int, num_futures: int) ->
         timestamps_s=naming.timestamps(fmt, index, tb, rng),
     )
     truth = _truth(sid, fmt, site, agents[0], sim, ends, str(ids[0]), len(agents))
+    truth = replace(truth, position_now_m=(float(xy[0, tb.num_observed - 1, 0]), float(xy[0, tb.num_observed - 1, 1])))
     scenario = Scenario(
         scenario_id=sid,
         dataset=fmt,
-        city=naming.city_name(fmt, site.city),
+        city=site.city_label(fmt),
         tracks=tracks,
         map_polylines=map_polylines(site),
         target_indices=np.array([0], dtype=np.int64),

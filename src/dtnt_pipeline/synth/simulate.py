@@ -23,6 +23,9 @@ from dtnt_pipeline.synth.paths import RoutePath
 from dtnt_pipeline.synth.routes import D_COMMIT_M
 
 LATERAL_SIGMA_M = 0.15
+# log-normal spread of the desired speed, redrawn per future draw of the target and its leader (driver intent
+# the past does not reveal: real futures spread along the road as well as across routes)
+FUTURE_SPEED_SIGMA = 0.45
 Link = tuple[int, float, float]  # (leader row, offset m, shared until m); row -1: none
 
 
@@ -232,7 +235,10 @@ def _future_plan(agents, obs: Observed, row_agent, row_route, pid, recorded, fir
     stop_m, active = np.where(fresh, sm2, stop_m), np.where(fresh, ac2, active)
     links = _future_links(agents, row_agent, row_route, paths, recorded, obs.links, first)
     lengths = [agents[a].length_m for a in row_agent]
-    return _plan(pid, [agents[a].v_des_mps for a in row_agent], will, dwell, stop_m, active, links, lengths)
+    v_des = np.array([agents[a].v_des_mps for a in row_agent])
+    drawn = np.array([agents[a].role in ("target", "leader") for a in row_agent])
+    v_des = np.where(drawn, v_des * np.exp(FUTURE_SPEED_SIGMA * rng.standard_normal(len(pid))), v_des)
+    return _plan(pid, v_des, will, dwell, stop_m, active, links, lengths)
 
 
 def draw_futures(

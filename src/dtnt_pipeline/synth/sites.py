@@ -13,6 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from dtnt_pipeline.synth import naming
 from dtnt_pipeline.synth.lanegraph import LaneGraph
 from dtnt_pipeline.synth.layouts import LAYOUT_WEIGHTS, make_layout
 
@@ -27,12 +28,23 @@ FIRST_KINDS = ("four_way", "roundabout", "t_junction", "merge", "curve", "straig
 
 @dataclass(frozen=True)
 class Site:
-    """One road network: `graph` in its city's world frame (metres)."""
+    """One road network: `graph` in its city's world frame (metres). On a real city map (synth/realmap.py)
+    `city_name` is the map's city and `lane_ids` (L,) the map's lane ids; both empty on synthetic maps."""
 
     index: int
     city: int
     kind: str
     graph: LaneGraph
+    city_name: str = ""
+    lane_ids: tuple[str, ...] = ()
+
+    def lane_id(self, lane: int) -> str:
+        """The id lane `lane` is written with (the map's id on a real map)."""
+        return self.lane_ids[lane] if self.lane_ids else str(naming.lane_id(self.index, lane))
+
+    def city_label(self, fmt: str) -> str:
+        """The city name as written in format `fmt`."""
+        return self.city_name or naming.city_name(fmt, self.city)
 
 
 def num_sites(num_scenarios: int) -> int:
@@ -62,3 +74,16 @@ def make_site(seed: int, site: int) -> Site:
 def scenario_rng(seed: int, index: int) -> np.random.Generator:
     """The generator of scenario `index` (independent of workers and of the other scenarios)."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SCENARIO_KEY, index)))
+
+
+@lru_cache(maxsize=2 * MAX_SITES)
+def make_real_site(map_paths: tuple[str, ...], seed: int, site: int) -> Site:
+    """Site `site` on the real Argoverse 1 city maps `map_paths`: city site % len(map_paths), a window of its
+    lane graph around a junction drawn from (seed, site) alone (see synth/realmap.py)."""
+    from dtnt_pipeline.synth import realmap
+
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SITE_KEY, site)))
+    path = map_paths[site % len(map_paths)]
+    centres = realmap.junction_centres(path)
+    graph, ids = realmap.window_graph(path, centres[int(rng.integers(len(centres)))])
+    return Site(site, site % len(map_paths), graph.kind, graph, realmap.read_lanes(path).city, ids)

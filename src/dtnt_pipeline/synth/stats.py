@@ -16,6 +16,14 @@ import numpy as np
 from scipy import stats as scipy_stats
 
 from dtnt_pipeline.synth.layouts import stated_options
+from dtnt_pipeline.synth.modes import (
+    MIN_BEARING_DEG,
+    MIN_DIST_M,
+    MIN_SHARE,
+    RADIUS_M,
+    along_track_spread_m,
+    bearing_spread_deg,
+)
 from dtnt_pipeline.synth.scenario import Truth
 
 
@@ -56,15 +64,30 @@ def summarise(truths: list[Truth]) -> dict[str, Any]:
     """The statistics dictionary of a set of scenarios (JSON-ready, deterministic)."""
     plausible = np.array([t.num_plausible_routes for t in truths])
     histogram = Counter(int(p) for p in plausible)
+    spread = np.array([bearing_spread_deg(t.future_endpoints_m, np.array(t.position_now_m)) for t in truths])
+    along = np.array([along_track_spread_m(t.future_endpoints_m, t.draw_route) for t in truths])
     return {
         "scenarios": len(truths),
         "layouts": dict(sorted(Counter(t.layout for t in truths).items())),
         "branch_frequencies": branch_frequencies(truths),
-        "plausible_routes": {
+        "multimodal_endpoints": {
+            "share": float((spread > MIN_BEARING_DEG).mean()) if len(truths) else 0.0,
+            "definition": (
+                f"two likely endpoints (each with >= {MIN_SHARE:.0%} of the truth draws within {RADIUS_M:g} m, more "
+                f"than {MIN_DIST_M:g} m from the target) whose bearings from the target differ by > "
+                f"{MIN_BEARING_DEG:g} degrees"
+            ),
+            "bearing_spread_deg": _summary(spread),
+        },
+        "lane_sequences": {
             "share_two_or_more": float((plausible >= 2).mean()) if len(truths) else 0.0,
             "histogram": {str(k): histogram[k] for k in sorted(histogram)},
-            "definition": "distinct lane sequences reached by >= 10% of the truth draws",
+            "definition": (
+                "distinct lane sequences reached by >= 10% of the truth draws (the same road's next segment "
+                "counts as another sequence; not a measure of distinct directions)"
+            ),
         },
+        "along_track_spread_m": _summary(along),
         "route_candidates_mean": float(np.mean([len(t.route_probs) for t in truths])) if truths else 0.0,
         "speed_now_mps": _summary(np.array([t.speed_now_mps for t in truths])),
         "desired_speed_mps": _summary(np.array([t.desired_speed_mps for t in truths])),
@@ -75,10 +98,17 @@ def summarise(truths: list[Truth]) -> dict[str, Any]:
 def format_stats(stats: dict[str, Any]) -> str:
     """A short human-readable rendering of `summarise` output."""
     lines = [f"{stats['scenarios']} scenarios; layouts: " + ", ".join(f"{k} {v}" for k, v in stats["layouts"].items())]
-    share = stats["plausible_routes"]["share_two_or_more"]
+    modes = stats["multimodal_endpoints"]
+    lines.append(f"multimodal targets (>= 2 likely endpoints > {MIN_BEARING_DEG:g} deg apart): {modes['share']:.1%}")
+    seq = stats["lane_sequences"]
     lines.append(
-        f"targets with >= 2 plausible routes: {share:.1%} (histogram {stats['plausible_routes']['histogram']})"
+        f"targets with >= 2 lane sequences (incl. the same road's next segment): {seq['share_two_or_more']:.1%} "
+        f"(histogram {seq['histogram']})"
     )
+    along = stats["along_track_spread_m"]
+    if along:
+        lines.append(f"endpoint spread along the track (std, most frequent route): p50 {along['p50']:.2f} m, "
+                     f"p90 {along['p90']:.2f} m")  # fmt: skip
     speed = stats["speed_now_mps"]
     if speed:
         lines.append(f"target speed at the last observed step: mean {speed['mean']:.1f} m/s, p10-p90 "
