@@ -34,6 +34,12 @@ from dtnt_pipeline.synth.naming import FORMATS
     help="argoverse1: simulate on the real city maps pruned_argoverse_*_vector_map.xml here (none are written; "
     "preprocess with --map-dir MAPS).",
 )
+@click.option(
+    "--map-file",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="argoverse2: simulate on this real map archive log_map_archive_*.json (each scenario gets its window).",
+)
 def synth(
     fmt: str,
     scenarios: int,
@@ -44,6 +50,7 @@ def synth(
     show_stats: bool,
     overwrite: bool,
     map_dir: Path | None,
+    map_file: Path | None,
 ) -> None:
     """Generate synthetic driving scenarios with a known future distribution, in a real raw format.
 
@@ -66,6 +73,7 @@ def synth(
       dtnt synth --format argoverse1 --scenarios 1000 --out synth_av1/ --seed 0 --workers 2 --stats
       dtnt preprocess --format argoverse1 --input synth_av1/data --map-dir synth_av1/map_files --data work/
       dtnt synth --format argoverse1 --map-dir MAPS --scenarios 1000 --out real_av1/  # real city maps
+      dtnt synth --format argoverse2 --map-file log_map_archive_X.json --scenarios 100 --out real_av2/
     """
     from dtnt_pipeline.synth.run import SynthConfig, format_stats, run_synth
 
@@ -79,6 +87,7 @@ def synth(
         stats=show_stats,
         overwrite=overwrite,
         map_dir=str(map_dir) if map_dir is not None else "",
+        map_file=str(map_file) if map_file is not None else "",
     )
     with stage_errors():
         summary = run_synth(config)

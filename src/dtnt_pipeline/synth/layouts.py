@@ -37,7 +37,7 @@ BRANCH_PROBS: dict[str, dict[str, float]] = {
     "roundabout_exit": {"exit": 0.35, "circulate": 0.65},
 }
 # Probability that a driver stops at the stop / yield line at the end of a lane flagged stop_at_end.
-STOP_PROB = {"four_way": 0.35, "t_junction": 0.5, "roundabout": 0.3, "real_av1": 0.35}
+STOP_PROB = {"four_way": 0.35, "t_junction": 0.5, "roundabout": 0.3, "real_av1": 0.35, "real_av2": 0.35}
 ARM_M = 170.0  # approach / exit road length of junction layouts
 
 

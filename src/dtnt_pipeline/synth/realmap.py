@@ -1,4 +1,5 @@
-"""Sites on a real Argoverse 1 city map: a window of the real lane graph around a real junction.
+"""Sites on a real map (an Argoverse 1 city map XML or an Argoverse 2 `log_map_archive_*.json`): a window of
+the real lane graph around a real junction.
 
 The window holds every lane with a point within WINDOW_M of a junction centre (a lane with two or more
 successors that turn different ways). Centerlines are resampled to about 1 m; successors are the
@@ -6,6 +7,9 @@ map's (kept where both ends lie in the window); neighbours are the map's l/r_nei
 the same way (Argoverse 1 also names opposite lanes there); the stated move probabilities weigh the successors
 by turn direction (TURN_WEIGHTS), lane changes come on top (REAL_LANE_CHANGE_PROB per side). Lane ids are
 the map's, so `dtnt preprocess --map-dir` with the real maps reads the written scenarios against this graph.
+Argoverse 1 gives turn directions and traffic control, no widths (LANE_WIDTH_M) and, in the pruned maps, no
+neighbours; Argoverse 2 gives widths (boundary distance), neighbours and intersections, and the turn
+direction is taken from the lane's heading change (TURN_DEG).
 """
 
 from __future__ import annotations
@@ -20,13 +24,14 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.raw import argoverse1_map
 from dtnt_pipeline.raw.scenario import TurnDirection
 from dtnt_pipeline.synth import geometry
-from dtnt_pipeline.synth.lanegraph import GraphBuilder, LaneGraph
+from dtnt_pipeline.synth.lanegraph import LANE_WIDTH_M, GraphBuilder, LaneGraph
 
 WINDOW_M = 120.0
 SPEED_MPS = 13.0  # Argoverse 1 maps carry no speed limits; curves cap speeds (paths.py)
 TURN_WEIGHTS = {int(TurnDirection.NONE): 0.5, int(TurnDirection.LEFT): 0.25, int(TurnDirection.RIGHT): 0.25}
 REAL_LANE_CHANGE_PROB = 0.1
 MIN_LANE_M = 1.0
+TURN_DEG = 30.0
 
 
 @dataclass(frozen=True)
@@ -43,11 +48,57 @@ class RealMapLanes:
     successors: tuple[tuple[str, ...], ...]
     left: tuple[str, ...]
     right: tuple[str, ...]
+    width_m: np.ndarray | None = None
+    kind: str = "real_av1"
 
 
 @lru_cache(maxsize=4)
 def read_lanes(path: str) -> RealMapLanes:
-    """All lanes of the Argoverse 1 map XML at `path` (cached per process), with neighbour tags."""
+    """All lanes of the map at `path` (cached per process): Argoverse 2 for .json, else Argoverse 1 XML."""
+    return _read_av2(path) if path.endswith(".json") else _read_av1(path)
+
+
+def _read_av2(path: str) -> RealMapLanes:
+    from dtnt_pipeline.raw.argoverse2_map import read_av2_map
+
+    m = read_av2_map(Path(path))
+    g, poly = m.lane_graph, m.polylines
+    idx = g["centerline_index"]
+    lines = tuple(poly.polyline(i) for i in idx)
+    width = np.array([np.median(np.hypot(*(_resampled(poly.polyline(i + 1), 10) - _resampled(poly.polyline(i + 2), 10)).T))
+                      for i in idx])  # fmt: skip
+    turn = np.array([_turn_of(line) for line in lines], dtype=np.int8)
+    return RealMapLanes(
+        city=Path(path).stem.removeprefix("log_map_archive_"),
+        ids=tuple(g["lane_ids"]),
+        lines=lines,
+        turn=turn,
+        is_intersection=poly.is_intersection[idx].copy(),
+        traffic_control=np.zeros(len(idx), dtype=bool),
+        successors=tuple(tuple(s) for s in g["successors"]),
+        left=tuple(str(x) for x in g["left_neighbor"]),
+        right=tuple(str(x) for x in g["right_neighbor"]),
+        width_m=np.clip(width, 2.5, 5.0),
+        kind="real_av2",
+    )
+
+
+def _resampled(line: np.ndarray, count: int) -> np.ndarray:
+    return geometry.resample(line, count=count) if len(line) >= 2 else np.repeat(line[:1], count, axis=0)
+
+
+def _turn_of(line: np.ndarray) -> int:
+    """TurnDirection of a centerline from its heading change (> TURN_DEG left, < -TURN_DEG right)."""
+    if len(line) < 2:
+        return int(TurnDirection.NONE)
+    d = (geometry.heading(line, at_end=True) - geometry.heading(line) + np.pi) % (2 * np.pi) - np.pi
+    if np.degrees(d) > TURN_DEG:
+        return int(TurnDirection.LEFT)
+    return int(TurnDirection.RIGHT) if np.degrees(d) < -TURN_DEG else int(TurnDirection.NONE)
+
+
+def _read_av1(path: str) -> RealMapLanes:
+    """All lanes of the Argoverse 1 map XML at `path`, with neighbour tags."""
     city_map = argoverse1_map.load_city_map(path)
     raw = argoverse1_map._read_xml(path)  # the neighbour tags, which CityMap does not keep
     tags = {lane_id: t for lane_id, t, _ in raw.ways}
@@ -102,11 +153,12 @@ def window_graph(path: str, centre_m: np.ndarray, window_m: float = WINDOW_M) ->
         if np.min(np.hypot(*(line - centre_m).T)) < window_m and geometry.arc_length(line)[-1] >= MIN_LANE_M
     ]
     local = {lanes.ids[i]: k for k, i in enumerate(keep)}
-    b = GraphBuilder("real_av1", REAL_LANE_CHANGE_PROB)
+    b = GraphBuilder(lanes.kind, REAL_LANE_CHANGE_PROB)
     for i in keep:
         stop = bool(lanes.traffic_control[i]) and not bool(lanes.is_intersection[i])
+        width = float(lanes.width_m[i]) if lanes.width_m is not None else LANE_WIDTH_M
         b.add(geometry.resample(lanes.lines[i], 1.0), SPEED_MPS, turn=int(lanes.turn[i]),
-              intersection=bool(lanes.is_intersection[i]), stop=stop)  # fmt: skip
+              intersection=bool(lanes.is_intersection[i]), stop=stop, width=width)  # fmt: skip
     for k, i in enumerate(keep):
         for s in lanes.successors[i]:
             if s in local:
@@ -128,6 +180,14 @@ def window_graph(path: str, centre_m: np.ndarray, window_m: float = WINDOW_M) ->
 
 def _label(turn: int) -> str:
     return {int(TurnDirection.LEFT): "left", int(TurnDirection.RIGHT): "right"}.get(turn, "straight")
+
+
+def find_av2_map(map_file: Path) -> list[str]:
+    """[map_file] when it is an Argoverse 2 map archive (log_map_archive_*.json), else StageError."""
+    path = Path(map_file)
+    if not (path.is_file() and path.name.startswith("log_map_archive_") and path.suffix == ".json"):
+        raise StageError(f"--map-file {path}: not an Argoverse 2 map archive log_map_archive_*.json")
+    return [str(path.resolve())]
 
 
 def find_map(map_dir: Path, city: str | None = None) -> list[str]:

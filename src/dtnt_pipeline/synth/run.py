@@ -78,6 +78,7 @@ class SynthConfig:
     overwrite: bool = False
     chunk_size: int = CHUNK_SIZE
     map_dir: str = ""  # argoverse1 only: simulate on the real city maps found here (none written)
+    map_file: str = ""  # argoverse2 only: simulate on this real log_map_archive_*.json (its window is written)
 
 
 @dataclass(frozen=True)
@@ -184,14 +185,16 @@ def _prepare(config: SynthConfig) -> Path:
 
 
 def _map_paths(config: SynthConfig) -> tuple[str, ...]:
-    """The real city maps of the run (empty: synthetic maps); raises StageError for a bad --map-dir."""
-    if not config.map_dir:
-        return ()
-    if config.format != "argoverse1":
-        raise StageError("--map-dir takes Argoverse 1 city maps and goes with --format argoverse1")
-    from dtnt_pipeline.synth.realmap import find_map
+    """The real maps of the run (empty: synthetic maps); raises StageError for a bad --map-dir / --map-file."""
+    from dtnt_pipeline.synth.realmap import find_av2_map, find_map
 
-    return tuple(str(Path(p).resolve()) for p in find_map(Path(config.map_dir)))
+    if config.map_dir and config.format != "argoverse1":
+        raise StageError("--map-dir takes Argoverse 1 city maps and goes with --format argoverse1")
+    if config.map_file and config.format != "argoverse2":
+        raise StageError("--map-file takes an Argoverse 2 map archive and goes with --format argoverse2")
+    if config.map_dir:
+        return tuple(str(Path(p).resolve()) for p in find_map(Path(config.map_dir)))
+    return tuple(find_av2_map(Path(config.map_file))) if config.map_file else ()
 
 
 def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
@@ -231,6 +234,7 @@ def _manifest(config: SynthConfig, files: int, complete: bool) -> dict[str, Any]
         "truth": TRUTH_FILE,
         "complete": complete,
         **({"map_dir": str(Path(config.map_dir).resolve())} if config.map_dir else {}),
+        **({"map_file": str(Path(config.map_file).resolve())} if config.map_file else {}),
     }
 
 

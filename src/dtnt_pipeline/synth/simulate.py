@@ -25,7 +25,10 @@ from dtnt_pipeline.synth.routes import D_COMMIT_M
 LATERAL_SIGMA_M = 0.15
 # log-normal spread of the desired speed, redrawn per future draw of the target and its leader (driver intent
 # the past does not reveal: real futures spread along the road as well as across routes)
-FUTURE_SPEED_SIGMA = 0.45
+FUTURE_SPEED_SIGMA = 0.15
+# gain on the acceleration-noise innovations of those draws (the speed process of motion.py tracks its target
+# within ~2 s, so this widens short horizons most; spread grows about as sqrt(horizon))
+FUTURE_NOISE_GAIN = 4.0
 Link = tuple[int, float, float]  # (leader row, offset m, shared until m); row -1: none
 
 
@@ -260,9 +263,9 @@ def draw_futures(
     plan = _future_plan(agents, obs, row_agent, row_route, pid, recorded, first, p_stop, rng)
     paths = obs.table.table()
     steps, rows = tb.num_future, len(pid)
-    _, future_s = simulate(
-        paths, plan, obs.now.take(row_agent), rng.standard_normal((steps, rows)), rng.random((steps, rows))
-    )
+    eps = rng.standard_normal((steps, rows))
+    eps[:, np.isin(row_agent, [i for i, rep in enumerate(replicated) if rep])] *= FUTURE_NOISE_GAIN
+    _, future_s = simulate(paths, plan, obs.now.take(row_agent), eps, rng.random((steps, rows)))
     d0 = rng.standard_normal(len(agents)) * LATERAL_SIGMA_M
     past_d = np.concatenate([d0[:, None], lateral_offsets(d0, tb.num_observed - 1, rng, LATERAL_SIGMA_M)], axis=1)
     future_d = lateral_offsets(past_d[:, -1], steps, rng, LATERAL_SIGMA_M)

@@ -78,12 +78,13 @@ def scenario_rng(seed: int, index: int) -> np.random.Generator:
 
 @lru_cache(maxsize=2 * MAX_SITES)
 def make_real_site(map_paths: tuple[str, ...], seed: int, site: int) -> Site:
-    """Site `site` on the real Argoverse 1 city maps `map_paths`: city site % len(map_paths), a window of its
-    lane graph around a junction drawn from (seed, site) alone (see synth/realmap.py)."""
+    """Site `site` on the real maps `map_paths` (Argoverse 1 XML or Argoverse 2 JSON): map site % len(map_paths),
+    a window of its lane graph around a junction drawn from (seed, site) alone (see synth/realmap.py)."""
     from dtnt_pipeline.synth import realmap
 
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SITE_KEY, site)))
     path = map_paths[site % len(map_paths)]
     centres = realmap.junction_centres(path)
     graph, ids = realmap.window_graph(path, centres[int(rng.integers(len(centres)))])
-    return Site(site, site % len(map_paths), graph.kind, graph, realmap.read_lanes(path).city, ids)
+    city = realmap.read_lanes(path).city if graph.kind == "real_av1" else ""
+    return Site(site, site % len(map_paths), graph.kind, graph, city, ids)

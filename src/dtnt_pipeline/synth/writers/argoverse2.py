@@ -134,17 +134,17 @@ def _lane_segment(site: Site, lane: int, preds: tuple[int, ...]) -> dict[str, An
     right_mark = "NONE" if junction else ("DASHED_WHITE" if right_n >= 0 else "SOLID_WHITE")
     return {
         "centerline": _points(center),
-        "id": naming.lane_id(site.index, lane),
+        "id": int(site.lane_id(lane)),
         "is_intersection": junction,
         "lane_type": "VEHICLE",
         "left_lane_boundary": _points(left),
         "left_lane_mark_type": left_mark,
-        "left_neighbor_id": naming.lane_id(site.index, left_n) if left_n >= 0 else None,
-        "predecessors": [naming.lane_id(site.index, p) for p in preds],
+        "left_neighbor_id": int(site.lane_id(left_n)) if left_n >= 0 else None,
+        "predecessors": [int(site.lane_id(p)) for p in preds],
         "right_lane_boundary": _points(right),
         "right_lane_mark_type": right_mark,
-        "right_neighbor_id": naming.lane_id(site.index, right_n) if right_n >= 0 else None,
-        "successors": [naming.lane_id(site.index, s) for s in g.successors[lane]],
+        "right_neighbor_id": int(site.lane_id(right_n)) if right_n >= 0 else None,
+        "successors": [int(site.lane_id(s)) for s in g.successors[lane]],
     }
 
 
