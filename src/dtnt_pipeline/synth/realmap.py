@@ -65,8 +65,7 @@ def _read_av2(path: str) -> RealMapLanes:
     g, poly = m.lane_graph, m.polylines
     idx = g["centerline_index"]
     lines = tuple(poly.polyline(i) for i in idx)
-    width = np.array([np.median(np.hypot(*(_resampled(poly.polyline(i + 1), 10) - _resampled(poly.polyline(i + 2), 10)).T))
-                      for i in idx])  # fmt: skip
+    width = np.array([_width(poly.polyline(i + 1), poly.polyline(i + 2)) for i in idx])
     turn = np.array([_turn_of(line) for line in lines], dtype=np.int8)
     return RealMapLanes(
         city=Path(path).stem.removeprefix("log_map_archive_"),
@@ -81,6 +80,11 @@ def _read_av2(path: str) -> RealMapLanes:
         width_m=np.clip(width, 2.5, 5.0),
         kind="real_av2",
     )
+
+
+def _width(left: np.ndarray, right: np.ndarray) -> float:
+    """Median distance (m) between a lane's left and right boundaries, both resampled to 10 points."""
+    return float(np.median(np.hypot(*(_resampled(left, 10) - _resampled(right, 10)).T)))
 
 
 def _resampled(line: np.ndarray, count: int) -> np.ndarray:

@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 import shapely
 
 from dtnt_pipeline.raw.scenario import AgentType
-from dtnt_pipeline.synth import geometry, naming
+from dtnt_pipeline.synth import geometry
 from dtnt_pipeline.synth.naming import AV2_EPOCH_NS
 from dtnt_pipeline.synth.scenario import SynthScenario
 from dtnt_pipeline.synth.sites import Site
