@@ -249,8 +249,9 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     methods = [r["method"] for r in payload["rows"]]
     assert methods == ["NMS (threshold best for minFDE)", "NMS (threshold best for MR)",
                        "optimisation (minFDE objective)", "optimisation (MR objective)",
-                       "goal set predictor (online)"]  # fmt: skip
-    assert len(payload["sweep"]) == 6
+                       "goal set predictor (online)",
+                       "goal set predictor (online), heads chosen on the heatmap"]  # fmt: skip
+    assert len(payload["sweep"]) == 7
     best_nms = min((r for r in payload["sweep"] if r["name"] == "nms"), key=lambda r: r["k6"]["minFDE"])
     assert payload["rows"][0]["minFDE"] == best_nms["k6"]["minFDE"]
     for row in payload["rows"]:
@@ -258,7 +259,10 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     text = (tmp_path / "abl" / "ablation.md").read_text()
     assert "| goal set predictor (online) | setpred |" in text and "E[MR]" in text
     assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][4]["selector"] == "setpred"
-    assert len(list((tmp_path / "abl" / "predictions").glob("*.parquet"))) == 6
+    assert (
+        json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][5]["selector"] == "setpred(heads: heatmap)"
+    )
+    assert len(list((tmp_path / "abl" / "predictions").glob("*.parquet"))) == 7
 
 
 def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:

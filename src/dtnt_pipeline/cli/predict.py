@@ -25,6 +25,8 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--mr-weight", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
 @click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True)
+@click.option("--head-choice", type=click.Choice(["confidence", "heatmap"]), default="confidence", show_default=True,
+              help="setpred: the most confident head (the paper's) or the head missing least heatmap mass.")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
 @click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
@@ -35,7 +37,7 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
-    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str, workers: int,
+    mr_weight: float, nms_threshold_m: float, head_choice: str, batch_size: int, seed: int, device: str, workers: int,
     executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
@@ -55,7 +57,7 @@ def predict(
         if k is None:
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
         choice = Selector(selector, k=k, mr_weight=mr_weight, time_ms=time_ms, seed=seed,
-                          nms_threshold_m=nms_threshold_m)  # fmt: skip
+                          nms_threshold_m=nms_threshold_m, head_choice=head_choice)  # fmt: skip
         pool = make_executor(executor, workers, scheduler)
         threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
         result = run_predict(data_dir, checkpoint, out_path, PredictConfig(choice, batch_size, device),

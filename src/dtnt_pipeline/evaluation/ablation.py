@@ -45,13 +45,16 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
     budget = {"time_ms": config.time_ms, "max_evals": config.max_evals, "seed": config.seed}
     selectors = [Selector("nms", k=config.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
     selectors += [Selector("optimize", k=config.k, mr_weight=w, **budget) for w in (0.0, 1.0)]  # type: ignore[arg-type]
-    return selectors + ([Selector("setpred", k=config.k)] if has_setpred else [])
+    setpred = [Selector("setpred", k=config.k), Selector("setpred", k=config.k, head_choice="heatmap")]
+    return selectors + (setpred if has_setpred else [])
 
 
 def _file_name(selector: Selector) -> str:
     if selector.name == "nms":
         return f"nms-{selector.nms_threshold_m:g}m.parquet"
-    return f"optimize-mr{selector.mr_weight:g}.parquet" if selector.name == "optimize" else "setpred.parquet"
+    if selector.name == "optimize":
+        return f"optimize-mr{selector.mr_weight:g}.parquet"
+    return "setpred.parquet" if selector.head_choice == "confidence" else f"setpred-{selector.head_choice}.parquet"
 
 
 def write_predictions(
@@ -99,7 +102,10 @@ def summary_rows(sweep: list[dict[str, Any]]) -> list[dict[str, Any]]:
             title = titles.get(r["selector"].mr_weight, f"optimisation (mr_weight {r['selector'].mr_weight:g})")
             rows.append(_row(title, r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
         elif r["name"] == "setpred":
-            rows.append(_row("goal set predictor (online)", r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
+            title = "goal set predictor (online)" + (
+                "" if r["selector"].head_choice == "confidence" else ", heads chosen on the heatmap"
+            )
+            rows.append(_row(title, r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
     return rows
 
 

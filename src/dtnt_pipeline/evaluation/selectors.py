@@ -21,6 +21,7 @@ import torch
 
 from dtnt_pipeline.evaluation.nms import nms_select_batch
 from dtnt_pipeline.model.setpred import GoalSetPredictor
+from dtnt_pipeline.model.setpred_heads import choose_heads
 from dtnt_pipeline.optimize import optimize_goal_set
 from dtnt_pipeline.optimize.pseudo_label import sample_seed
 
@@ -44,6 +45,7 @@ class Selector:
     seed: int = 0
     nms_threshold_m: float = 2.0
     radius_m: float = 2.0
+    head_choice: str = "confidence"  # setpred: "confidence" (the paper's) or "heatmap" (model/setpred_heads.py)
 
     @property
     def label(self) -> str:
@@ -52,7 +54,7 @@ class Selector:
             return f"optimize(mr={self.mr_weight:g})"
         if self.name == "nms":
             return f"nms({self.nms_threshold_m:g} m)"
-        return self.name
+        return self.name if self.head_choice == "confidence" else f"{self.name}(heads: {self.head_choice})"
 
 
 @dataclass
@@ -84,9 +86,11 @@ def explained_mass(heat: Heatmaps, goals: torch.Tensor, radius_m: float) -> torc
 
 
 def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
-    """The most confident head's goals (B, K, 2) metres and their explained-mass probabilities (B, K)."""
+    """The chosen head's goals (B, K, 2) metres (the most confident, or per selector.head_choice) and their
+    explained-mass probabilities (B, K)."""
     with torch.no_grad():
-        goals = model.predict(heat.goals, heat.probs, heat.mask).selected()
+        pred = model.predict(heat.goals, heat.probs, heat.mask)
+        goals = choose_heads(pred, heat.goals, heat.probs, heat.mask, selector.head_choice, selector.radius_m)
     return goals, explained_mass(heat, goals, selector.radius_m)
 
 

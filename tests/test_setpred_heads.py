@@ -1,0 +1,74 @@
+"""model/setpred_heads.py: the heads chosen by their heatmap miss mass (issue 16) against a brute force, and the
+paper's confidence choice kept."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dtnt_pipeline.evaluation.selectors import Heatmaps, Selector, select_setpred
+from dtnt_pipeline.model.setpred import GoalSetPredictor, SetPrediction, SetPredictorConfig
+from dtnt_pipeline.model.setpred_heads import choose_heads, heatmap_miss
+
+
+def _brute_miss(goals: np.ndarray, heat: np.ndarray, probs: np.ndarray, mask: np.ndarray, r: float) -> np.ndarray:
+    out = np.zeros(goals.shape[:2])
+    for b in range(goals.shape[0]):
+        p = np.where(mask[b], probs[b], 0.0)
+        p = p / p.sum()
+        for s in range(goals.shape[1]):
+            for n in range(heat.shape[1]):
+                if min(np.hypot(*(heat[b, n] - g)) for g in goals[b, s]) > r:
+                    out[b, s] += p[n]
+    return out
+
+
+def test_heatmap_miss_matches_brute_force() -> None:
+    rng = np.random.default_rng(0)
+    goals = rng.uniform(-10, 10, (3, 4, 2, 2))
+    heat = rng.uniform(-10, 10, (3, 30, 2))
+    probs = rng.uniform(0, 1, (3, 30))
+    mask = rng.uniform(0, 1, (3, 30)) > 0.2
+    got = heatmap_miss(*(torch.from_numpy(x) for x in (goals, heat, probs, mask)), radius_m=3.0).numpy()
+    np.testing.assert_allclose(got, _brute_miss(goals, heat, probs, mask, 3.0), atol=1e-12)
+
+
+def _two_modes() -> tuple[SetPrediction, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A left (-20, 20) and a right (20, 20) mode of equal mass; head 0 (most confident) covers only the left,
+    head 1 both, head 2 both too but less confident than head 1."""
+    heat = torch.tensor([[[-20.0, 20.0], [-20.5, 20.0], [20.0, 20.0], [20.5, 20.0]]], dtype=torch.float64)
+    probs = torch.full((1, 4), 0.25, dtype=torch.float64)
+    mask = torch.ones(1, 4, dtype=torch.bool)
+    goals = torch.tensor([[[[-20.0, 20.0], [-21.0, 20.0]], [[-20.0, 20.0], [20.0, 20.0]],
+                           [[-20.2, 20.0], [20.2, 20.0]]]], dtype=torch.float64)  # fmt: skip
+    logits = torch.tensor([[3.0, 1.0, 0.5]], dtype=torch.float64)
+    return SetPrediction(goals, logits), heat, probs, mask
+
+
+def test_choice_hand_worked() -> None:
+    pred, heat, probs, mask = _two_modes()
+    assert torch.equal(choose_heads(pred, heat, probs, mask, "confidence"), pred.goals[:, 0])
+    # heads 1 and 2 both explain all the mass: the tie goes to the more confident, head 1
+    assert torch.equal(choose_heads(pred, heat, probs, mask, "heatmap"), pred.goals[:, 1])
+    # at a 0.1 m radius head 2 misses everything; head 1 hits two of the four goals, head 0 only one
+    assert torch.equal(choose_heads(pred, heat, probs, mask, "heatmap", radius_m=0.1), pred.goals[:, 1])
+    with pytest.raises(ValueError, match="head choice"):
+        choose_heads(pred, heat, probs, mask, "vote")
+
+
+def test_selector_uses_the_choice() -> None:
+    torch.manual_seed(0)
+    model = GoalSetPredictor(SetPredictorConfig(heads=5, k=3, hidden=16)).eval()
+    heat = Heatmaps(["a", "b"], torch.randn(2, 40, 2) * 8, torch.rand(2, 40), torch.ones(2, 40, dtype=torch.bool))
+    with torch.no_grad():
+        pred = model.predict(heat.goals, heat.probs, heat.mask)
+    miss = _brute_miss(pred.goals.double().numpy(), heat.goals.double().numpy(), heat.probs.double().numpy(),
+                       heat.mask.numpy(), 2.0)  # fmt: skip
+    paper, _ = select_setpred(model, heat, Selector("setpred", k=3))
+    ours, _ = select_setpred(model, heat, Selector("setpred", k=3, head_choice="heatmap"))
+    assert torch.equal(paper, pred.selected())
+    for b in range(2):
+        chosen = int(np.argmin(miss[b] - 1e-6 * torch.softmax(pred.logits[b].double(), 0).numpy()))
+        assert torch.equal(ours[b], pred.goals[b, chosen])
+    assert Selector("setpred", head_choice="heatmap").label == "setpred(heads: heatmap)"
