@@ -26,7 +26,7 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
 @click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True)
 @click.option("--head-choice", type=click.Choice(["confidence", "heatmap"]), default="confidence", show_default=True,
-              help="setpred: the most confident head (the paper's) or the head missing least heatmap mass.")  # fmt: skip
+              help="setpred: the most confident head (paper) or the one missing least heatmap mass.")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
 @click.option("--device", default="auto", show_default=True, help="auto (cuda when available), cpu or cuda[:N].")
