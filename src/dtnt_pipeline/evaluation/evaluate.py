@@ -15,23 +15,25 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation import schema as P
-from dtnt_pipeline.evaluation.metrics import (
+from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.manifest import read_table, shard_files
+from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
     expected_goal_metrics,
     summarise,
-    waymo_miss,
-    waymo_report,
 )
-from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import read_table, require_stage
-from dtnt_pipeline.vectors import schema as S
+from dtnt_pipeline.metrics.coverage import all_samples_miss_rate, coverage, require_complete
+from dtnt_pipeline.metrics.waymo_section import waymo_section
+from dtnt_pipeline.schemas import predictions as P
+from dtnt_pipeline.schemas import vectors as S
+from dtnt_pipeline.workdir import VECTORS
 
 GT_COLUMNS = [
     S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
-    S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD,
+    S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD, S.TARGET_TYPE,
 ]  # fmt: skip
+OPTIONAL_GT_COLUMNS = [S.TARGET_FUTURE_SPEED_MPS]  # absent in work directories written before it existed
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,8 @@ class GroundTruth:
     future_m: np.ndarray  # (B, T, 2)
     valid: np.ndarray  # (B, T)
     heading_rad: np.ndarray  # (B, T)
+    object_type: np.ndarray | None = None  # (B,) AgentType
+    future_speed_mps: np.ndarray | None = None  # (B, T), NaN unknown
 
 
 def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.float64) -> np.ndarray:
@@ -62,8 +66,11 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
-    require_stage(vectors_dir, S.STAGE, S.SCHEMA_VERSION)
-    table = read_table(vectors_dir, columns=GT_COLUMNS)
+    VECTORS.require(vectors_dir)
+    shards = shard_files(vectors_dir)
+    names = set(pq.read_schema(shards[0]).names) if shards else set()
+    table = read_table(vectors_dir, columns=GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
+    speeds = table.column(S.TARGET_FUTURE_SPEED_MPS) if S.TARGET_FUTURE_SPEED_MPS in names else None
     valid = _padded(table.column(S.TARGET_FUTURE_VALID), 0, False, bool)
     return GroundTruth(
         sample_ids=np.asarray(table.column(S.SAMPLE_ID).to_pylist(), dtype=object),
@@ -76,6 +83,8 @@ def load_ground_truth(vectors_dir: Path) -> GroundTruth:
         future_m=_padded(table.column(S.TARGET_FUTURE), 2, np.nan),
         valid=valid,
         heading_rad=_padded(table.column(S.TARGET_FUTURE_HEADING_RAD), 0, np.nan),
+        object_type=table.column(S.TARGET_TYPE).to_numpy(),
+        future_speed_mps=None if speeds is None else _padded(speeds, 0, np.nan),
     )
 
 
@@ -125,10 +134,28 @@ def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarr
     return rows, local, probs
 
 
+def _waymo(gt: GroundTruth, rows: np.ndarray, pred: np.ndarray, probs: np.ndarray) -> dict[str, Any] | None:
+    """The Waymo Open Motion section (`waymo_section`) of the samples ``rows``; None without 8 s futures."""
+    speeds = None if gt.future_speed_mps is None else gt.future_speed_mps[rows]
+    kinds = np.zeros(len(rows), dtype=np.int8) if gt.object_type is None else gt.object_type[rows]
+    return waymo_section(pred, probs, gt.future_m[rows], gt.valid[rows], gt.heading_rad[rows], gt.speed_mps[rows],
+                         speeds, kinds, gt.dt_s[rows])  # fmt: skip
+
+
 def evaluate(
-    vectors_dir: Path, predictions_path: Path, truth_path: Path | None = None, *, miss_threshold_m: float = 2.0
+    vectors_dir: Path,
+    predictions_path: Path,
+    truth_path: Path | None = None,
+    *,
+    miss_threshold_m: float = 2.0,
+    allow_missing: bool = False,
 ) -> dict[str, Any]:
-    """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}."""
+    """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}.
+
+    Each "kK" section holds MR over the predicted samples ("MR", "num_evaluated") beside "MR_all_samples"
+    over every sample with a future, a missing prediction counted as a miss ("num_with_future").
+    Raises StageError when a sample with a future lacks a prediction, unless `allow_missing`.
+    """
     gt = load_ground_truth(vectors_dir)
     rows, pred, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
@@ -137,16 +164,24 @@ def evaluate(
     report: dict[str, Any] = {"num_samples": len(gt.sample_ids), "num_predicted": len(rows)}
     report["num_without_prediction"] = len(gt.sample_ids) - len(rows)
     report["num_without_future"] = int((~valid.any(axis=1)).sum())
+    has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)
     for k in (6, 1):
         per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)
-        report[f"k{k}"] = summarise(per)
+        cover = coverage(has_future, rows, per["evaluated"])
+        if not allow_missing:
+            require_complete(cover, gt.sample_ids)
+        report[f"k{k}"] = summarise(per) | {
+            "num_evaluated": len(cover.predicted),
+            "MR_all_samples": all_samples_miss_rate(per["miss"], per["evaluated"], cover),
+            "num_with_future": cover.num_with_future,
+        }
+    report["num_missing_with_future"] = len(cover.missing)
     report["miss_threshold_m"] = miss_threshold_m
     waymo = gt.datasets[rows] == "waymo"
     if waymo.any():
-        w = rows[waymo]
-        per_w = waymo_miss(pred[waymo], probs[waymo], gt.future_m[w], gt.valid[w], gt.heading_rad[w],
-                           gt.speed_mps[w], gt.dt_s[w], k=6)  # fmt: skip
-        report["waymo"] = waymo_report(per_w)
+        section = _waymo(gt, rows[waymo], pred[waymo], probs[waymo])
+        if section is not None:
+            report["waymo"] = section
     if truth_path is not None:
         draws = _truth_draws(Path(truth_path), gt, rows)
         expected = {}

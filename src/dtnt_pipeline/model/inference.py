@@ -16,7 +16,7 @@ import torch
 
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.segments import segment_log_softmax
-from dtnt_pipeline.model.stage1 import Context, Stage1Config, Stage1Model
+from dtnt_pipeline.model.stage1_net import Context, Stage1Config, Stage1Model
 
 CHECKPOINT_FORMAT = "dtnt-stage1"
 CHECKPOINT_FORMAT_VERSION = 1
@@ -45,7 +45,7 @@ def load_stage1(path: Path | str, device: torch.device | str = "cpu") -> Stage1M
     """The stage-1 model stored at `path` (model.pt or an epoch checkpoint), on `device`, in eval mode.
 
     The checkpoint's metadata (schema versions, data manifest hashes, configs) is in
-    `read_checkpoint(path)`; check it against a dataset with `train.data.check_dataset`.
+    `read_checkpoint(path)`; check it against a dataset with `dataset.pairs.check_dataset`.
     """
     payload = read_checkpoint(path, device)
     model = Stage1Model(config_from_dict(payload["model_config"]))
@@ -68,10 +68,12 @@ def lane_keep_mask(lane_logits: torch.Tensor, lane_mask: torch.Tensor, keep_prob
 
 
 def goal_keep_mask(batch: Stage1Batch, lane_keep: torch.Tensor) -> torch.Tensor:
-    """(G,) bool: goals whose nearest lane is kept; a sample with no such goal keeps all its goals."""
-    slot = batch.goal_lane_slot
-    flat = batch.goal_sample * lane_keep.shape[1] + slot.clamp_min(0)
-    keep = (slot >= 0) & lane_keep.reshape(-1)[flat]
+    """(G,) bool: goals in the sampling region of ANY kept lane (`goal_cover_*` pairs, the paper's rule); a
+    sample with no such goal keeps all its goals."""
+    pair_sample = batch.goal_sample.index_select(0, batch.goal_cover_goal)
+    pair_kept = lane_keep.reshape(-1)[pair_sample * lane_keep.shape[1] + batch.goal_cover_slot]
+    hits = torch.zeros(len(batch.goal_sample), dtype=torch.long, device=lane_keep.device)
+    keep = hits.index_add(0, batch.goal_cover_goal, pair_kept.long()) > 0
     kept = torch.zeros(batch.num_samples, dtype=torch.long, device=keep.device)
     kept = kept.index_add(0, batch.goal_sample, keep.long())
     return keep | (kept == 0)[batch.goal_sample]

@@ -4,14 +4,14 @@
 expected miss rate on the heatmap, the objective the offline optimiser minimises) and takes the lowest, ties to
 the most confident head. It needs nothing but the heatmap already in hand: (B, Hh, N, K) distances, well under a
 millisecond per sample. Issue 16 measured that the confidence head often picks a collapsed set while another
-head holds a set that covers both modes (bench/setpred_diagnose.py).
+head holds a set that covers both modes (bench/experiments/setpred_diagnose.py).
 """
 
 from __future__ import annotations
 
 import torch
 
-from dtnt_pipeline.model.setpred import SetPrediction
+from dtnt_pipeline.model.setpred_net import SetPrediction
 
 HEAD_CHOICES = ("confidence", "heatmap")
 
