@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.workdir import GOALS, VECTORS
 
 REPO = Path(__file__).resolve().parents[1]  # the repository root
@@ -96,7 +97,7 @@ def copy_shards(data: Path, copies: int, work: Path) -> Path:
     """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat; manifests copied as they are)."""
     for stage in (VECTORS.name, GOALS.name):
         (work / stage).mkdir(parents=True)
-        shutil.copy(data / stage / "manifest.json", work / stage / "manifest.json")
+        shutil.copy(data / stage / MANIFEST_FILE, work / stage / MANIFEST_FILE)
         shards = sorted((data / stage).glob("part-*.parquet"))
         for i in range(copies):
             for j, shard in enumerate(shards):

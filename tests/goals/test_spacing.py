@@ -90,7 +90,7 @@ def test_pseudo_label_splits_2m_cells(work: Path, splits: list[Call]) -> None:
     config = PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), time_ms=None, max_evals=30)
     run_pseudo_labels(config, work, RunOptions(overwrite=True, progress=False))
     _assert_tiles(splits, SPACING_M)
-    manifest = json.loads((WorkDir(work).pseudo_labels / "manifest.json").read_text())
+    manifest = json.loads((WorkDir(work).pseudo_labels / "_manifest.json").read_text())
     assert manifest["config"]["cell_size_m"] == SPACING_M
 
 
@@ -122,8 +122,8 @@ def test_goal_spacing_fallbacks(work: Path, tmp_path: Path) -> None:
     WorkDir(tmp_path).goals.mkdir()
     with pytest.raises(StageError, match="manifest"):
         goal_spacing_m(tmp_path)
-    manifest = json.loads((WorkDir(work).goals / "manifest.json").read_text())
+    manifest = json.loads((WorkDir(work).goals / "_manifest.json").read_text())
     manifest["config"]["spacing_m"] = -1
-    (WorkDir(tmp_path).goals / "manifest.json").write_text(json.dumps(manifest))
+    (WorkDir(tmp_path).goals / "_manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(StageError, match="spacing_m"):
         goal_spacing_m(tmp_path)

@@ -82,11 +82,11 @@ def test_waymo_fast_target_needs_the_horizon_window(waymo_file: Path, tmp_path: 
     sid = f"waymo/{scenario.scenario_id}/{scenario.tracks.track_ids[43]}"
     fixed = _nearest_candidate_m(_work("waymo", waymo_file, tmp_path / "fixed", window_m=50.0))
     assert fixed[sid] > 10.0
-    manifest = json.loads((WorkDir(tmp_path / "fixed").vectors / "manifest.json").read_text())["config"]
+    manifest = json.loads((WorkDir(tmp_path / "fixed").vectors / "_manifest.json").read_text())["config"]
     assert manifest["window_half_width_m"] == 50.0 and manifest["window_horizon_s"] is None
     auto = _nearest_candidate_m(_work("waymo", waymo_file, tmp_path / "auto"))
     assert auto[sid] <= CELL_HALF_DIAGONAL_M
-    manifest = json.loads((WorkDir(tmp_path / "auto").vectors / "manifest.json").read_text())["config"]
+    manifest = json.loads((WorkDir(tmp_path / "auto").vectors / "_manifest.json").read_text())["config"]
     assert manifest["window_half_width_m"] is None and manifest["window_horizon_s"] == 8.0
     assert manifest["window_min_m"] == 50.0 and manifest["window_margin_m"] == 20.0
 

@@ -33,7 +33,8 @@ from dtnt_pipeline.workdir import WorkDir
     default=None,
     help="Write the report here as JSON (it is always printed).",
 )
-@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True)
+@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
+              help="A sample misses when its minFDE exceeds this (metres; Argoverse: 2.0).")  # fmt: skip
 @click.option(
     "--allow-missing",
     is_flag=True,

@@ -29,7 +29,7 @@ def goal_spacing_m(data_dir: Path) -> float:
     manifest = GOALS.require(goals_dir)
     spacing = manifest.get("config", {}).get("spacing_m")
     if not isinstance(spacing, int | float) or not math.isfinite(spacing) or spacing <= 0:
-        raise StageError(f"{goals_dir}/manifest.json records no valid spacing_m (got {spacing!r})")
+        raise StageError(f"{goals_dir}/_manifest.json records no valid spacing_m (got {spacing!r})")
     return float(spacing)
 
 

@@ -12,6 +12,7 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
@@ -80,7 +81,7 @@ def write_report_plots(data_dir: Path, predictions: Sequence[Path], out_dir: Pat
     written = [out_dir / "fde_histogram.png"]
     plot_fde_histogram(fde, written[0])
     written += plot_best_worst(data_dir, predictions[0], out_dir)
-    if (WorkDir(data_dir).heatmaps / "manifest.json").exists():
+    if (WorkDir(data_dir).heatmaps / MANIFEST_FILE).exists():
         plot_mr_vs_budget(list(BUDGETS_MS), mr_against_budget(data_dir), out_dir / "mr_vs_budget.png")
         written.append(out_dir / "mr_vs_budget.png")
     return written
