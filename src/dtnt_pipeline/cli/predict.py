@@ -30,6 +30,8 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
 @click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True,
               help='nms: goals closer than this to a chosen one are suppressed (metres).')  # fmt: skip
+@click.option("--head-choice", type=click.Choice(["confidence", "heatmap"]), default="confidence", show_default=True,
+              help="setpred: the most confident head (paper) or the one missing least heatmap mass.")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
@@ -44,8 +46,8 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
-    mr_weight: float, nms_threshold_m: float, batch_size: int, seed: int, device: str, precision: str,
-    workers: int, executor: str, scheduler: str | None,
+    mr_weight: float, nms_threshold_m: float, head_choice: str, batch_size: int, seed: int, device: str,
+    precision: str, workers: int, executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
 
@@ -64,7 +66,7 @@ def predict(
         if k is None:
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
         choice = Selector(selector, k=k, mr_weight=mr_weight, time_ms=time_ms, seed=seed,
-                          nms_threshold_m=nms_threshold_m)  # fmt: skip
+                          nms_threshold_m=nms_threshold_m, head_choice=head_choice)  # fmt: skip
         pool = make_executor(executor, workers, scheduler)
         threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
         config = PredictConfig(choice, batch_size, device, precision=precision)

@@ -41,6 +41,19 @@ from dtnt_pipeline.synth.naming import FORMATS
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes.")
 @click.option("--stats", "show_stats", is_flag=True, help="Print statistics and write DIR/stats.json.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous dtnt synth output in DIR.")
+@click.option(
+    "--map-dir",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="argoverse1: simulate on the real city maps pruned_argoverse_*_vector_map.xml here (none are written; "
+    "preprocess with --map-dir MAPS).",
+)
+@click.option(
+    "--map-file",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="argoverse2: simulate on this real map archive log_map_archive_*.json (each scenario gets its window).",
+)
 def synth(
     fmt: str,
     scenarios: int,
@@ -52,6 +65,8 @@ def synth(
     workers: int,
     show_stats: bool,
     overwrite: bool,
+    map_dir: Path | None,
+    map_file: Path | None,
 ) -> None:
     """Generate synthetic driving scenarios with a known future distribution, in a real raw format.
 
@@ -73,6 +88,8 @@ def synth(
     Example:
       dtnt synth --format argoverse1 --scenarios 1000 --out synth_av1/ --seed 0 --workers 2 --stats
       dtnt preprocess --format argoverse1 --input synth_av1/data --map-dir synth_av1/map_files --data work/
+      dtnt synth --format argoverse1 --map-dir MAPS --scenarios 1000 --out real_av1/  # real city maps
+      dtnt synth --format argoverse2 --map-file log_map_archive_X.json --scenarios 100 --out real_av2/
     """
     from dtnt_pipeline.synth.run import SynthConfig, format_stats, run_synth
 
@@ -85,6 +102,8 @@ def synth(
         workers=workers,
         stats=show_stats,
         overwrite=overwrite,
+        map_dir=str(map_dir) if map_dir is not None else "",
+        map_file=str(map_file) if map_file is not None else "",
         **({"chunk_size": scenarios_per_file, "max_targets": max_targets} if fmt == "waymo" else {}),
     )
     with stage_errors():
@@ -92,8 +111,8 @@ def synth(
     if show_stats:
         click.echo(format_stats(summary.stats))
         click.echo(f"statistics: {summary.out_dir / 'stats.json'}")
-    share = summary.stats["plausible_routes"]["share_two_or_more"]
+    share = summary.stats["multimodal_endpoints"]["share"]
     click.echo(
         f"{summary.out_dir}: {summary.num_scenarios} {fmt} scenarios in {len(summary.files)} files "
-        f"({share:.0%} of targets with >= 2 plausible routes) in {summary.elapsed_s:.1f} s"
+        f"({share:.0%} of targets multimodal: >= 2 likely endpoints > 25 degrees apart) in {summary.elapsed_s:.1f} s"
     )
