@@ -32,7 +32,7 @@ from dtnt_pipeline.runtime.distributed import (
 )
 from dtnt_pipeline.train.checkpoint import load_checkpoint
 from dtnt_pipeline.train.configs import Stage1TrainConfig
-from dtnt_pipeline.train.finite import check_step
+from dtnt_pipeline.train.finite import FiniteGuard
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
 from dtnt_pipeline.train.progress_line import LossLine
 from dtnt_pipeline.train.validate import evaluate
@@ -82,8 +82,8 @@ def train_epoch(
     """One pass over `batches`: Adam steps on L_lane + L_goal + L_completion (forward in `precision`).
 
     Each part is a mean over the global batch's samples that carry its label (counts summed over the ranks of
-    `ctx`). The sums stay on `device` and are read once at the end (the only host sync per step is the finite
-    check of train/finite.py; the bar's loss is read at most once a second, and only when the bar is shown).
+    `ctx`). The sums stay on `device` and are read once at the end (the finite checks of train/finite.py are read
+    every FLUSH_STEPS steps on a GPU; the bar's loss is read at most once a second, and only when the bar is shown).
     Returns the epoch's loss parts (sums over counts, all ranks), samples and samples/s. `epoch` only names the
     epoch in a non-finite error.
     """
@@ -91,7 +91,7 @@ def train_epoch(
     parts = len(LOSS_PARTS)
     totals = torch.zeros(2 * parts, dtype=torch.float64, device=device)
     scaler, line = grad_scaler(device, precision), LossLine(bar)
-    samples, start = 0, time.perf_counter()
+    samples, start, guard = 0, time.perf_counter(), FiniteGuard(device, epoch)
     for batch in batches:
         batch = batch.to(device, non_blocking=True)
         with autocast(device, precision):
@@ -100,11 +100,12 @@ def train_epoch(
         batch_means = part_sums / global_sum(ctx, part_counts).clamp_min(1)
         loss = batch_means.sum()
         backward_step(loss * ctx.world_size, state.optimizer, scaler,
-                      functools.partial(check_step, loss, state.model, batch.sample_ids, epoch))  # fmt: skip
+                      functools.partial(guard, loss, state.model, batch.sample_ids))  # fmt: skip
         totals += torch.cat([part_sums.detach(), part_counts]).double()
         samples += batch.num_samples
         bar.update(batch.num_samples * ctx.world_size)
         line.update(batch_means.sum(), ctx.world_size)
+    guard.flush()
     elapsed = reduce_max(ctx, time.perf_counter() - start)
     read: list[float] = global_sum(ctx, torch.cat([totals, totals.new_tensor([float(samples)])])).tolist()
     means = {k: read[i] / max(read[parts + i], 1.0) for i, k in enumerate(LOSS_PARTS)}
