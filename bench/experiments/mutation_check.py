@@ -63,6 +63,7 @@ EVALUATE = ("tests/evaluation/test_evaluate_waymo_reference.py", "tests/evaluati
 SELECT = ("tests/predict/test_selectors_reference.py", "tests/predict/test_run.py::test_goal_probabilities_explained_mass_and_nms")
 NMS = ("tests/predict/test_selectors_reference.py", "tests/metrics/test_metrics.py")
 ABLATION = ("tests/evaluation/test_ablation_rows.py",)
+HEADS = ("tests/model/test_setpred_heads.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
 
@@ -191,8 +192,8 @@ MUTANTS: tuple[Mutant, ...] = (
     M("predict/nms.py", 'order = np.argsort(-np.where(candidates, score, -np.inf), axis=1, kind="stable")',
       'order = np.argsort(np.where(candidates, score, np.inf), axis=1, kind="stable")', NMS,
       "fill with the least probable"),
-    M("predict/selectors.py", "optimize_goal_set(*heat.numpy_sample(b), selector.optimizer, seed=",
-      "optimize_goal_set(*heat.numpy_sample(b), OptimizerSettings(k=selector.k), seed=", SELECT,
+    M("predict/selectors.py", "all_probs[b][keep], selector.optimizer,",
+      "all_probs[b][keep], OptimizerSettings(k=selector.k),", SELECT,
       "optimize selector uses the library defaults"),
     M("predict/selectors.py", "seed=sample_seed(selector.seed, sid)", "seed=selector.seed", SELECT,
       "optimize selector seed not per sample"),
@@ -214,6 +215,15 @@ MUTANTS: tuple[Mutant, ...] = (
       ABLATION, "optimiser budget and K not passed"),
     M("evaluation/ablation.py", 'Selector("nms", k=opt.k, nms_threshold_m=t)', 'Selector("nms", nms_threshold_m=t)',
       ABLATION, "NMS K not passed"),
+    # ---- the set predictor's head choice (model/setpred_heads.py)
+    M("model/setpred_heads.py", "return ((d > radius_m).to(p.dtype)", "return ((d >= radius_m).to(p.dtype)", HEADS,
+      "a goal exactly at the radius misses"),
+    M("model/setpred_heads.py", "p = p / p.sum(dim=1, keepdim=True).clamp_min(1e-30)", "p = p", HEADS,
+      "heatmap mass not renormalised over the mask"),
+    M("model/setpred_heads.py", "index = score.argmin(dim=1)", "index = score.argmax(dim=1)", HEADS,
+      "head with the most missed mass"),
+    M("model/setpred_heads.py", "score = miss - 1e-6 *", "score = miss + 1e-6 *", HEADS,
+      "ties to the least confident head"),
     # ---- fallbacks (model/inference.py)
     M("model/inference.py", "pair_kept.long()) > 0", "pair_kept.long()) > 1", FALLBACK,
       "a goal needs two kept covering lanes"),

@@ -34,6 +34,17 @@ def test_heatmap_miss_matches_brute_force() -> None:
     np.testing.assert_allclose(got, _brute_miss(goals, heat, probs, mask, 3.0), atol=1e-12)
 
 
+def test_a_heatmap_goal_exactly_at_the_radius_is_explained() -> None:
+    """A miss is strictly farther than the radius (as the miss rate's rule): a heatmap goal at exactly 2 m from
+    the set's goal counts as covered (3-4-5 triangles: distances of exactly 2.0 and 2.5 m in binary)."""
+    heat = torch.tensor([[[1.2, 1.6], [1.5, 2.0], [0.0, 0.0]]], dtype=torch.float64)  # 2.0 m, 2.5 m, 0 m
+    probs = torch.tensor([[0.5, 0.25, 0.25]], dtype=torch.float64)
+    goals = torch.zeros(1, 1, 1, 2, dtype=torch.float64)
+    mask = torch.ones(1, 3, dtype=torch.bool)
+    assert heatmap_miss(goals, heat, probs, mask, radius_m=2.0).item() == 0.25
+    assert heatmap_miss(goals, heat, probs, mask, radius_m=2.5).item() == 0.0
+
+
 def _two_modes() -> tuple[SetPrediction, torch.Tensor, torch.Tensor, torch.Tensor]:
     """A left (-20, 20) and a right (20, 20) mode of equal mass; head 0 (most confident) covers only the left,
     head 1 both, head 2 both too but less confident than head 1."""
