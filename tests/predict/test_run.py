@@ -18,6 +18,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.evaluation.evaluate import evaluate, world_to_sample_frames
 from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.io.fingerprint import data_fingerprint, file_fingerprint
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.loss import completion_error
@@ -284,7 +285,10 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     assert (
         json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][5]["selector"] == "setpred(heads: heatmap)"
     )
-    assert len(list((WorkDir(tmp_path / "abl").predictions).glob("*.parquet"))) == 7
+    written = sorted(WorkDir(tmp_path / "abl").predictions.glob("*.parquet"))
+    assert len(written) == 7
+    # each carries the fingerprint of the data it was made from, as `dtnt predict` writes it (no warning)
+    assert {file_fingerprint(p) for p in written} == {data_fingerprint(WorkDir(work).vectors)}
 
 
 def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:

@@ -22,12 +22,13 @@ from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
+from dtnt_pipeline.io.fingerprint import with_fingerprint
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, prediction_table, to_world_frame
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import predictions as P
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import VECTORS, WorkDir
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,8 @@ def write_predictions(
         writers = {}
         for s, path in paths.items():
             sink = stack.enter_context(open_atomic(path, "wb"))
-            writers[s] = stack.enter_context(pq.ParquetWriter(sink, P.ARROW_SCHEMA, compression="zstd"))
+            schema = with_fingerprint(P.ARROW_SCHEMA, info.hashes[VECTORS.name])  # evaluate checks it
+            writers[s] = stack.enter_context(pq.ParquetWriter(sink, schema, compression="zstd"))
         for item in iter_batches(info, batch_size, cfg.future_steps, cfg.layout):
             for s, pred in predictor.predict_batch(item.batch, selectors).items():
                 writers[s].write_table(prediction_table(to_world_frame(pred, item.frames), item.ids, s))

@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.manifest import manifest_hash, read_manifest
+from dtnt_pipeline.io.naming import MANIFEST_FILE
 
 FINGERPRINT_KEY = b"dtnt.data_fingerprint"
 
@@ -25,7 +26,7 @@ def data_fingerprint(vectors_dir: Path) -> str:
     """The fingerprint of a vectors stage directory (StageError when it has no manifest)."""
     manifest = read_manifest(Path(vectors_dir))
     if manifest is None:
-        raise StageError(f"{vectors_dir} has no manifest.json: run 'dtnt preprocess' first")
+        raise StageError(f"{vectors_dir} has no {MANIFEST_FILE}: run 'dtnt preprocess' first")
     return manifest_hash(manifest)
 
 
