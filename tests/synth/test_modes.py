@@ -139,3 +139,37 @@ def test_along_track_spread_hand_worked() -> None:
     routes = np.array([1, 1, 1, 0])
     assert along_track_spread_m(pts, routes) == pytest.approx(math.sqrt(8.0 / 3.0))
     assert along_track_spread_m(pts[:1], routes[:1]) == 0.0
+
+
+def test_intent_factors_have_the_rare_tail() -> None:
+    """Future draws' desired-speed factors: log-normal, except RARE_INTENT_SHARE of hard braking (0-50%) or
+    speeding up (130-180%), RARE_BRAKE of them braking."""
+    from dtnt_pipeline.synth import simulate
+
+    factors = simulate._intent_factors(200_000, np.random.default_rng(0))
+    brake, speed_up = factors < 0.5, (factors >= 1.3) & (factors <= 1.8)
+    rare = simulate.RARE_INTENT_SHARE
+    # the log-normal (sigma 0.15) puts 3.4e-6 below 0.5 and 4% in [1.3, 1.8]
+    assert brake.mean() == pytest.approx(rare * simulate.RARE_BRAKE, abs=0.005)
+    usual_share = math.erfc(math.log(1.3) / (simulate.FUTURE_SPEED_SIGMA * math.sqrt(2))) / 2
+    usual_share -= math.erfc(math.log(1.8) / (simulate.FUTURE_SPEED_SIGMA * math.sqrt(2))) / 2
+    want = rare * (1 - simulate.RARE_BRAKE) + (1 - rare) * usual_share
+    assert speed_up.mean() == pytest.approx(want, abs=0.005)
+    assert factors.min() >= 0.0 and np.median(factors) == pytest.approx(1.0, abs=0.02)
+
+
+def test_six_goals_cannot_cover_every_future(av1_set: Path) -> None:
+    """The futures have a tail: the optimiser's six goals on the truth draws themselves (MR objective, 2 m) miss
+    a few percent of them, as on real data, not ~0."""
+    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.settings import OptimizerSettings
+
+    settings = OptimizerSettings(k=6, time_ms=None, max_evals=400)
+    misses = []
+    for row in pq.read_table(av1_set / "truth.parquet", columns=["future_endpoints"]).to_pylist():
+        draws = np.array(row["future_endpoints"], dtype=np.float64)
+        goals = optimize_goal_set(draws, np.full(len(draws), 1.0 / len(draws)), settings, seed=0).goals
+        # miss share by hand: draws farther than 2 m from every goal
+        d = np.hypot(*(draws[:, None, :] - goals[None, :, :]).transpose(2, 0, 1)).min(axis=1)
+        misses.append(float((d > 2.0).mean()))
+    assert 0.015 <= float(np.mean(misses)) <= 0.08  # 3.1% here; 0.95% before the rare intents

@@ -28,7 +28,12 @@ LATERAL_SIGMA_M = 0.15
 FUTURE_SPEED_SIGMA = 0.15
 # gain on the acceleration-noise innovations of those draws (the speed process of motion.py tracks its target
 # within ~2 s, so this widens short horizons most; spread grows about as sqrt(horizon))
-FUTURE_NOISE_GAIN = 4.0
+FUTURE_NOISE_GAIN = 3.0
+# a share of those draws makes a rare, strong change of intent the past does not reveal: RARE_BRAKE of them
+# brakes hard (the desired speed drops to a uniform 0-50% of its value: a stop for a yellow light, a pedestrian),
+# the rest speed up (130-180%, a gap opening ahead). Real futures have this tail; six goals cannot cover it all.
+RARE_INTENT_SHARE = 0.2
+RARE_BRAKE = 0.6
 Link = tuple[int, float, float]  # (leader row, offset m, shared until m); row -1: none
 
 
@@ -240,8 +245,17 @@ def _future_plan(agents, obs: Observed, row_agent, row_route, pid, recorded, fir
     lengths = [agents[a].length_m for a in row_agent]
     v_des = np.array([agents[a].v_des_mps for a in row_agent])
     drawn = np.array([agents[a].role in ("target", "leader") for a in row_agent])
-    v_des = np.where(drawn, v_des * np.exp(FUTURE_SPEED_SIGMA * rng.standard_normal(len(pid))), v_des)
+    v_des = np.where(drawn, v_des * _intent_factors(len(pid), rng), v_des)
     return _plan(pid, v_des, will, dwell, stop_m, active, links, lengths)
+
+
+def _intent_factors(n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n,) desired-speed factors of n future draws: log-normal (FUTURE_SPEED_SIGMA), or a rare strong change
+    (RARE_INTENT_SHARE: braking to 0-50% or speeding up to 130-180%)."""
+    usual = np.exp(FUTURE_SPEED_SIGMA * rng.standard_normal(n))
+    brake, speed_up = rng.uniform(0.0, 0.5, n), rng.uniform(1.3, 1.8, n)
+    rare = np.where(rng.random(n) < RARE_BRAKE, brake, speed_up)
+    return np.where(rng.random(n) < RARE_INTENT_SHARE, rare, usual)
 
 
 def draw_futures(
