@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from bench.common import oracle_goal_sets
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth, world_to_sample_frames
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.metrics.expected import expected_goal_metrics
-from dtnt_pipeline.optimize import optimize_goal_set
 from dtnt_pipeline.workdir import WorkDir
 
 
@@ -57,12 +57,7 @@ def main() -> None:
     endpoint = gt.future_m[rows, last]
     miss = np.linalg.norm(goal_sets - endpoint[:, None], axis=2).min(axis=1) > 2.0
     predicted = expected_goal_metrics(goal_sets, draws)
-    oracle_sets = np.stack([
-        optimize_goal_set(d, np.full(len(d), 1.0 / len(d)), k=6, time_ms=args.time_ms, min_prob=0.0,
-                          subdivide=1).goals
-        for d in draws
-    ])  # fmt: skip
-    oracle = expected_goal_metrics(oracle_sets, draws)
+    oracle = expected_goal_metrics(oracle_goal_sets(draws, args.time_ms), draws)
     report = {
         "samples": len(rows),
         "pseudo_label_MR_vs_recorded_endpoint": float(miss.mean()),

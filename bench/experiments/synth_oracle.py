@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from bench.common import oracle_goal_sets
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.metrics.expected import expected_goal_metrics
-from dtnt_pipeline.optimize import optimize_goal_set
 from dtnt_pipeline.synth.modes import along_track_spread_m, is_multimodal
 
 
@@ -39,12 +39,7 @@ def main() -> None:
     draws = [values[offsets[i] : offsets[i + 1]].astype(np.float64) for i in range(n)]
     multimodal = np.array([is_multimodal(d, now[i]) for i, d in enumerate(draws)])
     spread = np.array([along_track_spread_m(d, routes[route_off[i] : route_off[i + 1]]) for i, d in enumerate(draws)])
-    oracle_sets = np.stack([
-        optimize_goal_set(d, np.full(len(d), 1.0 / len(d)), k=6, time_ms=args.time_ms, min_prob=0.0,
-                          subdivide=1).goals
-        for d in draws
-    ])  # fmt: skip
-    oracle = expected_goal_metrics(oracle_sets, draws)
+    oracle = expected_goal_metrics(oracle_goal_sets(draws, args.time_ms), draws)
     layouts = np.array(table.column("layout").to_pylist()[:n])
     report = {
         "scenarios": n,

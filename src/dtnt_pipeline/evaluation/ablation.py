@@ -72,9 +72,9 @@ def write_predictions(
     samples = 0
     with contextlib.ExitStack() as stack:
         writers = {}
+        schema = with_fingerprint(P.ARROW_SCHEMA, info.hashes[VECTORS.name])  # evaluate checks it
         for s, path in paths.items():
             sink = stack.enter_context(open_atomic(path, "wb"))
-            schema = with_fingerprint(P.ARROW_SCHEMA, info.hashes[VECTORS.name])  # evaluate checks it
             writers[s] = stack.enter_context(pq.ParquetWriter(sink, schema, compression="zstd"))
         for item in iter_batches(info, batch_size, cfg.future_steps, cfg.layout):
             for s, pred in predictor.predict_batch(item.batch, selectors).items():

@@ -156,7 +156,7 @@ def train_step(
     loss = l_set + l_head
     backward_step(loss * (ctx.world_size / rows), state.optimizer, scaler,
                   functools.partial(check_step, loss, state.model, batch.sample_ids, epoch))  # fmt: skip
-    parts = torch.stack([l_set + l_head, l_set, l_head]).detach().cpu().tolist()
+    parts = torch.stack([loss, l_set, l_head]).detach().cpu().tolist()
     known = np.isfinite(targets.label_cost)
     return {"loss": parts[0], "set": parts[1], "head": parts[2], "best_head_cost": float(targets.head_cost.sum()),
             "label_cost": float(targets.label_cost[known].sum()), "label_count": float(known.sum()),
