@@ -89,6 +89,13 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
     assert lines[4] == "| NMS (threshold best for minFDE) | nms(3 m) | 1.08 | 1.08 | 20.0% | 20.0% | 12.0 |"
     assert lines[5] == "| NMS (threshold best for MR) | nms(2 m) | 1.90 | 1.90 | 0.0% | 0.0% | 11.0 |"
     assert lines[9] == "| goal set predictor (online) | setpred | 1.00 | 1.00 | 40.0% | 40.0% | 17.0 |"
+    # another decoder than the paper's is named in the set predictor's rows, and so are the head choices
+    refined = {**sweep[-1], "selector": Selector("setpred", head_choice="refined")}
+    named = summary_rows([sweep[-1], refined], decoder="candidates")
+    assert [r["method"] for r in named] == [
+        "goal set predictor (online, candidates decoder)",
+        "goal set predictor (online, candidates decoder), heads chosen on the heatmap, refined by swaps",
+    ]
 
 
 def test_expected_columns_come_from_the_k6_expectations(sweep: list[dict]) -> None:
@@ -108,4 +115,5 @@ def test_ablation_selectors_carry_the_budget_and_k() -> None:
     assert sorted(s.mr_weight for s in optimisers) == [0.0, 1.0]
     assert all((s.time_ms, s.max_evals, s.seed, s.miss_threshold_m) == (None, 123, 9, 2.5) for s in optimisers)
     assert all(s.k == 4 for s in selectors) and selectors[-1].name == "setpred"
+    assert [s.head_choice for s in selectors if s.name == "setpred"] == ["confidence", "heatmap", "refined"]
     assert [s.name for s in ablation_selectors(config, has_setpred=False)].count("setpred") == 0

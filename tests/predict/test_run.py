@@ -273,8 +273,9 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     assert methods == ["NMS (threshold best for minFDE)", "NMS (threshold best for MR)",
                        "optimisation (minFDE objective)", "optimisation (MR objective)",
                        "goal set predictor (online)",
-                       "goal set predictor (online), heads chosen on the heatmap"]  # fmt: skip
-    assert len(payload["sweep"]) == 7
+                       "goal set predictor (online), heads chosen on the heatmap",
+                       "goal set predictor (online), heads chosen on the heatmap, refined by swaps"]  # fmt: skip
+    assert len(payload["sweep"]) == 8
     best_nms = min((r for r in payload["sweep"] if r["name"] == "nms"), key=lambda r: r["k6"]["minFDE"])
     assert payload["rows"][0]["minFDE"] == best_nms["k6"]["minFDE"]
     for row in payload["rows"]:
@@ -286,7 +287,7 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
         json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][5]["selector"] == "setpred(heads: heatmap)"
     )
     written = sorted(WorkDir(tmp_path / "abl").predictions.glob("*.parquet"))
-    assert len(written) == 7
+    assert len(written) == 8 and WorkDir(tmp_path / "abl").predictions / "setpred-refined.parquet" in written
     # each carries the fingerprint of the data it was made from, as `dtnt predict` writes it (no warning)
     assert {file_fingerprint(p) for p in written} == {data_fingerprint(WorkDir(work).vectors)}
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -155,19 +156,40 @@ def test_training_reduces_the_loss_and_beats_the_untrained_predictor(
     config = SetpredTrainConfig(
         **{**FAST.__dict__, "epochs": 12, "batch_size": 8, "lr_decay": 0.85, "label_source": "offline"}
     )
-    result = train_setpred(forked, stage1_checkpoint, tmp_path / "run", config, SMALL, val_dir=forked)
+    model_config = SMALL
+    result = train_setpred(forked, stage1_checkpoint, tmp_path / "run", config, model_config, val_dir=forked)
     records = read_metrics(tmp_path / "run")
     assert [r["epoch"] for r in records] == list(range(1, 13)) and result.epochs_run == 12
     assert records[-1]["train"]["loss"] < 0.5 * records[0]["train"]["loss"]
-    assert records[-1]["val"]["offline_samples"] == 32 and "expected_minFDE" in records[-1]["val"]
     trained = load_predictor(tmp_path / "run" / "model.pt").setpred
-    assert trained is not None
+    assert trained is not None and trained.config == model_config
     data = open_heatmaps(forked)
-    before = evaluate_setpred(_model(), data, config, torch.device("cpu"))
+    before = evaluate_setpred(_model(model_config), data, config, torch.device("cpu"))
     after = evaluate_setpred(trained, data, config, torch.device("cpu"))
     assert after["expected_MR"] < before["expected_MR"] - 0.15, (before, after)
     assert after["expected_minFDE"] < 0.5 * before["expected_minFDE"]
     assert after["offline_l1_m"] < 0.25 * before["offline_l1_m"]
+
+
+@pytest.mark.parametrize("label_source", ["offline", "neighbourhood"])
+def test_the_candidate_decoder_trains_and_loads_from_its_checkpoint(
+    forked: Path, stage1_checkpoint: Path, tmp_path: Path, label_source: str
+) -> None:
+    """decoder "candidates" through the whole trainer (both label sources, validation, checkpoint): the loaded
+    model has its config and trained weights (its sets differ from an untrained one's) and a candidate choice."""
+    config = SetpredTrainConfig(**{**FAST.__dict__, "epochs": 3, "batch_size": 8, "label_source": label_source})
+    model_config = dataclasses.replace(SMALL, decoder="candidates", candidates=8)
+    train_setpred(forked, stage1_checkpoint, tmp_path / "run", config, model_config, val_dir=forked)
+    records = read_metrics(tmp_path / "run")
+    assert records[-1]["train"]["loss"] < records[0]["train"]["loss"]
+    assert np.isfinite(records[-1]["val"]["expected_MR"]) and records[-1]["val"]["samples"] == 32
+    trained = load_predictor(tmp_path / "run" / "model.pt").setpred
+    assert trained is not None and trained.config == model_config
+    batch = next(heatmap_batches(open_heatmaps(forked), 32))
+    with torch.no_grad():
+        again = trained.predict(batch.goals, batch.probs, batch.mask)
+        fresh = _model(model_config).predict(batch.goals, batch.probs, batch.mask)
+    assert again.choice is not None and not torch.allclose(again.goals, fresh.goals)
 
 
 def test_neighbourhood_training_runs_and_logs_the_label_search(

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.model import HEAD_CHOICES
 from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS, OptimizerSettings
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 
@@ -30,8 +31,9 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
 @click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True,
               help='nms: goals closer than this to a chosen one are suppressed (metres).')  # fmt: skip
-@click.option("--head-choice", type=click.Choice(["confidence", "heatmap"]), default="confidence", show_default=True,
-              help="setpred: the most confident head (paper) or the one missing least heatmap mass.")  # fmt: skip
+@click.option("--head-choice", type=click.Choice(HEAD_CHOICES), default="confidence", show_default=True,
+              help="setpred: the most confident head (paper), the one missing least heatmap mass, or that one "
+              "refined online by swaps onto the heatmap peaks (model/setpred_refine.py).")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")

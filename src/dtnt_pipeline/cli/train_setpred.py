@@ -9,6 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import plural, stage_errors
 from dtnt_pipeline.cli.train_stage1 import write_loss_curves
+from dtnt_pipeline.model import DECODERS
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 from dtnt_pipeline.train import LABEL_SOURCES
 
@@ -55,6 +56,14 @@ def describe(record: dict[str, Any]) -> str:
               help='Prediction heads (each proposes a goal set with a confidence).')  # fmt: skip
 @click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
 @click.option(
+    "--decoder",
+    type=click.Choice(DECODERS),
+    default="regress",
+    show_default=True,
+    help="regress: each head regresses K coordinates (the paper); candidates: each goal chooses a heatmap goal "
+    "and an offset from it.",
+)
+@click.option(
     "--mr-weight",
     type=click.FloatRange(0.0, 1.0),
     default=1.0,
@@ -80,7 +89,7 @@ def describe(record: dict[str, Any]) -> str:
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 def train_setpred_command(
     data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str, heads: int,
-    k: int, mr_weight: float, perturbations: int, hidden: int, max_goals: int, batch_size: int, lr: float,
+    k: int, decoder: str, mr_weight: float, perturbations: int, hidden: int, max_goals: int, batch_size: int, lr: float,
     lr_decay: float, seed: int, device: str, precision: str, resume: bool, overwrite: bool,
 ) -> None:  # fmt: skip
     """Train the goal set predictor (stage 2) on DATA/heatmaps; stage 1 stays frozen.
@@ -101,7 +110,7 @@ def train_setpred_command(
         epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device, precision=precision,
         label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
     )  # fmt: skip
-    model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals)
+    model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals, decoder=decoder)
     with stage_errors():
         dist = from_environment()
         result = train_setpred(data_dir, stage1, run_dir, config, model_config, val_dir=val_dir, resume=resume,

@@ -2,7 +2,8 @@
 
 One stage-1 pass per batch feeds every selector: NMS at each threshold of a sweep, the offline optimiser with
 the minFDE objective (mr_weight 0) and with the MR objective (mr_weight 1), and the set predictor when the
-checkpoint has one. Each selector's predictions are written to OUT/predictions/<name>.parquet and scored by
+checkpoint has one (its head chosen by confidence, on the heatmap, and on the heatmap then refined by swaps).
+Each selector's predictions are written to OUT/predictions/<name>.parquet and scored by
 `evaluation.evaluate.evaluate` (K = 6; with --truth also the expected MR / minFDE over the true future
 distribution). As in the paper, NMS is reported at its best threshold for each metric (minFDE and MR).
 OUT/ablation.json holds every row and the whole sweep; OUT/ablation.md the table.
@@ -48,7 +49,7 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
     selectors = [Selector("nms", k=opt.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
     budget = {f.name: getattr(opt, f.name) for f in fields(OptimizerSettings) if f.name != "mr_weight"}
     selectors += [Selector("optimize", mr_weight=w, **budget) for w in (0.0, 1.0)]
-    setpred = [Selector("setpred", k=opt.k), Selector("setpred", k=opt.k, head_choice="heatmap")]
+    setpred = [Selector("setpred", k=opt.k, head_choice=how) for how in ("confidence", "heatmap", "refined")]
     return selectors + (setpred if has_setpred else [])
 
 
@@ -92,8 +93,14 @@ def _row(name: str, selector: Selector, report: dict[str, Any], extra: dict[str,
     return row
 
 
-def summary_rows(sweep: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The table: NMS at its best threshold for minFDE and for MR, the optimiser per objective, setpred."""
+_HEAD_NOTES = {"confidence": "", "heatmap": ", heads chosen on the heatmap",
+               "refined": ", heads chosen on the heatmap, refined by swaps"}  # fmt: skip
+
+
+def summary_rows(sweep: list[dict[str, Any]], decoder: str = "regress") -> list[dict[str, Any]]:
+    """The table: NMS at its best threshold for minFDE and for MR, the optimiser per objective, setpred (its
+    decoder named unless it is the paper's regressor)."""
+    decoder_note = "" if decoder == "regress" else f", {decoder} decoder"
     nms = [r for r in sweep if r["name"] == "nms"]
     rows = []
     for metric, title in (("minFDE", "NMS (threshold best for minFDE)"), ("MR", "NMS (threshold best for MR)")):
@@ -106,9 +113,7 @@ def summary_rows(sweep: list[dict[str, Any]]) -> list[dict[str, Any]]:
             title = titles.get(r["selector"].mr_weight, f"optimisation (mr_weight {r['selector'].mr_weight:g})")
             rows.append(_row(title, r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
         elif r["name"] == "setpred":
-            title = "goal set predictor (online)" + (
-                "" if r["selector"].head_choice == "confidence" else ", heads chosen on the heatmap"
-            )
+            title = f"goal set predictor (online{decoder_note})" + _HEAD_NOTES[r["selector"].head_choice]
             rows.append(_row(title, r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
     return rows
 
@@ -151,7 +156,7 @@ def run_ablation(
     for s in selectors:
         report = evaluate(WorkDir(data_dir).vectors, Path(written[s]["path"]), truth, allow_missing=True)
         sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, **written[s], **report})
-    rows = summary_rows(sweep)
+    rows = summary_rows(sweep, predictor.setpred.config.decoder if predictor.setpred is not None else "regress")
     payload = {
         "data_dir": str(data_dir), "checkpoint": str(checkpoint), "truth": str(truth) if truth else None,
         "config": config_dict(config), "rows": rows,

@@ -5,15 +5,20 @@ expected miss rate on the heatmap, the objective the offline optimiser minimises
 the most confident head. It needs nothing but the heatmap already in hand: (B, Hh, N, K) distances, well under a
 millisecond per sample. Issue 16 measured that the confidence head often picks a collapsed set while another
 head holds a set that covers both modes (bench/experiments/setpred_diagnose.py).
+
+`refined` takes the `heatmap` choice and refines it online by swaps onto the heatmap's peaks
+(model/setpred_refine.py).
 """
 
 from __future__ import annotations
 
 import torch
 
+from dtnt_pipeline.model import HEAD_CHOICES
 from dtnt_pipeline.model.setpred_net import SetPrediction
+from dtnt_pipeline.model.setpred_refine import swap_refine
 
-HEAD_CHOICES = ("confidence", "heatmap")
+__all__ = ["HEAD_CHOICES", "choose_heads", "heatmap_miss"]
 
 
 def heatmap_miss(
@@ -37,14 +42,19 @@ def choose_heads(
     mask: torch.Tensor,
     how: str = "confidence",
     radius_m: float = 2.0,
+    cell_size_m: float = 1.0,
 ) -> torch.Tensor:
-    """(B, K, 2) metres: per sample the goals of the head chosen by `how` (one of HEAD_CHOICES)."""
+    """(B, K, 2) metres: per sample the goals of the head chosen by `how` (one of HEAD_CHOICES); cell_size_m is
+    the goals' lattice spacing ("refined" splits each cell as the optimiser does)."""
     if how == "confidence":
         return prediction.selected()
-    if how != "heatmap":
+    if how not in HEAD_CHOICES:
         raise ValueError(f"head choice must be one of {HEAD_CHOICES}, got {how!r}")
     miss = heatmap_miss(prediction.goals, heat_goals, probs, mask, radius_m)  # (B, Hh)
     # ties (e.g. every head explains all the mass) go to the most confident head
     score = miss - 1e-6 * torch.softmax(prediction.logits, dim=1).to(miss.dtype)
     index = score.argmin(dim=1)
-    return prediction.goals[torch.arange(len(index), device=index.device), index]
+    chosen = prediction.goals[torch.arange(len(index), device=index.device), index]
+    if how == "refined":
+        return swap_refine(chosen, heat_goals, probs, mask, radius_m=radius_m, cell_size_m=cell_size_m)
+    return chosen

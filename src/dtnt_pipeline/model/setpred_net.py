@@ -8,19 +8,23 @@ H hidden width. Coordinates are metres in the sample's normalised frame.
 - Point features: a 2-layer MLP on (dx / coord_scale_m, dy / coord_scale_m, log p / log_prob_scale).
 - Heatmap encoder, shared by the heads: one self-attention layer (residual) over the sample's goals, then a
   max-pool over them. Padded goals are masked out of the attention keys and of the pool.
-- Heads: Hh independent 2-layer MLP decoders, each giving 2K + 1 values: K goals (offsets from the anchor,
-  times coord_scale_m) and a confidence logit; softmax over the heads gives the confidences.
-Inference picks the most confident head.
+- Decoder (config.decoder, model/setpred_decoders.py): "regress", the paper's: Hh independent 2-layer MLP
+  decoders, each giving 2K + 1 values: K goals (offsets from the anchor, times coord_scale_m) and a confidence
+  logit; or "candidates": Hh x K queries that each choose one of the heatmap's peaks (trained with
+  cross-entropy on the peak nearest its label) and add an offset to it. Softmax over the heads gives the confidences.
+Inference picks the most confident head (or, model/setpred_heads.py, the head best on the heatmap).
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as fn
+
+from dtnt_pipeline.model.setpred_decoders import DECODERS, CandidateChoice, CandidateDecoder, HeadDecoders
 
 
 @dataclass(frozen=True)
@@ -29,6 +33,8 @@ class SetPredictorConfig:
 
     max_goals bounds the encoder's input: the most probable goals above min_prob, at most this many (the
     self-attention costs max_goals^2 per sample; see docs/bench/predict.md for the probability mass dropped).
+    decoder: "regress" (the paper's) or "candidates" (model/setpred_decoders.py: each goal chooses one of the
+    heatmap's `candidates` peaks, NMS at `candidate_radius_m`, and an offset from it).
     """
 
     heads: int = 12
@@ -38,6 +44,13 @@ class SetPredictorConfig:
     min_prob: float = 1e-5
     coord_scale_m: float = 10.0
     log_prob_scale: float = 10.0
+    decoder: str = "regress"
+    candidates: int = 32
+    candidate_radius_m: float = 1.5
+
+    def __post_init__(self) -> None:
+        if self.decoder not in DECODERS:
+            raise ValueError(f"decoder must be one of {DECODERS}, got {self.decoder!r}")
 
 
 @dataclass
@@ -52,10 +65,17 @@ class EncoderInputs:
 
 @dataclass
 class SetPrediction:
-    """goals (B, Hh, K, 2) metres (normalised frame) and head logits (B, Hh)."""
+    """goals (B, Hh, K, 2) metres (normalised frame), head logits (B, Hh) and, from the candidate decoder, its
+    choice (what its loss needs)."""
 
     goals: torch.Tensor
     logits: torch.Tensor
+    choice: CandidateChoice | None = None
+
+    def map(self, convert: Callable[[torch.Tensor], torch.Tensor]) -> SetPrediction:
+        """The same prediction with `convert` applied to its float tensors (e.g. precision.at_least_fp32)."""
+        choice = self.choice.map(convert) if self.choice is not None else None
+        return SetPrediction(convert(self.goals), convert(self.logits), choice)
 
     def best_head(self) -> torch.Tensor:
         """(B,) int64 index of the most confident head (first on ties)."""
@@ -92,31 +112,8 @@ def encoder_inputs(
     return EncoderInputs(offsets, log_probs, keep, anchor)
 
 
-def _uniform_(tensor: torch.Tensor, fan_in: int) -> None:
-    bound = 1.0 / math.sqrt(fan_in)
-    nn.init.uniform_(tensor, -bound, bound)
-
-
-class HeadDecoders(nn.Module):
-    """Hh independent 2-layer MLPs H -> H -> out, evaluated together (batched matrix products)."""
-
-    def __init__(self, heads: int, hidden: int, out: int) -> None:
-        super().__init__()
-        self.w1 = nn.Parameter(torch.empty(heads, hidden, hidden))
-        self.b1 = nn.Parameter(torch.empty(heads, hidden))
-        self.w2 = nn.Parameter(torch.empty(heads, hidden, out))
-        self.b2 = nn.Parameter(torch.empty(heads, out))
-        for p in (self.w1, self.b1, self.w2, self.b2):
-            _uniform_(p, hidden)  # nn.Linear's default initialisation, per head
-
-    def forward(self, pooled: torch.Tensor) -> torch.Tensor:
-        """(B, Hh, out) from pooled features (B, H)."""
-        hidden = torch.relu(torch.einsum("bi,nio->bno", pooled, self.w1) + self.b1)
-        return torch.einsum("bni,nio->bno", hidden, self.w2) + self.b2
-
-
 class GoalSetPredictor(nn.Module):
-    """Heatmap encoder (point MLP, one self-attention layer, max-pool) and Hh goal-set decoders."""
+    """Heatmap encoder (point MLP, one self-attention layer, max-pool) and the goal-set decoder."""
 
     def __init__(self, config: SetPredictorConfig) -> None:
         super().__init__()
@@ -124,21 +121,35 @@ class GoalSetPredictor(nn.Module):
         h = config.hidden
         self.point = nn.Sequential(nn.Linear(3, h), nn.ReLU(), nn.Linear(h, h))
         self.qkv = nn.Linear(h, 3 * h)
-        self.decoders = HeadDecoders(config.heads, h, 2 * config.k + 1)
+        if config.decoder == "candidates":
+            self.candidates = CandidateDecoder(config.heads, config.k, h, config.candidates,
+                                               config.candidate_radius_m)  # fmt: skip
+        else:
+            self.decoders = HeadDecoders(config.heads, h, 2 * config.k + 1)
 
-    def encode(self, inputs: EncoderInputs) -> torch.Tensor:
-        """(B, H) pooled heatmap feature; padded goals take no part."""
+    def encode_goals(self, inputs: EncoderInputs) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-goal features (B, E, H) after the self-attention and their max-pool (B, H); padded goals take
+        no part."""
         c = self.config
         x = torch.cat([inputs.offsets / c.coord_scale_m, (inputs.log_probs / c.log_prob_scale)[..., None]], -1)
         feats = self.point(x)
         q, k, v = self.qkv(feats)[:, None].chunk(3, dim=-1)  # (B, 1, E, H): the fused CPU attention kernel
         attended = fn.scaled_dot_product_attention(q, k, v, attn_mask=inputs.mask[:, None, None, :])
         out = feats + attended[:, 0]
-        return out.masked_fill(~inputs.mask[..., None], float("-inf")).amax(dim=1)
+        return out, out.masked_fill(~inputs.mask[..., None], float("-inf")).amax(dim=1)
+
+    def encode(self, inputs: EncoderInputs) -> torch.Tensor:
+        """(B, H) pooled heatmap feature; padded goals take no part."""
+        return self.encode_goals(inputs)[1]
 
     def forward(self, inputs: EncoderInputs) -> SetPrediction:
         """Goal sets (B, Hh, K, 2) metres, absolute in the normalised frame, and head logits (B, Hh)."""
         c = self.config
+        if c.decoder == "candidates":
+            features, pooled = self.encode_goals(inputs)
+            positions = inputs.anchor[:, None, :] + inputs.offsets
+            choice, logits = self.candidates(features, pooled, positions, inputs.mask, inputs.log_probs)
+            return SetPrediction(goals=choice.goals(), logits=logits, choice=choice)
         raw = self.decoders(self.encode(inputs))
         offsets = raw[..., : 2 * c.k].reshape(raw.shape[0], c.heads, c.k, 2) * c.coord_scale_m
         return SetPrediction(goals=inputs.anchor[:, None, None, :] + offsets, logits=raw[..., 2 * c.k])
@@ -149,10 +160,25 @@ class GoalSetPredictor(nn.Module):
 
 
 def set_loss(prediction: SetPrediction, best_head: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """(B,) L_set: sum over the K goals of the L1 distance (metres) between the best head's goals and their
-    matched labels (B, K, 2) metres (label k already assigned to goal k); best_head (B,) int64."""
+    """(B,) L_set of the best head (B,) int64 against its matched labels (B, K, 2) metres (label k already
+    assigned to goal k).
+
+    Regressed sets (the paper's): the sum over the K goals of the L1 distance (metres) to their labels.
+    Chosen sets (`prediction.choice`): per goal, the cross-entropy (nats) of its scores with the real candidate
+    nearest its label as target, plus the L1 distance (metres) from that candidate plus its offset to the label.
+    """
     rows = torch.arange(len(best_head), device=best_head.device)
-    return (prediction.goals[rows, best_head] - labels).abs().sum(dim=(1, 2))
+    if prediction.choice is None:
+        return (prediction.goals[rows, best_head] - labels).abs().sum(dim=(1, 2))
+    choice = prediction.choice
+    far = torch.cdist(labels.to(choice.positions.dtype), choice.positions)  # (B, K, E)
+    target = far.masked_fill(~choice.mask[:, None, :], float("inf")).argmin(dim=2)  # (B, K)
+    scores = choice.scores[rows, best_head]  # (B, K, E)
+    nats = fn.cross_entropy(scores.flatten(0, 1), target.flatten(), reduction="none").view(target.shape)
+    at = target[..., None].expand(-1, -1, 2)
+    placed = (choice.positions.gather(1, at) + choice.candidate_offset.gather(1, at)
+              + choice.query_offset[rows, best_head])  # fmt: skip
+    return nats.sum(dim=1) + (placed - labels).abs().sum(dim=(1, 2))
 
 
 def head_loss(prediction: SetPrediction, best_head: torch.Tensor) -> torch.Tensor:

@@ -43,7 +43,9 @@ class Selector(OptimizerSettings):
     name: str
     nms_threshold_m: float = 2.0
     radius_m: float = 2.0
-    head_choice: str = "confidence"  # setpred: "confidence" (the paper's) or "heatmap" (model/setpred_heads.py)
+    head_choice: str = (
+        "confidence"  # setpred: "confidence" (the paper's), "heatmap" or "refined" (model/setpred_heads.py)
+    )
 
     @property
     def optimizer(self) -> OptimizerSettings:
@@ -93,7 +95,8 @@ def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) 
     explained-mass probabilities (B, K)."""
     with torch.no_grad():
         pred = model.predict(heat.goals, heat.probs, heat.mask)
-        goals = choose_heads(pred, heat.goals, heat.probs, heat.mask, selector.head_choice, selector.radius_m)
+        goals = choose_heads(pred, heat.goals, heat.probs, heat.mask, selector.head_choice, selector.radius_m,
+                             selector.cell_size_m)  # fmt: skip
     return goals, explained_mass(heat, goals, selector.radius_m)
 
 

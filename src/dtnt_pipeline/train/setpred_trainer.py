@@ -38,7 +38,6 @@ from dtnt_pipeline.model.setpred_checkpoint import (
 )
 from dtnt_pipeline.model.setpred_net import (
     GoalSetPredictor,
-    SetPrediction,
     SetPredictorConfig,
     encoder_inputs,
     head_loss,
@@ -143,7 +142,7 @@ def train_step(
     inputs = encoder_inputs(batch.goals, batch.probs, batch.mask, state.model.config)
     with autocast(batch.goals.device, config.precision):
         raw = state.trainer(inputs)
-    prediction = SetPrediction(goals=at_least_fp32(raw.goals), logits=at_least_fp32(raw.logits))
+    prediction = raw.map(at_least_fp32)
     sets = prediction.goals.detach().cpu().numpy()
     start = time.perf_counter()
     targets = build_targets(sets, batch, config.objective, config.label_source, seed=config.seed, epoch=epoch)
