@@ -64,6 +64,8 @@ SELECT = ("tests/predict/test_selectors_reference.py", "tests/predict/test_run.p
 NMS = ("tests/predict/test_selectors_reference.py", "tests/metrics/test_metrics.py")
 ABLATION = ("tests/evaluation/test_ablation_rows.py",)
 HEADS = ("tests/model/test_setpred_heads.py",)
+REFINE = ("tests/model/test_setpred_refine.py",)
+DECODERS = ("tests/model/test_setpred_decoders.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
 
@@ -224,6 +226,22 @@ MUTANTS: tuple[Mutant, ...] = (
       "head with the most missed mass"),
     M("model/setpred_heads.py", "score = miss - 1e-6 *", "score = miss + 1e-6 *", HEADS,
       "ties to the least confident head"),
+    # ---- the online refinement (model/setpred_refine.py) and the candidate decoder (model/setpred_decoders.py,
+    #      model/setpred_net.py), issue 16
+    M("model/setpred_refine.py", "return dx * dx + dy * dy <= radius_m * radius_m",
+      "return dx * dx + dy * dy < radius_m * radius_m", REFINE, "a point exactly at the radius missed"),
+    M("model/setpred_refine.py", "return current, (count - cover == 0)", "return current, (count == 0)", REFINE,
+      "swap gain ignores what only the moved goal covers"),
+    M("model/setpred_refine.py", "keep = mask & (p >= min_prob)", "keep = mask", REFINE,
+      "cells under min_prob kept"),
+    M("model/setpred_refine.py", "better = best < current - 1e-9", "better = best < current + 1e-9", REFINE,
+      "a move that does not help is made"),
+    M("model/setpred_decoders.py", "< radius_m**2", "<= radius_m**2", DECODERS,
+      "a peak exactly at the radius suppressed"),
+    M("model/setpred_net.py", 'target = far.masked_fill(~choice.mask[:, None, :], float("inf")).argmin(dim=2)',
+      "target = far.argmin(dim=2)", DECODERS, "an invalid candidate as the target"),
+    M("model/setpred_net.py", "+ choice.query_offset[rows, best_head]", "", DECODERS,
+      "the query's offset left out of the loss"),
     # ---- fallbacks (model/inference.py)
     M("model/inference.py", "pair_kept.long()) > 0", "pair_kept.long()) > 1", FALLBACK,
       "a goal needs two kept covering lanes"),

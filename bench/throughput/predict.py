@@ -8,7 +8,8 @@ paper-size stage 1 (hidden 128) -- untrained, and trained for --train-epochs on 
 filtering keeps few lanes, as a trained model does -- and a paper-size goal set predictor (12 heads, K = 6,
 hidden 128, at most 512 encoded goals; its speed does not depend on its weights). Times, per sample:
 collate (Arrow rows -> tensors), stage 1 (encoder + lane-filtered heatmap), goal selection (set predictor and
-explained-mass probabilities; NMS; the 100 ms optimiser for reference), completion of the 6 trajectories,
+explained-mass probabilities, with the paper's head choice, the heatmap's, and that refined online by swaps;
+NMS; the 100 ms optimiser for reference), completion of the 6 trajectories,
 and the world transform. CPU-time medians over samples x repeats (time.process_time: robust to the other
 jobs of a shared machine; with --threads > 1 it sums the threads). Also the heatmap statistics behind
 max_goals: goals with p >= 1e-5 and the mass outside the 512 most probable, and a max_goals sweep.
@@ -155,14 +156,15 @@ def report(name: str, predictor: Predictor, rows: tuple[pa.Table, pa.Table], fra
     """Print the latency and throughput tables of one stage-1 model."""
     print(f"\n### {name}")
     print("heatmaps:", {k: round(v, 4) for k, v in heatmap_stats(predictor, rows, 512).items()})
-    selectors = [Selector("setpred"), Selector("nms"), Selector("optimize", time_ms=100.0)]
+    heads = [Selector("setpred", head_choice=how) for how in ("confidence", "heatmap", "refined")]
+    selectors = [*heads, Selector("nms"), Selector("optimize", time_ms=100.0)]
     print("| selector | batch | collate | stage 1 | selection | completion | world | total | total p90 |")
     print("|---|---|---|---|---|---|---|---|---|")
     for sel in selectors:
         lat = latency(predictor, rows, frames, sel, repeat if sel.name != "optimize" else 1)
         cells = " | ".join(f"{lat[k]:.2f}" for k in ("collate", "stage1", "select", "complete", "world", "total"))
         print(f"| {sel.label} | 1 (ms/sample) | {cells} | {lat['total_p90']:.2f} |")
-    for sel in selectors[:2]:
+    for sel in selectors[:-1]:
         thr = throughput(predictor, rows, frames, sel, repeat)
         cells = " | ".join(f"{thr[k]:.0f}" for k in ("collate", "stage1", "select", "complete", "world", "total"))
         print(f"| {sel.label} | 64 (samples/s) | {cells} | |")

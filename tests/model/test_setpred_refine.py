@@ -9,7 +9,7 @@ import torch
 
 from dtnt_pipeline.model.setpred_heads import choose_heads
 from dtnt_pipeline.model.setpred_net import SetPrediction
-from dtnt_pipeline.model.setpred_refine import _best_swap, sub_points, swap_refine
+from dtnt_pipeline.model.setpred_refine import _best_nudge, _best_swap, sub_points, swap_refine
 from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -60,7 +60,8 @@ def test_one_pass_makes_the_brute_force_best_swap() -> None:
     rng = np.random.default_rng(2)
     start = torch.from_numpy(rng.uniform(-12, 12, (3, 4, 2)))
     points, weights, cells, real = sub_points(goals, probs, mask, min_prob=1e-3, subdivide=3, cell_size_m=1.0)
-    out, better = _best_swap(start, points, weights, cells, real, 2.0)
+    far = np.sqrt(((points.numpy()[:, :, None] - cells.numpy()[:, None]) ** 2).sum(-1)) > 2.0
+    out, better = _best_swap(start, points, weights, cells, real, 2.0, torch.from_numpy(far.astype(np.float64)))
     for b in range(3):
         pts, w = points[b].numpy(), weights[b].numpy()
 
@@ -79,6 +80,33 @@ def test_one_pass_makes_the_brute_force_best_swap() -> None:
         if best < now - 1e-9:
             assert bool(better[b]) and missed(out[b].numpy()) == pytest.approx(best, abs=1e-12)
             assert int((out[b] != start[b]).any(dim=1).sum()) == 1  # one goal moved
+        else:
+            assert not bool(better[b]) and torch.equal(out[b], start[b])
+
+
+def test_one_nudge_pass_makes_the_brute_force_best_move() -> None:
+    goals, probs, mask = _heatmaps(6)
+    start = torch.from_numpy(np.random.default_rng(7).uniform(-12, 12, (3, 4, 2)))
+    points, weights, _, _ = sub_points(goals, probs, mask, min_prob=1e-3, subdivide=3, cell_size_m=1.0)
+    ring = torch.tensor([[0.5, 0.0], [0.0, -0.25], [-1.0, 1.0]], dtype=torch.float64)
+    out, better = _best_nudge(start, points, weights, ring, 2.0)
+    for b in range(3):
+        pts, w = points[b].numpy(), weights[b].numpy()
+
+        def missed(s: np.ndarray, pts: np.ndarray = pts, w: np.ndarray = w) -> float:
+            return float(w[np.sqrt(((pts[:, None] - s[None]) ** 2).sum(-1)).min(1) > 2.0].sum())
+
+        trials = []
+        for k in range(4):
+            for r in ring.numpy():
+                s = start[b].numpy().copy()
+                s[k] += r
+                trials.append((missed(s), k, tuple(s[k])))
+        best = min(t[0] for t in trials)
+        if best < missed(start[b].numpy()) - 1e-9:
+            assert bool(better[b]) and missed(out[b].numpy()) == pytest.approx(best, abs=1e-12)
+            moved = int((out[b] != start[b]).any(dim=1).nonzero()[0, 0])
+            assert (best, moved, tuple(out[b, moved].tolist())) in [(t[0], t[1], t[2]) for t in trials]
         else:
             assert not bool(better[b]) and torch.equal(out[b], start[b])
 
@@ -102,16 +130,24 @@ def test_refinement_never_raises_the_optimisers_objective_and_finds_the_second_m
 
 
 def test_a_point_exactly_at_the_radius_is_covered() -> None:
-    """Cells exactly 2.0 m from the goal count as hit, as in the optimiser (a miss is strictly farther); 26
-    points, more than torch.cdist's threshold for its matrix-product shortcut."""
-    centre = [1001.0, 2003.0]
-    ring = [[centre[0] + dx, centre[1] + dy] for dx, dy in ((2, 0), (-2, 0), (0, 2), (0, -2))]
-    heat = torch.tensor([[centre] * 22 + ring], dtype=torch.float32)
-    probs = torch.tensor([[0.5 / 22] * 22 + [0.125] * 4])
-    mask = torch.ones(1, 26, dtype=torch.bool)
-    goals = torch.tensor([[centre]])
-    out = swap_refine(goals, heat, probs, mask, subdivide=1)
-    assert torch.equal(out, goals)  # nothing to gain: every point is already within 2 m
+    """Two cells 4 m apart and one goal half-way: both exactly 2.0 m away count as hit, as in the optimiser (a
+    miss is strictly farther), so the set misses nothing and stays; were they missed, a swap onto either cell
+    would help."""
+    heat = torch.tensor([[[1001.0, 2003.0], [1005.0, 2003.0]]])
+    probs = torch.tensor([[0.5, 0.5]])
+    goals = torch.tensor([[[1003.0, 2003.0]]])
+    out = swap_refine(goals, heat, probs, torch.ones(1, 2, dtype=torch.bool), subdivide=1)
+    assert torch.equal(out, goals)
+
+
+def test_a_move_that_does_not_help_is_not_made() -> None:
+    """Six goals that already cover every point (three of them redundant): every swap or nudge is neutral or
+    worse, so the set comes back as given."""
+    cells = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [10.0, 0.0], [11.0, 0.0]]])
+    probs = torch.tensor([[0.25, 0.25, 0.25, 0.25]])
+    goals = torch.tensor([[[0.5, 0.0], [10.5, 0.0], [0.0, 0.2], [10.0, -0.2], [1.0, 0.3], [11.0, 0.1]]])
+    out = swap_refine(goals, cells, probs, torch.ones(1, 4, dtype=torch.bool))
+    assert torch.equal(out, goals)
 
 
 def test_refined_head_choice_refines_the_heatmap_choice() -> None:

@@ -42,35 +42,68 @@ def sub_points(
     return points, weights / weights.sum(dim=1, keepdim=True).clamp_min(1e-30), cells, cell_p > 0
 
 
-def _distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(B, P, M) Euclidean distances without torch.cdist's |a|^2 + |b|^2 - 2ab shortcut (on sub-goal lattices it
-    misjudges about 4x as many point-goal pairs at the radius as the direct difference does, against float64)."""
-    return torch.cdist(a, b, compute_mode="donot_use_mm_for_euclid_dist")
+def _within(a: torch.Tensor, b: torch.Tensor, radius_m: float) -> torch.Tensor:
+    """(B, P, M) bool: point a[:, p] at most radius_m from b[:, m]; a (B, P, 2), b (B, M, 2) metres.
+
+    Squared differences, compared with radius_m^2: exact where the distance is (a goal exactly at the radius
+    from a lattice point, common here, counts as hit, as in the optimiser), with no |a|^2 + |b|^2 - 2ab
+    cancellation (torch.cdist's shortcut) and faster than cdist's direct mode at these sizes."""
+    dx = a[:, :, None, 0] - b[:, None, :, 0]
+    dy = a[:, :, None, 1] - b[:, None, :, 1]
+    return dx * dx + dy * dy <= radius_m * radius_m
+
+
+def _coverage(goals: torch.Tensor, points: torch.Tensor, weights: torch.Tensor, radius_m: float) -> tuple[
+    torch.Tensor, torch.Tensor
+]:  # fmt: skip
+    """The missed weight (B,) of goals (B, K, 2), and per goal (B, P, K) the weight of each point that no
+    other goal covers (what removing goal k leaves missed, besides what is missed already)."""
+    dtype = points.dtype
+    cover = _within(points, goals, radius_m).to(dtype)  # (B, P, K)
+    count = cover.sum(dim=2, keepdim=True)
+    current = (weights * (count[..., 0] == 0).to(dtype)).sum(dim=1)
+    return current, (count - cover == 0).to(dtype) * weights[..., None]
+
+
+def _apply(
+    goals: torch.Tensor, miss: torch.Tensor, current: torch.Tensor, options: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Make the best move of miss (B, K, M) (goal k -> options (B, K or 1, M, 2)) where it beats current (B,);
+    the new goals (B, K, 2) and which samples changed (B,)."""
+    best, where = miss.flatten(1).min(dim=1)
+    better = best < current - 1e-9
+    m = miss.shape[2]
+    rows = torch.arange(len(goals), device=goals.device)
+    k, j = where // m, where % m
+    swapped = goals.clone()
+    swapped[rows, k] = options[rows, k if options.shape[1] > 1 else 0, j]
+    return torch.where(better[:, None, None], swapped, goals), better
 
 
 def _best_swap(
     goals: torch.Tensor, points: torch.Tensor, weights: torch.Tensor, options: torch.Tensor, usable: torch.Tensor,
-    radius_m: float, missed_by_option: torch.Tensor | None = None,
+    radius_m: float, missed_by_option: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
     """One best-improvement pass: goals (B, K, 2) with the best swap "goal k -> option m" made where it lowers
-    the missed weight, and which samples changed (B,). options (B, M, 2) metres; usable (B, M) bool;
-    missed_by_option (B, P, M): point p farther than radius_m from option m (computed when not given)."""
-    dtype = points.dtype
-    cover = (_distances(points, goals) <= radius_m).to(dtype)  # (B, P, K)
-    count = cover.sum(dim=2, keepdim=True)
-    current = (weights * (count[..., 0] == 0).to(dtype)).sum(dim=1)  # (B,)
-    alone = (count - cover == 0).to(dtype) * weights[..., None]  # weight no goal but k covers (or none does)
-    if missed_by_option is None:
-        missed_by_option = (_distances(points, options) > radius_m).to(dtype)  # (B, P, M)
+    the missed weight, and which samples changed (B,). options (B, M, 2) metres, shared by the goals; usable
+    (B, M) bool; missed_by_option (B, P, M) float: point p farther than radius_m from option m."""
+    current, alone = _coverage(goals, points, weights, radius_m)
     miss = torch.einsum("bnk,bnm->bkm", alone, missed_by_option)  # (B, K, M): missed weight after each swap
-    miss = miss.masked_fill(~usable[:, None, :], float("inf")).flatten(1)
-    best, where = miss.min(dim=1)
-    better = best < current - 1e-9
-    m = options.shape[1]
-    rows = torch.arange(len(goals), device=goals.device)
-    swapped = goals.clone()
-    swapped[rows, where // m] = options[rows, where % m]
-    return torch.where(better[:, None, None], swapped, goals), better
+    return _apply(goals, miss.masked_fill(~usable[:, None, :], float("inf")), current, options[:, None])
+
+
+def _best_nudge(
+    goals: torch.Tensor, points: torch.Tensor, weights: torch.Tensor, ring: torch.Tensor, radius_m: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One best-improvement pass over moves of each goal (B, K, 2) by an offset of ring (R, 2) metres (each
+    goal's own R options); the new goals and which samples changed (B,)."""
+    moves = goals[:, :, None, :] + ring  # (B, K, R, 2)
+    current, alone = _coverage(goals, points, weights, radius_m)
+    dx = points[:, None, :, None, 0] - moves[:, :, None, :, 0]  # (B, K, P, R)
+    dy = points[:, None, :, None, 1] - moves[:, :, None, :, 1]
+    missed = (dx * dx + dy * dy > radius_m * radius_m).to(points.dtype)
+    miss = torch.matmul(alone.transpose(1, 2)[:, :, None, :], missed)[:, :, 0, :]  # (B, K, R)
+    return _apply(goals, miss, current, moves)
 
 
 def swap_refine(
@@ -84,6 +117,7 @@ def swap_refine(
     options: int = 128,
     passes: int = 8,
     nudges: int = 4,
+    nudge_levels: int = 3,
     min_prob: float = 1e-3,
     subdivide: int = 3,
 ) -> torch.Tensor:
@@ -98,19 +132,18 @@ def swap_refine(
     points, weights, cells, real = sub_points(heat_goals, probs, mask, min_prob=min_prob, subdivide=subdivide,
                                               cell_size_m=cell_size_m)  # fmt: skip
     cells, real = cells[:, :options], real[:, :options]
-    missed_by_cell = (_distances(points, cells) > radius_m).to(dtype)  # (B, P, M), the same every pass
+    missed_by_cell = (~_within(points, cells, radius_m)).to(dtype)  # (B, P, M), the same every pass
     out = goals.to(dtype).clone()
     for _ in range(passes):
         out, better = _best_swap(out, points, weights, cells, real, radius_m, missed_by_cell)
         if not bool(better.any()):
             break
-    step = cell_size_m / subdivide
-    ring = torch.tensor([[dx, dy] for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy], dtype=dtype,
-                        device=out.device) * step  # fmt: skip
-    usable = mask.any(dim=1, keepdim=True).expand(-1, out.shape[1] * len(ring))
-    for _ in range(nudges):
-        moves = (out[:, :, None, :] + ring).flatten(1, 2)  # (B, K * 8, 2)
-        out, better = _best_swap(out, points, weights, moves, usable, radius_m)
-        if not bool(better.any()):
-            break
+    unit = torch.tensor([[dx, dy] for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy], dtype=dtype,
+                        device=out.device)  # fmt: skip
+    for level in range(nudge_levels):  # coarse to fine: steps of a sub-goal, then halved
+        ring = unit * (cell_size_m / subdivide / 2**level)
+        for _ in range(nudges):
+            out, better = _best_nudge(out, points, weights, ring, radius_m)
+            if not bool(better.any()):
+                break
     return out.to(goals.dtype)
