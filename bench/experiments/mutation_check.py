@@ -64,7 +64,7 @@ SELECT = ("tests/predict/test_selectors_reference.py", "tests/predict/test_run.p
 NMS = ("tests/predict/test_selectors_reference.py", "tests/metrics/test_metrics.py")
 ABLATION = ("tests/evaluation/test_ablation_rows.py",)
 HEADS = ("tests/model/test_setpred_heads.py",)
-REFINE = ("tests/model/test_setpred_refine.py",)
+SEEDED = ("tests/optimize/test_seeded.py",)
 DECODERS = ("tests/model/test_setpred_decoders.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
@@ -211,7 +211,7 @@ MUTANTS: tuple[Mutant, ...] = (
       'best = min(nms, key=lambda r: (r["k1"][metric], r["threshold_m"]))', ABLATION, "NMS row chosen by k=1"),
     M("evaluation/ablation.py", '{0.0: "optimisation (minFDE objective)", 1.0: "optimisation (MR objective)"}',
       '{1.0: "optimisation (minFDE objective)", 0.0: "optimisation (MR objective)"}', ABLATION, "titles swapped"),
-    M("evaluation/ablation.py", '"selector": selector.label, **report["k6"]', '"selector": selector.label, **report["k1"]',
+    M("evaluation/ablation.py", '"selector": _label(entry), **report["k6"]', '"selector": _label(entry), **report["k1"]',
       ABLATION, "table row from k = 1"),
     M("evaluation/ablation.py", 'Selector("optimize", mr_weight=w, **budget)', 'Selector("optimize", mr_weight=w)',
       ABLATION, "optimiser budget and K not passed"),
@@ -226,16 +226,12 @@ MUTANTS: tuple[Mutant, ...] = (
       "head with the most missed mass"),
     M("model/setpred_heads.py", "score = miss - 1e-6 *", "score = miss + 1e-6 *", HEADS,
       "ties to the least confident head"),
-    # ---- the online refinement (model/setpred_refine.py) and the candidate decoder (model/setpred_decoders.py,
+    # ---- the online refinement (optimize/seeded.py) and the candidate decoder (model/setpred_decoders.py,
     #      model/setpred_net.py), issue 16
-    M("model/setpred_refine.py", "return dx * dx + dy * dy <= radius_m * radius_m",
-      "return dx * dx + dy * dy < radius_m * radius_m", REFINE, "a point exactly at the radius missed"),
-    M("model/setpred_refine.py", "return current, (count - cover == 0)", "return current, (count == 0)", REFINE,
-      "swap gain ignores what only the moved goal covers"),
-    M("model/setpred_refine.py", "keep = mask & (p >= min_prob)", "keep = mask", REFINE,
-      "cells under min_prob kept"),
-    M("model/setpred_refine.py", "better = best < current - 1e-9", "better = best < current + 1e-9", REFINE,
-      "a move that does not help is made"),
+    M("optimize/seeded.py", "d2[:, j] = np.inf", "pass", SEEDED, "a candidate taken twice"),
+    M("optimize/seeded.py", "if mr < 1.0:", "if mr <= 1.0:", SEEDED, "the miss rate polished by compass only"),
+    M("optimize/seeded.py", "refine_goals(pos, points, weights, MR_GRIDS,", "refine_goals(pos, points, weights, (),",
+      SEEDED, "no grid refinement"),
     M("model/setpred_decoders.py", "< radius_m**2", "<= radius_m**2", DECODERS,
       "a peak exactly at the radius suppressed"),
     M("model/setpred_net.py", 'target = far.masked_fill(~choice.mask[:, None, :], float("inf")).argmin(dim=2)',

@@ -8,13 +8,21 @@ other method from its own K = 6 scores.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from dtnt_pipeline.evaluation.ablation import AblationConfig, ablation_selectors, markdown, summary_rows
+from dtnt_pipeline.evaluation.ablation import (
+    ONLINE_EVALS,
+    AblationConfig,
+    ablation_selectors,
+    markdown,
+    online_selector,
+    summary_rows,
+)
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import OptimizerSettings
@@ -94,8 +102,16 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
     named = summary_rows([sweep[-1], refined], decoder="candidates")
     assert [r["method"] for r in named] == [
         "goal set predictor (online, candidates decoder)",
-        "goal set predictor (online, candidates decoder), heads chosen on the heatmap, refined by swaps",
+        "goal set predictor (online, candidates decoder), heads chosen on the heatmap, refined by the optimiser's "
+        "local moves",
     ]
+    # the optimiser at its online budget: its own title and a label that names the budget
+    online = {**sweep[5], "selector": replace(sweep[5]["selector"], time_ms=None, max_evals=6000), "online": True}
+    row = summary_rows([online])[0]
+    assert (row["method"], row["selector"]) == (
+        "optimisation (MR objective, online budget: 6,000 evaluations)",
+        "optimize(mr=1, 6000 evals)",
+    )
 
 
 def test_expected_columns_come_from_the_k6_expectations(sweep: list[dict]) -> None:
@@ -111,9 +127,15 @@ def test_ablation_selectors_carry_the_budget_and_k() -> None:
     config = AblationConfig(nms_thresholds_m=(1.5, 3.0), optimizer=settings)
     selectors = ablation_selectors(config, has_setpred=True)
     assert [(s.name, s.nms_threshold_m) for s in selectors if s.name == "nms"] == [("nms", 1.5), ("nms", 3.0)]
-    optimisers = [s for s in selectors if s.name == "optimize"]
+    *optimisers, online = [s for s in selectors if s.name == "optimize"]
     assert sorted(s.mr_weight for s in optimisers) == [0.0, 1.0]
     assert all((s.time_ms, s.max_evals, s.seed, s.miss_threshold_m) == (None, 123, 9, 2.5) for s in optimisers)
+    assert online == online_selector(config) and (online.mr_weight, online.time_ms, online.max_evals) == (
+        1.0,
+        None,
+        ONLINE_EVALS,
+    )
+    assert (online.seed, online.miss_threshold_m, online.k) == (9, 2.5, 4)
     assert all(s.k == 4 for s in selectors) and selectors[-1].name == "setpred"
     assert [s.head_choice for s in selectors if s.name == "setpred"] == ["confidence", "heatmap", "refined"]
     assert [s.name for s in ablation_selectors(config, has_setpred=False)].count("setpred") == 0

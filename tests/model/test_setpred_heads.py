@@ -9,6 +9,8 @@ import torch
 
 from dtnt_pipeline.model.setpred_heads import choose_heads, heatmap_miss
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPrediction, SetPredictorConfig
+from dtnt_pipeline.optimize import refine_goal_set
+from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.selectors import Heatmaps, Selector, select_setpred
 
 
@@ -83,3 +85,14 @@ def test_selector_uses_the_choice() -> None:
         chosen = int(np.argmin(miss[b] - 1e-6 * torch.softmax(pred.logits[b].double(), 0).numpy()))
         assert torch.equal(ours[b], pred.goals[b, chosen])
     assert Selector("setpred", head_choice="heatmap").label == "setpred(heads: heatmap)"
+    # "refined": the heatmap's choice, each sample's set improved by optimize.refine_goal_set on its usable goals
+    heat.mask[1, 30:] = False
+    refined, probs = select_setpred(model, heat, Selector("setpred", k=3, head_choice="refined", cell_size_m=0.5))
+    ours, _ = select_setpred(model, heat, Selector("setpred", k=3, head_choice="heatmap"))
+    settings = OptimizerSettings(k=3, cell_size_m=0.5)
+    for b in range(2):
+        keep = heat.mask[b].numpy()
+        want = refine_goal_set(ours[b].double().numpy(), heat.goals[b].double().numpy()[keep],
+                               heat.probs[b].double().numpy()[keep], settings).goals  # fmt: skip
+        np.testing.assert_allclose(refined[b].numpy(), want, atol=1e-5)
+    assert not torch.equal(refined, ours) and torch.allclose(probs.sum(1), torch.ones(2))

@@ -272,22 +272,25 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     methods = [r["method"] for r in payload["rows"]]
     assert methods == ["NMS (threshold best for minFDE)", "NMS (threshold best for MR)",
                        "optimisation (minFDE objective)", "optimisation (MR objective)",
+                       "optimisation (MR objective, online budget: 6,000 evaluations)",
                        "goal set predictor (online)",
                        "goal set predictor (online), heads chosen on the heatmap",
-                       "goal set predictor (online), heads chosen on the heatmap, refined by swaps"]  # fmt: skip
-    assert len(payload["sweep"]) == 8
+                       "goal set predictor (online), heads chosen on the heatmap, refined by the optimiser's "
+                       "local moves"]  # fmt: skip
+    assert len(payload["sweep"]) == 9
     best_nms = min((r for r in payload["sweep"] if r["name"] == "nms"), key=lambda r: r["k6"]["minFDE"])
     assert payload["rows"][0]["minFDE"] == best_nms["k6"]["minFDE"]
     for row in payload["rows"]:
         assert {"minADE", "minFDE", "MR", "expected_MR", "expected_minFDE", "ms_per_sample"} <= set(row)
     text = (tmp_path / "abl" / "ablation.md").read_text()
     assert "| goal set predictor (online) | setpred |" in text and "E[MR]" in text
-    assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][4]["selector"] == "setpred"
+    assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][5]["selector"] == "setpred"
     assert (
-        json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][5]["selector"] == "setpred(heads: heatmap)"
+        json.loads((tmp_path / "abl" / "ablation.json").read_text())["rows"][6]["selector"] == "setpred(heads: heatmap)"
     )
     written = sorted(WorkDir(tmp_path / "abl").predictions.glob("*.parquet"))
-    assert len(written) == 8 and WorkDir(tmp_path / "abl").predictions / "setpred-refined.parquet" in written
+    names = {p.name for p in written}
+    assert len(written) == 9 and {"setpred-refined.parquet", "optimize-mr1-evals6000.parquet"} <= names
     # each carries the fingerprint of the data it was made from, as `dtnt predict` writes it (no warning)
     assert {file_fingerprint(p) for p in written} == {data_fingerprint(WorkDir(work).vectors)}
 

@@ -33,7 +33,7 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
               help='nms: goals closer than this to a chosen one are suppressed (metres).')  # fmt: skip
 @click.option("--head-choice", type=click.Choice(HEAD_CHOICES), default="confidence", show_default=True,
               help="setpred: the most confident head (paper), the one missing least heatmap mass, or that one "
-              "refined online by swaps onto the heatmap peaks (model/setpred_refine.py).")  # fmt: skip
+              "refined online by the optimiser's local moves (optimize/seeded.py, ~2 ms).")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")

@@ -2,7 +2,8 @@
 
 One stage-1 pass per batch feeds every selector: NMS at each threshold of a sweep, the offline optimiser with
 the minFDE objective (mr_weight 0) and with the MR objective (mr_weight 1), and the set predictor when the
-checkpoint has one (its head chosen by confidence, on the heatmap, and on the heatmap then refined by swaps).
+checkpoint has one (its head chosen by confidence, on the heatmap, and on the heatmap then refined), and the
+MR-objective optimiser at an online budget (ONLINE_EVALS evaluations, deterministic).
 Each selector's predictions are written to OUT/predictions/<name>.parquet and scored by
 `evaluation.evaluate.evaluate` (K = 6; with --truth also the expected MR / minFDE over the true future
 distribution). As in the paper, NMS is reported at its best threshold for each metric (minFDE and MR).
@@ -31,6 +32,8 @@ from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.workdir import VECTORS, WorkDir
 
+ONLINE_EVALS = 6000  # the optimiser's row at an online budget: ~2.5 ms per sample on one core, deterministic
+
 
 @dataclass(frozen=True)
 class AblationConfig:
@@ -49,25 +52,34 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
     selectors = [Selector("nms", k=opt.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
     budget = {f.name: getattr(opt, f.name) for f in fields(OptimizerSettings) if f.name != "mr_weight"}
     selectors += [Selector("optimize", mr_weight=w, **budget) for w in (0.0, 1.0)]
+    selectors.append(online_selector(config))
     setpred = [Selector("setpred", k=opt.k, head_choice=how) for how in ("confidence", "heatmap", "refined")]
     return selectors + (setpred if has_setpred else [])
 
 
-def _file_name(selector: Selector) -> str:
+def online_selector(config: AblationConfig) -> Selector:
+    """The MR-objective optimiser at an online budget: ONLINE_EVALS evaluations, no time limit (deterministic)."""
+    budget = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
+    return Selector("optimize", **{**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS})
+
+
+def _file_name(selector: Selector, online: bool = False) -> str:
     if selector.name == "nms":
         return f"nms-{selector.nms_threshold_m:g}m.parquet"
     if selector.name == "optimize":
-        return f"optimize-mr{selector.mr_weight:g}.parquet"
+        return f"optimize-mr{selector.mr_weight:g}{f'-evals{selector.max_evals}' if online else ''}.parquet"
     return "setpred.parquet" if selector.head_choice == "confidence" else f"setpred-{selector.head_choice}.parquet"
 
 
 def write_predictions(
-    predictor: Predictor, data_dir: Path, out_dir: Path, selectors: list[Selector], batch_size: int
-) -> dict[Selector, dict[str, Any]]:
-    """One pass over DATA writing each selector's predictions file; per selector {path, ms_per_sample}."""
+    predictor: Predictor, data_dir: Path, out_dir: Path, selectors: list[Selector], batch_size: int,
+    online: Selector | None = None,
+) -> dict[Selector, dict[str, Any]]:  # fmt: skip
+    """One pass over DATA writing each selector's predictions file; per selector {path, ms_per_sample}.
+    online: the optimiser at its online budget (its file is named with the budget)."""
     info = open_data(predictor, data_dir)
     cfg = predictor.stage1.config
-    paths = {s: WorkDir(out_dir).predictions / _file_name(s) for s in selectors}
+    paths = {s: WorkDir(out_dir).predictions / _file_name(s, s == online) for s in selectors}
     paths[selectors[0]].parent.mkdir(parents=True, exist_ok=True)
     seconds = dict.fromkeys(selectors, 0.0)
     samples = 0
@@ -85,8 +97,14 @@ def write_predictions(
     return {s: {"path": str(paths[s]), "ms_per_sample": 1000.0 * seconds[s] / max(samples, 1)} for s in selectors}
 
 
-def _row(name: str, selector: Selector, report: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    row: dict[str, Any] = {"method": name, "selector": selector.label, **report["k6"], **extra}
+def _label(entry: dict[str, Any]) -> str:
+    """A sweep entry's selector label; the online-budget optimiser's names its budget."""
+    label = entry["selector"].label
+    return f"{label[:-1]}, {entry['selector'].max_evals} evals)" if entry.get("online") else label
+
+
+def _row(name: str, entry: dict[str, Any], report: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {"method": name, "selector": _label(entry), **report["k6"], **extra}
     if "expected" in report:
         row["expected_MR"] = report["expected"]["k6"]["expected_MR"]
         row["expected_minFDE"] = report["expected"]["k6"]["expected_minFDE"]
@@ -94,7 +112,7 @@ def _row(name: str, selector: Selector, report: dict[str, Any], extra: dict[str,
 
 
 _HEAD_NOTES = {"confidence": "", "heatmap": ", heads chosen on the heatmap",
-               "refined": ", heads chosen on the heatmap, refined by swaps"}  # fmt: skip
+               "refined": ", heads chosen on the heatmap, refined by the optimiser's local moves"}  # fmt: skip
 
 
 def summary_rows(sweep: list[dict[str, Any]], decoder: str = "regress") -> list[dict[str, Any]]:
@@ -106,15 +124,17 @@ def summary_rows(sweep: list[dict[str, Any]], decoder: str = "regress") -> list[
     for metric, title in (("minFDE", "NMS (threshold best for minFDE)"), ("MR", "NMS (threshold best for MR)")):
         if nms:
             best = min(nms, key=lambda r: (r["k6"][metric], r["threshold_m"]))
-            rows.append(_row(title, best["selector"], best, {"ms_per_sample": best["ms_per_sample"]}))
+            rows.append(_row(title, best, best, {"ms_per_sample": best["ms_per_sample"]}))
     titles = {0.0: "optimisation (minFDE objective)", 1.0: "optimisation (MR objective)"}
     for r in sweep:
         if r["name"] == "optimize":
             title = titles.get(r["selector"].mr_weight, f"optimisation (mr_weight {r['selector'].mr_weight:g})")
-            rows.append(_row(title, r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
+            if r.get("online"):
+                title = f"{title[:-1]}, online budget: {r['selector'].max_evals:,} evaluations)"
+            rows.append(_row(title, r, r, {"ms_per_sample": r["ms_per_sample"]}))
         elif r["name"] == "setpred":
             title = f"goal set predictor (online{decoder_note})" + _HEAD_NOTES[r["selector"].head_choice]
-            rows.append(_row(title, r["selector"], r, {"ms_per_sample": r["ms_per_sample"]}))
+            rows.append(_row(title, r, r, {"ms_per_sample": r["ms_per_sample"]}))
     return rows
 
 
@@ -150,17 +170,19 @@ def run_ablation(
     predictor = Predictor.load(checkpoint, resolve_device(config.device))
     spacing = goal_spacing_m(Path(data_dir))
     selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]
+    online = replace(online_selector(config), cell_size_m=spacing)
     out_dir = Path(out_dir)
-    written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size)
+    written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size, online)
     sweep = []
     for s in selectors:
         report = evaluate(WorkDir(data_dir).vectors, Path(written[s]["path"]), truth, allow_missing=True)
-        sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, **written[s], **report})
+        sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, "online": s == online,
+                      **written[s], **report})  # fmt: skip
     rows = summary_rows(sweep, predictor.setpred.config.decoder if predictor.setpred is not None else "regress")
     payload = {
         "data_dir": str(data_dir), "checkpoint": str(checkpoint), "truth": str(truth) if truth else None,
         "config": config_dict(config), "rows": rows,
-        "sweep": [{**r, "selector": r["selector"].label} for r in sweep],
+        "sweep": [{**r, "selector": _label(r)} for r in sweep],
     }  # fmt: skip
     write_json_atomic(out_dir / "ablation.json", payload)
     with open_atomic(out_dir / "ablation.md", "w") as handle:

@@ -6,8 +6,8 @@ the most confident head. It needs nothing but the heatmap already in hand: (B, H
 millisecond per sample. Issue 16 measured that the confidence head often picks a collapsed set while another
 head holds a set that covers both modes (bench/experiments/setpred_diagnose.py).
 
-`refined` takes the `heatmap` choice and refines it online by swaps onto the heatmap's peaks
-(model/setpred_refine.py).
+`refined` (predict/selectors.py) takes the `heatmap` choice and improves it online with the default
+optimiser's local moves on a small fixed budget (optimize.refine_goal_set).
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ import torch
 
 from dtnt_pipeline.model import HEAD_CHOICES
 from dtnt_pipeline.model.setpred_net import SetPrediction
-from dtnt_pipeline.model.setpred_refine import swap_refine
 
 __all__ = ["HEAD_CHOICES", "choose_heads", "heatmap_miss"]
+
+MODEL_CHOICES = ("confidence", "heatmap")  # what the model layer chooses; "refined" builds on "heatmap"
 
 
 def heatmap_miss(
@@ -42,19 +43,14 @@ def choose_heads(
     mask: torch.Tensor,
     how: str = "confidence",
     radius_m: float = 2.0,
-    cell_size_m: float = 1.0,
 ) -> torch.Tensor:
-    """(B, K, 2) metres: per sample the goals of the head chosen by `how` (one of HEAD_CHOICES); cell_size_m is
-    the goals' lattice spacing ("refined" splits each cell as the optimiser does)."""
+    """(B, K, 2) metres: per sample the goals of the head chosen by `how` ("confidence" or "heatmap")."""
     if how == "confidence":
         return prediction.selected()
-    if how not in HEAD_CHOICES:
-        raise ValueError(f"head choice must be one of {HEAD_CHOICES}, got {how!r}")
+    if how not in MODEL_CHOICES:
+        raise ValueError(f"head choice must be one of {MODEL_CHOICES}, got {how!r}")
     miss = heatmap_miss(prediction.goals, heat_goals, probs, mask, radius_m)  # (B, Hh)
     # ties (e.g. every head explains all the mass) go to the most confident head
     score = miss - 1e-6 * torch.softmax(prediction.logits, dim=1).to(miss.dtype)
     index = score.argmin(dim=1)
-    chosen = prediction.goals[torch.arange(len(index), device=index.device), index]
-    if how == "refined":
-        return swap_refine(chosen, heat_goals, probs, mask, radius_m=radius_m, cell_size_m=cell_size_m)
-    return chosen
+    return prediction.goals[torch.arange(len(index), device=index.device), index]

@@ -1,8 +1,9 @@
 """Offline goal-set optimisation: expected-error objectives over a goal heatmap and their optimisers.
 
-`optimize_goal_set` (method "default" or the paper's "hill-climb"), `neighbourhood_search` (stage-2
-pseudo-labels), `expected_cost` (many sets at once, numpy), `prepare_heatmap`, and the exact miss-rate
-reference `exact_miss_optimum` (MILP). Knows heatmaps, nothing about models.
+`optimize_goal_set` (method "default" or the paper's "hill-climb"), `refine_goal_set` (a given set improved by
+the default optimiser's local moves), `neighbourhood_search` (stage-2 pseudo-labels), `expected_cost` (many sets
+at once, numpy), `prepare_heatmap`, and the exact miss-rate reference `exact_miss_optimum` (MILP). Knows
+heatmaps, nothing about models.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from dtnt_pipeline.optimize.api import METHODS, neighbourhood_search, optimize_goal_set
+    from dtnt_pipeline.optimize.api import METHODS, neighbourhood_search, optimize_goal_set, refine_goal_set
     from dtnt_pipeline.optimize.exact import ExactResult, exact_miss_optimum
     from dtnt_pipeline.optimize.objective import expected_cost, expected_errors, prepare_heatmap
     from dtnt_pipeline.optimize.result import GoalSetResult
@@ -21,6 +22,7 @@ _HOMES = {
     "METHODS": "api",
     "neighbourhood_search": "api",
     "optimize_goal_set": "api",
+    "refine_goal_set": "api",
     "ExactResult": "exact",
     "exact_miss_optimum": "exact",
     "expected_cost": "objective",
@@ -46,4 +48,5 @@ __all__ = [
     "neighbourhood_search",
     "optimize_goal_set",
     "prepare_heatmap",
+    "refine_goal_set",
 ]

@@ -18,9 +18,13 @@ from dtnt_pipeline.optimize.objective import (
     validate_objective,
 )
 from dtnt_pipeline.optimize.result import GoalSetResult
+from dtnt_pipeline.optimize.seeded import seeded_goals
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 
 METHODS = ("default", "hill-climb")
+REFINE_EVALS = (
+    6000  # refine_goal_set's default grid-refinement budget: ~2 ms on one core (docs/benchmarks.md issue 16 3d)
+)
 
 
 def _every_point(points: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
@@ -89,6 +93,38 @@ def optimize_goal_set(
     else:
         out, _ = hill_climb(points, weights, k=int(k), budget=budget, rng=rng, t2=t2, mr=mr, restarts=restarts)
     return _result(out, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method=method)
+
+
+def refine_goal_set(
+    start: np.ndarray,
+    goals: np.ndarray,
+    probs: np.ndarray,
+    settings: OptimizerSettings = DEFAULT_SETTINGS,
+    *,
+    max_evals: int = REFINE_EVALS,
+) -> GoalSetResult:
+    """The set start (k, 2) metres improved under the heatmap goals (N, 2) / probs (N,) by the default
+    optimiser's local moves (optimize/seeded.py), never worse than start snapped to the heatmap's cells.
+
+    The objective, heatmap preparation and threshold are those of `settings` (its k, time_ms, max_evals, seed
+    and method are not used: k is start's and the budget is max_evals grid evaluations, so the result depends
+    only on the inputs). ValueError on invalid input.
+    """
+    pos = np.asarray(start, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 1 or not np.all(np.isfinite(pos)):
+        raise ValueError(f"start must be a finite (k, 2) array, got shape {pos.shape}")
+    validate_objective(pos.shape[0], settings.miss_threshold_m, settings.mr_weight)
+    budget = Budget(None, int(max_evals))
+    points, weights = prepare_heatmap(goals, probs, min_prob=settings.min_prob, subdivide=settings.subdivide,
+                                      cell_size_m=settings.cell_size_m)  # fmt: skip
+    t2, mr = float(settings.miss_threshold_m) ** 2, float(settings.mr_weight)
+    if pos.shape[0] >= points.shape[0]:
+        out = _every_point(points, weights, pos.shape[0])
+    else:
+        cells = cell_centres(points, int(settings.subdivide))
+        out = seeded_goals(pos, points, weights, t2=t2, mr=mr, budget=budget, cells=cells)
+    return _result(out, points, weights, threshold_m=settings.miss_threshold_m, mr=mr, budget=budget,
+                   method="seeded")  # fmt: skip
 
 
 def neighbourhood_search(

@@ -93,7 +93,7 @@ class CoverageLists:
         return (*self.cp, *self.pc)
 
 
-def _start(lists: CoverageLists, wq: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def start_counts(lists: CoverageLists, wq: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cnt (M,) and gain (C,) of the selection sel (entries -1 are empty), wq (M,) fixed-point weights."""
     cnt = np.zeros(wq.shape[0], dtype=np.int64)
     gain = cov.initial_gain(lists.cp[0], lists.cp[1], wq)
@@ -114,7 +114,7 @@ def coverage_elites(
     """
     wq = cov.quantise(weights)
     sel = np.full(k, -1, dtype=np.int64)
-    cnt, gain = _start(lists, wq, sel)
+    cnt, gain = start_counts(lists, wq, sel)
     c = lists.cands.shape[0]
     budget.spend(cov.greedy_fill(sel, 0, *lists.args(), wq, cnt, gain))
     extra, touched = np.zeros(c, dtype=np.int64), np.empty(c, dtype=np.int64)

@@ -17,7 +17,7 @@ class GoalSetResult:
     expected_cost: mr_weight * expected_miss_rate + (1 - mr_weight) * expected_fde_m.
     evaluations: goal sets whose expected cost was computed (fully or by an exact incremental update).
     elapsed_ms: wall-clock time of the optimisation, heatmap preparation included.
-    method: the method that produced the set ("default", "hill-climb", "neighbourhood").
+    method: the method that produced the set ("default", "hill-climb", "neighbourhood", "seeded").
     """
 
     goals: np.ndarray

@@ -21,7 +21,7 @@ import torch
 
 from dtnt_pipeline.model.setpred_heads import choose_heads
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor
-from dtnt_pipeline.optimize import optimize_goal_set
+from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.nms import nms_select_batch
 from dtnt_pipeline.pseudolabel.goal_sets import sample_seed
@@ -91,13 +91,31 @@ def explained_mass(heat: Heatmaps, goals: torch.Tensor, radius_m: float) -> torc
 
 
 def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
-    """The chosen head's goals (B, K, 2) metres (the most confident, or per selector.head_choice) and their
-    explained-mass probabilities (B, K)."""
+    """The chosen head's goals (B, K, 2) metres (the most confident, or per selector.head_choice; "refined":
+    the heatmap's choice improved by `refine_sets`) and their explained-mass probabilities (B, K)."""
+    refined = selector.head_choice == "refined"
     with torch.no_grad():
         pred = model.predict(heat.goals, heat.probs, heat.mask)
-        goals = choose_heads(pred, heat.goals, heat.probs, heat.mask, selector.head_choice, selector.radius_m,
-                             selector.cell_size_m)  # fmt: skip
+        how = "heatmap" if refined else selector.head_choice
+        goals = choose_heads(pred, heat.goals, heat.probs, heat.mask, how, selector.radius_m)
+    if refined:
+        goals = refine_sets(goals, heat, selector)
     return goals, explained_mass(heat, goals, selector.radius_m)
+
+
+def refine_sets(goals: torch.Tensor, heat: Heatmaps, selector: Selector) -> torch.Tensor:
+    """(B, K, 2) metres: each sample's set (B, K, 2) improved by optimize.refine_goal_set (the default
+    optimiser's local moves on selector's objective, REFINE_EVALS grid evaluations; deterministic). The
+    heatmaps are copied to the host once per batch; samples without goals keep their set."""
+    out = goals.detach().cpu().numpy().astype(np.float64)
+    all_goals = heat.goals.cpu().numpy().astype(np.float64)
+    all_probs = heat.probs.cpu().numpy().astype(np.float64)
+    all_mask = heat.mask.cpu().numpy()
+    for b in range(len(out)):
+        keep = all_mask[b]
+        if keep.any():
+            out[b] = refine_goal_set(out[b], all_goals[b][keep], all_probs[b][keep], selector.optimizer).goals
+    return torch.from_numpy(out).to(device=goals.device, dtype=goals.dtype)
 
 
 def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
