@@ -333,6 +333,15 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
         assert goals.shape[1:] == (k, 2) and np.isfinite(goals).all()
         if k == 2:  # NMS at 4 m: the two goals of every sample are at least 4 m apart
             assert (np.hypot(*(goals[:, 0] - goals[:, 1]).T) >= 4.0 - 1e-4).all()
+    # --max-evals: the optimiser on an evaluation budget, no time limit: the same file twice, whatever the load
+    runs = []
+    for name in ("a.parquet", "b.parquet"):
+        code, output = invoke(["predict", "--data", str(data), "--checkpoint", stage1, "--out", str(tmp_path / name),
+                               "--device", "cpu", "--selector", "optimize", "--k", "3",
+                               "--max-evals", "300"])  # fmt: skip
+        assert code == 0, output
+        runs.append(pq.read_table(tmp_path / name).column(P.GOALS).to_pylist())
+    assert runs[0] == runs[1]
     code, output = invoke(["evaluate", "--data", str(data), "--predictions", str(predictions)])
     assert code == 0 and json.loads(output)["num_predicted"] == 16
     code, output = invoke(["predict", "--data", str(data), "--checkpoint", str(tmp_path / "s1" / "model.pt"),

@@ -27,6 +27,9 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--k", type=click.IntRange(min=1), default=None, help="Goals per sample [default: the model's, or 6].")
 @click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_TIME_MS, show_default=True,
               help="optimize: time budget per sample.")  # fmt: skip
+@click.option("--max-evals", type=click.IntRange(min=1), default=None,
+              help="optimize: an evaluation budget per sample instead of --time-ms (no time limit: the result "
+              "depends only on the data and --seed; 6,000 is about 3 ms, docs/benchmarks.md issue 16 3d).")  # fmt: skip
 @click.option("--mr-weight", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
 @click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True,
@@ -48,8 +51,8 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
-    mr_weight: float, nms_threshold_m: float, head_choice: str, batch_size: int, seed: int, device: str,
-    precision: str, workers: int, executor: str, scheduler: str | None,
+    max_evals: int | None, mr_weight: float, nms_threshold_m: float, head_choice: str, batch_size: int, seed: int,
+    device: str, precision: str, workers: int, executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
 
@@ -67,8 +70,9 @@ def predict(
         device = str(resolve_device(device))  # a clear error before any work when CUDA is asked for but absent
         if k is None:
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
-        choice = Selector(selector, k=k, mr_weight=mr_weight, time_ms=time_ms, seed=seed,
-                          nms_threshold_m=nms_threshold_m, head_choice=head_choice)  # fmt: skip
+        budget = {"time_ms": time_ms} if max_evals is None else {"time_ms": None, "max_evals": max_evals}
+        choice = Selector(selector, k=k, mr_weight=mr_weight, seed=seed, nms_threshold_m=nms_threshold_m,
+                          head_choice=head_choice, **budget)  # fmt: skip
         pool = make_executor(executor, workers, scheduler)
         threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
         config = PredictConfig(choice, batch_size, device, precision=precision)
