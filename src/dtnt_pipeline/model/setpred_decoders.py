@@ -30,10 +30,10 @@ from torch import nn
 from dtnt_pipeline.model import DECODERS
 from dtnt_pipeline.model.precision import masked_logit
 
-__all__ = ["DECODERS", "CandidateChoice", "CandidateDecoder", "HeadDecoders", "peak_indices", "uniform_"]
+__all__ = ["DECODERS", "CandidateChoice", "CandidateDecoder", "HeadDecoders", "peak_indices"]
 
 
-def uniform_(tensor: torch.Tensor, fan_in: int) -> None:
+def _uniform_(tensor: torch.Tensor, fan_in: int) -> None:
     """nn.Linear's default initialisation U(-1/sqrt(fan_in), 1/sqrt(fan_in)), in place."""
     bound = 1.0 / math.sqrt(fan_in)
     nn.init.uniform_(tensor, -bound, bound)
@@ -49,7 +49,7 @@ class HeadDecoders(nn.Module):
         self.w2 = nn.Parameter(torch.empty(heads, hidden, out))
         self.b2 = nn.Parameter(torch.empty(heads, out))
         for p in (self.w1, self.b1, self.w2, self.b2):
-            uniform_(p, hidden)  # nn.Linear's default initialisation, per head
+            _uniform_(p, hidden)  # nn.Linear's default initialisation, per head
 
     def forward(self, pooled: torch.Tensor) -> torch.Tensor:
         """(B, Hh, out) from pooled features (B, H)."""

@@ -14,10 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from dtnt_pipeline.model import HEAD_CHOICES
 from dtnt_pipeline.model.setpred_net import SetPrediction
-
-__all__ = ["HEAD_CHOICES", "choose_heads", "heatmap_miss"]
 
 MODEL_CHOICES = ("confidence", "heatmap")  # what the model layer chooses; "refined" builds on "heatmap"
 

@@ -22,9 +22,8 @@ from dtnt_pipeline.optimize.seeded import seeded_goals
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 
 METHODS = ("default", "hill-climb")
-REFINE_EVALS = (
-    6000  # refine_goal_set's default grid-refinement budget: ~2 ms on one core (docs/benchmarks.md issue 16 3d)
-)
+# refine_goal_set's default grid-refinement budget: about 2 ms on one core (docs/benchmarks.md, issue 16 3d)
+REFINE_EVALS = 6000
 
 
 def _every_point(points: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:

@@ -43,9 +43,7 @@ class Selector(OptimizerSettings):
     name: str
     nms_threshold_m: float = 2.0
     radius_m: float = 2.0
-    head_choice: str = (
-        "confidence"  # setpred: "confidence" (the paper's), "heatmap" or "refined" (model/setpred_heads.py)
-    )
+    head_choice: str = "confidence"  # setpred: "confidence" (the paper's), "heatmap" or "refined" (select_setpred)
 
     @property
     def optimizer(self) -> OptimizerSettings:
@@ -70,6 +68,11 @@ class Heatmaps:
     goals: torch.Tensor
     probs: torch.Tensor
     mask: torch.Tensor
+
+    def on_host(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """goals (B, N, 2) float64 metres, probs (B, N) float64 and mask (B, N) bool, copied to the host once."""
+        goals = self.goals.cpu().numpy().astype(np.float64)
+        return goals, self.probs.cpu().numpy().astype(np.float64), self.mask.cpu().numpy()
 
     def numpy_sample(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         """Sample b's usable goals (N_b, 2) float64 metres and probs (N_b,) float64."""
@@ -108,9 +111,7 @@ def refine_sets(goals: torch.Tensor, heat: Heatmaps, selector: Selector) -> torc
     optimiser's local moves on selector's objective, REFINE_EVALS grid evaluations; deterministic). The
     heatmaps are copied to the host once per batch; samples without goals keep their set."""
     out = goals.detach().cpu().numpy().astype(np.float64)
-    all_goals = heat.goals.cpu().numpy().astype(np.float64)
-    all_probs = heat.probs.cpu().numpy().astype(np.float64)
-    all_mask = heat.mask.cpu().numpy()
+    all_goals, all_probs, all_mask = heat.on_host()
     for b in range(len(out)):
         keep = all_mask[b]
         if keep.any():
@@ -124,9 +125,7 @@ def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, t
     The heatmaps are copied to the host once per batch (three copies), not once per sample.
     """
     out = np.zeros((len(heat.sample_ids), selector.k, 2))
-    all_goals = heat.goals.cpu().numpy().astype(np.float64)
-    all_probs = heat.probs.cpu().numpy().astype(np.float64)
-    all_mask = heat.mask.cpu().numpy()
+    all_goals, all_probs, all_mask = heat.on_host()
     for b, sid in enumerate(heat.sample_ids):
         keep = all_mask[b]
         if not keep.any():
@@ -140,9 +139,7 @@ def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, t
 
 def select_nms(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
     """Greedy NMS goals (B, K, 2) metres and their renormalised heatmap probabilities (B, K)."""
-    goals = heat.goals.cpu().numpy().astype(np.float64)
-    probs = heat.probs.cpu().numpy().astype(np.float64)
-    mask = heat.mask.cpu().numpy()
+    goals, probs, mask = heat.on_host()
     picked = nms_select_batch(goals, probs, k=selector.k, threshold_m=selector.nms_threshold_m, valid=mask)
     if goals.shape[1] == 0:
         return heat.goals.new_zeros((len(picked), selector.k, 2)), heat.goals.new_full(picked.shape, 1 / selector.k)
