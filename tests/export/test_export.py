@@ -67,6 +67,10 @@ def av2_test_work(av2_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
     if "num_timestamps" in table.column_names:
         i = table.column_names.index("num_timestamps")
         table = table.set_column(i, "num_timestamps", pa.array([50] * len(table), table.schema.field(i).type))
+    if "end_timestamp" in table.column_names:  # the 50 steps span 4.9 s (checked by raw.time_base)
+        i = table.column_names.index("end_timestamp")
+        end = pc.add(table.column("start_timestamp"), pa.scalar(4.9e9, table.schema.field(i).type))
+        table = table.set_column(i, "end_timestamp", end.cast(table.schema.field(i).type))
     pq.write_table(table, raw / f"scenario_{src.name}.parquet")
     return _preprocess("argoverse2", [raw.parent], tmp_path_factory.mktemp("av2_test_work"))
 

@@ -19,7 +19,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from dtnt_pipeline.dataset.time_base import check_time_base
+from dtnt_pipeline.dataset.time_base import check_time_base, data_time_base
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.manifest import manifest_hash, shard_files
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
@@ -42,6 +42,7 @@ class DatasetInfo:
     hashes: dict[str, str]
     num_rows: int
     future_steps: int
+    time_base: dict[str, Any]  # dataset.time_base.data_time_base of the vectors
 
 
 def _pairs(vectors_dir: Path, goals_dir: Path) -> tuple[tuple[Path, Path], ...]:
@@ -55,13 +56,6 @@ def _pairs(vectors_dir: Path, goals_dir: Path) -> tuple[tuple[Path, Path], ...]:
     if not vectors:
         raise StageError(f"{vectors_dir} has no shards")
     return tuple((vectors[name], goals[name]) for name in sorted(vectors))
-
-
-def future_steps_of(vectors_shard: Path) -> int:
-    """The longest target future (steps) among the rows of one vectors shard (0 when none has one)."""
-    column = pq.read_table(vectors_shard, columns=[vs.TARGET_FUTURE]).column(vs.TARGET_FUTURE)
-    lengths = pc.list_value_length(column).to_numpy(zero_copy_only=False)
-    return int(lengths.max()) if len(lengths) else 0
 
 
 def open_dataset(data_dir: Path) -> DatasetInfo:
@@ -82,7 +76,8 @@ def open_dataset(data_dir: Path) -> DatasetInfo:
         )
     pairs = _pairs(vectors_dir, goals_dir)
     rows = int(goals.get("counts", {}).get("rows", 0))
-    return DatasetInfo(data_dir, pairs, hashes, rows, future_steps_of(pairs[0][0]))
+    base = data_time_base(vectors_dir)  # every sample's: a mixture of time bases is refused here
+    return DatasetInfo(data_dir, pairs, hashes, rows, int(base["future_steps"]), base)
 
 
 def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = False) -> DatasetInfo:
@@ -100,7 +95,7 @@ def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = Fal
                 f"version {version}: re-run the stages and retrain"
             )
     info = open_dataset(data_dir)
-    check_time_base(meta, Path(data_dir), WorkDir(data_dir).vectors)
+    check_time_base(meta, Path(data_dir), info.time_base)
     future = int(meta["model_config"]["future_steps"])
     if info.future_steps > future:
         raise StageError(

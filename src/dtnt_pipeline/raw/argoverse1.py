@@ -1,7 +1,9 @@
 """Argoverse 1 motion-forecasting CSVs (`TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME`) with city maps.
 
 A sequence has 50 timestamps (20 observed + 30 future; test files only the 20 observed), not always evenly
-spaced; the AGENT track is the target; the AV's TRACK_ID is all zeros. The scenario id is the file stem.
+spaced; the AGENT track is the target, seen at every one of them; the AV's TRACK_ID is all zeros. The scenario id
+is the file stem. The time grid is the sequence's timestamps, checked against the format's
+(`raw.argoverse1_grid`, `raw.time_base`).
 """
 
 from __future__ import annotations
@@ -14,13 +16,14 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from dtnt_pipeline.errors import InputError
-from dtnt_pipeline.raw.argoverse1_grid import agent_time_base, check_encoding, check_file_size
+from dtnt_pipeline.raw.argoverse1_grid import check_agent_steps, check_encoding, check_file_size, sequence_time_base
 from dtnt_pipeline.raw.argoverse1_map import load_city_map
 from dtnt_pipeline.raw.scenario import AgentType, Scenario, Tracks
+from dtnt_pipeline.raw.time_base import FORMAT_TIME_BASES
 
 COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
-NUM_OBSERVED_STEPS = 20
-NUM_FUTURE_STEPS = 30
+NUM_OBSERVED_STEPS = FORMAT_TIME_BASES["argoverse1"].num_observed  # 20
+NUM_FUTURE_STEPS = FORMAT_TIME_BASES["argoverse1"].num_future  # 30
 _TYPES = {"AGENT": AgentType.VEHICLE, "AV": AgentType.AV, "OTHERS": AgentType.OTHER}
 _CONVERT = pacsv.ConvertOptions(
     column_types={
@@ -161,14 +164,7 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
     warnings: list[tuple[str, str]] = []
     target_id = _target_track(cols, path, sid)
     cols = _check_finite(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
-    cols, times = agent_time_base(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
-    if len(times) < NUM_OBSERVED_STEPS:
-        raise InputError(
-            "too_few_observed",
-            f"{path} has {len(times)} distinct AGENT timestamps, fewer than the "
-            f"{NUM_OBSERVED_STEPS} observed steps of Argoverse 1",
-            scenario_id=sid,
-        )
+    cols, times = sequence_time_base(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
     step = np.searchsorted(times, cols["TIMESTAMP"])
     unique_ids, first_row, track_index = np.unique(cols["TRACK_ID"], return_index=True, return_inverse=True)
     order = np.argsort(first_row, kind="stable")  # tracks in order of first appearance
@@ -179,15 +175,7 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
     target = int(np.flatnonzero(track_ids == target_id)[0])
     keep = _dedupe(cols, track_index, step, target, path, sid, warnings)
     tracks = _tracks(cols, keep, track_index, step, track_ids, times)
-    if not tracks.valid[target, NUM_OBSERVED_STEPS - 1]:
-        raise InputError(
-            "too_few_observed",
-            f"{path}: the AGENT has no position at the last observed timestamp "
-            f"({float(times[NUM_OBSERVED_STEPS - 1])})",
-            scenario_id=sid,
-        )
-    if tracks.valid[target, :NUM_OBSERVED_STEPS].sum() < 2:
-        raise InputError("too_few_observed", f"{path}: the AGENT has fewer than 2 observed positions", scenario_id=sid)
+    check_agent_steps(tracks.valid[target], times, path, sid)
     city = _city(cols, path, sid)
     if city not in city_maps:
         raise InputError(

@@ -11,6 +11,8 @@ focal_track_id, city, and optionally start_timestamp / end_timestamp (ns) and nu
   otherwise the timestep grid at 10 Hz (timestep * 0.1 s). The absolute start is kept in
   `extra["start_timestamp_ns"]` (int, None when absent).
 - `num_observed_steps`: the observed timesteps (rows with observed=True) must be 0 .. K-1; K is used (50).
+- the time base (110 steps of 0.1 s, 50 observed; 50 steps in the test split) is checked (`raw.time_base`):
+  another one (30 observed steps, a 110 s span) skips the scenario ("bad_time_base").
 - target_indices: the focal track (`focal_track_id`, object_category 3).
 - object types: vehicle/bus -> VEHICLE, pedestrian -> PEDESTRIAN, cyclist/motorcyclist -> CYCLIST,
   anything else -> OTHER; track "AV" -> AV.
@@ -39,6 +41,7 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.raw.argoverse2_map import Av2Map, find_map_file, read_av2_map
 from dtnt_pipeline.raw.scenario import AgentType, Scenario, Tracks
+from dtnt_pipeline.raw.time_base import check_time_base
 
 DATASET = "argoverse2"
 FILE_PATTERN = "scenario_*.parquet"
@@ -130,7 +133,9 @@ def _grid(table: pa.Table, rows: _Rows, scenario_id: str, warnings: list[tuple[s
     num_observed = _num_observed(rows, scenario_id)
     focal = _focal_index(table, rows, scenario_id)
     keep = _finite_rows(rows, focal, scenario_id, warnings)
-    tracks = _tracks(rows, keep, num_steps, _timestamps(table, num_steps))
+    timestamps_s = _timestamps(table, num_steps)
+    check_time_base(DATASET, timestamps_s, num_observed, f"scenario {scenario_id}", scenario_id)
+    tracks = _tracks(rows, keep, num_steps, timestamps_s)
     _check_observed(tracks, focal, num_observed, scenario_id)
     return tracks, focal, num_observed
 

@@ -6,6 +6,8 @@ Conventions of the Scenario this reader returns:
 - track_ids are the Waymo int ids as str; the track at `sdc_track_index` has type AgentType.AV;
 - positions, headings and velocities are NaN where a state is not valid (Waymo stores filler there);
 - target_indices follow `tracks_to_predict` order; `num_observed_steps = current_time_index + 1`;
+- the time base (91 steps of 0.1 s, current_time_index 10; 11 steps in the test split) is checked per record
+  (`raw.time_base`): another one skips that record ("bad_time_base");
 - map: lane centerlines (lane_type = LaneCenter.type), road lines, road edges and crosswalk polygons
   (closed: the first point repeated at the end); `has_traffic_control` is True for lanes named by a stop
   sign or by a traffic signal state of the observed steps 0..current_time_index (never a later step);
@@ -17,7 +19,6 @@ Conventions of the Scenario this reader returns:
 
 from __future__ import annotations
 
-import itertools
 import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -36,7 +37,8 @@ from dtnt_pipeline.raw.scenario import (
     Tracks,
     TurnDirection,
 )
-from dtnt_pipeline.raw.tfrecord import TFRecord, iter_tfrecord
+from dtnt_pipeline.raw.tfrecord import TFRecord, read_records
+from dtnt_pipeline.raw.time_base import check_time_base
 from dtnt_pipeline.raw.waymo_checks import (
     checked_difficulty,
     checked_map_types,
@@ -97,27 +99,20 @@ def find_inputs(paths: Sequence[Path]) -> list[str]:
 
 # --------------------------------------------------------------------------------------------- reading
 def read_waymo(path: str, start: tuple[int, int] = (0, 0), count: int | None = None) -> Iterator[Scenario | InputError]:
-    """Read one Waymo Motion TFRecord file: one Scenario (or one InputError) per record, in file order.
+    """Read one Waymo Motion TFRecord file: one Scenario (or one InputError) per unit, in file order.
 
     A bad record (kinds "undecodable", "no_target", "too_few_observed", "non_finite", "bad_value",
-    "duplicate_timestamp") is yielded as an InputError and reading goes on with the next record. A
-    framing problem ("empty_file", "truncated_record", "crc_mismatch") is yielded and ends the file.
-    start (record index, byte offset) and count: read only `count` records from that one on.
+    "duplicate_timestamp", "bad_time_base") is yielded as an InputError and reading goes on with the next
+    record; so is a framing problem of `raw.tfrecord.read_records` ("crc_mismatch": a corrupt record, or a
+    corrupt header and the bytes up to the next intact one; "truncated_record", "empty_file").
+    start (unit index, byte offset) and count: read only `count` units from that one on.
     """
     compressed = compression_error(path)
     if compressed is not None:
         yield compressed
         return
-    records = iter_tfrecord(path, start)
-    for _ in itertools.count() if count is None else range(count):
-        try:
-            record = next(records)
-        except StopIteration:
-            return
-        except InputError as error:
-            yield error
-            return
-        yield _record_to_scenario(record, path)
+    for item in read_records(path, start, count):
+        yield item if isinstance(item, InputError) else _record_to_scenario(item, path)
 
 
 def _record_to_scenario(record: TFRecord, path: str) -> Scenario | InputError:
@@ -189,6 +184,7 @@ def _convert(
     scenario_id = _scenario_id(meta, source_path, record_index)
     timestamps_s = _timestamps(meta, scenario_id)
     current = _current_index(meta, len(timestamps_s), scenario_id)
+    check_time_base(DATASET, timestamps_s, current + 1, f"scenario {scenario_id}", scenario_id)
     warnings: list[Warning_] = []
     tracks = _tracks(meta, track_columns, timestamps_s, scenario_id, warnings)
     targets, difficulty = _targets(meta, tracks, current, scenario_id)

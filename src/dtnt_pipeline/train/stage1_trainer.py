@@ -66,7 +66,7 @@ def _meta(
         "val_data_hashes": val.hashes if val else None,
         "data_dir": str(info.data_dir),
         "code_version": __version__,
-        time_base.KEY: time_base.data_time_base(VECTORS.dir(info.data_dir)),
+        time_base.KEY: info.time_base,
     }
 
 
