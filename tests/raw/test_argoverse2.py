@@ -393,3 +393,27 @@ def test_bad_lane_is_dropped_with_warning(tmp_path: Path, table: pa.Table, archi
     assert (polylines.kinds == PolylineKind.LANE_CENTERLINE).sum() == len(archive["lane_segments"]) - 1
     graph = scenario.extra["lane_graph"]
     assert isinstance(graph, dict) and lane_id not in graph["lane_ids"]
+
+
+# --------------------------------------------------------------------------------------------- time base
+def test_thirty_observed_steps_are_another_time_base(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
+    """observed true for timesteps 0-29 only: 30 observed steps, not Argoverse 2's 50: skipped, not re-split."""
+    observed = pc.less(table.column("timestep"), 30)
+    path = write_case(tmp_path, replace_column(table, "observed", observed), archive)
+    expect_error(path, "bad_time_base", "30 observed steps", "Argoverse 2 has 110 steps of 0.1 s (50 observed")
+
+
+def test_a_110_s_span_is_another_time_base(tmp_path: Path, table: pa.Table, archive: dict[str, Any]) -> None:
+    """start..end of 109 s over 110 steps (1 s steps: ns read as 10 ns, or a 1 Hz log): skipped."""
+    start = pc.min(table.column("start_timestamp")).as_py()
+    end = [start + 109e9] * len(table)
+    path = write_case(
+        tmp_path,
+        replace_column(table, "end_timestamp", pa.array(end, table.schema.field("end_timestamp").type)),
+        archive,
+    )
+    expect_error(path, "bad_time_base", "median step between timestamps is 1 s")
+    # the real span (10.9 s) over the same 110 steps is read, 0.1 s apart
+    (tmp_path / "ok").mkdir()
+    scenario = load_scenario(write_case(tmp_path / "ok", table, archive))
+    assert np.allclose(np.diff(scenario.tracks.timestamps_s), 0.1)

@@ -27,7 +27,10 @@ KEY = "time_base"
 DT_DECIMALS = 3
 DT_TOLERANCE = 0.05  # relative: Argoverse 1 steps are not all exactly 0.1 s (a sample's median may be 0.099)
 _COLUMNS = [vs.DATASET, vs.NUM_OBSERVED_STEPS, vs.DT_S, vs.TARGET_FUTURE_VALID]
-_MIX_FIX = "its samples must share one; preprocess each format and split into its own work directory"
+_MIX_FIX = (
+    "its samples must share one: re-run dtnt preprocess with --overwrite (a sample of another time base is skipped "
+    "with its reason), one format and split per work directory"
+)
 
 
 def _shard_bases(shard: Path) -> tuple[Counter[tuple[str, int, int]], dict[str, list[float]]]:
