@@ -36,7 +36,7 @@ def _shard(path: Path, rows: list[Row]) -> None:
 
 
 def _stage(tmp_path: Path, *shards: list[Row]) -> Path:
-    folder = tmp_path / "vectors"
+    folder = WorkDir(tmp_path).vectors
     folder.mkdir(parents=True)
     for index, rows in enumerate(shards):
         _shard(folder / f"part-{index:05d}.parquet", rows)
