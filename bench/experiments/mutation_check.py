@@ -65,6 +65,8 @@ NMS = ("tests/predict/test_selectors_reference.py", "tests/metrics/test_metrics.
 ABLATION = ("tests/evaluation/test_ablation_rows.py",)
 HEADS = ("tests/model/test_setpred_heads.py",)
 SEEDED = ("tests/optimize/test_seeded.py",)
+TIME_BASE = ("tests/raw/test_time_base.py", "tests/raw/test_argoverse1_grid.py", "tests/dataset/test_time_base.py")
+FRAMING = ("tests/raw/test_tfrecord.py",)
 DECODERS = ("tests/model/test_setpred_decoders.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
@@ -238,6 +240,20 @@ MUTANTS: tuple[Mutant, ...] = (
       "target = far.argmin(dim=2)", DECODERS, "an invalid candidate as the target"),
     M("model/setpred_net.py", "+ choice.query_offset[rows, best_head]", "", DECODERS,
       "the query's offset left out of the loss"),
+    # ---- time base and framing, issue 24 (raw/time_base.py, raw/argoverse1_grid.py, raw/tfrecord.py,
+    #      dataset/time_base.py)
+    M("raw/time_base.py", "if num_observed != spec.num_observed:", "if num_observed > spec.num_observed:", TIME_BASE,
+      "too few observed steps accepted (current_time_index 0)"),
+    M("raw/time_base.py", "outside = (steps < low * spec.dt_s) | (steps > high * spec.dt_s)",
+      "outside = steps < low * spec.dt_s", TIME_BASE, "a gap in the time base accepted"),
+    M("raw/argoverse1_grid.py", 'times = _grid_times(cols, is_target | (cols["OBJECT_TYPE"] == "AV"))',
+      'times = np.unique(cols["TIMESTAMP"][is_target])', TIME_BASE, "the AGENT's own rows as the grid"),
+    M("dataset/time_base.py", "        bases.update(shard_bases)\n", "        bases.update(shard_bases if not bases else {})\n",
+      TIME_BASE, "the time base of the first shard only"),
+    M("raw/tfrecord.py", "found = next_header(handle, offset + 1, file_size)", "found = None", FRAMING,
+      "no resynchronisation after a corrupt length"),
+    M("raw/tfrecord.py", "return masked_crc32c(payload[:length]) == _FOOTER.unpack(payload[length:])[0]",
+      "return True", FRAMING, "an unconfirmed header taken"),
     # ---- fallbacks (model/inference.py)
     M("model/inference.py", "pair_kept.long()) > 0", "pair_kept.long()) > 1", FALLBACK,
       "a goal needs two kept covering lanes"),
