@@ -1,20 +1,25 @@
-"""Hostile raw inputs for issue 24 part 2: broken TFRecord framing and scenarios of another time base, derived
-in many variants. Each must be a recorded skip with its reason, the valid scenarios all kept, every lost one
-recorded, and no run may end in a traceback.
+"""Hostile raw inputs for issue 24 part 2: broken TFRecord framing and scenarios of another time base (Argoverse 1,
+Argoverse 2, Waymo), derived in many variants. Each must be a recorded skip with its reason, the valid scenarios all
+kept, every lost one recorded, and no run may end in a traceback.
 
 Oracles are independent of the code under test: which records a set of flipped bytes touches (their byte ranges
 in the file as written), the real CSV's own distinct timestamps and steps, and the format's time base as the
-datasets define it (Argoverse 1: 50 steps, 20 observed, 10 Hz; Waymo: 91 steps, current_time_index 10).
+datasets define it (Argoverse 1: 50 steps, 20 observed, 10 Hz; Argoverse 2: 110 steps, 50 observed, 10 Hz; Waymo:
+91 steps, current_time_index 10).
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
@@ -23,6 +28,7 @@ from dtnt_pipeline.errors import InputError
 from dtnt_pipeline.raw import waymo_proto
 from dtnt_pipeline.raw.argoverse1 import read_argoverse1
 from dtnt_pipeline.raw.argoverse1_map import find_city_maps
+from dtnt_pipeline.raw.argoverse2 import load_scenario
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.raw.tfrecord import TFRecord, encode_record, read_records
 from dtnt_pipeline.raw.tfrecord_index import record_offsets
@@ -242,3 +248,36 @@ def test_a_corrupt_waymo_file_keeps_its_valid_records(waymo_file: Path, tmp_path
     ]  # fmt: skip
     manifest = json.loads((WorkDir(work).vectors / "_manifest.json").read_text())
     assert manifest["counts"]["inputs"] == 5 and manifest["counts"]["skipped"] == 2, manifest["counts"]
+
+
+# ------------------------------------------------------------------------------------------------ Argoverse 2
+@pytest.fixture(scope="module")
+def av2_source(av2_dir: Path) -> tuple[Any, Path]:
+    """The real scenario's table and its folder (with the map archive)."""
+    folder = next(p for p in av2_dir.iterdir() if p.is_dir())
+    return pq.read_table(next(folder.glob("scenario_*.parquet"))), folder
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(observed=st.sampled_from([50, 50, 2, 30, 49, 51, 109]), span_s=st.sampled_from([10.9, 10.9, 109.0, 5.45, 11.5]))
+def test_argoverse2_scenarios_of_another_time_base_are_skipped(
+    av2_source: tuple[Any, Path], tmp_path: Path, observed: int, span_s: float
+) -> None:
+    table, source = av2_source
+    folder = tmp_path / source.name
+    folder.mkdir(exist_ok=True)
+    for archive in source.glob("log_map_archive_*.json"):
+        shutil.copy(archive, folder / archive.name)
+    names = table.column_names
+    table = table.set_column(names.index("observed"), "observed", pc.less(table.column("timestep"), observed))
+    end = pc.add(table.column("start_timestamp"), pa.scalar(span_s * 1e9, table.schema.field("end_timestamp").type))
+    table = table.set_column(names.index("end_timestamp"), "end_timestamp", end)
+    path = folder / f"scenario_{source.name}.parquet"
+    pq.write_table(table, path)
+    # Argoverse 2: 110 steps of 0.1 s (10.9 s from the first to the last), 50 observed; 11.5 s is within its band
+    if observed == 50 and span_s in (10.9, 11.5):
+        assert load_scenario(str(path)).num_observed_steps == 50
+    else:
+        with pytest.raises(InputError) as caught:
+            load_scenario(str(path))
+        assert caught.value.kind == "bad_time_base", caught.value.message
