@@ -56,6 +56,7 @@ OBJECTIVE = ("tests/optimize/test_objective_reference.py", OPT + "test_prepare_h
              OPT + "test_all_cells_below_min_prob_still_returns_k_goals", OPT + "test_neighbourhood_search")
 TARGETS = ("tests/optimize/test_objective_reference.py", "tests/train/test_setpred_trainer.py::test_matching_undoes_a_permutation")
 METRICS = ("tests/metrics/test_metrics.py",)
+AV1_METRICS = ("tests/metrics/test_argoverse1.py",)
 WAYMO = ("tests/metrics/test_waymo_reference.py", "tests/metrics/test_waymo_motion.py",
          "tests/evaluation/test_evaluate_waymo_reference.py")
 EVALUATE = ("tests/evaluation/test_evaluate_waymo_reference.py", "tests/evaluation/test_evaluate.py",
@@ -157,6 +158,17 @@ MUTANTS: tuple[Mutant, ...] = (
       "minADE over candidates"),
     M("metrics/candidates.py", 'order = np.argsort(-key, axis=1, kind="stable")[:, :k]',
       'order = np.argsort(key, axis=1, kind="stable")[:, :k]', METRICS, "least probable kept"),
+    # ---- metrics/argoverse1.py: argoverse-api's p-minADE / p-minFDE / p-MR and DAC
+    M("metrics/argoverse1.py", "np.minimum(-np.log(p), -np.log(LOW_PROB_THRESHOLD_FOR_METRICS))",
+      "-np.log(p)", AV1_METRICS, "p-min penalty not capped"),
+    M("metrics/argoverse1.py", '"p-MR": np.where(miss == 1.0, 1.0, 1.0 - p)', '"p-MR": np.where(miss == 1.0, 1.0, p)',
+      AV1_METRICS, "p-MR of a hit is p"),
+    M("metrics/argoverse1.py", "city = np.round(np.asarray(points_m, dtype=np.float64)).astype(np.int64)",
+      "city = np.floor(np.asarray(points_m, dtype=np.float64)).astype(np.int64)", AV1_METRICS, "DAC floors"),
+    M("metrics/argoverse1.py", "inside = (row > 0) & (row < raster.shape[0])", "inside = (row >= 0) & (row < raster.shape[0])",
+      AV1_METRICS, "DAC row 0 on the raster"),
+    M("metrics/argoverse1.py", "counted = present & (np.cumsum(present, axis=1) <= k)", "counted = present",
+      AV1_METRICS, "DAC counts every trajectory"),
     M("metrics/expected.py", "weights=weights * (dmin > miss_threshold_m)", "weights=weights * (dmin >= miss_threshold_m)",
       METRICS, "expected miss not strict"),
     # ---- Waymo motion metrics (metrics/waymo_motion.py, metrics/waymo_section.py)

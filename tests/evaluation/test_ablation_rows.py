@@ -93,10 +93,20 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
     text = markdown(rows, "T")
     lines = text.splitlines()
     assert lines[0] == "## T"
-    assert lines[2] == "| goal selection | selector | minADE | minFDE | MR | MR (all samples) | ms/sample |"
-    assert lines[4] == "| NMS (threshold best for minFDE) | nms(3 m) | 1.08 | 1.08 | 20.0% | 20.0% | 12.0 |"
-    assert lines[5] == "| NMS (threshold best for MR) | nms(2 m) | 1.90 | 1.90 | 0.0% | 0.0% | 11.0 |"
-    assert lines[9] == "| goal set predictor (online) | setpred | 1.00 | 1.00 | 40.0% | 40.0% | 17.0 |"
+    # Argoverse 1 data: the probability-weighted columns (the best candidate has p = 0.4: + -ln 0.4 = 0.92 m;
+    # p-MR = 1 for a miss, else 1 - 0.4) and DAC ("-": the real sample ships no raster)
+    assert lines[2] == ("| goal selection | selector | minADE | minFDE | MR | MR (all samples) | p-minADE | p-minFDE "
+                        "| p-MR | DAC | ms/sample |")  # fmt: skip
+    assert lines[4] == ("| NMS (threshold best for minFDE) | nms(3 m) | 1.08 | 1.08 | 20.0% | 20.0% | 2.00 | 2.00 "
+                        "| 68.0% | - | 12.0 |")  # fmt: skip
+    assert lines[5] == ("| NMS (threshold best for MR) | nms(2 m) | 1.90 | 1.90 | 0.0% | 0.0% | 2.82 | 2.82 | 60.0% "
+                        "| - | 11.0 |")  # fmt: skip
+    assert lines[9] == ("| goal set predictor (online) | setpred | 1.00 | 1.00 | 40.0% | 40.0% | 1.92 | 1.92 | 76.0% "
+                        "| - | 17.0 |")  # fmt: skip
+    plain = [{key: v for key, v in r.items() if key not in ("p-minADE", "p-minFDE", "p-MR", "DAC")} for r in rows]
+    assert markdown(plain, "T").splitlines()[2] == (
+        "| goal selection | selector | minADE | minFDE | MR | MR (all samples) | ms/sample |"
+    )  # other datasets: no Argoverse 1 columns
     # another decoder than the paper's is named in the set predictor's rows, and so are the head choices
     refined = {**sweep[-1], "selector": Selector("setpred", head_choice="refined")}
     named = summary_rows([sweep[-1], refined], decoder="candidates")
@@ -119,7 +129,7 @@ def test_expected_columns_come_from_the_k6_expectations(sweep: list[dict]) -> No
                                       "k1": {"expected_MR": 0.75, "expected_minFDE": 4.0}}}  # fmt: skip
     rows = summary_rows([entry])
     assert (rows[0]["expected_MR"], rows[0]["expected_minFDE"]) == (0.25, 1.5)
-    assert "| 25.0% | 1.50 | 14.0 |" in markdown(rows, "T")
+    assert "| 25.0% | 1.50 | 1.92 | 1.92 | 60.0% | - | 14.0 |" in markdown(rows, "T")  # E[...], then Argoverse 1
 
 
 def test_ablation_selectors_carry_the_budget_and_k() -> None:

@@ -42,6 +42,13 @@ from dtnt_pipeline.workdir import WorkDir
     "counts each as a miss.",
 )
 @click.option(
+    "--map-dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Argoverse 1: the map files holding <CITY>_<id>_driveable_area_mat_2019_05_28.npy (DAC); default: the "
+    "--map-dir preprocess used.",
+)
+@click.option(
     "--plots",
     "plots_dir",
     type=click.Path(file_okay=False, path_type=Path),
@@ -56,9 +63,11 @@ from dtnt_pipeline.workdir import WorkDir
     help="More predictions files (other selectors) to add to the FDE histogram of --plots.",
 )
 def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | None, miss_threshold_m: float,
-             allow_missing: bool, plots_dir: Path | None, also: tuple[Path, ...]) -> None:  # fmt: skip
+             allow_missing: bool, map_dir: Path | None, plots_dir: Path | None,
+             also: tuple[Path, ...]) -> None:  # fmt: skip
     """minADE, minFDE, MR and brier-minFDE for K=6 and K=1 (Argoverse conventions); for Waymo data the
-    Waymo Open Motion metrics (minADE, minFDE, MR, mAP, soft mAP per object type at 3, 5 and 8 s).
+    Waymo Open Motion metrics (minADE, minFDE, MR, mAP, soft mAP per object type at 3, 5 and 8 s); for
+    Argoverse 1 also p-minADE, p-minFDE, p-MR, brier-minADE and DAC (DAC needs the driveable-area rasters).
 
     Exits 1 when a sample of --data with a future has no prediction, unless --allow-missing (then
     MR_all_samples counts each such sample as a miss, beside MR over the predicted samples).
@@ -77,11 +86,14 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
             truth,
             miss_threshold_m=miss_threshold_m,
             allow_missing=allow_missing,
+            map_dir=map_dir,
         )
         if out is not None:
             out.parent.mkdir(parents=True, exist_ok=True)
             write_json_atomic(out, report)
     click.echo(json.dumps(report, indent=2, sort_keys=True))
+    if str(report.get("DAC_note", "")).startswith("not available"):
+        click.echo(f"note: DAC {report['DAC_note']}", err=True)
     if plots_dir is not None:
         from dtnt_pipeline.viz.report import write_report_plots
 

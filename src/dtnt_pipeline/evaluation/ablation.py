@@ -145,16 +145,21 @@ def _fmt(value: Any, percent: bool = False) -> str:
 
 
 def markdown(rows: list[dict[str, Any]], title: str) -> str:
-    """The Markdown table of `summary_rows` (expected columns only when the rows carry them)."""
+    """The Markdown table of `summary_rows` (expected and Argoverse 1 columns only when the rows carry them)."""
     truth = any("expected_MR" in r for r in rows)
+    av1 = any("p-minFDE" in r for r in rows)
     head = ["goal selection", "selector", "minADE", "minFDE", "MR", "MR (all samples)"]
     head += ["E[MR]", "E[minFDE]"] if truth else []
+    head += ["p-minADE", "p-minFDE", "p-MR", "DAC"] if av1 else []
     lines = [f"## {title}", "", "| " + " | ".join([*head, "ms/sample"]) + " |", "|" + "---|" * (len(head) + 1)]
     for r in rows:
         cells = [r["method"], r["selector"], _fmt(r["minADE"]), _fmt(r["minFDE"]), _fmt(r["MR"], True)]
         cells.append(_fmt(r.get("MR_all_samples"), True))
         if truth:
             cells += [_fmt(r.get("expected_MR"), True), _fmt(r.get("expected_minFDE"))]
+        if av1:
+            cells += [_fmt(r.get("p-minADE")), _fmt(r.get("p-minFDE")), _fmt(r.get("p-MR"), True)]
+            cells.append(_fmt(r.get("DAC"), True))
         lines.append("| " + " | ".join([*cells, f"{r['ms_per_sample']:.1f}"]) + " |")
     return "\n".join(lines) + "\n"
 
@@ -184,7 +189,11 @@ def run_ablation(
         "config": config_dict(config), "rows": rows,
         "sweep": [{**r, "selector": _label(r)} for r in sweep],
     }  # fmt: skip
+    if sweep and "DAC_note" in sweep[0]:
+        payload["DAC_note"] = sweep[0]["DAC_note"]
     write_json_atomic(out_dir / "ablation.json", payload)
     with open_atomic(out_dir / "ablation.md", "w") as handle:
         handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.optimizer.k})"))
+        if str(payload.get("DAC_note", "")).startswith("not available"):
+            handle.write(f"\nDAC: {payload['DAC_note']}.\n")
     return payload

@@ -15,6 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation.argoverse1_section import DacInputs, argoverse1_columns, dac_inputs
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table, shard_files
@@ -33,7 +34,7 @@ from dtnt_pipeline.workdir import VECTORS
 
 GT_COLUMNS = [
     S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
-    S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD, S.TARGET_TYPE,
+    S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD, S.TARGET_TYPE, S.CITY,
 ]  # fmt: skip
 OPTIONAL_GT_COLUMNS = [S.TARGET_FUTURE_SPEED_MPS]  # absent in work directories written before it existed
 
@@ -54,6 +55,8 @@ class GroundTruth:
     heading_rad: np.ndarray  # (B, T)
     object_type: np.ndarray | None = None  # (B,) AgentType
     future_speed_mps: np.ndarray | None = None  # (B, T), NaN unknown
+    cities: np.ndarray | None = None  # (B,) the vectors' city column (Argoverse 1 DAC)
+    map_dir: Path | None = None  # the map directory the vectors manifest records (Argoverse 1)
 
 
 def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.float64) -> np.ndarray:
@@ -68,7 +71,8 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
-    VECTORS.require(vectors_dir)
+    manifest = VECTORS.require(vectors_dir)
+    map_dir = manifest.get("config", {}).get("map_dir")
     shards = shard_files(vectors_dir)
     names = set(pq.read_schema(shards[0]).names) if shards else set()
     table = read_table(vectors_dir, columns=GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
@@ -87,6 +91,8 @@ def load_ground_truth(vectors_dir: Path) -> GroundTruth:
         heading_rad=_padded(table.column(S.TARGET_FUTURE_HEADING_RAD), 0, np.nan),
         object_type=table.column(S.TARGET_TYPE).to_numpy(),
         future_speed_mps=None if speeds is None else _padded(speeds, 0, np.nan),
+        cities=np.asarray(table.column(S.CITY).to_pylist(), dtype=object),
+        map_dir=Path(map_dir) if map_dir else None,
     )
 
 
@@ -125,7 +131,8 @@ def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedP
     return RaggedPoints(values=local[:, 0], offsets=offsets)
 
 
-def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ground-truth rows, trajectories in the samples' frames and in the world frame, probabilities."""
     table = read_predictions_table(path, [P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
     index = {sid: i for i, sid in enumerate(gt.sample_ids)}
     ids = table.column(P.SAMPLE_ID).to_pylist()
@@ -138,7 +145,17 @@ def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarr
     trajectories = P.padded_trajectories(table.column(P.TRAJECTORIES))
     probs = P.padded_vectors(table.column(P.PROBABILITIES))
     local = world_to_sample_frames(trajectories, gt.origin_m[rows], gt.theta_rad[rows])
-    return rows, local, probs
+    return rows, local, trajectories, probs
+
+
+def _argoverse1_dac(
+    gt: GroundTruth, rows: np.ndarray, world: np.ndarray, probs: np.ndarray, map_dir: Path | None
+) -> tuple[DacInputs | None, str] | None:
+    """The DAC inputs and their note when every predicted sample is Argoverse 1; None for other data."""
+    if len(rows) == 0 or not (gt.datasets[rows] == "argoverse1").all():
+        return None
+    cities = gt.cities[rows] if gt.cities is not None else np.full(len(rows), "", dtype=object)
+    return dac_inputs(map_dir if map_dir is not None else gt.map_dir, world, probs, cities)
 
 
 def _waymo(gt: GroundTruth, rows: np.ndarray, pred: np.ndarray, probs: np.ndarray) -> dict[str, Any] | None:
@@ -156,16 +173,19 @@ def evaluate(
     *,
     miss_threshold_m: float = 2.0,
     allow_missing: bool = False,
+    map_dir: Path | None = None,
 ) -> dict[str, Any]:
     """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}.
 
     Each "kK" section holds MR over the predicted samples ("MR", "num_evaluated") beside "MR_all_samples"
-    over every sample with a future, a missing prediction counted as a miss ("num_with_future").
-    Raises StageError when a sample with a future lacks a prediction, unless `allow_missing`.
+    over every sample with a future, a missing prediction counted as a miss ("num_with_future"). Argoverse 1
+    data adds p-minADE, p-minFDE, p-MR, brier-minADE and DAC (`evaluation.argoverse1_section`; the rasters
+    from `map_dir`, else the vectors manifest's map_dir; "DAC_note" says where they came from or why DAC is
+    null). Raises StageError when a sample with a future lacks a prediction, unless `allow_missing`.
     """
     gt = load_ground_truth(vectors_dir)
     check_fingerprint(predictions_path, vectors_dir)
-    rows, pred, probs = _read_predictions(predictions_path, gt)
+    rows, pred, world, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
         raise StageError(f"predictions have {pred.shape[2]} steps, the data's future has {gt.future_m.shape[1]}")
     future, valid = gt.future_m[rows], gt.valid[rows]
@@ -173,6 +193,9 @@ def evaluate(
     report["num_without_prediction"] = len(gt.sample_ids) - len(rows)
     report["num_without_future"] = int((~valid.any(axis=1)).sum())
     has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)
+    av1 = _argoverse1_dac(gt, rows, world, probs, map_dir)
+    if av1 is not None:
+        report["DAC_note"] = av1[1]
     for k in (6, 1):
         per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)
         cover = coverage(has_future, rows, per["evaluated"])
@@ -183,6 +206,8 @@ def evaluate(
             "MR_all_samples": all_samples_miss_rate(per["miss"], per["evaluated"], cover),
             "num_with_future": cover.num_with_future,
         }
+        if av1 is not None:
+            report[f"k{k}"] |= argoverse1_columns(per, av1[0], k)
     report["num_missing_with_future"] = len(cover.missing)
     report["miss_threshold_m"] = miss_threshold_m
     waymo = gt.datasets[rows] == "waymo"
