@@ -34,6 +34,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("predict",),  # selectors + dtnt predict
     ("evaluation", "export"),  # dtnt evaluate / ablation | dtnt export (leaderboard submission files)
     ("viz",),  # figures, dtnt plot, report plots
+    ("api",),  # the public Python API (inference, reading stage folders)
     ("cli",),  # the command line
     ("__main__",),  # python -m dtnt_pipeline
 )

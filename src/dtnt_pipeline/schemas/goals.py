@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from dtnt_pipeline.schemas.columns import column, described_schema
+
 SCHEMA_VERSION = 2  # 2: goal_cover_count / goal_cover_lanes; lane_label by segment distance
 STAGE = "goals"
 
@@ -46,18 +48,28 @@ LANE_LABEL_DIST_M = "lane_label_dist_m"  # segment distance to the lane_label ce
 ENDPOINT_IN_REGION = "endpoint_in_region"
 NUM_GOALS = "num_goals"
 
-ARROW_SCHEMA = pa.schema(
+_XY = ("x", "y")
+ARROW_SCHEMA = described_schema(
     [
-        (SAMPLE_ID, pa.string()),
-        (NUM_GOALS, pa.int32()),
-        (GOALS, pa.list_(pa.list_(pa.float32(), 2))),
-        (GOAL_LANE, pa.list_(pa.int32())),
-        (GOAL_COVER_COUNT, pa.list_(pa.int32())),
-        (GOAL_COVER_LANES, pa.list_(pa.int32())),
-        (GOAL_LABEL, pa.int32()),
-        (GOAL_LABEL_DIST_M, pa.float64()),
-        (LANE_LABEL, pa.int32()),
-        (LANE_LABEL_DIST_M, pa.float64()),
-        (ENDPOINT_IN_REGION, pa.bool_()),
+        column(SAMPLE_ID, pa.string(), unit="none", frame="none", description="the vectors row's sample id"),
+        column(NUM_GOALS, pa.int32(), unit="1", frame="none", description="N, the number of goal candidates"),
+        column(GOALS, pa.list_(pa.list_(pa.float32(), 2)), unit="m", frame="normalised", components=_XY,
+               description="(N, 2) lattice points (i, j) * spacing_m near the lanes, sorted by j then i"),
+        column(GOAL_LANE, pa.list_(pa.int32()), unit="1", frame="none",
+               description="(N,) map-polyline index of each candidate's nearest lane centerline"),
+        column(GOAL_COVER_COUNT, pa.list_(pa.int32()), unit="1", frame="none",
+               description="(N,) how many lanes' sampling regions hold each candidate"),
+        column(GOAL_COVER_LANES, pa.list_(pa.int32()), unit="1", frame="none",
+               description="(sum of goal_cover_count,) those lanes' map-polyline indices, candidate after candidate"),
+        column(GOAL_LABEL, pa.int32(), unit="1", frame="none",
+               description="index into goals of the candidate nearest the true endpoint; -1 without a future"),
+        column(GOAL_LABEL_DIST_M, pa.float64(), unit="m", frame="none",
+               description="distance from that candidate to the true endpoint; NaN without a future"),
+        column(LANE_LABEL, pa.int32(), unit="1", frame="none",
+               description="map-polyline index of the centerline nearest the true endpoint; -1 without a future"),
+        column(LANE_LABEL_DIST_M, pa.float64(), unit="m", frame="none",
+               description="segment distance from the true endpoint to that centerline; NaN without a future"),
+        column(ENDPOINT_IN_REGION, pa.bool_(), unit="none", frame="none",
+               description="whether the true endpoint lies in the candidate region"),
     ]
-)
+)  # fmt: skip

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from dtnt_pipeline.schemas.columns import column, described_schema
+
 SCHEMA_VERSION = 1
 STAGE = "heatmaps"
 
@@ -19,12 +21,15 @@ PROBS = "probs"
 NUM_CANDIDATES = "num_candidates"
 LANES_KEPT = "lanes_kept"
 
-ARROW_SCHEMA = pa.schema(
+ARROW_SCHEMA = described_schema(
     [
-        (SAMPLE_ID, pa.string()),
-        (GOALS, pa.list_(pa.list_(pa.float32(), 2))),
-        (PROBS, pa.list_(pa.float32())),
-        (NUM_CANDIDATES, pa.int32()),
-        (LANES_KEPT, pa.int32()),
+        column(SAMPLE_ID, pa.string(), unit="none", frame="none", description="the vectors row's sample id"),
+        column(GOALS, pa.list_(pa.list_(pa.float32(), 2)), unit="m", frame="normalised", components=("x", "y"),
+               description="(N, 2) the candidates kept (probability >= min_prob, after lane filtering)"),
+        column(PROBS, pa.list_(pa.float32()), unit="1", frame="none",
+               description="(N,) their stage-1 probabilities (sum <= 1: the mass below min_prob is dropped)"),
+        column(NUM_CANDIDATES, pa.int32(), unit="1", frame="none",
+               description="the sample's candidate count before thresholding"),
+        column(LANES_KEPT, pa.int32(), unit="1", frame="none", description="lanes surviving lane filtering"),
     ]
-)
+)  # fmt: skip

@@ -12,6 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 import pyarrow as pa
 
+from dtnt_pipeline.schemas.columns import column, described_schema
+
 SCHEMA_VERSION = 1
 STAGE = "predictions"  # the folder of `dtnt ablation` (OUT/predictions/<selector>.parquet)
 
@@ -24,17 +26,20 @@ GOALS = "goals"
 SELECTOR = "selector"
 
 _POINT = pa.list_(pa.float64(), 2)
-ARROW_SCHEMA = pa.schema(
+ARROW_SCHEMA = described_schema(
     [
-        (SAMPLE_ID, pa.string()),
-        (SCENARIO_ID, pa.string()),
-        (TRACK_ID, pa.string()),
-        (TRAJECTORIES, pa.list_(pa.list_(_POINT))),
-        (PROBABILITIES, pa.list_(pa.float64())),
-        (GOALS, pa.list_(_POINT)),
-        (SELECTOR, pa.string()),
+        column(SAMPLE_ID, pa.string(), unit="none", frame="none", description="the vectors row's sample id"),
+        column(SCENARIO_ID, pa.string(), unit="none", frame="none", description="the dataset's scenario id"),
+        column(TRACK_ID, pa.string(), unit="none", frame="none", description="the target's track id"),
+        column(TRAJECTORIES, pa.list_(pa.list_(_POINT)), unit="m", frame="world", components=("x", "y"),
+               description="(K, T, 2) predicted future trajectories, the data's future time steps"),
+        column(PROBABILITIES, pa.list_(pa.float64()), unit="1", frame="none",
+               description="(K,) probability of each trajectory, summing to 1"),
+        column(GOALS, pa.list_(_POINT), unit="m", frame="world", components=("x", "y"),
+               description="(K, 2) the trajectories' intended endpoints"),
+        column(SELECTOR, pa.string(), unit="none", frame="none", description="the goal-selection method"),
     ]
-)
+)  # fmt: skip
 
 
 def trajectories_column(trajectories: Sequence[np.ndarray]) -> pa.Array:

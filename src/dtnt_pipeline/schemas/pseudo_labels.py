@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from dtnt_pipeline.schemas.columns import column, described_schema
+
 SCHEMA_VERSION = 1
 STAGE = "pseudo_labels"
 
@@ -20,16 +22,20 @@ TIME_MS = "time_ms"
 SEED = "seed"
 MR_WEIGHT = "mr_weight"
 
-ARROW_SCHEMA = pa.schema(
+ARROW_SCHEMA = described_schema(
     [
-        (SAMPLE_ID, pa.string()),
-        (GOALS, pa.list_(pa.list_(pa.float32(), 2))),
-        (EXPECTED_MISS_RATE, pa.float64()),
-        (EXPECTED_FDE_M, pa.float64()),
-        (EXPECTED_COST, pa.float64()),
-        (EVALUATIONS, pa.int64()),
-        (TIME_MS, pa.float64()),
-        (SEED, pa.int64()),
-        (MR_WEIGHT, pa.float64()),
+        column(SAMPLE_ID, pa.string(), unit="none", frame="none", description="the vectors row's sample id"),
+        column(GOALS, pa.list_(pa.list_(pa.float32(), 2)), unit="m", frame="normalised", components=("x", "y"),
+               description="(K, 2) the optimiser's goal set"),
+        column(EXPECTED_MISS_RATE, pa.float64(), unit="1", frame="none",
+               description="expected miss rate of the set over the sample's heatmap"),
+        column(EXPECTED_FDE_M, pa.float64(), unit="m", frame="none",
+               description="expected minFDE of the set over the sample's heatmap"),
+        column(EXPECTED_COST, pa.float64(), unit="1", frame="none",
+               description="the objective: mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] (FDE in metres)"),
+        column(EVALUATIONS, pa.int64(), unit="1", frame="none", description="objective evaluations spent"),
+        column(TIME_MS, pa.float64(), unit="ms", frame="none", description="wall time of the optimisation"),
+        column(SEED, pa.int64(), unit="none", frame="none", description="the sample's optimiser seed"),
+        column(MR_WEIGHT, pa.float64(), unit="1", frame="none", description="the objective's miss-rate weight"),
     ]
-)
+)  # fmt: skip

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from dtnt_pipeline.schemas.columns import column, described_schema
+
 SCHEMA_VERSION = 1
 STAGE = "vectors"
 
@@ -72,40 +74,57 @@ MAP_PARENT_POLYLINE = "map_parent_polyline"
 
 _POINT = pa.list_(pa.float64(), 2)
 
-ARROW_SCHEMA = pa.schema(
+_XY = ("x", "y")
+_NONE = {"unit": "none", "frame": "none"}
+_COUNT = {"unit": "1", "frame": "none"}
+ARROW_SCHEMA = described_schema(
     [
-        (SAMPLE_ID, pa.string()),
-        (SCENARIO_ID, pa.string()),
-        (DATASET, pa.string()),
-        (CITY, pa.string()),
-        (TARGET_TRACK_ID, pa.string()),
-        (SOURCE_PATH, pa.string()),
-        (ORIGIN_X_M, pa.float64()),
-        (ORIGIN_Y_M, pa.float64()),
-        (THETA_RAD, pa.float64()),
-        (DT_S, pa.float64()),
-        (NUM_OBSERVED_STEPS, pa.int32()),
-        (TARGET_TYPE, pa.int8()),
-        (TARGET_SPEED_MPS, pa.float64()),
-        (TARGET_HISTORY, pa.list_(_POINT)),
-        (TARGET_FUTURE, pa.list_(_POINT)),
-        (TARGET_FUTURE_VALID, pa.list_(pa.bool_())),
-        (TARGET_FUTURE_HEADING_RAD, pa.list_(pa.float64())),
-        (TIMESTAMPS_S, pa.list_(pa.float64())),
-        (AGENT_VECTORS, pa.list_(pa.list_(pa.float32(), len(AGENT_VECTOR_FIELDS)))),
-        (AGENT_VECTOR_POLYLINE, pa.list_(pa.int32())),
-        (AGENT_TRACK_ID, pa.list_(pa.string())),
-        (AGENT_TYPE, pa.list_(pa.int8())),
-        (AGENT_IS_TARGET, pa.list_(pa.bool_())),
-        (MAP_VECTORS, pa.list_(pa.list_(pa.float32(), len(MAP_VECTOR_FIELDS)))),
-        (MAP_VECTOR_POLYLINE, pa.list_(pa.int32())),
-        (MAP_POLYLINE_ID, pa.list_(pa.string())),
-        (MAP_POLYLINE_KIND, pa.list_(pa.int8())),
-        (MAP_TURN_DIRECTION, pa.list_(pa.int8())),
-        (MAP_IS_INTERSECTION, pa.list_(pa.bool_())),
-        (MAP_HAS_TRAFFIC_CONTROL, pa.list_(pa.bool_())),
-        (MAP_LANE_TYPE, pa.list_(pa.int8())),
-        (MAP_PARENT_POLYLINE, pa.list_(pa.int32())),
-        (TARGET_FUTURE_SPEED_MPS, pa.list_(pa.float64())),
+        column(SAMPLE_ID, pa.string(), **_NONE, description="<dataset>/<scenario_id>/<target_track_id>, unique"),
+        column(SCENARIO_ID, pa.string(), **_NONE, description="the dataset's scenario id"),
+        column(DATASET, pa.string(), **_NONE, description="argoverse1, argoverse2 or waymo"),
+        column(CITY, pa.string(), **_NONE, description="the map's city name (Argoverse), else empty"),
+        column(TARGET_TRACK_ID, pa.string(), **_NONE, description="the prediction target's track id"),
+        column(SOURCE_PATH, pa.string(), **_NONE, description="the raw file the sample came from"),
+        column(ORIGIN_X_M, pa.float64(), unit="m", frame="world",
+               description="x of the normalised frame's origin: the target's last observed position"),
+        column(ORIGIN_Y_M, pa.float64(), unit="m", frame="world", description="y of that origin"),
+        column(THETA_RAD, pa.float64(), unit="rad", frame="world",
+               description="rotation of the normalised frame: normalised = R(theta_rad) @ (world - origin)"),
+        column(DT_S, pa.float64(), unit="s", frame="none", description="nominal step between timestamps"),
+        column(NUM_OBSERVED_STEPS, pa.int32(), **_COUNT, description="observed steps, the last one being now"),
+        column(TARGET_TYPE, pa.int8(), **_NONE, description="the target's AgentType code (names: dtnt.enums)"),
+        column(TARGET_SPEED_MPS, pa.float64(), unit="m/s", frame="none",
+               description="the target's speed at the last observed step"),
+        column(TARGET_HISTORY, pa.list_(_POINT), unit="m", frame="normalised", components=_XY,
+               description="(num_observed_steps, 2) the target's past; NaN where a step is invalid"),
+        column(TARGET_FUTURE, pa.list_(_POINT), unit="m", frame="normalised", components=_XY,
+               description="(T_future, 2) the target's future; empty when the input has none"),
+        column(TARGET_FUTURE_VALID, pa.list_(pa.bool_()), **_NONE, description="(T_future,) valid future steps"),
+        column(TARGET_FUTURE_HEADING_RAD, pa.list_(pa.float64()), unit="rad", frame="normalised",
+               description="(T_future,) the target's yaw from +x; NaN unknown"),
+        column(TIMESTAMPS_S, pa.list_(pa.float64()), unit="s", frame="none",
+               description="(num_observed_steps + T_future,) times relative to the last observed step"),
+        column(AGENT_VECTORS, pa.list_(pa.list_(pa.float32(), len(AGENT_VECTOR_FIELDS))), unit="m,m,m,m,s,s",
+               frame="normalised", components=AGENT_VECTOR_FIELDS,
+               description="(V_a, 6) agent vectors: start and end point, their times relative to now"),
+        column(AGENT_VECTOR_POLYLINE, pa.list_(pa.int32()), **_COUNT,
+               description="(V_a,) agent polyline of each vector (sorted; polyline 0 is the target)"),
+        column(AGENT_TRACK_ID, pa.list_(pa.string()), **_NONE, description="(A,) track id per agent polyline"),
+        column(AGENT_TYPE, pa.list_(pa.int8()), **_NONE, description="(A,) AgentType code (names: dtnt.enums)"),
+        column(AGENT_IS_TARGET, pa.list_(pa.bool_()), **_NONE, description="(A,) whether the polyline is the target"),
+        column(MAP_VECTORS, pa.list_(pa.list_(pa.float32(), len(MAP_VECTOR_FIELDS))), unit="m,m,m,m,1",
+               frame="normalised", components=MAP_VECTOR_FIELDS,
+               description="(V_m, 5) map vectors: start and end point, index of the vector in its polyline"),
+        column(MAP_VECTOR_POLYLINE, pa.list_(pa.int32()), **_COUNT, description="(V_m,) map polyline of each vector"),
+        column(MAP_POLYLINE_ID, pa.list_(pa.string()), **_NONE, description="(M,) the map's id per polyline"),
+        column(MAP_POLYLINE_KIND, pa.list_(pa.int8()), **_NONE, description="(M,) PolylineKind code (dtnt.enums)"),
+        column(MAP_TURN_DIRECTION, pa.list_(pa.int8()), **_NONE, description="(M,) TurnDirection code (dtnt.enums)"),
+        column(MAP_IS_INTERSECTION, pa.list_(pa.bool_()), **_NONE, description="(M,) lane inside an intersection"),
+        column(MAP_HAS_TRAFFIC_CONTROL, pa.list_(pa.bool_()), **_NONE, description="(M,) lane under traffic control"),
+        column(MAP_LANE_TYPE, pa.list_(pa.int8()), **_NONE, description="(M,) the dataset's lane type (dtnt.enums)"),
+        column(MAP_PARENT_POLYLINE, pa.list_(pa.int32()), **_COUNT,
+               description="(M,) a boundary's centerline polyline index, else -1"),
+        column(TARGET_FUTURE_SPEED_MPS, pa.list_(pa.float64()), unit="m/s", frame="none",
+               description="(T_future,) the target's |velocity|; NaN unknown"),
     ]
-)
+)  # fmt: skip

@@ -37,7 +37,7 @@ from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, format_h
 from dtnt_pipeline.workdir import WorkDir
 
 STAGE_DIR = S.STAGE
-SHARD_SCHEMA = S.ARROW_SCHEMA.with_metadata(enum_metadata())  # + code -> name of the enum columns, for any reader
+SHARD_SCHEMA = S.ARROW_SCHEMA.with_metadata({**(S.ARROW_SCHEMA.metadata or {}), **enum_metadata()})  # + enum names
 
 
 @dataclass(frozen=True)
