@@ -21,7 +21,7 @@ def api_blocks(text: str) -> list[str]:
 def test_the_section_has_every_promised_example() -> None:
     code = "\n".join(api_blocks(README.read_text()))
     for needle in ("read_unit(", "WorkDirDataset(", "collate_fn", "displacement_metrics(", "optimize_goal_set(",
-                   "plot_scene(", "pd.read_parquet("):  # fmt: skip
+                   "plot_scene(", "pd.read_parquet(", "load_model(", "predict_batch(", "to_world("):  # fmt: skip
         assert needle in code, needle
 
 

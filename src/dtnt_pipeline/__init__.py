@@ -1,4 +1,7 @@
-"""dtnt-pipeline: DenseTNT as a reproducible, columnar command-line pipeline."""
+"""dtnt-pipeline: DenseTNT as a reproducible, columnar command-line pipeline.
+
+The public Python API (load a model.pt, predict, read stage folders) is `dtnt_pipeline.api` (docs/python_api.md).
+"""
 
 from importlib.metadata import PackageNotFoundError, version
 

@@ -1,7 +1,8 @@
 """The names of everything in a stage directory besides the shards: the single owner of the layout.
 
-Arrow, pandas, polars and DuckDB read a directory as one dataset and ignore every file whose name starts with
-`_` or `.` (the Hive convention), so a stage directory holds only `part-*.parquet` under ordinary names::
+Arrow and pandas read a directory as one dataset and ignore every file whose name starts with `_` or `.` (the
+Hive convention); polars and DuckDB need the glob `DIR/part-*.parquet` (docs/data_formats.md). A stage
+directory holds only `part-*.parquet` under ordinary names::
 
     part-00000.parquet                 # the shards (the dataset)
     _manifest.json                     # config, fingerprints, counts, versions; "complete": true at the end
