@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import shutil
 import tarfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.export import ExportConfig, export
 from dtnt_pipeline.export.waymo import WaymoHeader
+from dtnt_pipeline.io.fingerprint import data_fingerprint, with_fingerprint
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import waymo_proto as raw_proto
@@ -35,7 +37,8 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.support import invoke
 
-HEADER = WaymoHeader(account_name="someone@example.org", unique_method_name="dtnt-test", authors=("A", "B"))
+HEADER = WaymoHeader(account_name="someone@example.org", unique_method_name="dtnt-test", authors=("A", "B"),
+                     affiliation="Somewhere")  # fmt: skip
 AV2_TYPES = {
     "scenario_id": pa.string(),
     "track_id": pa.string(),
@@ -337,6 +340,59 @@ def test_waymo_needs_account_and_method(waymo_test_work: Path, tmp_path: Path) -
     _predictions(waymo_test_work, 91, 6, tmp_path / "p91.parquet")
     with pytest.raises(StageError, match="91 steps"):
         _run(waymo_test_work, tmp_path / "p91.parquet", "waymo", tmp_path / "s.tar.gz")
+
+
+def test_waymo_warns_about_empty_authors_and_affiliation(waymo_test_work: Path, tmp_path: Path) -> None:
+    _predictions(waymo_test_work, 80, 6, tmp_path / "p.parquet")
+    result = _run(waymo_test_work, tmp_path / "p.parquet", "waymo", tmp_path / "s.tar.gz")
+    base = result.warnings  # the test record's own warnings (inputs preprocess skipped); HEADER has both fields
+    assert not any("Waymo submission" in w for w in base)
+    for header, expected in (
+        (replace(HEADER, authors=(), affiliation=""), "authors and affiliation are empty"),
+        (replace(HEADER, authors=()), "authors is empty"),
+        (replace(HEADER, affiliation=""), "affiliation is empty"),
+    ):
+        config = ExportConfig(WorkDir(waymo_test_work).vectors, tmp_path / "p.parquet", "waymo",
+                              tmp_path / "s.tar.gz", waymo_header=header)  # fmt: skip
+        warnings = [w for w in export(config).warnings if w not in base]
+        assert len(warnings) == 1 and expected in warnings[0] and "submission form needs them" in warnings[0]
+        assert ("--author" in warnings[0]) == (not header.authors)
+        assert ("--affiliation" in warnings[0]) == (not header.affiliation)
+    args = ["export", "--predictions", str(tmp_path / "p.parquet"), "--data", str(waymo_test_work), "--format",
+            "waymo", "--out", str(tmp_path / "c.tar.gz"), "--account-name", "a@b.c", "--method-name", "m"]  # fmt: skip
+    code, text = invoke(args)
+    assert code == 0 and "warning: the Waymo submission's authors and affiliation are empty" in text, text
+    assert "set --author and --affiliation (repeat --author for each)" in text
+    code, text = invoke([*args, "--author", "A", "--affiliation", "X"])
+    assert code == 0 and "Waymo submission's" not in text, text
+
+
+def test_the_summary_line_names_every_check(waymo_test_work: Path, av2_test_work: Path, tmp_path: Path) -> None:
+    _predictions(waymo_test_work, 80, 6, tmp_path / "p.parquet", probs=np.arange(1.0, 7.0))
+    code, text = invoke(["export", "--predictions", str(tmp_path / "p.parquet"), "--data", str(waymo_test_work),
+                         "--format", "waymo", "--out", str(tmp_path / "w.tar.gz"), "--account-name", "a@b.c",
+                         "--method-name", "m", "--author", "A", "--affiliation", "X"])  # fmt: skip
+    assert code == 0, text
+    summary = next(line for line in text.splitlines() if "waymo submission" in line)
+    assert summary.endswith(
+        "checked: waymo data, no data fingerprint (matched by sample id), one prediction per target, none for "
+        "another sample, test split (targets without a future), as many probabilities as trajectories, "
+        "1 <= K <= 6, 80 steps, finite points, probabilities finite, >= 0, not all 0 (3 rows normalised), "
+        "account and method name set, int32 object ids, 16 points at 2 Hz"
+    ), summary
+    _predictions(av2_test_work, 60, 6, tmp_path / "a.parquet")
+    code, text = invoke(["export", "--predictions", str(tmp_path / "a.parquet"), "--data", str(av2_test_work),
+                         "--format", "argoverse2", "--out", str(tmp_path / "a2.parquet")])  # fmt: skip
+    summary = next(line for line in text.splitlines() if "argoverse2 submission" in line)
+    assert code == 0 and summary.endswith("60 steps, finite points, probabilities finite, >= 0, not all 0, "
+                                          "av2 ChallengeSubmission columns"), text  # fmt: skip
+    # a file `dtnt predict` wrote (with the data fingerprint) is checked against --data
+    table = pq.read_table(tmp_path / "a.parquet")
+    schema = with_fingerprint(table.schema, data_fingerprint(WorkDir(av2_test_work).vectors))
+    pq.write_table(table.replace_schema_metadata(schema.metadata), tmp_path / "f.parquet")
+    code, text = invoke(["export", "--predictions", str(tmp_path / "f.parquet"), "--data", str(av2_test_work),
+                         "--format", "argoverse2", "--out", str(tmp_path / "f2.parquet")])  # fmt: skip
+    assert code == 0 and "checked: argoverse2 data, predictions made from --data, one prediction" in text, text
 
 
 # ------------------------------------------------------------------------------------------------ Argoverse 1

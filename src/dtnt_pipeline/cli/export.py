@@ -81,4 +81,7 @@ def export(predictions: Path, data_dir: Path, fmt: str, out: Path, split: str, a
         result = run_export(config)
     for warning in result.warnings:
         click.echo(f"warning: {warning}", err=True)
-    click.echo(f"{result.out}: {fmt} submission, {result.num_samples} targets in {result.num_scenarios} scenarios")
+    click.echo(
+        f"{result.out}: {fmt} submission, {result.num_samples} targets in {result.num_scenarios} scenarios; "
+        f"checked: {', '.join(result.checks)}"
+    )

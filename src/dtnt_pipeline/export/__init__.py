@@ -37,6 +37,7 @@ class ExportResult:
     num_samples: int
     num_scenarios: int
     warnings: list[str]
+    checks: list[str] = field(default_factory=list)  # every check passed, in order (the summary line)
 
 
 def format_spec(fmt: str) -> FormatSpec:
@@ -54,19 +55,25 @@ def export(config: ExportConfig) -> ExportResult:
     from dtnt_pipeline.export import argoverse1, argoverse2, waymo
 
     spec = format_spec(config.format)
+    header_warnings = []
     if config.format == "waymo":
         waymo.header_message(config.waymo_header)  # refuse a missing account / method before the work
+        header_warnings = waymo.header_warnings(config.waymo_header)
     submission = load_submission(config.vectors_dir, config.predictions_path, spec, config.split)
     config.out.parent.mkdir(parents=True, exist_ok=True)
     if config.format == "argoverse2":
         argoverse2.write_argoverse2(submission, config.out)
+        written = ["av2 ChallengeSubmission columns"]
     elif config.format == "waymo":
         waymo.write_waymo(submission, config.out, config.waymo_header, config.scenarios_per_shard)
+        written = ["account and method name set", "int32 object ids", "16 points at 2 Hz"]
     else:
         argoverse1.write_argoverse1(submission, config.out)
+        written = ["integer sequence ids"]
     return ExportResult(
         out=config.out,
         num_samples=len(submission.scenario_ids),
         num_scenarios=len(set(submission.scenario_ids)),
-        warnings=submission.warnings,
+        warnings=submission.warnings + header_warnings,
+        checks=submission.checks + written,
     )

@@ -14,6 +14,7 @@ with a `StageError` naming the first offenders, an export the leaderboard would 
 - probabilities that are negative, non-finite or all zero. Probabilities that do not sum to 1 (tolerance
   1e-6) are normalised, and a warning says how many rows were.
 
+`Submission.checks` names every check passed, with its value (``dtnt export`` prints them in its summary line).
 A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/_errors.jsonl``).
 Predictions made from other data than the vectors stage are refused (`io.fingerprint.check_fingerprint`; a
 file without a fingerprint gets a warning on stderr, as in `dtnt evaluate`), and so is, in one line, a
@@ -32,7 +33,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
-from dtnt_pipeline.io.fingerprint import check_fingerprint
+from dtnt_pipeline.io.fingerprint import check_fingerprint, file_fingerprint
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
@@ -69,6 +70,7 @@ class Submission:
     probabilities: np.ndarray
     present: np.ndarray
     warnings: list[str] = field(default_factory=list)
+    checks: list[str] = field(default_factory=list)  # every check passed, in the order run (the summary line)
 
 
 def _examples(values: Sequence[object] | np.ndarray, limit: int = 3) -> str:
@@ -191,11 +193,16 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
     other = sorted(set(samples["dataset"]) - {spec.dataset})
     if other:
         raise StageError(f"--data holds {', '.join(other)} samples; this format takes {spec.dataset} data only")
+    checks = [f"{spec.dataset} data"]
     # one line for a missing or non-Parquet file; refuses other data's predictions, warns (stderr) without a fingerprint
     check_fingerprint(Path(predictions_path), Path(vectors_dir))
+    fingerprinted = file_fingerprint(Path(predictions_path)) is not None
+    checks.append("predictions made from --data" if fingerprinted else "no data fingerprint (matched by sample id)")
     table = pq.read_table(predictions_path, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
     rows = _match_rows(samples, table.column(P.SAMPLE_ID).to_pylist())
+    checks.append("one prediction per target, none for another sample")
     _check_split(samples, split)
+    checks.append(f"{split} split (targets {'without' if split == 'test' else 'with'} a future)")
     try:
         trajectories = P.padded_trajectories(table.column(P.TRAJECTORIES))[rows]
     except ValueError as exc:
@@ -205,7 +212,11 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
     if not np.array_equal(counts, _list_lengths(table.column(P.PROBABILITIES))[rows]):
         raise StageError("some prediction rows have a different number of trajectories and probabilities")
     present = _check_trajectories(trajectories, counts, spec)
+    limit = f"1 <= K <= {spec.max_candidates}" if spec.max_candidates is not None else "K >= 1"
+    checks += ["as many probabilities as trajectories", limit, f"{spec.num_future_steps} steps", "finite points"]
     probs, renormalised = normalise_probabilities(probs, present)
+    normalised = f" ({renormalised} rows normalised)" if renormalised else ""
+    checks.append(f"probabilities finite, >= 0, not all 0{normalised}")
     warnings = _skipped_inputs(Path(vectors_dir))
     if renormalised:
         warnings.append(f"{renormalised} prediction row(s) had probabilities not summing to 1; normalised them")
@@ -217,4 +228,5 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
         probabilities=probs,
         present=present,
         warnings=warnings,
+        checks=checks,
     )

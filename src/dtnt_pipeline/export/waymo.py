@@ -99,6 +99,18 @@ def header_message(header: WaymoHeader) -> Any:
     return message
 
 
+def header_warnings(header: WaymoHeader) -> list[str]:
+    """Warnings for the header fields the challenge's submission form asks for but the file leaves empty."""
+    missing = [option for option, value in (("--author", header.authors), ("--affiliation", header.affiliation))
+               if not value]  # fmt: skip
+    if not missing:
+        return []
+    fields = " and ".join("authors" if o == "--author" else "affiliation" for o in missing)
+    return [f"the Waymo submission's {fields} {'is' if len(missing) == 1 else 'are'} empty: the challenge's "
+            f"submission form needs them; set {' and '.join(missing)}" + (" (repeat --author for each)"
+            if "--author" in missing else "")]  # fmt: skip
+
+
 def submission_shards(submission: Submission, header: WaymoHeader, scenarios_per_shard: int) -> Iterator[bytes]:
     """Serialised MotionChallengeSubmission shards of at most ``scenarios_per_shard`` scenarios each, made one
     at a time (a shard's messages are freed before the next is built)."""
