@@ -39,6 +39,7 @@ def _register() -> None:
     from dtnt_pipeline.cli import pseudo_label as pseudo_label_cli
     from dtnt_pipeline.cli import train_setpred as setpred_cli
     from dtnt_pipeline.cli import train_stage1 as train
+    from dtnt_pipeline.cli.config_file import add_config_option
 
     main.add_command(synth.synth)
     main.add_command(preprocess.preprocess)
@@ -52,6 +53,8 @@ def _register() -> None:
     main.add_command(setpred_cli.train_setpred_command)
     main.add_command(predict_cli.predict)
     main.add_command(predict_cli.ablation)
+    for command in main.commands.values():
+        add_config_option(command)  # --config FILE everywhere; the stages and trainers write _config.yaml
 
 
 _register()

@@ -9,6 +9,7 @@ directory holds only `part-*.parquet` under ordinary names::
     _manifest.shard-1-of-3.json        # only with --shard-index 1 --num-shards 3: that job's own manifest
     _errors.jsonl                      # all shards' error records, in shard order
     _errors/part-00000.jsonl           # one shard's error records (written before its parquet)
+    _config.yaml                       # the command's resolved options (`dtnt <cmd> --config` replays them)
     .part-00000.parquet.<pid>-<token>.incomplete   # a file being written (atomic rename when complete)
 
 Directories written before this layout (`manifest.json`, `errors.jsonl`, `part-*.errors.jsonl` beside the
@@ -27,6 +28,7 @@ PARTIAL_MANIFEST_PATTERN = "_manifest.shard-{index}-of-{count}.json"
 PARTIAL_MANIFEST_GLOB = "_manifest.shard-*-of-*.json"
 PARTIAL_MANIFEST_RE = re.compile(r"^_manifest\.shard-(?P<index>\d+)-of-(?P<count>\d+)\.json$")
 ERRORS_FILE = "_errors.jsonl"
+CONFIG_FILE = "_config.yaml"  # the options a run was given, resolved (cli/config_file.py): replay with --config
 ERRORS_DIR = "_errors"
 TEMP_PREFIX = "."
 INCOMPLETE_SUFFIX = ".incomplete"
