@@ -85,9 +85,11 @@ class Prediction:
 class Model:
     """A loaded model.pt for inference: stage 1, the set predictor when the file has one, a goal selector."""
 
-    def __init__(self, predictor: Predictor, checkpoint: Path) -> None:
+    def __init__(self, predictor: Predictor, checkpoint: Path, precision: str = "fp32") -> None:
         self.predictor = predictor
         self.checkpoint = checkpoint  # the model.pt it was loaded from
+        self.precision = precision  # fp32, bf16 or fp16: the forward passes (model/precision.py)
+        predictor.precision = parse_precision(precision)
 
     @property
     def k(self) -> int:
@@ -142,16 +144,15 @@ class Model:
         """Write predictions.parquet exactly as `dtnt predict` does (checked, fingerprinted, atomic); returns its
         counts and timings."""
         config = PredictConfig(selector=selector or self.selector(), batch_size=batch_size,
-                               device=str(self.predictor.device), min_prob=self.predictor.min_prob)  # fmt: skip
+                               device=str(self.predictor.device), min_prob=self.predictor.min_prob,
+                               precision=self.precision)  # fmt: skip
         return predict(Path(data_dir), self.checkpoint, Path(out), config)
 
     @classmethod
     def load(cls, checkpoint: Path | str, device: str = "auto", precision: str = "fp32") -> Model:
         """A set-predictor model.pt (train-setpred) or a stage-1 model.pt (train-stage1); StageError when the file
         is neither. device: auto, cpu, cuda or cuda:N; precision: fp32, bf16 or fp16 (the forward passes)."""
-        predictor = Predictor.load(Path(checkpoint), resolve_device(device))
-        predictor.precision = parse_precision(precision)
-        return cls(predictor, Path(checkpoint))
+        return cls(Predictor.load(Path(checkpoint), resolve_device(device)), Path(checkpoint), precision)
 
 
 def load_model(checkpoint: Path | str, device: str = "auto", precision: str = "fp32") -> Model:

@@ -19,6 +19,7 @@ from dtnt_pipeline.evaluation.ablation import (
     ONLINE_EVALS,
     AblationConfig,
     ablation_selectors,
+    dac_line,
     markdown,
     online_selector,
     summary_rows,
@@ -122,6 +123,13 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
         "optimisation (MR objective, online budget: 6,000 evaluations)",
         "optimize(mr=1, 6000 evals)",
     )
+
+
+def test_the_dac_note_follows_the_evaluate_report(sweep: list[dict]) -> None:
+    note = sweep[0]["DAC_note"]  # the real Argoverse 1 sample ships no driveable-area raster
+    assert note.startswith("not available: no driveable-area raster in MAP_DIR")
+    assert dac_line({"DAC_note": note}) == f"\nDAC: {note}.\n"
+    assert dac_line({"DAC_note": "/maps"}) == "" and dac_line({}) == ""  # rasters found / not Argoverse 1
 
 
 def test_expected_columns_come_from_the_k6_expectations(sweep: list[dict]) -> None:

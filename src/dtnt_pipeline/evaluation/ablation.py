@@ -164,6 +164,12 @@ def markdown(rows: list[dict[str, Any]], title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def dac_line(payload: dict[str, Any]) -> str:
+    """The line under the table saying why the DAC column is empty (Argoverse 1 without rasters), else ''."""
+    note = str(payload.get("DAC_note", ""))
+    return f"\nDAC: {note}.\n" if note.startswith("not available") else ""
+
+
 def run_ablation(
     data_dir: Path, checkpoint: Path, out_dir: Path, config: AblationConfig, truth: Path | None = None
 ) -> dict[str, Any]:
@@ -194,6 +200,5 @@ def run_ablation(
     write_json_atomic(out_dir / "ablation.json", payload)
     with open_atomic(out_dir / "ablation.md", "w") as handle:
         handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.optimizer.k})"))
-        if str(payload.get("DAC_note", "")).startswith("not available"):
-            handle.write(f"\nDAC: {payload['DAC_note']}.\n")
+        handle.write(dac_line(payload))
     return payload
