@@ -6,10 +6,11 @@ Python names (``spacing_m``, ``inputs``); a repeated option takes a list. The fi
 command's defaults: options given on the command line override them. An unknown key is an error naming it.
 
 After a successful run, each stage and trainer writes the options it ran with, resolved (paths absolute), to
-``_config.yaml`` (`CONFIG_TARGETS`: ``WORK/<stage>/_config.yaml``, ``RUN/_config.yaml``, ``OUT/_config.yaml``,
-``<predictions stem>_config.yaml`` beside predict's output), so that ``dtnt <cmd> --config THAT_FILE`` replays
-the run (same manifest config hash). Left out of the written file, because they say how one invocation ran,
-not what it computed: `NOT_REPLAYED` (``overwrite``, ``resume``, ``shard-index``, ``num-shards``).
+``_config.yaml`` (`CONFIG_TARGETS`: ``WORK/<stage>/_config.yaml``, ``RUN/_config.yaml``, ablation's
+``OUT/_config.yaml``, ``<predictions stem>_config.yaml`` beside predict's output; not synth, whose output is
+byte-identical for a seed and records its settings in ``synth.json``), so that ``dtnt <cmd> --config FILE``
+replays the run (same manifest config hash). Left out of the written file, because they say how one
+invocation ran, not what it computed: `NOT_REPLAYED` (``overwrite``, ``resume``, ``shard-index``, ``num-shards``).
 
 The written file is YAML in its JSON-compatible form (``key: <JSON value>`` per line), so reading it needs
 no YAML library; any other YAML file is read with PyYAML when it is installed.
@@ -40,7 +41,6 @@ def _beside(path: Path) -> Path:
 
 # command -> where its resolved options go, from its parsed parameters
 CONFIG_TARGETS: dict[str, Callable[[dict[str, Any]], Path]] = {
-    "synth": lambda p: Path(p["out_dir"]) / CONFIG_FILE,
     "preprocess": lambda p: WorkDir(p["data_dir"]).vectors / CONFIG_FILE,
     "sample-goals": lambda p: WorkDir(p["data_dir"]).goals / CONFIG_FILE,
     "pseudo-label": lambda p: WorkDir(p["data_dir"]).pseudo_labels / CONFIG_FILE,
