@@ -122,16 +122,23 @@ def test_dac_on_generated_rasters_equals_the_reference(work: Path, predictions: 
     assert report["k6"]["DAC"] == pytest.approx(2 / 3)  # candidate 1's cells were cleared
 
 
-def test_cli_prints_the_columns_and_the_missing_raster_note(work: Path, predictions: Path, tmp_path: Path) -> None:
+def _printed(text: str) -> dict:
+    """The JSON report in the CLI's output (the runner mixes in stderr: the missing-fingerprint warning)."""
+    return json.JSONDecoder().raw_decode(text[text.index("{") :])[0]
+
+
+def test_cli_prints_the_columns_and_why_dac_is_missing(work: Path, predictions: Path, tmp_path: Path) -> None:
     out = tmp_path / "m.json"
     code, text = invoke(["evaluate", "--data", str(work), "--predictions", str(predictions), "--out", str(out)])
     assert code == 0, text
-    assert "note: DAC not available: no driveable-area raster in MAP_DIR" in text
-    assert json.loads(out.read_text())["k6"]["p-MR"] == pytest.approx(0.5)
+    printed = _printed(text)  # the printed report says why DAC is null
+    assert printed["DAC_note"].startswith("not available: no driveable-area raster in MAP_DIR")
+    assert printed == json.loads(out.read_text()) and printed["k6"]["p-MR"] == pytest.approx(0.5)
     _write_rasters(tmp_path, predictions)
     code, text = invoke(["evaluate", "--data", str(work), "--predictions", str(predictions), "--map-dir",
                          str(tmp_path), "--out", str(out)])  # fmt: skip
-    assert code == 0 and "note: DAC" not in text, text
+    assert code == 0, text
+    assert _printed(text)["DAC_note"] == str(tmp_path)
     assert json.loads(out.read_text())["k6"]["DAC"] == pytest.approx(2 / 3)
 
 

@@ -91,9 +91,7 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
         if out is not None:
             out.parent.mkdir(parents=True, exist_ok=True)
             write_json_atomic(out, report)
-    click.echo(json.dumps(report, indent=2, sort_keys=True))
-    if str(report.get("DAC_note", "")).startswith("not available"):
-        click.echo(f"note: DAC {report['DAC_note']}", err=True)
+    click.echo(json.dumps(report, indent=2, sort_keys=True))  # Argoverse 1 without rasters: "DAC_note" says why
     if plots_dir is not None:
         from dtnt_pipeline.viz.report import write_report_plots
 
