@@ -59,8 +59,9 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
 
 def online_selector(config: AblationConfig) -> Selector:
     """The MR-objective optimiser at an online budget: ONLINE_EVALS evaluations, no time limit (deterministic)."""
-    budget = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
-    return Selector("optimize", **{**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS})
+    budget: dict[str, Any] = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
+    budget.update(mr_weight=1.0, time_ms=None, max_evals=ONLINE_EVALS)
+    return Selector("optimize", **budget)
 
 
 def _file_name(selector: Selector, online: bool = False) -> str:
@@ -145,18 +146,29 @@ def _fmt(value: Any, percent: bool = False) -> str:
 
 
 def markdown(rows: list[dict[str, Any]], title: str) -> str:
-    """The Markdown table of `summary_rows` (expected columns only when the rows carry them)."""
+    """The Markdown table of `summary_rows` (expected and Argoverse 1 columns only when the rows carry them)."""
     truth = any("expected_MR" in r for r in rows)
+    av1 = any("p-minFDE" in r for r in rows)
     head = ["goal selection", "selector", "minADE", "minFDE", "MR", "MR (all samples)"]
     head += ["E[MR]", "E[minFDE]"] if truth else []
+    head += ["p-minADE", "p-minFDE", "p-MR", "DAC"] if av1 else []
     lines = [f"## {title}", "", "| " + " | ".join([*head, "ms/sample"]) + " |", "|" + "---|" * (len(head) + 1)]
     for r in rows:
         cells = [r["method"], r["selector"], _fmt(r["minADE"]), _fmt(r["minFDE"]), _fmt(r["MR"], True)]
         cells.append(_fmt(r.get("MR_all_samples"), True))
         if truth:
             cells += [_fmt(r.get("expected_MR"), True), _fmt(r.get("expected_minFDE"))]
+        if av1:
+            cells += [_fmt(r.get("p-minADE")), _fmt(r.get("p-minFDE")), _fmt(r.get("p-MR"), True)]
+            cells.append(_fmt(r.get("DAC"), True))
         lines.append("| " + " | ".join([*cells, f"{r['ms_per_sample']:.1f}"]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def dac_line(payload: dict[str, Any]) -> str:
+    """The line under the table saying why the DAC column is empty (Argoverse 1 without rasters), else ''."""
+    note = str(payload.get("DAC_note", ""))
+    return f"\nDAC: {note}.\n" if note.startswith("not available") else ""
 
 
 def run_ablation(
@@ -184,7 +196,10 @@ def run_ablation(
         "config": config_dict(config), "rows": rows,
         "sweep": [{**r, "selector": _label(r)} for r in sweep],
     }  # fmt: skip
+    if sweep and "DAC_note" in sweep[0]:
+        payload["DAC_note"] = sweep[0]["DAC_note"]
     write_json_atomic(out_dir / "ablation.json", payload)
     with open_atomic(out_dir / "ablation.md", "w") as handle:
         handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.optimizer.k})"))
+        handle.write(dac_line(payload))
     return payload
