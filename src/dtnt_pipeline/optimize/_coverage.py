@@ -101,13 +101,39 @@ def greedy_fill(
     w: np.ndarray,
     cnt: np.ndarray,
     gain: np.ndarray,
-) -> int:
-    """Fill slots nsel..k-1 of `sel` greedily (largest gain first). Returns evaluations (C per slot)."""
+    max_evals: int,
+) -> tuple[int, int]:
+    """Fill slots nsel..k-1 of `sel` greedily (largest gain first), C evaluations per slot, while they stay
+    within max_evals. Returns (evaluations, slots filled: the slots after them are left as they were)."""
+    filled = nsel
     for s in range(nsel, sel.shape[0]):
+        if (s - nsel + 1) * gain.shape[0] > max_evals:
+            break
         j = _argmax_free(gain, cnt, sel, s)
         sel[s] = j
         add(j, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain)
-    return (sel.shape[0] - nsel) * gain.shape[0]
+        filled = s + 1
+    return (filled - nsel) * gain.shape[0], filled
+
+
+def fill_free(
+    sel: np.ndarray,
+    nsel: int,
+    order: np.ndarray,
+    cp_ptr: np.ndarray,
+    cp_idx: np.ndarray,
+    pc_ptr: np.ndarray,
+    pc_idx: np.ndarray,
+    w: np.ndarray,
+    cnt: np.ndarray,
+    gain: np.ndarray,
+) -> None:
+    """Fill slots nsel..k-1 without evaluating: the candidates of `order` (heaviest alone first) not taken."""
+    taken = set(int(j) for j in sel[:nsel])
+    rest = (int(j) for j in order if int(j) not in taken)
+    for s in range(nsel, sel.shape[0]):
+        sel[s] = next(rest)
+        add(int(sel[s]), cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -185,10 +211,14 @@ def local_search(
     gain: np.ndarray,
     extra: np.ndarray,
     touched: np.ndarray,
+    max_evals: int,
 ) -> int:
-    """Best-improvement swaps until none improves. Returns evaluations (k * C per pass)."""
+    """Best-improvement swaps until none improves or the next pass would go past max_evals. Returns
+    evaluations (k * C per pass)."""
     evals = 0
     for _ in range(MAX_PASSES):
+        if evals + sel.shape[0] * gain.shape[0] > max_evals:
+            return evals
         evals += sel.shape[0] * gain.shape[0]
         s, j, _ = best_swap(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched)
         if s < 0:
@@ -295,18 +325,20 @@ def iterated_local_search(
 
     A kicked solution is kept when it covers at least as much as the current one (plateaus are crossed);
     every local optimum reached is offered to the elites (see `offer`; empty slots have value -1).
-    Stops early past `max_evals`. Returns the evaluations.
+    Never spends more than `max_evals` (a kick is one, its local search what is left; no kick without room for
+    one pass after it). Returns the evaluations.
     """
     extra = np.zeros(gain.shape[0], dtype=np.int64)
     touched = np.empty(gain.shape[0], dtype=np.int64)
     cur_val = covered_weight(cnt, w)
     evals = 0
     for _ in range(n_iters):
-        if evals >= max_evals:
-            break
+        if evals + 1 + sel.shape[0] * gain.shape[0] > max_evals:
+            break  # a kick is worth its evaluation only with a local-search pass after it
         old_sel, old_cnt, old_gain = sel.copy(), cnt.copy(), gain.copy()
         _kick(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, state)
-        evals += 1 + local_search(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched)
+        evals += 1
+        evals += local_search(sel, cp_ptr, cp_idx, pc_ptr, pc_idx, w, cnt, gain, extra, touched, max_evals - evals)
         val = covered_weight(cnt, w)
         offer(elite_sel, elite_val, sel, val)
         if val >= cur_val:

@@ -89,14 +89,18 @@ def lloyd(
     dist: np.ndarray,
     max_iters: int,
     rel_tol: float,
+    max_evals: int,
 ) -> tuple[float, int]:
-    """Lloyd-Weiszfeld from pos (k, 2) until the relative gain drops below rel_tol.
+    """Lloyd-Weiszfeld from pos (k, 2) until the relative gain drops below rel_tol or the next step (up to
+    two assignments) would go past max_evals (>= 1).
 
     Leaves lab/dist matching the returned pos. Returns (E[minFDE] metres, evaluations = assignments).
     """
     cost = assign(pos, points, w, lab, dist)
     evals = 1
     for _ in range(max_iters):
+        if evals + 2 > max_evals:
+            break
         old = pos.copy()
         weiszfeld_step(pos, points, w, lab)
         new = assign(pos, points, w, lab, dist)
@@ -188,19 +192,23 @@ def median_ils(
 ) -> tuple[float, int]:
     """`n_iters` relocations + Lloyd from pos (a Lloyd fixed point), keeping improvements, in place.
 
-    Returns (E[minFDE] metres of pos, evaluations).
+    Never spends more than max_evals (none at all below 1: pos is left as it is). Returns (E[minFDE] metres of
+    pos, or inf when not evaluated, evaluations).
     """
+    if max_evals < 1:
+        return np.inf, 0
     m = points.shape[0]
     lab = np.empty(m, dtype=np.int64)
     dist = np.empty(m)
-    cost, evals = lloyd(pos, points, w, lab, dist, max_iters, rel_tol)
+    cost, evals = lloyd(pos, points, w, lab, dist, max_iters, rel_tol, max_evals)
     for _ in range(n_iters):
-        if evals >= max_evals:
+        if evals + 2 > max_evals:
             break
         trial = pos.copy()
         _relocate(trial, points, w, lab, dist, state)
-        c, e = lloyd(trial, points, w, lab, dist, max_iters, rel_tol)
-        evals += e + 1
+        evals += 1
+        c, e = lloyd(trial, points, w, lab, dist, max_iters, rel_tol, max_evals - evals)
+        evals += e
         if c < cost:
             cost = c
             copy_2d(pos, trial)

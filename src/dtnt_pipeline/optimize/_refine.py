@@ -120,11 +120,12 @@ def refine_pass(
     offsets: np.ndarray,
     max_evals: int,
 ) -> tuple[int, bool]:
-    """One refine_goal over every goal (stops past max_evals). Returns (evaluations, whether one moved)."""
+    """One refine_goal over every goal while its O + 1 evaluations stay within max_evals. Returns
+    (evaluations, whether one moved)."""
     evals = 0
     moved = False
     for s in range(pos.shape[0]):
-        if evals >= max_evals:
+        if evals + offsets.shape[0] + 1 > max_evals:
             break
         gain, e = refine_goal(pos, s, points, w, t2, mr, offsets)
         evals += e

@@ -87,9 +87,9 @@ def soft_cost(
 
 def anneal_stage(
     pos: np.ndarray, points: np.ndarray, w: np.ndarray, *, r: float, tau: float, mr: float, max_iters: int,
-    step_m: float,
+    step_m: float, max_evals: int,
 ) -> int:  # fmt: skip
-    """`descend` at one tau (pos (k, 2) metres, in place). Returns evaluations.
+    """`descend` at one tau (pos (k, 2) metres, in place), at most max_evals evaluations. Returns evaluations.
 
     For the pure miss rate (mr = 1) only points within the soft band (sqrt(r^2 + 2 r tau)) plus 1 m of
     some goal take part: the others cannot change within a stage (goals move much less than 1 m).
@@ -98,7 +98,7 @@ def anneal_stage(
         reach2 = (np.sqrt(r * r + 2.0 * r * tau) + 1.0) ** 2
         near = ((points[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2).min(axis=1) <= reach2
         points, w = np.ascontiguousarray(points[near]), np.ascontiguousarray(w[near])
-    return int(descend(pos, points, w, r, tau, mr, max_iters, step_m))
+    return int(descend(pos, points, w, r, tau, mr, max_iters, step_m, max_evals))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -111,12 +111,16 @@ def descend(
     mr: float,
     max_iters: int,
     step_m: float,
+    max_evals: int,
 ) -> int:
     """Normalised gradient descent with backtracking on the soft miss rate, pos (k, 2) in place.
 
     Each step moves the goal with the largest gradient by `step` metres (others in proportion); the step
-    grows x1.5 after a success and halves after a failure; stops below 1 mm. Returns evaluations.
+    grows x1.5 after a success and halves after a failure; stops below 1 mm or at max_evals evaluations.
+    Returns evaluations.
     """
+    if max_evals < 1:
+        return 0
     grad = np.empty_like(pos)
     trial = np.empty_like(pos)
     trial_grad = np.empty_like(pos)
@@ -124,6 +128,8 @@ def descend(
     evals = 1
     step = step_m
     for _ in range(max_iters):
+        if evals + 1 > max_evals:
+            break
         gmax = 0.0
         for g in range(pos.shape[0]):
             gmax = max(gmax, math.sqrt(grad[g, 0] ** 2 + grad[g, 1] ** 2))

@@ -22,8 +22,9 @@ from dtnt_pipeline.optimize.seeded import seeded_goals
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 
 METHODS = ("default", "hill-climb")
-# refine_goal_set's default grid-refinement budget: about 2 ms on one core (docs/benchmarks.md, issue 16 3d)
-REFINE_EVALS = 6000
+# refine_goal_set's default budget, a true cap on the swaps and the grid refinement together (issue 25): the
+# earlier nominal 6,000 bounded only the grid refinement and ran 10,000-21,900 counted evaluations
+REFINE_EVALS = 20_000
 
 
 def _every_point(points: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
@@ -65,7 +66,9 @@ def optimize_goal_set(
     split into subdivide x subdivide sub-goals, and expectations are over the kept mass renormalised
     (see `objective`). A miss is a minimum distance > miss_threshold_m.
     Budget: time_ms wall-clock milliseconds for this call (preparation included) and/or max_evals goal-set
-    evaluations; with max_evals and time_ms=None the result depends only on the inputs and seed.
+    evaluations, a true cap (result.evaluations <= max_evals; the final report of the returned set's
+    expectations is not a search evaluation); with max_evals and time_ms=None the result depends only on the
+    inputs and seed.
     method: "default" (see `default`) or "hill-climb" (the paper's Algorithm 1 with `restarts` restarts
     sharing the budget, see `hill_climb`). Returns a GoalSetResult with goals (k, 2) metres.
     ValueError on invalid input.
@@ -106,8 +109,8 @@ def refine_goal_set(
     optimiser's local moves (optimize/seeded.py), never worse than start snapped to the heatmap's cells.
 
     The objective, heatmap preparation and threshold are those of `settings` (its k, time_ms, max_evals, seed
-    and method are not used: k is start's and the budget is max_evals grid evaluations, so the result depends
-    only on the inputs). ValueError on invalid input.
+    and method are not used: k is start's and the budget is max_evals evaluations, a cap on the swaps and the
+    grid refinement together, so the result depends only on the inputs). ValueError on invalid input.
     """
     pos = np.asarray(start, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 1 or not np.all(np.isfinite(pos)):

@@ -1,4 +1,8 @@
-"""Evaluation and wall-clock budgets shared by the optimisers."""
+"""Evaluation and wall-clock budgets shared by the optimisers.
+
+max_evals is a true cap: every search step asks how many evaluations are left (`evals_left`, `take`) before
+it evaluates, so `used` never exceeds it (sub-budgets from `share` never exceed what is left either).
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ class Budget:
     """A budget of goal-set evaluations and/or wall-clock milliseconds, whichever runs out first.
 
     With `max_evals` only, every decision depends on counts, never on the clock (reproducible anywhere).
+    `spend` refuses (ValueError) to go past max_evals: a search that would is a bug, not a rounding.
     """
 
     def __init__(self, time_ms: float | None, max_evals: int | None, start: float | None = None) -> None:
@@ -21,14 +26,27 @@ class Budget:
             raise ValueError(f"time_ms must be a positive number, got {time_ms!r}")
         if max_evals is not None and (int(max_evals) != max_evals or max_evals < 1):
             raise ValueError(f"max_evals must be a positive integer, got {max_evals!r}")
+        self._set(time_ms, max_evals, start)
+
+    def _set(self, time_ms: float | None, max_evals: int | None, start: float | None) -> None:
         self.start = time.perf_counter() if start is None else start
         self.deadline = None if time_ms is None else self.start + time_ms / 1000.0
         self.max_evals = None if max_evals is None else int(max_evals)
         self.used = 0
 
     def spend(self, evals: int) -> None:
-        """Count `evals` goal-set evaluations."""
+        """Count `evals` goal-set evaluations (ValueError past max_evals)."""
         self.used += int(evals)
+        if self.max_evals is not None and self.used > self.max_evals:
+            raise ValueError(f"{self.used} evaluations spent on a budget of {self.max_evals}")
+
+    def take(self, evals: int = 1) -> bool:
+        """Spend `evals` evaluations if they are left (True), else spend nothing (False)."""
+        left = self.evals_left()
+        if left is not None and left < evals:
+            return False
+        self.spend(evals)
+        return True
 
     def evals_left(self) -> int | None:
         """Evaluations left (None when unlimited)."""
@@ -57,13 +75,16 @@ class Budget:
             n = min(n, left)
         return max(1, min(n, cap))
 
-    def share(self, fraction: float) -> Budget:
-        """A sub-budget with `fraction` of what is left (evaluations and seconds); spend it back after."""
+    def share(self, fraction: float, at_least: int = 0) -> Budget:
+        """A sub-budget with `fraction` of what is left (evaluations: at least `at_least`, at most what is left,
+        possibly 0; and seconds); spend its `used` back after."""
         evals = self.evals_left()
         secs = self.seconds_left()
-        sub_evals = None if evals is None else max(1, int(evals * fraction))
+        sub_evals = None if evals is None else min(evals, max(int(evals * fraction), int(at_least)))
         sub_ms = None if secs is None else max(1e-6, secs * fraction * 1000.0)
-        return Budget(sub_ms, sub_evals)
+        sub = Budget.__new__(Budget)
+        sub._set(sub_ms, sub_evals, None)
+        return sub
 
     def elapsed_ms(self) -> float:
         """Milliseconds since the start."""

@@ -22,6 +22,7 @@ search, then soft annealing of the mixed objective + compass search while time i
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -109,16 +110,21 @@ def coverage_elites(
     """Distinct good selections of k candidates for the hit rate, best first: (E, k) int64, values (E,)
     (fixed-point hit rates, see `_coverage.quantise`).
 
-    Greedy start, swap local search (always run in full), then iterated local search while the budget
-    lasts; every local optimum is offered to the elite pool. Needs k < C. Unused rows have value -1.
+    Greedy start (the slots the budget cannot pay for: the heaviest candidates left, unevaluated), swap local
+    search, then iterated local search, all within the budget; every local optimum is offered to the elite
+    pool. Needs k < C. Unused rows have value -1.
     """
     wq = cov.quantise(weights)
     sel = np.full(k, -1, dtype=np.int64)
     cnt, gain = start_counts(lists, wq, sel)
     c = lists.cands.shape[0]
-    budget.spend(cov.greedy_fill(sel, 0, *lists.args(), wq, cnt, gain))
+    order = np.argsort(-gain, kind="stable")
+    evals, filled = cov.greedy_fill(sel, 0, *lists.args(), wq, cnt, gain, _left(budget))
+    budget.spend(evals)
+    if filled < k:
+        cov.fill_free(sel, filled, order, *lists.args(), wq, cnt, gain)
     extra, touched = np.zeros(c, dtype=np.int64), np.empty(c, dtype=np.int64)
-    budget.spend(cov.local_search(sel, *lists.args(), wq, cnt, gain, extra, touched))
+    budget.spend(cov.local_search(sel, *lists.args(), wq, cnt, gain, extra, touched, _left(budget)))
     elite_sel, elite_val = np.zeros((n_elites, k), dtype=np.int64), np.full(n_elites, -1, dtype=np.int64)
     cov.offer(elite_sel, elite_val, sel, cov.covered_weight(cnt, wq))
     state = _rng.new_state(rng)
@@ -126,9 +132,12 @@ def coverage_elites(
     while not budget.exhausted():
         n = budget.chunk(per_iter, cap=64)
         t0 = time.perf_counter()
-        budget.spend(cov.iterated_local_search(
+        spent = cov.iterated_local_search(
             sel, elite_sel, elite_val, *lists.args(), wq, cnt, gain, state, n, _left(budget)
-        ))  # fmt: skip
+        )  # fmt: skip
+        budget.spend(spent)
+        if spent == 0:
+            break  # what is left cannot pay for a kick and a local-search pass
         per_iter = max((time.perf_counter() - t0) / n, 1e-9)
     order = np.argsort(-elite_val, kind="stable")
     keep = order[elite_val[order] >= 0]
@@ -137,24 +146,29 @@ def coverage_elites(
 
 def refine_goals(
     pos: np.ndarray, points: np.ndarray, weights: np.ndarray, offsets: tuple[np.ndarray, ...], *,
-    t2: float, mr: float, budget: Budget,
+    t2: float, mr: float, budget: Budget, reserve: int = 0,
 ) -> None:  # fmt: skip
-    """Exact one-goal-at-a-time pattern search over each offset set (O, 2) in turn, pos (k, 2) in place."""
+    """Exact one-goal-at-a-time pattern search over each offset set (O, 2) in turn, pos (k, 2) in place,
+    leaving `reserve` evaluations of the budget unspent."""
     for off in offsets:
         moved = True
         while moved and not budget.exhausted():
-            evals, moved = refine_pass(pos, points, weights, t2, mr, off, _left(budget))
+            evals, moved = refine_pass(pos, points, weights, t2, mr, off, max(0, _left(budget) - reserve))
             budget.spend(evals)
 
 
 def median_search(
     points: np.ndarray, weights: np.ndarray, *, k: int, budget: Budget, rng: np.random.Generator
 ) -> np.ndarray:
-    """minFDE optimum: k-median++ seeding, Lloyd-Weiszfeld, iterated relocation. Returns (k, 2) metres."""
+    """minFDE optimum: k-median++ seeding (k evaluations; the k heaviest points when the budget has fewer),
+    Lloyd-Weiszfeld, iterated relocation, within the budget. Returns (k, 2) metres."""
     state = _rng.new_state(rng)
     pos = np.empty((k, 2))
-    budget.spend(med.seed_plus_plus(pos, points, weights, state))
-    _, evals = med.median_ils(pos, points, weights, state, 0, _LLOYD_ITERS, _LLOYD_TOL, _NO_LIMIT)
+    if budget.take(k):
+        med.seed_plus_plus(pos, points, weights, state)
+    else:
+        pos[:] = points[np.argsort(-weights, kind="stable")[:k]]
+    _, evals = med.median_ils(pos, points, weights, state, 0, _LLOYD_ITERS, _LLOYD_TOL, _left(budget))
     budget.spend(evals)
     per_iter = 1.0  # the first chunk is one iteration, timed
     while not budget.exhausted():
@@ -170,19 +184,23 @@ def _refined_elites(
     lists: CoverageLists, points: np.ndarray, weights: np.ndarray, elites: np.ndarray, *, t2: float,
     budget: Budget,
 ) -> list[tuple[float, np.ndarray]]:  # fmt: skip
-    """Each elite (best first, while the budget lasts, the first always) refined on the first grid:
-    a list of (exact cost, goals (k, 2)) sorted by cost."""
+    """Each elite (best first, while the budget lasts, the first always, refined or not) refined on the first
+    grid: a list of (exact cost, inf where the budget left none to evaluate it, goals (k, 2)) sorted by cost."""
     out = []
     for e in range(elites.shape[0]):
         if e > 0 and budget.exhausted():
             break
         pos = lists.cands[elites[e]].copy()
-        own = Budget(None, _NO_LIMIT) if e == 0 else budget  # the best elite is always refined
-        refine_goals(pos, points, weights, MR_GRIDS[:1], t2=t2, mr=1.0, budget=own)
-        budget.spend(1 + (own.used if e == 0 else 0))
-        out.append((set_cost(pos, points, weights, t2, 1.0), pos))
+        refine_goals(pos, points, weights, MR_GRIDS[:1], t2=t2, mr=1.0, budget=budget, reserve=1)
+        out.append((_exact_cost(pos, points, weights, t2, 1.0, budget), pos))
     out.sort(key=lambda item: item[0])
     return out
+
+
+def _exact_cost(pos: np.ndarray, points: np.ndarray, weights: np.ndarray, t2: float, mr: float,
+                budget: Budget) -> float:  # fmt: skip
+    """The exact cost of pos (k, 2), one evaluation; inf (not evaluated) when the budget has none left."""
+    return set_cost(pos, points, weights, t2, mr) if budget.take(1) else math.inf
 
 
 def _anneal_refine(
@@ -196,11 +214,11 @@ def _anneal_refine(
         if budget.exhausted():
             break
         budget.spend(anneal_stage(
-            trial, points, weights, r=r, tau=tau, mr=mr, max_iters=SOFT_ITERS, step_m=SOFT_STEP_M
+            trial, points, weights, r=r, tau=tau, mr=mr, max_iters=SOFT_ITERS, step_m=SOFT_STEP_M,
+            max_evals=max(0, _left(budget) - 1),
         ))  # fmt: skip
-    refine_goals(trial, points, weights, offsets, t2=t2, mr=mr, budget=budget)
-    budget.spend(1)
-    return set_cost(trial, points, weights, t2, mr), trial
+    refine_goals(trial, points, weights, offsets, t2=t2, mr=mr, budget=budget, reserve=1)
+    return _exact_cost(trial, points, weights, t2, mr, budget), trial
 
 
 def _miss_goals(
@@ -210,7 +228,8 @@ def _miss_goals(
     """Miss-rate goals (k, 2) metres: coverage elites, grid refinement, soft annealing of the best."""
     cands = points if cells is None or cells.shape[0] <= k else cells
     lists = CoverageLists.build(cands, points, float(np.sqrt(t2)))
-    discrete = budget.share(MR_DISCRETE_SHARE)
+    # at least a greedy start and one swap pass when the budget has them (small evaluation budgets)
+    discrete = budget.share(MR_DISCRETE_SHARE, at_least=2 * k * lists.cands.shape[0])
     elites, _ = coverage_elites(lists, weights, k=k, budget=discrete, rng=rng, n_elites=N_ELITES)
     budget.spend(discrete.used)
     polish = budget.share(MR_REFINE_SHARE)
@@ -247,15 +266,15 @@ def _mixed_goals(
     with_miss = mr >= MIXED_MISS_START
     fde_part = budget.share(0.4 if with_miss else 0.6)
     pos = median_search(points, weights, k=k, budget=fde_part, rng=rng)
-    budget.spend(fde_part.used + 1)
+    budget.spend(fde_part.used)
     if with_miss:
         miss_part = budget.share(0.6)
         a = _miss_goals(points, weights, k=k, t2=t2, budget=miss_part, rng=rng, cells=cells)
-        budget.spend(miss_part.used + 2)
-        if set_cost(a, points, weights, t2, mr) < set_cost(pos, points, weights, t2, mr):
+        budget.spend(miss_part.used)
+        if budget.take(2) and set_cost(a, points, weights, t2, mr) < set_cost(pos, points, weights, t2, mr):
             pos = a
-    refine_goals(pos, points, weights, COMPASS, t2=t2, mr=mr, budget=budget)
-    best_cost, best = set_cost(pos, points, weights, t2, mr), pos
+    refine_goals(pos, points, weights, COMPASS, t2=t2, mr=mr, budget=budget, reserve=1)
+    best_cost, best = _exact_cost(pos, points, weights, t2, mr, budget), pos
     if not budget.exhausted():
         cost, goals = _anneal_refine(pos, points, weights, t2=t2, mr=mr, budget=budget, offsets=COMPASS)
         if cost < best_cost:

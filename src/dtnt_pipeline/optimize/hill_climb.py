@@ -8,7 +8,7 @@ The best set seen is kept (Algorithm 1 returns the current set, which can only b
 A restart starts from k goals drawn uniformly without replacement from the heatmap points; the budget is
 split equally between `restarts` restarts (the paper: 8 restarts of 100 ms, run in parallel; here one
 after the other on one core) and the best result is kept. Each restart evaluates at least its start, so
-a max_evals below `restarts` is exceeded.
+a max_evals below `restarts` runs max_evals restarts: the evaluation count never exceeds max_evals.
 """
 
 from __future__ import annotations
@@ -93,8 +93,9 @@ def climb(
 ) -> tuple[np.ndarray, float]:
     """One hill climb from `start` (k, 2) metres until `budget` is spent: (best (k, 2), its cost)."""
     cur = np.ascontiguousarray(start, dtype=np.float64).copy()
+    if not budget.take(1):
+        return cur, float("inf")  # no evaluation left: the start, unevaluated
     cost = set_cost(cur, points, weights, t2, mr)
-    budget.spend(1)
     costs = np.array([cost, cost])
     best = cur.copy()
     per_eval = 1e-9 * points.shape[0] * cur.shape[0]
@@ -109,11 +110,12 @@ def climb(
     return best, float(costs[1])
 
 
-def _restart_budget(budget: Budget, r: int, restarts: int) -> Budget:
-    """Restart r's equal share of what `budget` allows in total."""
+def _restart_budget(budget: Budget, r: int, restarts: int, total: int | None) -> Budget:
+    """Restart r's equal share of the `total` evaluations (those left at the start; restarts <= total) and of
+    the time `budget` allows in total."""
     evals = None
-    if budget.max_evals is not None:
-        evals = max(1, budget.max_evals // restarts + (1 if r < budget.max_evals % restarts else 0))
+    if total is not None:
+        evals = total // restarts + (1 if r < total % restarts else 0)
     time_ms = None
     if budget.deadline is not None:
         share_end = budget.start + (budget.deadline - budget.start) * (r + 1) / restarts
@@ -142,15 +144,17 @@ def hill_climb(
     if int(restarts) != restarts or restarts < 1:
         raise ValueError(f"restarts must be a positive integer, got {restarts!r}")
     best, best_cost = None, np.inf
-    for r in range(restarts):
-        sub = _restart_budget(budget, r, restarts)
+    total = budget.evals_left()
+    runs = restarts if total is None else max(1, min(restarts, total))
+    for r in range(runs):
+        sub = _restart_budget(budget, r, runs, total)
         state = _rng.new_state(rng)
         goals, cost = climb(
             _random_start(points, k, rng), points, weights, sub, state,
             t2=t2, mr=mr, move_prob=move_prob, step_m=step_m, accept_prob=accept_prob,
         )  # fmt: skip
         budget.spend(sub.used)
-        if cost < best_cost:
+        if best is None or cost < best_cost:
             best, best_cost = goals, cost
     assert best is not None
     return best, best_cost

@@ -15,7 +15,8 @@ class GoalSetResult:
     expected_miss_rate: E[min distance > miss_threshold_m], in [0, 1].
     expected_fde_m: E[min distance] in metres.
     expected_cost: mr_weight * expected_miss_rate + (1 - mr_weight) * expected_fde_m.
-    evaluations: goal sets whose expected cost was computed (fully or by an exact incremental update).
+    evaluations: goal sets whose expected cost the search computed (fully or by an exact incremental update;
+        a soft-coverage step counts one), never more than the budget's max_evals.
     elapsed_ms: wall-clock time of the optimisation, heatmap preparation included.
     method: the method that produced the set ("default", "hill-climb", "neighbourhood", "seeded").
     """

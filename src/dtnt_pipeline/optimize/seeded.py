@@ -1,12 +1,12 @@
 """Refining a given goal set (the online set predictor's) with the default optimiser's local moves, on a small
 deterministic budget: the `refined` head choice of `dtnt predict` (issue 16).
 
-Miss rate (mr_weight = 1): each start goal snapped to its nearest kept cell centre (distinct cells, in order),
-the default optimiser's best-improvement swap local search over the cells (exact incremental gains, run until
-no swap helps), then its exact grid refinement (each goal in turn to the best of its position + a 1/12 m grid
-within 0.5 m, then a 1/48 m grid within 1/12 m) while the evaluation budget lasts. Other weights: the compass
-search of the mixed objective from the start. No randomness: the result depends only on the inputs and the
-budget.
+Miss rate (mr_weight = 1): each start goal snapped to its nearest kept cell centre (distinct cells, in order), the
+default optimiser's best-improvement swap local search over the cells (exact incremental gains, run until no swap
+helps or the next pass would go past the budget), then its exact grid refinement (each goal in turn to the best of
+its position + a 1/12 m grid within 0.5 m, then a 1/48 m grid within 1/12 m) while the evaluation budget lasts.
+Other weights: the compass search of the mixed objective from the start. No randomness: the result depends only on
+the inputs and the budget.
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ def seeded_goals(
     wq = cov.quantise(weights)
     cnt, gain = start_counts(lists, wq, sel)
     extra, touched = np.zeros(cands.shape[0], dtype=np.int64), np.empty(cands.shape[0], dtype=np.int64)
-    swaps = cov.local_search(sel, *lists.args(), wq, cnt, gain, extra, touched)
+    left = budget.evals_left()
+    budget.spend(cov.local_search(sel, *lists.args(), wq, cnt, gain, extra, touched, 1 << 62 if left is None else left))
     pos = lists.cands[sel].copy()
     refine_goals(pos, points, weights, MR_GRIDS, t2=t2, mr=1.0, budget=budget)
-    budget.spend(swaps)  # the swaps always run in full; the budget bounds the grid refinement
     return pos

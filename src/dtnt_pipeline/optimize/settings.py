@@ -16,9 +16,9 @@ DEFAULT_TIME_MS = 100.0  # the paper's per-sample budget (Algorithm 1 runs 100 m
 @dataclass(frozen=True, kw_only=True)
 class OptimizerSettings:
     """k goals minimising mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] (a miss: distance >
-    miss_threshold_m metres); budget time_ms wall-clock milliseconds and/or max_evals evaluations (time_ms=None
-    with max_evals: reproducible); seed; method "default" or "hill-climb"; heatmap cells below min_prob dropped,
-    each kept cell (side cell_size_m metres) split into subdivide x subdivide sub-goals."""
+    miss_threshold_m metres); budget time_ms wall-clock milliseconds and/or max_evals evaluations (a true cap;
+    time_ms=None with max_evals: reproducible); seed; method "default" or "hill-climb"; heatmap cells below
+    min_prob dropped, each kept cell (side cell_size_m metres) split into subdivide x subdivide sub-goals."""
 
     k: int = 6
     miss_threshold_m: float = 2.0
