@@ -31,6 +31,7 @@ from dtnt_pipeline.predict.run import (
     PredictConfig,
     Predictor,
     ShardPredictions,
+    file_endpoint,
     in_shard_order,
     iter_batches,
     predict,
@@ -293,6 +294,15 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     assert len(written) == 9 and {"setpred-refined.parquet", "optimize-mr1-evals6000.parquet"} <= names
     # each carries the fingerprint of the data it was made from, as `dtnt predict` writes it (no warning)
     assert {file_fingerprint(p) for p in written} == {data_fingerprint(WorkDir(work).vectors)}
+    # both endpoints (issue 25): every selector also ending at the completion's own point, scored in two columns
+    raw = sorted((WorkDir(tmp_path / "abl").predictions / "raw_endpoint").glob("*.parquet"))
+    assert [p.name for p in raw] == [p.name for p in written]
+    assert {file_endpoint(p) for p in written} == {"goal"} and {file_endpoint(p) for p in raw} == {"raw"}
+    assert "| MR (raw endpoint) | minFDE (raw endpoint) |" in text
+    setpred_row = payload["rows"][5]
+    for suffix, files in (("", written), ("_raw_endpoint", raw)):
+        scored = evaluate(WorkDir(work).vectors, next(p for p in files if p.name == "setpred.parquet"))["k6"]
+        assert (setpred_row["MR" + suffix], setpred_row["minFDE" + suffix]) == (scored["MR"], scored["minFDE"])
 
 
 def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:

@@ -37,6 +37,9 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--head-choice", type=click.Choice(HEAD_CHOICES), default="confidence", show_default=True,
               help="setpred: the most confident head (paper), the one missing least heatmap mass, or that one "
               "refined online by the optimiser's local moves (optimize/seeded.py, ~2 ms).")  # fmt: skip
+@click.option("--endpoint", type=click.Choice(["goal", "raw"]), default="goal", show_default=True,
+              help="Each trajectory's last point: its goal (as the authors' decoder does) or the completion "
+              "head's own (recorded in the file's metadata).")  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
@@ -51,8 +54,8 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
-    max_evals: int | None, mr_weight: float, nms_threshold_m: float, head_choice: str, batch_size: int, seed: int,
-    device: str, precision: str, workers: int, executor: str, scheduler: str | None,
+    max_evals: int | None, mr_weight: float, nms_threshold_m: float, head_choice: str, endpoint: str,
+    batch_size: int, seed: int, device: str, precision: str, workers: int, executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
 
@@ -75,11 +78,12 @@ def predict(
                           head_choice=head_choice, **budget)  # fmt: skip
         pool = make_executor(executor, workers, scheduler)
         threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
-        config = PredictConfig(choice, batch_size, device, precision=precision)
+        config = PredictConfig(choice, batch_size, device, precision=precision, endpoint=endpoint)
         result = run_predict(data_dir, checkpoint, out_path, config, executor=pool, threads_per_worker=threads)
     click.echo(
         f"{out_path}: {result['rows']} predictions ({choice.label}) for {result['samples']} samples, "
-        f"{result['skipped']} without goal candidates, {result['ms_per_sample']:.1f} ms/sample"
+        f"{result['skipped']} without goal candidates, {result['ms_per_sample']:.1f} ms/sample, "
+        + ("trajectories end at their goals" if endpoint == "goal" else "raw completion endpoints")
     )
 
 

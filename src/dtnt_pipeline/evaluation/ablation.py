@@ -4,9 +4,11 @@ One stage-1 pass per batch feeds every selector: NMS at each threshold of a swee
 the minFDE objective (mr_weight 0) and with the MR objective (mr_weight 1), and the set predictor when the
 checkpoint has one (its head chosen by confidence, on the heatmap, and on the heatmap then refined), and the
 MR-objective optimiser at an online budget (ONLINE_EVALS evaluations, deterministic).
-Each selector's predictions are written to OUT/predictions/<name>.parquet and scored by
-`evaluation.evaluate.evaluate` (K = 6; with --truth also the expected MR / minFDE over the true future
-distribution). As in the paper, NMS is reported at its best threshold for each metric (minFDE and MR).
+Each selector's predictions are written to OUT/predictions/<name>.parquet (trajectories ending at their goals,
+`dtnt predict`'s default) and OUT/predictions/raw_endpoint/<name>.parquet (the completion's own last point, the
+same goals) and scored by `evaluation.evaluate.evaluate` (K = 6; with --truth also the expected MR / minFDE over
+the true future distribution); the table's last two columns are the raw endpoint's MR and minFDE. As in the
+paper, NMS is reported at its best threshold for each metric (minFDE and MR).
 OUT/ablation.json holds every row and the whole sweep; OUT/ablation.md the table.
 """
 
@@ -24,15 +26,22 @@ from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
-from dtnt_pipeline.io.fingerprint import with_fingerprint
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
-from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, prediction_table, to_world_frame
+from dtnt_pipeline.predict.run import (
+    Predictor,
+    end_at_goals,
+    iter_batches,
+    open_data,
+    prediction_table,
+    predictions_schema,
+    to_world_frame,
+)
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import resolve_device
-from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.workdir import VECTORS, WorkDir
 
-ONLINE_EVALS = 6000  # the optimiser's row at an online budget: ~2.5 ms per sample on one core, deterministic
+ONLINE_EVALS = 6000  # the optimiser's row at an online budget: a true cap (issue 25), deterministic
+RAW_DIR = "raw_endpoint"  # OUT/predictions/raw_endpoint/: the same predictions ending at the completion's point
 
 
 @dataclass(frozen=True)
@@ -48,7 +57,7 @@ class AblationConfig:
 
 def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:
     """NMS at every threshold, the optimiser with both objectives, and the set predictor if there is one."""
-    opt = config.optimizer
+    opt: OptimizerSettings = config.optimizer
     selectors = [Selector("nms", k=opt.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
     budget = {f.name: getattr(opt, f.name) for f in fields(OptimizerSettings) if f.name != "mr_weight"}
     selectors += [Selector("optimize", mr_weight=w, **budget) for w in (0.0, 1.0)]
@@ -59,8 +68,9 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
 
 def online_selector(config: AblationConfig) -> Selector:
     """The MR-objective optimiser at an online budget: ONLINE_EVALS evaluations, no time limit (deterministic)."""
-    budget = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
-    return Selector("optimize", **{**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS})
+    budget: dict[str, Any] = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
+    settings: dict[str, Any] = {**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS}
+    return Selector("optimize", **settings)
 
 
 def _file_name(selector: Selector, online: bool = False) -> str:
@@ -75,26 +85,32 @@ def write_predictions(
     predictor: Predictor, data_dir: Path, out_dir: Path, selectors: list[Selector], batch_size: int,
     online: Selector | None = None,
 ) -> dict[Selector, dict[str, Any]]:  # fmt: skip
-    """One pass over DATA writing each selector's predictions file; per selector {path, ms_per_sample}.
-    online: the optimiser at its online budget (its file is named with the budget)."""
+    """One pass over DATA writing each selector's predictions, ending at the goals and raw (RAW_DIR); per
+    selector {path, raw_path, ms_per_sample}. online: the optimiser at its online budget (its file is named with
+    the budget)."""
     info = open_data(predictor, data_dir)
     cfg = predictor.stage1.config
-    paths = {s: WorkDir(out_dir).predictions / _file_name(s, s == online) for s in selectors}
-    paths[selectors[0]].parent.mkdir(parents=True, exist_ok=True)
+    folder = WorkDir(out_dir).predictions
+    paths = {(s, e): (folder if e == "goal" else folder / RAW_DIR) / _file_name(s, s == online)
+             for s in selectors for e in ("goal", "raw")}  # fmt: skip
+    (folder / RAW_DIR).mkdir(parents=True, exist_ok=True)
     seconds = dict.fromkeys(selectors, 0.0)
     samples = 0
     with contextlib.ExitStack() as stack:
         writers = {}
-        schema = with_fingerprint(P.ARROW_SCHEMA, info.hashes[VECTORS.name])  # evaluate checks it
-        for s, path in paths.items():
+        for (s, e), path in paths.items():
+            schema = predictions_schema(info.hashes[VECTORS.name], e)  # evaluate checks the fingerprint
             sink = stack.enter_context(open_atomic(path, "wb"))
-            writers[s] = stack.enter_context(pq.ParquetWriter(sink, schema, compression="zstd"))
+            writers[s, e] = stack.enter_context(pq.ParquetWriter(sink, schema, compression="zstd"))
         for item in iter_batches(info, batch_size, cfg.future_steps, cfg.layout):
-            for s, pred in predictor.predict_batch(item.batch, selectors).items():
-                writers[s].write_table(prediction_table(to_world_frame(pred, item.frames), item.ids, s))
+            for s, pred in predictor.predict_batch(item.batch, selectors, "raw").items():
+                writers[s, "raw"].write_table(prediction_table(to_world_frame(pred, item.frames), item.ids, s))
+                goal = to_world_frame(end_at_goals(pred), item.frames)
+                writers[s, "goal"].write_table(prediction_table(goal, item.ids, s))
                 seconds[s] += pred.select_s
             samples += item.batch.num_samples
-    return {s: {"path": str(paths[s]), "ms_per_sample": 1000.0 * seconds[s] / max(samples, 1)} for s in selectors}
+    return {s: {"path": str(paths[s, "goal"]), "raw_path": str(paths[s, "raw"]),
+                "ms_per_sample": 1000.0 * seconds[s] / max(samples, 1)} for s in selectors}  # fmt: skip
 
 
 def _label(entry: dict[str, Any]) -> str:
@@ -105,6 +121,9 @@ def _label(entry: dict[str, Any]) -> str:
 
 def _row(name: str, entry: dict[str, Any], report: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {"method": name, "selector": _label(entry), **report["k6"], **extra}
+    if "raw_endpoint" in report:  # the same predictions ending at the completion's own last point
+        row["MR_raw_endpoint"] = report["raw_endpoint"]["MR"]
+        row["minFDE_raw_endpoint"] = report["raw_endpoint"]["minFDE"]
     if "expected" in report:
         row["expected_MR"] = report["expected"]["k6"]["expected_MR"]
         row["expected_minFDE"] = report["expected"]["k6"]["expected_minFDE"]
@@ -145,16 +164,20 @@ def _fmt(value: Any, percent: bool = False) -> str:
 
 
 def markdown(rows: list[dict[str, Any]], title: str) -> str:
-    """The Markdown table of `summary_rows` (expected columns only when the rows carry them)."""
+    """The Markdown table of `summary_rows` (expected and raw-endpoint columns only when the rows carry them)."""
     truth = any("expected_MR" in r for r in rows)
+    raw = any("MR_raw_endpoint" in r for r in rows)
     head = ["goal selection", "selector", "minADE", "minFDE", "MR", "MR (all samples)"]
     head += ["E[MR]", "E[minFDE]"] if truth else []
+    head += ["MR (raw endpoint)", "minFDE (raw endpoint)"] if raw else []
     lines = [f"## {title}", "", "| " + " | ".join([*head, "ms/sample"]) + " |", "|" + "---|" * (len(head) + 1)]
     for r in rows:
         cells = [r["method"], r["selector"], _fmt(r["minADE"]), _fmt(r["minFDE"]), _fmt(r["MR"], True)]
         cells.append(_fmt(r.get("MR_all_samples"), True))
         if truth:
             cells += [_fmt(r.get("expected_MR"), True), _fmt(r.get("expected_minFDE"))]
+        if raw:
+            cells += [_fmt(r.get("MR_raw_endpoint"), True), _fmt(r.get("minFDE_raw_endpoint"))]
         lines.append("| " + " | ".join([*cells, f"{r['ms_per_sample']:.1f}"]) + " |")
     return "\n".join(lines) + "\n"
 
@@ -176,6 +199,8 @@ def run_ablation(
     sweep = []
     for s in selectors:
         report = evaluate(WorkDir(data_dir).vectors, Path(written[s]["path"]), truth, allow_missing=True)
+        raw = evaluate(WorkDir(data_dir).vectors, Path(written[s]["raw_path"]), None, allow_missing=True)
+        report["raw_endpoint"] = raw["k6"]
         sweep.append({"name": s.name, "selector": s, "threshold_m": s.nms_threshold_m, "online": s == online,
                       **written[s], **report})  # fmt: skip
     rows = summary_rows(sweep, predictor.setpred.config.decoder if predictor.setpred is not None else "regress")

@@ -1,7 +1,9 @@
 """`dtnt predict`: WORK_DIR/vectors + goals -> predictions.parquet, end to end.
 
 Per batch: stage 1 (one encoder pass) gives the lane-filtered heatmap; a selector (predict/selectors.py)
-picks K goals; stage 1's completion head completes a trajectory to each goal from the same encoding; the
+picks K goals; stage 1's completion head completes a trajectory to each goal from the same encoding; by default
+each trajectory's last point is then set to its goal, as the authors' decoder does (`endpoint="goal"`;
+`"raw"` keeps the completion's own last point; the file's metadata records which, ENDPOINT_KEY); the
 trajectories and goals go to the world frame (vectors.frame.to_world, each sample's origin and theta).
 Samples without any goal candidate are left out (`dtnt evaluate` counts them as unpredicted). Each vectors
 shard is one task on an executor (io/executor.py: local processes or a dask cluster; every worker loads the
@@ -49,18 +51,21 @@ from dtnt_pipeline.workdir import VECTORS
 
 META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
 MIN_PROB = 1e-5
+ENDPOINTS = ("goal", "raw")  # the trajectories' last point: the goal (the authors' decoder) or the completion's
+ENDPOINT_KEY = b"dtnt.trajectory_endpoint"  # the predictions file's metadata: which of ENDPOINTS wrote it
 
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """`dtnt predict` settings: the selector (see predict/selectors.Selector), batch size, device and the
-    forward passes' precision (model/precision.py)."""
+    """`dtnt predict` settings: the selector (see predict/selectors.Selector), batch size, device, the
+    forward passes' precision (model/precision.py) and the trajectories' last point (one of ENDPOINTS)."""
 
     selector: Selector = field(default_factory=lambda: Selector("setpred"))
     batch_size: int = 64
     device: str = "auto"
     min_prob: float = MIN_PROB
     precision: str = "fp32"
+    endpoint: str = "goal"
 
 
 @dataclass
@@ -73,6 +78,33 @@ class BatchPrediction:
     goals: np.ndarray
     probs: np.ndarray
     select_s: float = 0.0
+
+
+def end_at_goals(pred: BatchPrediction) -> BatchPrediction:
+    """`pred` with each trajectory's last point replaced by its goal (the frame `pred` is in; `dtnt predict`
+    does it in the normalised frame, before the world transform, as the authors' decoder does)."""
+    paths = pred.trajectories.copy()
+    paths[:, :, -1, :] = pred.goals
+    return BatchPrediction(pred.sample_ids, paths, pred.goals, pred.probs, pred.select_s)
+
+
+def with_endpoint(pred: BatchPrediction, endpoint: str) -> BatchPrediction:
+    """`pred` ending at its goals ("goal") or as completed ("raw"); ValueError for another endpoint."""
+    if endpoint not in ENDPOINTS:
+        raise ValueError(f"endpoint must be one of {ENDPOINTS}, got {endpoint!r}")
+    return end_at_goals(pred) if endpoint == "goal" else pred
+
+
+def predictions_schema(fingerprint: str, endpoint: str) -> pa.Schema:
+    """The predictions file's Arrow schema with the data fingerprint and the trajectories' endpoint recorded."""
+    schema = with_fingerprint(P.ARROW_SCHEMA, fingerprint)
+    return schema.with_metadata({**(schema.metadata or {}), ENDPOINT_KEY: endpoint.encode()})
+
+
+def file_endpoint(path: Path) -> str | None:
+    """The endpoint a predictions file records (None: not written by `dtnt predict`, or before issue 25)."""
+    value = (pq.read_schema(path).metadata or {}).get(ENDPOINT_KEY)
+    return value.decode() if value is not None else None
 
 
 class Predictor:
@@ -117,8 +149,11 @@ class Predictor:
         with torch.no_grad():
             return self.stage1.complete(ctx, goals)
 
-    def predict_batch(self, batch: Stage1Batch, selectors: list[Selector]) -> dict[Selector, BatchPrediction]:
-        """Normalised-frame predictions of each selector for one batch (one stage-1 pass shared by all).
+    def predict_batch(
+        self, batch: Stage1Batch, selectors: list[Selector], endpoint: str = "goal"
+    ) -> dict[Selector, BatchPrediction]:
+        """Normalised-frame predictions of each selector for one batch (one stage-1 pass shared by all), ending at
+        their goals or as completed (`endpoint`, see `with_endpoint`).
 
         Samples without goal candidates are dropped from the outputs.
         """
@@ -136,7 +171,8 @@ class Predictor:
                 paths = self.complete(ctx, goals.float())
             host_paths, host_goals, host_probs = (t.float().cpu().numpy().astype(np.float64)[has]
                                                   for t in (paths, goals, probs))  # fmt: skip
-            out[selector] = BatchPrediction(ids, host_paths, host_goals, host_probs, time.perf_counter() - start)
+            pred = BatchPrediction(ids, host_paths, host_goals, host_probs, time.perf_counter() - start)
+            out[selector] = with_endpoint(pred, endpoint)
         return out
 
 
@@ -254,7 +290,7 @@ def predict_shard(task: PredictTask) -> ShardPredictions:
         tables, samples = [], 0
         pair = (Path(task.vectors_shard), Path(task.goals_shard))
         for item in shard_batches(pair, config.batch_size, model_config.future_steps, model_config.layout):
-            pred = predictor.predict_batch(item.batch, [config.selector])[config.selector]
+            pred = predictor.predict_batch(item.batch, [config.selector], config.endpoint)[config.selector]
             tables.append(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
             samples += item.batch.num_samples
     table = pa.concat_tables(tables) if tables else P.ARROW_SCHEMA.empty_table()
@@ -287,8 +323,10 @@ def predict(
     executor: where the shards run (default: in this process); threads_per_worker: torch threads in each
     worker (0: unchanged). On a CUDA device every shard runs in this process, on its one loaded model (one GPU
     process per GPU, as `dtnt pseudo-label` does), whatever `executor`. StageError on an unusable checkpoint, a
-    dataset it cannot read, a selector it cannot serve or an unwritable output.
+    dataset it cannot read, a selector it cannot serve, an unknown endpoint or an unwritable output.
     """
+    if config.endpoint not in ENDPOINTS:
+        raise StageError(f"--endpoint must be one of {', '.join(ENDPOINTS)}, got {config.endpoint!r}")
     try:
         sha256 = file_sha256(Path(checkpoint))
     except OSError as exc:
@@ -310,7 +348,7 @@ def predict(
     with (
         open_atomic(Path(out_path), "wb") as sink,
         pq.ParquetWriter(
-            sink, with_fingerprint(P.ARROW_SCHEMA, info.hashes[VECTORS.name]), compression="zstd"
+            sink, predictions_schema(info.hashes[VECTORS.name], config.endpoint), compression="zstd"
         ) as writer,
         progress_bar(info.num_rows, "predict", "sample", progress, leave=False) as bar,
     ):
@@ -322,4 +360,5 @@ def predict(
             bar.update(result.samples)
     elapsed = time.perf_counter() - start
     return {"path": str(out_path), "rows": rows, "samples": samples, "skipped": samples - rows,
-            "elapsed_s": elapsed, "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip
+            "endpoint": config.endpoint, "elapsed_s": elapsed,
+            "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip
