@@ -22,21 +22,24 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
               help="train-setpred's model.pt (or a stage-1 model.pt for --selector optimize|nms).")  # fmt: skip
 @click.option("--out", "out_path", required=True, type=_FILE, help="predictions.parquet to write.")
 @click.option("--selector", type=click.Choice(["setpred", "optimize", "nms"]), default="setpred", show_default=True,
-              help="setpred: the trained goal-set predictor; optimize: the offline optimiser on stage-1 "
-              "heatmaps; nms: greedy non-maximum suppression of the heatmap.")  # fmt: skip
+              help="setpred: the trained goal-set predictor (the paper's online design with --head-choice "
+              "confidence); optimize: the offline optimiser on stage-1 heatmaps; nms: greedy non-maximum "
+              "suppression of the heatmap.")  # fmt: skip
 @click.option("--k", type=click.IntRange(min=1), default=None, help="Goals per sample [default: the model's, or 6].")
 @click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_TIME_MS, show_default=True,
               help="optimize: time budget per sample.")  # fmt: skip
 @click.option("--max-evals", type=click.IntRange(min=1), default=None,
-              help="optimize: an evaluation budget per sample instead of --time-ms (no time limit: the result "
-              "depends only on the data and --seed; 6,000 is about 3 ms, docs/benchmarks.md issue 16 3d).")  # fmt: skip
+              help="optimize: an evaluation budget per sample instead of --time-ms, a true cap (no time limit: "
+              "the result depends only on the data and --seed; docs/benchmarks.md issue 25).")  # fmt: skip
 @click.option("--mr-weight", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
 @click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True,
               help='nms: goals closer than this to a chosen one are suppressed (metres).')  # fmt: skip
 @click.option("--head-choice", type=click.Choice(HEAD_CHOICES), default="confidence", show_default=True,
-              help="setpred: the most confident head (paper), the one missing least heatmap mass, or that one "
-              "refined online by the optimiser's local moves (optimize/seeded.py, ~2 ms).")  # fmt: skip
+              help="setpred: the most confident head (the paper's design, no search), the one missing least "
+              "heatmap mass, or that head's set as the start of the optimiser's local search (optimize/seeded.py, "
+              "a 20,000-evaluation cap): `refined` meets the 1.1x target by the optimiser's work, not the set "
+              "predictor's (docs/benchmarks.md).")  # fmt: skip
 @click.option("--endpoint", type=click.Choice(["goal", "raw"]), default="goal", show_default=True,
               help="Each trajectory's last point: its goal (as the authors' decoder does) or the completion "
               "head's own (recorded in the file's metadata).")  # fmt: skip

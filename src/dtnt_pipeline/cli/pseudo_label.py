@@ -51,7 +51,8 @@ from dtnt_pipeline.workdir import HEATMAPS
 )
 @click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
 @click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True,
-              help="Goal-set optimiser: default (the paper's, with restarts) or hill-climb.")  # fmt: skip
+              help="Goal-set optimiser: default (this project's: coverage local search, soft-coverage annealing "
+              "and exact refinement) or hill-climb (the paper's Algorithm 1, 8 restarts share a budget).")  # fmt: skip
 @click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
               help='A goal set misses a future endpoint farther than this from every goal (metres).')  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="Base seed (each sample derives its own).")
