@@ -52,7 +52,9 @@ def dtnt(*args: str) -> None:
 
 
 def _complete(stage_dir: Path) -> bool:
-    manifest = stage_dir / "_manifest.json"
+    from dtnt_pipeline.io.naming import MANIFEST_FILE
+
+    manifest = stage_dir / MANIFEST_FILE
     return manifest.exists() and bool(json.loads(manifest.read_text()).get("complete", True))
 
 
@@ -81,17 +83,21 @@ def prefix_inputs(synth_dir: Path, dest: Path, n: int) -> Path:
 
 def work_dir(inputs: Path, maps: Path, work: Path, workers: int) -> Path:
     """preprocess + sample-goals into `work` (each skipped when complete; the runner resumes shards)."""
-    if not _complete(work / "vectors"):
+    from dtnt_pipeline.workdir import WorkDir
+
+    if not _complete(WorkDir(work).vectors):
         dtnt("preprocess", "--format", "argoverse1", "--input", str(inputs), "--map-dir", str(maps), "--data",
              str(work), "--workers", str(workers))  # fmt: skip
-    if not _complete(work / "goals"):
+    if not _complete(WorkDir(work).goals):
         dtnt("sample-goals", "--data", str(work), "--workers", str(workers))
     return work
 
 
 def heatmaps(work: Path, stage1: Path, device: str, workers: int, max_evals: int) -> None:
     """`dtnt pseudo-label` (the heatmaps the set predictor trains on; its offline labels at an evaluation cap)."""
-    if not _complete(work / "pseudo_labels"):
+    from dtnt_pipeline.workdir import WorkDir
+
+    if not _complete(WorkDir(work).pseudo_labels):
         dtnt("pseudo-label", "--data", str(work), "--checkpoint", str(stage1), "--max-evals", str(max_evals),
              "--device", device, "--workers", str(workers))  # fmt: skip
 

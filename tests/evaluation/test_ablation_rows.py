@@ -102,8 +102,8 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
     named = summary_rows([sweep[-1], refined], decoder="candidates")
     assert [r["method"] for r in named] == [
         "goal set predictor (online, candidates decoder)",
-        "goal set predictor (online, candidates decoder), heads chosen on the heatmap, refined by the optimiser's "
-        "local moves",
+        "goal set predictor (online, candidates decoder), heads chosen on the heatmap, as the start of the "
+        "optimiser's local search",
     ]
     # the optimiser at its online budget: its own title and a label that names the budget
     online = {**sweep[5], "selector": replace(sweep[5]["selector"], time_ms=None, max_evals=6000), "online": True}

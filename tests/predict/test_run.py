@@ -276,8 +276,8 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
                        "optimisation (MR objective, online budget: 6,000 evaluations)",
                        "goal set predictor (online)",
                        "goal set predictor (online), heads chosen on the heatmap",
-                       "goal set predictor (online), heads chosen on the heatmap, refined by the optimiser's "
-                       "local moves"]  # fmt: skip
+                       "goal set predictor (online), heads chosen on the heatmap, as the start of the optimiser's "
+                       "local search"]  # fmt: skip
     assert len(payload["sweep"]) == 9
     best_nms = min((r for r in payload["sweep"] if r["name"] == "nms"), key=lambda r: r["k6"]["minFDE"])
     assert payload["rows"][0]["minFDE"] == best_nms["k6"]["minFDE"]

@@ -131,7 +131,7 @@ def _row(name: str, entry: dict[str, Any], report: dict[str, Any], extra: dict[s
 
 
 _HEAD_NOTES = {"confidence": "", "heatmap": ", heads chosen on the heatmap",
-               "refined": ", heads chosen on the heatmap, refined by the optimiser's local moves"}  # fmt: skip
+               "refined": ", heads chosen on the heatmap, as the start of the optimiser's local search"}  # fmt: skip
 
 
 def summary_rows(sweep: list[dict[str, Any]], decoder: str = "regress") -> list[dict[str, Any]]:
