@@ -65,6 +65,9 @@ NMS = ("tests/predict/test_selectors_reference.py", "tests/metrics/test_metrics.
 ABLATION = ("tests/evaluation/test_ablation_rows.py",)
 HEADS = ("tests/model/test_setpred_heads.py",)
 SEEDED = ("tests/optimize/test_seeded.py",)
+ENDPOINT = ("tests/predict/test_endpoint.py",)
+ABLATION_RUN = ("tests/predict/test_run.py::test_ablation_writes_the_table",)
+CAP = ("tests/optimize/test_budget_cap.py",)
 DECODERS = ("tests/model/test_setpred_decoders.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
@@ -238,6 +241,20 @@ MUTANTS: tuple[Mutant, ...] = (
       "target = far.argmin(dim=2)", DECODERS, "an invalid candidate as the target"),
     M("model/setpred_net.py", "+ choice.query_offset[rows, best_head]", "", DECODERS,
       "the query's offset left out of the loss"),
+    # ---- issue 25: trajectories ending at their goals (predict/run.py, evaluation/ablation.py) and the true
+    #      evaluation cap (optimize/_coverage.py, optimize/_refine.py, optimize/budget.py)
+    M("predict/run.py", "paths[:, :, -1, :] = pred.goals", "paths[:, :, -2, :] = pred.goals", ENDPOINT,
+      "the goal written over the wrong point"),
+    M("predict/run.py", 'return end_at_goals(pred) if endpoint == "goal" else pred', "return pred", ENDPOINT,
+      "the endpoint option ignored"),
+    M("evaluation/ablation.py", 'row["minFDE_raw_endpoint"] = report["raw_endpoint"]["minFDE"]',
+      'row["minFDE_raw_endpoint"] = report["k6"]["minFDE"]', ABLATION_RUN, "the raw column scored on the goal-ended file"),
+    M("optimize/_coverage.py", "if evals + sel.shape[0] * gain.shape[0] > max_evals:\n            return evals",
+      "if evals > max_evals:\n            return evals", CAP, "a swap pass past the cap"),
+    M("optimize/_refine.py", "if evals + offsets.shape[0] + 1 > max_evals:", "if evals >= max_evals:", CAP,
+      "a refinement step past the cap"),
+    M("optimize/budget.py", "min(evals, max(int(evals * fraction), int(at_least)))",
+      "max(int(evals * fraction), int(at_least))", CAP, "a sub-budget larger than what is left"),
     # ---- fallbacks (model/inference.py)
     M("model/inference.py", "pair_kept.long()) > 0", "pair_kept.long()) > 1", FALLBACK,
       "a goal needs two kept covering lanes"),

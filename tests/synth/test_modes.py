@@ -164,7 +164,7 @@ def test_six_goals_cannot_cover_every_future(av1_set: Path) -> None:
     from dtnt_pipeline.optimize import optimize_goal_set
     from dtnt_pipeline.optimize.settings import OptimizerSettings
 
-    settings = OptimizerSettings(k=6, time_ms=None, max_evals=400)
+    settings = OptimizerSettings(k=6, time_ms=None, max_evals=20_000)  # a true cap (issue 25); 400 was nominal
     misses = []
     for row in pq.read_table(av1_set / "truth.parquet", columns=["future_endpoints"]).to_pylist():
         draws = np.array(row["future_endpoints"], dtype=np.float64)

@@ -35,9 +35,10 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """48 synthetic heatmaps (3 shards) with offline pseudo-labels for K = 3."""
+    """48 synthetic heatmaps (3 shards) with offline pseudo-labels for K = 3 (3,000 evaluations, a true cap: the
+    nominal 200 of before issue 25 ran 1,600-6,200)."""
     path = synthetic_work(tmp_path_factory.mktemp("setpred") / "work", 48, seed=0)
-    write_pseudo_labels(path, k=3, max_evals=200)
+    write_pseudo_labels(path, k=3, max_evals=3000)
     return path
 
 
@@ -45,7 +46,7 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def forked(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """32 fork-shaped heatmaps (three modes in a fixed pattern, jittered) with offline pseudo-labels, K = 3."""
     path = synthetic_work(tmp_path_factory.mktemp("forked") / "work", 32, seed=0, forked=True)
-    write_pseudo_labels(path, k=3, max_evals=200)
+    write_pseudo_labels(path, k=3, max_evals=3000)
     return path
 
 

@@ -1,8 +1,8 @@
 """Schema of `predictions.parquet` (written by `dtnt predict`, read by `dtnt evaluate` and `dtnt plot`).
 
 One row per sample: ``trajectories`` (K, T, 2) float64 metres in the WORLD frame, ``probabilities`` (K,)
-summing to 1, ``goals`` (K, 2) world (the trajectories' intended endpoints), ``selector`` the goal-selection
-method that made them.
+summing to 1, ``goals`` (K, 2) world (the trajectories' intended endpoints: by default each trajectory's last
+point, see `dtnt predict --endpoint`), ``selector`` the goal-selection method that made them.
 """
 
 from __future__ import annotations
