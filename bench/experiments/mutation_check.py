@@ -68,6 +68,9 @@ HEADS = ("tests/model/test_setpred_heads.py",)
 SEEDED = ("tests/optimize/test_seeded.py",)
 TIME_BASE = ("tests/raw/test_time_base.py", "tests/raw/test_argoverse1_grid.py", "tests/dataset/test_time_base.py")
 FRAMING = ("tests/raw/test_tfrecord.py",)
+ENDPOINT = ("tests/predict/test_endpoint.py",)
+ABLATION_RUN = ("tests/predict/test_run.py::test_ablation_writes_the_table",)
+CAP = ("tests/optimize/test_budget_cap.py",)
 DECODERS = ("tests/model/test_setpred_decoders.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
@@ -266,6 +269,20 @@ MUTANTS: tuple[Mutant, ...] = (
       "no resynchronisation after a corrupt length"),
     M("raw/tfrecord.py", "return masked_crc32c(payload[:length]) == _FOOTER.unpack(payload[length:])[0]",
       "return True", FRAMING, "an unconfirmed header taken"),
+    # ---- issue 25: trajectories ending at their goals (predict/run.py, evaluation/ablation.py) and the true
+    #      evaluation cap (optimize/_coverage.py, optimize/_refine.py, optimize/budget.py)
+    M("predict/run.py", "paths[:, :, -1, :] = pred.goals", "paths[:, :, -2, :] = pred.goals", ENDPOINT,
+      "the goal written over the wrong point"),
+    M("predict/run.py", 'return end_at_goals(pred) if endpoint == "goal" else pred', "return pred", ENDPOINT,
+      "the endpoint option ignored"),
+    M("evaluation/ablation.py", 'row["minFDE_raw_endpoint"] = report["raw_endpoint"]["minFDE"]',
+      'row["minFDE_raw_endpoint"] = report["k6"]["minFDE"]', ABLATION_RUN, "the raw column scored on the goal-ended file"),
+    M("optimize/_coverage.py", "if evals + sel.shape[0] * gain.shape[0] > max_evals:\n            return evals",
+      "if evals > max_evals:\n            return evals", CAP, "a swap pass past the cap"),
+    M("optimize/_refine.py", "if evals + offsets.shape[0] + 1 > max_evals:", "if evals >= max_evals:", CAP,
+      "a refinement step past the cap"),
+    M("optimize/budget.py", "min(evals, max(int(evals * fraction), int(at_least)))",
+      "max(int(evals * fraction), int(at_least))", CAP, "a sub-budget larger than what is left"),
     # ---- fallbacks (model/inference.py)
     M("model/inference.py", "pair_kept.long()) > 0", "pair_kept.long()) > 1", FALLBACK,
       "a goal needs two kept covering lanes"),
