@@ -16,9 +16,14 @@ from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, pad_ragged
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.io.atomic import write_json_atomic
+from dtnt_pipeline.io.integrity import RUN_STAMP_KEYS, ShardRecord, file_content_hash, schema_fingerprint
+from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash, read_manifest
+from dtnt_pipeline.io.naming import shard_record_path
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.shard_writer import ShardWriter
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
@@ -26,13 +31,15 @@ from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import vectors as VS
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import Stage, WorkDir
 
 
 def stage_rows(stage_dir: Path) -> pa.Table:
-    """All rows of a stage, sorted by sample_id (order-independent comparisons)."""
+    """All rows of a stage, sorted by sample_id (order-independent comparisons), without the run stamp (config
+    hash, input fingerprint: it names the run's folders) in the schema's metadata."""
     table = read_table(stage_dir)
-    return table.sort_by("sample_id")
+    metadata = {k: v for k, v in (table.schema.metadata or {}).items() if k not in RUN_STAMP_KEYS}
+    return table.sort_by("sample_id").replace_schema_metadata(metadata)
 
 
 def invoke(args: list[str]) -> tuple[int, str]:
@@ -255,6 +262,53 @@ def heatmap_batch(heatmaps: list[tuple[np.ndarray, np.ndarray]]) -> HeatmapBatch
                         torch.from_numpy(mask), offsets, goals, probs, None)  # fmt: skip
 
 
+def rewrite_shard(path: Path, table: pa.Table) -> None:
+    """Replace the committed shard `path` by `table` as a writer would have (run stamp kept, its record and
+    manifest entry updated): data its stage vouches for, whatever it holds (what an older version could write)."""
+    stamp = pq.read_schema(path).metadata or {}
+    pq.write_table(table.replace_schema_metadata({**stamp, **(table.schema.metadata or {})}), path)
+    record = ShardRecord(path.name, pq.ParquetFile(path).metadata.num_rows, path.stat().st_size,
+                         schema_fingerprint(pq.read_schema(path)), file_content_hash(path))  # fmt: skip
+    write_json_atomic(shard_record_path(path.parent, path.name), record.to_json())
+    manifest = read_manifest(path.parent)
+    if manifest is not None and isinstance(manifest.get("shards"), list):
+        old = dict(manifest)
+        manifest["shards"] = [
+            {**e, **record.to_json()} if e.get("name") == path.name else e for e in manifest["shards"]
+        ]
+        _replace_manifest(path.parent, old, manifest)
+
+
+def _replace_manifest(stage_dir: Path, old: dict, new: dict) -> None:
+    """Write `new` over `old` and make the stages made from it (siblings naming its hash upstream) follow."""
+    write_json_atomic(stage_dir / MANIFEST_FILE, new)
+    before, after = manifest_hash(old), manifest_hash(new)
+    for sibling in stage_dir.parent.iterdir():
+        found = read_manifest(sibling) if (sibling / MANIFEST_FILE).exists() else None
+        if found is not None and (found.get("upstream") or {}).get(old.get("stage")) == before:
+            _replace_manifest(sibling, found, {**found, "upstream": {**found["upstream"], old["stage"]: after}})
+
+
+def write_stage(stage_dir: Path, stage: Stage, tables: list[pa.Table], **manifest: object) -> None:
+    """A complete stage folder of `tables` (one shard each) with records and a manifest that vouch for them;
+    an existing stage's shards are replaced and its manifest kept (its counts and shard list updated)."""
+    stage_dir.mkdir(parents=True, exist_ok=True)
+    for path in stage_dir.glob("part-*.parquet"):
+        path.unlink()
+    entries = []
+    for index, table in enumerate(tables):
+        path = stage_dir / f"part-{index:05d}.parquet"
+        with ShardWriter(path, table.schema) as writer:
+            writer.write(table)
+            record = writer.commit(None, shard_record_path(stage_dir, path.name))
+        entries.append({**record.to_json(), "inputs": table.num_rows})
+    old = read_manifest(stage_dir) if (stage_dir / MANIFEST_FILE).exists() else None
+    base = old or {"stage": stage.name, "schema_version": stage.schema_version, "complete": True}
+    counts = {**(base.get("counts") or {}), "rows": sum(t.num_rows for t in tables), "shards": len(tables)}
+    new = {**base, **manifest, "shards": entries, "counts": counts}
+    _replace_manifest(stage_dir, old or new, new)
+
+
 def poison_first_shard(work: Path) -> str:
     """Put inf into the agent vectors of the first sample of the first vectors shard (data an older version
     could write); returns that sample's id."""
@@ -264,5 +318,5 @@ def poison_first_shard(work: Path) -> str:
     vectors[0][0][0] = float("inf")
     column = pa.array(vectors, type=VS.ARROW_SCHEMA.field(VS.AGENT_VECTORS).type)
     index = table.schema.get_field_index(VS.AGENT_VECTORS)
-    pq.write_table(table.set_column(index, VS.AGENT_VECTORS, column), shard)
+    rewrite_shard(shard, table.set_column(index, VS.AGENT_VECTORS, column))
     return str(table.column(VS.SAMPLE_ID)[0].as_py())

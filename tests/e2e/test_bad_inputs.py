@@ -27,8 +27,8 @@ from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
 from dtnt_pipeline.io.fingerprint import FINGERPRINT_KEY, data_fingerprint
 from dtnt_pipeline.io.lock import exclusive
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.predict.run import PredictConfig, predict
@@ -282,11 +282,16 @@ def test_evaluate_refuses_non_finite_predictions(av1_work: Path, tmp_path: Path)
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # nor warns about the empty means on its way
 def test_evaluate_never_writes_nan_into_json(av1_work: Path, tmp_path: Path) -> None:
     predictions = _truth_predictions(av1_work, tmp_path / "p.parquet")
-    scenarios = read_table(WorkDir(av1_work).vectors, columns=[S.SCENARIO_ID]).column(S.SCENARIO_ID).to_pylist()
+    vectors = read_table(WorkDir(av1_work).vectors, columns=[S.SCENARIO_ID, S.ORIGIN_X_M, S.ORIGIN_Y_M])
+    scenarios = vectors.column(S.SCENARIO_ID).to_pylist()
     truth = pa.table(
         {
             "scenario_id": scenarios,
             "future_endpoints": pa.array([[] for _ in scenarios], pa.list_(pa.list_(pa.float64(), 2))),
+            "target_now": [
+                list(xy)
+                for xy in zip(*(vectors.column(c).to_pylist() for c in (S.ORIGIN_X_M, S.ORIGIN_Y_M)), strict=True)
+            ],
         }
     )
     pq.write_table(truth, tmp_path / "truth.parquet")

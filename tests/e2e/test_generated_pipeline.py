@@ -17,7 +17,7 @@ import pytest
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.manifest import read_manifest, shard_files
+from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo import read_waymo
@@ -32,6 +32,11 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 SHARD_ROWS = 24  # Waymo: 24 // 8 = 3 scenarios per shard; 5 scenarios per file, so shards straddle files
 STAGES = (VECTORS, GOALS, HEATMAPS, PSEUDO_LABELS)
 QUIET = RunOptions(progress=False)
+
+
+def shard_files(stage_dir: Path) -> list[Path]:
+    """The shard files in a stage folder (the test looks at the files themselves)."""
+    return sorted(Path(stage_dir).glob("part-*.parquet"))
 
 
 @pytest.fixture(scope="module")

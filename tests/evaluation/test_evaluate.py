@@ -67,7 +67,8 @@ def test_truth_draws_give_expected_metrics(work: Path, tmp_path: Path) -> None:
         endpoints.append(to_world(local, gt.origin_m[b, 0], gt.origin_m[b, 1], gt.theta_rad[b]).tolist())
     import pyarrow as pa
 
-    truth = pa.table({"scenario_id": list(gt.scenario_ids), "future_endpoints": endpoints})
+    truth = pa.table({"scenario_id": list(gt.scenario_ids), "future_endpoints": endpoints,
+                      "target_now": gt.origin_m.tolist()})  # fmt: skip
     pq.write_table(truth, tmp_path / "truth.parquet")
     out = tmp_path / "m.json"
     code, text = invoke(["evaluate", "--data", str(work), "--predictions", str(path), "--truth",

@@ -16,6 +16,7 @@ from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
+from tests.support import rewrite_shard
 
 
 def test_evaluate_on_the_real_waymo_record(waymo_file: Path, tmp_path: Path) -> None:
@@ -46,8 +47,7 @@ def test_work_directory_without_the_future_speed_column(waymo_file: Path, tmp_pa
     old = tmp_path / "old"
     shutil.copytree(work, old)
     for shard in (WorkDir(old).vectors).glob("part-*.parquet"):
-        table = pq.read_table(shard)
-        pq.write_table(table.drop(["target_future_speed_mps"]), shard)
+        rewrite_shard(shard, pq.read_table(shard).drop(["target_future_speed_mps"]))
     gt_old, gt_new = load_ground_truth(WorkDir(old).vectors), load_ground_truth(WorkDir(work).vectors)
     assert gt_old.future_speed_mps is None and gt_new.future_speed_mps is not None
     local = [np.nan_to_num(gt_new.future_m[b])[None] for b in range(len(gt_new.sample_ids))]

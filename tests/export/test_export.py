@@ -24,8 +24,8 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.export import ExportConfig, export
 from dtnt_pipeline.export.waymo import WaymoHeader
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.raw import waymo_proto as raw_proto
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
 from dtnt_pipeline.schemas.predictions import predictions_table

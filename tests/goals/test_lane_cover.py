@@ -20,8 +20,8 @@ from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lane_geometry import lanes_from_polylines
 from dtnt_pipeline.goals.lattice import Candidates, goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, iter_samples, run_sample_goals
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.batch import collate
 from dtnt_pipeline.model.features import FeatureLayout
 from dtnt_pipeline.model.inference import goal_keep_mask

@@ -25,12 +25,14 @@ from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, lanes_from
 from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, iter_samples, run_sample_goals, sample_goals
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, read_table
+from dtnt_pipeline.io.manifest import manifest_hash, read_manifest
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import VECTORS, WorkDir
+from tests.support import write_stage
 
 RADIUS = 3.0
 
@@ -397,14 +399,7 @@ def test_unknown_future_gives_missing_labels() -> None:
 
 def _write_vectors_shard(work: Path, rows: list[dict]) -> None:
     """Replace the vectors output of `work` by one shard of these rows (manifest kept, counts updated)."""
-    vectors = WorkDir(work).vectors
-    for path in vectors.glob("part-*.parquet"):
-        path.unlink()
-    pq.write_table(rows_to_table(rows, vs.ARROW_SCHEMA), vectors / "part-00000.parquet")
-    manifest = read_manifest(vectors)
-    assert manifest is not None
-    manifest["shards"] = [{"name": "part-00000.parquet", "rows": len(rows), "inputs": len(rows)}]
-    (vectors / "_manifest.json").write_text(json.dumps(manifest))
+    write_stage(WorkDir(work).vectors, VECTORS, [rows_to_table(rows, vs.ARROW_SCHEMA)])
 
 
 def test_no_lane_and_no_goal_samples_give_error_records(av1_work: Path, av1_table: pa.Table, tmp_path: Path) -> None:
@@ -467,9 +462,12 @@ def test_upstream_checks(av1_work: Path, tmp_path: Path) -> None:
     path.write_text(json.dumps({**good, "complete": False}))
     with pytest.raises(StageError, match="incomplete"):
         run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
+    path.write_text(json.dumps({**good, "shards": [e for e in good["shards"] if e["name"] != "part-00001.parquet"]}))
+    with pytest.raises(StageError, match="gaps"):  # the manifest lists part-00000 and part-00002
+        run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     path.write_text(json.dumps(good))
     (WorkDir(work).vectors / "part-00001.parquet").unlink()
-    with pytest.raises(StageError, match="gaps"):
+    with pytest.raises(StageError, match=r"part-00001\.parquet is listed in its manifest but missing"):
         run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
     with pytest.raises(StageError, match=r"no _manifest\.json: run `dtnt preprocess` first"):
         run_sample_goals(GoalConfig(), tmp_path / "nowhere", RunOptions(progress=False))

@@ -19,7 +19,7 @@ from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.evaluation.evaluate import evaluate, world_to_sample_frames
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.fingerprint import data_fingerprint, file_fingerprint
-from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.loss import completion_error
 from dtnt_pipeline.model.setpred_checkpoint import read_setpred_checkpoint
@@ -254,9 +254,11 @@ def _truth_file(work: Path, path: Path) -> Path:
     for sid, scenario, path_csv in zip(table[vs.SAMPLE_ID], table[vs.SCENARIO_ID], table[vs.SOURCE_PATH], strict=True):
         del sid
         frame = pd.read_csv(path_csv)
-        end = frame[frame["OBJECT_TYPE"] == "AGENT"].sort_values("TIMESTAMP")[["X", "Y"]].to_numpy()[-1]
-        rows.append((scenario, (end + rng.normal(0, 1.5, (20, 2))).tolist()))
-    pq.write_table(pa.table({"scenario_id": [r[0] for r in rows], "future_endpoints": [r[1] for r in rows]}), path)
+        agent = frame[frame["OBJECT_TYPE"] == "AGENT"].sort_values("TIMESTAMP")[["X", "Y"]].to_numpy()
+        rows.append((scenario, (agent[-1] + rng.normal(0, 1.5, (20, 2))).tolist(), agent[19].tolist()))  # now: 2 s
+    columns = {"scenario_id": [r[0] for r in rows], "future_endpoints": [r[1] for r in rows],
+               "target_now": [r[2] for r in rows]}  # fmt: skip
+    pq.write_table(pa.table(columns), path)
     return path
 
 

@@ -113,7 +113,7 @@ def test_mr_against_budget_curve(trained: tuple[Path, Path], tmp_path: Path) -> 
     assert all(0.0 <= v <= 1.0 for values in curves.values() for v in values)
     # the NMS value by hand: greedy picks (strictly closer than 2 m suppressed), then the most probable left
     from dtnt_pipeline.evaluation.evaluate import load_ground_truth
-    from dtnt_pipeline.io.manifest import read_table
+    from dtnt_pipeline.io.stage_reader import read_table
 
     rows = read_table(WorkDir(work).heatmaps).slice(0, 6).to_pylist()
     gt = load_ground_truth(WorkDir(work).vectors)

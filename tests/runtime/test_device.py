@@ -17,8 +17,8 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.execution import hashed_config
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig
 from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps

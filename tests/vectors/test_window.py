@@ -15,8 +15,8 @@ import pytest
 import shapely
 
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.raw import read_unit
 from dtnt_pipeline.raw.scenario import PolylineKind, Scenario
 from dtnt_pipeline.schemas import goals as gs

@@ -13,16 +13,16 @@ import pytest
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.schemas import goals as G
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.viz import figures, load, scene
-from dtnt_pipeline.workdir import GOALS, WorkDir
-from tests.support import invoke
+from dtnt_pipeline.workdir import GOALS, HEATMAPS, WorkDir
+from tests.support import invoke, write_stage
 
 # (lateral, longitudinal) endpoint offsets in the sample's frame, growing linearly along the future
 OFFSETS = {
@@ -54,8 +54,7 @@ def _write_heatmaps(work: Path) -> None:
         p = np.exp(-(d**2) / 8.0) + 1e-5
         rows.append({H.SAMPLE_ID: sid, H.GOALS: goals, H.PROBS: (p / p.sum()).astype(np.float32),
                      H.NUM_CANDIDATES: len(goals), H.LANES_KEPT: 0})  # fmt: skip
-    (WorkDir(work).heatmaps).mkdir()
-    pq.write_table(rows_to_table(rows, H.ARROW_SCHEMA), WorkDir(work).heatmaps / "part-00000.parquet")
+    write_stage(WorkDir(work).heatmaps, HEATMAPS, [rows_to_table(rows, H.ARROW_SCHEMA)])
 
 
 def _write_predictions(work: Path, selector: str) -> Path:
@@ -126,11 +125,7 @@ def test_goal_candidates_come_from_the_goals_stage(work: Path, ids: list[str], t
     row = {G.SAMPLE_ID: ids[2], G.NUM_GOALS: 2, G.GOALS: goals, G.GOAL_LANE: np.zeros(2, np.int32),
            G.GOAL_COVER_COUNT: np.ones(2, np.int32), G.GOAL_COVER_LANES: np.zeros(2, np.int32), G.GOAL_LABEL: 0,
            G.GOAL_LABEL_DIST_M: 0.0, G.LANE_LABEL: 0, G.LANE_LABEL_DIST_M: 0.0, G.ENDPOINT_IN_REGION: True}  # fmt: skip
-    (WorkDir(data).goals).mkdir()
-    pq.write_table(rows_to_table([row], G.ARROW_SCHEMA), WorkDir(data).goals / "part-00000.parquet")
-    (WorkDir(data).goals / "_manifest.json").write_text(
-        json.dumps({"stage": GOALS.name, "schema_version": GOALS.schema_version, "complete": True})
-    )
+    write_stage(WorkDir(data).goals, GOALS, [rows_to_table([row], G.ARROW_SCHEMA)])
     s = load.load_scene(data, ids[2])
     assert s.heatmap is None and s.candidates is not None
     np.testing.assert_array_equal(s.candidates, goals)

@@ -93,7 +93,8 @@ def plural(count: int, noun: str) -> str:
 
 
 def report(result: StageResult, max_error_rate: float, noun: str = "samples") -> None:
-    """Print the one-line summary; exit 1 when the skipped share exceeds `max_error_rate`."""
+    """Print the one-line summary; exit 1 when the skipped share exceeds `max_error_rate` or when no input
+    was read (a stage of 0 readable inputs is a failure, not an empty success)."""
     reused = f", {result.num_shards_reused} shards reused" if result.num_shards_reused else ""
     warnings = f", {result.num_warnings} warnings" if result.num_warnings else ""
     click.echo(
@@ -103,6 +104,9 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
     _report_job(result)
     if result.num_skipped:
         click.echo(f"see {result.out_dir / ERRORS_FILE} for the reasons", err=True)
+    if result.num_inputs == 0 and (result.num_skipped or result.num_shards):
+        click.echo(f"error: {result.out_dir}: no input could be read ({result.num_skipped} skipped)", err=True)
+        raise SystemExit(1)
     if result.error_rate > max_error_rate:
         click.echo(
             f"error: {result.error_rate:.1%} of inputs were skipped, above --max-error-rate {max_error_rate:.1%}",

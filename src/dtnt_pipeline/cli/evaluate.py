@@ -9,7 +9,7 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.io.atomic import write_json_atomic
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import WorkDir, check_output_path
 
 
 @click.command()
@@ -71,6 +71,9 @@ def evaluate(data_dir: Path, predictions: Path, truth: Path | None, out: Path | 
     from dtnt_pipeline.evaluation.evaluate import evaluate as run_evaluate
 
     with stage_errors():
+        for path, option in ((out, "--out"), (plots_dir, "--plots")):
+            if path is not None:
+                check_output_path(path, option)
         report = run_evaluate(
             WorkDir(data_dir).vectors,
             predictions,

@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 import torch
 
 from dtnt_pipeline.dataset.pairs import buffered_batches
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, shard_files
+from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash
+from dtnt_pipeline.io.stage_reader import read_shard as read_stage_shard
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL
@@ -27,6 +27,8 @@ from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 
 HEATMAPS_DIR = HEATMAPS.name
 PSEUDO_LABELS_DIR = PSEUDO_LABELS.name
+HEATMAP_COLUMNS = [H.SAMPLE_ID, H.GOALS, H.PROBS]
+LABEL_COLUMNS = [PL.SAMPLE_ID, PL.GOALS]
 
 
 @dataclass(frozen=True)
@@ -48,24 +50,24 @@ def open_heatmaps(data_dir: Path, *, need_labels: bool = False) -> HeatmapDatase
     """
     data_dir = Path(data_dir)
     heat_dir, label_dir = WorkDir(data_dir).heatmaps, WorkDir(data_dir).pseudo_labels
-    manifest = HEATMAPS.require(heat_dir)
+    view = HEATMAPS.open(heat_dir, HEATMAP_COLUMNS)
+    manifest = view.manifest
     hashes = {HEATMAPS_DIR: manifest_hash(manifest)}
-    shards = tuple(shard_files(heat_dir))
-    if not shards:
-        raise StageError(f"{heat_dir} has no shards")
+    shards = view.paths
     labels = None
-    if need_labels or read_manifest(label_dir) is not None:
-        labels = _label_shards(label_dir, hashes[HEATMAPS_DIR], required=need_labels)
-        if labels is not None:
-            hashes[PSEUDO_LABELS_DIR] = manifest_hash(PSEUDO_LABELS.require(label_dir))
+    if need_labels or (label_dir / MANIFEST_FILE).exists():
+        found = _label_shards(label_dir, hashes[HEATMAPS_DIR], required=need_labels)
+        if found is not None:
+            labels, hashes[PSEUDO_LABELS_DIR] = found
     rows = int(manifest.get("counts", {}).get("rows", 0))
     return HeatmapDataset(data_dir, shards, labels, hashes, rows, dict(manifest.get("config", {})))
 
 
-def _label_shards(label_dir: Path, heatmaps_hash: str, *, required: bool) -> dict[str, Path] | None:
-    """name -> pseudo-label shard; None (or StageError when required) if unusable."""
+def _label_shards(label_dir: Path, heatmaps_hash: str, *, required: bool) -> tuple[dict[str, Path], str] | None:
+    """(name -> pseudo-label shard, manifest hash); None (or StageError when required) if unusable."""
     try:
-        manifest = PSEUDO_LABELS.require(label_dir)
+        view = PSEUDO_LABELS.open(label_dir, LABEL_COLUMNS)
+        manifest = view.manifest
     except StageError:
         if required:
             raise
@@ -78,7 +80,7 @@ def _label_shards(label_dir: Path, heatmaps_hash: str, *, required: bool) -> dic
             f"{label_dir} was made from other heatmaps (manifest {upstream}, heatmaps {heatmaps_hash}): "
             "re-run 'dtnt pseudo-label' with --overwrite"
         )
-    return {p.name: p for p in shard_files(label_dir)}
+    return {s.name: s.path for s in view.shards}, manifest_hash(manifest)
 
 
 def read_shard(dataset: HeatmapDataset, shard: Path, *, need_labels: bool) -> tuple[pa.Table, pa.Table]:
@@ -87,14 +89,14 @@ def read_shard(dataset: HeatmapDataset, shard: Path, *, need_labels: bool) -> tu
     labels holds sample_id and, when the dataset has pseudo-labels, their goals (K, 2) metres; with
     need_labels only samples that have a pseudo-label are kept.
     """
-    heat = pq.read_table(shard, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS])
+    heat = read_stage_shard(shard, HEATMAP_COLUMNS, command=HEATMAPS.command)
     heat = heat.filter(pc.greater(pc.list_value_length(heat.column(H.GOALS)), 0))
     path = dataset.labels.get(shard.name) if dataset.labels is not None else None
     if path is None:
         if need_labels:
             raise StageError(f"{shard.name} has no pseudo-label shard in {WorkDir(dataset.data_dir).pseudo_labels}")
         return heat, heat.select([H.SAMPLE_ID])
-    labels = pq.read_table(path, columns=[PL.SAMPLE_ID, PL.GOALS])
+    labels = read_stage_shard(path, LABEL_COLUMNS, command=PSEUDO_LABELS.command)
     where = pc.index_in(heat.column(H.SAMPLE_ID), value_set=labels.column(PL.SAMPLE_ID))
     if need_labels:
         heat = heat.filter(pc.is_valid(where))

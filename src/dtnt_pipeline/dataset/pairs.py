@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from dtnt_pipeline.dataset.time_base import check_time_base
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import manifest_hash, shard_files
+from dtnt_pipeline.io.manifest import manifest_hash
+from dtnt_pipeline.io.stage_reader import StageView, read_shard
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
@@ -31,6 +31,9 @@ from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
 
 VECTORS_DIR = VECTORS.name
 GOALS_DIR = GOALS.name
+# vectors columns read beside the model's: the future length, predict's frames and ids, the time base
+READER_COLUMNS = [vs.TARGET_FUTURE, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD, vs.SCENARIO_ID, vs.TARGET_TRACK_ID,
+                  vs.DATASET, vs.NUM_OBSERVED_STEPS, vs.DT_S]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -44,22 +47,20 @@ class DatasetInfo:
     future_steps: int
 
 
-def _pairs(vectors_dir: Path, goals_dir: Path) -> tuple[tuple[Path, Path], ...]:
-    vectors = {p.name: p for p in shard_files(vectors_dir)}
-    goals = {p.name: p for p in shard_files(goals_dir)}
+def _pairs(vectors_view: StageView, goals_view: StageView) -> tuple[tuple[Path, Path], ...]:
+    vectors = {s.name: s.path for s in vectors_view.shards}
+    goals = {s.name: s.path for s in goals_view.shards}
     if set(vectors) != set(goals):
         raise StageError(
-            f"{goals_dir} and {vectors_dir} hold different shards ({len(goals)} vs {len(vectors)}): "
-            "re-run 'sample-goals' on this vectors output"
+            f"{goals_view.stage_dir} and {vectors_view.stage_dir} hold different shards ({len(goals)} vs "
+            f"{len(vectors)}): re-run `{GOALS.command}` with --overwrite on this vectors output"
         )
-    if not vectors:
-        raise StageError(f"{vectors_dir} has no shards")
     return tuple((vectors[name], goals[name]) for name in sorted(vectors))
 
 
 def future_steps_of(vectors_shard: Path) -> int:
     """The longest target future (steps) among the rows of one vectors shard (0 when none has one)."""
-    column = pq.read_table(vectors_shard, columns=[vs.TARGET_FUTURE]).column(vs.TARGET_FUTURE)
+    column = read_shard(vectors_shard, [vs.TARGET_FUTURE], command=VECTORS.command).column(vs.TARGET_FUTURE)
     lengths = pc.list_value_length(column).to_numpy(zero_copy_only=False)
     return int(lengths.max()) if len(lengths) else 0
 
@@ -71,8 +72,9 @@ def open_dataset(data_dir: Path) -> DatasetInfo:
     """
     data_dir = Path(data_dir)
     vectors_dir, goals_dir = WorkDir(data_dir).vectors, WorkDir(data_dir).goals
-    vectors = VECTORS.require(vectors_dir)
-    goals = GOALS.require(goals_dir)
+    vectors_view = VECTORS.open(vectors_dir, [*VECTOR_COLUMNS, *READER_COLUMNS])
+    goals_view = GOALS.open(goals_dir, GOAL_COLUMNS)
+    vectors, goals = vectors_view.manifest, goals_view.manifest
     hashes = {VECTORS_DIR: manifest_hash(vectors), GOALS_DIR: manifest_hash(goals)}
     upstream = goals.get("upstream", {}).get(vs.STAGE)
     if upstream is not None and upstream != hashes[VECTORS_DIR]:
@@ -80,7 +82,7 @@ def open_dataset(data_dir: Path) -> DatasetInfo:
             f"{goals_dir} was sampled from a different vectors output (manifest {upstream}, "
             f"{vectors_dir} is {hashes[VECTORS_DIR]}): re-run 'sample-goals' with --overwrite"
         )
-    pairs = _pairs(vectors_dir, goals_dir)
+    pairs = _pairs(vectors_view, goals_view)
     rows = int(goals.get("counts", {}).get("rows", 0))
     return DatasetInfo(data_dir, pairs, hashes, rows, future_steps_of(pairs[0][0]))
 
@@ -117,8 +119,8 @@ def check_dataset(meta: dict[str, Any], data_dir: Path, *, same_data: bool = Fal
 
 def read_pair(vectors_shard: Path, goals_shard: Path) -> tuple[pa.Table, pa.Table]:
     """The rows of a shard pair present in both, in the vectors shard's order (goals joined by sample_id)."""
-    vectors = pq.read_table(vectors_shard, columns=VECTOR_COLUMNS)
-    goals = pq.read_table(goals_shard, columns=GOAL_COLUMNS)
+    vectors = read_shard(vectors_shard, VECTOR_COLUMNS, command=VECTORS.command)
+    goals = read_shard(goals_shard, GOAL_COLUMNS, command=GOALS.command)
     where = pc.index_in(vectors.column(vs.SAMPLE_ID), value_set=goals.column(gs.SAMPLE_ID))
     present = pc.is_valid(where)
     vectors = vectors.filter(present)

@@ -12,11 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import shard_files
+from dtnt_pipeline.io.manifest import MANIFEST_FILE
 from dtnt_pipeline.schemas import vectors as vs
+from dtnt_pipeline.workdir import VECTORS
 
 KEY = "time_base"
 DT_DECIMALS = 3
@@ -26,11 +26,10 @@ _COLUMNS = [vs.DATASET, vs.NUM_OBSERVED_STEPS, vs.DT_S, vs.TARGET_FUTURE]
 
 def data_time_base(vectors_dir: Path) -> dict[str, Any]:
     """The time base of a vectors stage directory (StageError when it has no rows)."""
-    for shard in shard_files(Path(vectors_dir)):
-        file = pq.ParquetFile(shard)
-        if file.metadata.num_rows == 0:
+    for shard in VECTORS.open(Path(vectors_dir), _COLUMNS, verify_hash=False).shards:  # size + schema checked
+        if shard.rows == 0:
             continue
-        table = file.read_row_group(0, columns=_COLUMNS).slice(0, 1)
+        table = next(shard.iter_batches(_COLUMNS, batch_size=1)).slice(0, 1)
         return {
             "dataset": str(table.column(vs.DATASET)[0].as_py()),
             "num_observed_steps": int(table.column(vs.NUM_OBSERVED_STEPS)[0].as_py()),
@@ -68,6 +67,6 @@ def check_time_base(meta: dict[str, Any], data_dir: Path, vectors_dir: Path) -> 
 
 def time_base_or_none(vectors_dir: Path) -> dict[str, Any] | None:
     """`data_time_base`, or None for a work directory without vectors (heatmaps made elsewhere)."""
-    if not shard_files(Path(vectors_dir)):
+    if not (Path(vectors_dir) / MANIFEST_FILE).exists():
         return None
     return data_time_base(vectors_dir)

@@ -18,14 +18,15 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 from torch.utils.data import Dataset
 
 from dtnt_pipeline.dataset.pairs import open_dataset
+from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
+from dtnt_pipeline.workdir import GOALS, VECTORS
 
 
 @dataclass(frozen=True)
@@ -56,8 +57,8 @@ class WorkDirDataset(Dataset[Sample]):
         self._cache_shards = max(1, cache_shards)
         shard, vrow, grow = [], [], []
         for k, (vectors_path, goals_path) in enumerate(self.pairs):
-            v_ids = pq.read_table(vectors_path, columns=[vs.SAMPLE_ID]).column(vs.SAMPLE_ID)
-            g_ids = pq.read_table(goals_path, columns=[gs.SAMPLE_ID]).column(gs.SAMPLE_ID)
+            v_ids = read_shard(vectors_path, [vs.SAMPLE_ID], command=VECTORS.command).column(vs.SAMPLE_ID)
+            g_ids = read_shard(goals_path, [gs.SAMPLE_ID], command=GOALS.command).column(gs.SAMPLE_ID)
             where = pc.index_in(v_ids, value_set=g_ids).to_numpy(zero_copy_only=False)
             keep = ~np.isnan(where.astype(np.float64))
             shard.append(np.full(int(keep.sum()), k))
@@ -73,7 +74,8 @@ class WorkDirDataset(Dataset[Sample]):
         if k in self._cache:
             self._cache.move_to_end(k)
             return self._cache[k]
-        tables = (pq.read_table(self.pairs[k][0]), pq.read_table(self.pairs[k][1]))
+        tables = (read_shard(self.pairs[k][0], command=VECTORS.command),
+                  read_shard(self.pairs[k][1], command=GOALS.command))  # fmt: skip
         self._cache[k] = tables
         while len(self._cache) > self._cache_shards:
             self._cache.popitem(last=False)

@@ -18,9 +18,10 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.evaluation.evaluate import evaluate
+from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth, read_truth
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
@@ -30,7 +31,7 @@ from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, predic
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import predictions as P
-from dtnt_pipeline.workdir import VECTORS, WorkDir
+from dtnt_pipeline.workdir import VECTORS, WorkDir, check_output_path
 
 ONLINE_EVALS = 6000  # the optimiser's row at an online budget: ~2.5 ms per sample on one core, deterministic
 
@@ -59,8 +60,9 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
 
 def online_selector(config: AblationConfig) -> Selector:
     """The MR-objective optimiser at an online budget: ONLINE_EVALS evaluations, no time limit (deterministic)."""
-    budget = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
-    return Selector("optimize", **{**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS})
+    budget: dict[str, Any] = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
+    budget.update(mr_weight=1.0, time_ms=None, max_evals=ONLINE_EVALS)
+    return Selector("optimize", **budget)
 
 
 def _file_name(selector: Selector, online: bool = False) -> str:
@@ -165,8 +167,13 @@ def run_ablation(
     """Write OUT/predictions/*.parquet, OUT/ablation.json and OUT/ablation.md; return the JSON payload.
 
     ms_per_sample: goal selection + completion per sample (stage 1 excluded: it is shared). StageError on
-    an unusable checkpoint or dataset.
+    an unusable checkpoint or dataset, an output folder inside a stage folder or a truth file of other samples
+    (all before any prediction).
     """
+    check_output_path(out_dir)
+    if truth is not None:
+        gt = load_ground_truth(WorkDir(data_dir).vectors)
+        read_truth(Path(truth), gt, np.arange(len(gt.sample_ids)))
     predictor = Predictor.load(checkpoint, resolve_device(config.device))
     spacing = goal_spacing_m(Path(data_dir))
     selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]

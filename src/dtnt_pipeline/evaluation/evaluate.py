@@ -12,12 +12,10 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.fingerprint import check_fingerprint
-from dtnt_pipeline.io.manifest import read_table, shard_files
 from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
@@ -35,6 +33,7 @@ GT_COLUMNS = [
     S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
     S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD, S.TARGET_TYPE,
 ]  # fmt: skip
+TRUTH_TOLERANCE_M = 0.05  # a truth file's target_now vs the vectors' origin (the same recorded position)
 OPTIONAL_GT_COLUMNS = [S.TARGET_FUTURE_SPEED_MPS]  # absent in work directories written before it existed
 
 
@@ -68,10 +67,9 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
-    VECTORS.require(vectors_dir)
-    shards = shard_files(vectors_dir)
-    names = set(pq.read_schema(shards[0]).names) if shards else set()
-    table = read_table(vectors_dir, columns=GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
+    view = VECTORS.open(vectors_dir, GT_COLUMNS)
+    names = set(view.columns)
+    table = view.read_table(GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
     speeds = table.column(S.TARGET_FUTURE_SPEED_MPS) if S.TARGET_FUTURE_SPEED_MPS in names else None
     valid = _padded(table.column(S.TARGET_FUTURE_VALID), 0, False, bool)
     return GroundTruth(
@@ -112,12 +110,34 @@ def _finite_mean(values: np.ndarray) -> float:
     return float(finite.mean()) if len(finite) else float("nan")
 
 
-def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
+def read_truth(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> tuple[pa.Table, dict[str, int]]:
+    """(truth table, scenario id -> its row) of a truth file checked to describe the samples `rows` of `gt`:
+    every scenario present and its target's position at "now" (`target_now`) that of a sample of the scenario
+    (the vectors' origin) within TRUTH_TOLERANCE_M; StageError naming the file otherwise (another run's truth
+    with the same scenario ids)."""
     truth = read_truth_table(truth_path)
     index = {sid: i for i, sid in enumerate(truth.column("scenario_id").to_pylist())}
     missing = [sid for sid in gt.scenario_ids[rows] if sid not in index]
     if missing:
         raise StageError(f"{truth_path} has no future_endpoints for {len(missing)} scenario(s), e.g. {missing[:3]}")
+    now = np.asarray(truth.column("target_now").to_pylist(), dtype=np.float64).reshape(-1, 2)
+    at = now[[index[s] for s in gt.scenario_ids[rows]]]
+    gap = np.nan_to_num(np.hypot(*(at - gt.origin_m[rows]).T), nan=np.inf)
+    best: dict[str, float] = {}
+    for sid, d in zip(gt.scenario_ids[rows], gap, strict=True):
+        best[sid] = min(best.get(sid, np.inf), float(d))
+    wrong = [sid for sid, d in best.items() if not d <= TRUTH_TOLERANCE_M]
+    if wrong:
+        raise StageError(
+            f"{truth_path} does not describe these samples: the target of {len(wrong)} scenario(s) (e.g. {wrong[0]}) "
+            f"is {best[wrong[0]]:.3g} m from its position in the vectors (another run's truth.parquet?): give the "
+            "truth.parquet that `dtnt synth` wrote beside these scenarios"
+        )
+    return truth, index
+
+
+def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
+    truth, index = read_truth(truth_path, gt, rows)
     picked = truth.column("future_endpoints").take(pa.array([index[s] for s in gt.scenario_ids[rows]]))
     offsets, values = ragged(picked)
     owner = np.repeat(np.arange(len(rows)), np.diff(offsets))
@@ -165,6 +185,8 @@ def evaluate(
     """
     gt = load_ground_truth(vectors_dir)
     check_fingerprint(predictions_path, vectors_dir)
+    if truth_path is not None:  # refused before the metrics when it belongs to other samples
+        read_truth(Path(truth_path), gt, np.arange(len(gt.sample_ids)))
     rows, pred, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
         raise StageError(f"predictions have {pred.shape[2]} steps, the data's future has {gt.future_m.shape[1]}")

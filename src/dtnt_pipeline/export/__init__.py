@@ -12,6 +12,7 @@ from pathlib import Path
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.export.checks import FormatSpec, load_submission
 from dtnt_pipeline.export.waymo import WaymoHeader
+from dtnt_pipeline.workdir import check_output_path
 
 FORMATS = ("argoverse2", "waymo", "argoverse1")
 
@@ -54,6 +55,7 @@ def export(config: ExportConfig) -> ExportResult:
     from dtnt_pipeline.export import argoverse1, argoverse2, waymo
 
     spec = format_spec(config.format)
+    check_output_path(config.out)
     if config.format == "waymo":
         waymo.header_message(config.waymo_header)  # refuse a missing account / method before the work
     submission = load_submission(config.vectors_dir, config.predictions_path, spec, config.split)

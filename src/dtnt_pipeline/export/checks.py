@@ -33,7 +33,6 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
 from dtnt_pipeline.io.fingerprint import check_fingerprint
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.workdir import VECTORS
@@ -77,8 +76,7 @@ def _examples(values: Sequence[object] | np.ndarray, limit: int = 3) -> str:
 
 
 def _load_samples(vectors_dir: Path) -> dict[str, np.ndarray]:
-    VECTORS.require(vectors_dir)
-    table = read_table(vectors_dir, columns=_SAMPLE_COLUMNS)
+    table = VECTORS.open(vectors_dir, _SAMPLE_COLUMNS).read_table(_SAMPLE_COLUMNS)
     valid = table.column(S.TARGET_FUTURE_VALID).combine_chunks()
     offsets = valid.offsets.to_numpy().astype(np.int64)
     flat = np.concatenate([[0], np.cumsum(valid.flatten().to_numpy(zero_copy_only=False).astype(np.int64))])

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.goals.labels import sample_labels
@@ -25,7 +24,7 @@ from dtnt_pipeline.goals.lattice import REGIONS, Candidates, goal_candidates
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
-from dtnt_pipeline.io.manifest import manifest_hash, shard_files
+from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import (
     SHARD_PATTERN,
@@ -35,6 +34,7 @@ from dtnt_pipeline.io.stage import (
     StageRun,
     run_stage,
 )
+from dtnt_pipeline.io.stage_reader import StageView, read_shard
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.workdir import VECTORS, WorkDir
@@ -195,21 +195,17 @@ def process_shard(task: ShardTask) -> ShardOutput:
     """Goals of the one vectors shard named by the task (top-level, so workers can pickle it)."""
     (unit,) = task.units
     path = upstream_dir(task.out_dir) / unit
-    try:
-        table = pq.read_table(path, columns=INPUT_COLUMNS)
-    except Exception as exc:
-        record = record_from_exception(STAGE_DIR, str(path), exc)
-        return ShardOutput(table=rows_to_table([], gs.ARROW_SCHEMA), errors=[record], num_inputs=0)
+    table = read_shard(path, INPUT_COLUMNS, command=VECTORS.command)  # verified by run_sample_goals (StageError)
     out, errors = goals_table(table, task.config, str(path))
     return ShardOutput(table=out, errors=errors, num_inputs=table.num_rows)
 
 
-def vectors_units(vectors_dir: Path) -> list[str]:
-    """The vectors shard names, checked to be part-00000 .. part-{n-1} (so goals shard names match)."""
-    names = [p.name for p in shard_files(vectors_dir)]
+def vectors_units(vectors: StageView) -> list[str]:
+    """The vectors shard names (those its manifest lists, verified), checked to be part-00000 .. part-{n-1} (so
+    goals shard names match)."""
+    names = [s.name for s in vectors.shards]
+    vectors_dir = vectors.stage_dir
     expected = [SHARD_PATTERN.format(index=i) for i in range(len(names))]
-    if not names:
-        raise StageError(f"{vectors_dir} has no shards: run 'dtnt preprocess' first")
     if names != expected:
         missing = sorted(set(expected) - set(names))[:3] or sorted(set(names) - set(expected))[:3]
         raise StageError(
@@ -236,8 +232,9 @@ def run_sample_goals(
     the share of samples skipped (each shard reports its row count as its inputs).
     """
     vectors_dir = WorkDir(data_dir).vectors
-    manifest = VECTORS.require(vectors_dir)
-    units = vectors_units(vectors_dir)
+    vectors = VECTORS.open(vectors_dir, INPUT_COLUMNS)  # before --overwrite removes anything
+    manifest = vectors.manifest
+    units = vectors_units(vectors)
     run = StageRun(
         stage=gs.STAGE,
         schema_version=gs.SCHEMA_VERSION,

@@ -3,12 +3,8 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import stable_hash
@@ -23,12 +19,29 @@ from dtnt_pipeline.io.naming import (
 __all__ = ["MANIFEST_FILE", "PARTIAL_MANIFEST_PATTERN", "read_manifest", "read_partial_manifests", "require_stage"]
 
 
-def read_manifest(stage_dir: Path) -> dict[str, Any] | None:
-    """The manifest of a stage directory, or None when there is none."""
+def read_manifest(stage_dir: Path, command: str | None = None) -> dict[str, Any] | None:
+    """The manifest of a stage directory, or None when there is none; StageError when it is not a JSON object
+    (naming `command`, the one that writes the stage, in the fix)."""
     path = Path(stage_dir) / MANIFEST_FILE
     if not path.exists():
         return None
-    return json.loads(path.read_text())
+    return load_manifest(path, command)
+
+
+def load_manifest(path: Path, command: str | None = None) -> dict[str, Any]:
+    """The JSON object in the manifest file `path`; StageError naming the file and the fix when it is unreadable,
+    not JSON or not an object (`[1, 2]`)."""
+    fix = f"re-run `{command}` with --overwrite" if command else "re-run the stage's command with --overwrite"
+    try:
+        payload = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = getattr(exc, "strerror", None) or type(exc).__name__
+        raise StageError(f"{path} cannot be read ({reason}): {fix}") from exc
+    except ValueError as exc:
+        raise StageError(f"{path} is not valid JSON ({str(exc).splitlines()[0]}): {fix}") from exc
+    if not isinstance(payload, dict):
+        raise StageError(f"{path} holds a JSON {type(payload).__name__}, not a manifest object: {fix}")
+    return payload
 
 
 def partial_manifest_path(stage_dir: Path, shard_index: int, num_shards: int) -> Path:
@@ -42,7 +55,7 @@ def read_partial_manifests(stage_dir: Path) -> dict[tuple[int, int], dict[str, A
     for path in sorted(Path(stage_dir).glob(PARTIAL_MANIFEST_GLOB)):
         match = PARTIAL_MANIFEST_RE.match(path.name)
         if match:
-            found[(int(match["index"]), int(match["count"]))] = json.loads(path.read_text())
+            found[(int(match["index"]), int(match["count"]))] = load_manifest(path)
     return found
 
 
@@ -57,7 +70,7 @@ def require_stage(stage_dir: Path, stage: str, schema_version: int, command: str
     stage_dir = Path(stage_dir)
     command = command or f"the '{stage}' stage"
     check_layout(stage_dir)
-    manifest = read_manifest(stage_dir)
+    manifest = read_manifest(stage_dir, command)
     if manifest is None:
         raise StageError(f"{stage_dir} has no {MANIFEST_FILE}: run `{command}` first")
     if manifest.get("stage") != stage:
@@ -72,23 +85,3 @@ def require_stage(stage_dir: Path, stage: str, schema_version: int, command: str
     if not manifest.get("complete"):
         raise StageError(f"{stage_dir} is incomplete (an interrupted run?): re-run `{command}` to finish it")
     return manifest
-
-
-def shard_files(stage_dir: Path) -> list[Path]:
-    """The committed shards of a stage directory, sorted by name."""
-    return sorted(Path(stage_dir).glob("part-*.parquet"))
-
-
-def iter_batches(stage_dir: Path, columns: list[str] | None = None, batch_size: int = 256) -> Iterator[pa.RecordBatch]:
-    """Stream record batches over every shard (memory bounded by one batch)."""
-    for path in shard_files(stage_dir):
-        file = pq.ParquetFile(path)
-        yield from file.iter_batches(batch_size=batch_size, columns=columns)
-
-
-def read_table(stage_dir: Path, columns: list[str] | None = None) -> pa.Table:
-    """All shards of a stage as one table (for small data and tests)."""
-    files = shard_files(stage_dir)
-    if not files:
-        raise StageError(f"{stage_dir} has no shards")
-    return pa.concat_tables([pq.read_table(f, columns=columns) for f in files])

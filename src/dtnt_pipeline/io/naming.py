@@ -8,6 +8,7 @@ Arrow, pandas, polars and DuckDB read a directory as one dataset and ignore ever
     _manifest.shard-1-of-3.json        # only with --shard-index 1 --num-shards 3: that job's own manifest
     _errors.jsonl                      # all shards' error records, in shard order
     _errors/part-00000.jsonl           # one shard's error records (written before its parquet)
+    _shards/part-00000.json            # one shard's record: rows, bytes, schema, content hash (io/integrity.py)
     .part-00000.parquet.<pid>-<token>.incomplete   # a file being written (atomic rename when complete)
 
 Directories written before this layout (`manifest.json`, `errors.jsonl`, `part-*.errors.jsonl` beside the
@@ -27,6 +28,7 @@ PARTIAL_MANIFEST_GLOB = "_manifest.shard-*-of-*.json"
 PARTIAL_MANIFEST_RE = re.compile(r"^_manifest\.shard-(?P<index>\d+)-of-(?P<count>\d+)\.json$")
 ERRORS_FILE = "_errors.jsonl"
 ERRORS_DIR = "_errors"
+SHARDS_DIR = "_shards"
 TEMP_PREFIX = "."
 INCOMPLETE_SUFFIX = ".incomplete"
 
@@ -38,6 +40,12 @@ LEGACY_GLOBS = ("part-*.errors.jsonl", "manifest.shard-*-of-*.json", "part-*.par
 def shard_errors_path(out_dir: Path, shard_name: str) -> Path:
     """The error file of shard `shard_name` (`part-00000.parquet` -> `_errors/part-00000.jsonl`)."""
     return Path(out_dir) / ERRORS_DIR / shard_name.replace(".parquet", ".jsonl")
+
+
+def shard_record_path(out_dir: Path, shard_name: str) -> Path:
+    """The record of shard `shard_name` (`part-00000.parquet` -> `_shards/part-00000.json`), written before the
+    shard is renamed into place."""
+    return Path(out_dir) / SHARDS_DIR / shard_name.replace(".parquet", ".json")
 
 
 def temp_name(name: str, token: str) -> str:

@@ -21,6 +21,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io import naming
 from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, open_atomic, write_json_atomic, write_jsonl_atomic
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
+from dtnt_pipeline.io.integrity import ShardRecord, read_record, stamp
 from dtnt_pipeline.io.manifest import MANIFEST_FILE
 from dtnt_pipeline.io.shard_writer import ShardWriter
 
@@ -31,12 +32,17 @@ _SHARD_RE = re.compile(r"^part-(?P<index>\d+)\.parquet$")
 
 @dataclass(frozen=True)
 class ShardTask:
-    """One shard's work: its index, its input units and everything `process` needs (picklable)."""
+    """One shard's work: its index, its input units and everything `process` needs (picklable).
+
+    config_hash / input_fingerprint: the run's, stamped into the shard's metadata (io/integrity.py `stamp`).
+    """
 
     index: int
     units: tuple[str, ...]
     config: Any
     out_dir: str
+    config_hash: str = ""
+    input_fingerprint: str = ""
 
 
 @dataclass
@@ -87,8 +93,10 @@ class StageResult:
 
     @property
     def error_rate(self) -> float:
-        """Share of inputs skipped."""
-        return self.num_skipped / self.num_inputs if self.num_inputs else 0.0
+        """Share of inputs skipped (1.0 when inputs were skipped and none was read)."""
+        if not self.num_inputs:
+            return 1.0 if self.num_skipped else 0.0
+        return self.num_skipped / self.num_inputs
 
 
 def shard_path(out_dir: Path, index: int) -> Path:
@@ -99,6 +107,16 @@ def shard_path(out_dir: Path, index: int) -> Path:
 def shard_errors_path(out_dir: Path, index: int) -> Path:
     """Path of shard `index`'s error file (`_errors/part-NNNNN.jsonl`)."""
     return naming.shard_errors_path(Path(out_dir), SHARD_PATTERN.format(index=index))
+
+
+def shard_record_path(out_dir: Path, index: int) -> Path:
+    """Path of shard `index`'s record (`_shards/part-NNNNN.json`: rows, bytes, schema, content hash)."""
+    return naming.shard_record_path(Path(out_dir), SHARD_PATTERN.format(index=index))
+
+
+def task_stamp(task: ShardTask) -> dict[bytes, bytes]:
+    """The metadata that ties `task`'s shard to its run (config hash, input fingerprint, its units' hash)."""
+    return stamp(task.config_hash, task.input_fingerprint, task.units)
 
 
 def shard_indices_present(out_dir: Path) -> list[int]:
@@ -127,7 +145,7 @@ def writing(directory: Path) -> Iterator[None]:
 
 def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, schema: pa.Schema) -> ShardSummary:
     """Run `process` on one shard, streaming its rows into the shard's hidden temporary file, then commit its
-    error file and then its parquet (the rename is the commit point)."""
+    error file, its record (`_shards/`) and then its parquet (the rename is the commit point)."""
     output = process(task)
     schema = schema.with_metadata({**(output.table.schema.metadata or {}), **(schema.metadata or {})})
     out_dir = Path(task.out_dir)
@@ -136,7 +154,8 @@ def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, 
         errors_path = shard_errors_path(out_dir, task.index)
         errors_path.parent.mkdir(exist_ok=True)
         write_jsonl_atomic(errors_path, (e.to_json() for e in output.errors))
-        writer.commit({NUM_INPUTS_KEY: str(output.num_inputs).encode()})
+        metadata = {NUM_INPUTS_KEY: str(output.num_inputs).encode(), **task_stamp(task)}
+        writer.commit(metadata, shard_record_path(out_dir, task.index))
     skipped = [e for e in output.errors if e.skipped]
     first = output.errors[0] if output.errors else None
     return ShardSummary(
@@ -152,26 +171,24 @@ def execute_shard(process: Callable[[ShardTask], ShardOutput], task: ShardTask, 
 def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[list[dict[str, Any]], dict[str, int]]:
     """(manifest shard entries, counts) of committed shards given as (index, number of input units).
 
-    A shard's input count is the one its `process` reported (kept in the Parquet metadata), else its units.
+    An entry is the shard's record (`_shards/part-NNNNN.json`: name, rows, bytes, schema fingerprint, content
+    hash, written with the shard) plus its input count: the one its `process` reported (kept in the Parquet
+    metadata), else its units.
 
-    Reads only Parquet footers and the error files, one record at a time (memory does not grow with the
-    dataset). StageError when a shard is missing.
+    Reads only Parquet footers, the records and the error files, one record at a time (memory does not grow
+    with the dataset). StageError when a shard is missing, has no record or differs from it in size or rows.
     """
-    import pyarrow.parquet as pq
-
     entries: list[dict[str, Any]] = []
     skipped = warnings = 0
     for index, inputs in shards:
         path = shard_path(out_dir, index)
         if not path.exists():
             raise StageError(f"{out_dir} lacks shard {path.name}: run the stage again to write it")
-        file = pq.ParquetFile(path)
-        recorded = (file.metadata.metadata or {}).get(NUM_INPUTS_KEY)
-        entries.append({"name": path.name, "rows": file.metadata.num_rows,
-                        "inputs": int(recorded) if recorded is not None else inputs})  # fmt: skip
-        for record in iter_errors(shard_errors_path(out_dir, index)):
-            skipped += 1 if record.get("skipped", True) else 0
-            warnings += 0 if record.get("skipped", True) else 1
+        record, recorded = _checked_record(out_dir, index)
+        entries.append({**record.to_json(), "inputs": int(recorded) if recorded is not None else inputs})
+        for error in iter_errors(shard_errors_path(out_dir, index)):
+            skipped += 1 if error.get("skipped", True) else 0
+            warnings += 0 if error.get("skipped", True) else 1
     counts = {
         "inputs": sum(e["inputs"] for e in entries),
         "rows": sum(e["rows"] for e in entries),
@@ -180,6 +197,34 @@ def summarise_shards(out_dir: Path, shards: Sequence[tuple[int, int]]) -> tuple[
         "shards": len(entries),
     }
     return entries, counts
+
+
+def _checked_record(out_dir: Path, index: int) -> tuple[ShardRecord, bytes | None]:
+    """(record, recorded input count) of a committed shard; StageError when the record is missing or does not
+    describe the file (its size, its row count)."""
+    import pyarrow.parquet as pq
+
+    path = shard_path(out_dir, index)
+    record = read_record(shard_record_path(out_dir, index))
+    fix = "delete it and run the stage again to re-make it, or pass --overwrite to re-make them all"
+    if record is None:
+        raise StageError(f"{path} has no record of its content hash ({shard_record_path(out_dir, index)}): {fix}")
+    try:
+        file = pq.ParquetFile(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise StageError(f"{path} is damaged ({first_line(exc)}): {fix}") from exc
+    if record.name != path.name or record.bytes != path.stat().st_size or record.rows != file.metadata.num_rows:
+        raise StageError(
+            f"{path} is {path.stat().st_size} bytes and {file.metadata.num_rows} rows, its record says "
+            f"{record.bytes} bytes and {record.rows} rows (replaced after it was written?): {fix}"
+        )
+    return record, (file.metadata.metadata or {}).get(NUM_INPUTS_KEY)
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message (its type name when it has none)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def write_errors_log(out_dir: Path, indices: Sequence[int]) -> None:

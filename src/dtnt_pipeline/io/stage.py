@@ -50,7 +50,7 @@ from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read
 from dtnt_pipeline.io.merge import merge_when_complete
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.progress import progress_bar
-from dtnt_pipeline.io.shard_check import check_committed
+from dtnt_pipeline.io.shard_check import ResumeCheck, check_committed
 from dtnt_pipeline.io.shards import (
     SHARD_PATTERN,
     ShardOutput,
@@ -61,6 +61,7 @@ from dtnt_pipeline.io.shards import (
     os_reason,
     shard_errors_path,
     shard_path,
+    shard_record_path,
     summarise_shards,
     write_complete_manifest,
     writing,
@@ -117,6 +118,7 @@ def _remove_previous(run: StageRun) -> None:
     for task in plan_tasks(run):
         shard_path(out, task.index).unlink(missing_ok=True)
         shard_errors_path(out, task.index).unlink(missing_ok=True)
+        shard_record_path(out, task.index).unlink(missing_ok=True)
     for path in (run_manifest_path(run), out / MANIFEST_FILE, out / ERRORS_FILE):
         path.unlink(missing_ok=True)
 
@@ -182,8 +184,9 @@ def plan_tasks(run: StageRun) -> list[ShardTask]:
     units = list(run.units)
     size = max(1, run.shard_size)
     out_dir = os.path.abspath(run.out_dir)  # workers on other hosts resolve it the same way
+    stamp = {"config_hash": stable_hash(_config_payload(run)), "input_fingerprint": run.input_fingerprint}
     tasks = [
-        ShardTask(index=i, units=tuple(units[start : start + size]), config=run.config, out_dir=out_dir)
+        ShardTask(index=i, units=tuple(units[start : start + size]), config=run.config, out_dir=out_dir, **stamp)
         for i, start in enumerate(range(0, len(units), size))
     ]
     if run.num_shards is not None:
@@ -208,12 +211,13 @@ def run_stage(run: StageRun, options: RunOptions = DEFAULTS) -> StageResult:
     job = f"shard-{run.shard_index}-of-{run.num_shards}" if is_partial(run) else ""
     with exclusive(run.out_dir, job):
         _prepare_out_dir(run, overwrite, config_hash)
-        with writing(run.out_dir):
-            write_json_atomic(run_manifest_path(run), _manifest(run, config_hash, False, {}))
         todo = [t for t in all_tasks if not shard_path(run.out_dir, t.index).exists()]
         reused = len(all_tasks) - len(todo)
         pending = {t.index for t in todo}
-        check_committed([shard_path(run.out_dir, t.index) for t in all_tasks if t.index not in pending], run.stage)
+        check = ResumeCheck(run.stage, run.schema, config_hash, run.input_fingerprint)
+        check_committed([t for t in all_tasks if t.index not in pending], check)  # before the manifest changes
+        with writing(run.out_dir):
+            write_json_atomic(run_manifest_path(run), _manifest(run, config_hash, False, {}))
         _run_tasks(run, executor, todo, (reused, len(all_tasks)), fail_fast, progress)
         return finalize_stage(run, all_tasks, config_hash, reused, time.perf_counter() - start)
 

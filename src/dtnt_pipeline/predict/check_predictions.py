@@ -110,11 +110,12 @@ def _check_probabilities(table: pa.Table, name: Callable[[int], str], path: Path
         )
 
 
-TRUTH_COLUMNS = ("scenario_id", "future_endpoints")
+TRUTH_COLUMNS = ("scenario_id", "future_endpoints", "target_now")
 
 
 def read_truth_table(path: Path) -> pa.Table:
-    """scenario_id and future_endpoints of a `dtnt synth` truth.parquet; StageError in one line otherwise."""
+    """scenario_id, future_endpoints and target_now (the target's recorded position at "now", world metres:
+    what ties the file to the samples) of a `dtnt synth` truth.parquet; StageError in one line otherwise."""
     fix = "give the truth.parquet that `dtnt synth` wrote beside the scenarios"
     file = open_parquet(path, "truth file", fix)
     missing = [c for c in TRUTH_COLUMNS if c not in file.schema_arrow.names]

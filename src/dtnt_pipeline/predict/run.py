@@ -33,6 +33,7 @@ from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
 from dtnt_pipeline.io.fingerprint import with_fingerprint
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
@@ -45,7 +46,7 @@ from dtnt_pipeline.runtime.device import resolve_device, torch_threads
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.frame import to_world
-from dtnt_pipeline.workdir import VECTORS
+from dtnt_pipeline.workdir import VECTORS, check_output_path
 
 META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
 MIN_PROB = 1e-5
@@ -159,7 +160,7 @@ class ShardBatch:
 
 
 def _shard_meta(vectors_shard: Path, sample_ids: pa.ChunkedArray) -> pa.Table:
-    meta = pq.read_table(vectors_shard, columns=META_COLUMNS)
+    meta = read_shard(vectors_shard, META_COLUMNS, command=VECTORS.command)
     return meta.take(pc.index_in(sample_ids, value_set=meta.column(vs.SAMPLE_ID)))
 
 
@@ -287,8 +288,9 @@ def predict(
     executor: where the shards run (default: in this process); threads_per_worker: torch threads in each
     worker (0: unchanged). On a CUDA device every shard runs in this process, on its one loaded model (one GPU
     process per GPU, as `dtnt pseudo-label` does), whatever `executor`. StageError on an unusable checkpoint, a
-    dataset it cannot read, a selector it cannot serve or an unwritable output.
+    dataset it cannot read, a selector it cannot serve or an unwritable output (or one inside a stage folder).
     """
+    check_output_path(out_path)
     try:
         sha256 = file_sha256(Path(checkpoint))
     except OSError as exc:

@@ -14,21 +14,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
-from dtnt_pipeline.io.manifest import manifest_hash, shard_files
+from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.workdir import HEATMAPS, VECTORS, WorkDir
 
 STAGE_DIR = PL.STAGE
+HEATMAP_COLUMNS = [H.SAMPLE_ID, H.GOALS, H.PROBS]
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,7 @@ def process_shard(task: ShardTask) -> ShardOutput:
     num_samples = 0
     for name in task.units:
         path = Path(config.heatmaps_dir) / name
-        table = pq.read_table(path, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS])
+        table = read_shard(path, HEATMAP_COLUMNS, command=HEATMAPS.command)
         goal_off, goal_xy = ragged(table.column(H.GOALS))
         prob_off, prob = ragged(table.column(H.PROBS))
         num_samples += table.num_rows
@@ -126,13 +127,15 @@ def run_pseudo_labels(
     if config.cell_size_m is None:
         config = replace(config, cell_size_m=goal_spacing_m(Path(data_dir)))
     if options.num_shards is None:
-        upstream = HEATMAPS.require(heatmaps_dir)
-        units = [p.name for p in shard_files(heatmaps_dir)]
+        view = HEATMAPS.open(heatmaps_dir, HEATMAP_COLUMNS)  # before --overwrite removes anything
+        upstream = view.manifest
+        units = [s.name for s in view.shards]
         upstream_hash = manifest_hash(upstream)
         upstream_hashes = {H.STAGE: upstream_hash, **upstream.get("upstream", {})}
     else:
-        vectors = VECTORS.require(WorkDir(data_dir).vectors)
-        units = [p.name for p in shard_files(WorkDir(data_dir).vectors)]
+        vectors_view = VECTORS.open(WorkDir(data_dir).vectors, verify_hash=False)  # hashed by its heatmap step
+        vectors = vectors_view.manifest
+        units = [s.name for s in vectors_view.shards]
         upstream_hash = f"split:{manifest_hash(vectors)}"
         upstream_hashes = {VECTORS.name: manifest_hash(vectors)}
     if not units:

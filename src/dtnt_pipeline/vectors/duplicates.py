@@ -14,12 +14,11 @@ import hashlib
 from collections import defaultdict
 from pathlib import Path
 
-import pyarrow.parquet as pq
-
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.atomic import write_json_atomic
 from dtnt_pipeline.io.errors_log import ErrorRecord
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest, shard_files
+from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest
+from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.schemas import vectors as S
 
@@ -104,8 +103,10 @@ def find_id_clashes(vectors_dir: Path, limit: int = 10) -> list[tuple[str, str, 
     first_sample: dict[str, str] = {}
     first_scenario: dict[str, str] = {}
     clashes: list[tuple[str, str, str]] = []
-    for shard in shard_files(vectors_dir):
-        table = pq.read_table(shard, columns=[S.SAMPLE_ID, S.SCENARIO_ID, S.SOURCE_PATH]).to_pydict()
+    manifest = read_manifest(vectors_dir) or {}
+    for entry in manifest.get("shards", []):  # the shards this run just listed (the manifest is complete)
+        shard = Path(vectors_dir) / str(entry["name"])
+        table = read_shard(shard, [S.SAMPLE_ID, S.SCENARIO_ID, S.SOURCE_PATH]).to_pydict()
         for sid, scenario, path in zip(table[S.SAMPLE_ID], table[S.SCENARIO_ID], table[S.SOURCE_PATH], strict=True):
             if sid in first_sample:
                 clashes.append((f"sample id {sid}", first_sample[sid], path))

@@ -19,7 +19,8 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.fingerprint import check_fingerprint
-from dtnt_pipeline.io.manifest import iter_batches, read_manifest, shard_files
+from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash, read_manifest
+from dtnt_pipeline.io.stage_reader import StageView
 from dtnt_pipeline.predict.check_predictions import check_values, read_predictions_table
 from dtnt_pipeline.schemas import goals as G
 from dtnt_pipeline.schemas import heatmaps as H
@@ -96,27 +97,44 @@ class Scene:
 
 
 def filter_rows(
-    stage_dir: Path, sample_ids: Sequence[str], columns: list[str], id_column: str = S.SAMPLE_ID
+    view: StageView, sample_ids: Sequence[str], columns: list[str], id_column: str = S.SAMPLE_ID
 ) -> pa.Table:
-    """The rows of `stage_dir`'s shards whose `id_column` is in `sample_ids` (streamed with a filter)."""
-    files = [str(f) for f in shard_files(stage_dir)]
-    if not files:
-        raise StageError(f"{stage_dir} has no shards")
-    dataset = ds.dataset(files, format="parquet")
-    return dataset.to_table(columns=columns, filter=ds.field(id_column).isin(list(sample_ids)))
+    """The rows of a verified stage's shards whose `id_column` is in `sample_ids` (streamed with a filter)."""
+    try:
+        dataset = ds.dataset([str(p) for p in view.paths], format="parquet")
+        return dataset.to_table(columns=columns, filter=ds.field(id_column).isin(list(sample_ids)))
+    except (pa.ArrowException, OSError) as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise StageError(f"{view.stage_dir} cannot be read ({reason}): re-run the stage with --overwrite") from exc
+
+
+def open_vectors(vectors_dir: Path, columns: Sequence[str] = (S.SAMPLE_ID,)) -> StageView:
+    """The verified vectors stage (sizes, schemas, columns; a figure reads a few rows, so no content hash)."""
+    return VECTORS.open(vectors_dir, columns, verify_hash=False)
 
 
 def first_sample_ids(vectors_dir: Path, n: int = EXAMPLE_IDS) -> list[str]:
     """The first `n` sample ids of a vectors directory (for error messages)."""
-    for batch in iter_batches(vectors_dir, columns=[S.SAMPLE_ID], batch_size=max(n, 1)):
+    for batch in open_vectors(vectors_dir).iter_batches([S.SAMPLE_ID], batch_size=max(n, 1)):
         return [str(s) for s in batch.column(0).to_pylist()[:n]]
     return []
 
 
 def all_sample_ids(vectors_dir: Path) -> list[str]:
     """Every sample id of a vectors directory, in shard order (reads only the id column)."""
-    VECTORS.require(vectors_dir)
-    return [str(s) for b in iter_batches(vectors_dir, columns=[S.SAMPLE_ID]) for s in b.column(0).to_pylist()]
+    batches = open_vectors(vectors_dir).iter_batches([S.SAMPLE_ID])
+    return [str(s) for b in batches for s in b.column(0).to_pylist()]
+
+
+def _check_upstream(view: StageView, vectors_dir: Path) -> None:
+    """StageError when a stage was made from another vectors output than the work directory's."""
+    made_from = (view.manifest.get("upstream") or {}).get(S.STAGE)
+    vectors = read_manifest(vectors_dir)
+    if made_from is not None and vectors is not None and made_from != manifest_hash(vectors):
+        raise StageError(
+            f"{view.stage_dir} was made from other vectors than {vectors_dir} (copied in from another work "
+            "directory?): re-run the command that writes it with --overwrite"
+        )
 
 
 def random_sample_ids(vectors_dir: Path, n: int, seed: int) -> list[str]:
@@ -180,31 +198,32 @@ def _scene_from_row(table: pa.Table, row: int, vectors_dir: Path) -> Scene:
 def _goal_candidates(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, np.ndarray]:
     """Goal candidates per sample from WORK/goals when that stage has run (empty dict otherwise)."""
     goals_dir = WorkDir(data_dir).goals
-    if read_manifest(goals_dir) is None:
+    if not (goals_dir / MANIFEST_FILE).exists():
         return {}
-    GOALS.require(goals_dir)
-    table = filter_rows(goals_dir, sample_ids, [G.SAMPLE_ID, G.GOALS])
+    view = GOALS.open(goals_dir, [G.SAMPLE_ID, G.GOALS])
+    _check_upstream(view, WorkDir(data_dir).vectors)
+    table = filter_rows(view, sample_ids, [G.SAMPLE_ID, G.GOALS])
     column = table.column(G.GOALS)
     return {sid: row_array(column, i).astype(np.float64) for sid, i in _index(table, G.SAMPLE_ID).items()}
 
 
 def heatmaps_present(data_dir: Path) -> bool:
-    """Whether WORK/heatmaps holds shards."""
-    return bool(shard_files(WorkDir(data_dir).heatmaps))
+    """Whether WORK/heatmaps holds a stage (its manifest)."""
+    return (WorkDir(data_dir).heatmaps / MANIFEST_FILE).exists()
 
 
 def load_heatmaps(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, Heatmap]:
     """Heatmaps of the given samples from WORK/heatmaps (StageError when there is none).
 
-    Shards are read as they are (hand-made tables need only sample_id, goals, probs); a manifest, when there
-    is one, must be that of a complete heatmaps stage of this schema version.
+    Only the shards its manifest vouches for are read (io/stage_reader.py), and only when the stage was made
+    from this work directory's vectors.
     """
     heat_dir = WorkDir(data_dir).heatmaps
     if not heatmaps_present(data_dir):
         raise StageError(f"{heat_dir} has no heatmaps: run `dtnt pseudo-label` first")
-    if read_manifest(heat_dir) is not None:
-        HEATMAPS.require(heat_dir)
-    table = filter_rows(heat_dir, sample_ids, [H.SAMPLE_ID, H.GOALS, H.PROBS])
+    view = HEATMAPS.open(heat_dir, [H.SAMPLE_ID, H.GOALS, H.PROBS])
+    _check_upstream(view, WorkDir(data_dir).vectors)
+    table = filter_rows(view, sample_ids, [H.SAMPLE_ID, H.GOALS, H.PROBS])
     goals, probs = table.column(H.GOALS), table.column(H.PROBS)
     return {
         sid: Heatmap(
@@ -223,8 +242,7 @@ def load_scenes(data_dir: Path, sample_ids: Sequence[str], heatmaps: bool | None
     """
     data_dir = Path(data_dir)
     vectors_dir = WorkDir(data_dir).vectors
-    VECTORS.require(vectors_dir)
-    table = filter_rows(vectors_dir, sample_ids, SCENE_COLUMNS)
+    table = filter_rows(open_vectors(vectors_dir, SCENE_COLUMNS), sample_ids, SCENE_COLUMNS)
     index = _index(table, S.SAMPLE_ID)
     missing = [s for s in sample_ids if s not in index]
     if missing:

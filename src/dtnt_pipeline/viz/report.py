@@ -11,12 +11,11 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import HEATMAPS, WorkDir
 
 BUDGETS_MS = (5.0, 20.0, 50.0, 100.0)
 
@@ -38,7 +37,8 @@ def mr_against_budget(
     from dtnt_pipeline.goals.spacing import goal_spacing_m
     from dtnt_pipeline.optimize import optimize_goal_set
 
-    heat = read_table(WorkDir(data_dir).heatmaps, columns=[H.SAMPLE_ID, H.GOALS, H.PROBS]).slice(0, max_samples)
+    columns = [H.SAMPLE_ID, H.GOALS, H.PROBS]
+    heat = HEATMAPS.open(WorkDir(data_dir).heatmaps, columns).read_table(columns).slice(0, max_samples)
     gt = load_ground_truth(WorkDir(data_dir).vectors)
     row_of = {sid: i for i, sid in enumerate(gt.sample_ids)}
     goal_off, goal_xy = ragged(heat.column(H.GOALS))

@@ -15,7 +15,7 @@ from dtnt_pipeline.viz.load import (
     pick_selections,
     random_sample_ids,
 )
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import WorkDir, check_output_path
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,7 @@ class PlotConfig:
 
 
 def _check(config: PlotConfig) -> None:
+    check_output_path(config.out)
     if (config.sample_id is None) == (config.random_count is None):
         raise StageError("give exactly one of --sample-id and --random")
     if config.compare is not None and not config.predictions:
