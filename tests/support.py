@@ -265,7 +265,7 @@ def heatmap_batch(heatmaps: list[tuple[np.ndarray, np.ndarray]]) -> HeatmapBatch
 def rewrite_shard(path: Path, table: pa.Table) -> None:
     """Replace the committed shard `path` by `table` as a writer would have (run stamp kept, its record and
     manifest entry updated): data its stage vouches for, whatever it holds (what an older version could write)."""
-    stamp = pq.read_schema(path).metadata or {}
+    stamp = {k: v for k, v in (pq.ParquetFile(path).metadata.metadata or {}).items() if k != b"ARROW:schema"}
     pq.write_table(table.replace_schema_metadata({**stamp, **(table.schema.metadata or {})}), path)
     record = ShardRecord(path.name, pq.ParquetFile(path).metadata.num_rows, path.stat().st_size,
                          schema_fingerprint(pq.read_schema(path)), file_content_hash(path))  # fmt: skip

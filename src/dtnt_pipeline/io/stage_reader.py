@@ -209,7 +209,7 @@ def _verified(path: Path, record: ShardRecord, command: str, columns: Sequence[s
 
 def _common_columns(shards: Sequence[Shard]) -> tuple[str, ...]:
     """The columns of the first shard (every shard was checked against the manifest's schema fingerprints)."""
-    return tuple(pq.read_schema(shards[0].path).names)
+    return tuple(pq.read_schema(shards[0].path).names) if shards else ()
 
 
 def read_table(stage_dir: Path, columns: Sequence[str] | None = None) -> pa.Table:
