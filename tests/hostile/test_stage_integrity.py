@@ -355,3 +355,17 @@ def test_another_runs_truth_is_refused(run: Run) -> None:
                          str(run.base / "abl"), "--truth", str(run.truth_b), "--device", "cpu"])  # fmt: skip
     _one_error(code, text, names=str(run.truth_b))
     assert not (run.base / "abl").exists()  # refused before any prediction
+
+
+FOLDER_CASES = [("goals", "train-stage1"), ("goals", "plot"), ("heatmaps", "plot"), ("heatmaps", "train-setpred"),
+                ("pseudo_labels", "train-setpred")]  # fmt: skip
+
+
+@pytest.mark.parametrize("stage,consumer", FOLDER_CASES)
+def test_a_whole_stage_folder_of_another_run_is_refused(run: Run, tmp_path: Path, stage: str, consumer: str) -> None:
+    """A stage folder copied with its own manifest from another work directory: its shards match their records,
+    but the hash of the upstream manifest it was made from is not this work directory's."""
+    work = _fresh(run, tmp_path)
+    shutil.rmtree(work / stage)
+    shutil.copytree(run.b / stage, work / stage)
+    _refused(run, tmp_path, work, work / stage, CONSUMERS[stage][consumer])

@@ -19,6 +19,7 @@ from dtnt_pipeline.dataset.pairs import buffered_batches
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash
+from dtnt_pipeline.io.stage_reader import check_made_from
 from dtnt_pipeline.io.stage_reader import read_shard as read_stage_shard
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
 from dtnt_pipeline.schemas import heatmaps as H
@@ -51,6 +52,7 @@ def open_heatmaps(data_dir: Path, *, need_labels: bool = False) -> HeatmapDatase
     data_dir = Path(data_dir)
     heat_dir, label_dir = WorkDir(data_dir).heatmaps, WorkDir(data_dir).pseudo_labels
     view = HEATMAPS.open(heat_dir, HEATMAP_COLUMNS)
+    check_made_from(view, WorkDir(data_dir).vectors)  # a heatmaps folder of another work directory
     manifest = view.manifest
     hashes = {HEATMAPS_DIR: manifest_hash(manifest)}
     shards = view.paths

@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.integrity import ShardRecord, file_content_hash, schema_fingerprint
-from dtnt_pipeline.io.manifest import read_manifest, require_stage
+from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, require_stage
 
 _LOG = logging.getLogger("dtnt.stage")
 _SHARD_NAME = re.compile(r"^part-\d+\.parquet$")
@@ -122,6 +122,20 @@ class StageView:
         if not self.shards:
             raise StageError(f"{self.stage_dir} has no shards")
         return pa.concat_tables([s.read(columns) for s in self.shards])
+
+
+def check_made_from(view: StageView, upstream_dir: Path) -> None:
+    """StageError when `view`'s stage was made from another output than the one in `upstream_dir` (its manifest
+    records the hash of the upstream manifest it read: a stage folder copied in from another work directory)."""
+    upstream = read_manifest(Path(upstream_dir))
+    if upstream is None:
+        return
+    made_from = (view.manifest.get("upstream") or {}).get(upstream.get("stage"))
+    if made_from is not None and made_from != manifest_hash(upstream):
+        raise StageError(
+            f"{view.stage_dir} was made from another {upstream.get('stage')} output than {upstream_dir} (copied in "
+            "from another work directory?): re-run the command that writes it with --overwrite"
+        )
 
 
 def open_stage(

@@ -19,8 +19,8 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.fingerprint import check_fingerprint
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash, read_manifest
-from dtnt_pipeline.io.stage_reader import StageView
+from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest
+from dtnt_pipeline.io.stage_reader import StageView, check_made_from
 from dtnt_pipeline.predict.check_predictions import check_values, read_predictions_table
 from dtnt_pipeline.schemas import goals as G
 from dtnt_pipeline.schemas import heatmaps as H
@@ -126,17 +126,6 @@ def all_sample_ids(vectors_dir: Path) -> list[str]:
     return [str(s) for b in batches for s in b.column(0).to_pylist()]
 
 
-def _check_upstream(view: StageView, vectors_dir: Path) -> None:
-    """StageError when a stage was made from another vectors output than the work directory's."""
-    made_from = (view.manifest.get("upstream") or {}).get(S.STAGE)
-    vectors = read_manifest(vectors_dir)
-    if made_from is not None and vectors is not None and made_from != manifest_hash(vectors):
-        raise StageError(
-            f"{view.stage_dir} was made from other vectors than {vectors_dir} (copied in from another work "
-            "directory?): re-run the command that writes it with --overwrite"
-        )
-
-
 def random_sample_ids(vectors_dir: Path, n: int, seed: int) -> list[str]:
     """`n` distinct sample ids drawn with `numpy.random.default_rng(seed)` (all of them when fewer)."""
     ids = all_sample_ids(vectors_dir)
@@ -201,7 +190,7 @@ def _goal_candidates(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, np.
     if not (goals_dir / MANIFEST_FILE).exists():
         return {}
     view = GOALS.open(goals_dir, [G.SAMPLE_ID, G.GOALS])
-    _check_upstream(view, WorkDir(data_dir).vectors)
+    check_made_from(view, WorkDir(data_dir).vectors)
     table = filter_rows(view, sample_ids, [G.SAMPLE_ID, G.GOALS])
     column = table.column(G.GOALS)
     return {sid: row_array(column, i).astype(np.float64) for sid, i in _index(table, G.SAMPLE_ID).items()}
@@ -222,7 +211,7 @@ def load_heatmaps(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, Heatma
     if not heatmaps_present(data_dir):
         raise StageError(f"{heat_dir} has no heatmaps: run `dtnt pseudo-label` first")
     view = HEATMAPS.open(heat_dir, [H.SAMPLE_ID, H.GOALS, H.PROBS])
-    _check_upstream(view, WorkDir(data_dir).vectors)
+    check_made_from(view, WorkDir(data_dir).vectors)
     table = filter_rows(view, sample_ids, [H.SAMPLE_ID, H.GOALS, H.PROBS])
     goals, probs = table.column(H.GOALS), table.column(H.PROBS)
     return {
