@@ -103,3 +103,40 @@ def test_plots(work: Path, tmp_path: Path) -> None:
         width, height = _png_size(tmp_path / "figs" / name)
         assert width > 300 and height > 200
     assert not (tmp_path / "figs" / "mr_vs_budget.png").exists()  # no heatmaps in this work dir
+
+
+def _raw_truth(work: Path, path: Path, shift_m: float = 0.0, with_now: bool = True) -> Path:
+    """A truth file whose target_now is the AGENT's position at its 20th timestamp, read from the raw CSVs (the
+    first scenario's moved `shift_m` east); future_endpoints: that position, once."""
+    import pandas as pd
+    import pyarrow as pa
+
+    from dtnt_pipeline.io.stage_reader import read_table
+    from dtnt_pipeline.schemas import vectors as S
+
+    table = read_table(WorkDir(work).vectors, columns=[S.SCENARIO_ID, S.SOURCE_PATH]).to_pydict()
+    now = []
+    for source in table[S.SOURCE_PATH]:
+        frame = pd.read_csv(source)
+        now.append(frame[frame["OBJECT_TYPE"] == "AGENT"].sort_values("TIMESTAMP")[["X", "Y"]].to_numpy()[19])
+    now[0] = now[0] + np.array([shift_m, 0.0])
+    columns = {"scenario_id": table[S.SCENARIO_ID], "future_endpoints": [[list(xy)] for xy in now]}
+    if with_now:
+        columns["target_now"] = [list(xy) for xy in now]
+    pq.write_table(pa.table(columns), path)
+    return path
+
+
+def test_a_truth_file_of_other_samples_is_refused(work: Path, tmp_path: Path) -> None:
+    """Another run's truth.parquet with the same scenario ids gave a silent expected minFDE of 92 m: the truth's
+    target_now must be where the samples' targets are at "now" (within 5 cm)."""
+    predictions = _write(work, [(0.0, 0.0)], [1.0], "p.parquet")
+    assert "expected" in evaluate(WorkDir(work).vectors, predictions, _raw_truth(work, tmp_path / "t.parquet"))
+    shifted = _raw_truth(work, tmp_path / "shifted.parquet", shift_m=0.5)
+    with pytest.raises(StageError, match=r"shifted\.parquet does not describe these samples: the target of 1 "):
+        evaluate(WorkDir(work).vectors, predictions, shifted)
+    close = _raw_truth(work, tmp_path / "close.parquet", shift_m=0.01)  # CSV rounding, not another run
+    assert "expected" in evaluate(WorkDir(work).vectors, predictions, close)
+    bare = _raw_truth(work, tmp_path / "bare.parquet", with_now=False)
+    with pytest.raises(StageError, match=r"lacks the column\(s\) target_now"):
+        evaluate(WorkDir(work).vectors, predictions, bare)
