@@ -332,13 +332,13 @@ def test_sigkilled_pseudo_label_worker_then_rerun_gives_the_same_rows(
     assert len(ids) == len(set(ids)) == 16 and not list(out_dir.glob(".*.incomplete"))
 
 
-def _disk_full_at_shard_2(real_commit: Callable[..., None]) -> Callable[..., None]:
+def _disk_full_at_shard_2(real_commit: Callable[..., object]) -> Callable[..., object]:
     """A shard commit that finds the disk full half-way through shard 2 (and commits the others normally)."""
 
-    def commit(self: shard_writer.ShardWriter, metadata: object = None) -> None:
+    def commit(self: shard_writer.ShardWriter, metadata: object = None, record_path: object = None) -> object:
         if "part-00002" in str(self.path):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.path))
-        real_commit(self, metadata)
+        return real_commit(self, metadata, record_path)
 
     return commit
 
