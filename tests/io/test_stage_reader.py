@@ -198,6 +198,8 @@ def test_a_resume_reuses_its_own_shards_after_checking_their_hash(copy: Path) ->
         ("bit", "has changed since it was written"),
         ("drop_column", "lacks column"),
         ("old", "written by an older dtnt-pipeline"),
+        ("recompressed", r"is \d+ bytes, \d+ when it was written"),
+        ("retyped", "has other columns or types than this stage"),
     ],
 )
 def test_a_resume_refuses_a_shard_it_did_not_write(copy: Path, tmp_path: Path, damage: str, needle: str) -> None:
@@ -218,6 +220,13 @@ def test_a_resume_refuses_a_shard_it_did_not_write(copy: Path, tmp_path: Path, d
         path.write_bytes(bytes(data))
     elif damage == "drop_column":
         pq.write_table(pq.read_table(path).drop_columns([H.PROBS]), path)
+    elif damage == "recompressed":  # the same rows and stamp, other bytes
+        stamp = {k: v for k, v in (pq.ParquetFile(path).metadata.metadata or {}).items() if k in RUN_STAMP_KEYS}
+        pq.write_table(pq.read_table(path).replace_schema_metadata(stamp), path, compression="gzip")
+    elif damage == "retyped":
+        table = pq.read_table(path)
+        column = table.schema.get_field_index(H.NUM_CANDIDATES)
+        pq.write_table(table.set_column(column, H.NUM_CANDIDATES, table.column(column).cast("int64")), path)
     else:  # no run stamp in its metadata (what a writer before the stamp wrote)
         table = pq.read_table(path)
         kept = {k: v for k, v in (table.schema.metadata or {}).items() if k not in RUN_STAMP_KEYS}
@@ -247,3 +256,23 @@ def test_a_split_run_keeps_each_shards_record_through_the_merge(tmp_path: Path) 
         assert entry["content_hash"] == file_content_hash(path) and entry["bytes"] == path.stat().st_size
         assert entry["content_hash"] == file_content_hash(source / entry["name"])  # the same bytes as one run
     assert HEATMAPS.open(out, COLUMNS).num_rows == 40
+
+
+def test_the_manifest_summary_refuses_a_shard_its_record_does_not_describe(copy: Path) -> None:
+    """What `dtnt merge-manifests` and a finished run do before listing a shard: its record must describe it."""
+    from dtnt_pipeline.io.shards import summarise_shards
+
+    shards = [(0, 1), (1, 1), (2, 1)]
+    entries, counts = summarise_shards(copy, shards)
+    assert [e["content_hash"] for e in entries] == [file_content_hash(copy / e["name"]) for e in entries]
+    assert counts["rows"] == 40 and counts["shards"] == 3
+    path = copy / "part-00001.parquet"
+    pq.write_table(pq.read_table(path), path, compression="gzip")
+    with pytest.raises(StageError, match=r"part-00001\.parquet is \d+ bytes and 16 rows, its record says"):
+        summarise_shards(copy, shards)
+    path.write_bytes(b"PAR1")
+    with pytest.raises(StageError, match=r"part-00001\.parquet is damaged"):
+        summarise_shards(copy, shards)
+    (copy / "_shards" / "part-00001.json").unlink()
+    with pytest.raises(StageError, match="has no record of its content hash"):
+        summarise_shards(copy, shards)
