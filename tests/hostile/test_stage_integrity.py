@@ -332,8 +332,9 @@ def test_a_stray_shard_is_ignored(run: Run, tmp_path: Path, stage: str, consumer
             "--device",
             "cpu",
         ],
+        lambda r, w: _train1(r, w, WorkDir(w).goals),
     ],
-    ids=["predict", "evaluate-out", "evaluate-plots", "export", "plot", "ablation"],
+    ids=["predict", "evaluate-out", "evaluate-plots", "export", "plot", "ablation", "train-stage1"],
 )
 def test_an_output_inside_a_stage_folder_is_refused(run: Run, tmp_path: Path, args: Callable) -> None:
     work = _fresh(run, tmp_path)

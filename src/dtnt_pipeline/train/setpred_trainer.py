@@ -58,7 +58,7 @@ from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.train.stage1_trainer import TrainResult
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import WorkDir, check_output_path
 
 
 def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, data: HeatmapDataset) -> None:
@@ -247,6 +247,7 @@ def train_setpred(
     unusable data, a stage-1 checkpoint that is not one, or a run directory that does not match.
     """
     config, model_config, run_dir = config or SetpredTrainConfig(), model_config or SetPredictorConfig(), Path(run_dir)
+    check_output_path(run_dir)
     ctx = dist or SINGLE
     parse_precision(config.precision)
     device = resolve_device(config.device, ctx)

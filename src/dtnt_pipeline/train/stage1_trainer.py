@@ -36,7 +36,7 @@ from dtnt_pipeline.train.finite import FiniteGuard
 from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs, save_model, start_run
 from dtnt_pipeline.train.progress_line import LossLine
 from dtnt_pipeline.train.validate import evaluate
-from dtnt_pipeline.workdir import GOALS, VECTORS
+from dtnt_pipeline.workdir import GOALS, VECTORS, check_output_path
 
 
 @dataclass(frozen=True)
@@ -138,6 +138,7 @@ def train_stage1(
     model_config = model_config or Stage1Config()
     ctx = dist or SINGLE
     run_dir = Path(run_dir)
+    check_output_path(run_dir)
     parse_precision(config.precision)
     device = resolve_device(config.device, ctx)
     info = open_dataset(data_dir)
