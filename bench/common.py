@@ -10,11 +10,13 @@ Also a reader for real heatmaps: parquet files with list columns `goals` ([x, y]
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 
+from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.workdir import GOALS, VECTORS
 
@@ -94,14 +96,24 @@ def read_heatmaps(directory: Path, limit: int | None = None) -> list[tuple[str, 
 
 
 def copy_shards(data: Path, copies: int, work: Path) -> Path:
-    """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat; manifests copied as they are)."""
+    """WORK with `copies` copies of DATA's vectors and goals shards (samples repeat). The manifests list every
+    copy (the same record under its new name; consumers read only listed shards) and goals names the copied
+    vectors manifest as its upstream."""
+    upstream: dict[str, str] = {}
     for stage in (VECTORS.name, GOALS.name):
         (work / stage).mkdir(parents=True)
-        shutil.copy(data / stage / MANIFEST_FILE, work / stage / MANIFEST_FILE)
-        shards = sorted((data / stage).glob("part-*.parquet"))
+        manifest = json.loads((data / stage / MANIFEST_FILE).read_text())
+        entries = []
         for i in range(copies):
-            for j, shard in enumerate(shards):
-                shutil.copy(shard, work / stage / f"part-{i * len(shards) + j:05d}.parquet")
+            for j, entry in enumerate(manifest["shards"]):
+                name = f"part-{i * len(manifest['shards']) + j:05d}.parquet"
+                shutil.copy(data / stage / entry["name"], work / stage / name)
+                entries.append({**entry, "name": name})
+        counts = {k: v * copies for k, v in manifest.get("counts", {}).items()}
+        manifest = {**manifest, "shards": entries, "counts": counts}
+        manifest["upstream"] = {**manifest.get("upstream", {}), **upstream}
+        (work / stage / MANIFEST_FILE).write_text(json.dumps(manifest))
+        upstream = {VECTORS.name: manifest_hash(manifest)}
     return work
 
 
