@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.workdir import WorkDir, check_output_path
+from dtnt_pipeline.workdir import HEATMAPS, WorkDir, check_output_path
 
 
 @pytest.fixture
@@ -33,7 +33,7 @@ def test_outputs_in_stage_folders_are_refused(work: Path, relative: str) -> None
 
 
 def test_outputs_elsewhere_are_accepted(work: Path, tmp_path: Path) -> None:
-    for path in (work / "predictions.parquet", work / "figures" / "f.png", tmp_path / "elsewhere" / "heatmaps",
+    for path in (work / "predictions.parquet", work / "figures" / "f.png", HEATMAPS.dir(tmp_path / "elsewhere"),
                  work, tmp_path / "x.json"):  # fmt: skip
         check_output_path(path)  # heatmaps/ beside no vectors stage is not a work directory's stage folder
     plain = tmp_path / "project"

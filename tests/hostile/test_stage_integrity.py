@@ -235,7 +235,7 @@ def test_truncation_at_any_offset_is_refused(
 ) -> None:
     tmp_path = tmp_path_factory.mktemp("cut")
     work = _fresh(run, tmp_path)
-    path = work / "vectors" / SHARD
+    path = WorkDir(work).vectors / SHARD
     path.write_bytes(path.read_bytes()[: int(fraction * path.stat().st_size)])
     _refused(run, tmp_path, work, path, CONSUMERS["vectors"]["evaluate"])
 
@@ -243,7 +243,7 @@ def test_truncation_at_any_offset_is_refused(
 def test_sample_goals_overwrite_on_a_truncated_vectors_shard_keeps_the_goals(run: Run, tmp_path: Path) -> None:
     """The issue's case: `truncate -s 50000 vectors/part-00000.parquet; dtnt sample-goals --overwrite`."""
     work = _fresh(run, tmp_path)
-    path = work / "vectors" / SHARD
+    path = WorkDir(work).vectors / SHARD
     with open(path, "r+b") as handle:
         handle.truncate(min(50000, path.stat().st_size - 1))
     goals = _snapshot(WorkDir(work).goals)

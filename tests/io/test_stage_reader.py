@@ -146,7 +146,7 @@ def test_a_vouched_for_shard_without_a_column_is_refused_by_its_consumer(copy: P
 
 
 def test_no_rows_is_refused_unless_allowed(tmp_path: Path) -> None:
-    out = tmp_path / "heatmaps"
+    out = HEATMAPS.dir(tmp_path)
     source = tmp_path / "empty.parquet"
     pq.write_table(H.ARROW_SCHEMA.empty_table(), source)
     run = StageRun(H.STAGE, H.SCHEMA_VERSION, out, [str(source)], _process, {"t": 1}, H.ARROW_SCHEMA, shard_size=1)
@@ -243,7 +243,7 @@ def test_a_split_run_keeps_each_shards_record_through_the_merge(tmp_path: Path) 
     the hash of its bytes, and `open_stage` reads it."""
     source = WorkDir(synthetic_work(tmp_path / "ref", 40)).heatmaps
     units = sorted(str(p) for p in (tmp_path / "ref" / "heatmap-rows").glob("*.parquet"))
-    out = tmp_path / "split" / "heatmaps"
+    out = HEATMAPS.dir(tmp_path / "split")
     for job in (0, 1):
         run = StageRun(H.STAGE, H.SCHEMA_VERSION, out, units, _process, {"helper": "tests.setpred_helper"},
                        H.ARROW_SCHEMA, shard_size=1, input_fingerprint="test-40", shard_index=job,
