@@ -16,12 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import shard_files
+from dtnt_pipeline.io.manifest import MANIFEST_FILE
+from dtnt_pipeline.io.stage_reader import Shard
 from dtnt_pipeline.raw.time_base import FORMAT_TIME_BASES, dt_compatible
 from dtnt_pipeline.schemas import vectors as vs
+from dtnt_pipeline.workdir import VECTORS
 
 KEY = "time_base"
 DT_DECIMALS = 3
@@ -33,9 +34,9 @@ _MIX_FIX = (
 )
 
 
-def _shard_bases(shard: Path) -> tuple[Counter[tuple[str, int, int]], dict[str, list[float]]]:
+def _shard_bases(shard: Shard) -> tuple[Counter[tuple[str, int, int]], dict[str, list[float]]]:
     """(dataset, observed steps, future steps) -> samples, and dataset -> [lowest, highest] dt_s, of one shard."""
-    table = pq.read_table(shard, columns=_COLUMNS)
+    table = shard.read(_COLUMNS)
     datasets = table.column(vs.DATASET).to_pylist()
     observed = table.column(vs.NUM_OBSERVED_STEPS).to_pylist()
     futures = pc.list_value_length(table.column(vs.TARGET_FUTURE_VALID)).fill_null(0).to_pylist()
@@ -56,7 +57,7 @@ def _one_base(vectors_dir: Path) -> tuple[tuple[str, int, int], list[float]]:
     """The one (dataset, observed, future) key and [lowest, highest] dt_s of all samples; StageError otherwise."""
     bases: Counter[tuple[str, int, int]] = Counter()
     spans: dict[str, list[float]] = {}
-    for shard in shard_files(Path(vectors_dir)):
+    for shard in VECTORS.open(Path(vectors_dir), _COLUMNS, verify_hash=False).shards:  # size + schema checked
         shard_bases, shard_spans = _shard_bases(shard)
         bases.update(shard_bases)
         for dataset, (low, high) in shard_spans.items():
@@ -115,6 +116,6 @@ def check_time_base(meta: dict[str, Any], data_dir: Path, data: dict[str, Any]) 
 
 def time_base_or_none(vectors_dir: Path) -> dict[str, Any] | None:
     """`data_time_base`, or None for a work directory without vectors (heatmaps made elsewhere)."""
-    if not shard_files(Path(vectors_dir)):
+    if not (Path(vectors_dir) / MANIFEST_FILE).exists():
         return None
     return data_time_base(vectors_dir)

@@ -20,9 +20,10 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.evaluation.evaluate import evaluate
+from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth, read_truth
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
@@ -38,7 +39,7 @@ from dtnt_pipeline.predict.run import (
 )
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import resolve_device
-from dtnt_pipeline.workdir import VECTORS, WorkDir
+from dtnt_pipeline.workdir import VECTORS, WorkDir, check_output_path
 
 ONLINE_EVALS = 6000  # the optimiser's row at an online budget: a true cap (issue 25), deterministic
 RAW_DIR = "raw_endpoint"  # OUT/predictions/raw_endpoint/: the same predictions ending at the completion's point
@@ -200,8 +201,13 @@ def run_ablation(
     """Write OUT/predictions/*.parquet, OUT/ablation.json and OUT/ablation.md; return the JSON payload.
 
     ms_per_sample: goal selection + completion per sample (stage 1 excluded: it is shared). StageError on
-    an unusable checkpoint or dataset.
+    an unusable checkpoint or dataset, an output folder inside a stage folder or a truth file of other samples
+    (all before any prediction).
     """
+    check_output_path(out_dir)
+    if truth is not None:
+        gt = load_ground_truth(WorkDir(data_dir).vectors)
+        read_truth(Path(truth), gt, np.arange(len(gt.sample_ids)))
     predictor = Predictor.load(checkpoint, resolve_device(config.device))
     spacing = goal_spacing_m(Path(data_dir))
     selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]
