@@ -185,7 +185,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=2.0)", EVALUATE, "threshold not passed"),
     M("evaluation/evaluate.py", 'waymo = gt.datasets[rows] == "waymo"', 'waymo = gt.datasets[rows] == "waymo_open"',
       EVALUATE, "Waymo branch never taken"),
-    M("evaluation/evaluate.py", "gt.heading_rad[rows], gt.speed_mps[rows]", "gt.heading_rad[rows] * 0, gt.speed_mps[rows]",
+    M("evaluation/evaluate.py", "gt.heading_rad[every],", "gt.heading_rad[every] * 0,",
       EVALUATE, "Waymo heading dropped"),
     # ---- selections (predict/nms.py, predict/selectors.py, evaluation/ablation.py)
     M("predict/nms.py", "< threshold_m\n", "<= threshold_m\n", NMS, "NMS suppression not strict"),

@@ -146,3 +146,42 @@ def test_miss_at_non_default_measurement_steps() -> None:
     assert _miss(_inputs(late, gt, heading, 20.0), config)["miss_4s"][0] == 1.0
     report = waymo_motion_report(_inputs(late, gt, heading, 20.0), config)
     assert report["MR_1.5s"] == 1.0 and report["MR_4s"] == 1.0 and "MR_3s" not in report
+
+
+def test_a_missing_object_is_a_miss_and_keeps_its_type() -> None:
+    """Two vehicles hit exactly and one pedestrian without a prediction (`--allow-missing`): the pedestrian
+    bucket stays, with MR 1 and mAP 0 at every horizon; the headline MR is the mean over the two types, 0.5,
+    and mAP (1 + 0) / 2. Its minADE cannot be measured (NaN), so the headline minADE is the vehicles' 0."""
+    _, gt, heading = _turning_sample(5.0, 0.0, 0.0)
+    exact = np.stack([gt, gt, gt])[:, None]  # (3, 1, T, 2): every candidate on the truth
+    base = _inputs(exact, np.stack([gt] * 3), np.stack([heading] * 3), 5.0)
+    kinds = np.array([1, 1, 2])
+    missing = np.array([False, False, True])
+    inputs = ObjectInputs(**{**base.__dict__, "object_type": kinds, "missing": missing})
+    report = waymo_motion_report(inputs)
+    assert set(report["by_type"]) == {"vehicle", "pedestrian"}
+    assert report["num_missing"] == 1 and report["by_type"]["pedestrian"]["num_missing"] == 1
+    for h in ("3s", "5s", "8s"):
+        assert report["by_type"]["pedestrian"][f"MR_{h}"] == 1.0
+        assert report["by_type"]["pedestrian"][f"mAP_{h}"] == 0.0
+        assert report["by_type"]["vehicle"][f"MR_{h}"] == 0.0
+        assert report[f"MR_{h}"] == pytest.approx(0.5)
+        assert report[f"mAP_{h}"] == pytest.approx(0.5)
+        assert np.isnan(report["by_type"]["pedestrian"][f"minADE_{h}"])
+        assert report[f"minADE_{h}"] == pytest.approx(0.0)
+    # the missing object's candidates are ignored even when present: the same figures
+    same = waymo_motion_report(ObjectInputs(**{**inputs.__dict__}))
+    assert same["MR_8s"] == report["MR_8s"]
+
+
+def test_a_missing_vehicle_is_an_unmatched_ground_truth_in_map() -> None:
+    """One vehicle hit (confidence 1) and one missing, same bucket: AP = precision 1 up to recall 1/2 = 0.5; MR
+    1/2. Without the missing flag (the object left out) AP would be 1 and MR 0."""
+    _, gt, heading = _turning_sample(5.0, 0.0, 0.0)
+    exact = np.stack([gt, gt])[:, None]
+    inputs = _inputs(exact, np.stack([gt] * 2), np.stack([heading] * 2), 5.0)
+    inputs = ObjectInputs(**{**inputs.__dict__, "missing": np.array([False, True])})
+    report = waymo_motion_report(inputs)
+    assert report["mAP_8s"] == pytest.approx(0.5) and report["MR_8s"] == pytest.approx(0.5)
+    kept = waymo_motion_report(ObjectInputs(**{**inputs.__dict__, "missing": None}))
+    assert kept["mAP_8s"] == pytest.approx(1.0) and kept["MR_8s"] == 0.0

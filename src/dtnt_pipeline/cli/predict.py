@@ -99,9 +99,12 @@ def predict(
 @click.option("--seed", type=int, default=0, show_default=True,
               help='Seed of the optimiser (each sample derives its own).')  # fmt: skip
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
+@click.option("--allow-missing", is_flag=True,
+              help="Run although preprocess skipped targets (exit 1 otherwise, before any work); MR_all_samples "
+              "counts each as a miss.")  # fmt: skip
 def ablation(
     data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float, nms_thresholds_m: str,
-    batch_size: int, seed: int, device: str,
+    batch_size: int, seed: int, device: str, allow_missing: bool,
 ) -> None:  # fmt: skip
     """Goal selection compared on the same heatmaps (the paper's Table 5): NMS sweep, optimisation, set predictor.
 
@@ -118,6 +121,6 @@ def ablation(
     config = AblationConfig(nms_thresholds_m=thresholds, optimizer=OptimizerSettings(time_ms=time_ms, seed=seed),
                             batch_size=batch_size, device=device)  # fmt: skip
     with stage_errors():
-        payload = run_ablation(data_dir, checkpoint, out_dir, config, truth)
+        payload = run_ablation(data_dir, checkpoint, out_dir, config, truth, allow_missing=allow_missing)
     click.echo((out_dir / "ablation.md").read_text())
     click.echo(json.dumps({"rows": len(payload["rows"]), "out": str(out_dir)}))

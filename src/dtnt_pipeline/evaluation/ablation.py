@@ -20,7 +20,8 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.evaluation.evaluate import evaluate
+from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.evaluation.evaluate import evaluate, skipped_targets
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
@@ -59,8 +60,9 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
 
 def online_selector(config: AblationConfig) -> Selector:
     """The MR-objective optimiser at an online budget: ONLINE_EVALS evaluations, no time limit (deterministic)."""
-    budget = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
-    return Selector("optimize", **{**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS})
+    budget: dict[str, Any] = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
+    online: dict[str, Any] = {**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS}
+    return Selector("optimize", **online)
 
 
 def _file_name(selector: Selector, online: bool = False) -> str:
@@ -159,14 +161,35 @@ def markdown(rows: list[dict[str, Any]], title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def refuse_skipped_targets(data_dir: Path) -> None:
+    """StageError (before any prediction) when preprocess skipped targets: they are missing predictions of every
+    method (counted in MR_all_samples), so the table is only written with `allow_missing`."""
+    skipped = skipped_targets(WorkDir(data_dir).vectors)
+    if skipped.count:
+        raise StageError(
+            f"{skipped.count} target(s) were skipped by preprocess ({WorkDir(data_dir).vectors}/_errors.jsonl: "
+            f"{', '.join(skipped.examples)}) and have no prediction; pass --allow-missing to run the ablation "
+            "anyway, counting each as a miss in MR_all_samples"
+        )
+
+
 def run_ablation(
-    data_dir: Path, checkpoint: Path, out_dir: Path, config: AblationConfig, truth: Path | None = None
+    data_dir: Path,
+    checkpoint: Path,
+    out_dir: Path,
+    config: AblationConfig,
+    truth: Path | None = None,
+    *,
+    allow_missing: bool = False,
 ) -> dict[str, Any]:
     """Write OUT/predictions/*.parquet, OUT/ablation.json and OUT/ablation.md; return the JSON payload.
 
     ms_per_sample: goal selection + completion per sample (stage 1 excluded: it is shared). StageError on
-    an unusable checkpoint or dataset.
+    an unusable checkpoint or dataset, and (unless `allow_missing`) when preprocess skipped targets. Samples
+    a selector leaves without a prediction (no goal candidates) are always counted as misses in MR_all_samples.
     """
+    if not allow_missing:
+        refuse_skipped_targets(data_dir)
     predictor = Predictor.load(checkpoint, resolve_device(config.device))
     spacing = goal_spacing_m(Path(data_dir))
     selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]

@@ -16,8 +16,10 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.errors_log import iter_errors
 from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table, shard_files
+from dtnt_pipeline.io.naming import ERRORS_FILE
 from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
@@ -90,6 +92,37 @@ def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     )
 
 
+@dataclass(frozen=True)
+class SkippedTargets:
+    """Targets `dtnt preprocess` skipped (records with ``"skipped": true`` in ``vectors/_errors.jsonl``).
+
+    A record names one target (its ``sample_id``) or one whole input (a scenario or file without a sample id:
+    counted as one target, which is exact for Argoverse 1 / 2 and a lower bound for a Waymo scenario whose
+    targets could not be read). examples: a few ids (sample, scenario or file), for the messages.
+    """
+
+    count: int
+    examples: tuple[str, ...]
+
+
+def skipped_targets(vectors_dir: Path, known_sample_ids: set[str] | frozenset[str] = frozenset()) -> SkippedTargets:
+    """The targets preprocess skipped, each counted once (a sample id already in the data is not skipped)."""
+    seen: set[tuple[str, ...]] = set()
+    examples: list[str] = []
+    for record in iter_errors(Path(vectors_dir) / ERRORS_FILE):
+        if not record.get("skipped", True):
+            continue
+        sample = record.get("sample_id")
+        if sample is not None and sample in known_sample_ids:
+            continue
+        key = ("sample", str(sample)) if sample else ("input", str(record.get("path")), str(record.get("scenario_id")))
+        if key not in seen:
+            seen.add(key)
+            if len(examples) < 3:
+                examples.append(f"{sample or record.get('scenario_id') or record.get('path')} ({record.get('kind')})")
+    return SkippedTargets(count=len(seen), examples=tuple(examples))
+
+
 def world_to_sample_frames(points: np.ndarray, origin_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
     """(B, ..., 2) world points -> each sample's normalised frame, with (B, 2) origins and (B,) angles."""
     shape = (points.shape[0],) + (1,) * (points.ndim - 2)
@@ -141,12 +174,20 @@ def _read_predictions(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarr
     return rows, local, probs
 
 
-def _waymo(gt: GroundTruth, rows: np.ndarray, pred: np.ndarray, probs: np.ndarray) -> dict[str, Any] | None:
-    """The Waymo Open Motion section (`waymo_section`) of the samples ``rows``; None without 8 s futures."""
-    speeds = None if gt.future_speed_mps is None else gt.future_speed_mps[rows]
-    kinds = np.zeros(len(rows), dtype=np.int8) if gt.object_type is None else gt.object_type[rows]
-    return waymo_section(pred, probs, gt.future_m[rows], gt.valid[rows], gt.heading_rad[rows], gt.speed_mps[rows],
-                         speeds, kinds, gt.dt_s[rows])  # fmt: skip
+def _waymo(
+    gt: GroundTruth, rows: np.ndarray, pred: np.ndarray, probs: np.ndarray, missing_rows: np.ndarray
+) -> dict[str, Any] | None:
+    """The Waymo Open Motion section (`waymo_section`) of the predicted samples ``rows`` and the samples
+    ``missing_rows`` without a prediction (each a miss in its type's bucket); None without 8 s futures."""
+    every = np.concatenate([rows, missing_rows])
+    blank = np.full((len(missing_rows), *pred.shape[1:]), np.nan)
+    pred = np.concatenate([pred, blank])
+    probs = np.concatenate([probs, np.full((len(missing_rows), probs.shape[1]), np.nan)])
+    missing = np.arange(len(every)) >= len(rows)
+    speeds = None if gt.future_speed_mps is None else gt.future_speed_mps[every]
+    kinds = np.zeros(len(every), dtype=np.int8) if gt.object_type is None else gt.object_type[every]
+    return waymo_section(pred, probs, gt.future_m[every], gt.valid[every], gt.heading_rad[every],
+                         gt.speed_mps[every], speeds, kinds, gt.dt_s[every], missing=missing)  # fmt: skip
 
 
 def evaluate(
@@ -160,11 +201,15 @@ def evaluate(
     """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}.
 
     Each "kK" section holds MR over the predicted samples ("MR", "num_evaluated") beside "MR_all_samples"
-    over every sample with a future, a missing prediction counted as a miss ("num_with_future").
-    Raises StageError when a sample with a future lacks a prediction, unless `allow_missing`.
+    over every target ("num_targets": the samples with a future, "num_with_future", plus the targets
+    preprocess skipped, "num_skipped_by_preprocess"), a missing prediction counted as a miss. Skipped
+    targets count only where the data has futures (a test split has nothing to miss).
+    Raises StageError when a target with a future lacks a prediction, unless `allow_missing`.
     """
     gt = load_ground_truth(vectors_dir)
     check_fingerprint(predictions_path, vectors_dir)
+    has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)
+    skipped = skipped_targets(vectors_dir, set(gt.sample_ids)) if has_future.any() else SkippedTargets(0, ())
     rows, pred, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
         raise StageError(f"predictions have {pred.shape[2]} steps, the data's future has {gt.future_m.shape[1]}")
@@ -172,24 +217,26 @@ def evaluate(
     report: dict[str, Any] = {"num_samples": len(gt.sample_ids), "num_predicted": len(rows)}
     report["num_without_prediction"] = len(gt.sample_ids) - len(rows)
     report["num_without_future"] = int((~valid.any(axis=1)).sum())
-    has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)
+    report["num_skipped_by_preprocess"] = skipped.count
     for k in (6, 1):
         per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)
-        cover = coverage(has_future, rows, per["evaluated"])
+        cover = coverage(has_future, rows, per["evaluated"], skipped.count, skipped.examples)
         if not allow_missing:
             require_complete(cover, gt.sample_ids)
         report[f"k{k}"] = summarise(per) | {
             "num_evaluated": len(cover.predicted),
             "MR_all_samples": all_samples_miss_rate(per["miss"], per["evaluated"], cover),
             "num_with_future": cover.num_with_future,
+            "num_targets": cover.num_targets,
         }
-    report["num_missing_with_future"] = len(cover.missing)
+    report["num_missing_with_future"] = cover.num_missing
     report["miss_threshold_m"] = miss_threshold_m
     waymo = gt.datasets[rows] == "waymo"
-    if waymo.any():
-        section = _waymo(gt, rows[waymo], pred[waymo], probs[waymo])
+    missing_waymo = cover.missing[gt.datasets[cover.missing] == "waymo"]
+    if waymo.any() or len(missing_waymo):
+        section = _waymo(gt, rows[waymo], pred[waymo], probs[waymo], missing_waymo)
         if section is not None:
-            report["waymo"] = section
+            report["waymo"] = section | {"num_skipped_by_preprocess": skipped.count}
     if truth_path is not None:
         draws = _truth_draws(Path(truth_path), gt, rows)
         expected = {}

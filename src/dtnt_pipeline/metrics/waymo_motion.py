@@ -19,6 +19,11 @@ Followed: waymo-research/waymo-open-dataset @ 99a4cb3f, ``src/waymo_open_dataset
   under the precision envelope (precision and recall in float32 as in ``PrSample``); mAP is the mean over
   the non-empty buckets.
 
+An object without a prediction (``ObjectInputs.missing``: `dtnt evaluate --allow-missing`) is a miss at every
+measurement step where its truth is known and an unmatched ground truth in its mAP bucket (it adds to the
+recall's denominator; a bucket holding only such objects has AP 0); its minADE / minFDE cannot be measured and
+are left out of those means. The type of a missing object keeps its bucket in ``by_type``.
+
 Metrics are per object type; the leaderboard figures are the means over the object types (vehicle,
 pedestrian, cyclist) present, and ``*_mean`` the mean over the three measurement times.
 Not computed: the overlap rate (it needs every object's box over the future, which the vectors stage does
@@ -101,7 +106,8 @@ class ObjectInputs:
     pred_m: (B, K, P, 2) 2 Hz predicted positions; confidence: (B, K); gt_m: (B, P, 2) ground truth at the
     prediction steps; gt_valid: (B, P) bool; gt_heading_rad: (B, P) ground-truth yaw (same frame as the
     positions); speed_mps: (B,) speed at the current step; object_type: (B,) int (1 vehicle, 2 pedestrian,
-    3 cyclist); trajectory_type: (B,) int8 `classify_trajectories` (-1 unclassified).
+    3 cyclist); trajectory_type: (B,) int8 `classify_trajectories` (-1 unclassified); missing: (B,) bool, the
+    object has no prediction at all (None: every object has one).
     """
 
     pred_m: np.ndarray
@@ -112,6 +118,7 @@ class ObjectInputs:
     speed_mps: np.ndarray
     object_type: np.ndarray
     trajectory_type: np.ndarray
+    missing: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -119,7 +126,8 @@ class StepStats:
     """Per-object figures at one measurement step (NaN: no measurement) and the mAP samples.
 
     min_ade_m, min_fde_m, miss: (B,); true_positive: (B, K') bool per candidate ranked by confidence,
-    measured: (B, K') bool (a candidate that gives a sample), K' = min(K, max_predictions).
+    measured: (B, K') bool (a candidate that gives a sample), K' = min(K, max_predictions); missing: (B,) bool,
+    an object without a prediction whose truth is known at the step (a miss, an unmatched ground truth).
     """
 
     min_ade_m: np.ndarray
@@ -128,12 +136,15 @@ class StepStats:
     ranked_confidence: np.ndarray
     true_positive: np.ndarray
     measured: np.ndarray
+    missing: np.ndarray | None = None
 
 
 def _first_k(inputs: ObjectInputs, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     pred = np.asarray(inputs.pred_m, np.float64)[:, :k]
     conf = np.asarray(inputs.confidence, np.float64)[:, :k]
     present = np.isfinite(conf) & np.isfinite(pred).all(axis=(2, 3))
+    if inputs.missing is not None:
+        present &= ~np.asarray(inputs.missing, bool)[:, None]
     return pred, conf, present
 
 
@@ -174,7 +185,9 @@ def step_stats(inputs: ObjectInputs, step: StepConfig, config: WaymoMotionConfig
     known &= np.isfinite(speed_scale(inputs.speed_mps, config))
     match = _is_match(inputs, pred, step, config) & present
     measured = present & known[:, None]
+    missing = np.zeros(len(known), bool) if inputs.missing is None else np.asarray(inputs.missing, bool) & known
     miss = np.where(measured.any(axis=1), (~(match & measured).any(axis=1)).astype(np.float64), np.nan)
+    miss = np.where(missing, 1.0, miss)
     order = np.argsort(-np.where(present, conf, -np.inf), axis=1, kind="stable")
     ranked = np.take_along_axis(conf, order, axis=1)
     return StepStats(
@@ -184,6 +197,7 @@ def step_stats(inputs: ObjectInputs, step: StepConfig, config: WaymoMotionConfig
         ranked_confidence=ranked,
         true_positive=np.take_along_axis(match, order, axis=1),
         measured=np.take_along_axis(measured, order, axis=1),
+        missing=missing,
     )
 
 
@@ -226,15 +240,20 @@ def _ap_samples(stats: StepStats, soft: bool) -> tuple[np.ndarray, np.ndarray, n
 
 def mean_average_precision(stats: StepStats, bucket: np.ndarray, *, soft: bool = False) -> float:
     """mAP over the trajectory-type buckets (`ComputeMapMetric`) of one object group; (B,) bucket per object
-    (`map_bucket`, -1 objects are skipped). 0.0 when no bucket has a sample, as the official code."""
+    (`map_bucket`, -1 objects are skipped). 0.0 when no bucket has a sample, as the official code. Missing
+    objects (`StepStats.missing`) count in their bucket's number of trajectories; a bucket of only those has AP 0.
+    """
     keep, value, measured = _ap_samples(stats, soft)
+    missing = np.zeros(len(bucket), bool) if stats.missing is None else stats.missing
     aps = []
     for b in range(NUM_TYPES):
-        rows = (bucket == b) & measured
+        rows = (bucket == b) & (measured | missing)
         if not rows.any():
             continue
         mask = keep[rows]
         if not mask.any():
+            if missing[rows].any():
+                aps.append(0.0)
             continue
         aps.append(average_precision(stats.ranked_confidence[rows][mask], value[rows][mask], int(rows.sum())))
     return float(np.mean(aps)) if aps else 0.0
@@ -245,8 +264,15 @@ def _mean(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else float("nan")
 
 
+def _subset(inputs: ObjectInputs, rows: np.ndarray) -> ObjectInputs:
+    """The objects ``rows`` of `inputs`."""
+    missing = None if inputs.missing is None else np.asarray(inputs.missing)[rows]
+    arrays = {f: np.asarray(getattr(inputs, f))[rows] for f in inputs.__dataclass_fields__ if f != "missing"}
+    return ObjectInputs(**arrays, missing=missing)
+
+
 def _group_metrics(inputs: ObjectInputs, rows: np.ndarray, config: WaymoMotionConfig) -> dict[str, float]:
-    sub = ObjectInputs(*(np.asarray(getattr(inputs, f))[rows] for f in inputs.__dataclass_fields__))
+    sub = _subset(inputs, rows)
     bucket = map_bucket(sub.trajectory_type)
     out: dict[str, float] = {}
     for step in config.steps:
@@ -271,19 +297,23 @@ def waymo_motion_report(inputs: ObjectInputs, config: WaymoMotionConfig = CHALLE
     """The ``waymo`` section of metrics.json.
 
     Returns ``{"minADE_3s", ..., "soft_mAP_8s", "<metric>_mean", "num_objects", "by_type": {"vehicle":
-    {...same keys...}, ...}}``: by_type holds the object types with at least one object; each top-level figure
-    is the mean of that figure over those types (NaN values skipped), as the leaderboard prints it.
+    {...same keys...}, ...}}``: by_type holds the object types with at least one object (missing ones
+    included); each top-level figure is the mean of that figure over those types (NaN values skipped), as the
+    leaderboard prints it. ``num_missing`` (overall and per type) counts the objects without a prediction.
     """
     kinds = np.asarray(inputs.object_type)
+    missing = np.zeros(len(kinds), bool) if inputs.missing is None else np.asarray(inputs.missing, bool)
     by_type: dict[str, dict[str, Any]] = {}
     for name, code in OBJECT_TYPES.items():
         rows = kinds == code
         if rows.any():
-            by_type[name] = {**_group_metrics(inputs, rows, config), "num_objects": int(rows.sum())}
+            counts = {"num_objects": int(rows.sum()), "num_missing": int(missing[rows].sum())}
+            by_type[name] = {**_group_metrics(inputs, rows, config), **counts}
     report: dict[str, float] = {}
     for step in config.steps:
         for name in METRIC_NAMES:
             key = f"{name}_{config.horizon_s(step):g}s"
             report[key] = _mean(np.array([t[key] for t in by_type.values()], dtype=np.float64))
     num_objects = int(sum(t["num_objects"] for t in by_type.values()))
-    return {**_with_means(report, config), "num_objects": num_objects, "by_type": by_type}
+    num_missing = int(sum(t["num_missing"] for t in by_type.values()))
+    return {**_with_means(report, config), "num_objects": num_objects, "num_missing": num_missing, "by_type": by_type}

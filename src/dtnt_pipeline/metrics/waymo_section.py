@@ -74,13 +74,15 @@ def waymo_section(
     object_type: np.ndarray,
     dt_s: np.ndarray,
     config: WaymoMotionConfig = CHALLENGE_CONFIG,
+    missing: np.ndarray | None = None,
 ) -> dict[str, Any] | None:
     """The Waymo report of B samples, or None when their futures are not ``track_future_samples`` long.
 
     pred_m: (B, K, T, 2) candidates (any order: the top ``max_predictions`` by probability are scored, in
     that order); probs: (B, K) (the confidences); future_m: (B, T, 2); valid, heading_rad: (B, T);
     speed_mps: (B,) at the current step; future_speed_mps: (B, T) or None; object_type: (B,) AgentType;
-    dt_s: (B,) future step.
+    dt_s: (B,) future step; missing: (B,) bool, the sample has no prediction (its ``pred_m`` rows are
+    ignored; it is a miss and an unmatched ground truth: `waymo_motion`), None: none is missing.
     """
     if future_m.shape[1] != config.track_future_samples or pred_m.shape[2] != config.track_future_samples:
         return None
@@ -96,5 +98,6 @@ def waymo_section(
         speed_mps=speed_mps,
         object_type=object_type,
         trajectory_type=trajectory_types(future_m, valid, heading_rad, speed_mps, future_speed_mps, dt_s),
+        missing=missing,
     )
     return waymo_motion_report(inputs, config)
