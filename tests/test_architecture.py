@@ -21,6 +21,7 @@ ROOT = "dtnt_pipeline"
 # Packages in the same layer are independent of each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("dtnt_pipeline", "errors", "hashing"),  # the version, error types, config/file hashes
+    ("bounds",),  # the bounds of every numeric setting (the CLI's option types and the configs' checks)
     ("schemas",),  # every stage's columns, Arrow schema, stage name, schema version
     ("io",),  # atomic writes, manifests, executors, shards, the stage runner, RunOptions
     ("workdir",),  # WorkDir / Stage: the work-directory layout

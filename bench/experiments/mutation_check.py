@@ -53,7 +53,7 @@ LABELS = ("tests/goals/test_labels_reference.py", G + "test_unknown_future_gives
 OPT = "tests/optimize/test_api.py::"
 OBJECTIVE = ("tests/optimize/test_objective_reference.py", OPT + "test_prepare_heatmap_subdivides_and_normalises",
              OPT + "test_miss_is_strictly_beyond_the_threshold", OPT + "test_six_peaks_minfde_objective", OPT + "test_single_peak",
-             OPT + "test_all_cells_below_min_prob_still_returns_k_goals", OPT + "test_neighbourhood_search")
+             OPT + "test_all_cells_below_min_prob_keep_the_spread", OPT + "test_neighbourhood_search")
 TARGETS = ("tests/optimize/test_objective_reference.py", "tests/train/test_setpred_trainer.py::test_matching_undoes_a_permutation")
 METRICS = ("tests/metrics/test_metrics.py",)
 WAYMO = ("tests/metrics/test_waymo_reference.py", "tests/metrics/test_waymo_motion.py",
@@ -108,8 +108,12 @@ MUTANTS: tuple[Mutant, ...] = (
     M("goals/labels.py", "return index, float(np.sqrt(d2[index]))", "return index, float(d2[index])", LABELS,
       "squared goal distance"),
     # ---- objective and optimiser (optimize/objective.py, optimize/api.py)
-    M("optimize/objective.py", "keep[int(np.argmax(norm))] = True", "keep[int(np.argmin(norm))] = True", OBJECTIVE,
-      "argmin cell kept instead of argmax"),
+    M("optimize/objective.py", "keep[order[: min(needed, len(norm))]] = True", "keep[order[: min(needed - 1, len(norm))]] = True",
+      OBJECTIVE, "one cell short of the kept mass"),
+    M("optimize/objective.py", "return float(min_prob) * float(cell_size_m) ** 2 / REFERENCE_CELL_M2",
+      "return float(min_prob)", OBJECTIVE, "cut-off not scaled with the cell area"),
+    M("optimize/objective.py", "return dropped + self.kept_mass * miss, self.kept_mass * fde + dropped_fde",
+      "return self.kept_mass * miss, self.kept_mass * fde + dropped_fde", OBJECTIVE, "dropped mass not missed"),
     M("optimize/objective.py", "((np.arange(subdivide) + 0.5) / subdivide - 0.5)", "(np.arange(subdivide) / subdivide - 0.5)",
       OBJECTIVE, "sub-goals at sub-cell corners"),
     M("optimize/objective.py", "t2 = float(miss_threshold_m) ** 2", "t2 = float(miss_threshold_m) * 2", OBJECTIVE,
@@ -122,8 +126,8 @@ MUTANTS: tuple[Mutant, ...] = (
     M("optimize/objective.py", "        if mr < 1.0:\n", "        if mr < 0.5:\n", OBJECTIVE, "numba FDE term skipped"),
     M("optimize/objective.py", "fde += weights[i] * math.sqrt(best)", "fde += weights[i] * best", OBJECTIVE,
       "squared FDE"),
-    M("optimize/objective.py", "return points, weights / weights.sum()", "return points, weights", OBJECTIVE,
-      "weights not renormalised"),
+    M("optimize/objective.py", "PreparedHeatmap(points, weights / weights.sum(),", "PreparedHeatmap(points, weights,",
+      OBJECTIVE, "weights not renormalised"),
     M("optimize/api.py", "    t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)\n    if k >= points",
       "    t2, mr = float(miss_threshold_m) * 2, float(mr_weight)\n    if k >= points", OBJECTIVE,
       "optimiser threshold squared as a product"),
@@ -134,11 +138,10 @@ MUTANTS: tuple[Mutant, ...] = (
     # ---- stage-2 targets (train/setpred_labels.py)
     M("train/setpred_labels.py", "best = np.argmin(costs, axis=1)", "best = np.argmax(costs, axis=1)", TARGETS,
       "worst head"),
-    M("train/setpred_labels.py", "                                 mr_weight=objective.mr_weight)  # fmt: skip",
-      "                                 mr_weight=1.0)  # fmt: skip", TARGETS, "head costs ignore mr_weight"),
-    M("train/setpred_labels.py", "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=objective.miss_threshold_m",
-      "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=2.0", TARGETS,
-      "head costs ignore the threshold"),
+    M("train/setpred_labels.py", "costs[b] = objective.mr_weight * miss + (1.0 - objective.mr_weight) * fde",
+      "costs[b] = miss", TARGETS, "head costs ignore mr_weight"),
+    M("train/setpred_labels.py", "report_many(goal_sets[b], objective.miss_threshold_m)",
+      "report_many(goal_sets[b], 2.0)", TARGETS, "head costs ignore the threshold"),
     M("train/setpred_labels.py", "mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide",
       "mr_weight=1.0, min_prob=objective.min_prob, subdivide", TARGETS, "label search ignores mr_weight"),
     M("train/setpred_labels.py", "head_cost = costs[np.arange(len(best)), best]", "head_cost = costs[np.arange(len(best)), 0]",

@@ -438,3 +438,67 @@ def _ragged_av2(work: Path, tmp_path: Path) -> Path:
                               [t[:, -1] for t in trajectories], "test")  # fmt: skip
     pq.write_table(table, tmp_path / "ragged_av2.parquet")
     return tmp_path / "ragged_av2.parquet"
+
+
+def _with_point(path: Path, row: int, value: float) -> str:
+    """Rewrite predictions `path` with one coordinate of row `row`'s first candidate set to `value`; its id."""
+    table = pq.read_table(path)
+    trajectories = table.column("trajectories").to_pylist()
+    trajectories[row][0][3][0] = value
+    i = table.column_names.index("trajectories")
+    table = table.set_column(i, "trajectories", pa.array(trajectories, table.schema.field(i).type))
+    pq.write_table(table, path)
+    return str(table.column("sample_id")[row].as_py())
+
+
+@pytest.mark.parametrize(("fmt", "steps", "suffix"), [("argoverse2", 60, "parquet"), ("waymo", 80, "tar.gz")])
+def test_points_beyond_float32_are_refused_naming_the_sample(
+    synth_work: dict[str, Path], tmp_path: Path, fmt: str, steps: int, suffix: str
+) -> None:
+    """1e300 would be inf in a float32 file: refused in one line naming the sample, nothing written; the
+    largest float32 itself (3.4028235e38) still fits and is exported."""
+    work = synth_work[fmt]
+    _predictions(work, steps, 6, tmp_path / "p.parquet")
+    sample = _with_point(tmp_path / "p.parquet", 1, 1e300)
+    out = tmp_path / f"sub.{suffix}"
+    with pytest.raises(StageError, match="float32") as caught:
+        _run(work, tmp_path / "p.parquet", fmt, out, "validation")
+    assert sample in str(caught.value) and "\n" not in str(caught.value)
+    assert not out.exists()
+    _with_point(tmp_path / "p.parquet", 1, float(np.finfo(np.float32).max))
+    _run(work, tmp_path / "p.parquet", fmt, out, "validation")
+    assert out.exists()
+
+
+def test_argoverse1_refuses_points_beyond_float32(synth_work: dict[str, Path], tmp_path: Path) -> None:
+    """The Argoverse 1 h5 (float32 points, as generate_forecasting_h5): the same one-line refusal, exit 1."""
+    work = synth_work["argoverse1"]
+    _predictions(work, 30, 6, tmp_path / "p.parquet")
+    sample = _with_point(tmp_path / "p.parquet", 0, -1e300)
+    preds, out = str(tmp_path / "p.parquet"), str(tmp_path / "sub.h5")
+    args = ["--format", "argoverse1", "--out", out, "--split", "validation"]
+    code, text = invoke(["export", "--data", str(work), "--predictions", preds, *args])
+    assert code == 1 and "float32" in text and sample in text and "Traceback" not in text
+    assert not (tmp_path / "sub.h5").exists()
+
+
+def test_preprocess_warnings_are_not_counted_as_skipped_inputs(waymo_test_work: Path, tmp_path: Path) -> None:
+    """The real Waymo record: its _errors.jsonl holds warnings only (parts dropped, nothing skipped), and the
+    export says nothing about skipped inputs; a skipped record added beside them is counted alone."""
+    import json
+
+    errors = WorkDir(waymo_test_work).vectors / "_errors.jsonl"
+    records = [json.loads(line) for line in errors.read_text().splitlines() if line.strip()]
+    assert records and not any(r["skipped"] for r in records)  # the setting: warnings only
+    _predictions(waymo_test_work, 80, 6, tmp_path / "p.parquet")
+    result = _run(waymo_test_work, tmp_path / "p.parquet", "waymo", tmp_path / "s.tar.gz")
+    assert not any("skipped" in w for w in result.warnings)
+    copy = tmp_path / "copy"
+    shutil.copytree(waymo_test_work, copy)
+    extra = {"stage": "vectors", "path": "x.tfrecord", "kind": "bad_value", "reason": "r", "scenario_id": "S9",
+             "sample_id": None, "skipped": True}  # fmt: skip
+    with open(WorkDir(copy).vectors / "_errors.jsonl", "a") as handle:
+        handle.write(json.dumps(extra) + "\n")
+    result = _run(copy, tmp_path / "p.parquet", "waymo", tmp_path / "s2.tar.gz")
+    skipped = [w for w in result.warnings if "skipped" in w]
+    assert len(skipped) == 1 and skipped[0].startswith("1 input(s) were skipped") and "S9" in skipped[0]

@@ -25,7 +25,7 @@ from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config
-from dtnt_pipeline.optimize.objective import prepare_heatmap
+from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
@@ -59,17 +59,18 @@ Call = tuple[np.ndarray, np.ndarray]
 
 @pytest.fixture
 def splits(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Call]]:
-    """Every (cell centres, sub-goal points) of prepare_heatmap calls by the optimiser and the setpred targets."""
+    """Every (cell centres, sub-goal points) of the heatmap preparations (`objective.prepare`) by the optimiser and
+    the setpred targets."""
     calls: list[Call] = []
     warm_up("default")  # the once-per-process numba warm-up runs on its own 1 m grid, before the spy
 
-    def spy(goals: np.ndarray, probs: np.ndarray, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
-        points, weights = prepare_heatmap(goals, probs, **kwargs)
-        calls.append((np.asarray(goals, dtype=np.float64), points))
-        return points, weights
+    def spy(goals: np.ndarray, probs: np.ndarray, **kwargs: Any) -> PreparedHeatmap:
+        prepared = prepare(goals, probs, **kwargs)
+        calls.append((np.asarray(goals, dtype=np.float64), prepared.points))
+        return prepared
 
-    monkeypatch.setattr(optimize_api, "prepare_heatmap", spy)
-    monkeypatch.setattr(setpred_labels, "prepare_heatmap", spy)
+    monkeypatch.setattr(optimize_api, "prepare", spy)
+    monkeypatch.setattr(setpred_labels, "prepare", spy)
     yield calls
 
 

@@ -128,7 +128,9 @@ def test_six_separated_peaks_get_one_goal_each(six_peaks, method: str) -> None:
     nearest = np.linalg.norm(res.goals[:, None, :] - SIX_PEAKS[None, :, :], axis=2).argmin(axis=1)
     if method == "default":
         assert sorted(nearest) == list(range(6))
-        assert res.expected_miss_rate < 0.01
+        # only the blobs' tails are missed: those beyond 2 m of the peaks (now searched, < 2%) and what the
+        # cut-off left out (at most 1%, reported as missed)
+        assert res.kept_mass >= 0.99 and res.expected_miss_rate - (1 - res.kept_mass) < 0.02
 
 
 def test_six_peaks_minfde_objective(six_peaks) -> None:
@@ -151,15 +153,22 @@ def test_single_peak() -> None:
     assert np.linalg.norm(fde.goals, axis=1).min() < 1.0
 
 
-def test_all_cells_below_min_prob_still_returns_k_goals() -> None:
+def test_all_cells_below_min_prob_keep_the_spread() -> None:
+    """Every cell below 1e-3 (a diffuse heatmap, as after one epoch): the optimiser no longer collapses to the top
+    cell (it reported E[miss] 0 with six goals within 0.75 m). 99% of the mass is kept; six 2 m discs cover at
+    most 6 * pi * (2 + 0.5 * sqrt(2))**2 m^2 of 1 m cells (a cell counts when any sub-goal is inside), so the
+    reported miss rate is at least 1 - that / 1600, and the goals spread out."""
     goals = _lattice(40, 40)
-    probs = np.full(len(goals), 1.0 / len(goals))  # every cell below 1e-3
+    probs = np.full(len(goals), 1.0 / len(goals))
     probs[17] *= 1.01
+    bound = 1 - 6 * np.pi * (2 + 0.5 * np.sqrt(2)) ** 2 / len(goals)
     for method in ("default", "hill-climb"):
         res = optimize_goal_set(goals, probs, time_ms=None, max_evals=5_000, method=method)
         assert res.goals.shape == (6, 2)
-        assert res.expected_miss_rate == 0.0  # only the most probable cell is kept, and it is hit
-        assert np.linalg.norm(res.goals - goals[17], axis=1).min() <= 2.0
+        assert res.kept_mass >= 0.99
+        assert bound <= res.expected_miss_rate < 1.0
+        gaps = np.linalg.norm(res.goals[:, None] - res.goals[None], axis=2)[np.triu_indices(6, 1)]
+        assert gaps.min() > 0.75
 
 
 def test_k_larger_than_number_of_points() -> None:
@@ -207,7 +216,8 @@ def test_default_beats_or_matches_hill_climb(lanes) -> None:
     assert default.expected_miss_rate <= climb.expected_miss_rate + 1e-12
     points, weights = prepare_heatmap(goals, probs)
     exact = exact_miss_optimum(points, weights, 6)
-    assert default.expected_hit_rate >= exact.hit_rate - 1e-12
+    # the exact optimum is over the searched (kept) mass: the reported hit rate is that share of the kept mass
+    assert default.expected_hit_rate / default.kept_mass >= exact.hit_rate - 1e-12
 
 
 def test_neighbourhood_search(lanes) -> None:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dtnt_pipeline.optimize import expected_errors, optimize_goal_set, prepare_heatmap, refine_goal_set
-from dtnt_pipeline.optimize.objective import set_cost
+from dtnt_pipeline.optimize import optimize_goal_set, prepare_heatmap, refine_goal_set
+from dtnt_pipeline.optimize.objective import prepare, set_cost
 from dtnt_pipeline.optimize.seeded import snap
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 
@@ -22,8 +22,8 @@ def _heatmap(seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _miss(goals: np.ndarray, heat: np.ndarray, probs: np.ndarray, cell_size_m: float = 1.0) -> float:
-    points, weights = prepare_heatmap(heat, probs, cell_size_m=cell_size_m)
-    return float(expected_errors(goals[None], points, weights)[0][0])
+    """The reported expected miss rate: over the whole heatmap, what the cut-off drops counted as missed."""
+    return float(prepare(heat, probs, cell_size_m=cell_size_m).report_many(goals[None], 2.0)[0][0])
 
 
 def test_snap_takes_the_nearest_free_candidate_in_order() -> None:

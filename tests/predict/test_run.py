@@ -355,7 +355,8 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
 
 
 def _check_pseudo_labels(data: Path, *, k: int, mr_weight: float, threshold: float) -> None:
-    """Every pseudo-label has k goals and reports its brute-force expected errors on its heatmap."""
+    """Every pseudo-label has k goals and reports its brute-force expected errors on its whole heatmap (the mass
+    the cut-off drops and what the heatmaps stage did not store counted as missed)."""
     heat = {r[H.SAMPLE_ID]: r for r in read_table(WorkDir(data).heatmaps).to_pylist()}
     labels = read_table(WorkDir(data).pseudo_labels).to_pylist()
     assert len(labels) == len(heat)
@@ -363,14 +364,29 @@ def _check_pseudo_labels(data: Path, *, k: int, mr_weight: float, threshold: flo
         goals = np.asarray(row[PL.GOALS], dtype=np.float64)
         assert goals.shape == (k, 2) and row[PL.MR_WEIGHT] == mr_weight
         cells = np.asarray(heat[row[PL.SAMPLE_ID]][H.GOALS], dtype=np.float64)
-        probs = np.asarray(heat[row[PL.SAMPLE_ID]][H.PROBS], dtype=np.float64)
-        probs = probs / probs.sum()
-        keep = (probs >= 1e-3) | (np.arange(len(probs)) == np.argmax(probs))
+        stored = np.asarray(heat[row[PL.SAMPLE_ID]][H.PROBS], dtype=np.float64)
+        probs = stored / stored.sum()
+        # kept: >= 1e-3 (1 m cells), and the most probable until 99% of the mass
+        keep = probs >= 1e-3
+        order = sorted(range(len(probs)), key=lambda i: (-probs[i], i))
+        mass = 0.0
+        for i in order:
+            keep[i], mass = True, mass + probs[i]
+            if mass >= 0.99:
+                break
         offsets = np.array([(a, b) for a in (-1 / 3, 0, 1 / 3) for b in (-1 / 3, 0, 1 / 3)])
-        points = (cells[keep][:, None] + offsets[None]).reshape(-1, 2)
-        weights = np.repeat(probs[keep], 9) / (9 * probs[keep].sum())
-        d = np.hypot(*(points[:, None] - goals[None]).transpose(2, 0, 1)).min(axis=1)
-        miss, fde = float(weights @ (d > threshold)), float(weights @ d)
+
+        def dist(cells_kept: np.ndarray, offsets: np.ndarray = offsets, goals: np.ndarray = goals) -> np.ndarray:
+            points = (cells_kept[:, None] + offsets[None]).reshape(-1, 2)
+            return np.hypot(*(points[:, None] - goals[None]).transpose(2, 0, 1)).min(axis=1)
+
+        kept = probs[keep].sum()
+        weights = np.repeat(probs[keep], 9) / (9 * kept)
+        d = dist(cells[keep])
+        dropped_fde = float(np.repeat(probs[~keep], 9) / 9 @ dist(cells[~keep])) if (~keep).any() else 0.0
+        s_mass = min(1.0, stored.sum())  # never stored by the heatmaps stage: missed too
+        miss = (1 - s_mass) + s_mass * ((1 - kept) + kept * float(weights @ (d > threshold)))
+        fde = kept * float(weights @ d) + dropped_fde
         assert row[PL.EXPECTED_MISS_RATE] == pytest.approx(miss, abs=1e-6)
         assert row[PL.EXPECTED_FDE_M] == pytest.approx(fde, rel=1e-5)
         assert row[PL.EXPECTED_COST] == pytest.approx(mr_weight * miss + (1 - mr_weight) * fde, rel=1e-5, abs=1e-6)

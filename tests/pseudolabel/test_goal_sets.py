@@ -13,7 +13,7 @@ from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
+from dtnt_pipeline.optimize.objective import prepare
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 from tests.support import invoke, same_table, stage_rows
@@ -69,12 +69,14 @@ def test_pseudo_labels_have_k_goals_and_true_expected_errors(trained: tuple[Path
     for i in range(labels.num_rows):
         goal_set = row_array(labels.column("goals"), i).astype(np.float64)
         assert goal_set.shape == (6, 2)
-        points, weights = prepare_heatmap(row_array(heat.column("goals"), i).astype(np.float64),
-                                          row_array(heat.column("probs"), i).astype(np.float64),
-                                          min_prob=1e-3, subdivide=3, cell_size_m=1.0)  # fmt: skip
-        miss, fde = expected_errors(goal_set[None], points, weights, miss_threshold_m=2.0)
-        assert labels.column("expected_miss_rate")[i].as_py() == pytest.approx(float(miss[0]), abs=1e-6)
+        probs = row_array(heat.column("probs"), i).astype(np.float64)
+        heatmap = prepare(row_array(heat.column("goals"), i).astype(np.float64), probs, min_prob=1e-3,
+                          subdivide=3, cell_size_m=1.0)  # fmt: skip
+        miss, fde = heatmap.report_many(goal_set[None], 2.0)
+        stored = min(1.0, probs.sum())  # what the heatmaps stage did not store counts as missed too
+        assert labels.column("expected_miss_rate")[i].as_py() == pytest.approx(1 - stored + stored * miss[0], abs=1e-6)
         assert labels.column("expected_fde_m")[i].as_py() == pytest.approx(float(fde[0]), abs=1e-4)
+        assert labels.column("kept_mass")[i].as_py() == pytest.approx(stored * heatmap.kept_mass, abs=1e-6)
         assert labels.column("evaluations")[i].as_py() > 0
 
 

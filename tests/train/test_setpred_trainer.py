@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.model.setpred_checkpoint import load_predictor, read_setpred_checkpoint
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
-from dtnt_pipeline.optimize import expected_cost, prepare_heatmap
+from dtnt_pipeline.optimize.objective import prepare
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics
@@ -114,10 +115,10 @@ def test_targets_pick_the_cheapest_head_and_labels_never_worse(work: Path) -> No
     objective = Objective(num_perturbations=40)
     targets = build_targets(sets, batch, objective, "neighbourhood", seed=0, epoch=0)
     for b in range(batch.num_samples):
-        points, weights = prepare_heatmap(*batch.heatmap(b))
-        costs = expected_cost(sets[b], points, weights)
+        heatmap = prepare(*batch.heatmap(b))  # the costs are over the whole heatmap, the dropped mass missed
+        costs = heatmap.report_many(sets[b], 2.0)[0]
         assert targets.best_head[b] == int(np.argmin(costs))
-        label_cost = expected_cost(targets.labels[b][None].astype(np.float64), points, weights)[0]
+        label_cost = heatmap.report_many(targets.labels[b][None].astype(np.float64), 2.0)[0][0]
         assert label_cost == pytest.approx(targets.label_cost[b], abs=1e-6)
     assert (targets.label_cost <= targets.head_cost + 1e-12).all()
     assert (targets.label_cost < targets.head_cost).any()
@@ -236,3 +237,44 @@ def test_bad_inputs_are_stage_errors(work: Path, stage1_checkpoint: Path, tmp_pa
         train_setpred(tmp_path / "nothing", stage1_checkpoint, tmp_path / "c", FAST, SMALL)
     with pytest.raises(StageError, match="--checkpoint"):
         train_setpred(work, WorkDir(work).heatmaps / "_manifest.json", tmp_path / "d", FAST, SMALL)
+
+
+def test_a_crash_right_after_the_checkpoint_keeps_the_epoch_record(
+    work: Path, stage1_checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """train-setpred, kill -9 right after epoch-002.pt is renamed into place, then resume: epoch 2 reaches
+    metrics.jsonl (the loss curves are drawn from it) and the records equal an uninterrupted run's."""
+    from tests.train.test_stage1_trainer import Killed, crash_after_rename
+
+    three = SetpredTrainConfig(**{**FAST.__dict__, "epochs": 3})
+    train_setpred(work, stage1_checkpoint, tmp_path / "full", three, SMALL)
+    with monkeypatch.context() as patch:
+        crash_after_rename(patch, "epoch-002.pt")
+        with pytest.raises(Killed):
+            train_setpred(work, stage1_checkpoint, tmp_path / "cut", three, SMALL)
+    assert checkpoint_path(tmp_path / "cut", 2).exists()
+    train_setpred(work, stage1_checkpoint, tmp_path / "cut", three, SMALL, resume=True)
+
+    cut, full = read_metrics(tmp_path / "cut"), read_metrics(tmp_path / "full")
+    assert [r["epoch"] for r in cut] == [1, 2, 3]
+    assert [r["train"]["loss"] for r in cut] == pytest.approx([r["train"]["loss"] for r in full])
+
+
+def test_a_label_worse_than_its_start_falls_back_to_the_start(work: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The search ranks sets on the kept mass, the targets on the whole heatmap: when its set is worse there (a
+    label far off, forced here), the start set and its cost are the target instead."""
+    from dtnt_pipeline.train import setpred_labels
+
+    data = open_heatmaps(work)
+    batch = next(heatmap_batches(data, 4))
+    with torch.no_grad():
+        sets = _model().predict(batch.goals, batch.probs, batch.mask).goals.numpy()
+
+    def far(starts: np.ndarray, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
+        return (starts + 1000.0).astype(np.float32), np.full(len(starts), 1e9)
+
+    monkeypatch.setattr(setpred_labels, "neighbourhood_labels", far)
+    targets = build_targets(sets, batch, Objective(mr_weight=0.5), "neighbourhood", seed=0, epoch=0)
+    start = sets[np.arange(len(sets)), targets.best_head]
+    np.testing.assert_array_equal(targets.labels, start.astype(np.float32))
+    np.testing.assert_array_equal(targets.label_cost, targets.head_cost)

@@ -164,3 +164,61 @@ def test_cli_train_stage1_one_epoch_on_real_samples(all_work: Path, tmp_path: Pa
     assert 0.0 <= record["val"]["lane_filter_recall"] <= 1.0
     model = load_stage1(out / "model.pt", "cpu")
     assert model.config.future_steps == 30 and model.config.hidden == 16
+
+
+class Killed(BaseException):
+    """Stands in for kill -9: nothing after it runs (not an Exception, so no handler catches it)."""
+
+
+def crash_after_rename(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    """Make the trainers' checkpoint write stop the process right after `name` is renamed into place."""
+    from dtnt_pipeline.train import loop
+
+    real = loop.save_checkpoint
+
+    def save_then_die(path: Path, payload: dict[str, Any]) -> None:
+        real(path, payload)
+        if path.name == name:
+            raise Killed(name)
+
+    monkeypatch.setattr(loop, "save_checkpoint", save_then_die)
+
+
+def test_a_crash_right_after_the_checkpoint_keeps_the_epoch_record(
+    small_work: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """kill -9 right after epoch-002.pt is in place, then --resume: epoch 2 is in metrics.jsonl and in the
+    loss curves (the CLI draws them from every record), the records equal an uninterrupted run's; and a
+    record lost from metrics.jsonl (as the old write order lost it) is rebuilt from its checkpoint."""
+    from dtnt_pipeline.viz import figures
+
+    def args(out: str) -> list[str]:
+        return ["train-stage1", "--data", str(small_work), "--out", str(tmp_path / out), "--epochs", "3",
+                "--batch-size", "8", "--lr", "3e-3", "--lr-step", "1", "--seed", "3", "--hidden", "16",
+                "--device", "cpu"]  # fmt: skip
+
+    assert CliRunner().invoke(main, args("full"), catch_exceptions=False).exit_code == 0
+    with monkeypatch.context() as patch:
+        crash_after_rename(patch, "epoch-002.pt")
+        with pytest.raises(Killed):
+            CliRunner().invoke(main, args("cut"), catch_exceptions=False)
+    assert [r["epoch"] for r in read_metrics(tmp_path / "cut")] == [1, 2]
+    drawn: list[list[int]] = []
+    real_plot = figures.plot_loss_curves
+
+    def plot(metrics: Path, out: Path) -> None:
+        drawn.append([r["epoch"] for r in read_metrics(Path(metrics).parent)])
+        real_plot(metrics, out)
+
+    monkeypatch.setattr(figures, "plot_loss_curves", plot)
+    result = CliRunner().invoke(main, [*args("cut"), "--resume"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert drawn == [[1, 2, 3]] and (tmp_path / "cut" / "loss_curves.png").exists()
+    assert _losses(tmp_path / "cut") == _losses(tmp_path / "full")
+    # the old order: epoch 2's checkpoint in place, its record not yet written
+    metrics = tmp_path / "cut" / "metrics.jsonl"
+    metrics.write_text(metrics.read_text().splitlines()[0] + "\n")
+    (tmp_path / "cut" / "checkpoints" / "epoch-003.pt").unlink()
+    result = CliRunner().invoke(main, [*args("cut"), "--resume"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert _losses(tmp_path / "cut") == _losses(tmp_path / "full")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from dtnt_pipeline import __version__
+from dtnt_pipeline.cli.params import bounded
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
@@ -15,7 +16,7 @@ from dtnt_pipeline import __version__
 )
 @click.option(
     "--progress-interval",
-    type=click.FloatRange(min=0.0),
+    type=bounded("progress_interval"),
     default=30.0,
     show_default=True,
     help="Seconds between progress lines when stderr is not a terminal (batch jobs, nohup).",

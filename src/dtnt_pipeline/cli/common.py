@@ -9,6 +9,7 @@ from typing import Any, TypeVar
 
 import click
 
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.naming import ERRORS_FILE, MANIFEST_FILE
@@ -25,7 +26,7 @@ def run_options(func: F) -> F:
     options = [
         click.option(
             "--workers",
-            type=click.IntRange(min=1),
+            type=bounded("workers"),
             default=1,
             show_default=True,
             help="Worker processes (joblib) for the local executor.",
@@ -33,7 +34,7 @@ def run_options(func: F) -> F:
         click.option("--overwrite", is_flag=True, help="Replace an existing output instead of resuming it."),
         click.option(
             "--max-error-rate",
-            type=click.FloatRange(0.0, 1.0),
+            type=bounded("max_error_rate"),
             default=0.05,
             show_default=True,
             help="Exit 1 when the share of skipped inputs exceeds this.",
@@ -49,13 +50,13 @@ def run_options(func: F) -> F:
         click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask."),
         click.option(
             "--shard-index",
-            type=click.IntRange(min=0),
+            type=bounded("shard_index"),
             default=None,
             help="Run only shards with index % num-shards == shard-index (array jobs).",
         ),
         click.option(
             "--num-shards",
-            type=click.IntRange(min=1),
+            type=bounded("num_shards"),
             default=None,
             help="Number of independent jobs the stage is split into (with --shard-index).",
         ),

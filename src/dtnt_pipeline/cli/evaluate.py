@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.io.atomic import write_json_atomic
 from dtnt_pipeline.workdir import WorkDir
 
@@ -33,7 +34,7 @@ from dtnt_pipeline.workdir import WorkDir
     default=None,
     help="Write the report here as JSON (it is always printed).",
 )
-@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
+@click.option("--miss-threshold-m", type=bounded("miss_threshold_m"), default=2.0, show_default=True,
               help="A sample misses when its minFDE exceeds this (metres; Argoverse: 2.0).")  # fmt: skip
 @click.option(
     "--allow-missing",

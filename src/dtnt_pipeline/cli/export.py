@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.export import FORMATS
 from dtnt_pipeline.export.checks import SPLITS
 from dtnt_pipeline.workdir import WorkDir
@@ -39,7 +40,7 @@ from dtnt_pipeline.workdir import WorkDir
 @click.option("--num-model-parameters", default="", help="Waymo: model size, e.g. 1.2M.")
 @click.option(
     "--scenarios-per-shard",
-    type=click.IntRange(min=1),
+    type=bounded("scenarios_per_shard"),
     default=10_000,
     show_default=True,
     help="Waymo: scenarios per submission.binproto shard in the .tar.gz.",

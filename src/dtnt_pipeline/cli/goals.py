@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.goals.lattice import REGIONS
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.options import RunOptions
@@ -22,14 +23,14 @@ from dtnt_pipeline.io.options import RunOptions
 )
 @click.option(
     "--spacing-m",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=bounded("spacing_m"),
     default=1.0,
     show_default=True,
     help="Spacing of the goal lattice (aligned with the target's last observed position).",
 )
 @click.option(
     "--radius-m",
-    type=click.FloatRange(min=0.0),
+    type=bounded("radius_m"),
     default=3.0,
     show_default=True,
     help="Keep lattice points within this distance of a lane centerline (ties kept).",

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.io.merge import merge_stage
 
 
@@ -19,7 +20,7 @@ from dtnt_pipeline.io.merge import merge_stage
 )
 @click.option(
     "--num-shards",
-    type=click.IntRange(min=1),
+    type=bounded("num_shards"),
     default=None,
     help="Which split to merge, when job manifests of runs split differently are present.",
 )

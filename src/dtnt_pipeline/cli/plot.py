@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.params import bounded
 
 
 def _names(value: str | None) -> tuple[str, ...] | None:
@@ -27,8 +28,8 @@ def _names(value: str | None) -> tuple[str, ...] | None:
     help="Work directory holding vectors/ (and goals/, heatmaps/ when they exist).",
 )
 @click.option("--sample-id", default=None, help="The sample to draw (a sample_id of WORK_DIR/vectors).")
-@click.option("--random", "random_count", type=click.IntRange(min=1), default=None, help="Draw a grid of N samples.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the --random draw.")
+@click.option("--random", "random_count", type=bounded("random"), default=None, help="Draw a grid of N samples.")
+@click.option("--seed", type=bounded("seed"), default=0, show_default=True, help="Seed of the --random draw.")
 @click.option(
     "--predictions",
     multiple=True,

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.params import bounded, bounded_list
 from dtnt_pipeline.model import HEAD_CHOICES
 from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS, OptimizerSettings
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
@@ -24,26 +25,28 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--selector", type=click.Choice(["setpred", "optimize", "nms"]), default="setpred", show_default=True,
               help="setpred: the trained goal-set predictor; optimize: the offline optimiser on stage-1 "
               "heatmaps; nms: greedy non-maximum suppression of the heatmap.")  # fmt: skip
-@click.option("--k", type=click.IntRange(min=1), default=None, help="Goals per sample [default: the model's, or 6].")
-@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_TIME_MS, show_default=True,
+@click.option("--k", type=bounded("k"), default=None, help="Goals per sample [default: the model's, or 6].")
+@click.option("--time-ms", type=bounded("time_ms"), default=DEFAULT_TIME_MS, show_default=True,
               help="optimize: time budget per sample.")  # fmt: skip
-@click.option("--max-evals", type=click.IntRange(min=1), default=None,
+@click.option("--max-evals", type=bounded("max_evals"), default=None,
               help="optimize: an evaluation budget per sample instead of --time-ms (no time limit: the result "
               "depends only on the data and --seed; 6,000 is about 3 ms, docs/benchmarks.md issue 16 3d).")  # fmt: skip
-@click.option("--mr-weight", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
+@click.option("--mr-weight", type=bounded("mr_weight"), default=1.0, show_default=True,
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
-@click.option("--nms-threshold-m", type=click.FloatRange(min=0), default=2.0, show_default=True,
+@click.option("--nms-threshold-m", type=bounded("nms_threshold_m"), default=2.0, show_default=True,
               help='nms: goals closer than this to a chosen one are suppressed (metres).')  # fmt: skip
 @click.option("--head-choice", type=click.Choice(HEAD_CHOICES), default="confidence", show_default=True,
               help="setpred: the most confident head (paper), the one missing least heatmap mass, or that one "
               "refined online by the optimiser's local moves (optimize/seeded.py, ~2 ms).")  # fmt: skip
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+@click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
-@click.option("--seed", type=int, default=0, show_default=True, help="optimize: per-sample seeds derive from it.")
+@click.option(
+    "--seed", type=bounded("seed"), default=0, show_default=True, help="optimize: per-sample seeds derive from it."
+)
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
               help="Stage 1 and the set predictor in fp32, or mixed bf16 / fp16 (opt-in).")  # fmt: skip
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--workers", type=bounded("workers"), default=1, show_default=True,
               help="Worker processes (joblib) for the local executor, one shard at a time each (CPU only: on a GPU "
                    "every shard runs in one process).")  # fmt: skip
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
@@ -90,21 +93,21 @@ def predict(
               help="Directory for ablation.md, ablation.json and predictions/.")  # fmt: skip
 @click.option("--truth", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="truth.parquet from `dtnt synth`: expected MR / minFDE over the true distribution.")  # fmt: skip
-@click.option("--time-ms", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_TIME_MS, show_default=True,
+@click.option("--time-ms", type=bounded("time_ms"), default=DEFAULT_TIME_MS, show_default=True,
               help="Optimiser time budget per sample.")  # fmt: skip
-@click.option("--nms-thresholds-m", default="1.0,1.5,2.0,2.5,3.0,3.5,4.0", show_default=True,
-              help="Comma-separated NMS thresholds of the sweep.")  # fmt: skip
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+@click.option("--nms-thresholds-m", type=bounded_list("nms_thresholds_m"), default="1.0,1.5,2.0,2.5,3.0,3.5,4.0",
+              show_default=True, help="Comma-separated NMS thresholds of the sweep (metres).")  # fmt: skip
+@click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
-@click.option("--seed", type=int, default=0, show_default=True,
+@click.option("--seed", type=bounded("seed"), default=0, show_default=True,
               help='Seed of the optimiser (each sample derives its own).')  # fmt: skip
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--allow-missing", is_flag=True,
               help="Run although preprocess skipped targets (exit 1 otherwise, before any work); MR_all_samples "
               "counts each as a miss.")  # fmt: skip
 def ablation(
-    data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float, nms_thresholds_m: str,
-    batch_size: int, seed: int, device: str, allow_missing: bool,
+    data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float,
+    nms_thresholds_m: tuple[float, ...], batch_size: int, seed: int, device: str, allow_missing: bool,
 ) -> None:  # fmt: skip
     """Goal selection compared on the same heatmaps (the paper's Table 5): NMS sweep, optimisation, set predictor.
 
@@ -114,11 +117,7 @@ def ablation(
     """
     from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 
-    try:
-        thresholds = tuple(float(t) for t in nms_thresholds_m.split(",") if t.strip())
-    except ValueError as exc:
-        raise click.BadParameter(str(exc), param_hint="--nms-thresholds-m") from exc
-    config = AblationConfig(nms_thresholds_m=thresholds, optimizer=OptimizerSettings(time_ms=time_ms, seed=seed),
+    config = AblationConfig(nms_thresholds_m=nms_thresholds_m, optimizer=OptimizerSettings(time_ms=time_ms, seed=seed),
                             batch_size=batch_size, device=device)  # fmt: skip
     with stage_errors():
         payload = run_ablation(data_dir, checkpoint, out_dir, config, truth, allow_missing=allow_missing)

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import FORMATS
 from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS
@@ -39,7 +40,7 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 )
 @click.option(
     "--window-m",
-    type=click.FloatRange(min=1.0),
+    type=bounded("window_half_width_m"),
     default=None,
     help="Half-width of the square map window around the target (argoverse-api's Manhattan range), the same "
     "for every sample. Default: per sample max(50, observed speed x horizon + 20) m, with the format's "
@@ -47,7 +48,7 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 )
 @click.option(
     "--shard-rows",
-    type=click.IntRange(min=1),
+    type=bounded("shard_rows"),
     default=DEFAULT_SHARD_ROWS,
     show_default=True,
     help="At most this many samples per output shard (rows are streamed into it; one Waymo file may feed "
@@ -55,7 +56,7 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 )
 @click.option(
     "--shard-size",
-    type=click.IntRange(min=1),
+    type=bounded("shard_size"),
     default=None,
     help="Scenarios per output shard, overriding --shard-rows (default: --shard-rows for Argoverse, "
     "--shard-rows / 8 for Waymo).",

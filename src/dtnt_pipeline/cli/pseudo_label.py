@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS
@@ -32,29 +33,31 @@ from dtnt_pipeline.workdir import HEATMAPS
 )
 @click.option(
     "--time-ms",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=bounded("time_ms"),
     default=None,
     help=f"Optimiser wall-clock budget per sample [default: {DEFAULT_TIME_MS:g}, or none when --max-evals is given].",
 )
 @click.option(
     "--max-evals",
-    type=click.IntRange(min=1),
+    type=bounded("max_evals"),
     default=None,
     help="Goal sets evaluated per sample; without --time-ms the result is exactly reproducible.",
 )
 @click.option(
     "--mr-weight",
-    type=click.FloatRange(0.0, 1.0),
+    type=bounded("mr_weight"),
     default=1.0,
     show_default=True,
     help="Objective: mr_weight x E[miss] + (1 - mr_weight) x E[minFDE].",
 )
-@click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
+@click.option("--k", type=bounded("k"), default=6, show_default=True, help="Goals per set.")
 @click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True,
               help="Goal-set optimiser: default (the paper's, with restarts) or hill-climb.")  # fmt: skip
-@click.option("--miss-threshold-m", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
+@click.option("--miss-threshold-m", type=bounded("miss_threshold_m"), default=2.0, show_default=True,
               help='A goal set misses a future endpoint farther than this from every goal (metres).')  # fmt: skip
-@click.option("--seed", type=int, default=0, show_default=True, help="Base seed (each sample derives its own).")
+@click.option(
+    "--seed", type=bounded("seed"), default=0, show_default=True, help="Base seed (each sample derives its own)."
+)
 @click.option(
     "--device",
     type=DEVICE,
@@ -62,7 +65,7 @@ from dtnt_pipeline.workdir import HEATMAPS
     show_default=True,
     help="Where stage 1 runs: " + DEVICE_HELP + " The optimiser runs on the CPU workers.",
 )
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+@click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per stage-1 forward pass.')  # fmt: skip
 @run_options
 def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_evals: int | None, mr_weight: float,

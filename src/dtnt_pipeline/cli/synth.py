@@ -7,38 +7,39 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.synth.naming import FORMATS
 
 
 @click.command()
 @click.option("--format", "fmt", type=click.Choice(FORMATS), required=True, help="Raw format to write.")
-@click.option("--scenarios", type=click.IntRange(min=1), required=True, help="Number of scenarios N.")
+@click.option("--scenarios", type=bounded("num_scenarios"), required=True, help="Number of scenarios N.")
 @click.option(
     "--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output directory DIR."
 )
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the whole set.")
+@click.option("--seed", type=bounded("seed"), default=0, show_default=True, help="Seed of the whole set.")
 @click.option(
     "--futures",
-    type=click.IntRange(min=1),
+    type=bounded("num_futures"),
     default=256,
     show_default=True,
     help="Truth draws of the target's future per scenario (DIR/truth.parquet future_endpoints).",
 )
 @click.option(
     "--scenarios-per-file",
-    type=click.IntRange(min=1),
+    type=bounded("chunk_size"),
     default=500,
     show_default=True,
     help="Waymo: scenarios per TFRecord file (the real files hold about 500).",
 )
 @click.option(
     "--max-targets",
-    type=click.IntRange(1, 8),
+    type=bounded("max_targets"),
     default=8,
     show_default=True,
     help="Waymo: tracks_to_predict per scenario, at most (the target, then other vehicles tracked at every step).",
 )
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes.")
+@click.option("--workers", type=bounded("workers"), default=1, show_default=True, help="Worker processes.")
 @click.option("--stats", "show_stats", is_flag=True, help="Print statistics and write DIR/stats.json.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous dtnt synth output in DIR.")
 @click.option(

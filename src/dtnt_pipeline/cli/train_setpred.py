@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import plural, stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.cli.train_stage1 import write_loss_curves
 from dtnt_pipeline.model import DECODERS
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
@@ -43,7 +44,7 @@ def describe(record: dict[str, Any]) -> str:
 )
 @click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
 @click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory with heatmaps/ to validate on.")
-@click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True,
+@click.option("--epochs", type=bounded("epochs"), default=6, show_default=True,
               help='Training epochs in total (a resumed run trains the missing ones).')  # fmt: skip
 @click.option(
     "--label-source",
@@ -52,9 +53,9 @@ def describe(record: dict[str, Any]) -> str:
     show_default=True,
     help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/.",
 )
-@click.option("--heads", type=click.IntRange(min=1), default=12, show_default=True,
+@click.option("--heads", type=bounded("heads"), default=12, show_default=True,
               help='Prediction heads (each proposes a goal set with a confidence).')  # fmt: skip
-@click.option("--k", type=click.IntRange(min=1), default=6, show_default=True, help="Goals per set.")
+@click.option("--k", type=bounded("k"), default=6, show_default=True, help="Goals per set.")
 @click.option(
     "--decoder",
     type=click.Choice(DECODERS),
@@ -65,23 +66,25 @@ def describe(record: dict[str, Any]) -> str:
 )
 @click.option(
     "--mr-weight",
-    type=click.FloatRange(0.0, 1.0),
+    type=bounded("mr_weight"),
     default=1.0,
     show_default=True,
     help="Objective: mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].",
 )
-@click.option("--perturbations", type=click.IntRange(min=0), default=100, show_default=True, help="L.")
-@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True,
+@click.option("--perturbations", type=bounded("num_perturbations"), default=100, show_default=True, help="L.")
+@click.option("--hidden", type=bounded("hidden"), default=128, show_default=True,
               help='Hidden width of the set predictor.')  # fmt: skip
-@click.option("--max-goals", type=click.IntRange(min=1), default=512, show_default=True,
+@click.option("--max-goals", type=bounded("max_goals"), default=512, show_default=True,
               help="The most probable heatmap goals the encoder sees.")  # fmt: skip
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+@click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per optimisation step.')  # fmt: skip
-@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True,
+@click.option("--lr", type=bounded("lr"), default=1e-3, show_default=True,
               help='Initial Adam learning rate.')  # fmt: skip
-@click.option("--lr-decay", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True,
+@click.option("--lr-decay", type=bounded("lr_decay"), default=0.3, show_default=True,
               help="Learning-rate factor applied after every epoch.")  # fmt: skip
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of initialisation and shuffling.")
+@click.option(
+    "--seed", type=bounded("seed"), default=0, show_default=True, help="Seed of initialisation and shuffling."
+)
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
               help="Forward passes in fp32, or mixed bf16 / fp16 (opt-in; see docs/scaling.md).")  # fmt: skip

@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from dtnt_pipeline.cli.common import plural, stage_errors
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(file_okay=False, path_type=Path)
@@ -32,31 +33,33 @@ def _describe(record: dict[str, Any]) -> str:
 @click.option("--data", "data_dir", required=True, type=_DIR, help="Work directory with vectors/ and goals/.")
 @click.option("--out", "run_dir", required=True, type=_DIR, help="Run directory (model.pt, checkpoints/, metrics).")
 @click.option("--val-data", "val_dir", type=_DIR, default=None, help="Work directory to validate on each epoch.")
-@click.option("--epochs", type=click.IntRange(min=1), default=16, show_default=True,
+@click.option("--epochs", type=bounded("epochs"), default=16, show_default=True,
               help='Training epochs in total (a resumed run trains the missing ones).')  # fmt: skip
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
+@click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per optimisation step.')  # fmt: skip
-@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True,
+@click.option("--lr", type=bounded("lr"), default=1e-3, show_default=True,
               help='Initial Adam learning rate.')  # fmt: skip
 @click.option(
     "--lr-decay",
-    type=click.FloatRange(min=0, min_open=True),
+    type=bounded("lr_decay"),
     default=0.3,
     show_default=True,
     help="Learning-rate factor applied every --lr-step epochs.",
 )
-@click.option("--lr-step", type=click.IntRange(min=1), default=5, show_default=True,
+@click.option("--lr-step", type=bounded("lr_step"), default=5, show_default=True,
               help='Epochs between learning-rate decays (x --lr-decay).')  # fmt: skip
-@click.option("--hidden", type=click.IntRange(min=2), default=128, show_default=True, help="Hidden width (even).")
+@click.option("--hidden", type=bounded("hidden"), default=128, show_default=True, help="Hidden width (even).")
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
               help="Forward passes in fp32, or mixed bf16 / fp16 (opt-in; see docs/scaling.md).")  # fmt: skip
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of initialisation and shuffling.")
+@click.option(
+    "--seed", type=bounded("seed"), default=0, show_default=True, help="Seed of initialisation and shuffling."
+)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 @click.option(
     "--loader-workers",
-    type=click.IntRange(min=0),
+    type=bounded("loader_workers"),
     default=0,
     show_default=True,
     help="Data-loading processes (0: load in the training process).",

@@ -20,11 +20,13 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.evaluation.evaluate import evaluate, skipped_targets
+from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
+from dtnt_pipeline.io.errors_log import skipped_targets
 from dtnt_pipeline.io.fingerprint import with_fingerprint
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, prediction_table, to_world_frame
@@ -45,6 +47,9 @@ class AblationConfig:
     optimizer: OptimizerSettings = DEFAULT_SETTINGS
     batch_size: int = 64
     device: str = "auto"
+
+    def __post_init__(self) -> None:
+        check_fields(self, nms_thresholds_m="nms_threshold_m")
 
 
 def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:

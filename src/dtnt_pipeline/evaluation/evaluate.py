@@ -14,12 +14,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import check_value
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.errors_log import iter_errors
+from dtnt_pipeline.io.errors_log import SkippedTargets, skipped_targets
 from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table, shard_files
-from dtnt_pipeline.io.naming import ERRORS_FILE
 from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
@@ -90,37 +90,6 @@ def load_ground_truth(vectors_dir: Path) -> GroundTruth:
         object_type=table.column(S.TARGET_TYPE).to_numpy(),
         future_speed_mps=None if speeds is None else _padded(speeds, 0, np.nan),
     )
-
-
-@dataclass(frozen=True)
-class SkippedTargets:
-    """Targets `dtnt preprocess` skipped (records with ``"skipped": true`` in ``vectors/_errors.jsonl``).
-
-    A record names one target (its ``sample_id``) or one whole input (a scenario or file without a sample id:
-    counted as one target, which is exact for Argoverse 1 / 2 and a lower bound for a Waymo scenario whose
-    targets could not be read). examples: a few ids (sample, scenario or file), for the messages.
-    """
-
-    count: int
-    examples: tuple[str, ...]
-
-
-def skipped_targets(vectors_dir: Path, known_sample_ids: set[str] | frozenset[str] = frozenset()) -> SkippedTargets:
-    """The targets preprocess skipped, each counted once (a sample id already in the data is not skipped)."""
-    seen: set[tuple[str, ...]] = set()
-    examples: list[str] = []
-    for record in iter_errors(Path(vectors_dir) / ERRORS_FILE):
-        if not record.get("skipped", True):
-            continue
-        sample = record.get("sample_id")
-        if sample is not None and sample in known_sample_ids:
-            continue
-        key = ("sample", str(sample)) if sample else ("input", str(record.get("path")), str(record.get("scenario_id")))
-        if key not in seen:
-            seen.add(key)
-            if len(examples) < 3:
-                examples.append(f"{sample or record.get('scenario_id') or record.get('path')} ({record.get('kind')})")
-    return SkippedTargets(count=len(seen), examples=tuple(examples))
 
 
 def world_to_sample_frames(points: np.ndarray, origin_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
@@ -206,6 +175,7 @@ def evaluate(
     targets count only where the data has futures (a test split has nothing to miss).
     Raises StageError when a target with a future lacks a prediction, unless `allow_missing`.
     """
+    check_value("miss_threshold_m", miss_threshold_m)
     gt = load_ground_truth(vectors_dir)
     check_fingerprint(predictions_path, vectors_dir)
     has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)

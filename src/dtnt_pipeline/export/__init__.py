@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.export.checks import FormatSpec, load_submission
 from dtnt_pipeline.export.waymo import WaymoHeader
@@ -27,6 +28,9 @@ class ExportConfig:
     split: str = "test"
     waymo_header: WaymoHeader = field(default_factory=lambda: WaymoHeader("", ""))
     scenarios_per_shard: int = 10_000
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)

@@ -8,13 +8,15 @@ with a `StageError` naming the first offenders, an export the leaderboard would 
 - data of another dataset than the format's;
 - more candidates than the format scores (K limit), none, or candidates with non-finite points (rows may
   have different numbers of candidates);
-- trajectories with another number of steps than the format's future;
+- trajectories with another number of steps than the format's future, or points beyond float32's range (the
+  files hold float32: such a point would become an infinity);
 - the wrong split: ``split="test"`` needs samples without a future (the leaderboards score the test split,
   whose raw files hold no future), ``split="validation"`` samples with one;
 - probabilities that are negative, non-finite or all zero. Probabilities that do not sum to 1 (tolerance
   1e-6) are normalised, and a warning says how many rows were.
 
-A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/_errors.jsonl``).
+A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/_errors.jsonl`` records with
+``"skipped": true``; its warnings are not counted).
 Predictions made from other data than the vectors stage are refused (`io.fingerprint.check_fingerprint`; a
 file without a fingerprint gets a warning on stderr, as in `dtnt evaluate`), and so is, in one line, a
 predictions path that is missing, a directory or not Parquet.
@@ -31,7 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
+from dtnt_pipeline.io.errors_log import ERRORS_FILE, skipped_targets
 from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.schemas import predictions as P
@@ -173,16 +175,32 @@ def _list_lengths(column: pa.ChunkedArray) -> np.ndarray:
 
 
 def _skipped_inputs(vectors_dir: Path) -> list[str]:
-    """A warning when `dtnt preprocess` skipped inputs: their scenarios cannot be in the submission."""
-    path = vectors_dir / ERRORS_FILE
-    errors = read_errors(path) if path.exists() else []
-    if not errors:
+    """A warning when `dtnt preprocess` skipped inputs (records with ``"skipped": true``; its warnings, such as
+    a dropped lane, are not counted): their scenarios cannot be in the submission."""
+    skipped = skipped_targets(vectors_dir)
+    if not skipped.count:
         return []
-    ids = sorted({str(e.get("scenario_id") or e.get("path")) for e in errors})
     return [
-        f"{len(errors)} input(s) were skipped by `dtnt preprocess` (see {path}, e.g. {_examples(ids)}); "
-        "their scenarios are not in the submission and the leaderboard may reject it"
+        f"{skipped.count} input(s) were skipped by `dtnt preprocess` (see {vectors_dir / ERRORS_FILE}, e.g. "
+        f"{_examples(skipped.examples)}); their scenarios are not in the submission and the leaderboard may reject it"
     ]
+
+
+def _check_float32(trajectories: np.ndarray, present: np.ndarray, samples: dict[str, np.ndarray]) -> None:
+    """Refuse points the submission files cannot hold: they are float32 (Argoverse 1 h5, Waymo protos) or read
+    as such, and a value beyond float32's range would become an infinity."""
+    limit = float(np.finfo(np.float32).max)
+    too_big = present & (np.abs(np.nan_to_num(trajectories, nan=0.0)) > limit).any(axis=(2, 3))
+    if not too_big.any():
+        return
+    rows = np.flatnonzero(too_big.any(axis=1))
+    first = rows[0]
+    value = float(np.abs(trajectories[first][too_big[first]]).max())
+    raise StageError(
+        f"{len(rows)} prediction row(s) have trajectory points beyond float32's range (|x| <= {limit:.4g} m), "
+        f"e.g. sample {samples['sample_id'][first]} with {value:.4g} m: the submission would hold infinities; "
+        "re-run dtnt predict"
+    )
 
 
 def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec, split: str = "test") -> Submission:
@@ -205,6 +223,7 @@ def load_submission(vectors_dir: Path, predictions_path: Path, spec: FormatSpec,
     if not np.array_equal(counts, _list_lengths(table.column(P.PROBABILITIES))[rows]):
         raise StageError("some prediction rows have a different number of trajectories and probabilities")
     present = _check_trajectories(trajectories, counts, spec)
+    _check_float32(trajectories, present, samples)
     probs, renormalised = normalise_probabilities(probs, present)
     warnings = _skipped_inputs(Path(vectors_dir))
     if renormalised:

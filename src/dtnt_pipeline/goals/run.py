@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.goals.labels import sample_labels
 from dtnt_pipeline.goals.lane_cover import covering_lanes
@@ -69,10 +70,7 @@ class GoalConfig:
     shard_size: int = 1
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.spacing_m) and self.spacing_m > 0):
-            raise StageError(f"--spacing-m must be a positive number of metres, got {self.spacing_m}")
-        if not (np.isfinite(self.radius_m) and self.radius_m >= 0):
-            raise StageError(f"--radius-m must be a non-negative number of metres, got {self.radius_m}")
+        check_fields(self)
         if self.region not in REGIONS:
             raise StageError(f"--region must be one of {', '.join(REGIONS)}, got {self.region!r}")
         if self.shard_size != 1:

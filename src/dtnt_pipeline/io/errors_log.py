@@ -13,7 +13,10 @@ from dtnt_pipeline.errors import InputError
 from dtnt_pipeline.io.error_kinds import error_kind, error_reason
 from dtnt_pipeline.io.naming import ERRORS_FILE
 
-__all__ = ["ERRORS_FILE", "ErrorRecord", "iter_errors", "read_errors", "record_from_exception"]
+__all__ = [
+    "ERRORS_FILE", "ErrorRecord", "SkippedTargets", "iter_errors", "read_errors", "record_from_exception",
+    "skipped_targets",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -84,3 +87,43 @@ def iter_errors(path: Path) -> Iterator[dict[str, Any]]:
 def read_errors(path: Path) -> list[dict[str, Any]]:
     """All records of an _errors.jsonl file (empty when missing)."""
     return list(iter_errors(path))
+
+
+@dataclass(frozen=True)
+class SkippedTargets:
+    """Targets `dtnt preprocess` skipped (records with ``"skipped": true`` in ``vectors/_errors.jsonl``).
+
+    A record names one target (its ``sample_id``) or one whole input (a scenario or file without a sample id:
+    counted as one target, which is exact for Argoverse 1 / 2 and a lower bound for a Waymo scenario whose
+    targets could not be read). examples: a few ids (sample, scenario or file), for the messages.
+    """
+
+    count: int
+    examples: tuple[str, ...]
+
+
+def _example(record: dict[str, Any]) -> str:
+    """'sample X (kind)' for a skipped target, 'file.csv scenario S (kind)' for a skipped input."""
+    if record.get("sample_id"):
+        return f"sample {record['sample_id']} ({record.get('kind')})"
+    scenario = f" scenario {record['scenario_id']}" if record.get("scenario_id") else ""
+    return f"{Path(str(record.get('path'))).name}{scenario} ({record.get('kind')})"
+
+
+def skipped_targets(vectors_dir: Path, known_sample_ids: set[str] | frozenset[str] = frozenset()) -> SkippedTargets:
+    """The targets preprocess skipped (`vectors_dir`'s error records), each counted once; warnings
+    (``"skipped": false``) and sample ids in `known_sample_ids` (already in the data) are not counted."""
+    seen: set[tuple[str, ...]] = set()
+    examples: list[str] = []
+    for record in iter_errors(Path(vectors_dir) / ERRORS_FILE):
+        if not record.get("skipped", True):
+            continue
+        sample = record.get("sample_id")
+        if sample is not None and sample in known_sample_ids:
+            continue
+        key = ("sample", str(sample)) if sample else ("input", str(record.get("path")), str(record.get("scenario_id")))
+        if key not in seen:
+            seen.add(key)
+            if len(examples) < 3:
+                examples.append(_example(record))
+    return SkippedTargets(count=len(seen), examples=tuple(examples))

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from dtnt_pipeline.bounds import check_fields
+
 
 @dataclass(frozen=True)
 class RunOptions:
@@ -26,6 +28,9 @@ class RunOptions:
     num_shards: int | None = None
     workers: int = 1
     max_error_rate: float = 0.05
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 DEFAULTS = RunOptions()  # one local process, resume, no progress bar off a terminal

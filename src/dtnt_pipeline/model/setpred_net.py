@@ -24,6 +24,7 @@ import torch
 from torch import nn
 from torch.nn import functional as fn
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.model.setpred_decoders import DECODERS, CandidateChoice, CandidateDecoder, HeadDecoders
 
 
@@ -49,6 +50,7 @@ class SetPredictorConfig:
     candidate_radius_m: float = 1.5
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.decoder not in DECODERS:
             raise ValueError(f"decoder must be one of {DECODERS}, got {self.decoder!r}")
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.features import FeatureLayout
@@ -48,6 +49,9 @@ class Stage1Config:
     lane_keep_prob: float = 0.95
     goal_chunk: int = 256
     goal_key_buckets: int = 3
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
     @property
     def point_width(self) -> int:

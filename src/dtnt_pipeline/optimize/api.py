@@ -12,9 +12,9 @@ from dtnt_pipeline.optimize.budget import Budget
 from dtnt_pipeline.optimize.default import default_goals
 from dtnt_pipeline.optimize.hill_climb import climb, hill_climb
 from dtnt_pipeline.optimize.objective import (
+    PreparedHeatmap,
     cell_centres,
-    prepare_heatmap,
-    set_errors,
+    prepare,
     validate_objective,
 )
 from dtnt_pipeline.optimize.result import GoalSetResult
@@ -33,12 +33,12 @@ def _every_point(points: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
 
 
 def _result(
-    goals: np.ndarray, points: np.ndarray, weights: np.ndarray, *, threshold_m: float, mr: float,
-    budget: Budget, method: str,
+    goals: np.ndarray, heatmap: PreparedHeatmap, *, threshold_m: float, mr: float, budget: Budget, method: str,
 ) -> GoalSetResult:  # fmt: skip
-    """The GoalSetResult of goals (k, 2) metres, its expectations recomputed by sequential sums."""
+    """The GoalSetResult of goals (k, 2) metres, its expectations over the whole heatmap (the dropped mass
+    counted as missed: `PreparedHeatmap.report`) recomputed by sequential sums."""
     goals = np.ascontiguousarray(goals, dtype=np.float64)
-    miss, fde = set_errors(goals, points, weights, float(threshold_m) ** 2)
+    miss, fde = heatmap.report(goals, float(threshold_m) ** 2)
     return GoalSetResult(
         goals=goals,
         expected_miss_rate=float(miss),
@@ -47,6 +47,7 @@ def _result(
         evaluations=budget.used,
         elapsed_ms=budget.elapsed_ms(),
         method=method,
+        kept_mass=heatmap.kept_mass,
     )
 
 
@@ -61,9 +62,11 @@ def optimize_goal_set(
     """A set of k goals minimising mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] under a heatmap.
 
     goals: (N, 2) metres, the heatmap cell centres (lattice spacing cell_size_m); probs: (N,) >= 0
-    (normalised here). Cells below min_prob are dropped (the most probable is kept), each kept cell is
-    split into subdivide x subdivide sub-goals, and expectations are over the kept mass renormalised
-    (see `objective`). A miss is a minimum distance > miss_threshold_m.
+    (normalised here). Cells below the cut-off (min_prob per 1 m^2 cell, scaled by the cell area) are dropped,
+    the most probable ones kept until they hold 99% of the mass; each kept cell is split into subdivide x
+    subdivide sub-goals; the search is over the kept mass renormalised, the reported figures over the whole
+    heatmap with the dropped mass counted as missed (see `objective`; `kept_mass` in the result). A miss is a
+    minimum distance > miss_threshold_m.
     Budget: time_ms wall-clock milliseconds for this call (preparation included) and/or max_evals goal-set
     evaluations; with max_evals and time_ms=None the result depends only on the inputs and seed.
     method: "default" (see `default`) or "hill-climb" (the paper's Algorithm 1 with `restarts` restarts
@@ -79,9 +82,8 @@ def optimize_goal_set(
     validate_objective(k, miss_threshold_m, mr_weight)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    points, weights = prepare_heatmap(
-        goals, probs, min_prob=s.min_prob, subdivide=s.subdivide, cell_size_m=s.cell_size_m
-    )
+    heatmap = prepare(goals, probs, min_prob=s.min_prob, subdivide=s.subdivide, cell_size_m=s.cell_size_m)
+    points, weights = heatmap.points, heatmap.weights
     rng = np.random.default_rng(s.seed)
     t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
     if k >= points.shape[0]:
@@ -91,7 +93,7 @@ def optimize_goal_set(
         out = default_goals(points, weights, k=int(k), t2=t2, mr=mr, budget=budget, rng=rng, cells=cells)
     else:
         out, _ = hill_climb(points, weights, k=int(k), budget=budget, rng=rng, t2=t2, mr=mr, restarts=restarts)
-    return _result(out, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method=method)
+    return _result(out, heatmap, threshold_m=miss_threshold_m, mr=mr, budget=budget, method=method)
 
 
 def refine_goal_set(
@@ -114,15 +116,16 @@ def refine_goal_set(
         raise ValueError(f"start must be a finite (k, 2) array, got shape {pos.shape}")
     validate_objective(pos.shape[0], settings.miss_threshold_m, settings.mr_weight)
     budget = Budget(None, int(max_evals))
-    points, weights = prepare_heatmap(goals, probs, min_prob=settings.min_prob, subdivide=settings.subdivide,
-                                      cell_size_m=settings.cell_size_m)  # fmt: skip
+    heatmap = prepare(goals, probs, min_prob=settings.min_prob, subdivide=settings.subdivide,
+                      cell_size_m=settings.cell_size_m)  # fmt: skip
+    points, weights = heatmap.points, heatmap.weights
     t2, mr = float(settings.miss_threshold_m) ** 2, float(settings.mr_weight)
     if pos.shape[0] >= points.shape[0]:
         out = _every_point(points, weights, pos.shape[0])
     else:
         cells = cell_centres(points, int(settings.subdivide))
         out = seeded_goals(pos, points, weights, t2=t2, mr=mr, budget=budget, cells=cells)
-    return _result(out, points, weights, threshold_m=settings.miss_threshold_m, mr=mr, budget=budget,
+    return _result(out, heatmap, threshold_m=settings.miss_threshold_m, mr=mr, budget=budget,
                    method="seeded")  # fmt: skip
 
 
@@ -157,11 +160,12 @@ def neighbourhood_search(
         raise ValueError(f"num_perturbations must be a non-negative integer, got {num_perturbations!r}")
     validate_objective(start.shape[0], miss_threshold_m, mr_weight)
     budget = Budget(None, int(num_perturbations) + 1)
-    points, weights = prepare_heatmap(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
+    heatmap = prepare(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
+    points, weights = heatmap.points, heatmap.weights
     state = _rng.new_state(rng if rng is not None else np.random.default_rng(seed))
     t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
     best, _ = climb(
         start, points, weights, budget, state,
         t2=t2, mr=mr, move_prob=move_prob, step_m=step_m, accept_prob=accept_prob,
     )  # fmt: skip
-    return _result(best, points, weights, threshold_m=miss_threshold_m, mr=mr, budget=budget, method="neighbourhood")
+    return _result(best, heatmap, threshold_m=miss_threshold_m, mr=mr, budget=budget, method="neighbourhood")

@@ -3,11 +3,16 @@
 Conventions used by every optimiser in this package:
 
 - A heatmap is `goals` (N, 2) float metres (cell centres of a lattice with spacing `cell_size_m`) and
-  `probs` (N,) non-negative. The probabilities are first normalised to sum to 1; cells with normalised
-  probability below `min_prob` are dropped (the most probable cell is always kept); each kept cell is split
-  into `subdivide` x `subdivide` sub-goals at the centres of its sub-cells, each with an equal share.
-- The weights of the kept sub-goals are renormalised to sum to 1: every expectation reported here is over
-  the kept mass, renormalised (the dropped tail, at most N * min_prob, is ignored, as in the paper).
+  `probs` (N,) non-negative. The probabilities are first normalised to sum to 1. The cut-off (`kept_cells`)
+  is a density: the paper's `min_prob` (1e-3) is for 1 m cells, so a cell of side `cell_size_m` is dropped
+  below `min_prob * cell_size_m**2`; and the most probable cells are always kept until they hold KEEP_MASS
+  (99%) of the probability, so a diffuse heatmap (every cell below the cut-off, as after one epoch) keeps its
+  spread instead of collapsing to its top cell. Each kept cell is split into `subdivide` x `subdivide`
+  sub-goals at the centres of its sub-cells, each with an equal share.
+- The optimisers search over the kept sub-goals with weights renormalised to sum to 1. The figures reported
+  for a set (`PreparedHeatmap.report`, used by every `GoalSetResult`) are over the whole heatmap: the dropped
+  mass (`1 - kept_mass`) counts as missed in the expected miss rate, and its expected minFDE is computed
+  exactly over the dropped cells' sub-goals.
 - A goal set misses a point when its minimum distance is strictly above `miss_threshold_m`
   (squared distances compared, `dx * dx + dy * dy > t * t`, the same formula everywhere, so the exact
   reference, the optimisers and this module agree on points exactly at the threshold).
@@ -17,6 +22,7 @@ Conventions used by every optimiser in this package:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -62,20 +68,74 @@ def _sub_offsets(subdivide: int, cell_size_m: float) -> np.ndarray:
     return np.stack([ox.ravel(), oy.ravel()], axis=1)
 
 
-def prepare_heatmap(
+KEEP_MASS = 0.99  # the most probable cells always kept until they hold this share of the probability
+REFERENCE_CELL_M2 = 1.0  # the cell area the paper's cut-off (1e-3) is for: 1 m x 1 m
+
+
+def cell_cutoff(min_prob: float, cell_size_m: float) -> float:
+    """The probability below which a cell of side `cell_size_m` metres is dropped: `min_prob` is per 1 m^2."""
+    return float(min_prob) * float(cell_size_m) ** 2 / REFERENCE_CELL_M2
+
+
+def kept_cells(norm: np.ndarray, min_prob: float, cell_size_m: float, keep_mass: float = KEEP_MASS) -> np.ndarray:
+    """(N,) bool cells kept of a normalised heatmap (N,) summing to 1: those at or above `cell_cutoff`, and the
+    most probable ones (ties by index) until at least `keep_mass` of the probability is kept (at least one)."""
+    keep = norm >= cell_cutoff(min_prob, cell_size_m)
+    order = np.argsort(-norm, kind="stable")
+    needed = int(np.searchsorted(np.cumsum(norm[order]), keep_mass * float(norm.sum()))) + 1
+    keep[order[: min(needed, len(norm))]] = True
+    return keep
+
+
+@dataclass(frozen=True)
+class PreparedHeatmap:
+    """A heatmap as the optimisers see it and what they do not.
+
+    points (M, 2) float64 metres and weights (M,) float64 summing to 1: the kept cells' sub-goals, renormalised;
+    kept_mass: the share of the probability in the kept cells, in (0, 1]; dropped_points (D, 2) metres and
+    dropped_weights (D,) (summing to 1 - kept_mass): the dropped cells' sub-goals, unnormalised.
+    """
+
+    points: np.ndarray
+    weights: np.ndarray
+    kept_mass: float
+    dropped_points: np.ndarray
+    dropped_weights: np.ndarray
+
+    def report(self, goals: np.ndarray, t2: float) -> tuple[float, float]:
+        """(expected miss rate, expected minFDE metres) of goals (k, 2) over the whole heatmap: the kept part
+        exactly (sequential sums), the dropped mass counted as missed and its minFDE computed exactly."""
+        miss, fde = set_errors(goals, self.points, self.weights, t2)
+        dropped = 1.0 - self.kept_mass
+        if len(self.dropped_points) == 0:
+            return dropped + self.kept_mass * miss, self.kept_mass * fde
+        d2 = min_sq_dist(goals[None], self.dropped_points)[0]
+        dropped_fde = float(np.sqrt(d2) @ self.dropped_weights)
+        return dropped + self.kept_mass * miss, self.kept_mass * fde + dropped_fde
+
+    def report_many(self, goal_sets: np.ndarray, miss_threshold_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(S,) expected miss rates and (S,) minFDEs (metres) of goal sets (S, k, 2) over the whole heatmap, as
+        `report` (numpy, chunked: `expected_errors`)."""
+        miss, fde = expected_errors(goal_sets, self.points, self.weights, miss_threshold_m=miss_threshold_m)
+        dropped = 1.0 - self.kept_mass
+        extra = np.zeros(len(miss))
+        if len(self.dropped_points):
+            sets = np.asarray(goal_sets, dtype=np.float64)
+            extra = np.sqrt(min_sq_dist(sets, self.dropped_points)) @ self.dropped_weights
+        return dropped + self.kept_mass * miss, self.kept_mass * fde + extra
+
+
+def prepare(
     goals: np.ndarray,
     probs: np.ndarray,
     *,
     min_prob: float = 1e-3,
     subdivide: int = 3,
     cell_size_m: float = 1.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Kept, subdivided heatmap points and their weights.
-
-    goals: (N, 2) metres, cell centres; probs: (N,) non-negative (normalised here to sum to 1).
-    Returns points (M, 2) float64 metres, M = (#cells with prob >= min_prob, at least 1) * subdivide**2,
-    and weights (M,) float64 summing to 1. ValueError on invalid input.
-    """
+    keep_mass: float = KEEP_MASS,
+) -> PreparedHeatmap:
+    """The `PreparedHeatmap` of goals (N, 2) metres (cell centres) and probs (N,) >= 0 (normalised here): the
+    cells `kept_cells` keeps, subdivided. ValueError on invalid input."""
     goals_arr, probs_arr = validate_heatmap(goals, probs)
     if int(subdivide) != subdivide or subdivide < 1:
         raise ValueError(f"subdivide must be a positive integer, got {subdivide!r}")
@@ -84,12 +144,35 @@ def prepare_heatmap(
     if not (math.isfinite(min_prob) and min_prob >= 0):
         raise ValueError(f"min_prob must be a non-negative number, got {min_prob!r}")
     norm = probs_arr / probs_arr.sum()
-    keep = norm >= min_prob
-    keep[int(np.argmax(norm))] = True
+    keep = kept_cells(norm, min_prob, cell_size_m, keep_mass)
     offsets = _sub_offsets(int(subdivide), float(cell_size_m))
-    points = (goals_arr[keep][:, None, :] + offsets[None, :, :]).reshape(-1, 2)
-    weights = np.repeat(norm[keep], offsets.shape[0])
-    return points, weights / weights.sum()
+
+    def split(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        points = (goals_arr[cells][:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+        return points, np.repeat(norm[cells] / offsets.shape[0], offsets.shape[0])
+
+    points, weights = split(keep)
+    dropped_points, dropped_weights = split(~keep)
+    kept_mass = min(1.0, float(norm[keep].sum()))
+    return PreparedHeatmap(points, weights / weights.sum(), kept_mass, dropped_points, dropped_weights)
+
+
+def prepare_heatmap(
+    goals: np.ndarray,
+    probs: np.ndarray,
+    *,
+    min_prob: float = 1e-3,
+    subdivide: int = 3,
+    cell_size_m: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Kept, subdivided heatmap points and their weights (`prepare`'s points and weights).
+
+    goals: (N, 2) metres, cell centres; probs: (N,) non-negative (normalised here to sum to 1).
+    Returns points (M, 2) float64 metres, M = (#cells `kept_cells` keeps) * subdivide**2, and weights (M,)
+    float64 summing to 1. ValueError on invalid input.
+    """
+    prepared = prepare(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
+    return prepared.points, prepared.weights
 
 
 def cell_centres(points: np.ndarray, subdivide: int) -> np.ndarray:

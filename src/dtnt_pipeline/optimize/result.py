@@ -9,7 +9,8 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class GoalSetResult:
-    """An optimised goal set and its expected errors under the (kept, renormalised) heatmap.
+    """An optimised goal set and its expected errors under the whole heatmap (the mass the cut-off dropped
+    counted as missed; `objective.PreparedHeatmap.report`).
 
     goals: (k, 2) float64 metres, in the frame of the input heatmap.
     expected_miss_rate: E[min distance > miss_threshold_m], in [0, 1].
@@ -18,6 +19,7 @@ class GoalSetResult:
     evaluations: goal sets whose expected cost was computed (fully or by an exact incremental update).
     elapsed_ms: wall-clock time of the optimisation, heatmap preparation included.
     method: the method that produced the set ("default", "hill-climb", "neighbourhood", "seeded").
+    kept_mass: the share of the heatmap's probability in the cells the optimiser searched over, in (0, 1].
     """
 
     goals: np.ndarray
@@ -27,6 +29,7 @@ class GoalSetResult:
     evaluations: int
     elapsed_ms: float
     method: str
+    kept_mass: float = 1.0
 
     @property
     def expected_hit_rate(self) -> float:

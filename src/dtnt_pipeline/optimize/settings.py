@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dtnt_pipeline.bounds import check_fields
+
 DEFAULT_TIME_MS = 100.0  # the paper's per-sample budget (Algorithm 1 runs 100 ms)
 
 
@@ -30,6 +32,9 @@ class OptimizerSettings:
     min_prob: float = 1e-3
     subdivide: int = 3
     cell_size_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 DEFAULT_SETTINGS = OptimizerSettings()

@@ -25,6 +25,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.dataset.pairs import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
@@ -61,6 +62,9 @@ class PredictConfig:
     device: str = "auto"
     min_prob: float = MIN_PROB
     precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass

@@ -57,12 +57,16 @@ def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs:
     seed = sample_seed(config.seed, sid)
     settings = OptimizerSettings(**{f.name: getattr(config, f.name) for f in fields(OptimizerSettings)})
     result = optimize_goal_set(goals.astype(np.float64), probs.astype(np.float64), settings, seed=seed)
+    stored = min(1.0, float(np.asarray(probs, dtype=np.float64).sum()))  # the heatmaps stage's stored share
+    miss = (1.0 - stored) + stored * float(result.expected_miss_rate)  # what was never stored counts as missed
+    fde = float(result.expected_fde_m)
     return {
         PL.SAMPLE_ID: sid,
         PL.GOALS: np.asarray(result.goals, dtype=np.float32),
-        PL.EXPECTED_MISS_RATE: float(result.expected_miss_rate),
-        PL.EXPECTED_FDE_M: float(result.expected_fde_m),
-        PL.EXPECTED_COST: float(result.expected_cost),
+        PL.EXPECTED_MISS_RATE: miss,
+        PL.EXPECTED_FDE_M: fde,
+        PL.EXPECTED_COST: config.mr_weight * miss + (1.0 - config.mr_weight) * fde,
+        PL.KEPT_MASS: stored * float(result.kept_mass),
         PL.EVALUATIONS: int(result.evaluations),
         PL.TIME_MS: float(result.elapsed_ms),
         PL.SEED: seed,

@@ -1,11 +1,15 @@
 """The online half of `dtnt pseudo-label`: stage-1 heatmaps over WORK/vectors + WORK/goals -> WORK/heatmaps.
 
 One heatmap shard per vectors shard (same name, same row order, samples without goals left out). The model
-is loaded once per worker process; each worker uses `threads_per_worker` torch threads.
+is loaded once per worker process; each worker uses `threads_per_worker` torch threads. A sample stores its
+candidates at or above `min_prob` (1e-5 for a 1 m cell, scaled by the cell area: `stored_cells`) and always its
+most probable ones until they hold STORED_MASS (99.9%) of the probability; the stored `probs` are not
+renormalised, so their sum is the stored share of the mass.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 from dataclasses import dataclass
@@ -14,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.execution import execution_field
@@ -24,6 +29,7 @@ from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.workdir import WorkDir
 
 STAGE_DIR = H.STAGE
+STORED_MASS = 0.999  # a heatmap always stores its most probable candidates until they hold this share
 
 
 @dataclass(frozen=True)
@@ -34,10 +40,14 @@ class HeatmapConfig:
     checkpoint: str
     checkpoint_sha256: str
     data_dir: str
-    min_prob: float = 1e-5
+    min_prob: float = 1e-5  # per 1 m^2 cell: scaled by the cell area (optimize.objective.kept_cells)
     batch_size: int = 64
     device: str = execution_field("cpu")
     threads_per_worker: int = execution_field(1)
+    cell_size_m: float | None = None  # the lattice spacing; None: the goals manifest's (resolved by run_heatmaps)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @functools.lru_cache(maxsize=2)
@@ -48,11 +58,20 @@ def _model(checkpoint: str, sha256: str, device: str) -> Any:
     return load_stage1(checkpoint, device)
 
 
+def stored_cells(probs: np.ndarray, min_prob: float, cell_size_m: float) -> np.ndarray:
+    """(N,) bool candidates a sample's heatmap stores: at or above `min_prob` per 1 m^2 (scaled by the cell
+    area), and the most probable ones until STORED_MASS of the probability is stored."""
+    from dtnt_pipeline.optimize.objective import kept_cells
+
+    p = np.asarray(probs, dtype=np.float64)
+    return kept_cells(p, min_prob, cell_size_m, keep_mass=STORED_MASS) if len(p) else np.zeros(0, bool)
+
+
 def _rows(sample_ids: list[str], heatmaps: list[tuple[np.ndarray, np.ndarray]], min_prob: float,
-          lanes_kept: np.ndarray) -> list[dict[str, Any]]:  # fmt: skip
+          lanes_kept: np.ndarray, cell_size_m: float) -> list[dict[str, Any]]:  # fmt: skip
     rows = []
     for i, (sid, (goals, probs)) in enumerate(zip(sample_ids, heatmaps, strict=True)):
-        keep = probs >= min_prob
+        keep = stored_cells(probs, min_prob, cell_size_m)
         rows.append({
             H.SAMPLE_ID: sid,
             H.GOALS: goals[keep].astype(np.float32),
@@ -85,7 +104,8 @@ def process_shard(task: ShardTask) -> ShardOutput:
                 off = batch.goal_offsets.cpu().numpy()
                 per_sample = [(xy[a:b], probs[a:b]) for a, b in itertools.pairwise(off)]
                 kept = heat.lane_keep.sum(1).cpu().numpy()
-                rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, kept))
+                cell = 1.0 if config.cell_size_m is None else config.cell_size_m
+                rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, kept, cell))
     return ShardOutput(table=rows_to_table(rows, H.ARROW_SCHEMA), num_inputs=len(rows))
 
 
@@ -99,6 +119,10 @@ def run_heatmaps(
     from dtnt_pipeline.model.verify import verify_stage1_payload
 
     data_dir = Path(config.data_dir)
+    if config.cell_size_m is None:
+        from dtnt_pipeline.goals.spacing import goal_spacing_m
+
+        config = dataclasses.replace(config, cell_size_m=goal_spacing_m(data_dir))
     try:
         meta = read_checkpoint(config.checkpoint)
     except Exception as exc:  # torch raises several unpickling error types for a damaged file

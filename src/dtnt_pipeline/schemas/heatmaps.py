@@ -1,7 +1,9 @@
-"""Schema of `WORK_DIR/heatmaps/`: per sample the candidates with probability >= min_prob (default 1e-5).
+"""Schema of `WORK_DIR/heatmaps/`: per sample the candidates with probability >= min_prob (default 1e-5 for a
+1 m cell, scaled by the cell area), and always the most probable ones until they hold 99.9% of the mass.
 
 ``goals``: (N, 2) float32 metres, normalised frame; ``probs``: (N,) float32, the stage-1 probabilities of those
-candidates (they sum to at most 1: the mass below the threshold is dropped, not renormalised);
+candidates (they sum to at most 1: the mass below the threshold is dropped, not renormalised, so the sum is
+the stored share of the mass);
 ``num_candidates``: the sample's candidate count before thresholding; ``lanes_kept``: lanes surviving lane
 filtering.
 """

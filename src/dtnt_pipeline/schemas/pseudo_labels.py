@@ -1,13 +1,21 @@
 """Schema of `WORK_DIR/pseudo_labels/`: the offline optimiser's goal set per sample.
 
-``goals``: (K, 2) float32 metres, normalised frame; expected errors are over the sample's heatmap.
+``goals``: (K, 2) float32 metres, normalised frame; expected errors are over the sample's stage-1 heatmap:
+``expected_miss_rate`` counts every probability the optimiser did not search over as missed (the cells its
+cut-off dropped and those the heatmaps stage did not store), ``expected_fde_m`` is over the stored heatmap
+(renormalised; the dropped cells' distances computed exactly), ``expected_cost`` = mr_weight *
+expected_miss_rate + (1 - mr_weight) * expected_fde_m.
+``kept_mass``: float64, unitless share in (0, 1] of the sample's stage-1 probability in the cells the optimiser
+searched over (the cut-off of `optimize.objective.kept_cells`: min_prob per 1 m^2 cell scaled by the cell
+area, and always the most probable cells until 99% of the stored mass); 1 - kept_mass is counted as missed.
+Schema version 2 added ``kept_mass`` (and the counting above).
 """
 
 from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 STAGE = "pseudo_labels"
 
 SAMPLE_ID = "sample_id"
@@ -19,6 +27,7 @@ EVALUATIONS = "evaluations"
 TIME_MS = "time_ms"
 SEED = "seed"
 MR_WEIGHT = "mr_weight"
+KEPT_MASS = "kept_mass"
 
 ARROW_SCHEMA = pa.schema(
     [
@@ -31,5 +40,6 @@ ARROW_SCHEMA = pa.schema(
         (TIME_MS, pa.float64()),
         (SEED, pa.int64()),
         (MR_WEIGHT, pa.float64()),
+        (KEPT_MASS, pa.float64()),
     ]
 )

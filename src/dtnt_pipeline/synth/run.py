@@ -25,6 +25,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.synth import naming
@@ -80,6 +81,9 @@ class SynthConfig:
     map_dir: str = ""  # argoverse1 only: simulate on the real city maps found here (none written)
     map_file: str = ""  # argoverse2 only: simulate on this real log_map_archive_*.json (its window is written)
     max_targets: int = 1  # Waymo: tracks_to_predict per scenario (the target, then fully tracked vehicles)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)

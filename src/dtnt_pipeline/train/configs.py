@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.train.setpred_labels import Objective
 
 
@@ -21,6 +22,9 @@ class TrainConfig:
     device: str = "auto"
     shuffle_buffer: int = 1024
     precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)

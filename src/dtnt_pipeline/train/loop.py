@@ -2,7 +2,8 @@
 
 A run directory holds model.pt, checkpoints/epoch-NNN.pt (atomic, after every epoch) and metrics.jsonl
 (train/checkpoint.py, train/metrics_log.py). `run_epochs` runs the remaining epochs of a `LoopState` (fresh, or
-restored from the last checkpoint by `restore`), saving a checkpoint and a metrics record after each one.
+restored from the last checkpoint by `restore`), saving a metrics record and then a checkpoint (which holds the
+record too, so resume rebuilds a record a crash kept out of metrics.jsonl) after each one.
 In a data-parallel run (runtime/distributed.py) `start_run` prepares and restores on rank 0 and shares the state;
 only rank 0 writes.
 """
@@ -35,6 +36,7 @@ RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "mode
 # Settings that may change when a run is resumed. The batch order depends on the seed, the epoch and the
 # number of loader workers, so the workers must stay; another device or precision changes only float rounding.
 RESUMABLE_SETTINGS = ("epochs", "device", "precision")
+METRICS_RECORD = "metrics_record"  # the epoch's metrics.jsonl record, kept in its checkpoint
 
 
 ModelT = TypeVar("ModelT", bound=torch.nn.Module)
@@ -211,6 +213,8 @@ def run_epochs(
     Returns the last record (the last logged one when nothing is left to run; {} on other ranks then).
     """
     log = MetricsLog(run_dir, keep_epochs=state.epoch) if ctx.is_main else None
+    if log is not None:
+        rebuild_records(log, run_dir, state.epoch)
     record = log.records[-1] if log is not None and log.records else {}
     for epoch in range(state.epoch, epochs):
         lr = state.optimizer.param_groups[0]["lr"]
@@ -219,8 +223,31 @@ def run_epochs(
         state.epoch = epoch + 1
         if log is None:
             continue
-        save_checkpoint(checkpoint_path(run_dir, epoch + 1), {**meta, **state.payload()})
+        # the record first, and inside the checkpoint too: a crash after the checkpoint's rename never loses it
+        # (a crash between the two leaves a record that resume drops with its epoch, which then runs again)
         log.append(record)
+        save_checkpoint(checkpoint_path(run_dir, epoch + 1), {**meta, **state.payload(), METRICS_RECORD: record})
         if on_epoch is not None:
             on_epoch(record)
     return record
+
+
+def rebuild_records(log: MetricsLog, run_dir: Path, epochs_done: int) -> list[int]:
+    """Put back into `log` the records of finished epochs (1 .. epochs_done) that metrics.jsonl lacks, from their
+    epoch checkpoints (each holds its record); returns the epochs rebuilt (a checkpoint without a record, as
+    older runs wrote, is left out)."""
+    have = {int(r.get("epoch", 0)) for r in log.records}
+    rebuilt = []
+    for epoch in range(1, epochs_done + 1):
+        path = checkpoint_path(run_dir, epoch)
+        if epoch in have or not path.exists():
+            continue
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+        record = saved.get(METRICS_RECORD) if isinstance(saved, dict) else None
+        if isinstance(record, dict):
+            log.records.append(record)
+            rebuilt.append(epoch)
+    if rebuilt:
+        log.records.sort(key=lambda r: int(r.get("epoch", 0)))
+        log.rewrite()
+    return rebuilt

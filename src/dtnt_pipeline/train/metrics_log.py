@@ -31,4 +31,8 @@ class MetricsLog:
     def append(self, record: dict[str, Any]) -> None:
         """Add one epoch's record and rewrite the file."""
         self.records.append(record)
+        self.rewrite()
+
+    def rewrite(self) -> None:
+        """Write `records` to the file (atomically)."""
         write_jsonl_atomic(self.path, self.records)

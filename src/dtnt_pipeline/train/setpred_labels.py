@@ -16,7 +16,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch
-from dtnt_pipeline.optimize import expected_cost, expected_errors, neighbourhood_search, prepare_heatmap
+from dtnt_pipeline.optimize import neighbourhood_search
+from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
 from dtnt_pipeline.train import LABEL_SOURCES
 
 
@@ -46,26 +47,29 @@ class Targets:
     label_cost: np.ndarray
 
 
+def _prepared(batch: HeatmapBatch, b: int, objective: Objective) -> PreparedHeatmap:
+    return prepare(*batch.heatmap(b), min_prob=objective.min_prob, subdivide=objective.subdivide,
+                   cell_size_m=objective.cell_size_m)  # fmt: skip
+
+
 def head_costs(goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective) -> np.ndarray:
-    """(B, Hh) expected cost of every head's set (B, Hh, K, 2) metres on each sample's heatmap."""
+    """(B, Hh) expected cost of every head's set (B, Hh, K, 2) metres on each sample's whole heatmap (the mass
+    the cut-off drops counted as missed, as in every reported figure: `PreparedHeatmap.report_many`)."""
     costs = np.empty(goal_sets.shape[:2])
     for b in range(batch.num_samples):
-        points, weights = prepare_heatmap(*batch.heatmap(b), min_prob=objective.min_prob,
-                                          subdivide=objective.subdivide, cell_size_m=objective.cell_size_m)  # fmt: skip
-        costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=objective.miss_threshold_m,
-                                 mr_weight=objective.mr_weight)  # fmt: skip
+        miss, fde = _prepared(batch, b, objective).report_many(goal_sets[b], objective.miss_threshold_m)
+        costs[b] = objective.mr_weight * miss + (1.0 - objective.mr_weight) * fde
     return costs
 
 
 def set_errors(goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective) -> tuple[np.ndarray, np.ndarray]:
-    """Expected miss rate (B,) and minFDE (B,) metres of one set per sample (B, K, 2); NaN rows give NaN."""
+    """Expected miss rate (B,) and minFDE (B,) metres of one set per sample (B, K, 2) over the whole heatmap;
+    NaN rows give NaN."""
     miss, fde = np.full(len(goal_sets), np.nan), np.full(len(goal_sets), np.nan)
     for b in range(batch.num_samples):
         if not np.isfinite(goal_sets[b]).all():
             continue
-        points, weights = prepare_heatmap(*batch.heatmap(b), min_prob=objective.min_prob,
-                                          subdivide=objective.subdivide, cell_size_m=objective.cell_size_m)  # fmt: skip
-        m, f = expected_errors(goal_sets[b][None], points, weights, miss_threshold_m=objective.miss_threshold_m)
+        m, f = _prepared(batch, b, objective).report_many(goal_sets[b][None], objective.miss_threshold_m)
         miss[b], fde[b] = m[0], f[0]
     return miss, fde
 
@@ -112,6 +116,10 @@ def build_targets(
         return Targets(best, labels, head_cost, np.full(len(best), np.nan))
     start = goal_sets[np.arange(len(best)), best]
     labels, label_cost = neighbourhood_labels(start, batch, objective, seed=seed, epoch=epoch)
+    # the search compares sets on the kept mass, the costs are over the whole heatmap: with mr_weight < 1 the
+    # dropped cells' minFDE can make its best set worse than the start there; the label is never worse
+    worse = label_cost > head_cost
+    labels[worse], label_cost[worse] = start[worse].astype(np.float32), head_cost[worse]
     return Targets(best, labels, head_cost, label_cost)
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import pyarrow as pa
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import rows_to_table
@@ -58,6 +59,9 @@ class PreprocessConfig:
     window_min_m: float = WINDOW_MIN_M
     window_margin_m: float = WINDOW_MARGIN_M
     window_horizon_s: float | None = None
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
     def scenarios_per_shard(self) -> int:
         """Scenarios per output shard: `shard_size` when given, else as many as keep a shard <= shard_rows."""
