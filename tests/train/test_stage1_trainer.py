@@ -222,3 +222,21 @@ def test_a_crash_right_after_the_checkpoint_keeps_the_epoch_record(
     result = CliRunner().invoke(main, [*args("cut"), "--resume"], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     assert _losses(tmp_path / "cut") == _losses(tmp_path / "full")
+
+
+def test_rebuilding_records_skips_a_damaged_older_checkpoint(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Records missing for epochs 1 and 2: epoch 2's comes back from its checkpoint; epoch 1's checkpoint is
+    truncated, so its record is left out with a warning naming the file (resume itself needs only the last one)."""
+    from dtnt_pipeline.train.loop import METRICS_RECORD, rebuild_records
+    from dtnt_pipeline.train.metrics_log import MetricsLog
+
+    run = tmp_path / "run"
+    save_checkpoint(checkpoint_path(run, 1), {METRICS_RECORD: {"epoch": 1, "loss": 3.0}})
+    save_checkpoint(checkpoint_path(run, 2), {METRICS_RECORD: {"epoch": 2, "loss": 2.0}})
+    first = checkpoint_path(run, 1)
+    first.write_bytes(first.read_bytes()[:40])
+    log = MetricsLog(run)
+    with caplog.at_level("WARNING"):
+        assert rebuild_records(log, run, 2) == [2]
+    assert read_metrics(run) == [{"epoch": 2, "loss": 2.0}]
+    assert "epoch-001.pt is damaged" in caplog.text

@@ -10,6 +10,7 @@ only rank 0 writes.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "mode
 # number of loader workers, so the workers must stay; another device or precision changes only float rounding.
 RESUMABLE_SETTINGS = ("epochs", "device", "precision")
 METRICS_RECORD = "metrics_record"  # the epoch's metrics.jsonl record, kept in its checkpoint
+LOG = logging.getLogger("dtnt.train")  # under the CLI's "dtnt" logger (io/progress_log.configure_logging)
 
 
 ModelT = TypeVar("ModelT", bound=torch.nn.Module)
@@ -235,14 +237,19 @@ def run_epochs(
 def rebuild_records(log: MetricsLog, run_dir: Path, epochs_done: int) -> list[int]:
     """Put back into `log` the records of finished epochs (1 .. epochs_done) that metrics.jsonl lacks, from their
     epoch checkpoints (each holds its record); returns the epochs rebuilt (a checkpoint without a record, as
-    older runs wrote, is left out)."""
+    older runs wrote, is left out; a damaged one too, with a warning: resume does not need its weights)."""
     have = {int(r.get("epoch", 0)) for r in log.records}
     rebuilt = []
     for epoch in range(1, epochs_done + 1):
         path = checkpoint_path(run_dir, epoch)
         if epoch in have or not path.exists():
             continue
-        saved = torch.load(path, map_location="cpu", weights_only=True)
+        try:
+            saved = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises several error types for a damaged file; the weights are not needed
+            LOG.warning("metrics.jsonl lacks epoch %d and %s is damaged (%s): its record cannot be rebuilt",
+                        epoch, path, type(exc).__name__)  # fmt: skip
+            continue
         record = saved.get(METRICS_RECORD) if isinstance(saved, dict) else None
         if isinstance(record, dict):
             log.records.append(record)
