@@ -110,7 +110,7 @@ MUTANTS: tuple[Mutant, ...] = (
     # ---- objective and optimiser (optimize/objective.py, optimize/api.py)
     M("optimize/objective.py", "keep[order[: min(needed, len(norm))]] = True", "keep[order[: min(needed - 1, len(norm))]] = True",
       OBJECTIVE, "one cell short of the kept mass"),
-    M("optimize/objective.py", "return float(min_prob) * float(cell_size_m) ** 2 / REFERENCE_CELL_M2",
+    M("optimize/settings.py", "return float(min_prob) * float(cell_size_m) ** 2 / REFERENCE_CELL_M2",
       "return float(min_prob)", OBJECTIVE, "cut-off not scaled with the cell area"),
     M("optimize/objective.py", "return dropped + self.kept_mass * miss, self.kept_mass * fde + dropped_fde",
       "return self.kept_mass * miss, self.kept_mass * fde + dropped_fde", OBJECTIVE, "dropped mass not missed"),

@@ -103,18 +103,46 @@ def test_setpred_targets_split_2m_cells(work: Path, splits: list[Call], tmp_path
     assert config_dict(config)["cell_size_m"] is None  # resolved from the manifest inside train_setpred
 
 
-def test_optimize_selector_splits_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
+def _heatmap_cutoffs(monkeypatch: pytest.MonkeyPatch) -> list[float]:
+    """The min_prob of every heatmap filter `dtnt predict` / `dtnt ablation` build (Predictor.__init__)."""
+    from dtnt_pipeline.predict.run import Predictor
+
+    seen: list[float] = []
+    real = Predictor.__init__
+
+    def spy(self: Predictor, *args: Any, **kwargs: Any) -> None:
+        real(self, *args, **kwargs)
+        seen.append(self.min_prob)
+
+    monkeypatch.setattr(Predictor, "__init__", spy)
+    return seen
+
+
+def test_optimize_selector_splits_2m_cells(
+    work: Path, splits: list[Call], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The sub-goals tile 2 m cells, and the heatmap's 1e-5 cut-off (per 1 m^2) is 4e-5 for them."""
+    from dtnt_pipeline.predict import run as predict_run
+
+    predict_run._worker_predictor.cache_clear()
+    cutoffs = _heatmap_cutoffs(monkeypatch)
     selector = Selector("optimize", time_ms=None, max_evals=30)
     predict(work, work / "stage1" / "model.pt", tmp_path / "p.parquet", PredictConfig(selector, device="cpu"))
     _assert_tiles(splits, SPACING_M)
+    assert cutoffs and all(c == pytest.approx(1e-5 * SPACING_M**2) for c in cutoffs)
+    predict_run._worker_predictor.cache_clear()
 
 
-def test_ablation_optimiser_splits_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
+def test_ablation_optimiser_splits_2m_cells(
+    work: Path, splits: list[Call], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cutoffs = _heatmap_cutoffs(monkeypatch)
     config = AblationConfig(
         nms_thresholds_m=(2.0,), optimizer=OptimizerSettings(time_ms=None, max_evals=30), device="cpu"
     )
     run_ablation(work, work / "stage1" / "model.pt", tmp_path / "abl", config)
     _assert_tiles(splits, SPACING_M)
+    assert cutoffs == [pytest.approx(1e-5 * SPACING_M**2)]
 
 
 def test_goal_spacing_fallbacks(work: Path, tmp_path: Path) -> None:

@@ -28,8 +28,8 @@ from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
 from dtnt_pipeline.io.errors_log import skipped_targets
 from dtnt_pipeline.io.fingerprint import with_fingerprint
-from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
-from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, prediction_table, to_world_frame
+from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings, cell_cutoff
+from dtnt_pipeline.predict.run import MIN_PROB, Predictor, iter_batches, open_data, prediction_table, to_world_frame
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import predictions as P
@@ -195,8 +195,8 @@ def run_ablation(
     """
     if not allow_missing:
         refuse_skipped_targets(data_dir)
-    predictor = Predictor.load(checkpoint, resolve_device(config.device))
-    spacing = goal_spacing_m(Path(data_dir))
+    spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
+    predictor = Predictor.load(checkpoint, resolve_device(config.device), cell_cutoff(MIN_PROB, spacing))
     selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]
     online = replace(online_selector(config), cell_size_m=spacing)
     out_dir = Path(out_dir)

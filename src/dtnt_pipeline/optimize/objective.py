@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from dtnt_pipeline.optimize.settings import cell_cutoff
+
 _CHUNK_ELEMENTS = 1 << 22
 
 
@@ -69,12 +71,6 @@ def _sub_offsets(subdivide: int, cell_size_m: float) -> np.ndarray:
 
 
 KEEP_MASS = 0.99  # the most probable cells always kept until they hold this share of the probability
-REFERENCE_CELL_M2 = 1.0  # the cell area the paper's cut-off (1e-3) is for: 1 m x 1 m
-
-
-def cell_cutoff(min_prob: float, cell_size_m: float) -> float:
-    """The probability below which a cell of side `cell_size_m` metres is dropped: `min_prob` is per 1 m^2."""
-    return float(min_prob) * float(cell_size_m) ** 2 / REFERENCE_CELL_M2
 
 
 def kept_cells(norm: np.ndarray, min_prob: float, cell_size_m: float, keep_mass: float = KEEP_MASS) -> np.ndarray:

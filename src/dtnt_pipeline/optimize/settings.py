@@ -13,6 +13,13 @@ from dataclasses import dataclass
 from dtnt_pipeline.bounds import check_fields
 
 DEFAULT_TIME_MS = 100.0  # the paper's per-sample budget (Algorithm 1 runs 100 ms)
+REFERENCE_CELL_M2 = 1.0  # the cell area the paper's cut-off (1e-3) is for: 1 m x 1 m
+
+
+def cell_cutoff(min_prob: float, cell_size_m: float) -> float:
+    """The probability below which a cell of side `cell_size_m` metres is dropped: `min_prob` is per 1 m^2
+    (here, without numba, so that `dtnt predict`'s heatmap filter can use it too)."""
+    return float(min_prob) * float(cell_size_m) ** 2 / REFERENCE_CELL_M2
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -40,6 +40,7 @@ from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.precision import autocast, parse_precision
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
+from dtnt_pipeline.optimize.settings import cell_cutoff
 from dtnt_pipeline.predict.check_predictions import check_values
 from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.runtime.device import resolve_device, torch_threads
@@ -60,7 +61,7 @@ class PredictConfig:
     selector: Selector = field(default_factory=lambda: Selector("setpred"))
     batch_size: int = 64
     device: str = "auto"
-    min_prob: float = MIN_PROB
+    min_prob: float = MIN_PROB  # per 1 m^2: the heatmap's cells below min_prob * spacing**2 are left out
     precision: str = "fp32"
 
     def __post_init__(self) -> None:
@@ -252,7 +253,8 @@ def predict_shard(task: PredictTask) -> ShardPredictions:
     """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
     with torch_threads(task.threads):
         config = task.config
-        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, config.min_prob,
+        cutoff = cell_cutoff(config.min_prob, config.selector.cell_size_m)
+        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, cutoff,
                                       config.precision)  # fmt: skip
         model_config = predictor.stage1.config
         tables, samples = [], 0
@@ -299,12 +301,13 @@ def predict(
         raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
     # the cached instance the in-process tasks use too: the checkpoint is loaded once
     source = str(Path(checkpoint).resolve())
-    predictor = _worker_predictor(source, sha256, config.device, config.min_prob, config.precision)
+    spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
+    config = dataclasses.replace(config, selector=dataclasses.replace(config.selector, cell_size_m=spacing))
+    cutoff = cell_cutoff(config.min_prob, spacing)
+    predictor = _worker_predictor(source, sha256, config.device, cutoff, config.precision)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
     on_gpu = predictor.device.type == "cuda"
-    selector = dataclasses.replace(config.selector, cell_size_m=goal_spacing_m(Path(data_dir)))
-    config = dataclasses.replace(config, selector=selector)
     tasks = [PredictTask(i, str(v), str(g), source, sha256, config, 0 if on_gpu else threads_per_worker)
              for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
     pool = LocalExecutor(1) if on_gpu or executor is None else executor
