@@ -408,3 +408,23 @@ def test_train_setpred_refuses_heatmaps_of_another_stage1(work: Path, runs: dict
     save_checkpoint(other, {**read_checkpoint(runs["stage1"]), "epoch": 99})
     with pytest.raises(StageError, match="another stage-1 checkpoint"):
         train_setpred(work, other, tmp_path / "run", SetpredTrainConfig(epochs=1, device="cpu"), SETPRED)
+
+
+def test_the_heatmap_filter_keeps_the_mass_of_a_diffuse_heatmap() -> None:
+    """`top_share` against a brute force (most probable first, ties by index, until the share): a flat row of
+    1e-6 each, where the 1e-5 threshold keeps nothing, keeps 99.9% of its mass; padding is never kept."""
+    from dtnt_pipeline.predict.run import top_share
+
+    rng = np.random.default_rng(2)
+    rows = [rng.exponential(1.0, 50) ** 4, np.full(50, 1e-6), np.r_[rng.random(20), np.zeros(30)]]
+    probs = torch.tensor(np.stack(rows))
+    got = top_share(probs, 0.999).numpy()
+    for row, keep in zip(rows, got, strict=True):
+        want, mass = set(), 0.0
+        for i in sorted(range(len(row)), key=lambda i: (-row[i], i)):
+            if row[i] <= 0 or mass >= 0.999 * row.sum():
+                break
+            want.add(i)
+            mass += row[i]
+        assert set(np.flatnonzero(keep)) == want
+    assert got[1].sum() == 50 and not got[2][20:].any()

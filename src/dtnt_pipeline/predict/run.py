@@ -51,6 +51,16 @@ from dtnt_pipeline.workdir import VECTORS
 
 META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
 MIN_PROB = 1e-5
+STORED_MASS = 0.999  # the heatmap filter always keeps a sample's most probable goals until this share of its mass
+
+
+def top_share(probs: torch.Tensor, share: float) -> torch.Tensor:
+    """(B, N) bool: each row's most probable entries (ties: lower index first) until they hold `share` of the
+    row's sum (at least one where the row has mass); probs (B, N) >= 0, padding 0."""
+    ordered, order = probs.sort(dim=1, descending=True, stable=True)
+    before = ordered.cumsum(dim=1) - ordered
+    top = (before < share * probs.sum(dim=1, keepdim=True)) & (ordered > 0)
+    return torch.zeros_like(top).scatter(1, order, top)
 
 
 @dataclass(frozen=True)
@@ -105,7 +115,8 @@ class Predictor:
         return self.setpred.config.k if self.setpred is not None else 6
 
     def heatmaps(self, batch: Stage1Batch) -> tuple[Context, Heatmaps]:
-        """(encoder context, padded heatmaps with p >= min_prob) of a batch on this predictor's device."""
+        """(encoder context, padded heatmaps) of a batch on this predictor's device; the goals kept: p >= min_prob
+        (1e-5 per 1 m^2, scaled by the cell area) and always the most probable until STORED_MASS of the mass."""
         with torch.no_grad():
             ctx = self.stage1.encode(batch)
             probs = heatmap_tensors(self.stage1, batch, ctx).probs
@@ -114,7 +125,8 @@ class Predictor:
         slot = torch.arange(len(probs), device=probs.device) - batch.goal_offsets[batch.goal_sample]
         grid = to_padded(torch.cat([batch.goals, probs[:, None]], 1), batch.goal_sample, slot, batch.num_samples, width)
         mask = to_padded(torch.ones_like(probs)[:, None], batch.goal_sample, slot, batch.num_samples, width)[..., 0]
-        keep = (mask > 0) & (grid[..., 2] >= self.min_prob)
+        real = torch.where(mask > 0, grid[..., 2], torch.zeros_like(grid[..., 2]))
+        keep = (mask > 0) & ((grid[..., 2] >= self.min_prob) | top_share(real, STORED_MASS))
         return ctx, Heatmaps(batch.sample_ids, grid[..., :2].contiguous(), grid[..., 2].contiguous(), keep)
 
     def complete(self, ctx: Context, goals: torch.Tensor) -> torch.Tensor:
