@@ -23,12 +23,16 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import check_fields
+from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth, read_truth
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
-from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
+from dtnt_pipeline.io.errors_log import skipped_targets
+from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings, cell_cutoff
 from dtnt_pipeline.predict.run import (
+    MIN_PROB,
     Predictor,
     end_at_goals,
     iter_batches,
@@ -54,6 +58,9 @@ class AblationConfig:
     optimizer: OptimizerSettings = DEFAULT_SETTINGS
     batch_size: int = 64
     device: str = "auto"
+
+    def __post_init__(self) -> None:
+        check_fields(self, nms_thresholds_m="nms_threshold_m")
 
 
 def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:
@@ -195,21 +202,42 @@ def dac_line(payload: dict[str, Any]) -> str:
     return f"\nDAC: {note}.\n" if note.startswith("not available") else ""
 
 
+def refuse_skipped_targets(data_dir: Path) -> None:
+    """StageError (before any prediction) when preprocess skipped targets: they are missing predictions of every
+    method (counted in MR_all_samples), so the table is only written with `allow_missing`."""
+    skipped = skipped_targets(WorkDir(data_dir).vectors)
+    if skipped.count:
+        raise StageError(
+            f"{skipped.count} target(s) were skipped by preprocess ({WorkDir(data_dir).vectors}/_errors.jsonl: "
+            f"{', '.join(skipped.examples)}) and have no prediction; pass --allow-missing to run the ablation "
+            "anyway, counting each as a miss in MR_all_samples"
+        )
+
+
 def run_ablation(
-    data_dir: Path, checkpoint: Path, out_dir: Path, config: AblationConfig, truth: Path | None = None
+    data_dir: Path,
+    checkpoint: Path,
+    out_dir: Path,
+    config: AblationConfig,
+    truth: Path | None = None,
+    *,
+    allow_missing: bool = False,
 ) -> dict[str, Any]:
     """Write OUT/predictions/*.parquet, OUT/ablation.json and OUT/ablation.md; return the JSON payload.
 
     ms_per_sample: goal selection + completion per sample (stage 1 excluded: it is shared). StageError on
-    an unusable checkpoint or dataset, an output folder inside a stage folder or a truth file of other samples
-    (all before any prediction).
+    an unusable checkpoint or dataset, an output folder inside a stage folder, a truth file of other samples
+    and (unless `allow_missing`) when preprocess skipped targets (all before any prediction). Samples a selector
+    leaves without a prediction (no goal candidates) are always counted as misses in MR_all_samples.
     """
     check_output_path(out_dir)
+    if not allow_missing:
+        refuse_skipped_targets(data_dir)
     if truth is not None:
         gt = load_ground_truth(WorkDir(data_dir).vectors)
         read_truth(Path(truth), gt, np.arange(len(gt.sample_ids)))
-    predictor = Predictor.load(checkpoint, resolve_device(config.device))
-    spacing = goal_spacing_m(Path(data_dir))
+    spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
+    predictor = Predictor.load(checkpoint, resolve_device(config.device), cell_cutoff(MIN_PROB, spacing))
     selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]
     online = replace(online_selector(config), cell_size_m=spacing)
     out_dir = Path(out_dir)

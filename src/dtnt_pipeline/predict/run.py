@@ -27,6 +27,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.dataset.pairs import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
@@ -42,6 +43,7 @@ from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.precision import autocast, parse_precision
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
+from dtnt_pipeline.optimize.settings import cell_cutoff
 from dtnt_pipeline.predict.check_predictions import check_values
 from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.runtime.device import resolve_device, torch_threads
@@ -54,6 +56,16 @@ META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M,
 MIN_PROB = 1e-5
 ENDPOINTS = ("goal", "raw")  # the trajectories' last point: the goal (the authors' decoder) or the completion's
 ENDPOINT_KEY = b"dtnt.trajectory_endpoint"  # the predictions file's metadata: which of ENDPOINTS wrote it
+STORED_MASS = 0.999  # the heatmap filter always keeps a sample's most probable goals until this share of its mass
+
+
+def top_share(probs: torch.Tensor, share: float) -> torch.Tensor:
+    """(B, N) bool: each row's most probable entries (ties: lower index first) until they hold `share` of the
+    row's sum (at least one where the row has mass); probs (B, N) >= 0, padding 0."""
+    ordered, order = probs.sort(dim=1, descending=True, stable=True)
+    before = ordered.cumsum(dim=1) - ordered
+    top = (before < share * probs.sum(dim=1, keepdim=True)) & (ordered > 0)
+    return torch.zeros_like(top).scatter(1, order, top)
 
 
 @dataclass(frozen=True)
@@ -64,9 +76,12 @@ class PredictConfig:
     selector: Selector = field(default_factory=lambda: Selector("setpred"))
     batch_size: int = 64
     device: str = "auto"
-    min_prob: float = MIN_PROB
+    min_prob: float = MIN_PROB  # per 1 m^2: the heatmap's cells below min_prob * spacing**2 are left out
     precision: str = "fp32"
     endpoint: str = "goal"
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -133,7 +148,8 @@ class Predictor:
         return self.setpred.config.k if self.setpred is not None else 6
 
     def heatmaps(self, batch: Stage1Batch) -> tuple[Context, Heatmaps]:
-        """(encoder context, padded heatmaps with p >= min_prob) of a batch on this predictor's device."""
+        """(encoder context, padded heatmaps) of a batch on this predictor's device; the goals kept: p >= min_prob
+        (1e-5 per 1 m^2, scaled by the cell area) and always the most probable until STORED_MASS of the mass."""
         with torch.no_grad():
             ctx = self.stage1.encode(batch)
             probs = heatmap_tensors(self.stage1, batch, ctx).probs
@@ -142,7 +158,8 @@ class Predictor:
         slot = torch.arange(len(probs), device=probs.device) - batch.goal_offsets[batch.goal_sample]
         grid = to_padded(torch.cat([batch.goals, probs[:, None]], 1), batch.goal_sample, slot, batch.num_samples, width)
         mask = to_padded(torch.ones_like(probs)[:, None], batch.goal_sample, slot, batch.num_samples, width)[..., 0]
-        keep = (mask > 0) & (grid[..., 2] >= self.min_prob)
+        real = torch.where(mask > 0, grid[..., 2], torch.zeros_like(grid[..., 2]))
+        keep = (mask > 0) & ((grid[..., 2] >= self.min_prob) | top_share(real, STORED_MASS))
         return ctx, Heatmaps(batch.sample_ids, grid[..., :2].contiguous(), grid[..., 2].contiguous(), keep)
 
     def complete(self, ctx: Context, goals: torch.Tensor) -> torch.Tensor:
@@ -285,7 +302,8 @@ def predict_shard(task: PredictTask) -> ShardPredictions:
     """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
     with torch_threads(task.threads):
         config = task.config
-        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, config.min_prob,
+        cutoff = cell_cutoff(config.min_prob, config.selector.cell_size_m)
+        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, cutoff,
                                       config.precision)  # fmt: skip
         model_config = predictor.stage1.config
         tables, samples = [], 0
@@ -336,12 +354,13 @@ def predict(
         raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
     # the cached instance the in-process tasks use too: the checkpoint is loaded once
     source = str(Path(checkpoint).resolve())
-    predictor = _worker_predictor(source, sha256, config.device, config.min_prob, config.precision)
+    spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
+    config = dataclasses.replace(config, selector=dataclasses.replace(config.selector, cell_size_m=spacing))
+    cutoff = cell_cutoff(config.min_prob, spacing)
+    predictor = _worker_predictor(source, sha256, config.device, cutoff, config.precision)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
     on_gpu = predictor.device.type == "cuda"
-    selector = dataclasses.replace(config.selector, cell_size_m=goal_spacing_m(Path(data_dir)))
-    config = dataclasses.replace(config, selector=selector)
     tasks = [PredictTask(i, str(v), str(g), source, sha256, config, 0 if on_gpu else threads_per_worker)
              for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
     pool = LocalExecutor(1) if on_gpu or executor is None else executor
