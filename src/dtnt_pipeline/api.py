@@ -30,7 +30,7 @@ import pyarrow as pa
 from dtnt_pipeline.dataset.work_dataset import Sample, WorkDirDataset, collate_samples
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
-from dtnt_pipeline.io.manifest import read_manifest, read_table
+from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.precision import parse_precision
 from dtnt_pipeline.predict.run import (
@@ -175,15 +175,15 @@ def to_world(pred: BatchPrediction, sample_frames: Frames) -> BatchPrediction:
 
 
 def read_stage(stage_dir: Path | str, columns: list[str] | None = None) -> pa.Table:
-    """Every row of a stage folder (vectors/, goals/, heatmaps/, pseudo_labels/) as one Arrow table, after
-    checking that its manifest is complete and of this version (StageError naming the fix otherwise)."""
+    """Every row of a stage folder (vectors/, goals/, heatmaps/, pseudo_labels/) as one Arrow table, read only
+    from the shards its manifest lists, each verified (io/stage_reader.open_stage: complete manifest of this
+    version, size, schema, columns, content hash; StageError naming the file and the fix otherwise)."""
     stage_dir = Path(stage_dir)
     manifest = read_manifest(stage_dir)
     stage = {s.name: s for s in STAGES}.get(str(manifest.get("stage"))) if manifest else None
     if stage is None:
         raise StageError(f"{stage_dir} has no stage manifest (_manifest.json): is it a stage folder of a work dir?")
-    stage.require(stage_dir)
-    return read_table(stage_dir, columns)
+    return stage.open(stage_dir, columns or ()).read_table(columns)
 
 
 def stage_glob(stage_dir: Path | str) -> str:

@@ -12,13 +12,13 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import check_value
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.argoverse1_section import DacInputs, argoverse1_columns, dac_inputs
 from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.errors_log import SkippedTargets, skipped_targets
 from dtnt_pipeline.io.fingerprint import check_fingerprint
-from dtnt_pipeline.io.manifest import read_table, shard_files
 from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
@@ -36,6 +36,7 @@ GT_COLUMNS = [
     S.SAMPLE_ID, S.SCENARIO_ID, S.DATASET, S.ORIGIN_X_M, S.ORIGIN_Y_M, S.THETA_RAD, S.DT_S, S.TARGET_SPEED_MPS,
     S.TARGET_FUTURE, S.TARGET_FUTURE_VALID, S.TARGET_FUTURE_HEADING_RAD, S.TARGET_TYPE, S.CITY,
 ]  # fmt: skip
+TRUTH_TOLERANCE_M = 0.05  # a truth file's target_now vs the vectors' origin (the same recorded position)
 OPTIONAL_GT_COLUMNS = [S.TARGET_FUTURE_SPEED_MPS]  # absent in work directories written before it existed
 
 
@@ -71,11 +72,10 @@ def _padded(column: pa.ChunkedArray, width: int, fill: Any, dtype: type = np.flo
 
 def load_ground_truth(vectors_dir: Path) -> GroundTruth:
     """Every sample's future from `vectors_dir` (only the columns evaluation needs)."""
-    manifest = VECTORS.require(vectors_dir)
-    map_dir = manifest.get("config", {}).get("map_dir")
-    shards = shard_files(vectors_dir)
-    names = set(pq.read_schema(shards[0]).names) if shards else set()
-    table = read_table(vectors_dir, columns=GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
+    view = VECTORS.open(vectors_dir, GT_COLUMNS)
+    map_dir = view.manifest.get("config", {}).get("map_dir")
+    names = set(view.columns)
+    table = view.read_table(GT_COLUMNS + [c for c in OPTIONAL_GT_COLUMNS if c in names])
     speeds = table.column(S.TARGET_FUTURE_SPEED_MPS) if S.TARGET_FUTURE_SPEED_MPS in names else None
     valid = _padded(table.column(S.TARGET_FUTURE_VALID), 0, False, bool)
     return GroundTruth(
@@ -118,12 +118,34 @@ def _finite_mean(values: np.ndarray) -> float:
     return float(finite.mean()) if len(finite) else float("nan")
 
 
-def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
+def read_truth(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> tuple[pa.Table, dict[str, int]]:
+    """(truth table, scenario id -> its row) of a truth file checked to describe the samples `rows` of `gt`:
+    every scenario present and its target's position at "now" (`target_now`) that of a sample of the scenario
+    (the vectors' origin) within TRUTH_TOLERANCE_M; StageError naming the file otherwise (another run's truth
+    with the same scenario ids)."""
     truth = read_truth_table(truth_path)
     index = {sid: i for i, sid in enumerate(truth.column("scenario_id").to_pylist())}
     missing = [sid for sid in gt.scenario_ids[rows] if sid not in index]
     if missing:
         raise StageError(f"{truth_path} has no future_endpoints for {len(missing)} scenario(s), e.g. {missing[:3]}")
+    now = np.asarray(truth.column("target_now").to_pylist(), dtype=np.float64).reshape(-1, 2)
+    at = now[[index[s] for s in gt.scenario_ids[rows]]]
+    gap = np.nan_to_num(np.hypot(*(at - gt.origin_m[rows]).T), nan=np.inf)
+    best: dict[str, float] = {}
+    for sid, d in zip(gt.scenario_ids[rows], gap, strict=True):
+        best[sid] = min(best.get(sid, np.inf), float(d))
+    wrong = [sid for sid, d in best.items() if not d <= TRUTH_TOLERANCE_M]
+    if wrong:
+        raise StageError(
+            f"{truth_path} does not describe these samples: the target of {len(wrong)} scenario(s) (e.g. {wrong[0]}) "
+            f"is {best[wrong[0]]:.3g} m from its position in the vectors (another run's truth.parquet?): give the "
+            "truth.parquet that `dtnt synth` wrote beside these scenarios"
+        )
+    return truth, index
+
+
+def _truth_draws(truth_path: Path, gt: GroundTruth, rows: np.ndarray) -> RaggedPoints:
+    truth, index = read_truth(truth_path, gt, rows)
     picked = truth.column("future_endpoints").take(pa.array([index[s] for s in gt.scenario_ids[rows]]))
     offsets, values = ragged(picked)
     owner = np.repeat(np.arange(len(rows)), np.diff(offsets))
@@ -158,12 +180,20 @@ def _argoverse1_dac(
     return dac_inputs(map_dir if map_dir is not None else gt.map_dir, world, probs, cities)
 
 
-def _waymo(gt: GroundTruth, rows: np.ndarray, pred: np.ndarray, probs: np.ndarray) -> dict[str, Any] | None:
-    """The Waymo Open Motion section (`waymo_section`) of the samples ``rows``; None without 8 s futures."""
-    speeds = None if gt.future_speed_mps is None else gt.future_speed_mps[rows]
-    kinds = np.zeros(len(rows), dtype=np.int8) if gt.object_type is None else gt.object_type[rows]
-    return waymo_section(pred, probs, gt.future_m[rows], gt.valid[rows], gt.heading_rad[rows], gt.speed_mps[rows],
-                         speeds, kinds, gt.dt_s[rows])  # fmt: skip
+def _waymo(
+    gt: GroundTruth, rows: np.ndarray, pred: np.ndarray, probs: np.ndarray, missing_rows: np.ndarray
+) -> dict[str, Any] | None:
+    """The Waymo Open Motion section (`waymo_section`) of the predicted samples ``rows`` and the samples
+    ``missing_rows`` without a prediction (each a miss in its type's bucket); None without 8 s futures."""
+    every = np.concatenate([rows, missing_rows])
+    blank = np.full((len(missing_rows), *pred.shape[1:]), np.nan)
+    pred = np.concatenate([pred, blank])
+    probs = np.concatenate([probs, np.full((len(missing_rows), probs.shape[1]), np.nan)])
+    missing = np.arange(len(every)) >= len(rows)
+    speeds = None if gt.future_speed_mps is None else gt.future_speed_mps[every]
+    kinds = np.zeros(len(every), dtype=np.int8) if gt.object_type is None else gt.object_type[every]
+    return waymo_section(pred, probs, gt.future_m[every], gt.valid[every], gt.heading_rad[every],
+                         gt.speed_mps[every], speeds, kinds, gt.dt_s[every], missing=missing)  # fmt: skip
 
 
 def evaluate(
@@ -178,13 +208,20 @@ def evaluate(
     """The metrics report: {"k6": {...}, "k1": {...}, counts, optional "waymo" and "expected" sections}.
 
     Each "kK" section holds MR over the predicted samples ("MR", "num_evaluated") beside "MR_all_samples"
-    over every sample with a future, a missing prediction counted as a miss ("num_with_future"). Argoverse 1
+    over every target ("num_targets": the samples with a future, "num_with_future", plus the targets
+    preprocess skipped, "num_skipped_by_preprocess"), a missing prediction counted as a miss. Skipped
+    targets count only where the data has futures (a test split has nothing to miss). Argoverse 1
     data adds p-minADE, p-minFDE, p-MR, brier-minADE and DAC (`evaluation.argoverse1_section`; the rasters
     from `map_dir`, else the vectors manifest's map_dir; "DAC_note" says where they came from or why DAC is
-    null). Raises StageError when a sample with a future lacks a prediction, unless `allow_missing`.
+    null). Raises StageError when a target with a future lacks a prediction, unless `allow_missing`.
     """
+    check_value("miss_threshold_m", miss_threshold_m)
     gt = load_ground_truth(vectors_dir)
     check_fingerprint(predictions_path, vectors_dir)
+    if truth_path is not None:  # refused before the metrics when it belongs to other samples
+        read_truth(Path(truth_path), gt, np.arange(len(gt.sample_ids)))
+    has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)
+    skipped = skipped_targets(vectors_dir, set(gt.sample_ids)) if has_future.any() else SkippedTargets(0, ())
     rows, pred, world, probs = _read_predictions(predictions_path, gt)
     if pred.shape[2] != gt.future_m.shape[1]:
         raise StageError(f"predictions have {pred.shape[2]} steps, the data's future has {gt.future_m.shape[1]}")
@@ -192,29 +229,31 @@ def evaluate(
     report: dict[str, Any] = {"num_samples": len(gt.sample_ids), "num_predicted": len(rows)}
     report["num_without_prediction"] = len(gt.sample_ids) - len(rows)
     report["num_without_future"] = int((~valid.any(axis=1)).sum())
-    has_future = np.asarray(gt.valid.any(axis=1), dtype=bool)
+    report["num_skipped_by_preprocess"] = skipped.count
     av1 = _argoverse1_dac(gt, rows, world, probs, map_dir)
     if av1 is not None:
         report["DAC_note"] = av1[1]
     for k in (6, 1):
         per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)
-        cover = coverage(has_future, rows, per["evaluated"])
+        cover = coverage(has_future, rows, per["evaluated"], skipped.count, skipped.examples)
         if not allow_missing:
             require_complete(cover, gt.sample_ids)
         report[f"k{k}"] = summarise(per) | {
             "num_evaluated": len(cover.predicted),
             "MR_all_samples": all_samples_miss_rate(per["miss"], per["evaluated"], cover),
             "num_with_future": cover.num_with_future,
+            "num_targets": cover.num_targets,
         }
         if av1 is not None:
             report[f"k{k}"] |= argoverse1_columns(per, av1[0], k)
-    report["num_missing_with_future"] = len(cover.missing)
+    report["num_missing_with_future"] = cover.num_missing
     report["miss_threshold_m"] = miss_threshold_m
     waymo = gt.datasets[rows] == "waymo"
-    if waymo.any():
-        section = _waymo(gt, rows[waymo], pred[waymo], probs[waymo])
+    missing_waymo = cover.missing[gt.datasets[cover.missing] == "waymo"]
+    if waymo.any() or len(missing_waymo):
+        section = _waymo(gt, rows[waymo], pred[waymo], probs[waymo], missing_waymo)
         if section is not None:
-            report["waymo"] = section
+            report["waymo"] = section | {"num_skipped_by_preprocess": skipped.count}
     if truth_path is not None:
         draws = _truth_draws(Path(truth_path), gt, rows)
         expected = {}

@@ -9,9 +9,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.export.checks import FormatSpec, load_submission
 from dtnt_pipeline.export.waymo import WaymoHeader
+from dtnt_pipeline.workdir import check_output_path
 
 FORMATS = ("argoverse2", "waymo", "argoverse1")
 
@@ -27,6 +29,9 @@ class ExportConfig:
     split: str = "test"
     waymo_header: WaymoHeader = field(default_factory=lambda: WaymoHeader("", ""))
     scenarios_per_shard: int = 10_000
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,7 @@ def export(config: ExportConfig) -> ExportResult:
     from dtnt_pipeline.export import argoverse1, argoverse2, waymo
 
     spec = format_spec(config.format)
+    check_output_path(config.out)
     header_warnings = []
     if config.format == "waymo":
         waymo.header_message(config.waymo_header)  # refuse a missing account / method before the work
