@@ -16,15 +16,15 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.stage1_trainer import train_stage1
-from dtnt_pipeline.workdir import WorkDir
-from tests.support import av1_work_dir
+from dtnt_pipeline.workdir import VECTORS, WorkDir
+from tests.support import av1_work_dir, rewrite_shard, write_stage
 
 Row = tuple[str, int, float, int]  # dataset, observed steps, dt_s, future steps
 
 
-def _shard(path: Path, rows: list[Row]) -> None:
-    """A vectors shard holding only the four time-base columns of `rows`."""
-    table = pa.table(
+def _table(rows: list[Row]) -> pa.Table:
+    """A vectors table holding only the four time-base columns of `rows`."""
+    return pa.table(
         {
             vs.DATASET: pa.array([r[0] for r in rows], pa.string()),
             vs.NUM_OBSERVED_STEPS: pa.array([r[1] for r in rows], pa.int32()),
@@ -32,14 +32,12 @@ def _shard(path: Path, rows: list[Row]) -> None:
             vs.TARGET_FUTURE_VALID: pa.array([[True] * r[3] for r in rows], pa.list_(pa.bool_())),
         }
     )
-    pq.write_table(table, path)
 
 
 def _stage(tmp_path: Path, *shards: list[Row]) -> Path:
+    """A complete vectors stage (records and manifest vouching for its shards) of one shard per `shards` item."""
     folder = WorkDir(tmp_path).vectors
-    folder.mkdir(parents=True)
-    for index, rows in enumerate(shards):
-        _shard(folder / f"part-{index:05d}.parquet", rows)
+    write_stage(folder, VECTORS, [_table(rows) for rows in shards])
     return folder
 
 
@@ -76,7 +74,8 @@ def test_a_mixture_is_refused_wherever_it_lies(tmp_path: Path, late: Row, words:
 
 
 def test_an_empty_stage_is_refused(tmp_path: Path) -> None:
-    with pytest.raises(StageError, match="holds no samples"):
+    """Refused when the stage is opened (io/stage_reader: a stage with no rows), before any time base is read."""
+    with pytest.raises(StageError, match="holds no rows"):
         data_time_base(_stage(tmp_path, []))
 
 
@@ -99,7 +98,7 @@ def mixed_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path, tmp_path
     shard = sorted(WorkDir(work).vectors.glob("part-*.parquet"))[1]
     table = pq.read_table(shard)
     index = table.schema.get_field_index(vs.DT_S)
-    pq.write_table(table.set_column(index, vs.DT_S, pa.array([1.0] * len(table), pa.float64())), shard)
+    rewrite_shard(shard, table.set_column(index, vs.DT_S, pa.array([1.0] * len(table), pa.float64())))
     return work
 
 
