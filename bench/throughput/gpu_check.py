@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -115,7 +116,7 @@ def stage2(work: Path, runs: Path, sizes: Sizes, device: str) -> dict[str, Any]:
                              str(path), "--device", where, "--batch-size", str(sizes.batch_size),
                              "--workers", str(sizes.workers))  # fmt: skip
         tables[name] = pq.read_table(path).sort_by("sample_id")
-        out[f"predict_ms_per_sample_{name}"] = float(text.rsplit(",", 1)[-1].split("ms/sample")[0])
+        out[f"predict_ms_per_sample_{name}"] = float(re.findall(r"([0-9.]+) ms/sample", text)[-1])
         out[f"predict_s_{name}"] = seconds
     a, b = (np.asarray(tables[n].column("trajectories").to_pylist(), dtype=float) for n in ("device", "cpu"))
     out["prediction_max_abs_diff_m"] = float(np.abs(a - b).max()) if a.shape == b.shape and a.size else float("nan")

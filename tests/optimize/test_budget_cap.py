@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dtnt_pipeline.optimize import optimize_goal_set, prepare_heatmap, refine_goal_set
+from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
 from dtnt_pipeline.optimize.api import REFINE_EVALS
 from dtnt_pipeline.optimize.budget import Budget
-from dtnt_pipeline.optimize.objective import set_cost
 from dtnt_pipeline.optimize.settings import OptimizerSettings
+from tests.optimize.test_objective_reference import _brute_report
 
 
 def _heatmap(seed: int, cells: int) -> tuple[np.ndarray, np.ndarray]:
@@ -33,14 +33,15 @@ CAPS = (1, 7, 2_500, 6_000)
 @pytest.mark.parametrize("mr_weight", [1.0, 0.0, 0.5, 0.9])
 def test_the_default_optimiser_never_counts_more_than_max_evals(seed: int, draws: int, mr_weight: float) -> None:
     goals, probs = _heatmap(seed, draws)
-    points, weights = prepare_heatmap(goals, probs)
     for cap in CAPS:
         for run_seed in (0, 3):
             res = optimize_goal_set(goals, probs, mr_weight=mr_weight, time_ms=None, max_evals=cap, seed=run_seed)
             assert 0 <= res.evaluations <= cap, (cap, res.evaluations)
             assert res.goals.shape == (6, 2) and np.isfinite(res.goals).all()
-            # the reported expectation is the returned set's (a capped search still returns a valid set)
-            assert res.expected_cost == pytest.approx(set_cost(res.goals, points, weights, 4.0, mr_weight), abs=1e-9)
+            # the reported expectation is the returned set's over the whole heatmap (the cut-off's dropped mass
+            # missed), brute force: a capped search still returns a valid set, reported truthfully
+            miss, fde = _brute_report(res.goals, goals, probs, 2.0)
+            assert res.expected_cost == pytest.approx(mr_weight * miss + (1 - mr_weight) * fde, abs=1e-9)
     big = optimize_goal_set(goals, probs, mr_weight=mr_weight, time_ms=None, max_evals=6_000)
     assert big.evaluations >= 6_000 * 0.5  # the search uses its budget, it does not stop at the first phase
 
