@@ -9,7 +9,7 @@ from typing import Any, TypeVar
 
 import click
 
-from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.naming import ERRORS_FILE, MANIFEST_FILE
 from dtnt_pipeline.io.options import RunOptions
@@ -126,10 +126,14 @@ def _report_job(result: StageResult) -> None:
 
 @contextlib.contextmanager
 def stage_errors() -> Iterator[None]:
-    """Turn a StageError into a one-line `error: ...` message and exit status 1 (no traceback)."""
+    """Turn a StageError into a one-line `error: ...` message and exit status 1 (no traceback).
+
+    An InputError that reaches a command (a reader's refusal of a file the whole command needs, such as
+    `dtnt synth --map-dir` with a broken map) is reported the same way: one line, exit status 1.
+    """
     try:
         yield
-    except StageError as exc:
+    except (StageError, InputError) as exc:
         click.echo(f"error: {exc}", err=True)
         raise SystemExit(1) from exc
     except OSError as exc:  # a full disk, a read-only directory: one line naming the file, not a traceback

@@ -10,13 +10,14 @@ integer name of the sequence's CSV file. The server takes the top-K by probabili
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.export.checks import FormatSpec, Submission
-from dtnt_pipeline.io.atomic import temp_path
+from dtnt_pipeline.io.atomic import write_bytes_atomic
 
 SPEC = FormatSpec(dataset="argoverse1", num_future_steps=30, max_candidates=None)
 DATASET_NAME = "argoverse_forecasting"
@@ -38,18 +39,24 @@ def forecasting_rows(submission: Submission) -> np.ndarray:
 def write_argoverse1(submission: Submission, out: Path) -> Path:
     """Write the h5 file to ``out``; StageError when h5py is not installed."""
     try:
-        import h5py
+        import h5py  # noqa: F401  (h5_image needs it: refuse early with the install line)
     except ImportError as exc:
         raise StageError(
             "the Argoverse 1 export needs h5py: pip install 'dtnt-pipeline[argoverse1]' (or pip install h5py)"
         ) from exc
     rows = forecasting_rows(submission)
     out = Path(out)
-    tmp = temp_path(out)
-    try:
-        with h5py.File(tmp, "w") as handle:
-            handle.create_dataset(DATASET_NAME, data=rows, compression="gzip", compression_opts=9)
-        tmp.replace(out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_bytes_atomic(out, h5_image(rows))
     return out
+
+
+def h5_image(rows: np.ndarray) -> bytes:
+    """The bytes of the h5 file holding `rows`, built in memory (h5py on a BytesIO): HDF5
+    never writes to disk itself, so a failed write (a full disk, a file size limit) is one OSError of the
+    atomic writer naming the file, not HDF5's own errors on a half-written file."""
+    import h5py
+
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w") as handle:
+        handle.create_dataset(DATASET_NAME, data=rows, compression="gzip", compression_opts=9)
+    return buffer.getvalue()

@@ -20,12 +20,24 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX, temp_name
 
-__all__ = ["INCOMPLETE_SUFFIX", "open_atomic", "temp_path", "write_json_atomic", "write_parquet_atomic"]
+__all__ = ["INCOMPLETE_SUFFIX", "naming_file", "open_atomic", "temp_path", "write_json_atomic", "write_parquet_atomic"]
 
 
 def temp_path(path: Path) -> Path:
     """A hidden temporary name beside `path` (Parquet readers skip it), unique to this process and call."""
     return path.with_name(temp_name(path.name, f"{os.getpid()}-{secrets.token_hex(4)}"))
+
+
+@contextlib.contextmanager
+def naming_file(path: Path) -> Iterator[None]:
+    """Give an OSError raised inside the block that names no file (a failed write(): "File too large", "No
+    space left on device") the name of `path`, the file being written, so every message can say which."""
+    try:
+        yield
+    except OSError as exc:
+        if not exc.filename:
+            exc.filename = str(path)
+        raise
 
 
 def _commit(tmp: Path, final: Path) -> None:
@@ -39,9 +51,10 @@ def open_atomic(path: Path, mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file for writing; on a clean exit it replaces `path`, on an error it is removed."""
     tmp = temp_path(Path(path))
     try:
-        with open(tmp, mode) as handle:
+        with naming_file(path), open(tmp, mode) as handle:
             yield handle
-        _commit(tmp, Path(path))
+        with naming_file(path):
+            _commit(tmp, Path(path))
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -68,7 +81,8 @@ def write_parquet_atomic(path: Path, table: pa.Table, *, compression: str = "zst
     """Atomically write a Parquet file (row groups of at most 1024 rows, so readers can stream)."""
     tmp = temp_path(Path(path))
     try:
-        pq.write_table(table, tmp, compression=compression, row_group_size=1024)
-        _commit(tmp, Path(path))
+        with naming_file(path):
+            pq.write_table(table, tmp, compression=compression, row_group_size=1024)
+            _commit(tmp, Path(path))
     finally:
         tmp.unlink(missing_ok=True)

@@ -7,6 +7,7 @@ renames the file to its final name on `commit`. Memory is bounded by one row gro
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -78,7 +79,10 @@ class ShardWriter:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        if isinstance(exc, OSError) and not exc.filename:
+            exc.filename = str(self.path)  # a failed write() names no file: say which shard it was
         if self._tmp.exists():
             if self._writer.is_open:
-                self._writer.close()
+                with contextlib.suppress(OSError):  # the footer of a failed file may not be writable either
+                    self._writer.close()
             self._tmp.unlink(missing_ok=True)

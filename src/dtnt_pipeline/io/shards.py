@@ -18,7 +18,7 @@ from typing import Any
 import pyarrow as pa
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io import naming
+from dtnt_pipeline.io import naming, os_errors
 from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, open_atomic, write_json_atomic, write_jsonl_atomic
 from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
 from dtnt_pipeline.io.manifest import MANIFEST_FILE
@@ -108,9 +108,8 @@ def shard_indices_present(out_dir: Path) -> list[int]:
 
 
 def os_reason(exc: OSError) -> str:
-    """An OSError as a short human reason, with the file it concerns."""
-    reason = exc.strerror or str(exc) or type(exc).__name__
-    return f"{reason} ({exc.filename})" if exc.filename else reason
+    """An OSError as a short human reason, with the file it concerns (io.os_errors.os_reason)."""
+    return os_errors.os_reason(exc)
 
 
 @contextlib.contextmanager

@@ -25,7 +25,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.synth import naming
 from dtnt_pipeline.synth.scenario import Truth, generate
@@ -34,6 +34,11 @@ from dtnt_pipeline.synth.stats import format_stats, summarise
 from dtnt_pipeline.synth.writers import write_file
 
 CHUNK_SIZE = 64
+# Bounds on one run (docs/bounds.md): every truth draw is held in memory until truth.parquet is written
+# (16 bytes each, plus the route index), so --scenarios x --futures is capped; and so is --scenarios alone
+# (each scenario's truth and file list stay in memory too).
+MAX_SCENARIOS = 2_000_000
+MAX_TRUTH_DRAWS = 200_000_000
 TRUTH_FILE, MANIFEST_FILE, STATS_FILE = "truth.parquet", "synth.json", "stats.json"
 _POINT = pa.list_(pa.float64(), 2)
 TRUTH_SCHEMA = pa.schema(
@@ -173,6 +178,7 @@ def _prepare(config: SynthConfig) -> Path:
         raise StageError(f"unknown format {config.format!r}; choose one of {', '.join(naming.FORMATS)}")
     if min(config.num_scenarios, config.num_futures, config.workers, config.chunk_size, config.max_targets) < 1:
         raise StageError("--scenarios, --futures, --workers and the chunk size must be at least 1")
+    check_size(config)
     out = Path(config.out_dir)
     if out.exists() and any(out.iterdir()):
         if not (out / MANIFEST_FILE).exists():
@@ -187,6 +193,37 @@ def _prepare(config: SynthConfig) -> Path:
     return out
 
 
+def check_size(config: SynthConfig) -> None:
+    """StageError, before any work, when a run would exceed MAX_SCENARIOS or MAX_TRUTH_DRAWS (held in memory)."""
+    if config.num_scenarios > MAX_SCENARIOS:
+        raise StageError(
+            f"--scenarios {config.num_scenarios:,} is above the limit of {MAX_SCENARIOS:,} per run (each "
+            "scenario's truth is held in memory until truth.parquet is written): make several runs with "
+            "different --seed and --out"
+        )
+    draws = config.num_scenarios * config.num_futures
+    if draws > MAX_TRUTH_DRAWS:
+        raise StageError(
+            f"--scenarios {config.num_scenarios:,} x --futures {config.num_futures:,} = {draws:,} truth draws, "
+            f"above the limit of {MAX_TRUTH_DRAWS:,} per run (about {MAX_TRUTH_DRAWS * 24 / 1e9:.0f} GB held in "
+            f"memory): lower --futures (at most {MAX_TRUTH_DRAWS // config.num_scenarios:,} here) or --scenarios"
+        )
+
+
+def _readable_maps(paths: tuple[str, ...]) -> tuple[str, ...]:
+    """`paths` when every map parses and has a junction; StageError naming the first bad map otherwise."""
+    from dtnt_pipeline.synth.realmap import junction_centres
+
+    for path in paths:
+        try:
+            junction_centres(path)
+        except InputError as exc:
+            reason = exc.message.rstrip(".")
+            where = "" if path in reason else f"{path}: "
+            raise StageError(f"{where}{reason}; fix or replace that map file (dtnt synth reads it whole)") from exc
+    return paths
+
+
 def _map_paths(config: SynthConfig) -> tuple[str, ...]:
     """The real maps of the run (empty: synthetic maps); raises StageError for a bad --map-dir / --map-file."""
     from dtnt_pipeline.synth.realmap import find_av2_map, find_map
@@ -196,8 +233,8 @@ def _map_paths(config: SynthConfig) -> tuple[str, ...]:
     if config.map_file and config.format != "argoverse2":
         raise StageError("--map-file takes an Argoverse 2 map archive and goes with --format argoverse2")
     if config.map_dir:
-        return tuple(str(Path(p).resolve()) for p in find_map(Path(config.map_dir)))
-    return tuple(find_av2_map(Path(config.map_file))) if config.map_file else ()
+        return _readable_maps(tuple(str(Path(p).resolve()) for p in find_map(Path(config.map_dir))))
+    return _readable_maps(tuple(find_av2_map(Path(config.map_file)))) if config.map_file else ()
 
 
 def _tasks(config: SynthConfig, out: Path) -> list[ChunkTask]:
@@ -247,6 +284,7 @@ def _manifest(config: SynthConfig, files: int, complete: bool) -> dict[str, Any]
 def run_synth(config: SynthConfig) -> SynthSummary:
     """Generate, write and summarise; raises StageError for a bad config or a non-empty foreign DIR."""
     started = time.perf_counter()
+    check_size(config)
     _map_paths(config)  # a bad --map-dir fails before anything is written
     out = _prepare(config)
     files: list[str] = []

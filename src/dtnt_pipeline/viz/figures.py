@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow.parquet as pq
+import pyarrow as pa
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PathCollection
@@ -25,7 +25,9 @@ from matplotlib.lines import Line2D
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth, world_to_sample_frames
 from dtnt_pipeline.io.atomic import write_bytes_atomic
+from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.metrics.displacement import MISS_THRESHOLD_M, displacement_metrics
+from dtnt_pipeline.predict.check_predictions import read_predictions_table
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.viz.load import Scene, Selection, load_scenes, load_selections
 from dtnt_pipeline.viz.scene import (
@@ -61,13 +63,31 @@ def new_figure(size_in: tuple[float, float]) -> Figure:
     return fig
 
 
+def figure_formats() -> tuple[str, ...]:
+    """The file suffixes (no dot) a figure can be written as: matplotlib's Agg formats, less pgf (needs LaTeX)."""
+    return tuple(sorted(set(FigureCanvasAgg.get_supported_filetypes()) - {"pgf"}))
+
+
+def figure_format(out: Path) -> str:
+    """The format of figure file `out` from its suffix (PNG when there is none); StageError for a suffix
+    matplotlib cannot write, before any figure is drawn."""
+    fmt = Path(out).suffix.lstrip(".").lower() or "png"
+    if fmt not in figure_formats():
+        raise StageError(
+            f"cannot write figure {out}: '.{fmt}' is not a figure format; name the file with one of "
+            f"{', '.join('.' + f for f in figure_formats())} (e.g. {Path(out).with_suffix('.png').name})"
+        )
+    return fmt
+
+
 def save_figure(fig: Figure, out: Path) -> Path:
     """Write `fig` to `out` atomically (format from the suffix, PNG when there is none); returns the path."""
     out = Path(out)
+    fmt = figure_format(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     fig.draw_without_rendering()  # a first layout pass: constrained layout settles titles on the second
-    fig.savefig(buffer, format=out.suffix.lstrip(".").lower() or "png", dpi=DPI)
+    fig.savefig(buffer, format=fmt, dpi=DPI)
     write_bytes_atomic(out, buffer.getvalue())
     return out
 
@@ -350,14 +370,19 @@ def plot_loss_curves(metrics_jsonl_path: Path, out: Path | None = None) -> Figur
 
 def per_sample_min_fde(data_dir: Path, predictions: Path) -> dict[str, float]:
     """{sample_id: minFDE (K=6, metres)} of every prediction with a future (NaN ones left out)."""
-    gt = load_ground_truth(WorkDir(data_dir).vectors)
-    if not Path(predictions).exists():
-        raise StageError(f"predictions file {predictions} not found: run `dtnt predict` first")
-    table = pq.read_table(predictions, columns=[P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
+    vectors_dir = WorkDir(data_dir).vectors
+    gt = load_ground_truth(vectors_dir)
+    check_fingerprint(Path(predictions), vectors_dir, warn=lambda _: None)
+    table = read_predictions_table(Path(predictions), [P.SAMPLE_ID, P.TRAJECTORIES, P.PROBABILITIES])
     index = {sid: i for i, sid in enumerate(gt.sample_ids)}
     ids = [s for s in table.column(P.SAMPLE_ID).to_pylist() if s in index]
+    if table.num_rows and not ids:
+        raise StageError(
+            f"predictions file {predictions}: none of its {table.num_rows} samples is in {vectors_dir} (predictions "
+            "of another dataset?): give predictions made from this work directory"
+        )
     keep = [i for i, s in enumerate(table.column(P.SAMPLE_ID).to_pylist()) if s in index]
-    table = table.take(keep)
+    table = table.take(pa.array(keep, type=pa.int64()))
     rows = np.array([index[s] for s in ids], dtype=np.int64)
     pred = world_to_sample_frames(
         P.padded_trajectories(table.column(P.TRAJECTORIES)), gt.origin_m[rows], gt.theta_rad[rows]

@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.io.arrow import ragged
+from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.predict.nms import nms_select
@@ -76,8 +77,12 @@ def write_report_plots(data_dir: Path, predictions: Sequence[Path], out_dir: Pat
     the first file, and mr_vs_budget.png when WORK/heatmaps exists. Returns the paths written."""
     from dtnt_pipeline.viz.figures import per_sample_min_fde, plot_best_worst, plot_fde_histogram, plot_mr_vs_budget
 
+    vectors_dir = WorkDir(data_dir).vectors
+    for path in predictions[1:]:  # the first is the evaluated file, already checked (and warned about)
+        check_fingerprint(Path(path), vectors_dir)
+    per_file = [(p, per_sample_min_fde(data_dir, p)) for p in predictions]  # every file checked before drawing
+    fde = {_selector(p): np.array(list(values.values())) for p, values in per_file}
     out_dir.mkdir(parents=True, exist_ok=True)
-    fde = {_selector(p): np.array(list(per_sample_min_fde(data_dir, p).values())) for p in predictions}
     written = [out_dir / "fde_histogram.png"]
     plot_fde_histogram(fde, written[0])
     written += plot_best_worst(data_dir, predictions[0], out_dir)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.viz.figures import plot_comparison, plot_grid, plot_scene, save_figure
+from dtnt_pipeline.viz.figures import figure_format, plot_comparison, plot_grid, plot_scene, save_figure
 from dtnt_pipeline.viz.load import (
     Selection,
     load_scene,
@@ -38,6 +38,7 @@ class PlotConfig:
 
 
 def _check(config: PlotConfig) -> None:
+    figure_format(config.out)
     if (config.sample_id is None) == (config.random_count is None):
         raise StageError("give exactly one of --sample-id and --random")
     if config.compare is not None and not config.predictions:

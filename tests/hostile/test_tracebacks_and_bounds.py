@@ -1,0 +1,179 @@
+"""Issue 24 part 4: hostile inputs that used to end in a traceback (or a segfault) or in an unbounded run.
+
+Each case runs the real `dtnt` command in a subprocess (the tracebacks happened at the command line) and
+asserts: a non-zero exit, exactly one `error:` line on stderr that names the file, no "Traceback", no
+temporary `.incomplete` file left, and the valid data beside it untouched.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from dtnt_pipeline.evaluation.evaluate import load_ground_truth
+from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX
+from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.schemas.predictions import predictions_table
+from dtnt_pipeline.synth.run import SynthConfig, run_synth
+from dtnt_pipeline.vectors import to_world
+from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
+from dtnt_pipeline.workdir import WorkDir
+
+SRC = Path(__file__).resolve().parents[2] / "src"
+STEPS = {"argoverse1": 30, "argoverse2": 60, "waymo": 80}
+
+
+def dtnt(args: list[str], *, fsize_bytes: int | None = None) -> subprocess.CompletedProcess[str]:
+    """`python -m dtnt_pipeline ARGS` in a subprocess (optionally under RLIMIT_FSIZE; Python ignores SIGXFSZ,
+    so an oversized write fails with EFBIG instead of killing the process)."""
+
+    def limit() -> None:
+        if fsize_bytes is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize_bytes, fsize_bytes))
+
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    return subprocess.run([sys.executable, "-m", "dtnt_pipeline", "-q", *args], preexec_fn=limit, env=env,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+
+
+def one_error_line(result: subprocess.CompletedProcess[str], *names: str) -> str:
+    """The single `error:` line of a refused run (exit 1, no traceback) that names every one of `names`."""
+    assert result.returncode == 1, (result.returncode, result.stderr)
+    assert "Traceback" not in result.stderr, result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, result.stderr
+    for name in names:
+        assert name in errors[0], errors[0]
+    return errors[0]
+
+
+def no_temp_files(root: Path) -> None:
+    """No hidden temporary file of an atomic write is left anywhere under `root`."""
+    assert not [p for p in root.rglob("*") if p.name.endswith(INCOMPLETE_SUFFIX)]
+
+
+def write_predictions(work: Path, path: Path, seed: int = 0) -> Path:
+    """Random world-frame predictions (6 candidates, the format's steps) for every sample of `work`."""
+    gt = load_ground_truth(WorkDir(work).vectors)
+    steps = gt.future_m.shape[1]
+    rng = np.random.default_rng(seed)
+    n = len(gt.sample_ids)
+    trajectories = [
+        to_world(np.cumsum(rng.normal(0.0, 1.0, (6, steps, 2)), axis=1), *gt.origin_m[b], gt.theta_rad[b])
+        for b in range(n)
+    ]
+    table = predictions_table(list(gt.sample_ids), list(gt.scenario_ids), ["t"] * n, trajectories,
+                              [np.full(6, 1 / 6)] * n, [t[:, -1] for t in trajectories], "test")  # fmt: skip
+    pq.write_table(table, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def works(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Tiny synthetic raw data and work dirs of each format (validation split: futures known)."""
+    out: dict[str, Path] = {}
+    for fmt in STEPS:
+        raw = tmp_path_factory.mktemp(f"raw_{fmt}")
+        run_synth(SynthConfig(format=fmt, num_scenarios=4, out_dir=str(raw), seed=3, num_futures=2))
+        work = tmp_path_factory.mktemp(f"work_{fmt}")
+        inputs = (str(raw / "data"),) if fmt == "argoverse1" else (str(raw),)
+        maps = str(raw / "map_files") if fmt == "argoverse1" else None
+        run_preprocess(PreprocessConfig(fmt, inputs, maps), work, RunOptions(progress=False))
+        write_predictions(work, work / "predictions.parquet")
+        out[fmt] = work
+        out[f"raw_{fmt}"] = raw
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- dtnt synth
+
+
+def test_synth_with_a_broken_xml_map_is_one_line(works: dict[str, Path], tmp_path: Path) -> None:
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    good = sorted((works["raw_argoverse1"] / "map_files").glob("*.xml"))[0]
+    broken = maps / good.name
+    broken.write_bytes(good.read_bytes()[:500])  # cut mid-element
+    result = dtnt(["synth", "--format", "argoverse1", "--scenarios", "2", "--out", str(tmp_path / "o"),
+                   "--map-dir", str(maps)])  # fmt: skip
+    assert "not valid XML" in one_error_line(result, str(broken))
+    assert not (tmp_path / "o").exists()  # refused before anything was written
+
+
+def test_synth_with_broken_json_map_is_one_line(tmp_path: Path) -> None:
+    broken = tmp_path / "log_map_archive_x.json"
+    broken.write_text("{bad")
+    result = dtnt(["synth", "--format", "argoverse2", "--scenarios", "2", "--out", str(tmp_path / "o"),
+                   "--map-file", str(broken)])  # fmt: skip
+    assert "not valid JSON" in one_error_line(result, str(broken))
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("scenarios", "futures", "said"),
+    [("1000000000000", "256", "above the limit of 2,000,000"), ("1000000", "256", "256,000,000 truth draws")],
+)
+def test_synth_sizes_are_bounded_up_front(tmp_path: Path, scenarios: str, futures: str, said: str) -> None:
+    result = dtnt(["synth", "--format", "waymo", "--scenarios", scenarios, "--futures", futures,
+                   "--out", str(tmp_path / "o")])  # fmt: skip
+    assert said in one_error_line(result, "--scenarios")
+    assert not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------------------------------------- dtnt plot
+
+
+def test_plot_to_an_unknown_figure_format_is_refused_before_drawing(works: dict[str, Path], tmp_path: Path) -> None:
+    work = works["argoverse1"]
+    sample = load_ground_truth(WorkDir(work).vectors).sample_ids[0]
+    out = tmp_path / "fig.xyz"
+    result = dtnt(["plot", "--data", str(work), "--sample-id", str(sample), "--out", str(out)])
+    assert ".png" in one_error_line(result, str(out), "'.xyz'")
+    assert not out.exists()
+    no_temp_files(tmp_path)
+
+
+# ---------------------------------------------------------------------------------------------- dtnt evaluate
+
+
+def test_evaluate_plots_with_another_datasets_predictions_is_one_line(works: dict[str, Path], tmp_path: Path) -> None:
+    work, other = works["argoverse1"], works["argoverse2"]
+    figures = tmp_path / "figs"
+    result = dtnt(["evaluate", "--data", str(work), "--predictions", str(work / "predictions.parquet"),
+                   "--also", str(other / "predictions.parquet"), "--plots", str(figures)])  # fmt: skip
+    assert "none of its 4 samples" in one_error_line(result, str(other / "predictions.parquet"))
+    assert not figures.exists()  # every file is checked before the first figure
+
+
+# ---------------------------------------------------------------------------------------------- dtnt export
+
+
+@pytest.mark.parametrize("fmt", list(STEPS))
+def test_export_write_failure_names_the_file_and_leaves_no_temp_file(
+    works: dict[str, Path], tmp_path: Path, fmt: str
+) -> None:
+    pytest.importorskip("h5py") if fmt == "argoverse1" else None
+    work = works[fmt]
+    out = tmp_path / "sub" / "submission.bin"
+    args = ["export", "--predictions", str(work / "predictions.parquet"), "--data", str(work), "--format", fmt,
+            "--out", str(out), "--split", "validation", "--account-name", "a@b.c", "--method-name", "m"]  # fmt: skip
+    assert dtnt(args).returncode == 0  # the export itself works: its size sets the limit below
+    whole = out.read_bytes()
+    out.unlink()
+    result = dtnt(args, fsize_bytes=len(whole) // 2)
+    assert "File too large" in one_error_line(result, str(out), "ulimit -f")  # not a segfault (139 in the shell)
+    assert not out.exists()
+    no_temp_files(tmp_path)
+    valid = tmp_path / "sub" / "kept.bin"  # a valid earlier submission at --out is kept whole
+    valid.write_bytes(whole)
+    result = dtnt([*args[:-8], "--out", str(valid), *args[-6:]], fsize_bytes=len(whole) // 2)
+    one_error_line(result, str(valid))
+    assert valid.read_bytes() == whole
+    no_temp_files(tmp_path)
