@@ -7,6 +7,7 @@ temporary `.incomplete` file left, and the valid data beside it untouched.
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import subprocess
@@ -18,6 +19,16 @@ import pyarrow.parquet as pq
 import pytest
 
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
+from dtnt_pipeline.goals.bounds import lane_box_cells, window_cells
+from dtnt_pipeline.goals.run import (
+    GoalConfig,
+    goals_table,
+    iter_samples,
+    largest_window_m,
+    run_sample_goals,
+    sample_lanes,
+)
+from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.schemas.predictions import predictions_table
@@ -177,3 +188,43 @@ def test_export_write_failure_names_the_file_and_leaves_no_temp_file(
     one_error_line(result, str(valid))
     assert valid.read_bytes() == whole
     no_temp_files(tmp_path)
+
+
+# ---------------------------------------------------------------------------------------------- dtnt sample-goals
+
+
+@pytest.fixture(scope="module")
+def goals_work(works: dict[str, Path]) -> Path:
+    """The Argoverse 1 work dir with a valid goals stage (the paper's settings)."""
+    work = works["argoverse1"]
+    run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
+    return work
+
+
+@pytest.mark.parametrize("option", [["--spacing-m", "1e-6"], ["--spacing-m", "0.001"], ["--radius-m", "1e5"]])
+def test_sample_goals_lattice_is_bounded_before_any_work(goals_work: Path, option: list[str]) -> None:
+    goals = WorkDir(goals_work).goals
+    before = {p.name: p.read_bytes() for p in goals.iterdir() if p.is_file()}
+    result = dtnt(["sample-goals", "--data", str(goals_work), "--overwrite", *option])
+    line = one_error_line(result, option[0], "--max-candidates", "above the limit of 2,000,000")
+    count = int(line.split("makes up to ")[1].split(" ")[0].replace(",", ""))
+    assert count > 2_000_000
+    assert {p.name: p.read_bytes() for p in goals.iterdir() if p.is_file()} == before  # the valid stage kept
+
+
+def test_a_sample_whose_lanes_exceed_the_cap_is_a_recorded_skip(goals_work: Path, tmp_path: Path) -> None:
+    vectors = WorkDir(goals_work).vectors
+    manifest = json.loads((vectors / "_manifest.json").read_text())
+    half = largest_window_m(vectors, manifest)
+    cap = window_cells(half, 3.0, 1.0)  # the window bound fits: only samples whose lanes reach further are skipped
+    config = GoalConfig(max_candidates=cap)
+    rows = read_table(vectors)
+    expected = []
+    for sample in iter_samples(rows):
+        lanes = sample_lanes(sample, config)
+        points = np.concatenate([lanes.segments.reshape(-1, 2), lanes.ring_points.reshape(-1, 2)])
+        if lane_box_cells(points, 3.0, 1.0) > cap:
+            expected.append(sample.sample_id)
+    table, errors = goals_table(rows, config, "test")
+    assert sorted(e.sample_id for e in errors if e.kind == "too_large") == sorted(expected)
+    assert table.num_rows == rows.num_rows - len(expected)

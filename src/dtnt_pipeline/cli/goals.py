@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
+from dtnt_pipeline.goals.bounds import MAX_CANDIDATES
 from dtnt_pipeline.goals.lattice import REGIONS
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.options import RunOptions
@@ -43,12 +44,21 @@ from dtnt_pipeline.io.options import RunOptions
     "(left boundary + reversed right boundary), centerline rule for lanes without boundaries; "
     "both: the union.",
 )
+@click.option(
+    "--max-candidates",
+    type=click.IntRange(min=1),
+    default=MAX_CANDIDATES,
+    show_default=True,
+    help="Refuse (before any work) a lattice that could give a sample more goal candidates than this: from "
+    "--spacing-m, --radius-m and the map window (docs/bounds.md).",
+)
 @run_options
 def sample_goals(
     data_dir: Path,
     spacing_m: float,
     radius_m: float,
     region: str,
+    max_candidates: int,
     options: RunOptions,
 ) -> None:
     """Dense goal candidates near the lanes of every sample, with goal and lane labels, to DATA/goals/.
@@ -58,7 +68,7 @@ def sample_goals(
       dtnt sample-goals --data work/ --workers 2
     """
     with stage_errors():
-        config = GoalConfig(spacing_m=spacing_m, radius_m=radius_m, region=region)
+        config = GoalConfig(spacing_m=spacing_m, radius_m=radius_m, region=region, max_candidates=max_candidates)
         result = run_sample_goals(
             config,
             data_dir,

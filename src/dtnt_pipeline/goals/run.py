@@ -18,6 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import InputError, StageError
+from dtnt_pipeline.goals.bounds import MAX_CANDIDATES, check_limit, check_window, lane_box_cells
 from dtnt_pipeline.goals.labels import sample_labels
 from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lane_geometry import LaneGeometry, lanes_from_map_vectors
@@ -25,7 +26,8 @@ from dtnt_pipeline.goals.lattice import REGIONS, Candidates, goal_candidates
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
-from dtnt_pipeline.io.manifest import manifest_hash, shard_files
+from dtnt_pipeline.io.execution import execution_field
+from dtnt_pipeline.io.manifest import manifest_hash, read_table, shard_files
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import (
     SHARD_PATTERN,
@@ -37,6 +39,7 @@ from dtnt_pipeline.io.stage import (
 )
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
+from dtnt_pipeline.vectors.window import WINDOW_MIN_M, half_width_m
 from dtnt_pipeline.workdir import VECTORS, WorkDir
 
 STAGE_DIR = gs.STAGE
@@ -60,13 +63,14 @@ class GoalConfig:
     spacing_m: lattice spacing (metres, > 0); radius_m: candidate distance to a centerline (metres, >= 0);
     region: "centerline" (the paper), "polygon" (inside lane polygons, centerline buffer for lanes without
     one) or "both" (union); shard_size: vectors shards per goals shard, always 1 (one goals shard per vectors
-    shard, so their names match).
+    shard, so their names match); max_candidates: the cap on a sample's lattice (goals.bounds; not hashed).
     """
 
     spacing_m: float = 1.0
     radius_m: float = 3.0
     region: str = "centerline"
     shard_size: int = 1
+    max_candidates: int = execution_field(MAX_CANDIDATES)  # a refusal bound (goals.bounds), not an output setting
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.spacing_m) and self.spacing_m > 0):
@@ -77,6 +81,7 @@ class GoalConfig:
             raise StageError(f"--region must be one of {', '.join(REGIONS)}, got {self.region!r}")
         if self.shard_size != 1:
             raise StageError("goals shards map one to one onto vectors shards: shard_size must be 1")
+        check_limit(self.max_candidates)
 
 
 @dataclass(frozen=True)
@@ -135,6 +140,16 @@ def sample_lanes(sample: SampleInput, config: GoalConfig) -> LaneGeometry:
 def sample_candidates(sample: SampleInput, config: GoalConfig) -> tuple[LaneGeometry, Candidates]:
     """Lanes and goal candidates of a sample; InputError no_goals when the region holds no lattice point."""
     lanes = sample_lanes(sample, config)
+    points = np.concatenate([lanes.segments.reshape(-1, 2), lanes.ring_points.reshape(-1, 2)])
+    cells = lane_box_cells(points, config.radius_m, config.spacing_m)
+    if cells > config.max_candidates:
+        raise InputError(
+            "too_large",
+            f"sample {sample.sample_id}: its lanes span {cells:,} lattice cells of {config.spacing_m:g} m (with the "
+            f"{config.radius_m:g} m radius), above the limit of {config.max_candidates:,} goal candidates "
+            "(--max-candidates): use a coarser --spacing-m or raise --max-candidates",
+            scenario_id=sample.scenario_id,
+        )
     candidates = goal_candidates(lanes, config.spacing_m, config.radius_m, config.region)
     if not candidates.num:
         raise InputError(
@@ -219,6 +234,19 @@ def vectors_units(vectors_dir: Path) -> list[str]:
     return names
 
 
+def largest_window_m(vectors_dir: Path, manifest: dict[str, Any]) -> float:
+    """The largest map-window half-width (metres) of the stage's samples, from the rule its manifest records
+    (vectors.window): the fixed --window-m, or the speed rule at the fastest target's speed."""
+    rule = manifest.get("config", {})
+    if rule.get("window_half_width_m") is not None or rule.get("window_horizon_s") is None:
+        fixed = rule.get("window_half_width_m", rule.get("window_min_m"))
+        return float(fixed if fixed is not None else WINDOW_MIN_M)
+    speeds = read_table(vectors_dir, columns=[vs.TARGET_SPEED_MPS]).column(vs.TARGET_SPEED_MPS).to_numpy()
+    fastest = float(np.nanmax(speeds)) if len(speeds) and np.isfinite(speeds).any() else 0.0
+    return half_width_m(fastest, float(rule["window_min_m"]), float(rule["window_horizon_s"]),
+                        float(rule["window_margin_m"]))  # fmt: skip
+
+
 def input_fingerprint(vectors_dir: Path, manifest: dict[str, Any], units: list[str]) -> str:
     """Hash of the vectors manifest and of the vectors shards' names and sizes."""
     sizes = [(u, (vectors_dir / u).stat().st_size) for u in units]
@@ -238,6 +266,7 @@ def run_sample_goals(
     vectors_dir = WorkDir(data_dir).vectors
     manifest = VECTORS.require(vectors_dir)
     units = vectors_units(vectors_dir)
+    check_window(config.spacing_m, config.radius_m, largest_window_m(vectors_dir, manifest), config.max_candidates)
     run = StageRun(
         stage=gs.STAGE,
         schema_version=gs.SCHEMA_VERSION,

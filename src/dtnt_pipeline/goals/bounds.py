@@ -1,0 +1,71 @@
+"""Bounds on the goal lattice of one sample, checked before any lattice is built (docs/bounds.md).
+
+The candidates of a sample lie within `radius_m` of its lanes, and its lanes lie in (or cross) its map window,
+so the lattice cells of the window's square, dilated by the radius, bound the candidates from the options
+alone: `window_cells(half_width_m, radius_m, spacing_m) = (floor(2 (W + r) / s) + 1)^2`. `dtnt sample-goals`
+refuses a run whose largest window would exceed the cap (`--max-candidates`, default MAX_CANDIDATES) before
+it reads a shard, with the number and the finest spacing that fits. A lane crossing the window can reach
+beyond it, so each sample is also checked on the cells of its lanes' bounding box, dilated by the radius
+(`lane_box_cells`): a sample above the cap is a recorded skip (`too_large`) before its lattice is built.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dtnt_pipeline.errors import StageError
+
+# 2,000,000 candidates: about 16 MB of float32 points per sample in the goals shard and as many heatmap
+# probabilities, and ~100 B per candidate of working memory while the lattice is built; the paper's setting
+# (1 m spacing, 3 m radius, a 50 m window) makes at most 11,449.
+MAX_CANDIDATES = 2_000_000
+
+
+def _cells(extent_m: float, spacing_m: float) -> int:
+    """Lattice cells (a count, exact for huge values) along a closed extent of `extent_m` metres."""
+    return math.floor(extent_m / spacing_m) + 1
+
+
+def window_cells(half_width_m: float, radius_m: float, spacing_m: float) -> int:
+    """Lattice cells in the square of half-width `half_width_m + radius_m`: at most this many candidates."""
+    side = _cells(2.0 * (half_width_m + radius_m), spacing_m)
+    return side * side
+
+
+def finest_spacing_m(half_width_m: float, radius_m: float, limit: int) -> float:
+    """The smallest spacing (metres, rounded up to 3 significant digits) whose window_cells fit `limit`."""
+    spacing = 2.0 * (half_width_m + radius_m) / max(math.isqrt(limit) - 1, 1)
+    digits = 2 - math.floor(math.log10(spacing))
+    return math.ceil(spacing * 10**digits) / 10**digits
+
+
+def check_window(spacing_m: float, radius_m: float, half_width_m: float, limit: int) -> None:
+    """StageError, before any work, when a sample's lattice could exceed `limit` candidates (module doc)."""
+    count = window_cells(half_width_m, radius_m, spacing_m)
+    if count <= limit:
+        return
+    finest = finest_spacing_m(half_width_m, radius_m, limit)
+    raise StageError(
+        f"--spacing-m {spacing_m:g} with --radius-m {radius_m:g} in a map window of half-width {half_width_m:g} m "
+        f"(the largest of the samples) makes up to {count:,} goal candidates per sample, above the limit of "
+        f"{limit:,} (--max-candidates): "
+        f"use --spacing-m {finest:g} or more, a smaller --radius-m, or raise --max-candidates"
+    )
+
+
+def lane_box_cells(points_m: np.ndarray, radius_m: float, spacing_m: float) -> int:
+    """Lattice cells of the bounding box of a sample's lane points (N, 2) metres (centerline ends and polygon
+    rings) dilated by `radius_m`: at most this many candidates (0 without any point)."""
+    points = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
+    if not len(points):
+        return 0
+    width, height = (float(v) + 2.0 * radius_m for v in points.max(axis=0) - points.min(axis=0))
+    return _cells(width, spacing_m) * _cells(height, spacing_m)
+
+
+def check_limit(limit: int) -> None:
+    """StageError for a cap below 1."""
+    if not limit >= 1:
+        raise StageError(f"--max-candidates must be at least 1, got {limit}")
