@@ -393,3 +393,30 @@ def test_bad_lane_is_dropped_with_warning(tmp_path: Path, table: pa.Table, archi
     assert (polylines.kinds == PolylineKind.LANE_CENTERLINE).sum() == len(archive["lane_segments"]) - 1
     graph = scenario.extra["lane_graph"]
     assert isinstance(graph, dict) and lane_id not in graph["lane_ids"]
+
+
+def _with_float_column(table: pa.Table, name: str, values: np.ndarray) -> pa.Table:
+    return table.set_column(table.schema.get_field_index(name), name, pa.array(values, type=pa.float64()))
+
+
+@pytest.mark.parametrize("name", ["timestep", "object_category"])
+def test_integer_valued_float_columns_read_as_their_integers(
+    tmp_path: Path, table: pa.Table, archive: dict[str, Any], scenario: Scenario, name: str
+) -> None:
+    as_float = _with_float_column(table, name, table.column(name).to_numpy().astype(np.float64))
+    (read,) = list(read_argoverse2(write_case(tmp_path, as_float, archive)))
+    assert np.array_equal(read.tracks.positions_m, scenario.tracks.positions_m, equal_nan=True)
+    assert np.array_equal(read.tracks.valid, scenario.tracks.valid)
+    assert read.tracks.object_types.tolist() == scenario.tracks.object_types.tolist()
+    assert read.tracks.timestamps_s.tolist() == scenario.tracks.timestamps_s.tolist()
+
+
+@pytest.mark.parametrize("bad", [5.5, float("nan"), float("inf")])
+def test_a_fractional_timestep_is_refused_with_its_value(
+    tmp_path: Path, table: pa.Table, archive: dict[str, Any], bad: float
+) -> None:
+    steps = table.column("timestep").to_numpy().astype(np.float64)
+    steps[3] = bad
+    error = expect_error(write_case(tmp_path, _with_float_column(table, "timestep", steps), archive), "bad_value",
+                         "timestep", "not whole numbers", repr(bad))  # fmt: skip
+    assert "non-numeric" not in error.message

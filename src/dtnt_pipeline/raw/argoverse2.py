@@ -195,7 +195,7 @@ def _check_types(schema: pa.Schema, file: Path) -> None:
     bad = [
         f"{name} ({schema.field(name).type})"
         for name in (*FLOAT_COLUMNS, *INT_COLUMNS, *OPTIONAL_COLUMNS)
-        if name in schema.names and not _is_numeric(schema.field(name).type, name in INT_COLUMNS)
+        if name in schema.names and not _is_numeric(schema.field(name).type)
     ]
     if not pa.types.is_boolean(schema.field("observed").type):
         bad.append(f"observed ({schema.field('observed').type}, expected bool)")
@@ -205,9 +205,27 @@ def _check_types(schema: pa.Schema, file: Path) -> None:
         )
 
 
-def _is_numeric(dtype: pa.DataType, integer_only: bool) -> bool:
-    """True for integer types, and for floating types unless `integer_only`."""
-    return bool(pa.types.is_integer(dtype) or (not integer_only and pa.types.is_floating(dtype)))
+def _is_numeric(dtype: pa.DataType) -> bool:
+    """True for integer and floating types (a float integer column must hold whole numbers: `_whole`)."""
+    return bool(pa.types.is_integer(dtype) or pa.types.is_floating(dtype))
+
+
+def _whole(table: pa.Table, name: str, scenario_id: str) -> np.ndarray:
+    """An integer column (INT_COLUMNS) as int64; a float column is accepted when every value is a whole
+    number (5.0), InputError("bad_value") naming the first fraction (5.5) or non-finite value otherwise."""
+    values = table.column(name).to_numpy()
+    if np.issubdtype(values.dtype, np.integer):
+        return values.astype(np.int64)
+    values = values.astype(np.float64)
+    bad = ~np.isfinite(values) | (np.floor(values) != values) | (np.abs(values) > np.iinfo(np.int64).max / 2)
+    if bad.any():
+        raise InputError(
+            "bad_value",
+            f"The column {name} holds {int(bad.sum())} value(s) that are not whole numbers (e.g. "
+            f"{values[bad][0]!r}); {name} counts in whole steps (0, 1, 2, ...).",
+            scenario_id=scenario_id,
+        )
+    return values.astype(np.int64)
 
 
 def _unique_strings(table: pa.Table, name: str) -> list[str]:
@@ -277,12 +295,12 @@ def _rows(table: pa.Table, scenario_id: str) -> _Rows:
     type_codes, type_values = _encode(table, "object_type")
     return _Rows(
         track=track,
-        step=_numpy(table, "timestep", np.int64),
+        step=_whole(table, "timestep", scenario_id),
         xy=np.stack([_numpy(table, "position_x", np.float64), _numpy(table, "position_y", np.float64)], 1),
         heading=_numpy(table, "heading", np.float64),
         velocity=np.stack([_numpy(table, "velocity_x", np.float64), _numpy(table, "velocity_y", np.float64)], 1),
         observed=_numpy(table, "observed", np.bool_),
-        category=_numpy(table, "object_category", np.int64),
+        category=_whole(table, "object_category", scenario_id),
         type_names=type_values[type_codes],
         track_ids=track_ids,
     )
