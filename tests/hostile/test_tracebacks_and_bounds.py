@@ -31,6 +31,8 @@ from dtnt_pipeline.goals.run import (
 from dtnt_pipeline.io.manifest import read_table
 from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
+from dtnt_pipeline.raw.waymo_proto import decode_scenario, encode_scenario
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors import to_world
@@ -228,3 +230,29 @@ def test_a_sample_whose_lanes_exceed_the_cap_is_a_recorded_skip(goals_work: Path
     table, errors = goals_table(rows, config, "test")
     assert sorted(e.sample_id for e in errors if e.kind == "too_large") == sorted(expected)
     assert table.num_rows == rows.num_rows - len(expected)
+
+
+# ---------------------------------------------------------------------------------------------- messages
+
+
+def test_a_duplicate_waymo_track_id_skips_only_its_scenario(works: dict[str, Path], tmp_path: Path) -> None:
+    (source,) = sorted(works["raw_waymo"].glob("*.tfrecord*"))
+    payloads = [record.data for record in iter_tfrecord(source)]
+    broken = decode_scenario(payloads[1])
+    twin = broken.tracks.add()
+    twin.CopyFrom(broken.tracks[len(broken.tracks) - 2])  # a second track with that one's id
+    payloads[1] = encode_scenario(broken)
+    path = tmp_path / "raw" / source.name
+    path.parent.mkdir()
+    write_tfrecord(path, payloads)
+    work = tmp_path / "work"
+    result = dtnt(["preprocess", "--format", "waymo", "--input", str(path.parent), "--data", str(work),
+                   "--max-error-rate", "0.5"])  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    (record,) = [json.loads(line) for line in (WorkDir(work).vectors / "_errors.jsonl").read_text().splitlines()]
+    twin_id = str(broken.tracks[len(broken.tracks) - 1].id)
+    assert record["kind"] == "duplicate" and record["skipped"]
+    assert "record 1 at byte offset" in record["reason"] and f"2 tracks with id {twin_id}" in record["reason"]
+    assert str(path) in record["reason"] and "two different scenarios" not in record["reason"]
+    good = {decode_scenario(p).scenario_id for i, p in enumerate(payloads) if i != 1}
+    assert set(read_table(WorkDir(work).vectors).column("scenario_id").to_pylist()) == good  # the others kept

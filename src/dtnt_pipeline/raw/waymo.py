@@ -191,6 +191,7 @@ def _convert(
     current = _current_index(meta, len(timestamps_s), scenario_id)
     warnings: list[Warning_] = []
     tracks = _tracks(meta, track_columns, timestamps_s, scenario_id, warnings)
+    _require_unique_track_ids(tracks.track_ids, scenario_id)
     targets, difficulty = _targets(meta, tracks, current, scenario_id)
     tracks = _drop_non_finite_states(tracks, targets, warnings, scenario_id)
     map_polylines, polyline_types = _map(meta, map_columns, current, warnings)
@@ -213,6 +214,20 @@ def _convert(
         source_path=source_path,
         extra=extra,
     )
+
+
+def _require_unique_track_ids(track_ids: np.ndarray, scenario_id: str) -> None:
+    """InputError("duplicate") when two tracks of one scenario share an id: a sample is named by its
+    scenario and track ids, so the scenario cannot be used (the file's other records are unaffected)."""
+    ids, counts = np.unique(track_ids.astype(str), return_counts=True)
+    repeated = ids[counts > 1]
+    if len(repeated):
+        raise InputError(
+            "duplicate",
+            f"scenario {scenario_id} has {int(counts[counts > 1][0])} tracks with id {repeated[0]} "
+            f"({len(repeated)} repeated track id(s) in all); track ids must be unique in a scenario, so it is skipped",
+            scenario_id=scenario_id,
+        )
 
 
 # --------------------------------------------------------------------------------------------- time

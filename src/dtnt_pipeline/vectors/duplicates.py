@@ -124,8 +124,9 @@ def refuse_id_clashes(vectors_dir: Path) -> None:
     if not clashes:
         return
     what, first, second = clashes[0]
+    where = f"twice in {first}" if first == second else f"from two different scenarios, {first} and {second}"
     message = (
-        f"{what} comes from two different scenarios, {first} and {second} "
+        f"{what} comes {where} "
         f"({len(clashes)}{'+' if len(clashes) == 10 else ''} clashing id(s)): give each scenario its own file name "
         "or preprocess the two sets into separate work directories, then re-run with --overwrite"
     )
