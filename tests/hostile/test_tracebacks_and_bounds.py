@@ -256,3 +256,37 @@ def test_a_duplicate_waymo_track_id_skips_only_its_scenario(works: dict[str, Pat
     assert str(path) in record["reason"] and "two different scenarios" not in record["reason"]
     good = {decode_scenario(p).scenario_id for i, p in enumerate(payloads) if i != 1}
     assert set(read_table(WorkDir(work).vectors).column("scenario_id").to_pylist()) == good  # the others kept
+
+
+def _broken_checkpoints(folder: Path) -> dict[str, tuple[Path, str]]:
+    """Broken checkpoint files and what the message must say about each."""
+    import torch
+
+    folder.mkdir(parents=True, exist_ok=True)
+    good = folder / "good.pt"
+    torch.save({"format": "dtnt-stage1", "w": torch.zeros(2000)}, good)
+    data = good.read_bytes()
+    cases = {"truncated": (data[: len(data) // 2], "is truncated or corrupt"), "text": (b"101\n", "not a torch"),
+             "empty": (b"", "is empty (0 bytes")}  # fmt: skip
+    out = {}
+    for name, (content, said) in cases.items():
+        path = folder / f"{name}.pt"
+        path.write_bytes(content)
+        out[name] = (path, said)
+    return out
+
+
+@pytest.mark.parametrize("case", ["truncated", "text", "empty"])
+def test_a_broken_checkpoint_says_what_is_wrong_with_which_file(goals_work: Path, tmp_path: Path, case: str) -> None:
+    path, said = _broken_checkpoints(tmp_path / "ckpt")[case]
+    result = dtnt(["predict", "--data", str(goals_work), "--checkpoint", str(path), "--out", str(tmp_path / "p.pq")])
+    line = one_error_line(result, str(path), said, "train-stage1")
+    assert "Errno" not in line and not (tmp_path / "p.pq").exists()
+    run = tmp_path / "run"  # --resume from a broken epoch checkpoint
+    (run / "checkpoints").mkdir(parents=True)
+    epoch = run / "checkpoints" / "epoch-001.pt"
+    epoch.write_bytes(path.read_bytes())
+    result = dtnt(["train-stage1", "--data", str(goals_work), "--out", str(run), "--resume", "--epochs", "2",
+                   "--device", "cpu"])  # fmt: skip
+    assert "delete it to resume" in one_error_line(result, str(epoch), said)
+    assert epoch.read_bytes() == path.read_bytes()  # nothing deleted or rewritten

@@ -29,9 +29,41 @@ def config_from_dict(values: dict[str, Any]) -> Stage1Config:
     return Stage1Config(**{k: v for k, v in values.items() if k in known})
 
 
+CHECKPOINT_FIX = (
+    "pass a model.pt or epoch-*.pt written by `dtnt train-stage1` / `dtnt train-setpred`; an epoch checkpoint "
+    "cut short can be deleted and the run resumed (--resume) from the one before"
+)
+_ZIP_MAGIC = b"PK\x03\x04"  # torch.save's format: a zip archive
+
+
+def checkpoint_problem(path: Path) -> str:
+    """What is wrong with a checkpoint file torch cannot load: empty, truncated or corrupt, or not one at all."""
+    size = path.stat().st_size
+    if size == 0:
+        return "is empty (0 bytes; a run stopped while writing it?)"
+    with open(path, "rb") as handle:
+        head = handle.read(16)
+    if head.startswith(_ZIP_MAGIC):
+        return f"is truncated or corrupt ({size:,} bytes; its zip archive cannot be read)"
+    return f"is not a torch checkpoint (it starts with {head[:8]!r}, not a zip archive)"
+
+
+def load_payload(path: Path | str, device: torch.device | str = "cpu") -> Any:
+    """torch.load (weights only) of a checkpoint; ValueError in one line naming the file, what is wrong with
+    it (missing, empty, truncated, not a checkpoint) and what to do, instead of torch's own errors."""
+    path = Path(path)
+    if not path.is_file():
+        what = "is a directory" if path.is_dir() else "does not exist"
+        raise ValueError(f"checkpoint {path} {what}: {CHECKPOINT_FIX}")
+    try:
+        return torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, KeyError, OSError(22), ...
+        raise ValueError(f"checkpoint {path} {checkpoint_problem(path)}: {CHECKPOINT_FIX}") from exc
+
+
 def read_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> dict[str, Any]:
     """The payload of a stage-1 checkpoint; ValueError when the file is not one."""
-    payload = torch.load(Path(path), map_location=device, weights_only=True)
+    payload = load_payload(path, device)
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a stage-1 checkpoint (format {CHECKPOINT_FORMAT!r})")
     if payload.get("format_version") != CHECKPOINT_FORMAT_VERSION:

@@ -9,14 +9,13 @@ schema versions, data hashes) so that one file is enough for `dtnt predict`.
 from __future__ import annotations
 
 import dataclasses
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from dtnt_pipeline.model.inference import CHECKPOINT_FORMAT, config_from_dict, read_checkpoint
+from dtnt_pipeline.model.inference import CHECKPOINT_FORMAT, config_from_dict, load_payload, read_checkpoint
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Model
 
@@ -25,14 +24,6 @@ SETPRED_FORMAT_VERSION = 1
 STAGE1_PAYLOAD_KEYS = ("format", "format_version", "model_config", "train_config", "schema_versions",
                        "data_hashes", "val_data_hashes", "data_dir", "code_version", "state_dict", "epoch",
                        "time_base")  # fmt: skip
-
-
-def load_payload(path: Path | str, device: torch.device | str = "cpu") -> Any:
-    """torch.load (weights only); ValueError when the file is not a torch checkpoint at all."""
-    try:
-        return torch.load(Path(path), map_location=device, weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError) as exc:
-        raise ValueError(f"{path} is not a checkpoint ({type(exc).__name__})") from exc
 
 
 def read_setpred_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> dict[str, Any]:

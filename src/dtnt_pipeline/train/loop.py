@@ -18,6 +18,7 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.model.inference import checkpoint_problem
 from dtnt_pipeline.runtime.device import payload_to_cpu
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, barrier, broadcast, on_main, wrap
 from dtnt_pipeline.train.checkpoint import (
@@ -130,10 +131,12 @@ def restore(
         return None
     try:
         saved = read(path, torch.device("cpu"))
-    except Exception as exc:  # torch raises several error types for a damaged file
+    except Exception as exc:  # load_payload's ValueError says what is wrong; anything else by its type
+        unreadable = exc.__cause__ is not None or not isinstance(exc, ValueError)  # torch could not load it
+        what = (checkpoint_problem(path) if path.is_file() else "is not a file") if unreadable else f"({exc})"
         raise StageError(
-            f"cannot resume {run_dir}: {path} is damaged ({type(exc).__name__}); delete it to resume from the "
-            "epoch before, or pass --overwrite to start again"
+            f"cannot resume {run_dir}: {path} {what}; delete it to resume from the epoch before, or pass "
+            "--overwrite to start again"
         ) from exc
     for name, key in RESUME_CHECKS:
         a, b = saved.get(key), meta.get(key)
