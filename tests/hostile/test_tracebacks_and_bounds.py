@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -290,3 +291,21 @@ def test_a_broken_checkpoint_says_what_is_wrong_with_which_file(goals_work: Path
                    "--device", "cpu"])  # fmt: skip
     assert "delete it to resume" in one_error_line(result, str(epoch), said)
     assert epoch.read_bytes() == path.read_bytes()  # nothing deleted or rewritten
+
+
+def test_a_city_maps_warnings_are_recorded_once_not_per_scenario(works: dict[str, Path], tmp_path: Path) -> None:
+    raw = works["raw_argoverse1"]
+    maps = tmp_path / "maps"
+    shutil.copytree(raw / "map_files", maps)
+    bad = [
+        f'  <way lane_id="{990000 + i}">\n    <nd ref="999999{i}" />\n    <nd ref="0" />\n  </way>\n' for i in range(3)
+    ]
+    for path in maps.glob("*.xml"):  # three lanes naming an undefined node in every city map
+        path.write_text(path.read_text().replace("</ArgoverseVectorMap>", "".join(bad) + "</ArgoverseVectorMap>"))
+    work = tmp_path / "work"
+    run_preprocess(PreprocessConfig("argoverse1", (str(raw / "data"),), str(maps)), work, RunOptions(progress=False))
+    records = [json.loads(line) for line in (WorkDir(work).vectors / "_errors.jsonl").read_text().splitlines()]
+    lanes = [r for r in records if r["kind"] == "bad_lane"]
+    cities = {r["city"] for r in read_table(WorkDir(work).vectors).select(["city"]).to_pylist()}
+    assert len(lanes) == 3 * len(cities) < 3 * 4  # once per map (4 scenarios on fewer cities), not per scenario
+    assert all(r["path"].startswith(str(maps)) and r.get("scenario_id") is None and not r["skipped"] for r in lanes)

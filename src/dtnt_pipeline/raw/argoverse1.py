@@ -198,7 +198,6 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
             scenario_id=sid,
         )
     city_map = load_city_map(city_maps[city])
-    warnings.extend(city_map.warnings)
     return Scenario(
         scenario_id=sid,
         dataset="argoverse1",
@@ -208,7 +207,7 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
         target_indices=np.array([target], dtype=np.int64),
         num_observed_steps=NUM_OBSERVED_STEPS,
         source_path=path,
-        extra={"warnings": warnings},
+        extra={"warnings": warnings, "map_warnings": (city_maps[city], city_map.warnings)},
         map_index=city_map.index,
     )
 

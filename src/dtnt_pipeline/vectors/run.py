@@ -113,6 +113,16 @@ def _warnings(scenario: Scenario) -> list[ErrorRecord]:
             skipped=False,
         )
         for kind, reason in found
+    ] + _map_warnings(scenario)
+
+
+def _map_warnings(scenario: Scenario) -> list[ErrorRecord]:
+    """The warnings of the scenario's map file (`extra["map_warnings"]`: (map path, warnings)) as records of
+    the map, not of the scenario: the same records for every scenario of that map, so a shard keeps one copy."""
+    path, found = scenario.extra.get("map_warnings", ("", ()))
+    assert isinstance(found, tuple)
+    return [
+        ErrorRecord(stage=STAGE_DIR, path=str(path), kind=kind, reason=reason, skipped=False) for kind, reason in found
     ]
 
 
