@@ -13,6 +13,7 @@ import resource
 import shutil
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,8 @@ from dtnt_pipeline.goals.run import (
     run_sample_goals,
     sample_lanes,
 )
-from dtnt_pipeline.io.manifest import read_table
+from dtnt_pipeline.io.executor import make_executor
+from dtnt_pipeline.io.manifest import read_table, shard_files
 from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
@@ -303,9 +305,11 @@ def test_a_city_maps_warnings_are_recorded_once_not_per_scenario(works: dict[str
     for path in maps.glob("*.xml"):  # three lanes naming an undefined node in every city map
         path.write_text(path.read_text().replace("</ArgoverseVectorMap>", "".join(bad) + "</ArgoverseVectorMap>"))
     work = tmp_path / "work"
-    run_preprocess(PreprocessConfig("argoverse1", (str(raw / "data"),), str(maps)), work, RunOptions(progress=False))
+    config = PreprocessConfig("argoverse1", (str(raw / "data"),), str(maps), shard_size=1)  # 4 shards, 2 processes
+    result = run_preprocess(config, work, RunOptions(progress=False, executor=make_executor("local", 2, None)))
+    assert result.num_rows == 4 and len(shard_files(WorkDir(work).vectors)) == 4
     records = [json.loads(line) for line in (WorkDir(work).vectors / "_errors.jsonl").read_text().splitlines()]
     lanes = [r for r in records if r["kind"] == "bad_lane"]
-    cities = {r["city"] for r in read_table(WorkDir(work).vectors).select(["city"]).to_pylist()}
-    assert len(lanes) == 3 * len(cities) < 3 * 4  # once per map (4 scenarios on fewer cities), not per scenario
-    assert all(r["path"].startswith(str(maps)) and r.get("scenario_id") is None and not r["skipped"] for r in lanes)
+    by_map = Counter(r["path"] for r in lanes)
+    assert by_map == {str(p): 3 for p in maps.glob("*.xml")}  # 3 bad lanes once per map, not per scenario/shard
+    assert all(r.get("scenario_id") is None and not r["skipped"] for r in lanes)

@@ -207,7 +207,7 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
         target_indices=np.array([target], dtype=np.int64),
         num_observed_steps=NUM_OBSERVED_STEPS,
         source_path=path,
-        extra={"warnings": warnings, "map_warnings": (city_maps[city], city_map.warnings)},
+        extra={"warnings": warnings},  # the city map's own warnings: CityMap.warnings, recorded once per map
         map_index=city_map.index,
     )
 

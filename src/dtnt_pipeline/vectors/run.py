@@ -113,17 +113,24 @@ def _warnings(scenario: Scenario) -> list[ErrorRecord]:
             skipped=False,
         )
         for kind, reason in found
-    ] + _map_warnings(scenario)
-
-
-def _map_warnings(scenario: Scenario) -> list[ErrorRecord]:
-    """The warnings of the scenario's map file (`extra["map_warnings"]`: (map path, warnings)) as records of
-    the map, not of the scenario: the same records for every scenario of that map, so a shard keeps one copy."""
-    path, found = scenario.extra.get("map_warnings", ("", ()))
-    assert isinstance(found, tuple)
-    return [
-        ErrorRecord(stage=STAGE_DIR, path=str(path), kind=kind, reason=reason, skipped=False) for kind, reason in found
     ]
+
+
+def map_warning_records(city_maps: dict[str, str]) -> list[ErrorRecord]:
+    """The warnings of every Argoverse 1 city map (a lane dropped, ...), as records of the map file (no
+    scenario): written once per run by shard 0 (`_stream_rows`), whichever shards, jobs or workers read the
+    map, instead of once per scenario. A map that does not parse is left to the scenarios that need it (each
+    is a recorded skip)."""
+    from dtnt_pipeline.raw.argoverse1_map import load_city_map
+
+    records = []
+    for _, path in sorted(city_maps.items()):
+        try:
+            warnings = load_city_map(path).warnings
+        except InputError:
+            continue
+        records += [ErrorRecord(stage=STAGE_DIR, path=path, kind=k, reason=r, skipped=False) for k, r in warnings]
+    return records
 
 
 def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[str, Any]], list[ErrorRecord]]:
@@ -174,6 +181,9 @@ def _stream_rows(task: ShardTask, output: ShardOutput, copies: dict[str, str]) -
             seen.add(error)
             output.errors.append(error)
 
+    if task.index == 0:  # one deterministic writer of the map warnings, across processes and jobs
+        for error in map_warning_records(city_maps):
+            record(error)
     for run in runs(task.units):
         if run.path in copies:
             if run.start[0] == 0:
