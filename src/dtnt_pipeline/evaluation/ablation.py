@@ -20,11 +20,13 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
 from dtnt_pipeline.io.fingerprint import with_fingerprint
+from dtnt_pipeline.optimize.bounds import check_optimizer_bounds
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data, prediction_table, to_world_frame
 from dtnt_pipeline.predict.selectors import Selector
@@ -32,6 +34,7 @@ from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.workdir import VECTORS, WorkDir
 
+MAX_NMS_THRESHOLDS = 32  # docs/bounds.md
 ONLINE_EVALS = 6000  # the optimiser's row at an online budget: ~2.5 ms per sample on one core, deterministic
 
 
@@ -44,6 +47,17 @@ class AblationConfig:
     optimizer: OptimizerSettings = DEFAULT_SETTINGS
     batch_size: int = 64
     device: str = "auto"
+
+
+def check_ablation_bounds(config: AblationConfig) -> None:
+    """StageError, before any work, for a sweep above MAX_NMS_THRESHOLDS thresholds (each is one more
+    predictions file and one more pass over the split) or optimiser settings above their bounds."""
+    if len(config.nms_thresholds_m) > MAX_NMS_THRESHOLDS:
+        raise StageError(
+            f"--nms-thresholds-m gives {len(config.nms_thresholds_m)} thresholds, above the limit of "
+            f"{MAX_NMS_THRESHOLDS} (each one writes a predictions file and evaluates it): sweep fewer"
+        )
+    check_optimizer_bounds(config.optimizer, "dtnt ablation")
 
 
 def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:
@@ -59,8 +73,9 @@ def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Select
 
 def online_selector(config: AblationConfig) -> Selector:
     """The MR-objective optimiser at an online budget: ONLINE_EVALS evaluations, no time limit (deterministic)."""
-    budget = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
-    return Selector("optimize", **{**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS})
+    budget: dict[str, Any] = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
+    online: dict[str, Any] = {**budget, "mr_weight": 1.0, "time_ms": None, "max_evals": ONLINE_EVALS}
+    return Selector("optimize", **online)
 
 
 def _file_name(selector: Selector, online: bool = False) -> str:
@@ -167,6 +182,7 @@ def run_ablation(
     ms_per_sample: goal selection + completion per sample (stage 1 excluded: it is shared). StageError on
     an unusable checkpoint or dataset.
     """
+    check_ablation_bounds(config)
     predictor = Predictor.load(checkpoint, resolve_device(config.device))
     spacing = goal_spacing_m(Path(data_dir))
     selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]

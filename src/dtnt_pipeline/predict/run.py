@@ -39,6 +39,7 @@ from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.precision import autocast, parse_precision
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
+from dtnt_pipeline.optimize.bounds import check_optimizer_bounds
 from dtnt_pipeline.predict.check_predictions import check_values
 from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.runtime.device import resolve_device, torch_threads
@@ -289,6 +290,8 @@ def predict(
     process per GPU, as `dtnt pseudo-label` does), whatever `executor`. StageError on an unusable checkpoint, a
     dataset it cannot read, a selector it cannot serve or an unwritable output.
     """
+    if config.selector.name == "optimize":
+        check_optimizer_bounds(config.selector, "dtnt predict --selector optimize")
     try:
         sha256 = file_sha256(Path(checkpoint))
     except OSError as exc:

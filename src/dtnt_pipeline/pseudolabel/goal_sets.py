@@ -23,6 +23,7 @@ from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import manifest_hash, shard_files
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.optimize.bounds import check_optimizer_bounds
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL
@@ -122,6 +123,7 @@ def run_pseudo_labels(
     Heatmap shards carry the names of the vectors shards. A split job (--num-shards) reads only its own heatmap
     shards, which its heatmap step has just written, so it does not wait for the other jobs' heatmaps.
     """
+    check_optimizer_bounds(config, "dtnt pseudo-label")
     heatmaps_dir = Path(config.heatmaps_dir)
     if config.cell_size_m is None:
         config = replace(config, cell_size_m=goal_spacing_m(Path(data_dir)))

@@ -33,7 +33,7 @@ from dtnt_pipeline.vectors.duplicates import (
 )
 from dtnt_pipeline.vectors.enums import enum_metadata
 from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS, Run, runs, scenario_units, scenarios_per_shard
-from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, format_horizon_s
+from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, check_window_m, format_horizon_s
 from dtnt_pipeline.workdir import WorkDir
 
 STAGE_DIR = S.STAGE
@@ -67,6 +67,10 @@ class PreprocessConfig:
 def resolve_window(config: PreprocessConfig) -> PreprocessConfig:
     """`config` with the window rule made explicit: the format's horizon (auto), or none (fixed window)."""
     if config.window_half_width_m is not None:
+        try:
+            check_window_m(config.window_half_width_m)
+        except ValueError as exc:
+            raise StageError(str(exc)) from exc
         return dataclasses.replace(config, window_horizon_s=None)
     if config.window_horizon_s is not None:
         return config

@@ -19,6 +19,18 @@ import math
 FORMAT_HORIZON_S = {"argoverse1": 3.0, "argoverse2": 6.0, "waymo": 8.0}
 WINDOW_MIN_M = 50.0
 WINDOW_MARGIN_M = 20.0
+# The largest fixed --window-m (docs/bounds.md): every sample holds every map vector of its window, so the
+# window sizes each row; 2 km is above what the speed rule can reach (raw.validate's 200 m/s x 8 s + 20 m).
+MAX_WINDOW_M = 2000.0
+
+
+def check_window_m(half_width_m: float) -> None:
+    """ValueError unless a fixed window half-width is a number of metres in (0, MAX_WINDOW_M]."""
+    if not (math.isfinite(half_width_m) and 0.0 < half_width_m <= MAX_WINDOW_M):
+        raise ValueError(
+            f"--window-m {half_width_m:g} must be a half-width of more than 0 and at most {MAX_WINDOW_M:g} m "
+            "(each sample holds every map vector of its window)"
+        )
 
 
 def half_width_m(speed_mps: float, min_m: float, horizon_s: float | None, margin_m: float) -> float:

@@ -37,8 +37,16 @@ class PlotConfig:
     heatmaps: bool | None = None
 
 
+MAX_GRID_PANELS = 100  # --random N draws N scenes into one figure (docs/bounds.md)
+
+
 def _check(config: PlotConfig) -> None:
     figure_format(config.out)
+    if config.random_count is not None and not 1 <= config.random_count <= MAX_GRID_PANELS:
+        raise StageError(
+            f"--random {config.random_count} must be between 1 and {MAX_GRID_PANELS} samples (one figure draws "
+            "them all): draw several grids with different --seed"
+        )
     if (config.sample_id is None) == (config.random_count is None):
         raise StageError("give exactly one of --sample-id and --random")
     if config.compare is not None and not config.predictions:
