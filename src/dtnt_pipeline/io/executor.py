@@ -44,7 +44,8 @@ class LocalExecutor:
         from joblib import Parallel, delayed
         from joblib.externals.loky.process_executor import BrokenProcessPool
 
-        parallel = Parallel(n_jobs=self.workers, return_as="generator_unordered", backend="loky")
+        # never more processes than tasks: --workers 100000 on 3 shards starts 3 (docs/bounds.md)
+        parallel = Parallel(n_jobs=min(self.workers, len(task_list)), return_as="generator_unordered", backend="loky")
         try:
             yield from parallel(delayed(fn)(task) for task in task_list)
         except BrokenProcessPool as exc:
