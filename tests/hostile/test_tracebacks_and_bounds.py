@@ -59,6 +59,17 @@ def dtnt(args: list[str], *, fsize_bytes: int | None = None) -> subprocess.Compl
                           capture_output=True, text=True, timeout=120)  # fmt: skip
 
 
+def in_process(args: list[str]) -> subprocess.CompletedProcess[str]:
+    """The same command run in this process (click's runner, exceptions not caught: a traceback fails the
+    test); for the cases that never were command-line tracebacks, to keep the module fast."""
+    from click.testing import CliRunner
+
+    from dtnt_pipeline.cli import main
+
+    result = CliRunner().invoke(main, ["-q", *args], catch_exceptions=False)
+    return subprocess.CompletedProcess(args, result.exit_code, result.stdout, result.stderr)
+
+
 def one_error_line(result: subprocess.CompletedProcess[str], *names: str) -> str:
     """The single `error:` line of a refused run (exit 1, no traceback) that names every one of `names`."""
     assert result.returncode == 1, (result.returncode, result.stderr)
@@ -137,8 +148,8 @@ def test_synth_with_broken_json_map_is_one_line(tmp_path: Path) -> None:
     [("1000000000000", "256", "above the limit of 2,000,000"), ("1000000", "256", "256,000,000 truth draws")],
 )
 def test_synth_sizes_are_bounded_up_front(tmp_path: Path, scenarios: str, futures: str, said: str) -> None:
-    result = dtnt(["synth", "--format", "waymo", "--scenarios", scenarios, "--futures", futures,
-                   "--out", str(tmp_path / "o")])  # fmt: skip
+    args = ["synth", "--format", "waymo", "--scenarios", scenarios, "--futures", futures, "--out", str(tmp_path / "o")]
+    result = dtnt(args) if scenarios == "1000000000000" else in_process(args)  # the MemoryError case as it was
     assert said in one_error_line(result, "--scenarios")
     assert not (tmp_path / "o").exists()
 
@@ -180,18 +191,13 @@ def test_export_write_failure_names_the_file_and_leaves_no_temp_file(
     out = tmp_path / "sub" / "submission.bin"
     args = ["export", "--predictions", str(work / "predictions.parquet"), "--data", str(work), "--format", fmt,
             "--out", str(out), "--split", "validation", "--account-name", "a@b.c", "--method-name", "m"]  # fmt: skip
-    assert dtnt(args).returncode == 0  # the export itself works: its size sets the limit below
+    assert in_process(args).returncode == 0  # the export itself works: its size sets the limit below
     whole = out.read_bytes()
-    out.unlink()
+    out.write_bytes(whole[: len(whole) // 3])  # an earlier (valid, smaller) file at --out must be kept whole
+    kept = out.read_bytes()
     result = dtnt(args, fsize_bytes=len(whole) // 2)
     assert "File too large" in one_error_line(result, str(out), "ulimit -f")  # not a segfault (139 in the shell)
-    assert not out.exists()
-    no_temp_files(tmp_path)
-    valid = tmp_path / "sub" / "kept.bin"  # a valid earlier submission at --out is kept whole
-    valid.write_bytes(whole)
-    result = dtnt([*args[:-8], "--out", str(valid), *args[-6:]], fsize_bytes=len(whole) // 2)
-    one_error_line(result, str(valid))
-    assert valid.read_bytes() == whole
+    assert out.read_bytes() == kept
     no_temp_files(tmp_path)
 
 
@@ -210,7 +216,7 @@ def goals_work(works: dict[str, Path]) -> Path:
 def test_sample_goals_lattice_is_bounded_before_any_work(goals_work: Path, option: list[str]) -> None:
     goals = WorkDir(goals_work).goals
     before = {p.name: p.read_bytes() for p in goals.iterdir() if p.is_file()}
-    result = dtnt(["sample-goals", "--data", str(goals_work), "--overwrite", *option])
+    result = in_process(["sample-goals", "--data", str(goals_work), "--overwrite", *option])
     line = one_error_line(result, option[0], "--max-candidates", "above the limit of 2,000,000")
     count = int(line.split("makes up to ")[1].split(" ")[0].replace(",", ""))
     assert count > 2_000_000
@@ -249,7 +255,7 @@ def test_a_duplicate_waymo_track_id_skips_only_its_scenario(works: dict[str, Pat
     path.parent.mkdir()
     write_tfrecord(path, payloads)
     work = tmp_path / "work"
-    result = dtnt(["preprocess", "--format", "waymo", "--input", str(path.parent), "--data", str(work),
+    result = in_process(["preprocess", "--format", "waymo", "--input", str(path.parent), "--data", str(work),
                    "--max-error-rate", "0.5"])  # fmt: skip
     assert result.returncode == 0, result.stderr
     (record,) = [json.loads(line) for line in (WorkDir(work).vectors / "_errors.jsonl").read_text().splitlines()]
@@ -282,14 +288,15 @@ def _broken_checkpoints(folder: Path) -> dict[str, tuple[Path, str]]:
 @pytest.mark.parametrize("case", ["truncated", "text", "empty"])
 def test_a_broken_checkpoint_says_what_is_wrong_with_which_file(goals_work: Path, tmp_path: Path, case: str) -> None:
     path, said = _broken_checkpoints(tmp_path / "ckpt")[case]
-    result = dtnt(["predict", "--data", str(goals_work), "--checkpoint", str(path), "--out", str(tmp_path / "p.pq")])
+    args = ["predict", "--data", str(goals_work), "--checkpoint", str(path), "--out", str(tmp_path / "p.pq")]
+    result = in_process(args)
     line = one_error_line(result, str(path), said, "train-stage1")
     assert "Errno" not in line and not (tmp_path / "p.pq").exists()
     run = tmp_path / "run"  # --resume from a broken epoch checkpoint
     (run / "checkpoints").mkdir(parents=True)
     epoch = run / "checkpoints" / "epoch-001.pt"
     epoch.write_bytes(path.read_bytes())
-    result = dtnt(["train-stage1", "--data", str(goals_work), "--out", str(run), "--resume", "--epochs", "2",
+    result = in_process(["train-stage1", "--data", str(goals_work), "--out", str(run), "--resume", "--epochs", "2",
                    "--device", "cpu"])  # fmt: skip
     assert "delete it to resume" in one_error_line(result, str(epoch), said)
     assert epoch.read_bytes() == path.read_bytes()  # nothing deleted or rewritten
