@@ -11,6 +11,7 @@ import json
 import os
 import resource
 import shutil
+import signal
 import subprocess
 import sys
 from collections import Counter
@@ -52,6 +53,7 @@ def dtnt(args: list[str], *, fsize_bytes: int | None = None) -> subprocess.Compl
 
     def limit() -> None:
         if fsize_bytes is not None:
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # as Python sets it; kept across exec
             resource.setrlimit(resource.RLIMIT_FSIZE, (fsize_bytes, fsize_bytes))
 
     env = {**os.environ, "PYTHONPATH": str(SRC)}

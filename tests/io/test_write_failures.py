@@ -88,3 +88,15 @@ def test_an_error_that_names_its_file_keeps_that_name(tmp_path: Path) -> None:
         handle.write("x")
         raise OSError(errno.EACCES, "Permission denied", "/elsewhere")
     assert info.value.filename == "/elsewhere"
+
+
+def test_synth_and_tfrecord_writers_name_the_file_and_leave_no_temp(tmp_path: Path, small_file_limit: None) -> None:
+    from dtnt_pipeline.raw.tfrecord import write_tfrecord
+    from dtnt_pipeline.synth.writers import write_file
+
+    for target, write in ((tmp_path / "a.csv", lambda p: write_file(p, b"x" * LIMIT * 4)),
+                          (tmp_path / "b.tfrecord", lambda p: write_tfrecord(p, [b"x" * LIMIT] * 4))):  # fmt: skip
+        with pytest.raises(OSError) as info:
+            write(target)
+        assert info.value.filename == str(target) and not target.exists()
+    _no_temp(tmp_path)

@@ -20,7 +20,7 @@ from typing import BinaryIO
 import crc32c
 
 from dtnt_pipeline.errors import InputError
-from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX
+from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, naming_file
 
 HEADER_BYTES = 12  # uint64 length + uint32 masked crc of the length
 FOOTER_BYTES = 4  # uint32 masked crc of the data
@@ -61,13 +61,14 @@ def write_tfrecord(path: str | os.PathLike[str], records: Iterable[bytes]) -> in
     tmp = final.with_name(final.name + INCOMPLETE_SUFFIX)
     count = 0
     try:
-        with open(tmp, "wb") as handle:
+        with naming_file(final), open(tmp, "wb") as handle:
             for data in records:
                 handle.write(encode_record(data))
                 count += 1
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp, final)
+        with naming_file(final):
+            os.replace(tmp, final)
     finally:
         tmp.unlink(missing_ok=True)
     return count

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX
+from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, naming_file
 
 if TYPE_CHECKING:
     from dtnt_pipeline.synth.lanegraph import LaneGraph
@@ -22,8 +22,12 @@ def write_file(path: Path, data: bytes) -> None:
     no fsync: generated data can be made again), creating parent directories."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + INCOMPLETE_SUFFIX)
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        with naming_file(path):  # a failed write names the file (a full disk, a file size limit)
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def lanes_near(graph: LaneGraph, center_m: np.ndarray, radius_m: float) -> np.ndarray:
