@@ -35,6 +35,14 @@ def test_finest_spacing_fits_and_a_finer_one_does_not() -> None:
         assert window_cells(half, radius, 0.999 * 2 * (half + radius) / side) > limit  # side + 1 cells: too many
 
 
+@pytest.mark.parametrize(("spacing", "radius"), [(5e-324, 3.0), (1.0, 1e308), (1e-300, 1e308)])
+def test_extreme_floats_give_a_count_not_an_overflow(spacing: float, radius: float) -> None:
+    assert window_cells(50.0, radius, spacing) > 10**20
+    assert lane_box_cells(np.array([[0.0, 0.0], [1.0, 1.0]]), radius, spacing) > 10**20
+    with pytest.raises(StageError, match=r"makes up to about 10\^\d+ goal candidates"):
+        check_window(spacing, radius, 50.0, 2_000_000)
+
+
 def test_check_window_names_the_count_and_the_limit() -> None:
     check_window(1.0, 3.0, 50.0, 11_449)  # exactly at the limit: accepted
     with pytest.raises(StageError, match=r"makes up to 11,449 goal candidates .* above the limit of 11,448"):

@@ -220,8 +220,8 @@ def test_sample_goals_lattice_is_bounded_before_any_work(goals_work: Path, optio
     before = {p.name: p.read_bytes() for p in goals.iterdir() if p.is_file()}
     result = in_process(["sample-goals", "--data", str(goals_work), "--overwrite", *option])
     line = one_error_line(result, option[0], "--max-candidates", "above the limit of 2,000,000")
-    count = int(line.split("makes up to ")[1].split(" ")[0].replace(",", ""))
-    assert count > 2_000_000
+    count = line.split("makes up to ")[1].split(" goal candidates")[0]  # "22,763,567,376" or "about 10^16"
+    assert count.startswith("about 10^") or int(count.replace(",", "")) > 2_000_000
     assert {p.name: p.read_bytes() for p in goals.iterdir() if p.is_file()} == before  # the valid stage kept
 
 

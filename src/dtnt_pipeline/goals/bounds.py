@@ -12,6 +12,7 @@ beyond it, so each sample is also checked on the cells of its lanes' bounding bo
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 
@@ -23,22 +24,31 @@ from dtnt_pipeline.errors import StageError
 MAX_CANDIDATES = 2_000_000
 
 
-def _cells(extent_m: float, spacing_m: float) -> int:
-    """Lattice cells (a count, exact for huge values) along a closed extent of `extent_m` metres."""
-    return math.floor(extent_m / spacing_m) + 1
+def _cells(extent_m: Fraction, spacing_m: float) -> int:
+    """Lattice cells along a closed extent of `extent_m` metres: exact integer arithmetic on the floats' values,
+    so --spacing-m 5e-324 or --radius-m 1e308 give a (huge) count, never an overflow."""
+    return math.floor(extent_m / Fraction(spacing_m)) + 1
 
 
 def window_cells(half_width_m: float, radius_m: float, spacing_m: float) -> int:
     """Lattice cells in the square of half-width `half_width_m + radius_m`: at most this many candidates."""
-    side = _cells(2.0 * (half_width_m + radius_m), spacing_m)
+    side = _cells(2 * (Fraction(half_width_m) + Fraction(radius_m)), spacing_m)
     return side * side
 
 
-def finest_spacing_m(half_width_m: float, radius_m: float, limit: int) -> float:
-    """The smallest spacing (metres, rounded up to 3 significant digits) whose window_cells fit `limit`."""
-    spacing = 2.0 * (half_width_m + radius_m) / max(math.isqrt(limit) - 1, 1)
+def finest_spacing_m(half_width_m: float, radius_m: float, limit: int) -> float | None:
+    """The smallest spacing (metres, rounded up to 3 significant digits) whose window_cells fit `limit`; None
+    when no float spacing would (a radius near the float range)."""
+    exact = 2 * (Fraction(half_width_m) + Fraction(radius_m)) / max(math.isqrt(limit) - 1, 1)
+    try:
+        spacing = float(exact)
+    except OverflowError:
+        return None
+    if not 0 < spacing < 1e300:
+        return None if spacing else 0.0
     digits = 2 - math.floor(math.log10(spacing))
-    return math.ceil(spacing * 10**digits) / 10**digits
+    rounded = math.ceil(Fraction(spacing) * Fraction(10) ** digits) / Fraction(10) ** digits
+    return float(rounded)
 
 
 def check_window(spacing_m: float, radius_m: float, half_width_m: float, limit: int) -> None:
@@ -47,12 +57,18 @@ def check_window(spacing_m: float, radius_m: float, half_width_m: float, limit: 
     if count <= limit:
         return
     finest = finest_spacing_m(half_width_m, radius_m, limit)
+    coarser = f"use --spacing-m {finest:g} or more, " if finest is not None else ""
     raise StageError(
         f"--spacing-m {spacing_m:g} with --radius-m {radius_m:g} in a map window of half-width {half_width_m:g} m "
-        f"(the largest of the samples) makes up to {count:,} goal candidates per sample, above the limit of "
+        f"(the largest of the samples) makes up to {count_text(count)} goal candidates per sample, above the limit of "
         f"{limit:,} (--max-candidates): "
-        f"use --spacing-m {finest:g} or more, a smaller --radius-m, or raise --max-candidates"
+        f"{coarser}a smaller --radius-m, or raise --max-candidates"
     )
+
+
+def count_text(count: int) -> str:
+    """A count for a message: 11,449 exactly up to 10^15, else its order of magnitude ("about 10^42")."""
+    return f"{count:,}" if count <= 10**15 else f"about 10^{len(str(count)) - 1}"
 
 
 def lane_box_cells(points_m: np.ndarray, radius_m: float, spacing_m: float) -> int:
@@ -61,7 +77,10 @@ def lane_box_cells(points_m: np.ndarray, radius_m: float, spacing_m: float) -> i
     points = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
     if not len(points):
         return 0
-    width, height = (float(v) + 2.0 * radius_m for v in points.max(axis=0) - points.min(axis=0))
+    low, high = points.min(axis=0), points.max(axis=0)
+    width, height = (
+        Fraction(float(b)) - Fraction(float(a)) + 2 * Fraction(radius_m) for a, b in zip(low, high, strict=True)
+    )
     return _cells(width, spacing_m) * _cells(height, spacing_m)
 
 

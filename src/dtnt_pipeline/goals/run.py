@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import InputError, StageError
-from dtnt_pipeline.goals.bounds import MAX_CANDIDATES, check_limit, check_window, lane_box_cells
+from dtnt_pipeline.goals.bounds import MAX_CANDIDATES, check_limit, check_window, count_text, lane_box_cells
 from dtnt_pipeline.goals.labels import sample_labels
 from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lane_geometry import LaneGeometry, lanes_from_map_vectors
@@ -145,8 +145,8 @@ def sample_candidates(sample: SampleInput, config: GoalConfig) -> tuple[LaneGeom
     if cells > config.max_candidates:
         raise InputError(
             "too_large",
-            f"sample {sample.sample_id}: its lanes span {cells:,} lattice cells of {config.spacing_m:g} m (with the "
-            f"{config.radius_m:g} m radius), above the limit of {config.max_candidates:,} goal candidates "
+            f"sample {sample.sample_id}: its lanes span {count_text(cells)} lattice cells of {config.spacing_m:g} m "
+            f"(with the {config.radius_m:g} m radius), above the limit of {config.max_candidates:,} goal candidates "
             "(--max-candidates): use a coarser --spacing-m or raise --max-candidates",
             scenario_id=sample.scenario_id,
         )
