@@ -66,6 +66,11 @@ ABLATION = ("tests/evaluation/test_ablation_rows.py",)
 HEADS = ("tests/model/test_setpred_heads.py",)
 SEEDED = ("tests/optimize/test_seeded.py",)
 DECODERS = ("tests/model/test_setpred_decoders.py",)
+BOUNDS = ("tests/goals/test_bounds.py",)
+LANE_BOUND = ("tests/goals/test_bounds.py", "tests/hostile/test_tracebacks_and_bounds.py::"
+              "test_a_sample_whose_lanes_exceed_the_cap_is_a_recorded_skip")
+OPT_BOUNDS = ("tests/optimize/test_bounds.py",)
+SYNTH_BOUNDS = ("tests/synth/test_size_bounds.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
 
@@ -245,6 +250,18 @@ MUTANTS: tuple[Mutant, ...] = (
       "no-goal-kept fallback removed"),
     M("model/inference.py", "before = torch.cumsum(ordered, dim=1) - ordered", "before = torch.cumsum(ordered, dim=1)",
       FALLBACK, "lane crossing the keep mass dropped"),
+    # ---- bounds on a run's size (goals/bounds.py, optimize/bounds.py, synth/run.py; docs/bounds.md)
+    M("goals/bounds.py", "return math.floor(extent_m / Fraction(spacing_m)) + 1",
+      "return math.floor(extent_m / Fraction(spacing_m))", BOUNDS, "lattice cells off by one"),
+    M("goals/bounds.py", "side = _cells(2 * (Fraction(half_width_m) + Fraction(radius_m)), spacing_m)",
+      "side = _cells(2 * Fraction(half_width_m), spacing_m)", BOUNDS, "window bound without the radius"),
+    M("goals/bounds.py", "if count <= limit:", "if count < limit:", BOUNDS, "window cap not inclusive"),
+    M("goals/run.py", "if cells > config.max_candidates:", "if cells > 2 * config.max_candidates:", LANE_BOUND,
+      "per-sample lane bound loosened"),
+    M("optimize/bounds.py", "if value is not None and value > limit:", "if value is not None and value >= limit:",
+      OPT_BOUNDS, "optimiser limits not inclusive"),
+    M("synth/run.py", "if draws > MAX_TRUTH_DRAWS:", "if draws > 2 * MAX_TRUTH_DRAWS:", SYNTH_BOUNDS,
+      "truth draws cap loosened"),
 )
 # fmt: on
 

@@ -147,7 +147,7 @@ def test_synth_with_broken_json_map_is_one_line(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("scenarios", "futures", "said"),
-    [("1000000000000", "256", "above the limit of 2,000,000"), ("1000000", "256", "256,000,000 truth draws")],
+    [("1000000000000", "256", "above the limit of 2,000,000"), ("1000000", "100000", "100,000,000,000 truth draws")],
 )
 def test_synth_sizes_are_bounded_up_front(tmp_path: Path, scenarios: str, futures: str, said: str) -> None:
     args = ["synth", "--format", "waymo", "--scenarios", scenarios, "--futures", futures, "--out", str(tmp_path / "o")]

@@ -21,9 +21,13 @@ def test_limits_are_inclusive() -> None:
      (1, MAX_TRUTH_DRAWS + 1, f"{MAX_TRUTH_DRAWS + 1:,} truth draws"),
      (1000, MAX_TRUTH_DRAWS // 1000 + 1, f"at most {MAX_TRUTH_DRAWS // 1000:,} here")],
 )  # fmt: skip
-def test_above_a_limit_is_refused_before_anything_is_written(
-    tmp_path: Path, scenarios: int, futures: int, said: str
-) -> None:
+def test_above_a_limit_is_refused(scenarios: int, futures: int, said: str) -> None:
     with pytest.raises(StageError, match=said):
+        check_size(SynthConfig("argoverse1", scenarios, "o", num_futures=futures))
+
+
+@pytest.mark.parametrize(("scenarios", "futures"), [(10**12, 1), (10, 10**12)])
+def test_run_synth_refuses_before_anything_is_written(tmp_path: Path, scenarios: int, futures: int) -> None:
+    with pytest.raises(StageError, match="above the limit"):
         run_synth(SynthConfig("argoverse1", scenarios, str(tmp_path / "o"), num_futures=futures))
     assert not (tmp_path / "o").exists()
