@@ -47,3 +47,13 @@ def test_plurals() -> None:
 def test_top_level_logging_options_are_documented() -> None:
     code, text = invoke(["--help"])
     assert code == 0 and "--quiet" in text and "--verbose" in text and "--progress-interval" in text
+
+
+def test_stage_errors_reports_an_input_error_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    from dtnt_pipeline.cli.common import stage_errors
+    from dtnt_pipeline.errors import InputError
+
+    with pytest.raises(SystemExit) as info, stage_errors():
+        raise InputError("undecodable", "map file /m.xml is not valid XML: unclosed token")
+    assert info.value.code == 1
+    assert capsys.readouterr().err == "error: map file /m.xml is not valid XML: unclosed token\n"

@@ -436,3 +436,16 @@ def test_find_inputs(tmp_path: Path) -> None:
     assert found == sorted(str((tmp_path / n).resolve()) for n in names[:2])
     with pytest.raises(StageError):
         find_inputs([tmp_path / "missing"])
+
+
+def test_two_tracks_with_one_id_skip_the_record_naming_the_id(waymo_payload: bytes, tmp_path: Path) -> None:
+    scenario = waymo_proto.decode_scenario(waymo_payload)
+    twin = scenario.tracks.add()
+    twin.CopyFrom(scenario.tracks[3])
+    path = tmp_path / "dup.tfrecord"
+    write_tfrecord(path, [waymo_proto.encode_scenario(scenario), waymo_payload])
+    first, second = list(read_waymo(str(path)))
+    assert isinstance(first, InputError) and first.kind == "duplicate"
+    assert f"{path}: record 0 at byte offset 0" in first.message
+    assert f"has 2 tracks with id {scenario.tracks[3].id} (1 repeated track id(s) in all)" in first.message
+    assert isinstance(second, Scenario)  # the next record of the file is read as before
