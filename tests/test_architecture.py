@@ -21,6 +21,7 @@ ROOT = "dtnt_pipeline"
 # Packages in the same layer are independent of each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("dtnt_pipeline", "errors", "hashing"),  # the version, error types, config/file hashes
+    ("bounds",),  # the bounds of every numeric setting (the CLI's option types and the configs' checks)
     ("schemas",),  # every stage's columns, Arrow schema, stage name, schema version
     ("io",),  # atomic writes, manifests, executors, shards, the stage runner, RunOptions
     ("workdir",),  # WorkDir / Stage: the work-directory layout
@@ -34,6 +35,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("predict",),  # selectors + dtnt predict
     ("evaluation", "export"),  # dtnt evaluate / ablation | dtnt export (leaderboard submission files)
     ("viz",),  # figures, dtnt plot, report plots
+    ("api",),  # the public Python API (inference, reading stage folders)
     ("cli",),  # the command line
     ("__main__",),  # python -m dtnt_pipeline
 )

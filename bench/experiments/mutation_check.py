@@ -53,9 +53,10 @@ LABELS = ("tests/goals/test_labels_reference.py", G + "test_unknown_future_gives
 OPT = "tests/optimize/test_api.py::"
 OBJECTIVE = ("tests/optimize/test_objective_reference.py", OPT + "test_prepare_heatmap_subdivides_and_normalises",
              OPT + "test_miss_is_strictly_beyond_the_threshold", OPT + "test_six_peaks_minfde_objective", OPT + "test_single_peak",
-             OPT + "test_all_cells_below_min_prob_still_returns_k_goals", OPT + "test_neighbourhood_search")
+             OPT + "test_all_cells_below_min_prob_keep_the_spread", OPT + "test_neighbourhood_search")
 TARGETS = ("tests/optimize/test_objective_reference.py", "tests/train/test_setpred_trainer.py::test_matching_undoes_a_permutation")
 METRICS = ("tests/metrics/test_metrics.py",)
+AV1_METRICS = ("tests/metrics/test_argoverse1.py",)
 WAYMO = ("tests/metrics/test_waymo_reference.py", "tests/metrics/test_waymo_motion.py",
          "tests/evaluation/test_evaluate_waymo_reference.py")
 EVALUATE = ("tests/evaluation/test_evaluate_waymo_reference.py", "tests/evaluation/test_evaluate.py",
@@ -65,6 +66,11 @@ NMS = ("tests/predict/test_selectors_reference.py", "tests/metrics/test_metrics.
 ABLATION = ("tests/evaluation/test_ablation_rows.py",)
 HEADS = ("tests/model/test_setpred_heads.py",)
 SEEDED = ("tests/optimize/test_seeded.py",)
+TIME_BASE = ("tests/raw/test_time_base.py", "tests/raw/test_argoverse1_grid.py", "tests/dataset/test_time_base.py")
+FRAMING = ("tests/raw/test_tfrecord.py",)
+ENDPOINT = ("tests/predict/test_endpoint.py",)
+ABLATION_RUN = ("tests/predict/test_run.py::test_ablation_writes_the_table",)
+CAP = ("tests/optimize/test_budget_cap.py",)
 DECODERS = ("tests/model/test_setpred_decoders.py",)
 BOUNDS = ("tests/goals/test_bounds.py",)
 LANE_BOUND = ("tests/goals/test_bounds.py", "tests/hostile/test_tracebacks_and_bounds.py::"
@@ -113,8 +119,12 @@ MUTANTS: tuple[Mutant, ...] = (
     M("goals/labels.py", "return index, float(np.sqrt(d2[index]))", "return index, float(d2[index])", LABELS,
       "squared goal distance"),
     # ---- objective and optimiser (optimize/objective.py, optimize/api.py)
-    M("optimize/objective.py", "keep[int(np.argmax(norm))] = True", "keep[int(np.argmin(norm))] = True", OBJECTIVE,
-      "argmin cell kept instead of argmax"),
+    M("optimize/objective.py", "keep[order[: min(needed, len(norm))]] = True", "keep[order[: min(needed - 1, len(norm))]] = True",
+      OBJECTIVE, "one cell short of the kept mass"),
+    M("optimize/settings.py", "return float(min_prob) * float(cell_size_m) ** 2 / REFERENCE_CELL_M2",
+      "return float(min_prob)", OBJECTIVE, "cut-off not scaled with the cell area"),
+    M("optimize/objective.py", "return dropped + self.kept_mass * miss, self.kept_mass * fde + dropped_fde",
+      "return self.kept_mass * miss, self.kept_mass * fde + dropped_fde", OBJECTIVE, "dropped mass not missed"),
     M("optimize/objective.py", "((np.arange(subdivide) + 0.5) / subdivide - 0.5)", "(np.arange(subdivide) / subdivide - 0.5)",
       OBJECTIVE, "sub-goals at sub-cell corners"),
     M("optimize/objective.py", "t2 = float(miss_threshold_m) ** 2", "t2 = float(miss_threshold_m) * 2", OBJECTIVE,
@@ -127,8 +137,8 @@ MUTANTS: tuple[Mutant, ...] = (
     M("optimize/objective.py", "        if mr < 1.0:\n", "        if mr < 0.5:\n", OBJECTIVE, "numba FDE term skipped"),
     M("optimize/objective.py", "fde += weights[i] * math.sqrt(best)", "fde += weights[i] * best", OBJECTIVE,
       "squared FDE"),
-    M("optimize/objective.py", "return points, weights / weights.sum()", "return points, weights", OBJECTIVE,
-      "weights not renormalised"),
+    M("optimize/objective.py", "PreparedHeatmap(points, weights / weights.sum(),", "PreparedHeatmap(points, weights,",
+      OBJECTIVE, "weights not renormalised"),
     M("optimize/api.py", "    t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)\n    if k >= points",
       "    t2, mr = float(miss_threshold_m) * 2, float(mr_weight)\n    if k >= points", OBJECTIVE,
       "optimiser threshold squared as a product"),
@@ -139,11 +149,10 @@ MUTANTS: tuple[Mutant, ...] = (
     # ---- stage-2 targets (train/setpred_labels.py)
     M("train/setpred_labels.py", "best = np.argmin(costs, axis=1)", "best = np.argmax(costs, axis=1)", TARGETS,
       "worst head"),
-    M("train/setpred_labels.py", "                                 mr_weight=objective.mr_weight)  # fmt: skip",
-      "                                 mr_weight=1.0)  # fmt: skip", TARGETS, "head costs ignore mr_weight"),
-    M("train/setpred_labels.py", "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=objective.miss_threshold_m",
-      "costs[b] = expected_cost(goal_sets[b], points, weights, miss_threshold_m=2.0", TARGETS,
-      "head costs ignore the threshold"),
+    M("train/setpred_labels.py", "costs[b] = objective.mr_weight * miss + (1.0 - objective.mr_weight) * fde",
+      "costs[b] = miss", TARGETS, "head costs ignore mr_weight"),
+    M("train/setpred_labels.py", "report_many(goal_sets[b], objective.miss_threshold_m)",
+      "report_many(goal_sets[b], 2.0)", TARGETS, "head costs ignore the threshold"),
     M("train/setpred_labels.py", "mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide",
       "mr_weight=1.0, min_prob=objective.min_prob, subdivide", TARGETS, "label search ignores mr_weight"),
     M("train/setpred_labels.py", "head_cost = costs[np.arange(len(best)), best]", "head_cost = costs[np.arange(len(best)), 0]",
@@ -162,6 +171,17 @@ MUTANTS: tuple[Mutant, ...] = (
       "minADE over candidates"),
     M("metrics/candidates.py", 'order = np.argsort(-key, axis=1, kind="stable")[:, :k]',
       'order = np.argsort(key, axis=1, kind="stable")[:, :k]', METRICS, "least probable kept"),
+    # ---- metrics/argoverse1.py: argoverse-api's p-minADE / p-minFDE / p-MR and DAC
+    M("metrics/argoverse1.py", "np.minimum(-np.log(p), -np.log(LOW_PROB_THRESHOLD_FOR_METRICS))",
+      "-np.log(p)", AV1_METRICS, "p-min penalty not capped"),
+    M("metrics/argoverse1.py", '"p-MR": np.where(miss == 1.0, 1.0, 1.0 - p)', '"p-MR": np.where(miss == 1.0, 1.0, p)',
+      AV1_METRICS, "p-MR of a hit is p"),
+    M("metrics/argoverse1.py", "city = np.round(np.asarray(points_m, dtype=np.float64)).astype(np.int64)",
+      "city = np.floor(np.asarray(points_m, dtype=np.float64)).astype(np.int64)", AV1_METRICS, "DAC floors"),
+    M("metrics/argoverse1.py", "inside = (row > 0) & (row < raster.shape[0])", "inside = (row >= 0) & (row < raster.shape[0])",
+      AV1_METRICS, "DAC row 0 on the raster"),
+    M("metrics/argoverse1.py", "counted = present & (np.cumsum(present, axis=1) <= k)", "counted = present",
+      AV1_METRICS, "DAC counts every trajectory"),
     M("metrics/expected.py", "weights=weights * (dmin > miss_threshold_m)", "weights=weights * (dmin >= miss_threshold_m)",
       METRICS, "expected miss not strict"),
     # ---- Waymo motion metrics (metrics/waymo_motion.py, metrics/waymo_section.py)
@@ -188,9 +208,12 @@ MUTANTS: tuple[Mutant, ...] = (
       "predictions rotated the wrong way"),
     M("evaluation/evaluate.py", "per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=miss_threshold_m)",
       "per = displacement_metrics(pred, probs, future, valid, k=k, miss_threshold_m=2.0)", EVALUATE, "threshold not passed"),
+    M("evaluation/evaluate.py", "gap = np.nan_to_num(np.hypot(*(at - gt.origin_m[rows]).T), nan=np.inf)",
+      "gap = np.nan_to_num(np.hypot(*(at - gt.origin_m[rows]).T), nan=0.0) * 0", EVALUATE,
+      "a truth file never compared with the samples"),
     M("evaluation/evaluate.py", 'waymo = gt.datasets[rows] == "waymo"', 'waymo = gt.datasets[rows] == "waymo_open"',
       EVALUATE, "Waymo branch never taken"),
-    M("evaluation/evaluate.py", "gt.heading_rad[rows], gt.speed_mps[rows]", "gt.heading_rad[rows] * 0, gt.speed_mps[rows]",
+    M("evaluation/evaluate.py", "gt.heading_rad[every],", "gt.heading_rad[every] * 0,",
       EVALUATE, "Waymo heading dropped"),
     # ---- selections (predict/nms.py, predict/selectors.py, evaluation/ablation.py)
     M("predict/nms.py", "< threshold_m\n", "<= threshold_m\n", NMS, "NMS suppression not strict"),
@@ -243,6 +266,34 @@ MUTANTS: tuple[Mutant, ...] = (
       "target = far.argmin(dim=2)", DECODERS, "an invalid candidate as the target"),
     M("model/setpred_net.py", "+ choice.query_offset[rows, best_head]", "", DECODERS,
       "the query's offset left out of the loss"),
+    # ---- time base and framing, issue 24 (raw/time_base.py, raw/argoverse1_grid.py, raw/tfrecord.py,
+    #      dataset/time_base.py)
+    M("raw/time_base.py", "if num_observed != spec.num_observed:", "if num_observed > spec.num_observed:", TIME_BASE,
+      "too few observed steps accepted (current_time_index 0)"),
+    M("raw/time_base.py", "outside = (steps < low * spec.dt_s) | (steps > high * spec.dt_s)",
+      "outside = steps < low * spec.dt_s", TIME_BASE, "a gap in the time base accepted"),
+    M("raw/argoverse1_grid.py", 'times = _grid_times(cols, is_target | (cols["OBJECT_TYPE"] == "AV"))',
+      'times = np.unique(cols["TIMESTAMP"][is_target])', TIME_BASE, "the AGENT's own rows as the grid"),
+    M("dataset/time_base.py", "        bases.update(shard_bases)\n", "        bases.update(shard_bases if not bases else {})\n",
+      TIME_BASE, "the time base of the first shard only"),
+    M("raw/tfrecord.py", "found = next_header(handle, offset + 1, file_size)", "found = None", FRAMING,
+      "no resynchronisation after a corrupt length"),
+    M("raw/tfrecord.py", "return masked_crc32c(payload[:length]) == _FOOTER.unpack(payload[length:])[0]",
+      "return True", FRAMING, "an unconfirmed header taken"),
+    # ---- issue 25: trajectories ending at their goals (predict/run.py, evaluation/ablation.py) and the true
+    #      evaluation cap (optimize/_coverage.py, optimize/_refine.py, optimize/budget.py)
+    M("predict/run.py", "paths[:, :, -1, :] = pred.goals", "paths[:, :, -2, :] = pred.goals", ENDPOINT,
+      "the goal written over the wrong point"),
+    M("predict/run.py", 'return end_at_goals(pred) if endpoint == "goal" else pred', "return pred", ENDPOINT,
+      "the endpoint option ignored"),
+    M("evaluation/ablation.py", 'row["minFDE_raw_endpoint"] = report["raw_endpoint"]["minFDE"]',
+      'row["minFDE_raw_endpoint"] = report["k6"]["minFDE"]', ABLATION_RUN, "the raw column scored on the goal-ended file"),
+    M("optimize/_coverage.py", "if evals + sel.shape[0] * gain.shape[0] > max_evals:\n            return evals",
+      "if evals > max_evals:\n            return evals", CAP, "a swap pass past the cap"),
+    M("optimize/_refine.py", "if evals + offsets.shape[0] + 1 > max_evals:", "if evals >= max_evals:", CAP,
+      "a refinement step past the cap"),
+    M("optimize/budget.py", "min(evals, max(int(evals * fraction), int(at_least)))",
+      "max(int(evals * fraction), int(at_least))", CAP, "a sub-budget larger than what is left"),
     # ---- fallbacks (model/inference.py)
     M("model/inference.py", "pair_kept.long()) > 0", "pair_kept.long()) > 1", FALLBACK,
       "a goal needs two kept covering lanes"),
@@ -250,7 +301,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "no-goal-kept fallback removed"),
     M("model/inference.py", "before = torch.cumsum(ordered, dim=1) - ordered", "before = torch.cumsum(ordered, dim=1)",
       FALLBACK, "lane crossing the keep mass dropped"),
-    # ---- bounds on a run's size (goals/bounds.py, optimize/bounds.py, synth/run.py; docs/bounds.md)
+    # ---- bounds on a run's size (goals/bounds.py, the bounds.py table, synth/run.py; docs/bounds.md)
     M("goals/bounds.py", "return math.floor(extent_m / Fraction(spacing_m)) + 1",
       "return math.floor(extent_m / Fraction(spacing_m))", BOUNDS, "lattice cells off by one"),
     M("goals/bounds.py", "side = _cells(2 * (Fraction(half_width_m) + Fraction(radius_m)), spacing_m)",
@@ -258,8 +309,8 @@ MUTANTS: tuple[Mutant, ...] = (
     M("goals/bounds.py", "if count <= limit:", "if count < limit:", BOUNDS, "window cap not inclusive"),
     M("goals/run.py", "if cells > config.max_candidates:", "if cells > 2 * config.max_candidates:", LANE_BOUND,
       "per-sample lane bound loosened"),
-    M("optimize/bounds.py", "if value is not None and value > limit:", "if value is not None and value >= limit:",
-      OPT_BOUNDS, "optimiser limits not inclusive"),
+    M("bounds.py", '"time_ms": _real(0.0, 60_000.0, low_open=True),', '"time_ms": _real(0.0, 600_000.0, low_open=True),',
+      OPT_BOUNDS, "optimiser time cap loosened"),
     M("synth/run.py", "if draws > MAX_TRUTH_DRAWS:", "if draws > 2 * MAX_TRUTH_DRAWS:", SYNTH_BOUNDS,
       "truth draws cap loosened"),
 )

@@ -25,7 +25,7 @@ from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config
-from dtnt_pipeline.optimize.objective import prepare_heatmap
+from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
@@ -59,17 +59,18 @@ Call = tuple[np.ndarray, np.ndarray]
 
 @pytest.fixture
 def splits(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Call]]:
-    """Every (cell centres, sub-goal points) of prepare_heatmap calls by the optimiser and the setpred targets."""
+    """Every (cell centres, sub-goal points) of the heatmap preparations (`objective.prepare`) by the optimiser and
+    the setpred targets."""
     calls: list[Call] = []
     warm_up("default")  # the once-per-process numba warm-up runs on its own 1 m grid, before the spy
 
-    def spy(goals: np.ndarray, probs: np.ndarray, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
-        points, weights = prepare_heatmap(goals, probs, **kwargs)
-        calls.append((np.asarray(goals, dtype=np.float64), points))
-        return points, weights
+    def spy(goals: np.ndarray, probs: np.ndarray, **kwargs: Any) -> PreparedHeatmap:
+        prepared = prepare(goals, probs, **kwargs)
+        calls.append((np.asarray(goals, dtype=np.float64), prepared.points))
+        return prepared
 
-    monkeypatch.setattr(optimize_api, "prepare_heatmap", spy)
-    monkeypatch.setattr(setpred_labels, "prepare_heatmap", spy)
+    monkeypatch.setattr(optimize_api, "prepare", spy)
+    monkeypatch.setattr(setpred_labels, "prepare", spy)
     yield calls
 
 
@@ -102,18 +103,46 @@ def test_setpred_targets_split_2m_cells(work: Path, splits: list[Call], tmp_path
     assert config_dict(config)["cell_size_m"] is None  # resolved from the manifest inside train_setpred
 
 
-def test_optimize_selector_splits_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
+def _heatmap_cutoffs(monkeypatch: pytest.MonkeyPatch) -> list[float]:
+    """The min_prob of every heatmap filter `dtnt predict` / `dtnt ablation` build (Predictor.__init__)."""
+    from dtnt_pipeline.predict.run import Predictor
+
+    seen: list[float] = []
+    real = Predictor.__init__
+
+    def spy(self: Predictor, *args: Any, **kwargs: Any) -> None:
+        real(self, *args, **kwargs)
+        seen.append(self.min_prob)
+
+    monkeypatch.setattr(Predictor, "__init__", spy)
+    return seen
+
+
+def test_optimize_selector_splits_2m_cells(
+    work: Path, splits: list[Call], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The sub-goals tile 2 m cells, and the heatmap's 1e-5 cut-off (per 1 m^2) is 4e-5 for them."""
+    from dtnt_pipeline.predict import run as predict_run
+
+    predict_run._worker_predictor.cache_clear()
+    cutoffs = _heatmap_cutoffs(monkeypatch)
     selector = Selector("optimize", time_ms=None, max_evals=30)
     predict(work, work / "stage1" / "model.pt", tmp_path / "p.parquet", PredictConfig(selector, device="cpu"))
     _assert_tiles(splits, SPACING_M)
+    assert cutoffs and all(c == pytest.approx(1e-5 * SPACING_M**2) for c in cutoffs)
+    predict_run._worker_predictor.cache_clear()
 
 
-def test_ablation_optimiser_splits_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
+def test_ablation_optimiser_splits_2m_cells(
+    work: Path, splits: list[Call], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cutoffs = _heatmap_cutoffs(monkeypatch)
     config = AblationConfig(
         nms_thresholds_m=(2.0,), optimizer=OptimizerSettings(time_ms=None, max_evals=30), device="cpu"
     )
     run_ablation(work, work / "stage1" / "model.pt", tmp_path / "abl", config)
     _assert_tiles(splits, SPACING_M)
+    assert cutoffs == [pytest.approx(1e-5 * SPACING_M**2)]
 
 
 def test_goal_spacing_fallbacks(work: Path, tmp_path: Path) -> None:

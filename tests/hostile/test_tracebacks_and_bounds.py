@@ -41,7 +41,7 @@ from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import VECTORS, WorkDir
 
 SRC = Path(__file__).resolve().parents[2] / "src"
 STEPS = {"argoverse1": 30, "argoverse2": 60, "waymo": 80}
@@ -227,8 +227,7 @@ def test_sample_goals_lattice_is_bounded_before_any_work(goals_work: Path, optio
 
 def test_a_sample_whose_lanes_exceed_the_cap_is_a_recorded_skip(goals_work: Path, tmp_path: Path) -> None:
     vectors = WorkDir(goals_work).vectors
-    manifest = json.loads((vectors / "_manifest.json").read_text())
-    half = largest_window_m(vectors, manifest)
+    half = largest_window_m(VECTORS.open(vectors))
     cap = window_cells(half, 3.0, 1.0)  # the window bound fits: only samples whose lanes reach further are skipped
     config = GoalConfig(max_candidates=cap)
     rows = read_table(vectors)

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from dtnt_pipeline.bounds import BoundError
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.viz.figures import figure_format, figure_formats, new_figure, save_figure
-from dtnt_pipeline.viz.run import MAX_GRID_PANELS, PlotConfig, plot
+from dtnt_pipeline.viz.run import PlotConfig, plot
 
 
 @pytest.mark.parametrize(("name", "fmt"), [("a.png", "png"), ("a.PDF", "pdf"), ("a.svg", "svg"), ("a", "png")])
@@ -32,8 +33,8 @@ def test_every_listed_format_is_written(tmp_path: Path) -> None:
 
 
 def test_random_grid_is_bounded_before_reading_the_work_dir(tmp_path: Path) -> None:
-    config = PlotConfig(data_dir=tmp_path / "missing", out=tmp_path / "g.png", random_count=MAX_GRID_PANELS + 1)
-    with pytest.raises(StageError, match=f"--random {MAX_GRID_PANELS + 1} must be between 1 and {MAX_GRID_PANELS}"):
-        plot(config)
+    PlotConfig(data_dir=tmp_path / "missing", out=tmp_path / "g.png", random_count=100)  # docs/bounds.md: 100
+    with pytest.raises(BoundError, match="random_count must be an integer with 1 <= x <= 100: 101 is out of range"):
+        plot(PlotConfig(data_dir=tmp_path / "missing", out=tmp_path / "g.png", random_count=101))
     with pytest.raises(StageError, match="is not a figure format"):
         plot(PlotConfig(data_dir=tmp_path / "missing", out=tmp_path / "g.xyz", random_count=1))

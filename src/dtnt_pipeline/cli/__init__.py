@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from dtnt_pipeline import __version__
+from dtnt_pipeline.cli.params import bounded
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
@@ -15,7 +16,7 @@ from dtnt_pipeline import __version__
 )
 @click.option(
     "--progress-interval",
-    type=click.FloatRange(min=0.0),
+    type=bounded("progress_interval"),
     default=30.0,
     show_default=True,
     help="Seconds between progress lines when stderr is not a terminal (batch jobs, nohup).",
@@ -39,6 +40,7 @@ def _register() -> None:
     from dtnt_pipeline.cli import pseudo_label as pseudo_label_cli
     from dtnt_pipeline.cli import train_setpred as setpred_cli
     from dtnt_pipeline.cli import train_stage1 as train
+    from dtnt_pipeline.cli.config_file import add_config_option
 
     main.add_command(synth.synth)
     main.add_command(preprocess.preprocess)
@@ -52,6 +54,8 @@ def _register() -> None:
     main.add_command(setpred_cli.train_setpred_command)
     main.add_command(predict_cli.predict)
     main.add_command(predict_cli.ablation)
+    for command in main.commands.values():
+        add_config_option(command)  # --config FILE everywhere; the stages and trainers write _config.yaml
 
 
 _register()

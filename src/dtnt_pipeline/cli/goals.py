@@ -6,8 +6,9 @@ from pathlib import Path
 
 import click
 
+from dtnt_pipeline.bounds import MAX_CANDIDATES
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
-from dtnt_pipeline.goals.bounds import MAX_CANDIDATES
+from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.goals.lattice import REGIONS
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.options import RunOptions
@@ -23,14 +24,14 @@ from dtnt_pipeline.io.options import RunOptions
 )
 @click.option(
     "--spacing-m",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=bounded("spacing_m"),
     default=1.0,
     show_default=True,
     help="Spacing of the goal lattice (aligned with the target's last observed position).",
 )
 @click.option(
     "--radius-m",
-    type=click.FloatRange(min=0.0),
+    type=bounded("radius_m"),
     default=3.0,
     show_default=True,
     help="Keep lattice points within this distance of a lane centerline (ties kept).",
@@ -46,7 +47,7 @@ from dtnt_pipeline.io.options import RunOptions
 )
 @click.option(
     "--max-candidates",
-    type=click.IntRange(min=1),
+    type=bounded("max_candidates"),
     default=MAX_CANDIDATES,
     show_default=True,
     help="Refuse (before any work) a lattice that could give a sample more goal candidates than this: from "

@@ -3,7 +3,7 @@
 The candidates of a sample lie within `radius_m` of its lanes, and its lanes lie in (or cross) its map window,
 so the lattice cells of the window's square, dilated by the radius, bound the candidates from the options
 alone: `window_cells(half_width_m, radius_m, spacing_m) = (floor(2 (W + r) / s) + 1)^2`. `dtnt sample-goals`
-refuses a run whose largest window would exceed the cap (`--max-candidates`, default MAX_CANDIDATES) before
+refuses a run whose largest window would exceed the cap (`--max-candidates`, default bounds.MAX_CANDIDATES) before
 it reads a shard, with the number and the finest spacing that fits. A lane crossing the window can reach
 beyond it, so each sample is also checked on the cells of its lanes' bounding box, dilated by the radius
 (`lane_box_cells`): a sample above the cap is a recorded skip (`too_large`) before its lattice is built.
@@ -18,10 +18,9 @@ import numpy as np
 
 from dtnt_pipeline.errors import StageError
 
-# 2,000,000 candidates: about 16 MB of float32 points per sample in the goals shard and as many heatmap
-# probabilities, and ~100 B per candidate of working memory while the lattice is built; the paper's setting
-# (1 m spacing, 3 m radius, a 50 m window) makes at most 11,449.
-MAX_CANDIDATES = 2_000_000
+# MAX_CANDIDATES (2,000,000, kept with every other cap in dtnt_pipeline.bounds): about 16 MB of float32 points
+# per sample in the goals shard and as many heatmap probabilities, and ~100 B per candidate of working memory
+# while the lattice is built; the paper's setting (1 m spacing, 3 m radius, a 50 m window) makes at most 11,449.
 
 
 def _cells(extent_m: Fraction, spacing_m: float) -> int:
@@ -82,9 +81,3 @@ def lane_box_cells(points_m: np.ndarray, radius_m: float, spacing_m: float) -> i
         Fraction(float(b)) - Fraction(float(a)) + 2 * Fraction(radius_m) for a, b in zip(low, high, strict=True)
     )
     return _cells(width, spacing_m) * _cells(height, spacing_m)
-
-
-def check_limit(limit: int) -> None:
-    """StageError for a cap below 1."""
-    if not limit >= 1:
-        raise StageError(f"--max-candidates must be at least 1, got {limit}")

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import MAX_CANDIDATES, check_fields
 from dtnt_pipeline.errors import InputError, StageError
-from dtnt_pipeline.goals.bounds import MAX_CANDIDATES, check_limit, check_window, count_text, lane_box_cells
+from dtnt_pipeline.goals.bounds import check_window, count_text, lane_box_cells
 from dtnt_pipeline.goals.labels import sample_labels
 from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lane_geometry import LaneGeometry, lanes_from_map_vectors
@@ -27,7 +27,7 @@ from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
 from dtnt_pipeline.io.execution import execution_field
-from dtnt_pipeline.io.manifest import manifest_hash, read_table, shard_files
+from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import (
     SHARD_PATTERN,
@@ -37,6 +37,7 @@ from dtnt_pipeline.io.stage import (
     StageRun,
     run_stage,
 )
+from dtnt_pipeline.io.stage_reader import StageView, read_shard
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.window import WINDOW_MIN_M, half_width_m
@@ -73,15 +74,11 @@ class GoalConfig:
     max_candidates: int = execution_field(MAX_CANDIDATES)  # a refusal bound (goals.bounds), not an output setting
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.spacing_m) and self.spacing_m > 0):
-            raise StageError(f"--spacing-m must be a positive number of metres, got {self.spacing_m}")
-        if not (np.isfinite(self.radius_m) and self.radius_m >= 0):
-            raise StageError(f"--radius-m must be a non-negative number of metres, got {self.radius_m}")
+        check_fields(self)
         if self.region not in REGIONS:
             raise StageError(f"--region must be one of {', '.join(REGIONS)}, got {self.region!r}")
         if self.shard_size != 1:
             raise StageError("goals shards map one to one onto vectors shards: shard_size must be 1")
-        check_limit(self.max_candidates)
 
 
 @dataclass(frozen=True)
@@ -210,21 +207,17 @@ def process_shard(task: ShardTask) -> ShardOutput:
     """Goals of the one vectors shard named by the task (top-level, so workers can pickle it)."""
     (unit,) = task.units
     path = upstream_dir(task.out_dir) / unit
-    try:
-        table = pq.read_table(path, columns=INPUT_COLUMNS)
-    except Exception as exc:
-        record = record_from_exception(STAGE_DIR, str(path), exc)
-        return ShardOutput(table=rows_to_table([], gs.ARROW_SCHEMA), errors=[record], num_inputs=0)
+    table = read_shard(path, INPUT_COLUMNS, command=VECTORS.command)  # verified by run_sample_goals (StageError)
     out, errors = goals_table(table, task.config, str(path))
     return ShardOutput(table=out, errors=errors, num_inputs=table.num_rows)
 
 
-def vectors_units(vectors_dir: Path) -> list[str]:
-    """The vectors shard names, checked to be part-00000 .. part-{n-1} (so goals shard names match)."""
-    names = [p.name for p in shard_files(vectors_dir)]
+def vectors_units(vectors: StageView) -> list[str]:
+    """The vectors shard names (those its manifest lists, verified), checked to be part-00000 .. part-{n-1} (so
+    goals shard names match)."""
+    names = [s.name for s in vectors.shards]
+    vectors_dir = vectors.stage_dir
     expected = [SHARD_PATTERN.format(index=i) for i in range(len(names))]
-    if not names:
-        raise StageError(f"{vectors_dir} has no shards: run 'dtnt preprocess' first")
     if names != expected:
         missing = sorted(set(expected) - set(names))[:3] or sorted(set(names) - set(expected))[:3]
         raise StageError(
@@ -234,14 +227,14 @@ def vectors_units(vectors_dir: Path) -> list[str]:
     return names
 
 
-def largest_window_m(vectors_dir: Path, manifest: dict[str, Any]) -> float:
+def largest_window_m(vectors: StageView) -> float:
     """The largest map-window half-width (metres) of the stage's samples, from the rule its manifest records
     (vectors.window): the fixed --window-m, or the speed rule at the fastest target's speed."""
-    rule = manifest.get("config", {})
+    rule = vectors.manifest.get("config", {})
     if rule.get("window_half_width_m") is not None or rule.get("window_horizon_s") is None:
         fixed = rule.get("window_half_width_m", rule.get("window_min_m"))
         return float(fixed if fixed is not None else WINDOW_MIN_M)
-    speeds = read_table(vectors_dir, columns=[vs.TARGET_SPEED_MPS]).column(vs.TARGET_SPEED_MPS).to_numpy()
+    speeds = vectors.read_table([vs.TARGET_SPEED_MPS]).column(vs.TARGET_SPEED_MPS).to_numpy()
     fastest = float(np.nanmax(speeds)) if len(speeds) and np.isfinite(speeds).any() else 0.0
     return half_width_m(fastest, float(rule["window_min_m"]), float(rule["window_horizon_s"]),
                         float(rule["window_margin_m"]))  # fmt: skip
@@ -264,9 +257,10 @@ def run_sample_goals(
     the share of samples skipped (each shard reports its row count as its inputs).
     """
     vectors_dir = WorkDir(data_dir).vectors
-    manifest = VECTORS.require(vectors_dir)
-    units = vectors_units(vectors_dir)
-    check_window(config.spacing_m, config.radius_m, largest_window_m(vectors_dir, manifest), config.max_candidates)
+    vectors = VECTORS.open(vectors_dir, INPUT_COLUMNS)  # before --overwrite removes anything
+    manifest = vectors.manifest
+    units = vectors_units(vectors)
+    check_window(config.spacing_m, config.radius_m, largest_window_m(vectors), config.max_candidates)
     run = StageRun(
         stage=gs.STAGE,
         schema_version=gs.SCHEMA_VERSION,

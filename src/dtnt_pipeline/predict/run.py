@@ -1,7 +1,9 @@
 """`dtnt predict`: WORK_DIR/vectors + goals -> predictions.parquet, end to end.
 
 Per batch: stage 1 (one encoder pass) gives the lane-filtered heatmap; a selector (predict/selectors.py)
-picks K goals; stage 1's completion head completes a trajectory to each goal from the same encoding; the
+picks K goals; stage 1's completion head completes a trajectory to each goal from the same encoding; by default
+each trajectory's last point is then set to its goal, as the authors' decoder does (`endpoint="goal"`;
+`"raw"` keeps the completion's own last point; the file's metadata records which, ENDPOINT_KEY); the
 trajectories and goals go to the world frame (vectors.frame.to_world, each sample's origin and theta).
 Samples without any goal candidate are left out (`dtnt evaluate` counts them as unpredicted). Each vectors
 shard is one task on an executor (io/executor.py: local processes or a dask cluster; every worker loads the
@@ -25,6 +27,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.dataset.pairs import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
@@ -33,35 +36,52 @@ from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
 from dtnt_pipeline.io.fingerprint import with_fingerprint
 from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.precision import autocast, parse_precision
 from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
-from dtnt_pipeline.optimize.bounds import check_optimizer_bounds
+from dtnt_pipeline.optimize.settings import cell_cutoff
 from dtnt_pipeline.predict.check_predictions import check_values
 from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
 from dtnt_pipeline.runtime.device import resolve_device, torch_threads
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.frame import to_world
-from dtnt_pipeline.workdir import VECTORS
+from dtnt_pipeline.workdir import VECTORS, check_output_path
 
 META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
 MIN_PROB = 1e-5
+ENDPOINTS = ("goal", "raw")  # the trajectories' last point: the goal (the authors' decoder) or the completion's
+ENDPOINT_KEY = b"dtnt.trajectory_endpoint"  # the predictions file's metadata: which of ENDPOINTS wrote it
+STORED_MASS = 0.999  # the heatmap filter always keeps a sample's most probable goals until this share of its mass
+
+
+def top_share(probs: torch.Tensor, share: float) -> torch.Tensor:
+    """(B, N) bool: each row's most probable entries (ties: lower index first) until they hold `share` of the
+    row's sum (at least one where the row has mass); probs (B, N) >= 0, padding 0."""
+    ordered, order = probs.sort(dim=1, descending=True, stable=True)
+    before = ordered.cumsum(dim=1) - ordered
+    top = (before < share * probs.sum(dim=1, keepdim=True)) & (ordered > 0)
+    return torch.zeros_like(top).scatter(1, order, top)
 
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """`dtnt predict` settings: the selector (see predict/selectors.Selector), batch size, device and the
-    forward passes' precision (model/precision.py)."""
+    """`dtnt predict` settings: the selector (see predict/selectors.Selector), batch size, device, the
+    forward passes' precision (model/precision.py) and the trajectories' last point (one of ENDPOINTS)."""
 
     selector: Selector = field(default_factory=lambda: Selector("setpred"))
     batch_size: int = 64
     device: str = "auto"
-    min_prob: float = MIN_PROB
+    min_prob: float = MIN_PROB  # per 1 m^2: the heatmap's cells below min_prob * spacing**2 are left out
     precision: str = "fp32"
+    endpoint: str = "goal"
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -74,6 +94,33 @@ class BatchPrediction:
     goals: np.ndarray
     probs: np.ndarray
     select_s: float = 0.0
+
+
+def end_at_goals(pred: BatchPrediction) -> BatchPrediction:
+    """`pred` with each trajectory's last point replaced by its goal (the frame `pred` is in; `dtnt predict`
+    does it in the normalised frame, before the world transform, as the authors' decoder does)."""
+    paths = pred.trajectories.copy()
+    paths[:, :, -1, :] = pred.goals
+    return BatchPrediction(pred.sample_ids, paths, pred.goals, pred.probs, pred.select_s)
+
+
+def with_endpoint(pred: BatchPrediction, endpoint: str) -> BatchPrediction:
+    """`pred` ending at its goals ("goal") or as completed ("raw"); ValueError for another endpoint."""
+    if endpoint not in ENDPOINTS:
+        raise ValueError(f"endpoint must be one of {ENDPOINTS}, got {endpoint!r}")
+    return end_at_goals(pred) if endpoint == "goal" else pred
+
+
+def predictions_schema(fingerprint: str, endpoint: str) -> pa.Schema:
+    """The predictions file's Arrow schema with the data fingerprint and the trajectories' endpoint recorded."""
+    schema = with_fingerprint(P.ARROW_SCHEMA, fingerprint)
+    return schema.with_metadata({**(schema.metadata or {}), ENDPOINT_KEY: endpoint.encode()})
+
+
+def file_endpoint(path: Path) -> str | None:
+    """The endpoint a predictions file records (None: not written by `dtnt predict`, or before issue 25)."""
+    value = (pq.read_schema(path).metadata or {}).get(ENDPOINT_KEY)
+    return value.decode() if value is not None else None
 
 
 class Predictor:
@@ -101,7 +148,8 @@ class Predictor:
         return self.setpred.config.k if self.setpred is not None else 6
 
     def heatmaps(self, batch: Stage1Batch) -> tuple[Context, Heatmaps]:
-        """(encoder context, padded heatmaps with p >= min_prob) of a batch on this predictor's device."""
+        """(encoder context, padded heatmaps) of a batch on this predictor's device; the goals kept: p >= min_prob
+        (1e-5 per 1 m^2, scaled by the cell area) and always the most probable until STORED_MASS of the mass."""
         with torch.no_grad():
             ctx = self.stage1.encode(batch)
             probs = heatmap_tensors(self.stage1, batch, ctx).probs
@@ -110,7 +158,8 @@ class Predictor:
         slot = torch.arange(len(probs), device=probs.device) - batch.goal_offsets[batch.goal_sample]
         grid = to_padded(torch.cat([batch.goals, probs[:, None]], 1), batch.goal_sample, slot, batch.num_samples, width)
         mask = to_padded(torch.ones_like(probs)[:, None], batch.goal_sample, slot, batch.num_samples, width)[..., 0]
-        keep = (mask > 0) & (grid[..., 2] >= self.min_prob)
+        real = torch.where(mask > 0, grid[..., 2], torch.zeros_like(grid[..., 2]))
+        keep = (mask > 0) & ((grid[..., 2] >= self.min_prob) | top_share(real, STORED_MASS))
         return ctx, Heatmaps(batch.sample_ids, grid[..., :2].contiguous(), grid[..., 2].contiguous(), keep)
 
     def complete(self, ctx: Context, goals: torch.Tensor) -> torch.Tensor:
@@ -118,8 +167,11 @@ class Predictor:
         with torch.no_grad():
             return self.stage1.complete(ctx, goals)
 
-    def predict_batch(self, batch: Stage1Batch, selectors: list[Selector]) -> dict[Selector, BatchPrediction]:
-        """Normalised-frame predictions of each selector for one batch (one stage-1 pass shared by all).
+    def predict_batch(
+        self, batch: Stage1Batch, selectors: list[Selector], endpoint: str = "goal"
+    ) -> dict[Selector, BatchPrediction]:
+        """Normalised-frame predictions of each selector for one batch (one stage-1 pass shared by all), ending at
+        their goals or as completed (`endpoint`, see `with_endpoint`).
 
         Samples without goal candidates are dropped from the outputs.
         """
@@ -137,7 +189,8 @@ class Predictor:
                 paths = self.complete(ctx, goals.float())
             host_paths, host_goals, host_probs = (t.float().cpu().numpy().astype(np.float64)[has]
                                                   for t in (paths, goals, probs))  # fmt: skip
-            out[selector] = BatchPrediction(ids, host_paths, host_goals, host_probs, time.perf_counter() - start)
+            pred = BatchPrediction(ids, host_paths, host_goals, host_probs, time.perf_counter() - start)
+            out[selector] = with_endpoint(pred, endpoint)
         return out
 
 
@@ -160,7 +213,7 @@ class ShardBatch:
 
 
 def _shard_meta(vectors_shard: Path, sample_ids: pa.ChunkedArray) -> pa.Table:
-    meta = pq.read_table(vectors_shard, columns=META_COLUMNS)
+    meta = read_shard(vectors_shard, META_COLUMNS, command=VECTORS.command)
     return meta.take(pc.index_in(sample_ids, value_set=meta.column(vs.SAMPLE_ID)))
 
 
@@ -249,13 +302,14 @@ def predict_shard(task: PredictTask) -> ShardPredictions:
     """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
     with torch_threads(task.threads):
         config = task.config
-        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, config.min_prob,
+        cutoff = cell_cutoff(config.min_prob, config.selector.cell_size_m)
+        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, cutoff,
                                       config.precision)  # fmt: skip
         model_config = predictor.stage1.config
         tables, samples = [], 0
         pair = (Path(task.vectors_shard), Path(task.goals_shard))
         for item in shard_batches(pair, config.batch_size, model_config.future_steps, model_config.layout):
-            pred = predictor.predict_batch(item.batch, [config.selector])[config.selector]
+            pred = predictor.predict_batch(item.batch, [config.selector], config.endpoint)[config.selector]
             tables.append(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
             samples += item.batch.num_samples
     table = pa.concat_tables(tables) if tables else P.ARROW_SCHEMA.empty_table()
@@ -288,22 +342,25 @@ def predict(
     executor: where the shards run (default: in this process); threads_per_worker: torch threads in each
     worker (0: unchanged). On a CUDA device every shard runs in this process, on its one loaded model (one GPU
     process per GPU, as `dtnt pseudo-label` does), whatever `executor`. StageError on an unusable checkpoint, a
-    dataset it cannot read, a selector it cannot serve or an unwritable output.
+    dataset it cannot read, a selector it cannot serve, an unknown endpoint or an unwritable output (or one inside
+    a stage folder).
     """
-    if config.selector.name == "optimize":
-        check_optimizer_bounds(config.selector, "dtnt predict --selector optimize")
+    if config.endpoint not in ENDPOINTS:
+        raise StageError(f"--endpoint must be one of {', '.join(ENDPOINTS)}, got {config.endpoint!r}")
+    check_output_path(out_path)
     try:
         sha256 = file_sha256(Path(checkpoint))
     except OSError as exc:
         raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
     # the cached instance the in-process tasks use too: the checkpoint is loaded once
     source = str(Path(checkpoint).resolve())
-    predictor = _worker_predictor(source, sha256, config.device, config.min_prob, config.precision)
+    spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
+    config = dataclasses.replace(config, selector=dataclasses.replace(config.selector, cell_size_m=spacing))
+    cutoff = cell_cutoff(config.min_prob, spacing)
+    predictor = _worker_predictor(source, sha256, config.device, cutoff, config.precision)
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
     on_gpu = predictor.device.type == "cuda"
-    selector = dataclasses.replace(config.selector, cell_size_m=goal_spacing_m(Path(data_dir)))
-    config = dataclasses.replace(config, selector=selector)
     tasks = [PredictTask(i, str(v), str(g), source, sha256, config, 0 if on_gpu else threads_per_worker)
              for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
     pool = LocalExecutor(1) if on_gpu or executor is None else executor
@@ -313,7 +370,7 @@ def predict(
     with (
         open_atomic(Path(out_path), "wb") as sink,
         pq.ParquetWriter(
-            sink, with_fingerprint(P.ARROW_SCHEMA, info.hashes[VECTORS.name]), compression="zstd"
+            sink, predictions_schema(info.hashes[VECTORS.name], config.endpoint), compression="zstd"
         ) as writer,
         progress_bar(info.num_rows, "predict", "sample", progress, leave=False) as bar,
     ):
@@ -325,4 +382,5 @@ def predict(
             bar.update(result.samples)
     elapsed = time.perf_counter() - start
     return {"path": str(out_path), "rows": rows, "samples": samples, "skipped": samples - rows,
-            "elapsed_s": elapsed, "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip
+            "endpoint": config.endpoint, "elapsed_s": elapsed,
+            "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip

@@ -25,6 +25,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.bounds import MAX_TRUTH_DRAWS, check_fields
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.synth import naming
@@ -35,10 +36,9 @@ from dtnt_pipeline.synth.writers import write_file
 
 CHUNK_SIZE = 64
 # Bounds on one run (docs/bounds.md): every truth draw is held in memory until truth.parquet is written
-# (16 bytes each, plus the route index), so --scenarios x --futures is capped; and so is --scenarios alone
-# (each scenario's truth and file list stay in memory too).
-MAX_SCENARIOS = 2_000_000
-MAX_TRUTH_DRAWS = 200_000_000
+# (16 bytes each, plus the route index), so --scenarios x --futures is capped (MAX_TRUTH_DRAWS, check_size);
+# --scenarios alone is bounded in the table of dtnt_pipeline.bounds (each scenario's truth and file list stay
+# in memory too), checked by SynthConfig and by the option's type.
 TRUTH_FILE, MANIFEST_FILE, STATS_FILE = "truth.parquet", "synth.json", "stats.json"
 _POINT = pa.list_(pa.float64(), 2)
 TRUTH_SCHEMA = pa.schema(
@@ -85,6 +85,9 @@ class SynthConfig:
     map_dir: str = ""  # argoverse1 only: simulate on the real city maps found here (none written)
     map_file: str = ""  # argoverse2 only: simulate on this real log_map_archive_*.json (its window is written)
     max_targets: int = 1  # Waymo: tracks_to_predict per scenario (the target, then fully tracked vehicles)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -194,13 +197,7 @@ def _prepare(config: SynthConfig) -> Path:
 
 
 def check_size(config: SynthConfig) -> None:
-    """StageError, before any work, when a run would exceed MAX_SCENARIOS or MAX_TRUTH_DRAWS (held in memory)."""
-    if config.num_scenarios > MAX_SCENARIOS:
-        raise StageError(
-            f"--scenarios {config.num_scenarios:,} is above the limit of {MAX_SCENARIOS:,} per run (each "
-            "scenario's truth is held in memory until truth.parquet is written): make several runs with "
-            "different --seed and --out"
-        )
+    """StageError, before any work, when --scenarios x --futures exceeds MAX_TRUTH_DRAWS (held in memory)."""
     draws = config.num_scenarios * config.num_futures
     if draws > MAX_TRUTH_DRAWS:
         raise StageError(

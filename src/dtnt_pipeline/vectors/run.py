@@ -12,6 +12,7 @@ from typing import Any
 
 import pyarrow as pa
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import rows_to_table
@@ -33,11 +34,11 @@ from dtnt_pipeline.vectors.duplicates import (
 )
 from dtnt_pipeline.vectors.enums import enum_metadata
 from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS, Run, runs, scenario_units, scenarios_per_shard
-from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, check_window_m, format_horizon_s
+from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, format_horizon_s
 from dtnt_pipeline.workdir import WorkDir
 
 STAGE_DIR = S.STAGE
-SHARD_SCHEMA = S.ARROW_SCHEMA.with_metadata(enum_metadata())  # + code -> name of the enum columns, for any reader
+SHARD_SCHEMA = S.ARROW_SCHEMA.with_metadata({**(S.ARROW_SCHEMA.metadata or {}), **enum_metadata()})  # + enum names
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,9 @@ class PreprocessConfig:
     window_margin_m: float = WINDOW_MARGIN_M
     window_horizon_s: float | None = None
 
+    def __post_init__(self) -> None:
+        check_fields(self)
+
     def scenarios_per_shard(self) -> int:
         """Scenarios per output shard: `shard_size` when given, else as many as keep a shard <= shard_rows."""
         return self.shard_size or scenarios_per_shard(self.format, self.shard_rows)
@@ -67,10 +71,6 @@ class PreprocessConfig:
 def resolve_window(config: PreprocessConfig) -> PreprocessConfig:
     """`config` with the window rule made explicit: the format's horizon (auto), or none (fixed window)."""
     if config.window_half_width_m is not None:
-        try:
-            check_window_m(config.window_half_width_m)
-        except ValueError as exc:
-            raise StageError(str(exc)) from exc
         return dataclasses.replace(config, window_horizon_s=None)
     if config.window_horizon_s is not None:
         return config

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.viz.figures import figure_format, plot_comparison, plot_grid, plot_scene, save_figure
 from dtnt_pipeline.viz.load import (
@@ -15,7 +16,7 @@ from dtnt_pipeline.viz.load import (
     pick_selections,
     random_sample_ids,
 )
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import WorkDir, check_output_path
 
 
 @dataclass(frozen=True)
@@ -36,17 +37,13 @@ class PlotConfig:
     compare: tuple[str, ...] | None = None
     heatmaps: bool | None = None
 
-
-MAX_GRID_PANELS = 100  # --random N draws N scenes into one figure (docs/bounds.md)
+    def __post_init__(self) -> None:
+        check_fields(self, random_count="random")  # --random: the panels of one figure (docs/bounds.md)
 
 
 def _check(config: PlotConfig) -> None:
     figure_format(config.out)
-    if config.random_count is not None and not 1 <= config.random_count <= MAX_GRID_PANELS:
-        raise StageError(
-            f"--random {config.random_count} must be between 1 and {MAX_GRID_PANELS} samples (one figure draws "
-            "them all): draw several grids with different --seed"
-        )
+    check_output_path(config.out)
     if (config.sample_id is None) == (config.random_count is None):
         raise StageError("give exactly one of --sample-id and --random")
     if config.compare is not None and not config.predictions:
