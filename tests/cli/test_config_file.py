@@ -80,7 +80,7 @@ def test_the_command_line_overrides_the_file_and_toml_works(first: Path, tmp_pat
         ("a.toml", "spacing_m = \n", "not valid TOML"),
         ("a.json", "{", "not valid JSON"),
         ("a.ini", "x=1", "expected a .yaml, .yml, .toml, .json file"),
-        ("a.yaml", "spacing-m: fast\n", "'fast' is not a valid float"),
+        ("a.yaml", "spacing-m: fast\n", "'fast' is not a number"),
     ],
 )
 def test_bad_config_files_are_one_error(first: Path, tmp_path: Path, name: str, content: str, message: str) -> None:
