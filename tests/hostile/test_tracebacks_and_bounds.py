@@ -32,9 +32,9 @@ from dtnt_pipeline.goals.run import (
     sample_lanes,
 )
 from dtnt_pipeline.io.executor import make_executor
-from dtnt_pipeline.io.manifest import read_table, shard_files
 from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX
 from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario, encode_scenario
 from dtnt_pipeline.schemas.predictions import predictions_table
@@ -145,14 +145,18 @@ def test_synth_with_broken_json_map_is_one_line(tmp_path: Path) -> None:
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize(
-    ("scenarios", "futures", "said"),
-    [("1000000000000", "256", "above the limit of 2,000,000"), ("1000000", "100000", "100,000,000,000 truth draws")],
-)
-def test_synth_sizes_are_bounded_up_front(tmp_path: Path, scenarios: str, futures: str, said: str) -> None:
-    args = ["synth", "--format", "waymo", "--scenarios", scenarios, "--futures", futures, "--out", str(tmp_path / "o")]
-    result = dtnt(args) if scenarios == "1000000000000" else in_process(args)  # the MemoryError case as it was
-    assert said in one_error_line(result, "--scenarios")
+def test_synth_scenarios_above_the_table_are_a_usage_error(tmp_path: Path) -> None:
+    """--scenarios above 2,000,000 (the bounds.py table) is refused while the command line is parsed (exit 2)."""
+    args = ["synth", "--format", "waymo", "--scenarios", "1000000000000", "--out", str(tmp_path / "o")]
+    result = dtnt(args)  # the MemoryError case as it was
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert "--scenarios" in result.stderr and "1<=x<=2000000" in result.stderr.replace(" ", "")
+    assert not (tmp_path / "o").exists()
+
+
+def test_synth_truth_draws_are_bounded_up_front(tmp_path: Path) -> None:
+    args = ["synth", "--format", "waymo", "--scenarios", "1000000", "--futures", "100000", "--out", str(tmp_path / "o")]
+    assert "100,000,000,000 truth draws" in one_error_line(in_process(args), "--scenarios")
     assert not (tmp_path / "o").exists()
 
 
@@ -214,7 +218,7 @@ def goals_work(works: dict[str, Path]) -> Path:
     return work
 
 
-@pytest.mark.parametrize("option", [["--spacing-m", "1e-6"], ["--spacing-m", "0.001"], ["--radius-m", "1e5"]])
+@pytest.mark.parametrize("option", [["--spacing-m", "1e-6"], ["--spacing-m", "0.001"], ["--radius-m", "1000"]])
 def test_sample_goals_lattice_is_bounded_before_any_work(goals_work: Path, option: list[str]) -> None:
     goals = WorkDir(goals_work).goals
     before = {p.name: p.read_bytes() for p in goals.iterdir() if p.is_file()}
@@ -315,7 +319,7 @@ def test_a_city_maps_warnings_are_recorded_once_not_per_scenario(works: dict[str
     work = tmp_path / "work"
     config = PreprocessConfig("argoverse1", (str(raw / "data"),), str(maps), shard_size=1)  # 4 shards, 2 processes
     result = run_preprocess(config, work, RunOptions(progress=False, executor=make_executor("local", 2, None)))
-    assert result.num_rows == 4 and len(shard_files(WorkDir(work).vectors)) == 4
+    assert result.num_rows == 4 and len(VECTORS.open(WorkDir(work).vectors).shards) == 4
     records = [json.loads(line) for line in (WorkDir(work).vectors / "_errors.jsonl").read_text().splitlines()]
     lanes = [r for r in records if r["kind"] == "bad_lane"]
     by_map = Counter(r["path"] for r in lanes)
