@@ -381,15 +381,16 @@ def test_the_summary_line_names_every_check(waymo_test_work: Path, av2_test_work
     assert summary.endswith(
         "checked: waymo data, no data fingerprint (matched by sample id), one prediction per target, none for "
         "another sample, test split (targets without a future), as many probabilities as trajectories, "
-        "1 <= K <= 6, 80 steps, finite points, probabilities finite, >= 0, not all 0 (3 rows normalised), "
+        "1 <= K <= 6, 80 steps, finite points, points within float32, probabilities finite, >= 0, not all 0 "
+        "(3 rows normalised), "
         "account and method name set, int32 object ids, 16 points at 2 Hz"
     ), summary
     _predictions(av2_test_work, 60, 6, tmp_path / "a.parquet")
     code, text = invoke(["export", "--predictions", str(tmp_path / "a.parquet"), "--data", str(av2_test_work),
                          "--format", "argoverse2", "--out", str(tmp_path / "a2.parquet")])  # fmt: skip
     summary = next(line for line in text.splitlines() if "argoverse2 submission" in line)
-    assert code == 0 and summary.endswith("60 steps, finite points, probabilities finite, >= 0, not all 0, "
-                                          "av2 ChallengeSubmission columns"), text  # fmt: skip
+    assert code == 0 and summary.endswith("60 steps, finite points, points within float32, probabilities finite, "
+                                          ">= 0, not all 0, av2 ChallengeSubmission columns"), text  # fmt: skip
     # a file `dtnt predict` wrote (with the data fingerprint) is checked against --data
     table = pq.read_table(tmp_path / "a.parquet")
     schema = with_fingerprint(table.schema, data_fingerprint(WorkDir(av2_test_work).vectors))
