@@ -389,9 +389,8 @@ def test_the_summary_line_names_every_check(waymo_test_work: Path, av2_test_work
     code, text = invoke(["export", "--predictions", str(tmp_path / "a.parquet"), "--data", str(av2_test_work),
                          "--format", "argoverse2", "--out", str(tmp_path / "a2.parquet")])  # fmt: skip
     summary = next(line for line in text.splitlines() if "argoverse2 submission" in line)
-    assert code == 0 and summary.endswith("60 steps, finite points, points within float32, probabilities finite, >= 0, "
-                                          "not all 0, "
-                                          "av2 ChallengeSubmission columns"), text  # fmt: skip
+    assert code == 0 and summary.endswith("60 steps, finite points, points within float32, probabilities finite, "
+                                          ">= 0, not all 0, av2 ChallengeSubmission columns"), text  # fmt: skip
     # a file `dtnt predict` wrote (with the data fingerprint) is checked against --data
     table = pq.read_table(tmp_path / "a.parquet")
     schema = with_fingerprint(table.schema, data_fingerprint(WorkDir(av2_test_work).vectors))

@@ -16,9 +16,15 @@ from __future__ import annotations
 
 import math
 
+from dtnt_pipeline.bounds import BOUNDS
+
 FORMAT_HORIZON_S = {"argoverse1": 3.0, "argoverse2": 6.0, "waymo": 8.0}
 WINDOW_MIN_M = 50.0
 WINDOW_MARGIN_M = 20.0
+# The largest fixed --window-m is the table's (dtnt_pipeline.bounds, docs/bounds.md), checked by PreprocessConfig
+# and the option's type: every sample holds every map vector of its window, so the window sizes each row; 2 km
+# is above what the speed rule can reach (raw.validate's 200 m/s x 8 s + 20 m).
+MAX_WINDOW_M = float(BOUNDS["window_half_width_m"].high or 0.0)
 
 
 def half_width_m(speed_mps: float, min_m: float, horizon_s: float | None, margin_m: float) -> float:

@@ -5,8 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.viz.figures import plot_comparison, plot_grid, plot_scene, save_figure
+from dtnt_pipeline.viz.figures import figure_format, plot_comparison, plot_grid, plot_scene, save_figure
 from dtnt_pipeline.viz.load import (
     Selection,
     load_scene,
@@ -36,8 +37,12 @@ class PlotConfig:
     compare: tuple[str, ...] | None = None
     heatmaps: bool | None = None
 
+    def __post_init__(self) -> None:
+        check_fields(self, random_count="random")  # --random: the panels of one figure (docs/bounds.md)
+
 
 def _check(config: PlotConfig) -> None:
+    figure_format(config.out)
     check_output_path(config.out)
     if (config.sample_id is None) == (config.random_count is None):
         raise StageError("give exactly one of --sample-id and --random")
