@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -56,6 +57,32 @@ def real_samples() -> Path:
 def av1_dir(real_samples: Path) -> Path:
     """Argoverse 1 samples (forecasting_sample/, train_like/, map_files/)."""
     return real_samples / "argoverse1"
+
+
+GENERATED_AV1 = REPO / "data_samples" / "argoverse1"  # dtnt synth output (16 CSVs + 3 synthetic cities' maps)
+GENERATED_FORECASTING = 5  # the real forecasting_sample/ holds 5 CSVs; the other 11 generated ones are train_like/
+
+
+@pytest.fixture(scope="session")
+def generated_av1_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """data_samples/argoverse1 laid out as the real Argoverse 1 samples are (forecasting_sample/: 5 CSVs,
+    train_like/: the other 11, map_files/), so the stage tests run on a bare clone too."""
+    root = tmp_path_factory.mktemp("generated_av1")
+    csvs = sorted((GENERATED_AV1 / "data").glob("*.csv"))
+    parts = {"forecasting_sample": csvs[:GENERATED_FORECASTING], "train_like": csvs[GENERATED_FORECASTING:]}
+    for folder, part in parts.items():
+        (root / folder).mkdir()
+        for csv in part:
+            shutil.copy(csv, root / folder / csv.name)
+    shutil.copytree(GENERATED_AV1 / "map_files", root / "map_files")
+    return root
+
+
+@pytest.fixture(scope="session", params=["generated", "real"])
+def av1_source(request: pytest.FixtureRequest) -> Path:
+    """An Argoverse 1 samples folder (forecasting_sample/, train_like/, map_files/): the generated one (always
+    there) and the real one (skipped on a bare clone, required in CI); tests over both run on each in turn."""
+    return Path(request.getfixturevalue(f"{request.param}_av1_dir" if request.param == "generated" else "av1_dir"))
 
 
 @pytest.fixture(scope="session")

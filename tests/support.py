@@ -4,6 +4,7 @@ work directories for the stage-1 tests, and the heatmap / pseudo-label stages fo
 
 from __future__ import annotations
 
+import hashlib
 import math
 from pathlib import Path
 
@@ -58,11 +59,12 @@ def same_table(a: pa.Table, b: pa.Table) -> bool:
 
 
 def av1_work_dir(base: Path, av1_dir: Path, name: str, limit: int | None = None, shard_size: int = 8) -> Path:
-    """BASE/NAME with vectors/ and goals/ of the first `limit` Argoverse 1 CSVs (all when None).
+    """BASE/NAME-<source> with vectors/ and goals/ of the first `limit` Argoverse 1 CSVs under `av1_dir` (all when
+    None); <source> names the samples folder (generated or real), so the two never share a directory.
 
     Reused when it already exists (the session's tmp base is shared by the test modules).
     """
-    work = base / name
+    work = base / f"{name}-{hashlib.sha256(str(av1_dir.resolve()).encode()).hexdigest()[:8]}"
     if (WorkDir(work).goals / "_manifest.json").exists():
         return work
     csvs = sorted(av1_dir.rglob("*.csv"))[:limit]

@@ -1,4 +1,5 @@
-"""`dtnt predict` and `dtnt ablation` on real Argoverse 1 samples: selectors, world frame, probabilities, CLI."""
+"""`dtnt predict` and `dtnt ablation` on Argoverse 1 samples, generated (data_samples/) and real: selectors, world
+frame, probabilities, CLI (train-stage1, pseudo-label, train-setpred, predict, evaluate, ablation end to end)."""
 
 from __future__ import annotations
 
@@ -56,9 +57,9 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
-    """A private copy of 16 real samples (vectors + goals, two shards) to add heatmaps to."""
-    shared = av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_16", limit=16)
+def work(tmp_path_factory: pytest.TempPathFactory, av1_source: Path) -> Path:
+    """A private copy of 16 samples (vectors + goals, two shards) to add heatmaps to."""
+    shared = av1_work_dir(tmp_path_factory.getbasetemp(), av1_source, "av1_16", limit=16)
     path = tmp_path_factory.mktemp("predict") / "work"
     for stage in (VECTORS.name, GOALS.name):
         shutil.copytree(shared / stage, path / stage)
