@@ -60,7 +60,7 @@ def av1_dir(real_samples: Path) -> Path:
 
 
 GENERATED_AV1 = REPO / "data_samples" / "argoverse1"  # dtnt synth output (16 CSVs + 3 synthetic cities' maps)
-GENERATED_FORECASTING = 5  # the real forecasting_sample/ holds 5 CSVs; the other 11 generated ones are train_like/
+GENERATED_FORECASTING = 5  # as many CSVs in forecasting_sample/ as the real one; the other 11 in train_like/
 
 
 @pytest.fixture(scope="session")

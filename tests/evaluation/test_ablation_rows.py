@@ -1,6 +1,6 @@
 """The ablation table on a fixture where every method has a different, known MR and minFDE.
 
-Each selector's predictions are built here on the real Argoverse 1 samples (the ground truth shifted sideways
+Each selector's predictions are built here on generated and real Argoverse 1 samples (the ground truth shifted sideways
 by designed distances), scored by the real `evaluate()`, and collected into the sweep as `run_ablation` does;
 the table must pick NMS at its best threshold for each metric (ties: the lower threshold) and report every
 other method from its own K = 6 scores.
@@ -47,10 +47,11 @@ DESIGN: list[tuple[Selector, list[float], float]] = [
 
 
 @pytest.fixture(scope="module")
-def sweep(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
+def sweep(av1_source: Path, tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
     work = tmp_path_factory.mktemp("ablation_rows")
-    inputs = (str(av1_dir / "forecasting_sample"),)
-    run_preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), work, RunOptions(progress=False))
+    inputs = (str(av1_source / "forecasting_sample"),)
+    config = PreprocessConfig("argoverse1", inputs, str(av1_source / "map_files"))
+    run_preprocess(config, work, RunOptions(progress=False))
     gt = load_ground_truth(WorkDir(work).vectors)
     assert len(gt.sample_ids) == 5
     rows = []
@@ -95,7 +96,7 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
     lines = text.splitlines()
     assert lines[0] == "## T"
     # Argoverse 1 data: the probability-weighted columns (the best candidate has p = 0.4: + -ln 0.4 = 0.92 m;
-    # p-MR = 1 for a miss, else 1 - 0.4) and DAC ("-": the real sample ships no raster)
+    # p-MR = 1 for a miss, else 1 - 0.4) and DAC ("-": neither sample set ships a raster)
     assert lines[2] == ("| goal selection | selector | minADE | minFDE | MR | MR (all samples) | p-minADE | p-minFDE "
                         "| p-MR | DAC | ms/sample |")  # fmt: skip
     assert lines[4] == ("| NMS (threshold best for minFDE) | nms(3 m) | 1.08 | 1.08 | 20.0% | 20.0% | 2.00 | 2.00 "
@@ -126,7 +127,7 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
 
 
 def test_the_dac_note_follows_the_evaluate_report(sweep: list[dict]) -> None:
-    note = sweep[0]["DAC_note"]  # the real Argoverse 1 sample ships no driveable-area raster
+    note = sweep[0]["DAC_note"]  # neither Argoverse 1 sample set ships no driveable-area raster
     assert note.startswith("not available: no driveable-area raster in MAP_DIR")
     assert dac_line({"DAC_note": note}) == f"\nDAC: {note}.\n"
     assert dac_line({"DAC_note": "/maps"}) == "" and dac_line({}) == ""  # rasters found / not Argoverse 1

@@ -1,4 +1,4 @@
-"""dtnt evaluate counts samples without a prediction (issue 13, item 5), on the real Argoverse 1 samples."""
+"""dtnt evaluate counts samples without a prediction (issue 13, item 5), on generated and real Argoverse 1 samples."""
 
 from __future__ import annotations
 
@@ -20,10 +20,11 @@ from tests.support import invoke
 
 
 @pytest.fixture(scope="module")
-def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def work(av1_source: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("eval-missing")
-    inputs = (str(av1_dir / "forecasting_sample"),)
-    run_preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, RunOptions(progress=False))
+    inputs = (str(av1_source / "forecasting_sample"),)
+    config = PreprocessConfig("argoverse1", inputs, str(av1_source / "map_files"))
+    run_preprocess(config, out, RunOptions(progress=False))
     return out
 
 

@@ -1,4 +1,4 @@
-"""dtnt pseudo-label on real Argoverse 1 samples: heatmaps, optimised goal sets, determinism across workers."""
+"""dtnt pseudo-label on Argoverse 1 samples (generated, real): heatmaps, goal sets, determinism across workers."""
 
 from __future__ import annotations
 
@@ -18,14 +18,16 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 from tests.support import invoke, same_table, stage_rows
 
+SAMPLES = 11  # train_like/ CSVs used: the generated folder holds 11 (the real one 38); 3 shards of at most 4
+
 
 @pytest.fixture(scope="module")
-def trained(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(work dir with vectors + goals of 12 real samples in 3 shards, a 1-epoch stage-1 checkpoint)."""
+def trained(av1_source: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(work dir with vectors + goals of 11 samples (generated or real) in 3 shards, a 1-epoch stage-1 checkpoint)."""
     base = tmp_path_factory.mktemp("pl")
-    csvs = tuple(str(p) for p in sorted((av1_dir / "train_like").glob("*.csv"))[:12])
+    csvs = tuple(str(p) for p in sorted((av1_source / "train_like").glob("*.csv"))[:SAMPLES])
     run_preprocess(
-        PreprocessConfig("argoverse1", csvs, str(av1_dir / "map_files"), shard_size=4),
+        PreprocessConfig("argoverse1", csvs, str(av1_source / "map_files"), shard_size=4),
         base / "work",
         RunOptions(progress=False),
     )
@@ -40,7 +42,7 @@ def _pseudo_label(work: Path, checkpoint: Path, *extra: str) -> None:
     code, out = invoke(["pseudo-label", "--data", str(work), "--checkpoint", str(checkpoint), "--max-evals", "400",
                         "--device", "cpu", *extra])  # fmt: skip
     assert code == 0, out
-    assert "12 heatmaps written" in out and "12 pseudo-labels written" in out
+    assert f"{SAMPLES} heatmaps written" in out and f"{SAMPLES} pseudo-labels written" in out
 
 
 def test_heatmaps_are_thresholded_candidates(trained: tuple[Path, Path]) -> None:
@@ -58,7 +60,7 @@ def test_heatmaps_are_thresholded_candidates(trained: tuple[Path, Path]) -> None
         assert all(tuple(p) in as_set for p in np.round(points, 3))
         assert heat.column("num_candidates")[i].as_py() == len(candidates)
     manifest = read_manifest(WorkDir(work).pseudo_labels)
-    assert manifest is not None and manifest["complete"] and manifest["counts"]["rows"] == 12
+    assert manifest is not None and manifest["complete"] and manifest["counts"]["rows"] == SAMPLES
 
 
 def test_pseudo_labels_have_k_goals_and_true_expected_errors(trained: tuple[Path, Path]) -> None:

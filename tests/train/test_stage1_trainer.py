@@ -32,15 +32,21 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
-def small_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
-    """16 real samples in two shards."""
-    return av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_16", limit=16)
+def small_work(tmp_path_factory: pytest.TempPathFactory, av1_source: Path) -> Path:
+    """16 samples (generated or real) in two shards."""
+    return av1_work_dir(tmp_path_factory.getbasetemp(), av1_source, "av1_16", limit=16)
 
 
 @pytest.fixture(scope="module")
-def all_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> Path:
-    """All 43 real samples in shards of 8."""
-    return av1_work_dir(tmp_path_factory.getbasetemp(), av1_dir, "av1_all")
+def all_work(tmp_path_factory: pytest.TempPathFactory, av1_source: Path) -> Path:
+    """All the samples (16 generated or 43 real) in shards of 8."""
+    return av1_work_dir(tmp_path_factory.getbasetemp(), av1_source, "av1_all")
+
+
+@pytest.fixture(scope="module")
+def all_count(av1_source: Path) -> int:
+    """How many samples all_work holds: one per raw CSV (the reference, counted from the files)."""
+    return len(list(av1_source.rglob("*.csv")))
 
 
 def _losses(run_dir: Path) -> list[dict[str, Any]]:
@@ -48,9 +54,9 @@ def _losses(run_dir: Path) -> list[dict[str, Any]]:
     return [{k: v for k, v in r["train"].items() if k not in timing} for r in read_metrics(run_dir)]
 
 
-def test_stream_visits_every_sample_once_and_reshuffles(all_work: Path) -> None:
+def test_stream_visits_every_sample_once_and_reshuffles(all_work: Path, all_count: int) -> None:
     info = open_dataset(all_work)
-    assert len(info.pairs) == 6 and info.future_steps == 30
+    assert len(info.pairs) == -(-all_count // 8) and info.future_steps == 30
     stream = Stage1Stream(info.pairs, 8, 30, TINY.layout, seed=1, buffer_rows=16)
 
     def epoch_ids(epoch: int, workers: int = 0) -> list[str]:
@@ -58,7 +64,7 @@ def test_stream_visits_every_sample_once_and_reshuffles(all_work: Path) -> None:
         return [s for batch in make_loader(stream, workers) for s in batch.sample_ids]
 
     first, again, second = epoch_ids(0), epoch_ids(0), epoch_ids(1)
-    assert len(first) == 43 == len(set(first))
+    assert len(first) == all_count == len(set(first))
     assert first == again and first != second and sorted(first) == sorted(second)
     assert sorted(epoch_ids(0, workers=2)) == sorted(first)
 
@@ -132,7 +138,7 @@ def test_mismatched_schema_version_is_refused(small_work: Path, tmp_path: Path) 
         check_dataset(good, small_work, same_data=True)
 
 
-def test_cli_train_stage1_one_epoch_on_real_samples(all_work: Path, tmp_path: Path) -> None:
+def test_cli_train_stage1_one_epoch(all_work: Path, all_count: int, tmp_path: Path) -> None:
     out = tmp_path / "run"
     args = [
         "train-stage1",
@@ -159,7 +165,7 @@ def test_cli_train_stage1_one_epoch_on_real_samples(all_work: Path, tmp_path: Pa
     assert (out / "model.pt").exists() and (out / "checkpoints" / "epoch-001.pt").exists()
     assert (out / "loss_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (record,) = read_metrics(out)
-    assert record["train"]["samples"] == 43 and record["val"]["samples"] == 43
+    assert record["train"]["samples"] == all_count and record["val"]["samples"] == all_count
     assert {"goal_nll", "top1_fde_m", "lane_filter_recall"} <= set(record["val"])
     assert 0.0 <= record["val"]["lane_filter_recall"] <= 1.0
     model = load_stage1(out / "model.pt", "cpu")

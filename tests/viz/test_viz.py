@@ -1,4 +1,4 @@
-"""dtnt plot and the viz figures on real Argoverse 1 samples with hand-made heatmaps and predictions."""
+"""dtnt plot and the viz figures on Argoverse 1 samples (generated and real) with hand-made heatmaps and predictions."""
 
 from __future__ import annotations
 
@@ -76,10 +76,11 @@ def _write_predictions(work: Path, selector: str) -> Path:
 
 
 @pytest.fixture(scope="module")
-def work(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def work(av1_source: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("viz")
-    inputs = (str(av1_dir / "forecasting_sample"),)
-    run_preprocess(PreprocessConfig("argoverse1", inputs, str(av1_dir / "map_files")), out, RunOptions(progress=False))
+    inputs = (str(av1_source / "forecasting_sample"),)
+    config = PreprocessConfig("argoverse1", inputs, str(av1_source / "map_files"))
+    run_preprocess(config, out, RunOptions(progress=False))
     _write_heatmaps(out)
     for selector in OFFSETS:
         _write_predictions(out, selector)
