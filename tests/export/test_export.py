@@ -402,9 +402,9 @@ def test_the_summary_line_names_every_check(waymo_test_work: Path, av2_test_work
 # ------------------------------------------------------------------------------------------------ Argoverse 1
 
 
-def test_argoverse1_h5(av1_dir: Path, tmp_path: Path) -> None:
+def test_argoverse1_h5(av1_source: Path, tmp_path: Path) -> None:
     h5py = pytest.importorskip("h5py")
-    work = _preprocess("argoverse1", [av1_dir / "forecasting_sample"], tmp_path / "w", av1_dir / "map_files")
+    work = _preprocess("argoverse1", [av1_source / "forecasting_sample"], tmp_path / "w", av1_source / "map_files")
     made = _predictions(work, 30, 6, tmp_path / "p.parquet")
     _run(work, tmp_path / "p.parquet", "argoverse1", tmp_path / "sub.h5", split="validation")
     with h5py.File(tmp_path / "sub.h5", "r") as handle:
