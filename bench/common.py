@@ -122,3 +122,23 @@ def oracle_goal_sets(draws: list[np.ndarray], time_ms: float, k: int = 6) -> np.
         optimize_goal_set(d, np.full(len(d), 1.0 / len(d)), k=k, time_ms=time_ms, min_prob=0.0, subdivide=1).goals
         for d in draws
     ])  # fmt: skip
+
+
+def measured(what: str, count: float, seconds: float) -> float:
+    """count / seconds for a figure of `what`; exits non-zero (a message naming `what`) when the bench measured no
+    work: no items processed (e.g. no inputs, or a lazy result timed without being consumed) or no time spent."""
+    if not (count > 0 and seconds > 0 and np.isfinite(count) and np.isfinite(seconds)):
+        raise SystemExit(
+            f"bench: {what}: measured no work ({count} items in {seconds:.3g} s): check the inputs and that the "
+            "timed call consumes what it returns"
+        )
+    return count / seconds
+
+
+def consume_rows(output: object) -> int:
+    """Rows of a stage's shard function output (io ShardOutput: `table`, and `batches` when the rows stream): the
+    streamed batches are read here, so the work they hold is done inside the caller's timing."""
+    rows = int(output.table.num_rows)  # type: ignore[attr-defined]
+    for batch in getattr(output, "batches", None) or ():
+        rows += int(batch.num_rows)
+    return rows

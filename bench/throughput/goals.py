@@ -26,7 +26,8 @@ import numpy as np
 import pyarrow as pa
 import shapely
 
-from bench.common import REPO
+from bench.common import REPO, measured
+from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, vector_polyline_points
 from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, goals_table, iter_samples, sample_goals
@@ -54,9 +55,15 @@ def load_samples(real: Path, fmt: str = "argoverse1") -> tuple[pa.Table, list[Sa
             config = PreprocessConfig(format=fmt, inputs=(str(av1),), map_dir=str(av1 / "map_files"))
         else:
             config = PreprocessConfig(format=fmt, inputs=(str(real),))
-        run_preprocess(config, Path(tmp), RunOptions(progress=False))
+        try:
+            run_preprocess(config, Path(tmp), RunOptions(progress=False))
+        except StageError as exc:
+            raise SystemExit(f"bench: goals: {exc}") from exc
         table = read_table(WorkDir(tmp).vectors)
-    return table, list(iter_samples(table))
+    samples = list(iter_samples(table))
+    if not samples:
+        raise SystemExit(f"bench: goals: no {fmt} sample preprocessed from {real}")
+    return table, samples
 
 
 def report_av2(av2_dir: Path, rounds: int, repeat: int) -> None:
@@ -84,9 +91,9 @@ def time_rounds(fn: Callable[[], int], rounds: int) -> list[tuple[float, float, 
 
 def rate_line(name: str, rounds: list[tuple[float, float, int]], samples: int) -> str:
     """A markdown table row: samples/s (CPU best, CPU median, wall median), ms/sample, candidates/s."""
-    cpu = [samples / c for c, _, _ in rounds]
-    wall = [samples / w for _, w, _ in rounds]
-    cand = [n / c for c, _, n in rounds]
+    cpu = [measured(f"goals: {name} (CPU)", samples * (n > 0), c) for c, _, n in rounds]
+    wall = [measured(f"goals: {name}", samples, w) for _, w, _ in rounds]
+    cand = [measured(f"goals: {name}, candidates", n, c) for c, _, n in rounds]
     return (
         f"| {name} | {max(cpu):.0f} | {statistics.median(cpu):.0f} | {statistics.median(wall):.0f} | "
         f"{1e3 / statistics.median(cpu):.2f} | {statistics.median(cand) / 1e6:.2f} |"

@@ -92,7 +92,8 @@ def first_epoch_losses(work: Path, runs: Path, sizes: Sizes, device: str) -> dic
     return {"loss_cpu": a["loss"], "loss_device": b["loss"], "loss_rel_diff": rel,
             "train_samples_per_s_cpu": a["samples_per_s"], "train_samples_per_s_device": b["samples_per_s"],
             "resumed_epochs": resumed,
-            "ok": rel < LOSS_TOLERANCE and resumed == [sizes.epochs + 1] * 2}  # fmt: skip
+            "ok": rel < LOSS_TOLERANCE and resumed == [sizes.epochs + 1] * 2
+                  and min(a["samples_per_s"], b["samples_per_s"]) > 0}  # fmt: skip
 
 
 def stage2(work: Path, runs: Path, sizes: Sizes, device: str) -> dict[str, Any]:

@@ -10,6 +10,7 @@ whole process tree (the command and its joblib workers) with psutil every 0.1 s.
   tree peak   the largest sum of RSS over the tree at one instant (what the machine must hold);
   sum of HWM  the sum of each process's own peak RSS (VmHWM): an upper bound on the tree peak;
   max process the largest single process's peak RSS (what resource.getrusage's ru_maxrss reports).
+A stage that fails, or writes no rows (no model for train-stage1), exits non-zero.
 """
 
 from __future__ import annotations
@@ -24,8 +25,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import psutil
+import pyarrow.parquet as pq
 
 from bench.common import REPO
+from dtnt_pipeline.io.manifest import read_manifest
+from dtnt_pipeline.workdir import WorkDir
 
 MIB = 1024 * 1024
 
@@ -115,6 +119,22 @@ def stage_command(stage: str, real_av1: Path, inputs: Path, work: Path, workers:
     raise SystemExit(f"unknown stage {stage!r}")
 
 
+def check_output(stage: str, work: Path) -> None:
+    """Exit non-zero unless `stage` wrote work under WORK: rows in its stage folder (predictions.parquet for
+    predict), or a model (WORK/run/model.pt) for train-stage1."""
+    folders = {"preprocess": WorkDir(work).vectors, "sample-goals": WorkDir(work).goals,
+               "pseudo-label": WorkDir(work).pseudo_labels}  # fmt: skip
+    if stage == "train-stage1":
+        done = (work / "run" / "model.pt").is_file()
+    elif stage == "predict":
+        done = (work / "predictions.parquet").is_file() and pq.read_metadata(work / "predictions.parquet").num_rows > 0
+    else:
+        manifest = read_manifest(folders[stage])
+        done = manifest is not None and manifest["counts"]["rows"] > 0
+    if not done:
+        raise SystemExit(f"bench: memory: {stage} wrote no rows under {work}: nothing was measured")
+
+
 def bench_stages(real_av1: Path, size: int, workers: int, stages: list[str], hidden: int) -> dict[str, Figures]:
     """Measure each stage in turn over `size` scenarios (each stage reads the previous one's output)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE",
@@ -122,8 +142,11 @@ def bench_stages(real_av1: Path, size: int, workers: int, stages: list[str], hid
     with tempfile.TemporaryDirectory(prefix="dtnt-memory-") as tmp:
         make_dataset(real_av1, size, Path(tmp) / "in")
         work = Path(tmp) / "work"
-        return {stage: measure(stage_command(stage, real_av1, Path(tmp) / "in", work, workers, hidden), env)
-                for stage in stages}  # fmt: skip
+        figures = {}
+        for stage in stages:
+            figures[stage] = measure(stage_command(stage, real_av1, Path(tmp) / "in", work, workers, hidden), env)
+            check_output(stage, work)
+        return figures
 
 
 def main() -> None:
@@ -138,6 +161,8 @@ def main() -> None:
     parser.add_argument("--stages", nargs="+", default=["preprocess", "sample-goals", "train-stage1"])
     parser.add_argument("--train-hidden", type=int, default=128)
     args = parser.parse_args()
+    if min(args.sizes) < 1:
+        raise SystemExit("bench: memory: --sizes must be at least 1")
     rows = []
     for size in args.sizes:
         figures = bench_stages(args.real_samples / "argoverse1", size, args.workers, args.stages, args.train_hidden)

@@ -97,6 +97,7 @@ def main() -> None:
                          "--hidden", "16", "--batch-size", "16", "--device", "cpu"])  # fmt: skip
                 fig = memory.measure([*CLI, *stage_args(stage, folders[files], work, workers, args.shard_rows,
                                                         model)], ENV)  # fmt: skip
+                memory.check_output(stage, work)
                 rows.append(f"| {stage} | {files} | {files * args.scenarios_per_file} | {workers} | "
                             f"{fig.tree_peak_b / memory.MIB:.0f} | {fig.max_process_b / memory.MIB:.0f} | "
                             f"{fig.elapsed_s:.0f} |")  # fmt: skip

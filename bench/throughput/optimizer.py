@@ -5,7 +5,8 @@
 Heatmaps: `--count` synthetic mixtures (bench/common.py) plus, with `--heatmaps DIR`, every row of the
 parquet files under DIR (columns goals: list of [x, y], probs). Reference: the MILP optimum of the hit rate
 with goals on the sub-goal points (`dtnt_pipeline.optimize.exact`). Gap = optimum hit rate - method hit
-rate, in percentage points (negative: a continuous method beat the discrete optimum).
+rate, in percentage points (negative: a continuous method beat the discrete optimum). No heatmap, or an
+optimisation that made no evaluation (or took no time), exits non-zero.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import read_heatmaps, synthetic_heatmaps
+from bench.common import measured, read_heatmaps, synthetic_heatmaps
 from dtnt_pipeline.optimize import exact_miss_optimum, optimize_goal_set, prepare_heatmap
 
 PAPER_MS = 800.0  # 8 restarts x 100 ms
@@ -50,7 +51,7 @@ def _run(runs: dict, key: tuple, goals, probs, *, mr: float, ms: float, method: 
     value = res.expected_hit_rate * 100 if mr == 1.0 else res.expected_cost
     r = runs.setdefault(key, Runs())
     r.values.append(value)
-    r.evals_per_s.append(res.evaluations / max(res.elapsed_ms, 1e-6) * 1000)
+    r.evals_per_s.append(measured(f"optimizer {method}, {ms:g} ms", res.evaluations, res.elapsed_ms / 1000))
     r.elapsed_ms.append(res.elapsed_ms)
     return value
 
@@ -187,6 +188,8 @@ def main() -> None:
         real = read_heatmaps(args.heatmaps, args.limit)
         heatmaps += real
         source += f" + {len(real)} from {args.heatmaps}"
+    if not heatmaps:
+        raise SystemExit("bench: optimizer: no heatmap (--count 0 and nothing read from --heatmaps)")
     _warm_up()
     t0 = time.perf_counter()
     data = run_all(heatmaps, budgets, args.milp_time_limit, args.seed)

@@ -13,7 +13,7 @@ NMS; the 100 ms optimiser for reference), completion of the 6 trajectories,
 and the world transform. CPU-time medians over samples x repeats (time.process_time: robust to the other
 jobs of a shared machine; with --threads > 1 it sums the threads). Also the heatmap statistics behind
 max_goals: goals with p >= 1e-5 and the mass outside the 512 most probable, and a max_goals sweep.
-Figures go to docs/bench/predict.md by hand.
+Figures go to docs/bench/predict.md by hand. No samples, or a timing of no work, exits non-zero.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from bench.common import REPO
+from bench.common import REPO, measured
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.options import RunOptions
@@ -122,6 +122,7 @@ def latency(predictor: Predictor, rows: tuple[pa.Table, pa.Table], frames: dict[
     for _ in range(repeat):
         for i in range(vectors.num_rows):
             runs.append(run_once(predictor, (vectors.slice(i, 1), goals.slice(i, 1)), frames, selector))
+    measured(f"predict {selector.label}, batch 1", len(runs), sum(r["total"] for r in runs))
     return {k: 1000.0 * statistics.median(r[k] for r in runs) for k in runs[0]} | {
         "total_p90": 1000.0 * float(np.percentile([r["total"] for r in runs], 90))
     }
@@ -135,7 +136,8 @@ def throughput(predictor: Predictor, rows: tuple[pa.Table, pa.Table], frames: di
     batch_rows = (vectors.take(index), goals.take(index))
     run_once(predictor, batch_rows, frames, selector)  # warm-up
     runs = [run_once(predictor, batch_rows, frames, selector) for _ in range(repeat)]
-    return {k: batch / statistics.median(r[k] for r in runs) for k in runs[0]}
+    measured(f"predict {selector.label}, batch {batch}", batch * len(runs), sum(r["total"] for r in runs))
+    return {k: batch / max(statistics.median(r[k] for r in runs), 1e-9) for k in runs[0]}
 
 
 def heatmap_stats(predictor: Predictor, rows: tuple[pa.Table, pa.Table], max_goals: int) -> dict[str, float]:
@@ -198,6 +200,8 @@ def main() -> None:
         work = Path(tmp) / "work"
         build_work(args.real_samples, work)
         rows = load_rows(work)
+        if rows[0].num_rows == 0 or args.repeat < 1:
+            raise SystemExit(f"bench: predict: no sample preprocessed from {args.real_samples} (or --repeat < 1)")
         frames = rows[2]
         data = (rows[0], rows[1])
         torch.manual_seed(0)

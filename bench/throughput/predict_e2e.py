@@ -5,7 +5,8 @@ Usage: python -m bench.throughput.predict_e2e --data WORK_DIR --checkpoint SETPR
 Runs predict.run.predict (shard reading, collate, stage 1, goal selection, completion, world frame,
 Parquet writing) over every sample of WORK_DIR, once per worker count (local executor, the machine's cores
 shared between the workers: threads_per_worker), after one warm-up run; prints wall-clock samples/s (best of
---repeat), the ratio to one worker, and checks that every run wrote the same table.
+--repeat), the ratio to one worker, and checks that every run wrote the same table. Wall clock, not CPU time:
+the figure is that of several processes. A run that wrote no prediction exits non-zero.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
+from bench.common import measured
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
@@ -55,7 +57,7 @@ def main() -> None:
             out = Path(tmp) / f"w{workers}.parquet"
             best = min(timed_predict(args.data, args.checkpoint, out, config, workers) for _ in range(args.repeat))
             assert pq.read_table(out).equals(expected), "predictions differ between worker counts"
-            rate = samples / best
+            rate = measured(f"predict_e2e, {workers} worker(s)", samples, best)
             base = base or rate
             print(f"workers {workers}: {rate:.0f} samples/s wall ({samples} samples in {best:.1f} s), "
                   f"x{rate / base:.2f} of the first")  # fmt: skip

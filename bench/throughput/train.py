@@ -6,6 +6,7 @@ WORK_DIR needs vectors/ and goals/ (dtnt preprocess + dtnt sample-goals). Batche
 repeated to batch size. Reports, per thread count: collate (Arrow -> tensors), a training step (forward,
 backward, Adam) and inference (predict_heatmaps: encoder, lane filtering, goal scoring of the kept goals),
 each as samples/s (median of --steps timed repeats after one warm-up), plus the goals per sample scored.
+A data folder without samples, or a timing of no work, exits non-zero.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import pyarrow as pa
 import torch
 
-from bench.common import copy_shards
+from bench.common import copy_shards, measured
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
@@ -32,8 +33,9 @@ from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.stage1_trainer import train_stage1
 
 
-def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> tuple[float, float]:
-    """(samples/s wall clock, CPU ms per sample), medians of `steps` timed calls after a warm-up."""
+def _median_rate(what: str, fn: Callable[[], object], samples: int, steps: int) -> tuple[float, float]:
+    """(samples/s wall clock, CPU ms per sample), medians of `steps` timed calls after a warm-up; exits non-zero
+    when nothing was measured."""
     fn()
     wall, cpu = [], []
     for _ in range(steps):
@@ -41,7 +43,8 @@ def _median_rate(fn: Callable[[], object], samples: int, steps: int) -> tuple[fl
         fn()
         wall.append(time.perf_counter() - start)
         cpu.append(time.process_time() - start_cpu)
-    return samples / statistics.median(wall), 1000 * statistics.median(cpu) / samples
+    per_cpu_s = measured(f"train {what} (CPU)", samples, statistics.median(cpu))
+    return measured(f"train {what}", samples, statistics.median(wall)), 1000 / per_cpu_s
 
 
 def _tables(data: Path) -> tuple[pa.Table, pa.Table]:
@@ -55,6 +58,8 @@ def bench(
     """(samples/s, CPU ms/sample) of collate, training step and inference with `threads` intra-op threads."""
     torch.set_num_threads(threads)
     vectors, goals = _tables(data)
+    if vectors.num_rows == 0 or batch_size < 1:
+        raise SystemExit(f"bench: train: no samples in {data} (or --batch-size below 1)")
     rows = np.arange(batch_size) % vectors.num_rows
     vb, gb = vectors.take(rows), goals.take(rows)
     config = Stage1Config(hidden=hidden, goal_chunk=chunk)
@@ -72,11 +77,13 @@ def bench(
     for _ in range(20):  # a little training, so lane scores (and thus lane filtering) are not uniform
         train_step()
     result = {
-        "collate": _median_rate(lambda: collate(vb, gb, config.future_steps, config.layout), batch_size, steps),
-        "train": _median_rate(train_step, batch_size, steps),
+        "collate": _median_rate(
+            "collate", lambda: collate(vb, gb, config.future_steps, config.layout), batch_size, steps
+        ),
+        "train": _median_rate("step", train_step, batch_size, steps),
     }
     model.eval()
-    result["inference"] = _median_rate(lambda: predict_heatmaps(model, batch), batch_size, steps)
+    result["inference"] = _median_rate("inference", lambda: predict_heatmaps(model, batch), batch_size, steps)
     kept = heatmap_tensors(model, batch).kept
     result["goals"] = (len(batch.goals) / batch_size, float(kept.sum()) / batch_size)
     return result
@@ -90,7 +97,9 @@ def end_to_end(data: Path, threads: int, copies: int, batch_size: int, hidden: i
         work = copy_shards(data, copies, Path(tmp) / "work")
         config = Stage1TrainConfig(epochs=1, batch_size=batch_size, device="cpu")
         result = train_stage1(work, Path(tmp) / "run", config, Stage1Config(hidden=hidden), progress=False)
-        return float(result.last_record["train"]["samples_per_s"])
+        record = result.last_record["train"]
+        rate = float(record["samples_per_s"])
+        return measured("train_stage1 epoch", int(record["samples"]), record["samples"] / rate if rate > 0 else 0.0)
 
 
 def main() -> None:

@@ -5,7 +5,8 @@ WORK_DIR needs vectors/ and goals/ (e.g. the 43 real Argoverse 1 samples). The s
 then `dtnt train-stage1` runs (a) as one process with N threads, (b) as one process with one thread and (c) under
 `torchrun --standalone --nproc-per-node N` with one thread per process, each for --epochs epochs at batch 64.
 Prints each run's samples/s of its last epoch (metrics.jsonl, the slowest rank's time), its wall time and the
-ratio (c) / (a); and checks that (c) ends with the weights of (a) up to float rounding.
+ratio (c) / (a); and checks that (c) ends with the weights of (a) up to float rounding. A run whose last epoch
+trained no sample (or took no time) exits non-zero.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from bench.common import copy_shards
+from bench.common import copy_shards, measured
 from dtnt_pipeline.train.metrics_log import read_metrics
 
 
@@ -64,7 +65,9 @@ def main() -> None:
         print(f"load average before: {os.getloadavg()}")
         for name, (launcher, threads, out) in runs.items():
             wall = run([*launcher, *common, "--out", str(out)], threads)
-            rates[name] = float(read_metrics(out)[-1]["train"]["samples_per_s"])
+            record = read_metrics(out)[-1]["train"]
+            rate = float(record["samples_per_s"])
+            rates[name] = measured(f"train_ddp {name}", record["samples"], record["samples"] / rate if rate > 0 else 0)
             print(f"{name}: {rates[name]:.0f} samples/s (last epoch), {wall:.1f} s wall for the command")
         names = list(runs)
         print(f"ratio torchrun / 1 process with {args.nproc} threads: {rates[names[2]] / rates[names[0]]:.2f}")

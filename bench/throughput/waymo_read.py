@@ -3,7 +3,8 @@
 Run from the repository root: `python -m bench.throughput.waymo_read [--copies 50] [--rounds 3]`.
 Prints records/s and MB/s (file bytes) for each layer: framing + CRCs; + full protobuf decode; the
 conversion through the protobuf message API (decode + scenario_from_proto); read_waymo (header parse +
-numba wire walk + numpy). Best of `--rounds`.
+numba wire walk + numpy), per CPU second (time.process_time). Best of `--rounds`. A layer that read a record
+count other than --copies, or no record, exits non-zero.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from bench.common import measured
 from dtnt_pipeline.raw import waymo_proto
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
@@ -52,22 +54,29 @@ def _convert(path: Path) -> int:
 def _best_seconds(run: Callable[[Path], int], path: Path, rounds: int, expected: int) -> float:
     best = float("inf")
     for _ in range(rounds):
-        start = time.perf_counter()
+        start = time.process_time()
         count = run(path)
-        best = min(best, time.perf_counter() - start)
+        seconds = time.process_time() - start
         if count != expected:
-            raise SystemExit(f"{run.__name__}: {count} records, expected {expected}")
+            raise SystemExit(f"bench: waymo_read {run.__name__}: {count} records, expected {expected}")
+        measured(f"waymo_read {run.__name__}", count, seconds)
+        best = min(best, seconds)
     return best
 
 
 def main() -> None:
     """Write the temporary file, time each layer, print one line per layer."""
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--sample", type=Path, default=None, help="one-record Waymo TFRecord")
+    parser.add_argument("--sample", type=Path, default=None, help="a Waymo TFRecord (its first record is copied)")
     parser.add_argument("--copies", type=int, default=50, help="records in the temporary file")
     parser.add_argument("--rounds", type=int, default=3, help="timed passes; the best one is reported")
     args = parser.parse_args()
-    (record,) = list(iter_tfrecord(args.sample or _default_sample()))
+    if args.copies < 1 or args.rounds < 1:
+        raise SystemExit("bench: waymo_read: --copies and --rounds must be at least 1")
+    sample = args.sample or _default_sample()
+    record = next(iter(iter_tfrecord(sample)), None)  # the first record (the real sample holds one)
+    if record is None:
+        raise SystemExit(f"bench: waymo_read: no record in {sample}")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.tfrecord"
         write_tfrecord(path, [record.data] * args.copies)
