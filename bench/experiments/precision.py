@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
+from bench.common import measured
 from bench.throughput.gpu_check import dtnt
 from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.model.stage1_net import Stage1Config
@@ -65,6 +66,7 @@ def main() -> None:
                              device=args.device, precision=precision)  # fmt: skip
         train_stage1(train, run, config, Stage1Config(hidden=args.hidden), val_dir=val, overwrite=True, progress=False)
         records = read_metrics(run)
+        measured(f"precision {precision}: train", records[-1]["train"]["samples"], 1.0)  # it trained some sample
         path = args.out / f"predictions-{precision}.parquet"
         fp32_model = args.out / f"stage1-{args.precisions[0]}" / "model.pt"
         start = time.perf_counter()
@@ -82,7 +84,7 @@ def main() -> None:
             "train_samples_per_s": [r["train"]["samples_per_s"] for r in records],
             "train_loss": [r["train"]["loss"] for r in records],
             "val": {k: records[-1]["val"][k] for k in ("loss", "goal_nll", "top1_fde_m", "lane_filter_recall")},
-            "predict_ms_per_sample": 1000.0 * elapsed / max(result["samples"], 1),
+            "predict_ms_per_sample": 1000.0 / measured(f"precision {precision}: predict", result["samples"], elapsed),
             "predict_goal_max_diff_m": float(np.abs(goals - reference["goals"]).max()),
             "predict_goal_median_diff_m": float(np.median(np.linalg.norm(goals - reference["goals"], axis=-1))),
             "predict_path_max_diff_m": float(np.abs(paths - reference["paths"]).max()),
