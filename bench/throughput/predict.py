@@ -34,6 +34,7 @@ import torch
 
 from bench.common import REPO, measured
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
+from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.batch import Stage1Batch, collate
@@ -62,12 +63,15 @@ def default_real_samples() -> Path:
 def build_work(real: Path, work: Path) -> None:
     """WORK/vectors + WORK/goals of the real Argoverse 1 samples."""
     av1 = real / "argoverse1"
-    run_preprocess(
-        PreprocessConfig(format="argoverse1", inputs=(str(av1),), map_dir=str(av1 / "map_files")),
-        work,
-        RunOptions(progress=False),
-    )
-    run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
+    try:
+        run_preprocess(
+            PreprocessConfig(format="argoverse1", inputs=(str(av1),), map_dir=str(av1 / "map_files")),
+            work,
+            RunOptions(progress=False),
+        )
+        run_sample_goals(GoalConfig(), work, RunOptions(progress=False))
+    except StageError as exc:
+        raise SystemExit(f"bench: predict: {exc}") from exc
 
 
 def load_rows(work: Path) -> tuple[pa.Table, pa.Table, dict[str, tuple[float, float, float]]]:
