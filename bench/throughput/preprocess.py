@@ -41,12 +41,12 @@ def bench_av1(real: Path, repeat: int) -> None:
     if not maps:
         raise SystemExit(f"bench: argoverse1: no city map under {real / 'argoverse1' / 'map_files'}")
     for city, path in sorted(maps.items()):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         parsed = parse_city_map(path)
-        print(
-            f"argoverse1 map {city}: {parsed.polylines.num_polylines} lanes loaded in "
-            f"{time.perf_counter() - start:.2f} s"
-        )
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        lanes = parsed.polylines.num_polylines
+        measured(f"argoverse1 map {city}", lanes, cpu)
+        print(f"argoverse1 map {city}: {lanes} lanes loaded in {cpu:.2f} s CPU ({wall:.2f} s wall)")
     units = sorted(str(p) for p in (real / "argoverse1").rglob("*.csv"))
     if not units:
         raise SystemExit(f"bench: argoverse1: no *.csv under {real / 'argoverse1'}")

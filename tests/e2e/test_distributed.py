@@ -1,5 +1,7 @@
 """Data-parallel training: torchrun with 2 gloo processes takes the same steps as one process on the same
-global batch; the rank helpers share rows exactly once; errors reach every rank instead of hanging."""
+global batch (on generated and real Argoverse 1 samples); the rank helpers share rows exactly once; resume and
+errors reach every rank instead of hanging (control flow: on the generated samples only, so a bare clone runs them
+and CI does not run each torchrun twice)."""
 
 from __future__ import annotations
 
@@ -104,8 +106,8 @@ def test_rank_slices_cover_every_row_once(world: int) -> None:
     assert steps == [sum(r >= world for r in rows)] * world  # equal step counts; batches < world dropped
 
 
-def test_two_gloo_processes_train_stage1_like_one(tmp_path: Path, av1_dir: Path) -> None:
-    work = av1_work_dir(tmp_path, av1_dir, "av1_16", limit=16)
+def test_two_gloo_processes_train_stage1_like_one(tmp_path: Path, av1_source: Path) -> None:
+    work = av1_work_dir(tmp_path, av1_source, "av1_16", limit=16)
     single = train_stage1(work, tmp_path / "one", STAGE1_CONFIG, Stage1Config(hidden=16), val_dir=work)
     assert single.epochs_run == 2
     done = torchrun("train-stage1", ["--data", str(work), "--val-data", str(work), "--out", str(tmp_path / "two"),
@@ -139,8 +141,8 @@ def test_two_gloo_processes_train_setpred_like_one(tmp_path: Path) -> None:
     _assert_same_metrics(tmp_path / "one", tmp_path / "two", ("loss", "set", "head"), rel=1e-3)
 
 
-def test_a_resumed_torchrun_run_continues_from_rank_0s_checkpoint(tmp_path: Path, av1_dir: Path) -> None:
-    work = av1_work_dir(tmp_path, av1_dir, "av1_16", limit=16)
+def test_a_resumed_torchrun_run_continues_from_rank_0s_checkpoint(tmp_path: Path, generated_av1_dir: Path) -> None:
+    work = av1_work_dir(tmp_path, generated_av1_dir, "av1_16", limit=16)
     args = ["--data", str(work), "--out", str(tmp_path / "cut"), *STAGE1_ARGS]
     first = torchrun("train-stage1", [*args, "--epochs", "1"])
     assert first.returncode == 0, first.stderr[-3000:]
@@ -153,8 +155,8 @@ def test_a_resumed_torchrun_run_continues_from_rank_0s_checkpoint(tmp_path: Path
     assert [r["epoch"] for r in read_metrics(tmp_path / "cut")] == [1, 2]
 
 
-def test_a_refusal_on_rank_0_stops_every_rank(tmp_path: Path, av1_dir: Path) -> None:
-    work = av1_work_dir(tmp_path, av1_dir, "av1_8", limit=8)
+def test_a_refusal_on_rank_0_stops_every_rank(tmp_path: Path, generated_av1_dir: Path) -> None:
+    work = av1_work_dir(tmp_path, generated_av1_dir, "av1_8", limit=8)
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
     (run / "metrics.jsonl").write_text("")
@@ -164,11 +166,11 @@ def test_a_refusal_on_rank_0_stops_every_rank(tmp_path: Path, av1_dir: Path) -> 
     assert done.stderr.count("already holds a training run") >= 2  # both ranks say why, neither hangs
 
 
-def test_a_non_finite_loss_on_one_rank_stops_every_rank(tmp_path: Path, av1_dir: Path) -> None:
+def test_a_non_finite_loss_on_one_rank_stops_every_rank(tmp_path: Path, generated_av1_dir: Path) -> None:
     """The poisoned sample is in one rank's share of a batch; gradients are all-reduced before the finite check,
     so the other rank sees the same non-finite step and both stop with the message, neither waiting for the
     other (torchrun's timeout would fail the test)."""
-    source = av1_work_dir(tmp_path, av1_dir, "av1_8", limit=8)
+    source = av1_work_dir(tmp_path, generated_av1_dir, "av1_8", limit=8)
     work = tmp_path / "poisoned"
     for stage in (WorkDir(source).vectors, WorkDir(source).goals):
         shutil.copytree(stage, work / stage.name)
