@@ -13,7 +13,12 @@ the bound is checked:
 
 The upper ends are generous (they refuse what could only be a typo or would run without end, not what is
 merely unusual); the lower ends are where the computation stops meaning anything (a miss threshold of 0 m,
-a learning rate of 0, a lattice spacing of 0).
+a learning rate of 0, a lattice spacing of 0). The ends that size a run's memory or time (the optimiser's
+per-sample budget, synth's scenarios, the map window, plot's grid) are the caps docs/bounds.md gives with
+their reasons. This module also holds the constants of the derived caps that are not one option's range
+(checked in their modules, before any work): MAX_CANDIDATES (goals/bounds.py: candidates from --spacing-m,
+--radius-m and the map window), MAX_TRUTH_DRAWS (synth/run.py: --scenarios x --futures) and
+MAX_NMS_THRESHOLDS (evaluation/ablation.py: the length of --nms-thresholds-m).
 """
 
 from __future__ import annotations
@@ -80,6 +85,11 @@ def _real(low: float, high: float, *, low_open: bool = False, high_open: bool = 
 
 MAX_SEED = 2**63 - 1
 
+# The derived caps (module doc; docs/bounds.md gives each one's reason).
+MAX_CANDIDATES = 2_000_000  # goal candidates per sample: the default of --max-candidates
+MAX_TRUTH_DRAWS = 200_000_000  # dtnt synth: --scenarios x --futures truth draws held in memory
+MAX_NMS_THRESHOLDS = 32  # dtnt ablation: thresholds in --nms-thresholds-m
+
 BOUNDS: dict[str, Bound] = {
     # how a stage runs (RunOptions, the top-level options)
     "workers": _int(1, 1024),
@@ -90,18 +100,19 @@ BOUNDS: dict[str, Bound] = {
     "loader_workers": _int(0, 1024),
     "threads_per_worker": _int(0, 1024),
     # dtnt synth
-    "num_scenarios": _int(1, 10_000_000),
+    "num_scenarios": _int(1, 2_000_000),  # each scenario's truth is held in memory until truth.parquet
     "seed": _int(0, MAX_SEED),
     "num_futures": _int(1, 100_000),
     "chunk_size": _int(1, 1_000_000),
     "max_targets": _int(1, 8),
     # dtnt preprocess
-    "window_half_width_m": _real(1.0, 10_000.0),
+    "window_half_width_m": _real(1.0, 2_000.0),  # above the speed rule's largest: 200 m/s x 8 s + 20 m
     "shard_rows": _int(1, 10_000_000),
     "shard_size": _int(1, 10_000_000),
     # dtnt sample-goals (and the heatmap cell of the optimiser)
     "spacing_m": _real(0.0, 100.0, low_open=True),
     "radius_m": _real(0.0, 1_000.0),
+    "max_candidates": _int(1, 100_000_000),  # the cap itself: ~800 MB of float32 points per sample at most
     "cell_size_m": _real(0.0, 100.0, low_open=True),
     # training
     "epochs": _int(1, 100_000),
@@ -115,18 +126,18 @@ BOUNDS: dict[str, Bound] = {
     "max_goals": _int(1, 1_000_000),
     "shuffle_buffer": _int(1, 100_000_000),
     # the optimiser, the selectors, the metrics
-    "k": _int(1, 100),
+    "k": _int(1, 64),  # each evaluation costs k x sub-goals
     "mr_weight": _real(0.0, 1.0),
     "miss_threshold_m": _real(0.0, 1_000.0, low_open=True),
-    "time_ms": _real(0.0, 3_600_000.0, low_open=True),
-    "max_evals": _int(1, 10_000_000_000),
+    "time_ms": _real(0.0, 60_000.0, low_open=True),  # per sample: 600 x the paper's 100 ms
+    "max_evals": _int(1, 10_000_000),  # per sample
     "min_prob": _real(0.0, 1.0, high_open=True),
-    "subdivide": _int(1, 64),
+    "subdivide": _int(1, 10),  # subdivide^2 sub-goals per kept cell
     "nms_threshold_m": _real(0.0, 1_000.0),
     "nms_thresholds_m": _real(0.0, 1_000.0),  # each of the ablation's sweep
     # dtnt export, dtnt plot
     "scenarios_per_shard": _int(1, 10_000_000),
-    "random": _int(1, 1_000_000),
+    "random": _int(1, 100),  # panels of one figure
 }
 
 

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
-from dtnt_pipeline.bounds import check_fields
+from dtnt_pipeline.bounds import MAX_NMS_THRESHOLDS, check_fields
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth, read_truth
 from dtnt_pipeline.goals.spacing import goal_spacing_m
@@ -61,6 +61,18 @@ class AblationConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, nms_thresholds_m="nms_threshold_m")
+        check_ablation_bounds(self)
+
+
+def check_ablation_bounds(config: AblationConfig) -> None:
+    """StageError for a sweep above MAX_NMS_THRESHOLDS thresholds (each is one more predictions file and one
+    more pass over the split); AblationConfig checks it when built, before any work. The optimiser's settings
+    are checked by OptimizerSettings itself (the bounds.py table)."""
+    if len(config.nms_thresholds_m) > MAX_NMS_THRESHOLDS:
+        raise StageError(
+            f"--nms-thresholds-m gives {len(config.nms_thresholds_m)} thresholds, above the limit of "
+            f"{MAX_NMS_THRESHOLDS} (each one writes a predictions file and evaluates it): sweep fewer"
+        )
 
 
 def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:

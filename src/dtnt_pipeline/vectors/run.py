@@ -120,6 +120,23 @@ def _warnings(scenario: Scenario) -> list[ErrorRecord]:
     ]
 
 
+def map_warning_records(city_maps: dict[str, str]) -> list[ErrorRecord]:
+    """The warnings of every Argoverse 1 city map (a lane dropped, ...), as records of the map file (no
+    scenario): written once per run by shard 0 (`_stream_rows`), whichever shards, jobs or workers read the
+    map, instead of once per scenario. A map that does not parse is left to the scenarios that need it (each
+    is a recorded skip)."""
+    from dtnt_pipeline.raw.argoverse1_map import load_city_map
+
+    records = []
+    for _, path in sorted(city_maps.items()):
+        try:
+            warnings = load_city_map(path).warnings
+        except InputError:
+            continue
+        records += [ErrorRecord(stage=STAGE_DIR, path=path, kind=k, reason=r, skipped=False) for k, r in warnings]
+    return records
+
+
 def _scenario_rows(scenario: Scenario, vcfg: VectorConfig) -> tuple[list[dict[str, Any]], list[ErrorRecord]]:
     checked = check_scenario(scenario)
     scenario = checked.scenario
@@ -168,6 +185,9 @@ def _stream_rows(task: ShardTask, output: ShardOutput, copies: dict[str, str]) -
             seen.add(error)
             output.errors.append(error)
 
+    if task.index == 0:  # one deterministic writer of the map warnings, across processes and jobs
+        for error in map_warning_records(city_maps):
+            record(error)
     for run in runs(task.units):
         if run.path in copies:
             if run.start[0] == 0:
