@@ -21,13 +21,15 @@ from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard
 def _time_shard(config: PreprocessConfig, units: list[str], repeat: int) -> tuple[float, float]:
     """(samples per CPU second, samples per wall second) of the shard function over `units` x `repeat`."""
     task = ShardTask(index=0, units=tuple(units * repeat), config=config, out_dir="")
-    process_shard(ShardTask(index=0, units=tuple(units[:1]), config=config, out_dir=""))  # warm caches
+    warm = process_shard(ShardTask(index=0, units=tuple(units), config=config, out_dir=""))  # every city map
+    list(warm.batches or [])
     wall, cpu = time.perf_counter(), time.process_time()
     out = process_shard(task)
+    rows = sum(t.num_rows for t in out.batches) if out.batches is not None else out.table.num_rows  # streamed
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     skipped = [e for e in out.errors if e.skipped]
     assert not skipped, skipped[:3]
-    return out.table.num_rows / cpu, out.table.num_rows / wall
+    return rows / cpu, rows / wall
 
 
 def bench_av1(real: Path, repeat: int) -> None:
