@@ -251,3 +251,55 @@ def test_model_overfits_eight_real_samples(tables: tuple[pa.Table, pa.Table]) ->
     assert final < 0.1 * goal_losses[0], (goal_losses[0], final)
     for (goals, probs), end in zip(predict_heatmaps(net, batch), batch.endpoint.numpy(), strict=True):
         assert np.linalg.norm(goals[probs.argmax()] - end) < 2.0
+
+
+def _row_reference(vectors: pa.Table, goals: pa.Table, row: int) -> tuple[np.ndarray, list[int], list[tuple[int, int]]]:
+    """One sample from its Python lists: features in polyline order (agents, then map), each vector's polyline,
+    and its (goal, padded slot) cover pairs, goal indices local to the sample."""
+    v = {name: vectors.column(name)[row].as_py() for name in vectors.column_names}
+    g = {name: goals.column(name)[row].as_py() for name in goals.column_names}
+    rows = []  # (polyline, feature row)
+    for vec, poly in zip(v["agent_vectors"], v["agent_vector_polyline"], strict=True):
+        feat = agent_features(SMALL.layout, np.array([vec]), np.array([v["agent_type"][poly]]),
+                              np.array([v["agent_is_target"][poly]]))  # fmt: skip
+        rows.append((poly, feat[0]))
+    agents = len(v["agent_type"])
+    for vec, poly in zip(v["map_vectors"], v["map_vector_polyline"], strict=True):
+        attrs = [np.array([v[c][poly]]) for c in ("map_polyline_kind", "map_turn_direction", "map_is_intersection",
+                                                  "map_has_traffic_control", "map_lane_type")]  # fmt: skip
+        rows.append((agents + poly, map_features(SMALL.layout, np.array([vec]), *attrs)[0]))
+    rows.sort(key=lambda r: r[0])  # stable: row order within a polyline
+    lanes = iter(g["goal_cover_lanes"])
+    pairs = [(n, agents + next(lanes)) for n, count in enumerate(g["goal_cover_count"]) for _ in range(count)]
+    return np.stack([f for _, f in rows]), [p for p, _ in rows], pairs
+
+
+def test_collate_matches_a_sample_by_sample_reference(tables: tuple[pa.Table, pa.Table]) -> None:
+    rows = [5, 0, 3, 5]
+    batch = make_batch(tables, rows)
+    vectors, goals = (t.take(rows) for t in tables)
+    feats, polys, pairs = [], [], []
+    goal_base = batch.goal_offsets.tolist()
+    for b in range(len(rows)):
+        f, p, c = _row_reference(vectors, goals, b)
+        feats.append(f)
+        polys += [int(batch.polyline_offsets[b]) + q for q in p]
+        pairs += [(goal_base[b] + n, slot) for n, slot in c]
+    assert np.array_equal(batch.vector_features.numpy(), np.concatenate(feats))
+    assert batch.vector_polyline.tolist() == polys
+    assert list(zip(batch.goal_cover_goal.tolist(), batch.goal_cover_slot.tolist(), strict=True)) == pairs
+    assert batch.goals.numpy().flags.writeable  # its own memory, not Arrow's read-only buffer
+
+
+def test_collate_refuses_cover_counts_that_do_not_match_the_goals(tables: tuple[pa.Table, pa.Table]) -> None:
+    vectors, goals = (t.take([0, 1]) for t in tables)
+    counts = goals.column("goal_cover_count").to_pylist()
+    donor = next(n for n, c in enumerate(counts[1]) if c > 0)
+    moved = [[counts[0][0] + 1, *counts[0][1:]], [c - (n == donor) for n, c in enumerate(counts[1])]]
+    assert sum(map(sum, moved)) == sum(map(sum, counts))  # the same total, one pair in the wrong sample
+    short = [counts[0][:-1], counts[1]]  # one count fewer than the sample's goals
+    index = goals.column_names.index("goal_cover_count")
+    for bad in (moved, short):
+        broken = goals.set_column(index, goals.field(index), pa.array(bad, goals.field(index).type))
+        with pytest.raises(ValueError, match="goal_cover_count / goal_cover_lanes do not match"):
+            collate(vectors, broken, SMALL.future_steps, SMALL.layout)

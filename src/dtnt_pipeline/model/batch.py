@@ -156,7 +156,13 @@ def _vectors(
     m_poly = poly_off[m_row] + num_agents[m_row] + m_local
     poly = np.concatenate([a_poly, m_poly])
     order = np.argsort(poly, kind="stable")
-    return np.concatenate([a_feat, m_feat])[order], poly[order]
+    # each block written once at its sorted rows (no concatenated copy, no gather of it)
+    dest = np.empty_like(order)
+    dest[order] = np.arange(len(order))
+    features = np.empty((len(poly), layout.width), dtype=np.float32)
+    features[dest[: len(a_poly)]] = a_feat
+    features[dest[len(a_poly) :]] = m_feat
+    return features, poly[order]
 
 
 def _future(vectors: pa.Table, future_steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -188,7 +194,9 @@ def _endpoint(future: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def _tensor(x: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x))
+    """A tensor owning writable memory: arrays still viewing Arrow's read-only buffers are copied."""
+    x = np.ascontiguousarray(x)
+    return torch.from_numpy(x if x.flags.writeable else x.copy())
 
 
 def _polylines(vectors: pa.Table, layout: FeatureLayout) -> dict[str, np.ndarray]:
@@ -204,8 +212,8 @@ def _polylines(vectors: pa.Table, layout: FeatureLayout) -> dict[str, np.ndarray
     map_row = _owner(map_off)
     is_lane[poly_off[map_row] + num_agents[map_row] + np.arange(len(kind)) - map_off[map_row]] = kind == 0
     return {
-        "vector_features": features.astype(np.float32),
-        "vector_polyline": vector_poly.astype(np.int64),
+        "vector_features": features,
+        "vector_polyline": vector_poly,
         "polyline_lengths": np.bincount(vector_poly, minlength=poly_off[-1]).astype(np.int64),
         "polyline_sample": poly_sample.astype(np.int64),
         "polyline_slot": (np.arange(poly_off[-1]) - poly_off[poly_sample]).astype(np.int64),
@@ -215,21 +223,43 @@ def _polylines(vectors: pa.Table, layout: FeatureLayout) -> dict[str, np.ndarray
     }
 
 
+def _cover_pairs(goals: pa.Table, goal_off: np.ndarray, num_agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(C,) flat goal index and (C,) padded-grid lane slot of every (goal, covering lane) pair.
+
+    The slots' agent offsets are repeated per sample from goal_cover_lanes' list offsets (B values), not gathered
+    per pair, so each sample's counts must add up to its lanes: ValueError otherwise (and when a sample has not
+    one count per goal).
+    """
+    count_off, counts = _column(goals, gs.GOAL_COVER_COUNT)
+    lane_off, lanes = _column(goals, gs.GOAL_COVER_LANES)
+    ends = np.cumsum(counts)  # (G,) int64: pairs up to and including each goal
+    if not np.array_equal(count_off, goal_off) or not np.array_equal(np.concatenate([[0], ends])[goal_off], lane_off):
+        raise ValueError(
+            "goal_cover_count / goal_cover_lanes do not match the goals of some sample: regenerate the goals stage"
+        )
+    # goal index of each pair = how many goals end at or before it (np.repeat(arange(G), counts), 2x faster)
+    cover_goal = np.bincount(ends[:-1], minlength=len(lanes))[: len(lanes)].cumsum()
+    return cover_goal, np.repeat(num_agents, np.diff(lane_off)) + lanes
+
+
 def _goals(goals: pa.Table, num_agents: np.ndarray) -> dict[str, np.ndarray]:
-    """Goal arrays and labels of a batch, lanes as padded-grid slots (agents come first in a sample)."""
+    """Goal arrays and labels of a batch, lanes as padded-grid slots (agents come first in a sample).
+
+    Per-goal agent offsets are repeated per sample (np.repeat of B values), not gathered per goal.
+    """
     goal_off, goal_xy = _column(goals, gs.GOALS)
-    goal_sample = _owner(goal_off)
-    goal_lane = _values(goals, gs.GOAL_LANE).astype(np.int64)
+    goal_counts = np.diff(goal_off)
+    goal_sample = np.repeat(np.arange(len(goal_counts), dtype=np.int64), goal_counts)
+    goal_lane = _values(goals, gs.GOAL_LANE)
     lane_label = goals.column(gs.LANE_LABEL).to_numpy().astype(np.int64)
-    cover_goal = _owner(np.concatenate([[0], np.cumsum(_values(goals, gs.GOAL_COVER_COUNT))]))
-    cover_lane = _values(goals, gs.GOAL_COVER_LANES).astype(np.int64)
+    cover_goal, cover_slot = _cover_pairs(goals, goal_off, num_agents)
     return {
-        "goals": goal_xy.astype(np.float32).reshape(-1, 2),
-        "goal_sample": goal_sample.astype(np.int64),
-        "goal_offsets": goal_off.astype(np.int64),
-        "goal_lane_slot": np.where(goal_lane >= 0, num_agents[goal_sample] + goal_lane, -1).astype(np.int64),
-        "goal_cover_goal": cover_goal.astype(np.int64),
-        "goal_cover_slot": (num_agents[goal_sample[cover_goal]] + cover_lane).astype(np.int64),
+        "goals": goal_xy.astype(np.float32, copy=False).reshape(-1, 2),
+        "goal_sample": goal_sample,
+        "goal_offsets": goal_off,
+        "goal_lane_slot": np.where(goal_lane >= 0, np.repeat(num_agents, goal_counts) + goal_lane, -1),
+        "goal_cover_goal": cover_goal,
+        "goal_cover_slot": cover_slot,
         "goal_label": goals.column(gs.GOAL_LABEL).to_numpy().astype(np.int64),
         "lane_label_slot": np.where(lane_label >= 0, num_agents + lane_label, -1).astype(np.int64),
     }
