@@ -67,9 +67,11 @@ class FeatureLayout:
 
 
 def _one_hot(out: np.ndarray, cols: slice, codes: np.ndarray) -> None:
+    """Set out[i, cols.start + code_i] = 1 for (n, F) `out`, codes clipped to the block."""
     width = cols.stop - cols.start
     clipped = np.clip(codes.astype(np.int64), 0, width - 1)
-    out[np.arange(len(codes)), cols.start + clipped] = 1.0
+    # flat (row-major) indices: faster than the 2-D fancy index out[arange(n), cols.start + clipped]
+    np.put(out, np.arange(len(codes)) * out.shape[1] + (cols.start + clipped), 1.0)
 
 
 def agent_features(
