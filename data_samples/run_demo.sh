@@ -46,7 +46,7 @@ for selector in setpred optimize nms; do
     --out "$out/predictions-$selector.parquet" --device cpu
   "$dtnt" evaluate --data "$av1" --predictions "$out/predictions-$selector.parquet" \
     --truth "$here/argoverse1/truth.parquet" --out "$out/metrics-$selector.json" > /dev/null
-  echo "$selector: $("$py" -c 'import json,sys; m=json.load(open(sys.argv[1])); print({k: round(v, 3) for k, v in m["k6"].items()})' "$out/metrics-$selector.json")"
+  echo "$selector: $("$py" -c 'import json,sys; m=json.load(open(sys.argv[1])); print({k: round(v, 3) for k, v in m["k6"].items() if isinstance(v, (int, float))})' "$out/metrics-$selector.json")"
 done
 "$dtnt" ablation --data "$av1" --checkpoint "$out/runs/setpred/model.pt" --truth "$here/argoverse1/truth.parquet" \
   --out "$out/ablation" --device cpu
