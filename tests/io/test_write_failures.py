@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import resource
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pyarrow as pa
@@ -18,9 +19,13 @@ from dtnt_pipeline.io.shards import os_reason as shards_os_reason
 LIMIT = 4096
 
 
-@pytest.fixture
+@contextmanager
 def small_file_limit() -> Iterator[None]:
-    """RLIMIT_FSIZE (soft) of LIMIT bytes for this process; Python ignores SIGXFSZ, so writes fail with EFBIG."""
+    """RLIMIT_FSIZE (soft) of LIMIT bytes for this process; Python ignores SIGXFSZ, so writes fail with EFBIG.
+
+    A context manager around the write alone, never a fixture: the limit applies to every file this process
+    writes, pytest's own report included (redirected to a log file past LIMIT bytes, it would fail with EFBIG).
+    """
     soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
     resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT, hard))
     try:
@@ -53,12 +58,10 @@ def test_messages_name_the_file_and_the_fix() -> None:
 
 
 @pytest.mark.parametrize("writer", ["bytes", "open_atomic", "parquet"])
-def test_atomic_writes_name_the_file_keep_the_old_one_and_leave_no_temp(
-    tmp_path: Path, small_file_limit: None, writer: str
-) -> None:
+def test_atomic_writes_name_the_file_keep_the_old_one_and_leave_no_temp(tmp_path: Path, writer: str) -> None:
     target = tmp_path / "out.bin"
     target.write_bytes(b"valid")
-    with pytest.raises(OSError) as info:
+    with pytest.raises(OSError) as info, small_file_limit():
         if writer == "bytes":
             write_bytes_atomic(target, b"x" * (LIMIT * 4))
         elif writer == "open_atomic":
@@ -73,10 +76,14 @@ def test_atomic_writes_name_the_file_keep_the_old_one_and_leave_no_temp(
     _no_temp(tmp_path)
 
 
-def test_shard_writer_names_its_shard_and_leaves_no_temp(tmp_path: Path, small_file_limit: None) -> None:
+def test_shard_writer_names_its_shard_and_leaves_no_temp(tmp_path: Path) -> None:
     shard = tmp_path / "part-00000.parquet"
     table = _big_table()
-    with pytest.raises(OSError) as info, ShardWriter(shard, table.schema, row_group_rows=10_000) as writer:
+    with (
+        pytest.raises(OSError) as info,
+        small_file_limit(),
+        ShardWriter(shard, table.schema, row_group_rows=10_000) as writer,
+    ):
         writer.write(table)
         writer.commit()
     assert info.value.filename == str(shard) and not shard.exists()
@@ -90,13 +97,13 @@ def test_an_error_that_names_its_file_keeps_that_name(tmp_path: Path) -> None:
     assert info.value.filename == "/elsewhere"
 
 
-def test_synth_and_tfrecord_writers_name_the_file_and_leave_no_temp(tmp_path: Path, small_file_limit: None) -> None:
+def test_synth_and_tfrecord_writers_name_the_file_and_leave_no_temp(tmp_path: Path) -> None:
     from dtnt_pipeline.raw.tfrecord import write_tfrecord
     from dtnt_pipeline.synth.writers import write_file
 
     for target, write in ((tmp_path / "a.csv", lambda p: write_file(p, b"x" * LIMIT * 4)),
                           (tmp_path / "b.tfrecord", lambda p: write_tfrecord(p, [b"x" * LIMIT] * 4))):  # fmt: skip
-        with pytest.raises(OSError) as info:
+        with pytest.raises(OSError) as info, small_file_limit():
             write(target)
         assert info.value.filename == str(target) and not target.exists()
     _no_temp(tmp_path)
