@@ -25,6 +25,7 @@ from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.shard_writer import ShardWriter
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
 from dtnt_pipeline.io.stage_reader import read_table
+from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
@@ -121,8 +122,11 @@ def _process(task: ShardTask) -> ShardOutput:
     return ShardOutput(table=table, num_inputs=table.num_rows)
 
 
-def write_heatmaps(work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]], shard_size: int = 16) -> Path:
-    """WORK/heatmaps/ holding (sample_id, goals (N, 2) metres, probs (N,)) rows, `shard_size` per shard."""
+def write_heatmaps(
+    work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]], shard_size: int = 16, *, cell_size_m: float = 1.0
+) -> Path:
+    """WORK/heatmaps/ holding (sample_id, goals (N, 2) metres, probs (N,)) rows, `shard_size` per shard, on a
+    lattice of spacing `cell_size_m` (recorded in the manifest's config, as the heatmaps stage does)."""
     staging = Path(work) / "heatmap-rows"
     staging.mkdir(parents=True, exist_ok=True)
     units = []
@@ -137,7 +141,7 @@ def write_heatmaps(work: Path, heatmaps: list[tuple[str, np.ndarray, np.ndarray]
         out_dir=WorkDir(work).heatmaps,
         units=units,
         process=_process,
-        config={"helper": "tests.setpred_helper"},
+        config={"helper": "tests.setpred_helper", "cell_size_m": cell_size_m},
         schema=H.ARROW_SCHEMA,
         shard_size=1,
         input_fingerprint=f"test-{len(heatmaps)}",
@@ -156,8 +160,8 @@ def synthetic_work(work: Path, count: int, seed: int = 0, *, prefix: str = "s", 
 
 def write_pseudo_labels(work: Path, *, k: int = 6, mr_weight: float = 1.0, max_evals: int = 3000) -> Path:
     """WORK/pseudo_labels/ by the offline optimiser (evaluation budget, so reproducible)."""
-    config = PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), k=k, mr_weight=mr_weight,
-                               time_ms=None, max_evals=max_evals)  # fmt: skip
+    config = PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), objective=Objective(k=k, mr_weight=mr_weight),
+                               budget=Budget(time_ms=None, max_evals=max_evals))  # fmt: skip
     run_pseudo_labels(config, Path(work), RunOptions(progress=False))
     return WorkDir(work).pseudo_labels
 

@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dtnt_pipeline.goals.spacing import goal_spacing_m
+from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.model.setpred_heads import choose_heads
+from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.predict.run import Predictor, iter_batches, open_data
 from dtnt_pipeline.predict.selectors import Selector, select_nms, select_optimize
 
@@ -66,7 +67,8 @@ def main() -> None:
     def add(name: str, values: np.ndarray | torch.Tensor) -> None:
         rows.setdefault(name, []).append(np.asarray(values, dtype=np.float64))
 
-    optimizer = Selector("optimize", k=model.config.k, time_ms=args.time_ms, cell_size_m=goal_spacing_m(args.data))
+    objective = Objective(k=model.config.k, cell_size_m=lattice_spacing_m(args.data))
+    optimizer = Selector("optimize", objective, Budget(time_ms=args.time_ms))
     seen = 0
     for item in iter_batches(open_data(predictor, args.data), 64, cfg.future_steps, cfg.layout):
         batch = item.batch
@@ -78,7 +80,7 @@ def main() -> None:
         heads = _heat_mr(pred.goals, heat.goals, heat.probs, heat.mask)  # (B, Hh)
         sel = pred.selected()
         opt, _ = select_optimize(heat, optimizer)
-        nms, _ = select_nms(heat, Selector("nms", k=model.config.k, nms_threshold_m=3.0))
+        nms, _ = select_nms(heat, Selector("nms", objective, nms_threshold_m=3.0))
         others = _heat_mr(torch.stack([sel, opt, nms], 1), heat.goals, heat.probs, heat.mask)
         p = torch.where(heat.mask, heat.probs, torch.zeros_like(heat.probs))
         order = torch.sort(p, dim=1, descending=True).indices

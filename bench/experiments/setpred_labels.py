@@ -33,6 +33,7 @@ from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
+from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.schemas import heatmaps as H
@@ -62,7 +63,8 @@ def write_heatmaps(work: Path, count: int, seed: int, shard_size: int = 256) -> 
         units.append(str(staging / f"{i:06d}.parquet"))
         pq.write_table(rows_to_table(rows, H.ARROW_SCHEMA), units[-1])
     run = StageRun(stage=H.STAGE, schema_version=H.SCHEMA_VERSION, out_dir=WorkDir(work).heatmaps, units=units,
-                   process=_read_unit, config={"bench": "setpred_labels", "seed": seed}, schema=H.ARROW_SCHEMA,
+                   process=_read_unit, config={"bench": "setpred_labels", "seed": seed, "cell_size_m": 1.0},
+                   schema=H.ARROW_SCHEMA,
                    shard_size=1, input_fingerprint=f"synthetic-{count}-{seed}")  # fmt: skip
     run_stage(run, RunOptions(progress=False))
     return maps
@@ -105,9 +107,8 @@ def main() -> None:
             run_pseudo_labels(
                 PseudoLabelConfig(
                     heatmaps_dir=str(WorkDir(work).heatmaps),
-                    mr_weight=args.mr_weight,
-                    time_ms=None,
-                    max_evals=args.max_evals,
+                    objective=Objective(mr_weight=args.mr_weight),
+                    budget=Budget(time_ms=None, max_evals=args.max_evals),
                 ),
                 work,
                 RunOptions(progress=False),
@@ -124,7 +125,7 @@ def main() -> None:
         for source in ("neighbourhood", "offline"):
             config = SetpredTrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                         lr_decay=args.lr_decay, device="cpu", label_source=source,
-                                        mr_weight=args.mr_weight)  # fmt: skip
+                                        objective=Objective(mr_weight=args.mr_weight))  # fmt: skip
 
             def show(r: dict[str, Any], source: str = source) -> None:
                 t, v = r["train"], r["val"]

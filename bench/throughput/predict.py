@@ -41,6 +41,7 @@ from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, stage1_from_payload
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
+from dtnt_pipeline.optimize.settings import Budget
 from dtnt_pipeline.predict.run import BatchPrediction, Predictor, to_world_frame
 from dtnt_pipeline.predict.selectors import Selector, select_goals
 from dtnt_pipeline.schemas import vectors as vs
@@ -163,7 +164,7 @@ def report(name: str, predictor: Predictor, rows: tuple[pa.Table, pa.Table], fra
     print(f"\n### {name}")
     print("heatmaps:", {k: round(v, 4) for k, v in heatmap_stats(predictor, rows, 512).items()})
     heads = [Selector("setpred", head_choice=how) for how in ("confidence", "heatmap", "refined")]
-    selectors = [*heads, Selector("nms"), Selector("optimize", time_ms=100.0)]
+    selectors = [*heads, Selector("nms"), Selector("optimize", budget=Budget(time_ms=100.0))]
     print("| selector | batch | collate | stage 1 | selection | completion | world | total | total p90 |")
     print("|---|---|---|---|---|---|---|---|---|")
     for sel in selectors:

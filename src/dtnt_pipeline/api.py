@@ -29,7 +29,7 @@ import pyarrow as pa
 
 from dtnt_pipeline.dataset.work_dataset import Sample, WorkDirDataset, collate_samples
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals.spacing import goal_spacing_m
+from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.precision import parse_precision
@@ -43,7 +43,7 @@ from dtnt_pipeline.predict.run import (
     predict,
     to_world_frame,
 )
-from dtnt_pipeline.predict.selectors import SELECTORS, Selector
+from dtnt_pipeline.predict.selectors import SELECTORS, Selector, make_selector
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.workdir import STAGES, WorkDir
@@ -103,10 +103,12 @@ class Model:
 
     def selector(self, name: str | None = None, **settings: Any) -> Selector:
         """A goal selector this model can serve: ``setpred`` (the default when the file has a set predictor),
-        ``optimize`` or ``nms``, with `predict.selectors.Selector`'s settings (k, time_ms, max_evals,
-        mr_weight, nms_threshold_m, head_choice, ...). StageError for one it cannot serve."""
+        ``optimize`` or ``nms``, with settings by name: the objective's (k, mr_weight, miss_threshold_m, ...),
+        the optimize selector's budget (time_ms, max_evals, seed: combined as on the command line,
+        `optimize.settings.Budget.from_options`) and `predict.selectors.Selector`'s own (nms_threshold_m,
+        radius_m, head_choice). StageError for one it cannot serve."""
         default = "setpred" if self.predictor.setpred is not None else "optimize"
-        chosen = Selector(name or default, **{"k": self.k, **settings})
+        chosen = make_selector(name or default, **{"k": self.k, **settings})
         check_selector(self.predictor, chosen)
         return chosen
 
@@ -130,7 +132,9 @@ class Model:
         """Every sample of a work directory (vectors/ + goals/), in shard order, world frame; StageError when
         the data does not fit the model. Samples without goal candidates are skipped, as `dtnt predict` does."""
         info = open_data(self.predictor, Path(data_dir))
-        chosen = dataclasses.replace(selector or self.selector(), cell_size_m=goal_spacing_m(Path(data_dir)))
+        given = selector or self.selector()
+        spacing = lattice_spacing_m(Path(data_dir))
+        chosen = dataclasses.replace(given, objective=given.objective.on_lattice(spacing))
         config = self.predictor.stage1.config
         for item in iter_batches(info, batch_size, config.future_steps, config.layout):
             pred = to_world_frame(self.predict_batch(item.batch, chosen), item.frames)

@@ -8,7 +8,7 @@ the bound is checked:
 - the command line: `cli/params.py` builds click parameter types from this table (a bad value is click's
   usage error, exit 2, naming the option and the range, before the command runs);
 - the Python API: the config dataclasses call `check_fields(self)` in `__post_init__` (RunOptions,
-  PreprocessConfig, GoalConfig, TrainConfig, OptimizerSettings and its subclasses, ...), which raises
+  PreprocessConfig, GoalConfig, TrainConfig, Objective, Budget, ...), which raises
   `BoundError` (a StageError and a ValueError) naming the field and the range.
 
 The upper ends are generous (they refuse what could only be a typo or would run without end, not what is

@@ -123,3 +123,33 @@ def test_a_trainer_replays_from_its_written_config(first: Path, tmp_path: Path) 
     assert a["train_config"] == b["train_config"] and a["model_config"] == b["model_config"]
     assert b["train_config"]["lr"] == 0.002 and b["model_config"]["hidden"] == 8
     assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in a["state_dict"])  # same run, same weights
+
+
+def test_pseudo_label_replays_its_nested_objective_and_budget(first: Path, tmp_path: Path) -> None:
+    """The manifest's config holds the objective and the budget nested (issue 26); `_config.yaml` holds the
+    options, so the replay into another work directory rebuilds the same objective, budget, method and rows."""
+    import shutil
+
+    from dtnt_pipeline.schemas import pseudo_labels as PL
+    from tests.support import same_table, stage_rows
+
+    for name in ("a", "b"):
+        for stage in (WorkDir(first).vectors, WorkDir(first).goals):
+            shutil.copytree(stage, tmp_path / name / stage.name)
+    code, text = invoke(["train-stage1", "--data", str(tmp_path / "a"), "--out", str(tmp_path / "s1"), "--epochs",
+                         "1", "--batch-size", "2", "--hidden", "8", "--device", "cpu"])  # fmt: skip
+    assert code == 0, text
+    stage1 = str(tmp_path / "s1" / "model.pt")
+    code, text = invoke(["pseudo-label", "--data", str(tmp_path / "a"), "--checkpoint", stage1, "--max-evals", "50",
+                         "--k", "4", "--mr-weight", "0.5", "--device", "cpu"])  # fmt: skip
+    assert code == 0, text
+    written = WorkDir(tmp_path / "a").pseudo_labels / CONFIG_FILE
+    code, text = invoke(["pseudo-label", "--config", str(written), "--data", str(tmp_path / "b")])
+    assert code == 0, text
+    old, new = (_manifest(WorkDir(tmp_path / n).pseudo_labels)["config"] for n in ("a", "b"))
+    assert old["objective"] == new["objective"] and old["objective"]["k"] == 4 and old["objective"]["mr_weight"] == 0.5
+    assert old["objective"]["cell_size_m"] == 1.5  # the goals' spacing (the `first` run's --spacing-m)
+    assert old["budget"] == new["budget"] == {"time_ms": None, "max_evals": 50, "seed": 0}
+    assert old["method"] == new["method"] == "default"
+    rows = [stage_rows(WorkDir(tmp_path / n).pseudo_labels).drop_columns([PL.TIME_MS]) for n in ("a", "b")]
+    assert rows[0].num_rows == 4 and same_table(*rows)  # all but the time each search took

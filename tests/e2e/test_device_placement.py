@@ -28,7 +28,7 @@ from dtnt_pipeline.model.loss import stage1_loss_terms
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.predict.run import Predictor
-from dtnt_pipeline.predict.selectors import Selector
+from dtnt_pipeline.predict.selectors import Selector, make_selector
 from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, process_shard
 from dtnt_pipeline.runtime.device import torch_threads
 from dtnt_pipeline.train.configs import SetpredTrainConfig
@@ -247,8 +247,8 @@ def test_heatmap_worker_on_the_device_writes_the_cpu_rows(
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 
 
-@pytest.mark.parametrize("selector", [Selector("setpred", k=6), Selector("optimize", k=6, time_ms=None,
-                                      max_evals=300), Selector("nms", k=6)])  # fmt: skip
+@pytest.mark.parametrize("selector", [make_selector("setpred", k=6), make_selector("optimize", k=6, time_ms=None,
+                                      max_evals=300), make_selector("nms", k=6)])  # fmt: skip
 def test_predict_on_the_device_gives_the_cpu_predictions(
     work: Path, cpu_runs: dict[str, Path], selector: Selector, monkeypatch: Any
 ) -> None:
@@ -293,7 +293,7 @@ def test_predict_with_workers_on_the_device_runs_in_one_process(
     from dtnt_pipeline.io.executor import LocalExecutor
     from dtnt_pipeline.predict.run import PredictConfig, predict
 
-    config = PredictConfig(Selector("nms", k=6), batch_size=8, device="cpu")
+    config = PredictConfig(make_selector("nms", k=6), batch_size=8, device="cpu")
     predict(work, cpu_runs["setpred"], tmp_path / "cpu.parquet", config, progress=False)
     with fake_cuda_runtime(monkeypatch):
         gpu = dataclasses.replace(config, device="cuda")

@@ -26,7 +26,7 @@ from dtnt_pipeline.evaluation.ablation import (
 )
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
 from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
@@ -39,9 +39,9 @@ DESIGN: list[tuple[Selector, list[float], float]] = [
     (Selector("nms", nms_threshold_m=2.0), [1.9] * 5, 6.0),  # minFDE 1.9, MR 0.0
     (Selector("nms", nms_threshold_m=3.0), [0.1, 0.1, 0.1, 0.1, 5.0], 8.0),  # minFDE 1.08, MR 0.2
     (Selector("nms", nms_threshold_m=4.0), [1.95] * 5, 5.0),  # minFDE 1.95, MR 0.0 (ties with 2 m)
-    (Selector("optimize", mr_weight=0.0), [1.0] * 5, 9.0),  # minFDE 1.0, MR 0.0
-    (Selector("optimize", mr_weight=1.0), [1.5, 1.5, 1.5, 1.5, 2.5], 9.0),  # minFDE 1.7, MR 0.2
-    (Selector("optimize", mr_weight=0.5), [2.5] * 5, 9.0),  # minFDE 2.5, MR 1.0
+    (Selector("optimize", Objective(mr_weight=0.0)), [1.0] * 5, 9.0),  # minFDE 1.0, MR 0.0
+    (Selector("optimize", Objective(mr_weight=1.0)), [1.5, 1.5, 1.5, 1.5, 2.5], 9.0),  # minFDE 1.7, MR 0.2
+    (Selector("optimize", Objective(mr_weight=0.5)), [2.5] * 5, 9.0),  # minFDE 2.5, MR 1.0
     (Selector("setpred"), [0.2, 0.2, 0.2, 2.2, 2.2], 7.0),  # minFDE 1.0, MR 0.4
 ]
 
@@ -118,7 +118,8 @@ def test_table_rows_pick_the_right_entries(sweep: list[dict]) -> None:
         "optimiser's local search",
     ]
     # the optimiser at its online budget: its own title and a label that names the budget
-    online = {**sweep[5], "selector": replace(sweep[5]["selector"], time_ms=None, max_evals=6000), "online": True}
+    at_online_budget = replace(sweep[5]["selector"], budget=Budget(time_ms=None, max_evals=6000))
+    online = {**sweep[5], "selector": at_online_budget, "online": True}
     row = summary_rows([online])[0]
     assert (row["method"], row["selector"]) == (
         "optimisation (MR objective, online budget: 6,000 evaluations)",
@@ -142,19 +143,18 @@ def test_expected_columns_come_from_the_k6_expectations(sweep: list[dict]) -> No
 
 
 def test_ablation_selectors_carry_the_budget_and_k() -> None:
-    settings = OptimizerSettings(k=4, miss_threshold_m=2.5, time_ms=None, max_evals=123, seed=9)
-    config = AblationConfig(nms_thresholds_m=(1.5, 3.0), optimizer=settings)
+    config = AblationConfig(nms_thresholds_m=(1.5, 3.0), objective=Objective(k=4, miss_threshold_m=2.5),
+                            budget=Budget(time_ms=None, max_evals=123, seed=9))  # fmt: skip
     selectors = ablation_selectors(config, has_setpred=True)
     assert [(s.name, s.nms_threshold_m) for s in selectors if s.name == "nms"] == [("nms", 1.5), ("nms", 3.0)]
+    assert all(s.budget is None for s in selectors if s.name != "optimize")  # only the optimiser has a budget
     *optimisers, online = [s for s in selectors if s.name == "optimize"]
-    assert sorted(s.mr_weight for s in optimisers) == [0.0, 1.0]
-    assert all((s.time_ms, s.max_evals, s.seed, s.miss_threshold_m) == (None, 123, 9, 2.5) for s in optimisers)
-    assert online == online_selector(config) and (online.mr_weight, online.time_ms, online.max_evals) == (
-        1.0,
-        None,
-        ONLINE_EVALS,
-    )
-    assert (online.seed, online.miss_threshold_m, online.k) == (9, 2.5, 4)
+    assert sorted(s.objective.mr_weight for s in optimisers) == [0.0, 1.0]
+    assert all(s.budget == Budget(time_ms=None, max_evals=123, seed=9) for s in optimisers)
+    assert all(s.objective.miss_threshold_m == 2.5 for s in optimisers)
+    assert online == online_selector(config) and online.objective.mr_weight == 1.0
+    assert online.budget == Budget(time_ms=None, max_evals=ONLINE_EVALS, seed=9)
+    assert (online.objective.miss_threshold_m, online.k) == (2.5, 4)
     assert all(s.k == 4 for s in selectors) and selectors[-1].name == "setpred"
     assert [s.head_choice for s in selectors if s.name == "setpred"] == ["confidence", "heatmap", "refined"]
     assert [s.name for s in ablation_selectors(config, has_setpred=False)].count("setpred") == 0

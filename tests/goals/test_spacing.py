@@ -15,18 +15,17 @@ from typing import Any
 import numpy as np
 import pytest
 
-import dtnt_pipeline.optimize.api as optimize_api
-import dtnt_pipeline.train.setpred_labels as setpred_labels
+import dtnt_pipeline.optimize.objective as objective_module
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.goals.spacing import NO_GOALS_SPACING_M, goal_spacing_m
+from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
-from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Budget
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels, warm_up
@@ -34,7 +33,7 @@ from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.stage1_trainer import train_stage1
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import HEATMAPS, WorkDir
 from tests.support import stage1_heatmaps
 
 SPACING_M = 2.0
@@ -59,8 +58,8 @@ Call = tuple[np.ndarray, np.ndarray]
 
 @pytest.fixture
 def splits(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Call]]:
-    """Every (cell centres, sub-goal points) of the heatmap preparations (`objective.prepare`) by the optimiser and
-    the setpred targets."""
+    """Every (cell centres, sub-goal points) of the heatmap preparations (`objective.prepare`, behind
+    `objective.prepare_for`) by the optimiser and the setpred targets."""
     calls: list[Call] = []
     warm_up("default")  # the once-per-process numba warm-up runs on its own 1 m grid, before the spy
 
@@ -69,8 +68,7 @@ def splits(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Call]]:
         calls.append((np.asarray(goals, dtype=np.float64), prepared.points))
         return prepared
 
-    monkeypatch.setattr(optimize_api, "prepare", spy)
-    monkeypatch.setattr(setpred_labels, "prepare", spy)
+    monkeypatch.setattr(objective_module, "prepare", spy)  # behind objective.prepare_for, which every caller uses
     yield calls
 
 
@@ -88,11 +86,11 @@ def _assert_tiles(calls: list[Call], spacing_m: float) -> None:
 
 
 def test_pseudo_label_splits_2m_cells(work: Path, splits: list[Call]) -> None:
-    config = PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), time_ms=None, max_evals=30)
+    config = PseudoLabelConfig(heatmaps_dir=str(WorkDir(work).heatmaps), budget=Budget(time_ms=None, max_evals=30))
     run_pseudo_labels(config, work, RunOptions(overwrite=True, progress=False))
     _assert_tiles(splits, SPACING_M)
     manifest = json.loads((WorkDir(work).pseudo_labels / "_manifest.json").read_text())
-    assert manifest["config"]["cell_size_m"] == SPACING_M
+    assert manifest["config"]["objective"]["cell_size_m"] == SPACING_M
 
 
 def test_setpred_targets_split_2m_cells(work: Path, splits: list[Call], tmp_path: Path) -> None:
@@ -100,7 +98,8 @@ def test_setpred_targets_split_2m_cells(work: Path, splits: list[Call], tmp_path
     model_config = SetPredictorConfig(heads=2, k=6, hidden=8, max_goals=64)
     train_setpred(work, work / "stage1" / "model.pt", tmp_path / "run", config, model_config, progress=False)
     _assert_tiles(splits, SPACING_M)
-    assert config_dict(config)["cell_size_m"] is None  # resolved from the manifest inside train_setpred
+    # the caller's config is left as it was: train_setpred sets the heatmaps' spacing on its own copy
+    assert config_dict(config)["objective"]["cell_size_m"] == DEFAULT_OBJECTIVE.cell_size_m != SPACING_M
 
 
 def _heatmap_cutoffs(monkeypatch: pytest.MonkeyPatch) -> list[float]:
@@ -126,7 +125,7 @@ def test_optimize_selector_splits_2m_cells(
 
     predict_run._worker_predictor.cache_clear()
     cutoffs = _heatmap_cutoffs(monkeypatch)
-    selector = Selector("optimize", time_ms=None, max_evals=30)
+    selector = Selector("optimize", budget=Budget(time_ms=None, max_evals=30))
     predict(work, work / "stage1" / "model.pt", tmp_path / "p.parquet", PredictConfig(selector, device="cpu"))
     _assert_tiles(splits, SPACING_M)
     assert cutoffs and all(c == pytest.approx(1e-5 * SPACING_M**2) for c in cutoffs)
@@ -137,22 +136,27 @@ def test_ablation_optimiser_splits_2m_cells(
     work: Path, splits: list[Call], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     cutoffs = _heatmap_cutoffs(monkeypatch)
-    config = AblationConfig(
-        nms_thresholds_m=(2.0,), optimizer=OptimizerSettings(time_ms=None, max_evals=30), device="cpu"
-    )
+    config = AblationConfig(nms_thresholds_m=(2.0,), budget=Budget(time_ms=None, max_evals=30), device="cpu")
     run_ablation(work, work / "stage1" / "model.pt", tmp_path / "abl", config)
     _assert_tiles(splits, SPACING_M)
     assert cutoffs == [pytest.approx(1e-5 * SPACING_M**2)]
 
 
-def test_goal_spacing_fallbacks(work: Path, tmp_path: Path) -> None:
-    assert goal_spacing_m(work) == SPACING_M
-    assert goal_spacing_m(tmp_path) == NO_GOALS_SPACING_M  # no goals stage: hand-made heatmaps
+def test_the_spacing_is_read_from_either_manifest_or_refused(work: Path, tmp_path: Path) -> None:
+    """The goals manifest and the heatmaps manifest (written with the heatmaps) both give 2 m; without a goals
+    stage, or with a manifest that records no valid spacing, the refusal names the manifest and the fix."""
+    assert lattice_spacing_m(work) == SPACING_M
+    assert lattice_spacing_m(work, HEATMAPS) == SPACING_M
+    with pytest.raises(StageError, match=r"vectors has no _manifest.json: run `dtnt preprocess` first"):
+        lattice_spacing_m(tmp_path)  # neither stage: the first command to run is named
+    WorkDir(tmp_path).vectors.symlink_to(WorkDir(work).vectors)
+    with pytest.raises(StageError, match=r"goals has no _manifest.json: run `dtnt sample-goals` first"):
+        lattice_spacing_m(tmp_path)  # no goals stage: no fallback to 1 m
     WorkDir(tmp_path).goals.mkdir()
     with pytest.raises(StageError, match="manifest"):
-        goal_spacing_m(tmp_path)
+        lattice_spacing_m(tmp_path)
     manifest = json.loads((WorkDir(work).goals / "_manifest.json").read_text())
     manifest["config"]["spacing_m"] = -1
     (WorkDir(tmp_path).goals / "_manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(StageError, match="spacing_m"):
-        goal_spacing_m(tmp_path)
+    with pytest.raises(StageError, match=r"goals/_manifest.json records no valid lattice spacing \(spacing_m: -1\)"):
+        lattice_spacing_m(tmp_path)

@@ -270,7 +270,7 @@ def _configs() -> list[tuple[str, object]]:
     from dtnt_pipeline.goals.run import GoalConfig
     from dtnt_pipeline.model.setpred_net import SetPredictorConfig
     from dtnt_pipeline.model.stage1_net import Stage1Config
-    from dtnt_pipeline.optimize.settings import OptimizerSettings
+    from dtnt_pipeline.optimize.settings import Budget, Objective
     from dtnt_pipeline.predict.run import PredictConfig
     from dtnt_pipeline.predict.selectors import Selector
     from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig
@@ -280,7 +280,7 @@ def _configs() -> list[tuple[str, object]]:
 
     made = [
         RunOptions(), PreprocessConfig("argoverse1", ("x",)), GoalConfig(), Stage1TrainConfig(), SetpredTrainConfig(),
-        OptimizerSettings(), Selector("nms"), PseudoLabelConfig("h", cell_size_m=1.0), AblationConfig(),
+        Objective(), Budget(), Selector("nms"), PseudoLabelConfig("h"), AblationConfig(),
         SynthConfig("waymo", 10, "out"), ExportConfig(Path("v"), Path("p"), "waymo", Path("o")),
         HeatmapConfig("c", "s", "d"), PredictConfig(), Stage1Config(), SetPredictorConfig(),
     ]  # fmt: skip

@@ -10,7 +10,7 @@ import torch
 from dtnt_pipeline.model.setpred_heads import choose_heads, heatmap_miss
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPrediction, SetPredictorConfig
 from dtnt_pipeline.optimize import refine_goal_set
-from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.optimize.settings import Objective
 from dtnt_pipeline.predict.selectors import Heatmaps, Selector, select_setpred
 
 
@@ -78,8 +78,8 @@ def test_selector_uses_the_choice() -> None:
         pred = model.predict(heat.goals, heat.probs, heat.mask)
     miss = _brute_miss(pred.goals.double().numpy(), heat.goals.double().numpy(), heat.probs.double().numpy(),
                        heat.mask.numpy(), 2.0)  # fmt: skip
-    paper, _ = select_setpred(model, heat, Selector("setpred", k=3))
-    ours, _ = select_setpred(model, heat, Selector("setpred", k=3, head_choice="heatmap"))
+    paper, _ = select_setpred(model, heat, Selector("setpred", Objective(k=3)))
+    ours, _ = select_setpred(model, heat, Selector("setpred", Objective(k=3), head_choice="heatmap"))
     assert torch.equal(paper, pred.selected())
     for b in range(2):
         chosen = int(np.argmin(miss[b] - 1e-6 * torch.softmax(pred.logits[b].double(), 0).numpy()))
@@ -87,9 +87,9 @@ def test_selector_uses_the_choice() -> None:
     assert Selector("setpred", head_choice="heatmap").label == "setpred(heads: heatmap)"
     # "refined": the heatmap's choice, each sample's set improved by optimize.refine_goal_set on its usable goals
     heat.mask[1, 30:] = False
-    refined, probs = select_setpred(model, heat, Selector("setpred", k=3, head_choice="refined", cell_size_m=0.5))
-    ours, _ = select_setpred(model, heat, Selector("setpred", k=3, head_choice="heatmap"))
-    settings = OptimizerSettings(k=3, cell_size_m=0.5)
+    settings = Objective(k=3, cell_size_m=0.5)
+    refined, probs = select_setpred(model, heat, Selector("setpred", settings, head_choice="refined"))
+    ours, _ = select_setpred(model, heat, Selector("setpred", Objective(k=3), head_choice="heatmap"))
     for b in range(2):
         keep = heat.mask[b].numpy()
         want = refine_goal_set(ours[b].double().numpy(), heat.goals[b].double().numpy()[keep],

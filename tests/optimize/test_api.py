@@ -17,6 +17,7 @@ from dtnt_pipeline.optimize import (
     prepare_heatmap,
 )
 from dtnt_pipeline.optimize.objective import cross_lists, set_cost, transpose_lists
+from dtnt_pipeline.optimize.settings import Objective
 
 EVALS = 200_000  # deterministic budget used throughout (time_ms=None)
 
@@ -232,7 +233,7 @@ def test_neighbourhood_search(lanes) -> None:
     assert again.goals.shape == (6, 2)
     same = neighbourhood_search(start, goals, probs, num_perturbations=100, seed=4)
     assert np.array_equal(res.goals, same.goals)
-    none = neighbourhood_search(start, goals, probs, num_perturbations=0, mr_weight=0.0)
+    none = neighbourhood_search(start, goals, probs, Objective(mr_weight=0.0), num_perturbations=0)
     assert np.array_equal(none.goals, start)
 
 

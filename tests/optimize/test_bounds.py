@@ -14,8 +14,8 @@ from dtnt_pipeline.bounds import MAX_NMS_THRESHOLDS, BoundError
 from dtnt_pipeline.cli import main as cli
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.ablation import AblationConfig, check_ablation_bounds
-from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS
-from dtnt_pipeline.predict.selectors import Selector
+from dtnt_pipeline.optimize.settings import DEFAULT_BUDGET, DEFAULT_OBJECTIVE
+from dtnt_pipeline.predict.selectors import make_selector
 
 # (field, the limit docs/bounds.md documents, the smallest refused value above it)
 CASES = [("time_ms", 60_000.0, 60_000.001), ("max_evals", 10_000_000, 10_000_001), ("k", 64, 65),
@@ -29,10 +29,11 @@ def test_the_defaults_pass() -> None:
 
 @pytest.mark.parametrize(("name", "limit", "above"), CASES)
 def test_each_setting_at_and_above_its_limit(name: str, limit: float, above: float) -> None:
-    dataclasses.replace(DEFAULT_SETTINGS, **{name: limit})
-    Selector("optimize", **{name: limit})
-    for build in (lambda: dataclasses.replace(DEFAULT_SETTINGS, **{name: above}),
-                  lambda: Selector("optimize", **{name: above})):  # fmt: skip
+    owner = DEFAULT_BUDGET if name in ("time_ms", "max_evals") else DEFAULT_OBJECTIVE  # the Budget or the Objective
+    dataclasses.replace(owner, **{name: limit})
+    make_selector("optimize", **{name: limit})
+    for build in (lambda: dataclasses.replace(owner, **{name: above}),
+                  lambda: make_selector("optimize", **{name: above})):  # fmt: skip
         with pytest.raises(BoundError, match=rf"{name} must be an? .* <= {int(limit)}:") as info:
             build()
         assert isinstance(info.value, StageError) and f"{above!r} is out of range" in str(info.value)
@@ -55,4 +56,4 @@ def test_the_ablation_sweep_is_bounded() -> None:
     with pytest.raises(StageError, match=f"{MAX_NMS_THRESHOLDS + 1} thresholds, above the limit"):
         AblationConfig(nms_thresholds_m=tuple(float(t) for t in range(MAX_NMS_THRESHOLDS + 1)))
     with pytest.raises(BoundError, match="time_ms"):
-        AblationConfig(optimizer=dataclasses.replace(DEFAULT_SETTINGS, time_ms=1e9))
+        AblationConfig(budget=dataclasses.replace(DEFAULT_BUDGET, time_ms=1e9))

@@ -8,8 +8,8 @@ import pytest
 
 from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
 from dtnt_pipeline.optimize.api import REFINE_EVALS
-from dtnt_pipeline.optimize.budget import Budget
-from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.optimize.budget import RunningBudget
+from dtnt_pipeline.optimize.settings import Objective
 from tests.optimize.test_objective_reference import _brute_report
 
 
@@ -59,7 +59,7 @@ def test_hill_climb_never_counts_more_than_max_evals(seed: int, draws: int) -> N
 def test_the_refined_head_choice_never_counts_more_than_its_budget(seed: int, draws: int, mr_weight: float) -> None:
     goals, probs = _heatmap(seed, draws)
     rng = np.random.default_rng(seed + 100)
-    settings = OptimizerSettings(mr_weight=mr_weight)
+    settings = Objective(mr_weight=mr_weight)
     for _ in range(3):
         start = rng.uniform(-20, 20, (6, 2))
         for cap in (1, 50, 2_000, 6_000):
@@ -70,13 +70,13 @@ def test_the_refined_head_choice_never_counts_more_than_its_budget(seed: int, dr
 
 
 def test_budget_refuses_to_overspend_and_shares_only_what_is_left() -> None:
-    budget = Budget(None, 10)
+    budget = RunningBudget(None, 10)
     budget.spend(7)
     assert budget.take(4) is False and budget.used == 7  # nothing spent when it does not fit
     assert budget.take(3) is True and budget.used == 10 and budget.exhausted()
     with pytest.raises(ValueError, match="11 evaluations spent on a budget of 10"):
         budget.spend(1)
-    parent = Budget(None, 100)
+    parent = RunningBudget(None, 100)
     parent.spend(90)
     assert parent.share(0.5).max_evals == 5
     assert parent.share(0.1, at_least=50).max_evals == 10  # at least, but never more than is left

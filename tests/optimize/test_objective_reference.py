@@ -18,8 +18,9 @@ import pytest
 from dtnt_pipeline.optimize import expected_cost, expected_errors, optimize_goal_set, prepare_heatmap
 from dtnt_pipeline.optimize.api import neighbourhood_search
 from dtnt_pipeline.optimize.objective import prepare, set_cost, set_errors
+from dtnt_pipeline.optimize.settings import Objective
 from dtnt_pipeline.train import setpred_labels
-from dtnt_pipeline.train.setpred_labels import Objective, build_targets, head_costs
+from dtnt_pipeline.train.setpred_labels import build_targets, head_costs
 from tests.support import blob_heatmap, heatmap_batch
 
 THRESHOLDS = (1.0, 2.0, 3.0)
@@ -126,8 +127,9 @@ def test_points_exactly_at_the_threshold_are_hits(threshold: float) -> None:
     for mr in MR_WEIGHTS:
         want = mr * want_miss + (1 - mr) * 2.0
         assert set_cost(np.zeros((1, 2)), points, weights, threshold**2, mr) == pytest.approx(want)
-    result = neighbourhood_search(np.zeros((1, 2)), goals, probs, num_perturbations=0, subdivide=1,
-                                  miss_threshold_m=threshold, mr_weight=0.5)  # fmt: skip
+    result = neighbourhood_search(np.zeros((1, 2)), goals, probs,
+                                  Objective(subdivide=1, miss_threshold_m=threshold, mr_weight=0.5),
+                                  num_perturbations=0)  # fmt: skip
     assert result.expected_miss_rate == pytest.approx(want_miss)
     assert result.expected_cost == pytest.approx(0.5 * want_miss + 0.5 * 2.0)
 
@@ -140,8 +142,8 @@ def test_build_targets_equal_brute_force(threshold: float, mr_weight: float) -> 
     batch = heatmap_batch(heatmaps)
     sets = np.stack([np.stack([g[rng.choice(len(g), 2)] + rng.normal(0, 1.5, (2, 2)) for _ in range(4)])
                      for g, _ in heatmaps])  # fmt: skip
-    objective = Objective(mr_weight=mr_weight, miss_threshold_m=threshold, num_perturbations=15)
-    targets = build_targets(sets, batch, objective, "neighbourhood", seed=1, epoch=2)
+    objective = Objective(mr_weight=mr_weight, miss_threshold_m=threshold)
+    targets = build_targets(sets, batch, objective, "neighbourhood", perturbations=15, seed=1, epoch=2)
     costs = head_costs(sets, batch, objective)
     for b, (goals, probs) in enumerate(heatmaps):
         g32, p32 = goals.astype(np.float32).astype(np.float64), probs.astype(np.float32).astype(np.float64)

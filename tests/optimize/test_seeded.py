@@ -9,7 +9,7 @@ import pytest
 from dtnt_pipeline.optimize import optimize_goal_set, prepare_heatmap, refine_goal_set
 from dtnt_pipeline.optimize.objective import prepare, set_cost
 from dtnt_pipeline.optimize.seeded import snap
-from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
+from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Objective
 
 
 def _heatmap(seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -55,7 +55,7 @@ def test_finds_the_second_mode_and_matches_a_long_optimiser_run() -> None:
     left = np.array([[-15.0, 0.0], [-14.0, 0.0], [-16.0, 0.0], [-15.0, 1.0], [-15.0, -1.0], [-14.0, 1.0]])
     result = refine_goal_set(left, cells, probs)
     assert (result.goals[:, 0] > 0).any() and (result.goals[:, 0] < 0).any()
-    long = optimize_goal_set(cells, probs, DEFAULT_SETTINGS, time_ms=None, max_evals=200_000)
+    long = optimize_goal_set(cells, probs, DEFAULT_OBJECTIVE, time_ms=None, max_evals=200_000)
     assert result.expected_miss_rate <= long.expected_miss_rate + 1e-12
     assert result.expected_miss_rate < _miss(left, cells, probs)
 
@@ -67,15 +67,14 @@ def test_a_bigger_budget_is_never_worse_and_the_cell_size_is_used() -> None:
     big = refine_goal_set(start, heat, probs, max_evals=50_000)
     assert big.expected_miss_rate <= small.expected_miss_rate + 1e-12
     assert big.evaluations > small.evaluations
-    half = refine_goal_set(start, heat / 2, probs, OptimizerSettings(cell_size_m=0.5))
+    half = refine_goal_set(start, heat / 2, probs, Objective(cell_size_m=0.5))
     assert half.expected_miss_rate == pytest.approx(_miss(half.goals, heat / 2, probs, 0.5), abs=1e-12)
 
 
 def test_other_objective_weights_polish_the_start_on_their_own_objective() -> None:
     heat, probs = _heatmap(5)
     start = np.random.default_rng(6).uniform(-12, 12, (6, 2))
-    settings = OptimizerSettings(mr_weight=0.0)
-    result = refine_goal_set(start, heat, probs, settings)
+    result = refine_goal_set(start, heat, probs, Objective(mr_weight=0.0))
     points, weights = prepare_heatmap(heat, probs)
     assert set_cost(result.goals, points, weights, 4.0, 0.0) < set_cost(start, points, weights, 4.0, 0.0)
 

@@ -92,7 +92,7 @@ def _old_code_path(work: Path, stage1: Path) -> dict[str, np.ndarray]:
     cfg = predictor.stage1.config
     frames = _frames(work)
     out = {}
-    selector = Selector("nms", nms_threshold_m=2.0, cell_size_m=1.0)
+    selector = Selector("nms", nms_threshold_m=2.0)
     for item in iter_batches(open_dataset(work), 8, cfg.future_steps, cfg.layout):
         ctx, heat = predictor.heatmaps(item.batch)
         goals, _ = select_goals(heat, selector, None)

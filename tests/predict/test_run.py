@@ -26,7 +26,7 @@ from dtnt_pipeline.model.loss import completion_error
 from dtnt_pipeline.model.setpred_checkpoint import read_setpred_checkpoint
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
-from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.optimize.settings import Budget
 from dtnt_pipeline.predict.run import (
     BatchPrediction,
     PredictConfig,
@@ -38,7 +38,7 @@ from dtnt_pipeline.predict.run import (
     predict,
     to_world_frame,
 )
-from dtnt_pipeline.predict.selectors import Heatmaps, Selector, explained_mass, select_nms
+from dtnt_pipeline.predict.selectors import Heatmaps, Selector, explained_mass, make_selector, select_nms
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import pseudo_labels as PL
@@ -91,7 +91,7 @@ def test_each_selector_writes_world_frame_predictions(
     work: Path, runs: dict[str, Path], tmp_path: Path, selector: str
 ) -> None:
     out = tmp_path / "predictions.parquet"
-    choice = Selector(selector, time_ms=None, max_evals=200)
+    choice = make_selector(selector, **({"time_ms": None, "max_evals": 200} if selector == "optimize" else {}))
     result = predict(work, runs["setpred"], out, PredictConfig(choice, batch_size=8, device="cpu"))
     assert result["rows"] == result["samples"] == 16
     table = pq.read_table(out).sort_by(P.SAMPLE_ID)
@@ -222,10 +222,10 @@ def test_goal_probabilities_explained_mass_and_nms() -> None:
     assert torch.allclose(mass, torch.tensor([[2 / 3, 1 / 3, 0.0]]))
     nothing = explained_mass(heat, torch.tensor([[[90.0, 0.0], [99.0, 0.0]]]), 2.0)
     assert torch.allclose(nothing, torch.tensor([[0.5, 0.5]]))
-    chosen, p = select_nms(heat, Selector("nms", k=3, nms_threshold_m=2.0))
+    chosen, p = select_nms(heat, make_selector("nms", k=3, nms_threshold_m=2.0))
     assert chosen[0].tolist() == [[0.0, 0.0], [10.0, 0.0], [30.0, 0.0]]
     assert torch.allclose(p, torch.tensor([[3 / 7, 3 / 7, 1 / 7]]))
-    few, p_few = select_nms(heat, Selector("nms", k=6, nms_threshold_m=2.0))
+    few, p_few = select_nms(heat, make_selector("nms", k=6, nms_threshold_m=2.0))
     assert few.shape == (1, 6, 2) and torch.allclose(p_few.sum(1), torch.ones(1)) and float(p_few[0, 5]) == 0.0
 
 
@@ -234,7 +234,7 @@ def test_selector_and_dataset_mismatches_are_stage_errors(work: Path, runs: dict
     with pytest.raises(StageError, match="needs a set-predictor checkpoint"):
         predict(work, runs["stage1"], out, PredictConfig(Selector("setpred"), device="cpu"))
     with pytest.raises(StageError, match="K=6"):
-        predict(work, runs["setpred"], out, PredictConfig(Selector("setpred", k=3), device="cpu"))
+        predict(work, runs["setpred"], out, PredictConfig(make_selector("setpred", k=3), device="cpu"))
     short = read_checkpoint(runs["stage1"])
     short["model_config"] = {**short["model_config"], "future_steps": 10}
     short["state_dict"] = Stage1Model(Stage1Config(hidden=16, future_steps=10)).state_dict()
@@ -268,7 +268,7 @@ def test_ablation_writes_the_table(work: Path, runs: dict[str, Path], tmp_path: 
     truth = _truth_file(work, tmp_path / "truth.parquet")
     config = AblationConfig(
         nms_thresholds_m=(1.0, 2.0, 3.0),
-        optimizer=OptimizerSettings(time_ms=None, max_evals=100),
+        budget=Budget(time_ms=None, max_evals=100),
         batch_size=16,
         device="cpu",
     )
@@ -325,7 +325,7 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
                            "--mr-weight", "0.5", "--label-source", "offline", "--val-data", str(data),
                            "--device", "cpu"])  # fmt: skip
     assert code == 0, output
-    assert read_setpred_checkpoint(tmp_path / "s2" / "model.pt")["train_config"]["mr_weight"] == 0.5
+    assert read_setpred_checkpoint(tmp_path / "s2" / "model.pt")["train_config"]["objective"]["mr_weight"] == 0.5
     assert "epoch 1:" in output and "val E[MR]" in output and "offline optimum" in output
     assert (tmp_path / "s2" / "loss_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     code, output = invoke(["train-setpred", "--data", str(data), "--checkpoint", str(tmp_path / "other.pt"),

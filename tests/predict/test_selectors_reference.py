@@ -7,11 +7,12 @@ import pytest
 import torch
 
 from dtnt_pipeline.optimize import optimize_goal_set
+from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.predict.selectors import (
     Heatmaps,
-    Selector,
     explained_mass,
+    make_selector,
     select_goals,
     select_nms,
     select_optimize,
@@ -44,7 +45,7 @@ def test_select_nms_follows_threshold_and_k(threshold: float, k: int) -> None:
     probs = rng.dirichlet(np.ones(30))
     want = _reference_nms(goals, probs, k, threshold)
     assert nms_select(goals, probs, k=k, threshold_m=threshold).tolist() == want
-    chosen, p = select_goals(_heat(goals, probs), Selector("nms", k=k, nms_threshold_m=threshold), None)
+    chosen, p = select_goals(_heat(goals, probs), make_selector("nms", k=k, nms_threshold_m=threshold), None)
     np.testing.assert_allclose(chosen[0].numpy(), goals[want], atol=1e-6)
     np.testing.assert_allclose(p[0].numpy(), probs[want] / probs[want].sum(), rtol=1e-5)
 
@@ -59,8 +60,8 @@ def test_a_goal_exactly_at_the_threshold_is_not_suppressed() -> None:
 def test_nms_threshold_changes_the_picks() -> None:
     goals = np.array([[0.0, 0.0], [1.5, 0.0], [3.0, 0.0], [10.0, 0.0]])
     probs = np.array([0.4, 0.3, 0.2, 0.1])
-    narrow, _ = select_nms(_heat(goals, probs), Selector("nms", k=3, nms_threshold_m=1.0))
-    wide, p = select_nms(_heat(goals, probs), Selector("nms", k=3, nms_threshold_m=2.0))
+    narrow, _ = select_nms(_heat(goals, probs), make_selector("nms", k=3, nms_threshold_m=1.0))
+    wide, p = select_nms(_heat(goals, probs), make_selector("nms", k=3, nms_threshold_m=2.0))
     assert narrow[0, :, 0].tolist() == [0.0, 1.5, 3.0]
     assert wide[0, :, 0].tolist() == [0.0, 3.0, 10.0]
     assert torch.allclose(p, torch.tensor([[4 / 7, 2 / 7, 1 / 7]]))
@@ -82,16 +83,19 @@ def test_optimize_selector_passes_its_settings_through() -> None:
     heatmaps = [blob_heatmap(rng, 3), blob_heatmap(rng, 2)]
     batch = heatmap_batch(heatmaps)
     heat = Heatmaps(batch.sample_ids, batch.goals, batch.probs, batch.mask)
-    first = Selector("optimize", k=2, mr_weight=0.0, time_ms=None, max_evals=500, seed=7)
-    second = Selector(
+    first = make_selector("optimize", k=2, mr_weight=0.0, time_ms=None, max_evals=500, seed=7)
+    second = make_selector(
         "optimize", k=4, mr_weight=0.5, miss_threshold_m=3.0, time_ms=None, max_evals=300, seed=1, radius_m=0.7
     )
+    assert second.objective == Objective(k=4, mr_weight=0.5, miss_threshold_m=3.0)
+    assert second.budget == Budget(time_ms=None, max_evals=300, seed=1) and second.radius_m == 0.7
     for selector in (first, second):
         goals, probs = select_optimize(heat, selector)
         assert goals.shape == (2, selector.k, 2)
         for b, sid in enumerate(batch.sample_ids):
-            want = optimize_goal_set(*heat.numpy_sample(b), k=selector.k, mr_weight=selector.mr_weight,
-                                     miss_threshold_m=selector.miss_threshold_m, time_ms=None,
-                                     max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid))  # fmt: skip
+            objective, budget = selector.objective, selector.search_budget
+            want = optimize_goal_set(*heat.numpy_sample(b), k=selector.k, mr_weight=objective.mr_weight,
+                                     miss_threshold_m=objective.miss_threshold_m, time_ms=None,
+                                     max_evals=budget.max_evals, seed=sample_seed(budget.seed, sid))  # fmt: skip
             np.testing.assert_allclose(goals[b].numpy(), want.goals, atol=1e-5)
         assert torch.allclose(probs, explained_mass(heat, goals, selector.radius_m))

@@ -162,13 +162,13 @@ def test_six_goals_cannot_cover_every_future(av1_set: Path) -> None:
     """The futures have a tail: the optimiser's six goals on the truth draws themselves (MR objective, 2 m) miss
     a few percent of them, as on real data, not ~0."""
     from dtnt_pipeline.optimize import optimize_goal_set
-    from dtnt_pipeline.optimize.settings import OptimizerSettings
+    from dtnt_pipeline.optimize.settings import Budget, Objective
 
-    settings = OptimizerSettings(k=6, time_ms=None, max_evals=20_000)  # a true cap (issue 25); 400 was nominal
+    budget = Budget(time_ms=None, max_evals=20_000, seed=0)  # a true cap (issue 25); 400 was nominal
     misses = []
     for row in pq.read_table(av1_set / "truth.parquet", columns=["future_endpoints"]).to_pylist():
         draws = np.array(row["future_endpoints"], dtype=np.float64)
-        goals = optimize_goal_set(draws, np.full(len(draws), 1.0 / len(draws)), settings, seed=0).goals
+        goals = optimize_goal_set(draws, np.full(len(draws), 1.0 / len(draws)), Objective(k=6), budget).goals
         # miss share by hand: draws farther than 2 m from every goal
         d = np.hypot(*(draws[:, None, :] - goals[None, :, :]).transpose(2, 0, 1)).min(axis=1)
         misses.append(float((d > 2.0).mean()))

@@ -18,10 +18,11 @@ from dtnt_pipeline.model.setpred_checkpoint import load_predictor, read_setpred_
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize.objective import prepare
+from dtnt_pipeline.optimize.settings import Objective
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics
-from dtnt_pipeline.train.setpred_labels import Objective, build_targets, match_labels
+from dtnt_pipeline.train.setpred_labels import build_targets, match_labels
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.workdir import WorkDir
@@ -113,8 +114,8 @@ def test_targets_pick_the_cheapest_head_and_labels_never_worse(work: Path) -> No
     batch = next(heatmap_batches(data, 16))
     with torch.no_grad():
         sets = _model().predict(batch.goals, batch.probs, batch.mask).goals.numpy()
-    objective = Objective(num_perturbations=40)
-    targets = build_targets(sets, batch, objective, "neighbourhood", seed=0, epoch=0)
+    objective = Objective()
+    targets = build_targets(sets, batch, objective, "neighbourhood", perturbations=40, seed=0, epoch=0)
     for b in range(batch.num_samples):
         heatmap = prepare(*batch.heatmap(b))  # the costs are over the whole heatmap, the dropped mass missed
         costs = heatmap.report_many(sets[b], 2.0)[0]
@@ -123,7 +124,7 @@ def test_targets_pick_the_cheapest_head_and_labels_never_worse(work: Path) -> No
         assert label_cost == pytest.approx(targets.label_cost[b], abs=1e-6)
     assert (targets.label_cost <= targets.head_cost + 1e-12).all()
     assert (targets.label_cost < targets.head_cost).any()
-    again = build_targets(sets, batch, objective, "neighbourhood", seed=0, epoch=0)
+    again = build_targets(sets, batch, objective, "neighbourhood", perturbations=40, seed=0, epoch=0)
     assert np.array_equal(again.labels, targets.labels)  # seeded per (seed, epoch, sample)
 
 
@@ -139,7 +140,7 @@ def test_offline_labels_come_from_the_cache(work: Path) -> None:
             seen += 1
     assert seen == 48
     sets = np.zeros((batch.num_samples, 4, 3, 2))
-    targets = build_targets(sets, batch, Objective(), "offline", seed=0, epoch=0)
+    targets = build_targets(sets, batch, Objective(), "offline", perturbations=0, seed=0, epoch=0)
     assert np.array_equal(targets.labels, batch.labels.numpy())
 
 
@@ -275,7 +276,7 @@ def test_a_label_worse_than_its_start_falls_back_to_the_start(work: Path, monkey
         return (starts + 1000.0).astype(np.float32), np.full(len(starts), 1e9)
 
     monkeypatch.setattr(setpred_labels, "neighbourhood_labels", far)
-    targets = build_targets(sets, batch, Objective(mr_weight=0.5), "neighbourhood", seed=0, epoch=0)
+    targets = build_targets(sets, batch, Objective(mr_weight=0.5), "neighbourhood", perturbations=10, seed=0, epoch=0)
     start = sets[np.arange(len(sets)), targets.best_head]
     np.testing.assert_array_equal(targets.labels, start.astype(np.float32))
     np.testing.assert_array_equal(targets.label_cost, targets.head_cost)

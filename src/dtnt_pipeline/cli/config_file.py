@@ -13,7 +13,10 @@ replays the run (same manifest config hash). Left out of the written file, becau
 invocation ran, not what it computed: `NOT_REPLAYED` (``overwrite``, ``resume``, ``shard-index``, ``num-shards``).
 
 The written file is YAML in its JSON-compatible form (``key: <JSON value>`` per line), so reading it needs
-no YAML library; any other YAML file is read with PyYAML when it is installed.
+no YAML library; any other YAML file is read with PyYAML when it is installed. Its header names the format
+(`FORMAT_LINE`): a file without it is of an older format, read as it is unless its meaning changed since
+(`LEGACY_CHECKS`: a `dtnt predict` file with both ``time-ms`` and ``max-evals``, which predict then read as
+``max-evals`` alone, is refused with the fix).
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from dtnt_pipeline.workdir import WorkDir
 
 NOT_REPLAYED = frozenset({"overwrite", "resume", "shard_index", "num_shards"})
 _SUFFIXES = (".yaml", ".yml", ".toml", ".json")
+FORMAT = 2  # 2: issue 26, one --time-ms / --max-evals rule in every command (docs/cli.md)
+FORMAT_LINE = f"# dtnt config format {FORMAT}"
 
 
 def _beside(path: Path) -> Path:
@@ -70,9 +75,8 @@ def _simple_yaml(text: str, path: Path) -> dict[str, Any]:
     return values
 
 
-def _parse(path: Path) -> Any:
+def _parse(path: Path, text: str) -> Any:
     """The file's content by its suffix (YAML, TOML or JSON); BadParameter naming the file when unreadable."""
-    text = path.read_text(encoding="utf-8")
     suffix = path.suffix.lower()
     try:
         if suffix == ".json":
@@ -107,11 +111,28 @@ def _key_index(command: click.Command) -> dict[str, click.Parameter]:
     return index
 
 
+def _predict_budget(path: Path, values: dict[str, Any]) -> None:
+    """Format 1 `dtnt predict` ignored time-ms beside max-evals; now both cap the search: such a file is refused."""
+    if values.get("time_ms") is not None and values.get("max_evals") is not None:
+        raise click.BadParameter(
+            f"{path}: sets both time-ms and max-evals, and before config format {FORMAT} `dtnt predict` read that as "
+            "max-evals alone (no time limit); now both cap the search: delete the time-ms line to replay the run "
+            f"as it ran, or add the line '{FORMAT_LINE}' to keep both limits",
+            param_hint="--config",
+        )
+
+
+# command -> the check of a file of an older format (no FORMAT_LINE) whose meaning has changed since
+LEGACY_CHECKS: dict[str, Callable[[Path, dict[str, Any]], None]] = {"predict": _predict_budget}
+
+
 def read_config(path: Path, command: click.Command) -> dict[str, Any]:
-    """Python parameter name -> value of a config file for `command`; BadParameter for an unknown key."""
+    """Python parameter name -> value of a config file for `command`; BadParameter for an unknown key or for an
+    older file whose meaning has changed (LEGACY_CHECKS)."""
     if path.suffix.lower() not in _SUFFIXES:
         raise click.BadParameter(f"{path}: expected a {', '.join(_SUFFIXES)} file", param_hint="--config")
-    content = _parse(path)
+    text = path.read_text(encoding="utf-8")
+    content = _parse(path, text)
     if content is None:
         return {}
     if not isinstance(content, dict):
@@ -128,6 +149,9 @@ def read_config(path: Path, command: click.Command) -> dict[str, Any]:
             )
         if value is not None:  # null: the option's own default
             values[str(param.name)] = value
+    legacy = LEGACY_CHECKS.get(str(command.name))
+    if legacy is not None and FORMAT_LINE not in text.splitlines():
+        legacy(path, values)
     return values
 
 
@@ -154,6 +178,7 @@ def write_config(path: Path, command: click.Command, params: dict[str, Any]) -> 
     lines = [
         f"# dtnt {command.name}: the options of this run; replay with `dtnt {command.name} --config {path.name}`",
         "# (options on the command line override these; overwrite / resume / shard options are not kept)",
+        FORMAT_LINE,
     ]
     for name, value in params.items():
         if name not in NOT_REPLAYED and name in spelled:

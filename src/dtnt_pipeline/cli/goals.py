@@ -11,6 +11,7 @@ from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.goals.lattice import REGIONS
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
+from dtnt_pipeline.goals.spacing import DEFAULT_SPACING_M
 from dtnt_pipeline.io.options import RunOptions
 
 
@@ -25,7 +26,7 @@ from dtnt_pipeline.io.options import RunOptions
 @click.option(
     "--spacing-m",
     type=bounded("spacing_m"),
-    default=1.0,
+    default=DEFAULT_SPACING_M,
     show_default=True,
     help="Spacing of the goal lattice (aligned with the target's last observed position).",
 )

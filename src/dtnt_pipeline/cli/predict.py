@@ -8,9 +8,10 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.optimizer_options import budget_options
 from dtnt_pipeline.cli.params import bounded, bounded_list
 from dtnt_pipeline.model import HEAD_CHOICES
-from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS, OptimizerSettings
+from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, DEFAULT_SEED, Budget, Objective
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)
@@ -27,12 +28,8 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
               "confidence); optimize: the offline optimiser on stage-1 heatmaps; nms: greedy non-maximum "
               "suppression of the heatmap.")  # fmt: skip
 @click.option("--k", type=bounded("k"), default=None, help="Goals per sample [default: the model's, or 6].")
-@click.option("--time-ms", type=bounded("time_ms"), default=DEFAULT_TIME_MS, show_default=True,
-              help="optimize: time budget per sample.")  # fmt: skip
-@click.option("--max-evals", type=bounded("max_evals"), default=None,
-              help="optimize: an evaluation budget per sample instead of --time-ms, a true cap (no time limit: "
-              "the result depends only on the data and --seed; docs/benchmarks.md issue 25).")  # fmt: skip
-@click.option("--mr-weight", type=bounded("mr_weight"), default=1.0, show_default=True,
+@budget_options("optimize: ")
+@click.option("--mr-weight", type=bounded("mr_weight"), default=DEFAULT_OBJECTIVE.mr_weight, show_default=True,
               help="optimize: objective mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].")  # fmt: skip
 @click.option("--nms-threshold-m", type=bounded("nms_threshold_m"), default=2.0, show_default=True,
               help='nms: goals closer than this to a chosen one are suppressed (metres).')  # fmt: skip
@@ -47,7 +44,11 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
 @click.option(
-    "--seed", type=bounded("seed"), default=0, show_default=True, help="optimize: per-sample seeds derive from it."
+    "--seed",
+    type=bounded("seed"),
+    default=DEFAULT_SEED,
+    show_default=True,
+    help="optimize: per-sample seeds derive from it.",
 )
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
@@ -59,7 +60,7 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
               help="Where shards run: local processes, or a dask.distributed cluster.")  # fmt: skip
 @click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
 def predict(
-    data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
+    data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float | None,
     max_evals: int | None, mr_weight: float, nms_threshold_m: float, head_choice: str, endpoint: str,
     batch_size: int, seed: int, device: str, precision: str, workers: int, executor: str, scheduler: str | None,
 ) -> None:  # fmt: skip
@@ -79,9 +80,9 @@ def predict(
         device = str(resolve_device(device))  # a clear error before any work when CUDA is asked for but absent
         if k is None:
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
-        budget = {"time_ms": time_ms} if max_evals is None else {"time_ms": None, "max_evals": max_evals}
-        choice = Selector(selector, k=k, mr_weight=mr_weight, seed=seed, nms_threshold_m=nms_threshold_m,
-                          head_choice=head_choice, **budget)  # fmt: skip
+        budget = Budget.from_options(time_ms, max_evals, seed) if selector == "optimize" else None
+        choice = Selector(selector, Objective(k=k, mr_weight=mr_weight), budget, nms_threshold_m=nms_threshold_m,
+                          head_choice=head_choice)  # fmt: skip
         pool = make_executor(executor, workers, scheduler)
         threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
         config = PredictConfig(choice, batch_size, device, precision=precision, endpoint=endpoint)
@@ -100,21 +101,21 @@ def predict(
               help="Directory for ablation.md, ablation.json and predictions/.")  # fmt: skip
 @click.option("--truth", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="truth.parquet from `dtnt synth`: expected MR / minFDE over the true distribution.")  # fmt: skip
-@click.option("--time-ms", type=bounded("time_ms"), default=DEFAULT_TIME_MS, show_default=True,
-              help="Optimiser time budget per sample.")  # fmt: skip
+@budget_options("Optimiser ")
 @click.option("--nms-thresholds-m", type=bounded_list("nms_thresholds_m"), default="1.0,1.5,2.0,2.5,3.0,3.5,4.0",
               show_default=True, help="Comma-separated NMS thresholds of the sweep (metres).")  # fmt: skip
 @click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per model forward pass.')  # fmt: skip
-@click.option("--seed", type=bounded("seed"), default=0, show_default=True,
+@click.option("--seed", type=bounded("seed"), default=DEFAULT_SEED, show_default=True,
               help='Seed of the optimiser (each sample derives its own).')  # fmt: skip
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--allow-missing", is_flag=True,
               help="Run although preprocess skipped targets (exit 1 otherwise, before any work); MR_all_samples "
               "counts each as a miss.")  # fmt: skip
 def ablation(
-    data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float,
-    nms_thresholds_m: tuple[float, ...], batch_size: int, seed: int, device: str, allow_missing: bool,
+    data_dir: Path, checkpoint: Path, out_dir: Path, truth: Path | None, time_ms: float | None,
+    max_evals: int | None, nms_thresholds_m: tuple[float, ...], batch_size: int, seed: int, device: str,
+    allow_missing: bool,
 ) -> None:  # fmt: skip
     """Goal selection compared on the same heatmaps (the paper's Table 5): NMS sweep, optimisation, set predictor.
 
@@ -124,9 +125,9 @@ def ablation(
     """
     from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 
-    config = AblationConfig(nms_thresholds_m=nms_thresholds_m, optimizer=OptimizerSettings(time_ms=time_ms, seed=seed),
-                            batch_size=batch_size, device=device)  # fmt: skip
     with stage_errors():
+        config = AblationConfig(nms_thresholds_m=nms_thresholds_m, budget=Budget.from_options(time_ms, max_evals, seed),
+                                batch_size=batch_size, device=device)  # fmt: skip
         payload = run_ablation(data_dir, checkpoint, out_dir, config, truth, allow_missing=allow_missing)
     click.echo((out_dir / "ablation.md").read_text())
     click.echo(json.dumps({"rows": len(payload["rows"]), "out": str(out_dir)}))

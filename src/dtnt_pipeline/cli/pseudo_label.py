@@ -9,10 +9,11 @@ from pathlib import Path
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
+from dtnt_pipeline.cli.optimizer_options import budget_options
 from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS
+from dtnt_pipeline.optimize.settings import DEFAULT_METHOD, DEFAULT_OBJECTIVE, DEFAULT_SEED, METHODS
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP
 from dtnt_pipeline.workdir import HEATMAPS
 
@@ -31,33 +32,27 @@ from dtnt_pipeline.workdir import HEATMAPS
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Stage-1 model.pt from `dtnt train-stage1`.",
 )
-@click.option(
-    "--time-ms",
-    type=bounded("time_ms"),
-    default=None,
-    help=f"Optimiser wall-clock budget per sample [default: {DEFAULT_TIME_MS:g}, or none when --max-evals is given].",
-)
-@click.option(
-    "--max-evals",
-    type=bounded("max_evals"),
-    default=None,
-    help="Goal sets evaluated per sample; without --time-ms the result is exactly reproducible.",
-)
+@budget_options("Optimiser ")
 @click.option(
     "--mr-weight",
     type=bounded("mr_weight"),
-    default=1.0,
+    default=DEFAULT_OBJECTIVE.mr_weight,
     show_default=True,
     help="Objective: mr_weight x E[miss] + (1 - mr_weight) x E[minFDE].",
 )
-@click.option("--k", type=bounded("k"), default=6, show_default=True, help="Goals per set.")
-@click.option("--method", type=click.Choice(["default", "hill-climb"]), default="default", show_default=True,
+@click.option("--k", type=bounded("k"), default=DEFAULT_OBJECTIVE.k, show_default=True, help="Goals per set.")
+@click.option("--method", type=click.Choice(METHODS), default=DEFAULT_METHOD, show_default=True,
               help="Goal-set optimiser: default (this project's: coverage local search, soft-coverage annealing "
               "and exact refinement) or hill-climb (the paper's Algorithm 1, 8 restarts share a budget).")  # fmt: skip
-@click.option("--miss-threshold-m", type=bounded("miss_threshold_m"), default=2.0, show_default=True,
+@click.option("--miss-threshold-m", type=bounded("miss_threshold_m"), default=DEFAULT_OBJECTIVE.miss_threshold_m,
+              show_default=True,
               help='A goal set misses a future endpoint farther than this from every goal (metres).')  # fmt: skip
 @click.option(
-    "--seed", type=bounded("seed"), default=0, show_default=True, help="Base seed (each sample derives its own)."
+    "--seed",
+    type=bounded("seed"),
+    default=DEFAULT_SEED,
+    show_default=True,
+    help="Base seed (each sample derives its own).",
 )
 @click.option(
     "--device",
@@ -80,12 +75,15 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --max-evals 20000 --seed 0
     """
     from dtnt_pipeline.hashing import file_sha256
+    from dtnt_pipeline.optimize.settings import Budget, Objective
     from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
     from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
     from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
 
-    budget = time_ms if time_ms is not None or max_evals is not None else DEFAULT_TIME_MS
     with stage_errors():
+        label_cfg = PseudoLabelConfig(heatmaps_dir=str(HEATMAPS.dir(data_dir)), method=method,
+                                      objective=Objective(k=k, miss_threshold_m=miss_threshold_m, mr_weight=mr_weight),
+                                      budget=Budget.from_options(time_ms, max_evals, seed))  # fmt: skip
         device = str(resolve_device(device))
         on_gpu = device.startswith("cuda")
         heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
@@ -95,8 +93,5 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
         heat_options = replace(options, executor=make_executor("local", 1)) if on_gpu else options
         heat = run_heatmaps(heat_cfg, replace(heat_options, fail_fast=False))
         report(heat, options.max_error_rate, noun=HEATMAPS.name)
-        label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,
-                                      mr_weight=mr_weight, time_ms=budget, max_evals=max_evals, seed=seed,
-                                      method=method)  # fmt: skip
-        labels = run_pseudo_labels(label_cfg, data_dir, options)
+        labels = run_pseudo_labels(replace(label_cfg, heatmaps_dir=str(heat.out_dir)), data_dir, options)
     report(labels, options.max_error_rate, noun="pseudo-labels")

@@ -11,8 +11,9 @@ from dtnt_pipeline.cli.common import plural, stage_errors
 from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.cli.train_stage1 import write_loss_curves
 from dtnt_pipeline.model import DECODERS
+from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Objective
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
-from dtnt_pipeline.train import LABEL_SOURCES
+from dtnt_pipeline.train import DEFAULT_PERTURBATIONS, LABEL_SOURCES
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -67,11 +68,12 @@ def describe(record: dict[str, Any]) -> str:
 @click.option(
     "--mr-weight",
     type=bounded("mr_weight"),
-    default=1.0,
+    default=DEFAULT_OBJECTIVE.mr_weight,
     show_default=True,
     help="Objective: mr_weight * E[miss] + (1 - mr_weight) * E[minFDE].",
 )
-@click.option("--perturbations", type=bounded("num_perturbations"), default=100, show_default=True, help="L.")
+@click.option("--perturbations", type=bounded("num_perturbations"), default=DEFAULT_PERTURBATIONS, show_default=True,
+              help="L.")  # fmt: skip
 @click.option("--hidden", type=bounded("hidden"), default=128, show_default=True,
               help='Hidden width of the set predictor.')  # fmt: skip
 @click.option("--max-goals", type=bounded("max_goals"), default=512, show_default=True,
@@ -111,7 +113,7 @@ def train_setpred_command(
 
     config = SetpredTrainConfig(
         epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device, precision=precision,
-        label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
+        label_source=label_source, objective=Objective(mr_weight=mr_weight), num_perturbations=perturbations,
     )  # fmt: skip
     model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals, decoder=decoder)
     with stage_errors():

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +26,11 @@ import pyarrow.parquet as pq
 from dtnt_pipeline.bounds import MAX_NMS_THRESHOLDS, check_fields
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth, read_truth
-from dtnt_pipeline.goals.spacing import goal_spacing_m
+from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
 from dtnt_pipeline.io.errors_log import skipped_targets
-from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings, cell_cutoff
+from dtnt_pipeline.optimize.settings import DEFAULT_BUDGET, DEFAULT_OBJECTIVE, Budget, Objective, cell_cutoff
 from dtnt_pipeline.predict.run import (
     MIN_PROB,
     Predictor,
@@ -51,11 +51,13 @@ RAW_DIR = "raw_endpoint"  # OUT/predictions/raw_endpoint/: the same predictions 
 
 @dataclass(frozen=True)
 class AblationConfig:
-    """Sweep and budgets: NMS thresholds (metres); the optimiser's settings (k, budget, seed; its mr_weight is
-    swept over 0 and 1)."""
+    """Sweep and budgets: NMS thresholds (metres); the objective (k for every method; its mr_weight is swept
+    over 0 and 1 for the optimiser, its cell_size_m set from the goals manifest) and the optimiser's budget
+    (per sample, with its seed; the online row has its own, ONLINE_EVALS)."""
 
     nms_thresholds_m: tuple[float, ...] = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
-    optimizer: OptimizerSettings = DEFAULT_SETTINGS
+    objective: Objective = DEFAULT_OBJECTIVE
+    budget: Budget = DEFAULT_BUDGET
     batch_size: int = 64
     device: str = "auto"
 
@@ -66,8 +68,8 @@ class AblationConfig:
 
 def check_ablation_bounds(config: AblationConfig) -> None:
     """StageError for a sweep above MAX_NMS_THRESHOLDS thresholds (each is one more predictions file and one
-    more pass over the split); AblationConfig checks it when built, before any work. The optimiser's settings
-    are checked by OptimizerSettings itself (the bounds.py table)."""
+    more pass over the split); AblationConfig checks it when built, before any work. The objective and the
+    budget check themselves (the bounds.py table)."""
     if len(config.nms_thresholds_m) > MAX_NMS_THRESHOLDS:
         raise StageError(
             f"--nms-thresholds-m gives {len(config.nms_thresholds_m)} thresholds, above the limit of "
@@ -77,27 +79,26 @@ def check_ablation_bounds(config: AblationConfig) -> None:
 
 def ablation_selectors(config: AblationConfig, has_setpred: bool) -> list[Selector]:
     """NMS at every threshold, the optimiser with both objectives, and the set predictor if there is one."""
-    opt: OptimizerSettings = config.optimizer
-    selectors = [Selector("nms", k=opt.k, nms_threshold_m=t) for t in config.nms_thresholds_m]
-    budget = {f.name: getattr(opt, f.name) for f in fields(OptimizerSettings) if f.name != "mr_weight"}
-    selectors += [Selector("optimize", mr_weight=w, **budget) for w in (0.0, 1.0)]
+    objective = config.objective
+    selectors = [Selector("nms", objective, nms_threshold_m=t) for t in config.nms_thresholds_m]
+    selectors += [Selector("optimize", replace(objective, mr_weight=w), config.budget) for w in (0.0, 1.0)]
     selectors.append(online_selector(config))
-    setpred = [Selector("setpred", k=opt.k, head_choice=how) for how in ("confidence", "heatmap", "refined")]
+    setpred = [Selector("setpred", objective, head_choice=how) for how in ("confidence", "heatmap", "refined")]
     return selectors + (setpred if has_setpred else [])
 
 
 def online_selector(config: AblationConfig) -> Selector:
     """The MR-objective optimiser at an online budget: ONLINE_EVALS evaluations, no time limit (deterministic)."""
-    budget: dict[str, Any] = {f.name: getattr(config.optimizer, f.name) for f in fields(OptimizerSettings)}
-    budget.update(mr_weight=1.0, time_ms=None, max_evals=ONLINE_EVALS)
-    return Selector("optimize", **budget)
+    online = Budget(time_ms=None, max_evals=ONLINE_EVALS, seed=config.budget.seed)
+    return Selector("optimize", replace(config.objective, mr_weight=1.0), online)
 
 
 def _file_name(selector: Selector, online: bool = False) -> str:
     if selector.name == "nms":
         return f"nms-{selector.nms_threshold_m:g}m.parquet"
     if selector.name == "optimize":
-        return f"optimize-mr{selector.mr_weight:g}{f'-evals{selector.max_evals}' if online else ''}.parquet"
+        evals = f"-evals{selector.search_budget.max_evals}" if online else ""
+        return f"optimize-mr{selector.objective.mr_weight:g}{evals}.parquet"
     return "setpred.parquet" if selector.head_choice == "confidence" else f"setpred-{selector.head_choice}.parquet"
 
 
@@ -136,7 +137,7 @@ def write_predictions(
 def _label(entry: dict[str, Any]) -> str:
     """A sweep entry's selector label; the online-budget optimiser's names its budget."""
     label = entry["selector"].label
-    return f"{label[:-1]}, {entry['selector'].max_evals} evals)" if entry.get("online") else label
+    return f"{label[:-1]}, {entry['selector'].search_budget.max_evals} evals)" if entry.get("online") else label
 
 
 def _row(name: str, entry: dict[str, Any], report: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
@@ -167,9 +168,10 @@ def summary_rows(sweep: list[dict[str, Any]], decoder: str = "regress") -> list[
     titles = {0.0: "optimisation (minFDE objective)", 1.0: "optimisation (MR objective)"}
     for r in sweep:
         if r["name"] == "optimize":
-            title = titles.get(r["selector"].mr_weight, f"optimisation (mr_weight {r['selector'].mr_weight:g})")
+            mr_weight = r["selector"].objective.mr_weight
+            title = titles.get(mr_weight, f"optimisation (mr_weight {mr_weight:g})")
             if r.get("online"):
-                title = f"{title[:-1]}, online budget: {r['selector'].max_evals:,} evaluations)"
+                title = f"{title[:-1]}, online budget: {r['selector'].search_budget.max_evals:,} evaluations)"
             rows.append(_row(title, r, r, {"ms_per_sample": r["ms_per_sample"]}))
         elif r["name"] == "setpred":
             title = f"goal set predictor (online{decoder_note})" + _HEAD_NOTES[r["selector"].head_choice]
@@ -248,10 +250,11 @@ def run_ablation(
     if truth is not None:
         gt = load_ground_truth(WorkDir(data_dir).vectors)
         read_truth(Path(truth), gt, np.arange(len(gt.sample_ids)))
-    spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
+    spacing = lattice_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
     predictor = Predictor.load(checkpoint, resolve_device(config.device), cell_cutoff(MIN_PROB, spacing))
-    selectors = [replace(s, cell_size_m=spacing) for s in ablation_selectors(config, predictor.setpred is not None)]
-    online = replace(online_selector(config), cell_size_m=spacing)
+    config = replace(config, objective=config.objective.on_lattice(spacing))
+    selectors = ablation_selectors(config, predictor.setpred is not None)
+    online = online_selector(config)
     out_dir = Path(out_dir)
     written = write_predictions(predictor, data_dir, out_dir, selectors, config.batch_size, online)
     sweep = []
@@ -271,6 +274,6 @@ def run_ablation(
         payload["DAC_note"] = sweep[0]["DAC_note"]
     write_json_atomic(out_dir / "ablation.json", payload)
     with open_atomic(out_dir / "ablation.md", "w") as handle:
-        handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.optimizer.k})"))
+        handle.write(markdown(rows, f"Goal selection on {data_dir} (K = {config.objective.k})"))
         handle.write(dac_line(payload))
     return payload

@@ -31,6 +31,7 @@ from dtnt_pipeline.goals import ragged
 from dtnt_pipeline.goals.grid_search import NearCells, cell_grid, near_cells, unique_cells
 from dtnt_pipeline.goals.lane_geometry import LaneGeometry, segment_d2
 from dtnt_pipeline.goals.rasterise import polygon_cells
+from dtnt_pipeline.goals.spacing import DEFAULT_SPACING_M
 
 REGIONS = ("centerline", "polygon", "both")
 
@@ -97,7 +98,7 @@ def _lanes_of(cells: np.ndarray, near: NearCells, lanes: LaneGeometry, spacing_m
 
 
 def goal_candidates(
-    lanes: LaneGeometry, spacing_m: float = 1.0, radius_m: float = 3.0, region: str = "centerline"
+    lanes: LaneGeometry, spacing_m: float = DEFAULT_SPACING_M, radius_m: float = 3.0, region: str = "centerline"
 ) -> Candidates:
     """The dense goal candidates of one sample (see the module docstring for regions, ties and order).
 

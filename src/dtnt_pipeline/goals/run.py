@@ -23,6 +23,7 @@ from dtnt_pipeline.goals.labels import sample_labels
 from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lane_geometry import LaneGeometry, lanes_from_map_vectors
 from dtnt_pipeline.goals.lattice import REGIONS, Candidates, goal_candidates
+from dtnt_pipeline.goals.spacing import DEFAULT_SPACING_M
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
@@ -67,7 +68,7 @@ class GoalConfig:
     shard, so their names match); max_candidates: the cap on a sample's lattice (goals.bounds; not hashed).
     """
 
-    spacing_m: float = 1.0
+    spacing_m: float = DEFAULT_SPACING_M
     radius_m: float = 3.0
     region: str = "centerline"
     shard_size: int = 1

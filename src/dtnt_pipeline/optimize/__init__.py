@@ -1,5 +1,6 @@
 """Offline goal-set optimisation: expected-error objectives over a goal heatmap and their optimisers.
 
+`Objective` (what is optimised) and `Budget` (how much search: time and/or evaluations, seed),
 `optimize_goal_set` (method "default" or the paper's "hill-climb"), `refine_goal_set` (a given set improved by
 the default optimiser's local moves), `neighbourhood_search` (stage-2 pseudo-labels), `expected_cost` (many sets
 at once, numpy), `prepare_heatmap`, and the exact miss-rate reference `exact_miss_optimum` (MILP). Knows
@@ -16,10 +17,11 @@ if TYPE_CHECKING:
     from dtnt_pipeline.optimize.exact import ExactResult, exact_miss_optimum
     from dtnt_pipeline.optimize.objective import expected_cost, expected_errors, prepare_heatmap
     from dtnt_pipeline.optimize.result import GoalSetResult
+    from dtnt_pipeline.optimize.settings import Budget, Objective
 
 # Loaded on first use (PEP 562), so that `optimize.settings` is importable without numba (the command line).
 _HOMES = {
-    "METHODS": "api",
+    "METHODS": "settings",
     "neighbourhood_search": "api",
     "optimize_goal_set": "api",
     "refine_goal_set": "api",
@@ -29,6 +31,8 @@ _HOMES = {
     "expected_errors": "objective",
     "prepare_heatmap": "objective",
     "GoalSetResult": "result",
+    "Budget": "settings",
+    "Objective": "settings",
 }
 
 
@@ -40,8 +44,10 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "METHODS",
+    "Budget",
     "ExactResult",
     "GoalSetResult",
+    "Objective",
     "exact_miss_optimum",
     "expected_cost",
     "expected_errors",

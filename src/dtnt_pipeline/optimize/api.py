@@ -2,26 +2,32 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from dtnt_pipeline.optimize import _rng
-from dtnt_pipeline.optimize.budget import Budget
+from dtnt_pipeline.optimize.budget import RunningBudget
 from dtnt_pipeline.optimize.default import default_goals
 from dtnt_pipeline.optimize.hill_climb import climb, hill_climb
 from dtnt_pipeline.optimize.objective import (
     PreparedHeatmap,
     cell_centres,
-    prepare,
+    prepare_for,
     validate_objective,
 )
 from dtnt_pipeline.optimize.result import GoalSetResult
 from dtnt_pipeline.optimize.seeded import seeded_goals
-from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
+from dtnt_pipeline.optimize.settings import (
+    DEFAULT_BUDGET,
+    DEFAULT_METHOD,
+    DEFAULT_OBJECTIVE,
+    METHODS,
+    Budget,
+    Objective,
+    with_settings,
+)
 
-METHODS = ("default", "hill-climb")
 # refine_goal_set's default budget, a true cap on the swaps and the grid refinement together (issue 25): the
 # earlier nominal 6,000 bounded only the grid refinement and ran 10,000-21,900 counted evaluations
 REFINE_EVALS = 20_000
@@ -34,7 +40,7 @@ def _every_point(points: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
 
 
 def _result(
-    goals: np.ndarray, heatmap: PreparedHeatmap, *, threshold_m: float, mr: float, budget: Budget, method: str,
+    goals: np.ndarray, heatmap: PreparedHeatmap, *, threshold_m: float, mr: float, budget: RunningBudget, method: str,
 ) -> GoalSetResult:  # fmt: skip
     """The GoalSetResult of goals (k, 2) metres, its expectations over the whole heatmap (the dropped mass
     counted as missed: `PreparedHeatmap.report`) recomputed by sequential sums."""
@@ -55,14 +61,16 @@ def _result(
 def optimize_goal_set(
     goals: np.ndarray,
     probs: np.ndarray,
-    settings: OptimizerSettings = DEFAULT_SETTINGS,
+    objective: Objective = DEFAULT_OBJECTIVE,
+    budget: Budget = DEFAULT_BUDGET,
     *,
+    method: str = DEFAULT_METHOD,
     restarts: int = 8,
-    **overrides: Any,
+    **settings: Any,
 ) -> GoalSetResult:
-    """A set of k goals minimising mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] under a heatmap.
+    """A set of objective.k goals minimising mr_weight * E[miss] + (1 - mr_weight) * E[minFDE] under a heatmap.
 
-    goals: (N, 2) metres, the heatmap cell centres (lattice spacing cell_size_m); probs: (N,) >= 0
+    goals: (N, 2) metres, the heatmap cell centres (lattice spacing objective.cell_size_m); probs: (N,) >= 0
     (normalised here). Cells below the cut-off (min_prob per 1 m^2 cell, scaled by the cell area) are dropped,
     the most probable ones kept until they hold 99% of the mass; each kept cell is split into subdivide x
     subdivide sub-goals; the search is over the kept mass renormalised, the reported figures over the whole
@@ -71,64 +79,63 @@ def optimize_goal_set(
     Budget: time_ms wall-clock milliseconds for this call (preparation included) and/or max_evals goal-set
     evaluations, a true cap (result.evaluations <= max_evals; the final report of the returned set's
     expectations is not a search evaluation); with max_evals and time_ms=None the result depends only on the
-    inputs and seed.
+    inputs and budget.seed.
     method: "default" (see `default`) or "hill-climb" (the paper's Algorithm 1 with `restarts` restarts
     sharing the budget, see `hill_climb`). Returns a GoalSetResult with goals (k, 2) metres.
     ValueError on invalid input.
 
-    The settings are `settings` (optimize/settings.py) with any of its fields overridden by keyword
-    (`optimize_goal_set(goals, probs, k=3, max_evals=500, time_ms=None)`).
+    `settings` replace fields of `objective` or `budget` by name (`optimize_goal_set(goals, probs, k=3,
+    max_evals=500, time_ms=None)`); another name is a TypeError.
     """
-    s = replace(settings, **overrides) if overrides else settings
-    k, miss_threshold_m, mr_weight, method = s.k, s.miss_threshold_m, s.mr_weight, s.method
-    budget = Budget(s.time_ms, s.max_evals)
+    objective, budget = with_settings(objective, budget, settings) if settings else (objective, budget)
+    k, miss_threshold_m, mr_weight = objective.k, objective.miss_threshold_m, objective.mr_weight
+    running = budget.start()
     validate_objective(k, miss_threshold_m, mr_weight)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    heatmap = prepare(goals, probs, min_prob=s.min_prob, subdivide=s.subdivide, cell_size_m=s.cell_size_m)
+    heatmap = prepare_for(goals, probs, objective)
     points, weights = heatmap.points, heatmap.weights
-    rng = np.random.default_rng(s.seed)
+    rng = np.random.default_rng(budget.seed)
     t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
     if k >= points.shape[0]:
         out = _every_point(points, weights, int(k))
     elif method == "default":
-        cells = cell_centres(points, int(s.subdivide))
-        out = default_goals(points, weights, k=int(k), t2=t2, mr=mr, budget=budget, rng=rng, cells=cells)
+        cells = cell_centres(points, int(objective.subdivide))
+        out = default_goals(points, weights, k=int(k), t2=t2, mr=mr, budget=running, rng=rng, cells=cells)
     else:
-        out, _ = hill_climb(points, weights, k=int(k), budget=budget, rng=rng, t2=t2, mr=mr, restarts=restarts)
-    return _result(out, heatmap, threshold_m=miss_threshold_m, mr=mr, budget=budget, method=method)
+        out, _ = hill_climb(points, weights, k=int(k), budget=running, rng=rng, t2=t2, mr=mr, restarts=restarts)
+    return _result(out, heatmap, threshold_m=miss_threshold_m, mr=mr, budget=running, method=method)
 
 
 def refine_goal_set(
     start: np.ndarray,
     goals: np.ndarray,
     probs: np.ndarray,
-    settings: OptimizerSettings = DEFAULT_SETTINGS,
+    objective: Objective = DEFAULT_OBJECTIVE,
     *,
     max_evals: int = REFINE_EVALS,
 ) -> GoalSetResult:
     """The set start (k, 2) metres improved under the heatmap goals (N, 2) / probs (N,) by the default
     optimiser's local moves (optimize/seeded.py), never worse than start snapped to the heatmap's cells.
 
-    The objective, heatmap preparation and threshold are those of `settings` (its k, time_ms, max_evals, seed
-    and method are not used: k is start's and the budget is max_evals evaluations, a cap on the swaps and the
-    grid refinement together, so the result depends only on the inputs). ValueError on invalid input.
+    The objective, heatmap preparation and threshold are `objective`'s (its k is not used: k is start's); the
+    budget is max_evals evaluations, a cap on the swaps and the grid refinement together, so the result depends
+    only on the inputs. ValueError on invalid input.
     """
     pos = np.asarray(start, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 1 or not np.all(np.isfinite(pos)):
         raise ValueError(f"start must be a finite (k, 2) array, got shape {pos.shape}")
-    validate_objective(pos.shape[0], settings.miss_threshold_m, settings.mr_weight)
-    budget = Budget(None, int(max_evals))
-    heatmap = prepare(goals, probs, min_prob=settings.min_prob, subdivide=settings.subdivide,
-                      cell_size_m=settings.cell_size_m)  # fmt: skip
+    validate_objective(pos.shape[0], objective.miss_threshold_m, objective.mr_weight)
+    budget = RunningBudget(None, int(max_evals))
+    heatmap = prepare_for(goals, probs, objective)
     points, weights = heatmap.points, heatmap.weights
-    t2, mr = float(settings.miss_threshold_m) ** 2, float(settings.mr_weight)
+    t2, mr = float(objective.miss_threshold_m) ** 2, float(objective.mr_weight)
     if pos.shape[0] >= points.shape[0]:
         out = _every_point(points, weights, pos.shape[0])
     else:
-        cells = cell_centres(points, int(settings.subdivide))
+        cells = cell_centres(points, int(objective.subdivide))
         out = seeded_goals(pos, points, weights, t2=t2, mr=mr, budget=budget, cells=cells)
-    return _result(out, heatmap, threshold_m=settings.miss_threshold_m, mr=mr, budget=budget,
+    return _result(out, heatmap, threshold_m=objective.miss_threshold_m, mr=mr, budget=budget,
                    method="seeded")  # fmt: skip
 
 
@@ -136,15 +143,11 @@ def neighbourhood_search(
     initial_goals: np.ndarray,
     goals: np.ndarray,
     probs: np.ndarray,
+    objective: Objective = DEFAULT_OBJECTIVE,
     *,
     num_perturbations: int = 100,
     seed: int = 0,
     rng: np.random.Generator | None = None,
-    miss_threshold_m: float = 2.0,
-    mr_weight: float = 1.0,
-    min_prob: float = 1e-3,
-    subdivide: int = 3,
-    cell_size_m: float = 1.0,
     move_prob: float = 0.3,
     step_m: float = 1.0,
     accept_prob: float = 0.01,
@@ -154,16 +157,18 @@ def neighbourhood_search(
     Each step perturbs the current set (each goal with probability move_prob by U(-step_m, step_m) m in x
     and y) and accepts it when better or with probability accept_prob; the best of the initial set and the
     num_perturbations perturbed sets is returned (evaluations = num_perturbations + 1). goals (N, 2) metres
-    and probs (N,) are the heatmap, prepared as in `optimize_goal_set`. `rng` overrides `seed`.
+    and probs (N,) are the heatmap, prepared and scored by `objective` as in `optimize_goal_set` (its k is not
+    used: k is initial_goals'). `rng` overrides `seed`.
     """
     start = np.asarray(initial_goals, dtype=np.float64)
     if start.ndim != 2 or start.shape[1] != 2 or start.shape[0] < 1 or not np.all(np.isfinite(start)):
         raise ValueError(f"initial_goals must be a finite (k, 2) array, got shape {start.shape}")
     if int(num_perturbations) != num_perturbations or num_perturbations < 0:
         raise ValueError(f"num_perturbations must be a non-negative integer, got {num_perturbations!r}")
+    miss_threshold_m, mr_weight = objective.miss_threshold_m, objective.mr_weight
     validate_objective(start.shape[0], miss_threshold_m, mr_weight)
-    budget = Budget(None, int(num_perturbations) + 1)
-    heatmap = prepare(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
+    budget = RunningBudget(None, int(num_perturbations) + 1)
+    heatmap = prepare_for(goals, probs, objective)
     points, weights = heatmap.points, heatmap.weights
     state = _rng.new_state(rng if rng is not None else np.random.default_rng(seed))
     t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)

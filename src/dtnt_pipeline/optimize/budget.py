@@ -1,4 +1,4 @@
-"""Evaluation and wall-clock budgets shared by the optimisers.
+"""The running count of one search's budget, shared by the optimisers (`optimize.settings.Budget.start()`).
 
 max_evals is a true cap: every search step asks how many evaluations are left (`evals_left`, `take`) before
 it evaluates, so `used` never exceeds it (sub-budgets from `share` never exceed what is left either).
@@ -12,8 +12,8 @@ import time
 _MAX_CHUNK_S = 5e-4
 
 
-class Budget:
-    """A budget of goal-set evaluations and/or wall-clock milliseconds, whichever runs out first.
+class RunningBudget:
+    """A search's count of goal-set evaluations and/or wall-clock milliseconds, whichever runs out first.
 
     With `max_evals` only, every decision depends on counts, never on the clock (reproducible anywhere).
     `spend` refuses (ValueError) to go past max_evals: a search that would is a bug, not a rounding.
@@ -75,14 +75,14 @@ class Budget:
             n = min(n, left)
         return max(1, min(n, cap))
 
-    def share(self, fraction: float, at_least: int = 0) -> Budget:
+    def share(self, fraction: float, at_least: int = 0) -> RunningBudget:
         """A sub-budget with `fraction` of what is left (evaluations: at least `at_least`, at most what is left,
         possibly 0; and seconds); spend its `used` back after."""
         evals = self.evals_left()
         secs = self.seconds_left()
         sub_evals = None if evals is None else min(evals, max(int(evals * fraction), int(at_least)))
         sub_ms = None if secs is None else max(1e-6, secs * fraction * 1000.0)
-        sub = Budget.__new__(Budget)
+        sub = RunningBudget.__new__(RunningBudget)
         sub._set(sub_ms, sub_evals, None)
         return sub
 

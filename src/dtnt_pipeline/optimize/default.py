@@ -33,7 +33,7 @@ from dtnt_pipeline.optimize import _median as med
 from dtnt_pipeline.optimize import _rng
 from dtnt_pipeline.optimize._refine import refine_pass
 from dtnt_pipeline.optimize._soft import anneal_stage
-from dtnt_pipeline.optimize.budget import Budget
+from dtnt_pipeline.optimize.budget import RunningBudget
 from dtnt_pipeline.optimize.objective import cross_lists, set_cost, transpose_lists
 
 MR_DISCRETE_SHARE = 0.3
@@ -68,7 +68,7 @@ MR_GRIDS = (_grid(1 / 12, 0.5), _grid(1 / 48, 1 / 12))
 COMPASS = tuple(_compass(0.5 / 2**i) for i in range(7))
 
 
-def _left(budget: Budget) -> int:
+def _left(budget: RunningBudget) -> int:
     """Evaluations left, or a huge number when unlimited (for the kernels' max_evals)."""
     left = budget.evals_left()
     return _NO_LIMIT if left is None else left
@@ -104,7 +104,7 @@ def start_counts(lists: CoverageLists, wq: np.ndarray, sel: np.ndarray) -> tuple
 
 
 def coverage_elites(
-    lists: CoverageLists, weights: np.ndarray, *, k: int, budget: Budget, rng: np.random.Generator,
+    lists: CoverageLists, weights: np.ndarray, *, k: int, budget: RunningBudget, rng: np.random.Generator,
     n_elites: int,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Distinct good selections of k candidates for the hit rate, best first: (E, k) int64, values (E,)
@@ -146,7 +146,7 @@ def coverage_elites(
 
 def refine_goals(
     pos: np.ndarray, points: np.ndarray, weights: np.ndarray, offsets: tuple[np.ndarray, ...], *,
-    t2: float, mr: float, budget: Budget, reserve: int = 0,
+    t2: float, mr: float, budget: RunningBudget, reserve: int = 0,
 ) -> None:  # fmt: skip
     """Exact one-goal-at-a-time pattern search over each offset set (O, 2) in turn, pos (k, 2) in place,
     leaving `reserve` evaluations of the budget unspent."""
@@ -158,7 +158,7 @@ def refine_goals(
 
 
 def median_search(
-    points: np.ndarray, weights: np.ndarray, *, k: int, budget: Budget, rng: np.random.Generator
+    points: np.ndarray, weights: np.ndarray, *, k: int, budget: RunningBudget, rng: np.random.Generator
 ) -> np.ndarray:
     """minFDE optimum: k-median++ seeding (k evaluations; the k heaviest points when the budget has fewer),
     Lloyd-Weiszfeld, iterated relocation, within the budget. Returns (k, 2) metres."""
@@ -182,7 +182,7 @@ def median_search(
 
 def _refined_elites(
     lists: CoverageLists, points: np.ndarray, weights: np.ndarray, elites: np.ndarray, *, t2: float,
-    budget: Budget,
+    budget: RunningBudget,
 ) -> list[tuple[float, np.ndarray]]:  # fmt: skip
     """Each elite (best first, while the budget lasts, the first always, refined or not) refined on the first
     grid: a list of (exact cost, inf where the budget left none to evaluate it, goals (k, 2)) sorted by cost."""
@@ -198,13 +198,13 @@ def _refined_elites(
 
 
 def _exact_cost(pos: np.ndarray, points: np.ndarray, weights: np.ndarray, t2: float, mr: float,
-                budget: Budget) -> float:  # fmt: skip
+                budget: RunningBudget) -> float:  # fmt: skip
     """The exact cost of pos (k, 2), one evaluation; inf (not evaluated) when the budget has none left."""
     return set_cost(pos, points, weights, t2, mr) if budget.take(1) else math.inf
 
 
 def _anneal_refine(
-    pos: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, mr: float, budget: Budget,
+    pos: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, mr: float, budget: RunningBudget,
     offsets: tuple[np.ndarray, ...],
 ) -> tuple[float, np.ndarray]:  # fmt: skip
     """Soft-coverage annealing of a copy of pos (k, 2), then exact pattern search: (cost, goals)."""
@@ -222,7 +222,7 @@ def _anneal_refine(
 
 
 def _miss_goals(
-    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, budget: Budget, rng: np.random.Generator,
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, budget: RunningBudget, rng: np.random.Generator,
     cells: np.ndarray | None = None, n_anneal: int = N_ANNEAL,
 ) -> np.ndarray:  # fmt: skip
     """Miss-rate goals (k, 2) metres: coverage elites, grid refinement, soft annealing of the best."""
@@ -246,7 +246,7 @@ def _miss_goals(
 
 
 def _fde_goals(
-    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: RunningBudget,
     rng: np.random.Generator,
 ) -> np.ndarray:  # fmt: skip
     """minFDE goals (k, 2) metres: k-median search, then compass polish."""
@@ -258,7 +258,7 @@ def _fde_goals(
 
 
 def _mixed_goals(
-    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: RunningBudget,
     rng: np.random.Generator, cells: np.ndarray | None,
 ) -> np.ndarray:  # fmt: skip
     """Mixed-objective goals (k, 2) metres: k-median search (and, for mr >= MIXED_MISS_START, the
@@ -283,7 +283,7 @@ def _mixed_goals(
 
 
 def default_goals(
-    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: Budget,
+    points: np.ndarray, weights: np.ndarray, *, k: int, t2: float, mr: float, budget: RunningBudget,
     rng: np.random.Generator, cells: np.ndarray | None = None,
 ) -> np.ndarray:  # fmt: skip
     """The default method: goals (k, 2) metres for points (M, 2) metres, weights (M,), k < M.

@@ -20,7 +20,7 @@ import numpy as np
 
 from dtnt_pipeline.optimize import _rng
 from dtnt_pipeline.optimize._arrays import copy_2d
-from dtnt_pipeline.optimize.budget import Budget
+from dtnt_pipeline.optimize.budget import RunningBudget
 from dtnt_pipeline.optimize.objective import set_cost
 
 
@@ -81,7 +81,7 @@ def climb(
     start: np.ndarray,
     points: np.ndarray,
     weights: np.ndarray,
-    budget: Budget,
+    budget: RunningBudget,
     state: np.ndarray,
     *,
     t2: float,
@@ -110,7 +110,7 @@ def climb(
     return best, float(costs[1])
 
 
-def _restart_budget(budget: Budget, r: int, restarts: int, total: int | None) -> Budget:
+def _restart_budget(budget: RunningBudget, r: int, restarts: int, total: int | None) -> RunningBudget:
     """Restart r's equal share of the `total` evaluations (those left at the start; restarts <= total) and of
     the time `budget` allows in total."""
     evals = None
@@ -120,7 +120,7 @@ def _restart_budget(budget: Budget, r: int, restarts: int, total: int | None) ->
     if budget.deadline is not None:
         share_end = budget.start + (budget.deadline - budget.start) * (r + 1) / restarts
         time_ms = max(1e-6, (share_end - time.perf_counter()) * 1000.0)
-    return Budget(time_ms, evals)
+    return RunningBudget(time_ms, evals)
 
 
 def hill_climb(
@@ -128,7 +128,7 @@ def hill_climb(
     weights: np.ndarray,
     *,
     k: int,
-    budget: Budget,
+    budget: RunningBudget,
     rng: np.random.Generator,
     t2: float,
     mr: float,

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from dtnt_pipeline.optimize.settings import cell_cutoff
+from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Objective, cell_cutoff
 
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -125,9 +125,9 @@ def prepare(
     goals: np.ndarray,
     probs: np.ndarray,
     *,
-    min_prob: float = 1e-3,
-    subdivide: int = 3,
-    cell_size_m: float = 1.0,
+    min_prob: float = DEFAULT_OBJECTIVE.min_prob,
+    subdivide: int = DEFAULT_OBJECTIVE.subdivide,
+    cell_size_m: float = DEFAULT_OBJECTIVE.cell_size_m,
     keep_mass: float = KEEP_MASS,
 ) -> PreparedHeatmap:
     """The `PreparedHeatmap` of goals (N, 2) metres (cell centres) and probs (N,) >= 0 (normalised here): the
@@ -153,13 +153,20 @@ def prepare(
     return PreparedHeatmap(points, weights / weights.sum(), kept_mass, dropped_points, dropped_weights)
 
 
+def prepare_for(goals: np.ndarray, probs: np.ndarray, objective: Objective) -> PreparedHeatmap:
+    """The `PreparedHeatmap` of goals (N, 2) metres and probs (N,) under `objective`'s cut-off, sub-goal split
+    and cell size."""
+    return prepare(goals, probs, min_prob=objective.min_prob, subdivide=objective.subdivide,
+                   cell_size_m=objective.cell_size_m)  # fmt: skip
+
+
 def prepare_heatmap(
     goals: np.ndarray,
     probs: np.ndarray,
     *,
-    min_prob: float = 1e-3,
-    subdivide: int = 3,
-    cell_size_m: float = 1.0,
+    min_prob: float = DEFAULT_OBJECTIVE.min_prob,
+    subdivide: int = DEFAULT_OBJECTIVE.subdivide,
+    cell_size_m: float = DEFAULT_OBJECTIVE.cell_size_m,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Kept, subdivided heatmap points and their weights (`prepare`'s points and weights).
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from dtnt_pipeline.optimize import _coverage as cov
-from dtnt_pipeline.optimize.budget import Budget
+from dtnt_pipeline.optimize.budget import RunningBudget
 from dtnt_pipeline.optimize.default import COMPASS, MR_GRIDS, CoverageLists, refine_goals, start_counts
 
 
@@ -31,7 +31,7 @@ def snap(start: np.ndarray, cands: np.ndarray) -> np.ndarray:
 
 
 def seeded_goals(
-    start: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, mr: float, budget: Budget,
+    start: np.ndarray, points: np.ndarray, weights: np.ndarray, *, t2: float, mr: float, budget: RunningBudget,
     cells: np.ndarray,
 ) -> np.ndarray:  # fmt: skip
     """Goals (k, 2) metres refined from start (k, 2) under the prepared heatmap points (M, 2) / weights (M,);

@@ -30,7 +30,7 @@ import torch
 from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.dataset.pairs import DatasetInfo, check_dataset, read_pair
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals.spacing import goal_spacing_m
+from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
 from dtnt_pipeline.io.executor import Executor, LocalExecutor
@@ -302,7 +302,7 @@ def predict_shard(task: PredictTask) -> ShardPredictions:
     """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
     with torch_threads(task.threads):
         config = task.config
-        cutoff = cell_cutoff(config.min_prob, config.selector.cell_size_m)
+        cutoff = cell_cutoff(config.min_prob, config.selector.objective.cell_size_m)
         predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, cutoff,
                                       config.precision)  # fmt: skip
         model_config = predictor.stage1.config
@@ -354,8 +354,9 @@ def predict(
         raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
     # the cached instance the in-process tasks use too: the checkpoint is loaded once
     source = str(Path(checkpoint).resolve())
-    spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
-    config = dataclasses.replace(config, selector=dataclasses.replace(config.selector, cell_size_m=spacing))
+    spacing = lattice_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
+    on_lattice = dataclasses.replace(config.selector, objective=config.selector.objective.on_lattice(spacing))
+    config = dataclasses.replace(config, selector=on_lattice)
     cutoff = cell_cutoff(config.min_prob, spacing)
     predictor = _worker_predictor(source, sha256, config.device, cutoff, config.precision)
     check_selector(predictor, config.selector)

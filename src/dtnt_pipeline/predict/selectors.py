@@ -14,15 +14,24 @@ A sample with fewer than K usable goals (NMS) repeats its most probable goal wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
+from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.model.setpred_heads import choose_heads
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor
 from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
-from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.optimize.settings import (
+    DEFAULT_BUDGET,
+    DEFAULT_OBJECTIVE,
+    DEFAULT_SEED,
+    Budget,
+    Objective,
+    split_settings,
+)
 from dtnt_pipeline.predict.nms import nms_select_batch
 from dtnt_pipeline.pseudolabel.goal_sets import sample_seed
 
@@ -30,34 +39,66 @@ SELECTORS = ("setpred", "optimize", "nms")
 
 
 @dataclass(frozen=True)
-class Selector(OptimizerSettings):
+class Selector:
     """One goal-selection method and its settings.
 
-    name: "setpred" | "optimize" | "nms"; k: goals per set (setpred: the model's K); the other fields of
-    OptimizerSettings (keyword-only): the optimiser's objective and budget (per sample; the seed is mixed with
-    the sample id) and cell_size_m, the heatmap cell size of its 3 x 3 sub-goal split, the goals' lattice
-    spacing (`dtnt predict` and `dtnt ablation` set it from the goals manifest); nms_threshold_m: NMS radius,
-    metres; radius_m: the radius of the goal probabilities (see the module docstring).
+    name: "setpred" | "optimize" | "nms"; objective: k, the goals per set (setpred: the model's K), and for
+    optimize and `head_choice="refined"` what the optimiser minimises, its cell_size_m the goals' lattice
+    spacing (`dtnt predict`, `dtnt ablation` and `api.Model.predict` set it from the goals manifest);
+    budget: the optimiser's per-sample budget (optimize only; None there means DEFAULT_BUDGET; the seed is
+    mixed with the sample id); nms_threshold_m: NMS radius, metres; radius_m: the radius of the goal
+    probabilities (see the module docstring); head_choice: setpred's "confidence" (the paper's), "heatmap" or
+    "refined" (select_setpred).
     """
 
     name: str
+    objective: Objective = DEFAULT_OBJECTIVE
+    budget: Budget | None = None
     nms_threshold_m: float = 2.0
     radius_m: float = 2.0
-    head_choice: str = "confidence"  # setpred: "confidence" (the paper's), "heatmap" or "refined" (select_setpred)
+    head_choice: str = "confidence"
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.name != "optimize" and self.budget is not None:
+            raise ValueError(f"only the optimize selector has a search budget, not {self.name!r}")
+        if self.name == "optimize" and self.budget is None:
+            object.__setattr__(self, "budget", DEFAULT_BUDGET)
 
     @property
-    def optimizer(self) -> OptimizerSettings:
-        """The optimiser settings of this selector (for "optimize")."""
-        return OptimizerSettings(**{f.name: getattr(self, f.name) for f in fields(OptimizerSettings)})
+    def k(self) -> int:
+        """Goals per set."""
+        return self.objective.k
+
+    @property
+    def search_budget(self) -> Budget:
+        """The optimize selector's budget (ValueError for another selector)."""
+        if self.budget is None:
+            raise ValueError(f"the {self.name!r} selector has no search budget")
+        return self.budget
 
     @property
     def label(self) -> str:
         """A short name for tables: setpred, optimize(mr=1), nms(2.0 m)."""
         if self.name == "optimize":
-            return f"optimize(mr={self.mr_weight:g})"
+            return f"optimize(mr={self.objective.mr_weight:g})"
         if self.name == "nms":
             return f"nms({self.nms_threshold_m:g} m)"
         return self.name if self.head_choice == "confidence" else f"{self.name}(heads: {self.head_choice})"
+
+
+def make_selector(name: str, **settings: Any) -> Selector:
+    """A Selector from settings by name (`api.Model.selector`): the objective's (k, mr_weight,
+    miss_threshold_m, ...), the optimize selector's budget (time_ms, max_evals, seed: combined by
+    `Budget.from_options`, the command line's rule) and the Selector's own (nms_threshold_m, radius_m,
+    head_choice). ValueError for budget settings given to another selector."""
+    objective, budget, rest = split_settings(settings)
+    if name != "optimize":
+        if budget:
+            raise ValueError(f"{', '.join(sorted(budget))}: only the optimize selector has a search budget")
+        return Selector(name, Objective(**objective), None, **rest)
+    search = Budget.from_options(budget.get("time_ms"), budget.get("max_evals"), budget.get("seed", DEFAULT_SEED))
+    return Selector(name, Objective(**objective), search, **rest)
 
 
 @dataclass
@@ -108,14 +149,14 @@ def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) 
 
 def refine_sets(goals: torch.Tensor, heat: Heatmaps, selector: Selector) -> torch.Tensor:
     """(B, K, 2) metres: each sample's set (B, K, 2) improved by optimize.refine_goal_set (the default
-    optimiser's local moves on selector's objective, REFINE_EVALS grid evaluations; deterministic). The
+    optimiser's local moves on selector.objective, REFINE_EVALS grid evaluations; deterministic). The
     heatmaps are copied to the host once per batch; samples without goals keep their set."""
     out = goals.detach().cpu().numpy().astype(np.float64)
     all_goals, all_probs, all_mask = heat.on_host()
     for b in range(len(out)):
         keep = all_mask[b]
         if keep.any():
-            out[b] = refine_goal_set(out[b], all_goals[b][keep], all_probs[b][keep], selector.optimizer).goals
+            out[b] = refine_goal_set(out[b], all_goals[b][keep], all_probs[b][keep], selector.objective).goals
     return torch.from_numpy(out).to(device=goals.device, dtype=goals.dtype)
 
 
@@ -125,13 +166,14 @@ def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, t
     The heatmaps are copied to the host once per batch (three copies), not once per sample.
     """
     out = np.zeros((len(heat.sample_ids), selector.k, 2))
+    budget = selector.search_budget
     all_goals, all_probs, all_mask = heat.on_host()
     for b, sid in enumerate(heat.sample_ids):
         keep = all_mask[b]
         if not keep.any():
             continue  # no goal: nothing to optimise (the predictor drops the sample)
-        result = optimize_goal_set(all_goals[b][keep], all_probs[b][keep], selector.optimizer,
-                                   seed=sample_seed(selector.seed, sid))  # fmt: skip
+        result = optimize_goal_set(all_goals[b][keep], all_probs[b][keep], selector.objective,
+                                   budget.with_seed(sample_seed(budget.seed, sid)))  # fmt: skip
         out[b] = result.goals
     goals = torch.from_numpy(out).to(device=heat.goals.device, dtype=torch.float32)
     return goals, explained_mass(heat, goals, selector.radius_m)

@@ -9,40 +9,54 @@ from __future__ import annotations
 
 import functools
 import zlib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.goals.spacing import goal_spacing_m
+from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
 from dtnt_pipeline.io.stage_reader import read_shard
-from dtnt_pipeline.optimize.settings import OptimizerSettings
+from dtnt_pipeline.optimize.settings import (
+    DEFAULT_BUDGET,
+    DEFAULT_METHOD,
+    DEFAULT_OBJECTIVE,
+    METHODS,
+    Budget,
+    Objective,
+)
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL
-from dtnt_pipeline.workdir import HEATMAPS, VECTORS, WorkDir
+from dtnt_pipeline.workdir import GOALS, HEATMAPS, VECTORS, WorkDir
 
 STAGE_DIR = PL.STAGE
 HEATMAP_COLUMNS = [H.SAMPLE_ID, H.GOALS, H.PROBS]
 
 
 @dataclass(frozen=True)
-class PseudoLabelConfig(OptimizerSettings):
-    """The heatmaps to label and the optimiser settings (all hashed into the manifest; the fields of
-    OptimizerSettings are keyword-only); time_ms=None with max_evals gives exact reproducibility.
+class PseudoLabelConfig:
+    """The heatmaps to label, the optimiser's objective, its per-sample budget (time_ms=None with max_evals:
+    exactly reproducible; the seed is mixed with each sample's id) and its method (all hashed into the
+    manifest).
 
-    cell_size_m: the heatmap cell size for the 3 x 3 sub-goal split; None: the goals manifest's spacing_m,
-    resolved by `run_pseudo_labels` (the manifest records the value used).
+    The objective's cell_size_m is set by `run_pseudo_labels` to the heatmaps' lattice spacing (the heatmaps
+    manifest's cell_size_m), and the manifest records the value used.
     """
 
     heatmaps_dir: str
-    cell_size_m: float | None = field(default=None, kw_only=True)  # type: ignore[assignment]
+    objective: Objective = DEFAULT_OBJECTIVE
+    budget: Budget = DEFAULT_BUDGET
+    method: str = DEFAULT_METHOD
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise StageError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
 
 
 def sample_seed(seed: int, sample_id: str) -> int:
@@ -53,11 +67,10 @@ def sample_seed(seed: int, sample_id: str) -> int:
 def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs: np.ndarray) -> dict[str, Any]:
     from dtnt_pipeline.optimize import optimize_goal_set
 
-    if config.cell_size_m is None:
-        raise ValueError("cell_size_m is unresolved: run through run_pseudo_labels(), which reads the goals manifest")
-    seed = sample_seed(config.seed, sid)
-    settings = OptimizerSettings(**{f.name: getattr(config, f.name) for f in fields(OptimizerSettings)})
-    result = optimize_goal_set(goals.astype(np.float64), probs.astype(np.float64), settings, seed=seed)
+    seed = sample_seed(config.budget.seed, sid)
+    result = optimize_goal_set(goals.astype(np.float64), probs.astype(np.float64), config.objective,
+                               config.budget.with_seed(seed), method=config.method)  # fmt: skip
+    mr_weight = config.objective.mr_weight
     stored = min(1.0, float(np.asarray(probs, dtype=np.float64).sum()))  # the heatmaps stage's stored share
     miss = (1.0 - stored) + stored * float(result.expected_miss_rate)  # what was never stored counts as missed
     fde = float(result.expected_fde_m)
@@ -66,12 +79,12 @@ def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs:
         PL.GOALS: np.asarray(result.goals, dtype=np.float32),
         PL.EXPECTED_MISS_RATE: miss,
         PL.EXPECTED_FDE_M: fde,
-        PL.EXPECTED_COST: config.mr_weight * miss + (1.0 - config.mr_weight) * fde,
+        PL.EXPECTED_COST: mr_weight * miss + (1.0 - mr_weight) * fde,
         PL.KEPT_MASS: stored * float(result.kept_mass),
         PL.EVALUATIONS: int(result.evaluations),
         PL.TIME_MS: float(result.elapsed_ms),
         PL.SEED: seed,
-        PL.MR_WEIGHT: config.mr_weight,
+        PL.MR_WEIGHT: mr_weight,
     }
 
 
@@ -126,10 +139,15 @@ def run_pseudo_labels(
 
     Heatmap shards carry the names of the vectors shards. A split job (--num-shards) reads only its own heatmap
     shards, which its heatmap step has just written, so it does not wait for the other jobs' heatmaps.
+    The sub-goal cell is the heatmaps' lattice spacing (their manifest's; a split job's: the goals manifest's,
+    which its heatmap step used): StageError when it is not recorded.
     """
     heatmaps_dir = Path(config.heatmaps_dir)
-    if config.cell_size_m is None:
-        config = replace(config, cell_size_m=goal_spacing_m(Path(data_dir)))
+    if options.num_shards is None:
+        spacing = lattice_spacing_m(data_dir, HEATMAPS, stage_dir=heatmaps_dir)
+    else:  # a split job's heatmaps have no whole manifest yet: its heatmap step used the goals'
+        spacing = lattice_spacing_m(data_dir, GOALS)
+    config = replace(config, objective=config.objective.on_lattice(spacing))
     if options.num_shards is None:
         view = HEATMAPS.open(heatmaps_dir, HEATMAP_COLUMNS)  # before --overwrite removes anything
         upstream = view.manifest

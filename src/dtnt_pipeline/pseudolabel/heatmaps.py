@@ -44,7 +44,7 @@ class HeatmapConfig:
     batch_size: int = 64
     device: str = execution_field("cpu")
     threads_per_worker: int = execution_field(1)
-    cell_size_m: float | None = None  # the lattice spacing; None: the goals manifest's (resolved by run_heatmaps)
+    cell_size_m: float | None = None  # the lattice spacing; None: the goals manifest's (set by run_heatmaps)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -104,9 +104,14 @@ def process_shard(task: ShardTask) -> ShardOutput:
                 off = batch.goal_offsets.cpu().numpy()
                 per_sample = [(xy[a:b], probs[a:b]) for a, b in itertools.pairwise(off)]
                 kept = heat.lane_keep.sum(1).cpu().numpy()
-                cell = 1.0 if config.cell_size_m is None else config.cell_size_m
-                rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, kept, cell))
+                rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, kept, _cell_size_m(config)))
     return ShardOutput(table=rows_to_table(rows, H.ARROW_SCHEMA), num_inputs=len(rows))
+
+
+def _cell_size_m(config: HeatmapConfig) -> float:
+    if config.cell_size_m is None:
+        raise ValueError("HeatmapConfig.cell_size_m is unset: run the stage through run_heatmaps(), which reads it")
+    return config.cell_size_m
 
 
 def run_heatmaps(
@@ -120,9 +125,9 @@ def run_heatmaps(
 
     data_dir = Path(config.data_dir)
     if config.cell_size_m is None:
-        from dtnt_pipeline.goals.spacing import goal_spacing_m
+        from dtnt_pipeline.goals.spacing import lattice_spacing_m
 
-        config = dataclasses.replace(config, cell_size_m=goal_spacing_m(data_dir))
+        config = dataclasses.replace(config, cell_size_m=lattice_spacing_m(data_dir))
     try:
         meta = read_checkpoint(config.checkpoint)
     except Exception as exc:  # torch raises several unpickling error types for a damaged file

@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from dtnt_pipeline.bounds import check_fields
-from dtnt_pipeline.train.setpred_labels import Objective
+from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Objective
+from dtnt_pipeline.train import DEFAULT_PERTURBATIONS
 
 
 @dataclass(frozen=True)
@@ -36,19 +37,15 @@ class Stage1TrainConfig(TrainConfig):
 
 @dataclass(frozen=True)
 class SetpredTrainConfig(TrainConfig):
-    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations)."""
+    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations).
+
+    objective: the expected-error objective of the labels and of the best-head choice (its k is not used: the
+    sets have the model's K; its cell_size_m is set by `train_setpred` to the heatmaps' lattice spacing);
+    num_perturbations: L, the neighbourhood search's steps per label.
+    """
 
     epochs: int = 6
     lr_step: int = 1
     label_source: str = "neighbourhood"
-    mr_weight: float = 1.0
-    miss_threshold_m: float = 2.0
-    num_perturbations: int = 100
-    cell_size_m: float | None = None  # sub-goal cell size; None: the goals manifest's spacing_m (train_setpred)
-
-    @property
-    def objective(self) -> Objective:
-        """The expected-error objective of the labels and of the best-head choice."""
-        cell = 1.0 if self.cell_size_m is None else self.cell_size_m
-        return Objective(mr_weight=self.mr_weight, miss_threshold_m=self.miss_threshold_m,
-                         num_perturbations=self.num_perturbations, cell_size_m=cell)  # fmt: skip
+    objective: Objective = DEFAULT_OBJECTIVE
+    num_perturbations: int = DEFAULT_PERTURBATIONS

@@ -2,7 +2,7 @@
 
 The expected error is the offline optimiser's objective (optimize.objective): mr_weight * E[miss] +
 (1 - mr_weight) * E[minFDE] over the heatmap (cells with h >= 1e-3, each split into 3 x 3 sub-goals; the cell
-is Objective.cell_size_m, the goals' lattice spacing), so the online model is trained towards what the
+is the objective's cell_size_m, the goals' lattice spacing), so the online model is trained towards what the
 optimiser minimises. Per sample: numpy over all heads at once, then
 the numba neighbourhood search (optimize.neighbourhood_search) for the best head only.
 """
@@ -17,23 +17,9 @@ from scipy.optimize import linear_sum_assignment
 
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch
 from dtnt_pipeline.optimize import neighbourhood_search
-from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
+from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare_for
+from dtnt_pipeline.optimize.settings import Objective
 from dtnt_pipeline.train import LABEL_SOURCES
-
-
-@dataclass(frozen=True)
-class Objective:
-    """The expected-error objective (defaults: the optimiser's) and the neighbourhood search's length L.
-
-    cell_size_m: the heatmap cell size of the sub-goal split, the goals' lattice spacing.
-    """
-
-    mr_weight: float = 1.0
-    miss_threshold_m: float = 2.0
-    min_prob: float = 1e-3
-    subdivide: int = 3
-    num_perturbations: int = 100
-    cell_size_m: float = 1.0
 
 
 @dataclass
@@ -48,8 +34,7 @@ class Targets:
 
 
 def _prepared(batch: HeatmapBatch, b: int, objective: Objective) -> PreparedHeatmap:
-    return prepare(*batch.heatmap(b), min_prob=objective.min_prob, subdivide=objective.subdivide,
-                   cell_size_m=objective.cell_size_m)  # fmt: skip
+    return prepare_for(*batch.heatmap(b), objective)
 
 
 def head_costs(goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective) -> np.ndarray:
@@ -80,27 +65,25 @@ def sample_rng(seed: int, epoch: int, sample_id: str) -> np.random.Generator:
 
 
 def neighbourhood_labels(
-    starts: np.ndarray, batch: HeatmapBatch, objective: Objective, *, seed: int, epoch: int
+    starts: np.ndarray, batch: HeatmapBatch, objective: Objective, *, perturbations: int, seed: int, epoch: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pseudo-labels (B, K, 2) float32 metres and their costs (B,): the best of L random perturbations
-    (Algorithm 1 from each start set (B, K, 2) metres; never worse than the start)."""
+    """Pseudo-labels (B, K, 2) float32 metres and their costs (B,): the best of L = `perturbations` random
+    perturbations (Algorithm 1 from each start set (B, K, 2) metres; never worse than the start)."""
     labels = np.empty(starts.shape, dtype=np.float32)
     costs = np.empty(len(starts))
     for b, sid in enumerate(batch.sample_ids):
-        result = neighbourhood_search(
-            starts[b], *batch.heatmap(b), num_perturbations=objective.num_perturbations,
-            rng=sample_rng(seed, epoch, sid), miss_threshold_m=objective.miss_threshold_m,
-            mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide=objective.subdivide,
-            cell_size_m=objective.cell_size_m,
-        )  # fmt: skip
+        result = neighbourhood_search(starts[b], *batch.heatmap(b), objective, num_perturbations=perturbations,
+                                      rng=sample_rng(seed, epoch, sid))  # fmt: skip
         labels[b], costs[b] = result.goals, result.expected_cost
     return labels, costs
 
 
 def build_targets(
-    goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective, source: str, *, seed: int, epoch: int
-) -> Targets:
-    """Best head by expected cost and its label: neighbourhood search from its set, or the offline label.
+    goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective, source: str, *, perturbations: int,
+    seed: int, epoch: int,
+) -> Targets:  # fmt: skip
+    """Best head by expected cost and its label: neighbourhood search (L = `perturbations` steps) from its
+    set, or the offline label.
 
     goal_sets: (B, Hh, K, 2) metres, the predictions (detached).
     """
@@ -115,7 +98,8 @@ def build_targets(
         labels = batch.labels.cpu().numpy().astype(np.float32)
         return Targets(best, labels, head_cost, np.full(len(best), np.nan))
     start = goal_sets[np.arange(len(best)), best]
-    labels, label_cost = neighbourhood_labels(start, batch, objective, seed=seed, epoch=epoch)
+    labels, label_cost = neighbourhood_labels(start, batch, objective, perturbations=perturbations, seed=seed,
+                                              epoch=epoch)  # fmt: skip
     # the search compares sets on the kept mass, the costs are over the whole heatmap: with mr_weight < 1 the
     # dropped cells' minFDE can make its best set worse than the start there; the label is never worse
     worse = label_cost > head_cost

@@ -58,7 +58,7 @@ from dtnt_pipeline.train.loop import LoopState, epoch_bar, new_state, run_epochs
 from dtnt_pipeline.train.setpred_labels import LABEL_SOURCES, build_targets, match_labels
 from dtnt_pipeline.train.setpred_validate import evaluate_setpred
 from dtnt_pipeline.train.stage1_trainer import TrainResult
-from dtnt_pipeline.workdir import WorkDir, check_output_path
+from dtnt_pipeline.workdir import HEATMAPS, WorkDir, check_output_path
 
 
 def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, data: HeatmapDataset) -> None:
@@ -66,19 +66,27 @@ def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, 
         raise StageError(f"--label-source must be one of {LABEL_SOURCES}, got {config.label_source!r}")
     if config.label_source != "offline" or data.labels is None:
         return
-    stored = (read_manifest(WorkDir(data.data_dir).pseudo_labels) or {}).get("config", {})
+    stored = stored_objective((read_manifest(WorkDir(data.data_dir).pseudo_labels) or {}).get("config", {}))
+    objective = config.objective
     if stored.get("k", model_config.k) != model_config.k:
         raise StageError(f"the pseudo-labels hold sets of {stored['k']} goals, --k is {model_config.k}")
-    if stored.get("cell_size_m", config.cell_size_m) != config.cell_size_m:
+    if stored.get("cell_size_m", objective.cell_size_m) != objective.cell_size_m:
         raise StageError(
-            f"the pseudo-labels split cells of {stored['cell_size_m']} m, the goals are {config.cell_size_m} m "
+            f"the pseudo-labels split cells of {stored['cell_size_m']} m, the goals are {objective.cell_size_m} m "
             "apart: re-run 'dtnt pseudo-label'"
         )
-    if stored.get("mr_weight", config.mr_weight) != config.mr_weight:
+    if stored.get("mr_weight", objective.mr_weight) != objective.mr_weight:
         raise StageError(
             f"the pseudo-labels were optimised with mr_weight {stored['mr_weight']}, --mr-weight is "
-            f"{config.mr_weight}: use the same objective (or re-run 'dtnt pseudo-label')"
+            f"{objective.mr_weight}: use the same objective (or re-run 'dtnt pseudo-label')"
         )
+
+
+def stored_objective(recorded: dict[str, Any]) -> dict[str, Any]:
+    """The objective fields of a pseudo-labels manifest's config: its "objective" mapping, or (a manifest written
+    before the objective was nested) the config itself, whose flat fields have the same names."""
+    nested = recorded.get("objective")
+    return dict(nested) if isinstance(nested, dict) else dict(recorded)
 
 
 def _meta(
@@ -145,7 +153,8 @@ def train_step(
     prediction = raw.map(at_least_fp32)
     sets = prediction.goals.detach().cpu().numpy()
     start = time.perf_counter()
-    targets = build_targets(sets, batch, config.objective, config.label_source, seed=config.seed, epoch=epoch)
+    targets = build_targets(sets, batch, config.objective, config.label_source,
+                            perturbations=config.num_perturbations, seed=config.seed, epoch=epoch)  # fmt: skip
     label_s = time.perf_counter() - start
     best = torch.from_numpy(targets.best_head).to(batch.goals.device)
     matched = match_labels(sets[np.arange(len(best)), targets.best_head], targets.labels)
@@ -253,9 +262,8 @@ def train_setpred(
     device = resolve_device(config.device, ctx)
     data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
     val = open_heatmaps(val_dir) if val_dir is not None else None
-    if config.cell_size_m is None:
-        spacing = same_spacing_m([Path(data_dir)] + ([Path(val_dir)] if val_dir is not None else []))
-        config = dataclasses.replace(config, cell_size_m=spacing)
+    spacing = same_spacing_m([Path(data_dir)] + ([Path(val_dir)] if val_dir is not None else []), HEATMAPS)
+    config = dataclasses.replace(config, objective=config.objective.on_lattice(spacing))
     _check_config(config, model_config, data)
     try:
         stage1 = stage1_record(stage1_checkpoint, embed=False)

@@ -26,7 +26,8 @@ def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTra
     encoded = (inputs.log_probs.exp() * inputs.mask).sum(1) / batch.probs.sum(1).clamp_min(1e-30)
     objective = config.objective
     source = config.label_source if batch.labels is not None else "neighbourhood"
-    targets = build_targets(sets, batch, objective, source, seed=config.seed, epoch=VAL_EPOCH)
+    targets = build_targets(sets, batch, objective, source, perturbations=config.num_perturbations,
+                            seed=config.seed, epoch=VAL_EPOCH)  # fmt: skip
     usable = np.isfinite(targets.labels).all(axis=(1, 2))
     best = torch.from_numpy(targets.best_head).to(batch.goals.device)
     rows = np.arange(len(best))

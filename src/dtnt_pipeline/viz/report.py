@@ -35,8 +35,9 @@ def mr_against_budget(
     Returns {"optimiser (default)": [MR per budget], "hill-climb": [...], "NMS": [MR]} over the first
     `max_samples` samples with a heatmap and a future (the goals' endpoint error, so no trajectory model is run).
     """
-    from dtnt_pipeline.goals.spacing import goal_spacing_m
+    from dtnt_pipeline.goals.spacing import lattice_spacing_m
     from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.settings import Budget, Objective
 
     columns = [H.SAMPLE_ID, H.GOALS, H.PROBS]
     heat = HEATMAPS.open(WorkDir(data_dir).heatmaps, columns).read_table(columns).slice(0, max_samples)
@@ -51,7 +52,7 @@ def mr_against_budget(
         if len(valid) and goal_off[i + 1] > goal_off[i]:
             rows.append(i)
             ends.append(gt.future_m[b, valid[-1]])
-    cell = goal_spacing_m(Path(data_dir))
+    objective = Objective(k=k, miss_threshold_m=miss_threshold_m, cell_size_m=lattice_spacing_m(data_dir, HEATMAPS))
     curves: dict[str, list[float]] = {"optimiser (default)": [], "hill-climb": []}
     for method, name in (("default", "optimiser (default)"), ("hill-climb", "hill-climb")):
         for budget in budgets_ms:
@@ -59,8 +60,7 @@ def mr_against_budget(
             for i, end in zip(rows, ends, strict=True):
                 goals = goal_xy[goal_off[i] : goal_off[i + 1]].astype(np.float64)
                 probs = prob[prob_off[i] : prob_off[i + 1]].astype(np.float64)
-                result = optimize_goal_set(goals, probs, k=k, time_ms=budget, method=method, seed=seed,
-                                           miss_threshold_m=miss_threshold_m, cell_size_m=cell)  # fmt: skip
+                result = optimize_goal_set(goals, probs, objective, Budget(time_ms=budget, seed=seed), method=method)
                 misses.append(np.linalg.norm(result.goals - end, axis=1).min() > miss_threshold_m)
             curves[name].append(float(np.mean(misses)) if misses else float("nan"))
     nms = []
