@@ -76,6 +76,8 @@ BOUNDS = ("tests/goals/test_bounds.py",)
 LANE_BOUND = ("tests/goals/test_bounds.py", "tests/hostile/test_tracebacks_and_bounds.py::"
               "test_a_sample_whose_lanes_exceed_the_cap_is_a_recorded_skip")
 OPT_BOUNDS = ("tests/optimize/test_bounds.py",)
+BUDGET_RULE = ("tests/cli/test_budget_rule.py",)
+SPACING = ("tests/goals/test_spacing_sources.py",)
 SYNTH_BOUNDS = ("tests/synth/test_size_bounds.py",)
 FALLBACK = ("tests/model/test_inference_fallbacks.py",
             "tests/model/test_model.py::test_lane_filter_keeps_lanes_until_cumulative_probability")
@@ -315,6 +317,18 @@ MUTANTS: tuple[Mutant, ...] = (
       OPT_BOUNDS, "optimiser time cap loosened"),
     M("synth/run.py", "if draws > MAX_TRUTH_DRAWS:", "if draws > 2 * MAX_TRUTH_DRAWS:", SYNTH_BOUNDS,
       "truth draws cap loosened"),
+    # ---- issue 26: one budget rule, one spacing reader (optimize/settings.py, goals/spacing.py, cli/config_file.py,
+    #      pseudolabel/goal_sets.py)
+    M("optimize/settings.py", "if time_ms is None and max_evals is None:\n            time_ms = DEFAULT_TIME_MS",
+      "if time_ms is None:\n            time_ms = DEFAULT_TIME_MS", BUDGET_RULE, "--max-evals alone keeps a time limit"),
+    M("goals/spacing.py", "or not math.isfinite(spacing) or spacing <= 0", "or not math.isfinite(spacing) or spacing < 0",
+      SPACING, "a zero spacing accepted"),
+    M("goals/spacing.py", "    if stage is GOALS and not (stage_dir / MANIFEST_FILE).exists():\n",
+      "    if False:\n", SPACING, "a missing goals stage before the vectors"),
+    M("cli/config_file.py", "if legacy is not None and FORMAT_LINE not in text.splitlines():",
+      "if legacy is not None:", BUDGET_RULE, "a current predict file refused as an old one"),
+    M("pseudolabel/goal_sets.py", "spacing = lattice_spacing_m(data_dir, HEATMAPS, stage_dir=heatmaps_dir)",
+      "spacing = lattice_spacing_m(data_dir, GOALS)", SPACING, "pseudo-label's cell from the goals, not the heatmaps"),
 )
 # fmt: on
 

@@ -19,6 +19,7 @@ import pytest
 import torch
 
 from dtnt_pipeline.dataset.pairs import Stage1Stream, open_dataset, ordered_batches, read_pair
+from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.stage import ShardTask
@@ -234,7 +235,8 @@ def test_heatmap_worker_on_the_device_writes_the_cpu_rows(
 
     def shard(device: str) -> Any:
         config = HeatmapConfig(checkpoint=str(cpu_runs["stage1"]), checkpoint_sha256=file_sha256(cpu_runs["stage1"]),
-                               data_dir=str(work), batch_size=8, device=device)  # fmt: skip
+                               data_dir=str(work), batch_size=8, device=device,
+                               cell_size_m=lattice_spacing_m(work))  # fmt: skip
         return process_shard(ShardTask(index=0, units=(name,), config=config, out_dir=work)).table
 
     reference = shard("cpu")
