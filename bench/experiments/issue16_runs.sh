@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The runs behind docs/benchmarks.md, issue 16 sections 2b, 3c and 3d (CPU, this repository's venv).
+# The runs behind docs/history.md, issue 16 sections 2b, 3c and 3d (CPU, this repository's venv).
 #   bash bench/experiments/issue16_runs.sh OUT [SHARED]      # SHARED: the directory holding real_samples/
 # Part 2b: 2,000 / 500 scenarios on the toy maps and on the real Argoverse 1 city maps, each evaluated on the
 # 43 real samples. Part 3c / 3d: 10,000 / 1,000 toy-map scenarios, the set predictor with both label sources.

@@ -15,7 +15,7 @@ metres in the sample's normalised frame.
   (issue 16); the offsets are sums of per-peak and per-query terms so that the training loss reads the offset
   at the label's peak from the forward pass alone (no second pass: DistributedDataParallel sees every
   parameter used in forward). Choosing among all E encoded goals instead of the peaks learned too slowly to be
-  useful (docs/benchmarks.md, issue 16 section 3d).
+  useful (docs/history.md, issue 16 section 3d).
 """
 
 from __future__ import annotations
