@@ -333,8 +333,18 @@ def test_a_stray_shard_is_ignored(run: Run, tmp_path: Path, stage: str, consumer
             "cpu",
         ],
         lambda r, w: _train1(r, w, WorkDir(w).goals),
+        lambda r, w: [
+            "synth",
+            "--format",
+            "argoverse1",
+            "--scenarios",
+            "2",
+            "--out",
+            str(WorkDir(w).vectors),
+            "--overwrite",
+        ],
     ],
-    ids=["predict", "evaluate-out", "evaluate-plots", "export", "plot", "ablation", "train-stage1"],
+    ids=["predict", "evaluate-out", "evaluate-plots", "export", "plot", "ablation", "train-stage1", "synth"],
 )
 def test_an_output_inside_a_stage_folder_is_refused(run: Run, tmp_path: Path, args: Callable) -> None:
     work = _fresh(run, tmp_path)

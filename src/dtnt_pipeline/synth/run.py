@@ -33,6 +33,7 @@ from dtnt_pipeline.synth.scenario import Truth, generate
 from dtnt_pipeline.synth.sites import NUM_CITIES, make_site, num_sites
 from dtnt_pipeline.synth.stats import format_stats, summarise
 from dtnt_pipeline.synth.writers import write_file
+from dtnt_pipeline.workdir import check_output_path
 
 CHUNK_SIZE = 64
 # Bounds on one run (docs/bounds.md): every truth draw is held in memory until truth.parquet is written
@@ -183,6 +184,7 @@ def _prepare(config: SynthConfig) -> Path:
         raise StageError("--scenarios, --futures, --workers and the chunk size must be at least 1")
     check_size(config)
     out = Path(config.out_dir)
+    check_output_path(out)  # a stage folder's manifest.json would pass for a synth output under --overwrite
     if out.exists() and any(out.iterdir()):
         if not (out / MANIFEST_FILE).exists():
             raise StageError(
