@@ -12,7 +12,7 @@ import torch
 import yaml
 
 from dtnt_pipeline.cli import main
-from dtnt_pipeline.cli.config_file import CONFIG_TARGETS, _simple_yaml, read_config
+from dtnt_pipeline.cli.config_file import CONFIG_TARGETS, _plain, _simple_yaml, read_config
 from dtnt_pipeline.io.naming import CONFIG_FILE
 from dtnt_pipeline.workdir import WorkDir
 from tests.support import invoke
@@ -42,10 +42,19 @@ def first(av1_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_the_written_file_holds_the_resolved_options(first: Path) -> None:
     written = yaml.safe_load((WorkDir(first).vectors / CONFIG_FILE).read_text())
     assert written["window-m"] == 60.0 and written["shard-rows"] == 3 and len(written["input"]) == 4
-    assert written["data"] == str(first.resolve()) and "overwrite" not in written and "shard-index" not in written
+    assert written["data"] == str(first.absolute()) and "overwrite" not in written and "shard-index" not in written
     goals = (WorkDir(first).goals / CONFIG_FILE).read_text()
     assert _simple_yaml(goals, Path("x.yaml")) == yaml.safe_load(goals)  # readable without PyYAML too
     assert yaml.safe_load(goals)["region"] == "both"
+
+
+def test_paths_are_written_as_the_stages_record_them(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Absolute, symlinks kept (a link resolved here but not in the manifest changed a replay's config hash)."""
+    (tmp_path / "real").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "real")
+    monkeypatch.chdir(tmp_path)
+    assert _plain(Path("link")) == str(tmp_path / "link")
+    assert _plain((Path("link"), Path("real"))) == [str(tmp_path / "link"), str(tmp_path / "real")]
 
 
 def test_a_replayed_run_has_the_same_config_hash(first: Path, tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -140,9 +141,10 @@ def _load(ctx: click.Context, _param: click.Parameter, value: Path | None) -> No
 
 
 def _plain(value: Any) -> Any:
-    """A parameter value as JSON: paths absolute strings, tuples lists."""
+    """A parameter value as JSON: paths absolute strings with their symlinks kept as given (as the stages'
+    configs record them, so that a replay has the same config hash), tuples lists."""
     if isinstance(value, Path):
-        return str(value.resolve())
+        return os.path.abspath(value)
     if isinstance(value, tuple | list):
         return [_plain(v) for v in value]
     return value
