@@ -11,10 +11,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import torch
 
-from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, pad_ragged
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
+from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.atomic import write_json_atomic
@@ -253,15 +252,8 @@ def blob_heatmap(rng: np.random.Generator, n_blobs: int = 2) -> tuple[np.ndarray
 
 
 def heatmap_batch(heatmaps: list[tuple[np.ndarray, np.ndarray]]) -> HeatmapBatch:
-    """The padded HeatmapBatch of (goals, probs) heatmaps with sample ids s0, s1, ..."""
-    offsets = np.concatenate([[0], np.cumsum([len(p) for _, p in heatmaps])]).astype(np.int64)
-    goals = np.concatenate([g for g, _ in heatmaps]).astype(np.float32)
-    probs = np.concatenate([p for _, p in heatmaps]).astype(np.float32)
-    padded_goals, mask = pad_ragged(offsets, goals)
-    padded_probs, _ = pad_ragged(offsets, probs)
-    ids = [f"s{b}" for b in range(len(heatmaps))]
-    return HeatmapBatch(ids, torch.from_numpy(padded_goals), torch.from_numpy(padded_probs),
-                        torch.from_numpy(mask), offsets, goals, probs, None)  # fmt: skip
+    """The HeatmapBatch of (goals, probs) heatmaps with sample ids s0, s1, ..."""
+    return HeatmapBatch.from_heatmaps([f"s{b}" for b in range(len(heatmaps))], heatmaps)
 
 
 def rewrite_shard(path: Path, table: pa.Table) -> None:

@@ -357,16 +357,17 @@ def test_pseudo_labels_count_what_was_not_searched_as_missed(tmp_path: Path) -> 
 
 @pytest.mark.parametrize("cell", [0.5, 1.0])
 def test_the_heatmaps_stage_stores_by_density_and_mass(cell: float) -> None:
-    """What a heatmap row stores (pseudolabel/heatmaps.stored_cells): candidates at or above 1e-5 per 1 m^2
+    """What a heatmap row stores (dataset/stage1_heatmaps.stored_cells): candidates at or above 1e-5 per 1 m^2
     (scaled by the cell area) and the most probable until 99.9% of the mass, as the brute force says; a heatmap
     of 100,000 candidates of 1e-5 each keeps 99.9% of its mass instead of whatever the threshold leaves."""
-    from dtnt_pipeline.pseudolabel.heatmaps import stored_cells
+    from dtnt_pipeline.dataset.stage1_heatmaps import stored_cells
+    from dtnt_pipeline.optimize.settings import cell_cutoff
     from tests.optimize.test_objective_reference import _brute_kept
 
     rng = np.random.default_rng(3)
     probs = rng.exponential(1.0, 400) ** 6
     probs /= probs.sum()
     want = _brute_kept(probs, 1e-5, cell, keep_mass=0.999)
-    assert set(np.flatnonzero(stored_cells(probs, 1e-5, cell))) == want
+    assert set(np.flatnonzero(stored_cells(probs, cell_cutoff(1e-5, cell)))) == want
     flat = np.full(100_000, 1e-5)
-    assert flat[stored_cells(flat, 1e-5, 2.0)].sum() >= 0.999 - 1e-9
+    assert flat[stored_cells(flat, cell_cutoff(1e-5, 2.0))].sum() >= 0.999 - 1e-9

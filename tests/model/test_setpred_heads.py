@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 import torch
 
+from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.model.setpred_heads import choose_heads, heatmap_miss
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPrediction, SetPredictorConfig
 from dtnt_pipeline.optimize import refine_goal_set
 from dtnt_pipeline.optimize.settings import OptimizerSettings
-from dtnt_pipeline.predict.selectors import Heatmaps, Selector, select_setpred
+from dtnt_pipeline.predict.selectors import Selector, select_setpred
 
 
 def _brute_miss(goals: np.ndarray, heat: np.ndarray, probs: np.ndarray, mask: np.ndarray, r: float) -> np.ndarray:
@@ -73,7 +74,8 @@ def test_choice_hand_worked() -> None:
 def test_selector_uses_the_choice() -> None:
     torch.manual_seed(0)
     model = GoalSetPredictor(SetPredictorConfig(heads=5, k=3, hidden=16)).eval()
-    heat = Heatmaps(["a", "b"], torch.randn(2, 40, 2) * 8, torch.rand(2, 40), torch.ones(2, 40, dtype=torch.bool))
+    goals, probs, mask = torch.randn(2, 40, 2) * 8, torch.rand(2, 40), torch.ones(2, 40, dtype=torch.bool)
+    heat = HeatmapBatch.from_padded(["a", "b"], goals, probs, mask)
     with torch.no_grad():
         pred = model.predict(heat.goals, heat.probs, heat.mask)
     miss = _brute_miss(pred.goals.double().numpy(), heat.goals.double().numpy(), heat.probs.double().numpy(),
@@ -86,7 +88,8 @@ def test_selector_uses_the_choice() -> None:
         assert torch.equal(ours[b], pred.goals[b, chosen])
     assert Selector("setpred", head_choice="heatmap").label == "setpred(heads: heatmap)"
     # "refined": the heatmap's choice, each sample's set improved by optimize.refine_goal_set on its usable goals
-    heat.mask[1, 30:] = False
+    mask[1, 30:] = False  # the heatmap's cells are its ragged view: a batch with fewer cells in sample 1
+    heat = HeatmapBatch.from_padded(["a", "b"], goals, probs, mask)
     refined, probs = select_setpred(model, heat, Selector("setpred", k=3, head_choice="refined", cell_size_m=0.5))
     ours, _ = select_setpred(model, heat, Selector("setpred", k=3, head_choice="heatmap"))
     settings = OptimizerSettings(k=3, cell_size_m=0.5)

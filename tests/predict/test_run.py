@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -18,6 +19,7 @@ from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.evaluation.evaluate import evaluate, world_to_sample_frames
+from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.fingerprint import data_fingerprint, file_fingerprint
 from dtnt_pipeline.io.stage_reader import read_table
@@ -38,7 +40,7 @@ from dtnt_pipeline.predict.run import (
     predict,
     to_world_frame,
 )
-from dtnt_pipeline.predict.selectors import Heatmaps, Selector, explained_mass, select_nms
+from dtnt_pipeline.predict.selectors import Selector, explained_mass, select_nms
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import pseudo_labels as PL
@@ -217,7 +219,7 @@ def test_perfect_goals_complete_to_the_true_endpoint_in_the_world_frame(
 def test_goal_probabilities_explained_mass_and_nms() -> None:
     goals = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [10.0, 0.0], [30.0, 0.0]]])
     probs = torch.tensor([[0.3, 0.3, 0.3, 0.1]])
-    heat = Heatmaps(["a"], goals, probs, torch.ones(1, 4, dtype=torch.bool))
+    heat = HeatmapBatch.from_padded(["a"], goals, probs, torch.ones(1, 4, dtype=torch.bool))
     mass = explained_mass(heat, torch.tensor([[[0.5, 0.0], [10.0, 1.0], [50.0, 0.0]]]), 2.0)
     assert torch.allclose(mass, torch.tensor([[2 / 3, 1 / 3, 0.0]]))
     nothing = explained_mass(heat, torch.tensor([[[90.0, 0.0], [99.0, 0.0]]]), 2.0)
@@ -424,20 +426,28 @@ def test_train_setpred_refuses_heatmaps_of_another_stage1(work: Path, runs: dict
 
 
 def test_the_heatmap_filter_keeps_the_mass_of_a_diffuse_heatmap() -> None:
-    """`top_share` against a brute force (most probable first, ties by index, until the share): a flat row of
-    1e-6 each, where the 1e-5 threshold keeps nothing, keeps 99.9% of its mass; padding is never kept."""
-    from dtnt_pipeline.predict.run import top_share
+    """The predictor's heatmap filter (`build_heatmaps`, the heatmaps stage's) against a brute force (the
+    cut-off, and the most probable first, ties by index, until 99.9% of the mass): a flat row of 1e-6 each,
+    where the 1e-5 threshold keeps nothing, keeps 99.9% of its mass; zero-probability candidates (lanes
+    filtered out) are never kept; the cells keep their candidates' order and sample."""
+    from dtnt_pipeline.dataset.stage1_heatmaps import build_heatmaps
 
     rng = np.random.default_rng(2)
     rows = [rng.exponential(1.0, 50) ** 4, np.full(50, 1e-6), np.r_[rng.random(20), np.zeros(30)]]
-    probs = torch.tensor(np.stack(rows))
-    got = top_share(probs, 0.999).numpy()
-    for row, keep in zip(rows, got, strict=True):
-        want, mass = set(), 0.0
+    rows = [rows[0] / rows[0].sum(), rows[1], rows[2] / rows[2].sum()]
+    goals = torch.from_numpy(rng.normal(size=(150, 2)).astype(np.float32))
+    batch = SimpleNamespace(sample_ids=["a", "b", "c"], goals=goals, goal_offsets=torch.tensor([0, 50, 100, 150]))
+    heat = build_heatmaps(batch, torch.from_numpy(np.concatenate(rows).astype(np.float32)), 1e-5)
+    for b, row in enumerate(rows):
+        row = row.astype(np.float32).astype(np.float64)
+        want, mass = {i for i in range(len(row)) if row[i] >= 1e-5}, 0.0
         for i in sorted(range(len(row)), key=lambda i: (-row[i], i)):
             if row[i] <= 0 or mass >= 0.999 * row.sum():
                 break
             want.add(i)
             mass += row[i]
-        assert set(np.flatnonzero(keep)) == want
-    assert got[1].sum() == 50 and not got[2][20:].any()
+        kept = sorted(want)
+        got_goals, got_probs = heat.heatmap(b)
+        np.testing.assert_array_equal(got_goals, goals.numpy()[50 * b + np.array(kept)])
+        np.testing.assert_array_equal(got_probs, row[kept])
+    assert len(heat.heatmap(1).probs) == 50 and len(heat.heatmap(2).probs) <= 20

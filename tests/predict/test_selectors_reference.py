@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.optimize import optimize_goal_set
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.predict.selectors import (
-    Heatmaps,
     Selector,
     explained_mass,
     select_goals,
@@ -32,8 +32,8 @@ def _reference_nms(goals: np.ndarray, probs: np.ndarray, k: int, threshold: floa
     return picked + rest[: k - len(picked)]
 
 
-def _heat(goals: np.ndarray, probs: np.ndarray) -> Heatmaps:
-    return Heatmaps(["a"], torch.from_numpy(goals[None]).float(), torch.from_numpy(probs[None]).float(),
+def _heat(goals: np.ndarray, probs: np.ndarray) -> HeatmapBatch:
+    return HeatmapBatch.from_padded(["a"], torch.from_numpy(goals[None]).float(), torch.from_numpy(probs[None]).float(),
                     torch.ones(1, len(goals), dtype=torch.bool))  # fmt: skip
 
 
@@ -71,7 +71,7 @@ def test_explained_mass_radius(radius: float, want: list[float]) -> None:
     # heatmap masses 0.3 at 0.5 m and 0.3 at 1 m from goal 0, 0.2 at 2.5 m from goal 1, 0.2 beyond 3 m of both
     goals = torch.tensor([[[0.5, 0.0], [-1.0, 0.0], [12.5, 0.0], [20.0, 0.0]]])
     probs = torch.tensor([[0.3, 0.3, 0.2, 0.2]])
-    heat = Heatmaps(["a"], goals, probs, torch.ones(1, 4, dtype=torch.bool))
+    heat = HeatmapBatch.from_padded(["a"], goals, probs, torch.ones(1, 4, dtype=torch.bool))
     mass = explained_mass(heat, torch.tensor([[[0.0, 0.0], [10.0, 0.0]]]), radius)
     expected = torch.tensor([want]) if sum(want) else torch.tensor([[0.5, 0.5]])
     assert torch.allclose(mass, expected)
@@ -81,7 +81,7 @@ def test_optimize_selector_passes_its_settings_through() -> None:
     rng = np.random.default_rng(3)
     heatmaps = [blob_heatmap(rng, 3), blob_heatmap(rng, 2)]
     batch = heatmap_batch(heatmaps)
-    heat = Heatmaps(batch.sample_ids, batch.goals, batch.probs, batch.mask)
+    heat = batch
     first = Selector("optimize", k=2, mr_weight=0.0, time_ms=None, max_evals=500, seed=7)
     second = Selector(
         "optimize", k=4, mr_weight=0.5, miss_threshold_m=3.0, time_ms=None, max_evals=300, seed=1, radius_m=0.7
@@ -90,7 +90,7 @@ def test_optimize_selector_passes_its_settings_through() -> None:
         goals, probs = select_optimize(heat, selector)
         assert goals.shape == (2, selector.k, 2)
         for b, sid in enumerate(batch.sample_ids):
-            want = optimize_goal_set(*heat.numpy_sample(b), k=selector.k, mr_weight=selector.mr_weight,
+            want = optimize_goal_set(*heat.heatmap(b), k=selector.k, mr_weight=selector.mr_weight,
                                      miss_threshold_m=selector.miss_threshold_m, time_ms=None,
                                      max_evals=selector.max_evals, seed=sample_seed(selector.seed, sid))  # fmt: skip
             np.testing.assert_allclose(goals[b].numpy(), want.goals, atol=1e-5)

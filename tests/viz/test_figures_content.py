@@ -11,6 +11,7 @@ import pytest
 from matplotlib.collections import LineCollection, PathCollection
 from matplotlib.colors import to_rgba
 
+from dtnt_pipeline.goals.heatmap import Heatmap
 from dtnt_pipeline.viz import figures, load, scene
 
 FUTURE = np.column_stack([np.zeros(10), np.arange(1.0, 11.0) * 2.0])  # straight ahead, 20 m in 10 steps
@@ -24,7 +25,7 @@ def _scene(with_heatmap: bool = True) -> load.Scene:
     other = np.array([[6.0, -5.0], [6.0, -3.0], [6.0, -1.0]])
     agents = np.concatenate([np.column_stack([history[:-1], history[1:], np.zeros((4, 2))]),
                              np.column_stack([other[:-1], other[1:], np.zeros((2, 2))])])  # fmt: skip
-    heat = load.Heatmap(goals=np.array([[0.0, 20.0], [1.0, 20.0], [0.0, 12.0], [9.0, 9.0]]),
+    heat = Heatmap(goals=np.array([[0.0, 20.0], [1.0, 20.0], [0.0, 12.0], [9.0, 9.0]]),
                         probs=np.array([0.6, 0.3, 0.1, 1e-6]))  # fmt: skip
     return load.Scene(
         sample_id="synthetic/s/t", origin_m=np.zeros(2), theta_rad=0.0, history_m=history, future_m=FUTURE,

@@ -15,11 +15,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import torch
 
+from dtnt_pipeline.dataset.heatmap_stage import heatmap_batch, open_heatmap_stage, read_heatmap_shard
 from dtnt_pipeline.dataset.pairs import buffered_batches
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.heatmap import HeatmapBatch, pad_ragged
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash
-from dtnt_pipeline.io.stage_reader import check_made_from
 from dtnt_pipeline.io.stage_reader import read_shard as read_stage_shard
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
 from dtnt_pipeline.schemas import heatmaps as H
@@ -28,7 +29,6 @@ from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 
 HEATMAPS_DIR = HEATMAPS.name
 PSEUDO_LABELS_DIR = PSEUDO_LABELS.name
-HEATMAP_COLUMNS = [H.SAMPLE_ID, H.GOALS, H.PROBS]
 LABEL_COLUMNS = [PL.SAMPLE_ID, PL.GOALS]
 
 
@@ -51,8 +51,7 @@ def open_heatmaps(data_dir: Path, *, need_labels: bool = False) -> HeatmapDatase
     """
     data_dir = Path(data_dir)
     heat_dir, label_dir = WorkDir(data_dir).heatmaps, WorkDir(data_dir).pseudo_labels
-    view = HEATMAPS.open(heat_dir, HEATMAP_COLUMNS)
-    check_made_from(view, WorkDir(data_dir).vectors)  # a heatmaps folder of another work directory
+    view = open_heatmap_stage(heat_dir, WorkDir(data_dir).vectors)  # refuses one of another work directory
     manifest = view.manifest
     hashes = {HEATMAPS_DIR: manifest_hash(manifest)}
     shards = view.paths
@@ -91,7 +90,7 @@ def read_shard(dataset: HeatmapDataset, shard: Path, *, need_labels: bool) -> tu
     labels holds sample_id and, when the dataset has pseudo-labels, their goals (K, 2) metres; with
     need_labels only samples that have a pseudo-label are kept.
     """
-    heat = read_stage_shard(shard, HEATMAP_COLUMNS, command=HEATMAPS.command)
+    heat = read_heatmap_shard(shard)
     heat = heat.filter(pc.greater(pc.list_value_length(heat.column(H.GOALS)), 0))
     path = dataset.labels.get(shard.name) if dataset.labels is not None else None
     if path is None:
@@ -106,73 +105,12 @@ def read_shard(dataset: HeatmapDataset, shard: Path, *, need_labels: bool) -> tu
     return heat, labels.take(where)  # null rows where a sample has no pseudo-label
 
 
-@dataclass
-class HeatmapBatch:
-    """B padded heatmaps: goals (B, N, 2) float32 metres, probs (B, N) float32, mask (B, N) bool.
-
-    offsets (B + 1,) / flat_goals (G, 2) / flat_probs (G,) keep the ragged form for the numpy optimiser;
-    labels (B, K, 2) float32 metres are the offline pseudo-labels (NaN where missing), or None.
-    """
-
-    sample_ids: list[str]
-    goals: torch.Tensor
-    probs: torch.Tensor
-    mask: torch.Tensor
-    offsets: np.ndarray
-    flat_goals: np.ndarray
-    flat_probs: np.ndarray
-    labels: torch.Tensor | None
-
-    @property
-    def num_samples(self) -> int:
-        """B."""
-        return len(self.sample_ids)
-
-    def heatmap(self, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """Sample b's heatmap: goals (N_b, 2) float64 metres and probs (N_b,) float64."""
-        lo, hi = self.offsets[b], self.offsets[b + 1]
-        return self.flat_goals[lo:hi].astype(np.float64), self.flat_probs[lo:hi].astype(np.float64)
-
-    def to(self, device: torch.device | str) -> HeatmapBatch:
-        """The tensors moved to `device` (the numpy arrays stay)."""
-        labels = self.labels.to(device) if self.labels is not None else None
-        return HeatmapBatch(self.sample_ids, self.goals.to(device), self.probs.to(device), self.mask.to(device),
-                            self.offsets, self.flat_goals, self.flat_probs, labels)  # fmt: skip
-
-
-def pad_ragged(offsets: np.ndarray, values: np.ndarray, fill: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """(B, N_max, ...) padded copy of ragged `values` (G, ...) with `offsets` (B + 1,), and its (B, N_max) mask."""
-    counts = np.diff(offsets)
-    width = int(counts.max(initial=0))
-    row = np.repeat(np.arange(len(counts)), counts)
-    slot = np.arange(len(values)) - offsets[row]
-    out = np.full((len(counts), width, *values.shape[1:]), fill, dtype=values.dtype)
-    out[row, slot] = values
-    mask = np.zeros((len(counts), width), dtype=bool)
-    mask[row, slot] = True
-    return out, mask
-
-
 def collate_heatmaps(heat: pa.Table, labels: pa.Table | None) -> HeatmapBatch:
     """A HeatmapBatch from heatmap rows and row-aligned pseudo-label rows (goals column, null allowed)."""
-    offsets, goals = ragged(heat.column(H.GOALS))
-    _, probs = ragged(heat.column(H.PROBS))
-    goals, probs = goals.astype(np.float32).reshape(-1, 2), probs.astype(np.float32)
-    padded_goals, mask = pad_ragged(offsets, goals)
-    padded_probs, _ = pad_ragged(offsets, probs)
     label_tensor = None
     if labels is not None and PL.GOALS in labels.column_names:
         label_tensor = torch.from_numpy(_label_array(labels.column(PL.GOALS)))
-    return HeatmapBatch(
-        sample_ids=heat.column(H.SAMPLE_ID).to_pylist(),
-        goals=torch.from_numpy(padded_goals),
-        probs=torch.from_numpy(padded_probs),
-        mask=torch.from_numpy(mask),
-        offsets=offsets,
-        flat_goals=goals,
-        flat_probs=probs,
-        labels=label_tensor,
-    )
+    return heatmap_batch(heat, label_tensor)
 
 
 def _label_array(column: pa.ChunkedArray) -> np.ndarray:

@@ -114,8 +114,10 @@ def goal_keep_mask(batch: Stage1Batch, lane_keep: torch.Tensor) -> torch.Tensor:
 
 
 @dataclasses.dataclass
-class Heatmaps:
-    """Flat heatmaps of a batch: probs (G,) (0 for filtered goals), kept (G,) bool, lane_keep (B, P) bool."""
+class Stage1Output:
+    """Stage 1's lane-filtered scores of a batch's candidates: probs (G,) (0 for filtered goals), kept (G,) bool,
+    lane_keep (B, P) bool. Not a heatmap yet: `dataset.stage1_heatmaps.build_heatmaps` makes the stored
+    heatmaps (`goals.heatmap.HeatmapBatch`) from it."""
 
     probs: torch.Tensor
     kept: torch.Tensor
@@ -124,7 +126,7 @@ class Heatmaps:
 
 def heatmap_tensors(
     model: Stage1Model, batch: Stage1Batch, ctx: Context | None = None, keep_prob: float | None = None
-) -> Heatmaps:
+) -> Stage1Output:
     """Lane-filtered goal probabilities of every candidate (no grad; `batch` on the model's device).
 
     keep_prob: cumulative lane probability to keep (default: the model config's lane_keep_prob, 0.95).
@@ -139,7 +141,7 @@ def heatmap_tensors(
         logits = model.goal_logits(ctx, batch.goals.index_select(0, index), sample)
         probs_kept = segment_log_softmax(at_least_fp32(logits), sample, batch.num_samples).exp()
         probs = torch.zeros(len(kept), dtype=probs_kept.dtype, device=kept.device).index_copy(0, index, probs_kept)
-    return Heatmaps(probs, kept, lane_keep)
+    return Stage1Output(probs, kept, lane_keep)
 
 
 def predict_heatmaps(

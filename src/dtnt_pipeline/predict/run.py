@@ -29,7 +29,9 @@ import torch
 
 from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.dataset.pairs import DatasetInfo, check_dataset, read_pair
+from dtnt_pipeline.dataset.stage1_heatmaps import build_heatmaps
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
@@ -41,11 +43,10 @@ from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
 from dtnt_pipeline.model.precision import autocast, parse_precision
-from dtnt_pipeline.model.segments import to_padded
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predictor
 from dtnt_pipeline.optimize.settings import cell_cutoff
 from dtnt_pipeline.predict.check_predictions import check_values
-from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
+from dtnt_pipeline.predict.selectors import SELECTORS, Selector, select_goals
 from dtnt_pipeline.runtime.device import resolve_device, torch_threads
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as vs
@@ -56,16 +57,6 @@ META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M,
 MIN_PROB = 1e-5
 ENDPOINTS = ("goal", "raw")  # the trajectories' last point: the goal (the authors' decoder) or the completion's
 ENDPOINT_KEY = b"dtnt.trajectory_endpoint"  # the predictions file's metadata: which of ENDPOINTS wrote it
-STORED_MASS = 0.999  # the heatmap filter always keeps a sample's most probable goals until this share of its mass
-
-
-def top_share(probs: torch.Tensor, share: float) -> torch.Tensor:
-    """(B, N) bool: each row's most probable entries (ties: lower index first) until they hold `share` of the
-    row's sum (at least one where the row has mass); probs (B, N) >= 0, padding 0."""
-    ordered, order = probs.sort(dim=1, descending=True, stable=True)
-    before = ordered.cumsum(dim=1) - ordered
-    top = (before < share * probs.sum(dim=1, keepdim=True)) & (ordered > 0)
-    return torch.zeros_like(top).scatter(1, order, top)
 
 
 @dataclass(frozen=True)
@@ -147,20 +138,13 @@ class Predictor:
         """The set predictor's K, else 6."""
         return self.setpred.config.k if self.setpred is not None else 6
 
-    def heatmaps(self, batch: Stage1Batch) -> tuple[Context, Heatmaps]:
-        """(encoder context, padded heatmaps) of a batch on this predictor's device; the goals kept: p >= min_prob
-        (1e-5 per 1 m^2, scaled by the cell area) and always the most probable until STORED_MASS of the mass."""
+    def heatmaps(self, batch: Stage1Batch) -> tuple[Context, HeatmapBatch]:
+        """(encoder context, heatmaps) of a batch on this predictor's device: the cells the heatmaps stage stores
+        (`dataset.stage1_heatmaps.build_heatmaps`; cut-off `min_prob`, already scaled by the cell area)."""
         with torch.no_grad():
             ctx = self.stage1.encode(batch)
             probs = heatmap_tensors(self.stage1, batch, ctx).probs
-        counts = batch.goal_offsets.diff()
-        width = int(counts.max()) if len(counts) else 0
-        slot = torch.arange(len(probs), device=probs.device) - batch.goal_offsets[batch.goal_sample]
-        grid = to_padded(torch.cat([batch.goals, probs[:, None]], 1), batch.goal_sample, slot, batch.num_samples, width)
-        mask = to_padded(torch.ones_like(probs)[:, None], batch.goal_sample, slot, batch.num_samples, width)[..., 0]
-        real = torch.where(mask > 0, grid[..., 2], torch.zeros_like(grid[..., 2]))
-        keep = (mask > 0) & ((grid[..., 2] >= self.min_prob) | top_share(real, STORED_MASS))
-        return ctx, Heatmaps(batch.sample_ids, grid[..., :2].contiguous(), grid[..., 2].contiguous(), keep)
+        return ctx, build_heatmaps(batch, probs, self.min_prob)
 
     def complete(self, ctx: Context, goals: torch.Tensor) -> torch.Tensor:
         """(B, K, T, 2) trajectories (metres, normalised frame) to goals (B, K, 2)."""
@@ -179,7 +163,6 @@ class Predictor:
         has = (batch.goal_offsets.diff() > 0).cpu().numpy()
         with autocast(self.device, self.precision):
             ctx, heat = self.heatmaps(batch)
-        heat = Heatmaps(heat.sample_ids, heat.goals.float(), heat.probs.float(), heat.mask)
         ids = [s for s, h in zip(batch.sample_ids, has, strict=True) if h]
         out = {}
         for selector in selectors:

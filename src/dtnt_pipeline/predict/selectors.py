@@ -1,8 +1,9 @@
 """Goal selection from a batch of heatmaps: the set predictor, the offline optimiser or NMS; goal probabilities.
 
-Heatmaps are padded tensors: goals (B, N, 2) metres (normalised frame), probs (B, N) (the stage-1 lane-filtered
-probabilities, 0 off the kept lanes), mask (B, N) (real goals with p >= min_prob). Every selector returns goals
-(B, K, 2) metres and probabilities (B, K) summing to 1:
+The heatmaps are a `goals.heatmap.HeatmapBatch` (the cells the heatmaps stage stores, made by
+`dataset.stage1_heatmaps.build_heatmaps`): padded goals (B, N, 2) metres (normalised frame), probs (B, N) (the
+stage-1 lane-filtered probabilities), mask (B, N) (real cells). Every selector returns goals (B, K, 2) metres
+and probabilities (B, K) summing to 1:
 
 - setpred and optimize: the heatmap mass "explained" by each goal: every heatmap goal within `radius_m`
   (2 m, the miss threshold) of the set counts for its nearest selected goal; the masses are renormalised
@@ -19,6 +20,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
+from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.model.setpred_heads import choose_heads
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor
 from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
@@ -60,28 +62,7 @@ class Selector(OptimizerSettings):
         return self.name if self.head_choice == "confidence" else f"{self.name}(heads: {self.head_choice})"
 
 
-@dataclass
-class Heatmaps:
-    """Padded heatmaps of a batch (see the module docstring); sample_ids (B,)."""
-
-    sample_ids: list[str]
-    goals: torch.Tensor
-    probs: torch.Tensor
-    mask: torch.Tensor
-
-    def on_host(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """goals (B, N, 2) float64 metres, probs (B, N) float64 and mask (B, N) bool, copied to the host once."""
-        goals = self.goals.cpu().numpy().astype(np.float64)
-        return goals, self.probs.cpu().numpy().astype(np.float64), self.mask.cpu().numpy()
-
-    def numpy_sample(self, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """Sample b's usable goals (N_b, 2) float64 metres and probs (N_b,) float64."""
-        keep = self.mask[b].cpu().numpy()
-        goals, probs = self.goals[b].cpu().numpy()[keep], self.probs[b].cpu().numpy()[keep]
-        return goals.astype(np.float64), probs.astype(np.float64)
-
-
-def explained_mass(heat: Heatmaps, goals: torch.Tensor, radius_m: float) -> torch.Tensor:
+def explained_mass(heat: HeatmapBatch, goals: torch.Tensor, radius_m: float) -> torch.Tensor:
     """(B, K) probabilities: heatmap mass within radius_m of each goal (B, K, 2) metres, each heatmap goal
     counted for its nearest goal, renormalised (uniform where none is explained)."""
     dist = torch.cdist(heat.goals.to(goals.dtype), goals)  # (B, N, K)
@@ -93,7 +74,9 @@ def explained_mass(heat: Heatmaps, goals: torch.Tensor, radius_m: float) -> torc
     return torch.where(total > 0, mass / total.clamp_min(1e-30), uniform)
 
 
-def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
+def select_setpred(
+    model: GoalSetPredictor, heat: HeatmapBatch, selector: Selector
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The chosen head's goals (B, K, 2) metres (the most confident, or per selector.head_choice; "refined":
     the heatmap's choice improved by `refine_sets`) and their explained-mass probabilities (B, K)."""
     refined = selector.head_choice == "refined"
@@ -106,7 +89,7 @@ def select_setpred(model: GoalSetPredictor, heat: Heatmaps, selector: Selector) 
     return goals, explained_mass(heat, goals, selector.radius_m)
 
 
-def refine_sets(goals: torch.Tensor, heat: Heatmaps, selector: Selector) -> torch.Tensor:
+def refine_sets(goals: torch.Tensor, heat: HeatmapBatch, selector: Selector) -> torch.Tensor:
     """(B, K, 2) metres: each sample's set (B, K, 2) improved by optimize.refine_goal_set (the default
     optimiser's local moves on selector's objective, REFINE_EVALS grid evaluations; deterministic). The
     heatmaps are copied to the host once per batch; samples without goals keep their set."""
@@ -119,7 +102,7 @@ def refine_sets(goals: torch.Tensor, heat: Heatmaps, selector: Selector) -> torc
     return torch.from_numpy(out).to(device=goals.device, dtype=goals.dtype)
 
 
-def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
+def select_optimize(heat: HeatmapBatch, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
     """The offline optimiser's set per sample (numpy, one call per sample, seeded by sample id).
 
     The heatmaps are copied to the host once per batch (three copies), not once per sample.
@@ -137,7 +120,7 @@ def select_optimize(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, t
     return goals, explained_mass(heat, goals, selector.radius_m)
 
 
-def select_nms(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
+def select_nms(heat: HeatmapBatch, selector: Selector) -> tuple[torch.Tensor, torch.Tensor]:
     """Greedy NMS goals (B, K, 2) metres and their renormalised heatmap probabilities (B, K)."""
     goals, probs, mask = heat.on_host()
     picked = nms_select_batch(goals, probs, k=selector.k, threshold_m=selector.nms_threshold_m, valid=mask)
@@ -154,7 +137,7 @@ def select_nms(heat: Heatmaps, selector: Selector) -> tuple[torch.Tensor, torch.
 
 
 def select_goals(
-    heat: Heatmaps, selector: Selector, model: GoalSetPredictor | None
+    heat: HeatmapBatch, selector: Selector, model: GoalSetPredictor | None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Goals (B, K, 2) metres and probabilities (B, K) of `selector` (setpred needs `model`)."""
     if selector.name == "setpred":

@@ -15,21 +15,20 @@ from typing import Any
 
 import numpy as np
 
+from dtnt_pipeline.dataset.heatmap_stage import heatmap_batch, open_heatmap_stage, read_heatmap_shard
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
-from dtnt_pipeline.io.arrow import ragged, rows_to_table
+from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
-from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL
-from dtnt_pipeline.workdir import HEATMAPS, VECTORS, WorkDir
+from dtnt_pipeline.workdir import VECTORS, WorkDir
 
 STAGE_DIR = PL.STAGE
-HEATMAP_COLUMNS = [H.SAMPLE_ID, H.GOALS, H.PROBS]
 
 
 @dataclass(frozen=True)
@@ -95,13 +94,10 @@ def process_shard(task: ShardTask) -> ShardOutput:
     num_samples = 0
     for name in task.units:
         path = Path(config.heatmaps_dir) / name
-        table = read_shard(path, HEATMAP_COLUMNS, command=HEATMAPS.command)
-        goal_off, goal_xy = ragged(table.column(H.GOALS))
-        prob_off, prob = ragged(table.column(H.PROBS))
-        num_samples += table.num_rows
-        for i, sid in enumerate(table.column(H.SAMPLE_ID).to_pylist()):
-            goals = goal_xy[goal_off[i] : goal_off[i + 1]]
-            probs = prob[prob_off[i] : prob_off[i + 1]]
+        heat = heatmap_batch(read_heatmap_shard(path), source=path)
+        num_samples += heat.num_samples
+        for i, sid in enumerate(heat.sample_ids):
+            goals, probs = heat.heatmap(i)
             if len(goals) == 0:
                 errors.append(
                     ErrorRecord(
@@ -131,7 +127,7 @@ def run_pseudo_labels(
     if config.cell_size_m is None:
         config = replace(config, cell_size_m=goal_spacing_m(Path(data_dir)))
     if options.num_shards is None:
-        view = HEATMAPS.open(heatmaps_dir, HEATMAP_COLUMNS)  # before --overwrite removes anything
+        view = open_heatmap_stage(heatmaps_dir)  # before --overwrite removes anything
         upstream = view.manifest
         units = [s.name for s in view.shards]
         upstream_hash = manifest_hash(upstream)

@@ -2,16 +2,16 @@
 
 One heatmap shard per vectors shard (same name, same row order, samples without goals left out). The model
 is loaded once per worker process; each worker uses `threads_per_worker` torch threads. A sample stores its
-candidates at or above `min_prob` (1e-5 for a 1 m cell, scaled by the cell area: `stored_cells`) and always its
-most probable ones until they hold STORED_MASS (99.9%) of the probability; the stored `probs` are not
-renormalised, so their sum is the stored share of the mass.
+candidates at or above `min_prob` (1e-5 for a 1 m cell, scaled by the cell area) and always its most probable
+ones until they hold 99.9% of the probability; the stored `probs` are not renormalised, so their sum is the
+stored share of the mass. The cells are chosen by `dataset.stage1_heatmaps.build_heatmaps`, the builder
+`dtnt predict` uses too.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,16 +20,17 @@ import numpy as np
 
 from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.execution import execution_field
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
 from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.optimize.settings import cell_cutoff
 from dtnt_pipeline.runtime.device import torch_threads
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.workdir import WorkDir
 
 STAGE_DIR = H.STAGE
-STORED_MASS = 0.999  # a heatmap always stores its most probable candidates until they hold this share
 
 
 @dataclass(frozen=True)
@@ -58,26 +59,16 @@ def _model(checkpoint: str, sha256: str, device: str) -> Any:
     return load_stage1(checkpoint, device)
 
 
-def stored_cells(probs: np.ndarray, min_prob: float, cell_size_m: float) -> np.ndarray:
-    """(N,) bool candidates a sample's heatmap stores: at or above `min_prob` per 1 m^2 (scaled by the cell
-    area), and the most probable ones until STORED_MASS of the probability is stored."""
-    from dtnt_pipeline.optimize.objective import kept_cells
-
-    p = np.asarray(probs, dtype=np.float64)
-    return kept_cells(p, min_prob, cell_size_m, keep_mass=STORED_MASS) if len(p) else np.zeros(0, bool)
-
-
-def _rows(sample_ids: list[str], heatmaps: list[tuple[np.ndarray, np.ndarray]], min_prob: float,
-          lanes_kept: np.ndarray, cell_size_m: float) -> list[dict[str, Any]]:  # fmt: skip
+def _rows(heat: HeatmapBatch, num_candidates: np.ndarray, lanes_kept: np.ndarray) -> list[dict[str, Any]]:
     rows = []
-    for i, (sid, (goals, probs)) in enumerate(zip(sample_ids, heatmaps, strict=True)):
-        keep = stored_cells(probs, min_prob, cell_size_m)
+    for b, sid in enumerate(heat.sample_ids):
+        lo, hi = heat.offsets[b], heat.offsets[b + 1]
         rows.append({
             H.SAMPLE_ID: sid,
-            H.GOALS: goals[keep].astype(np.float32),
-            H.PROBS: probs[keep].astype(np.float32),
-            H.NUM_CANDIDATES: len(goals),
-            H.LANES_KEPT: int(lanes_kept[i]),
+            H.GOALS: heat.flat_goals[lo:hi],
+            H.PROBS: heat.flat_probs[lo:hi],
+            H.NUM_CANDIDATES: int(num_candidates[b]),
+            H.LANES_KEPT: int(lanes_kept[b]),
         })  # fmt: skip
     return rows
 
@@ -85,10 +76,12 @@ def _rows(sample_ids: list[str], heatmaps: list[tuple[np.ndarray, np.ndarray]], 
 def process_shard(task: ShardTask) -> ShardOutput:
     """Heatmaps of every sample of one (vectors, goals) shard pair."""
     from dtnt_pipeline.dataset.pairs import read_pair
+    from dtnt_pipeline.dataset.stage1_heatmaps import build_heatmaps
     from dtnt_pipeline.model.batch import collate
     from dtnt_pipeline.model.inference import heatmap_tensors
 
     config: HeatmapConfig = task.config
+    cutoff = cell_cutoff(config.min_prob, 1.0 if config.cell_size_m is None else config.cell_size_m)
     rows: list[dict[str, Any]] = []
     with torch_threads(config.threads_per_worker):
         model = _model(config.checkpoint, config.checkpoint_sha256, config.device)
@@ -98,14 +91,10 @@ def process_shard(task: ShardTask) -> ShardOutput:
             for start in range(0, vectors.num_rows, config.batch_size):
                 batch = collate(vectors.slice(start, config.batch_size), goals.slice(start, config.batch_size),
                                 model.config.future_steps, model.config.layout).to(config.device)  # fmt: skip
-                heat = heatmap_tensors(model, batch)
-                probs = heat.probs.cpu().numpy()
-                xy = batch.goals.cpu().numpy()
-                off = batch.goal_offsets.cpu().numpy()
-                per_sample = [(xy[a:b], probs[a:b]) for a, b in itertools.pairwise(off)]
-                kept = heat.lane_keep.sum(1).cpu().numpy()
-                cell = 1.0 if config.cell_size_m is None else config.cell_size_m
-                rows.extend(_rows(batch.sample_ids, per_sample, config.min_prob, kept, cell))
+                out = heatmap_tensors(model, batch)
+                heat = build_heatmaps(batch, out.probs, cutoff)
+                counts = batch.goal_offsets.diff().cpu().numpy()
+                rows.extend(_rows(heat, counts, out.lane_keep.sum(1).cpu().numpy()))
     return ShardOutput(table=rows_to_table(rows, H.ARROW_SCHEMA), num_inputs=len(rows))
 
 

@@ -1,5 +1,6 @@
 """Figures (matplotlib, Agg canvas, no pyplot): scenes, heatmaps, goal sets, and report / training charts."""
 
+from dtnt_pipeline.goals.heatmap import Heatmap
 from dtnt_pipeline.viz.figures import (
     plot_best_worst,
     plot_comparison,
@@ -9,7 +10,7 @@ from dtnt_pipeline.viz.figures import (
     plot_mr_vs_budget,
     plot_scene,
 )
-from dtnt_pipeline.viz.load import Heatmap, Scene, Selection, load_scene, load_scenes, load_selections
+from dtnt_pipeline.viz.load import Scene, Selection, load_scene, load_scenes, load_selections
 
 __all__ = [
     "Heatmap",

@@ -16,19 +16,20 @@ import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.dataset.heatmap_stage import HEATMAP_COLUMNS, heatmap_batch, open_heatmap_stage
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.goals.heatmap import Heatmap
 from dtnt_pipeline.io.arrow import row_array
 from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest
 from dtnt_pipeline.io.stage_reader import StageView, check_made_from
 from dtnt_pipeline.predict.check_predictions import check_values, read_predictions_table
 from dtnt_pipeline.schemas import goals as G
-from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.frame import to_normalised
 from dtnt_pipeline.vectors.window import WINDOW_MARGIN_M, WINDOW_MIN_M, half_width_m
-from dtnt_pipeline.workdir import GOALS, HEATMAPS, VECTORS, WorkDir
+from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
 
 DEFAULT_WINDOW_HALF_WIDTH_M = 50.0
 EXAMPLE_IDS = 3
@@ -38,14 +39,6 @@ SCENE_COLUMNS = [
     S.AGENT_VECTORS, S.AGENT_VECTOR_POLYLINE, S.AGENT_IS_TARGET, S.MAP_VECTORS, S.MAP_VECTOR_POLYLINE,
     S.MAP_POLYLINE_KIND, S.TARGET_SPEED_MPS,
 ]  # fmt: skip
-
-
-@dataclass(frozen=True)
-class Heatmap:
-    """A goal heatmap: goals (N, 2) float64 metres, normalised frame; probs (N,) float64."""
-
-    goals: np.ndarray
-    probs: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -210,17 +203,9 @@ def load_heatmaps(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, Heatma
     heat_dir = WorkDir(data_dir).heatmaps
     if not heatmaps_present(data_dir):
         raise StageError(f"{heat_dir} has no heatmaps: run `dtnt pseudo-label` first")
-    view = HEATMAPS.open(heat_dir, [H.SAMPLE_ID, H.GOALS, H.PROBS])
-    check_made_from(view, WorkDir(data_dir).vectors)
-    table = filter_rows(view, sample_ids, [H.SAMPLE_ID, H.GOALS, H.PROBS])
-    goals, probs = table.column(H.GOALS), table.column(H.PROBS)
-    return {
-        sid: Heatmap(
-            goals=row_array(goals, i).astype(np.float64).reshape(-1, 2),
-            probs=row_array(probs, i).astype(np.float64).ravel(),
-        )
-        for sid, i in _index(table, H.SAMPLE_ID).items()
-    }
+    view = open_heatmap_stage(heat_dir, WorkDir(data_dir).vectors)
+    batch = heatmap_batch(filter_rows(view, sample_ids, HEATMAP_COLUMNS), source=heat_dir)
+    return {sid: batch.heatmap(i) for i, sid in enumerate(batch.sample_ids)}
 
 
 def load_scenes(data_dir: Path, sample_ids: Sequence[str], heatmaps: bool | None = None) -> list[Scene]:

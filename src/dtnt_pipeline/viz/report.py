@@ -9,14 +9,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.dataset.heatmap_stage import HEATMAP_COLUMNS, heatmap_batch, open_heatmap_stage
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
-from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.predict.nms import nms_select
-from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
-from dtnt_pipeline.workdir import HEATMAPS, WorkDir
+from dtnt_pipeline.workdir import WorkDir
 
 BUDGETS_MS = (5.0, 20.0, 50.0, 100.0)
 
@@ -38,17 +37,15 @@ def mr_against_budget(
     from dtnt_pipeline.goals.spacing import goal_spacing_m
     from dtnt_pipeline.optimize import optimize_goal_set
 
-    columns = [H.SAMPLE_ID, H.GOALS, H.PROBS]
-    heat = HEATMAPS.open(WorkDir(data_dir).heatmaps, columns).read_table(columns).slice(0, max_samples)
+    view = open_heatmap_stage(WorkDir(data_dir).heatmaps)
+    heat = heatmap_batch(view.read_table(HEATMAP_COLUMNS).slice(0, max_samples), source=view.stage_dir)
     gt = load_ground_truth(WorkDir(data_dir).vectors)
     row_of = {sid: i for i, sid in enumerate(gt.sample_ids)}
-    goal_off, goal_xy = ragged(heat.column(H.GOALS))
-    prob_off, prob = ragged(heat.column(H.PROBS))
     rows, ends = [], []
-    for i, sid in enumerate(heat.column(H.SAMPLE_ID).to_pylist()):
+    for i, sid in enumerate(heat.sample_ids):
         b = row_of[sid]
         valid = np.flatnonzero(gt.valid[b])
-        if len(valid) and goal_off[i + 1] > goal_off[i]:
+        if len(valid) and heat.offsets[i + 1] > heat.offsets[i]:
             rows.append(i)
             ends.append(gt.future_m[b, valid[-1]])
     cell = goal_spacing_m(Path(data_dir))
@@ -57,16 +54,16 @@ def mr_against_budget(
         for budget in budgets_ms:
             misses = []
             for i, end in zip(rows, ends, strict=True):
-                goals = goal_xy[goal_off[i] : goal_off[i + 1]].astype(np.float64)
-                probs = prob[prob_off[i] : prob_off[i + 1]].astype(np.float64)
+                goals, probs = heat.heatmap(i)
                 result = optimize_goal_set(goals, probs, k=k, time_ms=budget, method=method, seed=seed,
                                            miss_threshold_m=miss_threshold_m, cell_size_m=cell)  # fmt: skip
                 misses.append(np.linalg.norm(result.goals - end, axis=1).min() > miss_threshold_m)
             curves[name].append(float(np.mean(misses)) if misses else float("nan"))
     nms = []
     for i, end in zip(rows, ends, strict=True):
-        goals = goal_xy[goal_off[i] : goal_off[i + 1]]
-        chosen = nms_select(goals, prob[prob_off[i] : prob_off[i + 1]], k=k, threshold_m=nms_threshold_m)
+        cells = slice(heat.offsets[i], heat.offsets[i + 1])  # NMS on the stored float32 values, as before
+        goals = heat.flat_goals[cells]
+        chosen = nms_select(goals, heat.flat_probs[cells], k=k, threshold_m=nms_threshold_m)
         nms.append(np.linalg.norm(goals[chosen] - end, axis=1).min() > miss_threshold_m)
     curves["NMS"] = [float(np.mean(nms)) if nms else float("nan")]
     return curves

@@ -16,9 +16,10 @@ from matplotlib.colors import ListedColormap, LogNorm
 from matplotlib.lines import Line2D
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
+from dtnt_pipeline.goals.heatmap import Heatmap
 from dtnt_pipeline.metrics.displacement import MISS_THRESHOLD_M, displacement_metrics
 from dtnt_pipeline.raw.scenario import PolylineKind
-from dtnt_pipeline.viz.load import Heatmap, Scene, Selection
+from dtnt_pipeline.viz.load import Scene, Selection
 
 METRICS_K = 6
 LANE_COLOR = "0.55"
