@@ -56,6 +56,10 @@ OBJECTIVE = ("tests/optimize/test_objective_reference.py", OPT + "test_prepare_h
              OPT + "test_all_cells_below_min_prob_keep_the_spread", OPT + "test_neighbourhood_search")
 TARGETS = ("tests/optimize/test_objective_reference.py", "tests/train/test_setpred_trainer.py::test_matching_undoes_a_permutation")
 METRICS = ("tests/metrics/test_metrics.py",)
+HEATMAP = ("tests/goals/test_heatmap.py", "tests/dataset/test_heatmap_stage.py",
+           "tests/predict/test_run.py::test_the_heatmap_filter_keeps_the_mass_of_a_diffuse_heatmap",
+           "tests/hostile/test_counting_and_options.py::test_the_heatmaps_stage_stores_by_density_and_mass",
+           "tests/predict/test_setpred_input.py")
 AV1_METRICS = ("tests/metrics/test_argoverse1.py",)
 WAYMO = ("tests/metrics/test_waymo_reference.py", "tests/metrics/test_waymo_motion.py",
          "tests/evaluation/test_evaluate_waymo_reference.py")
@@ -313,6 +317,16 @@ MUTANTS: tuple[Mutant, ...] = (
       OPT_BOUNDS, "optimiser time cap loosened"),
     M("synth/run.py", "if draws > MAX_TRUTH_DRAWS:", "if draws > 2 * MAX_TRUTH_DRAWS:", SYNTH_BOUNDS,
       "truth draws cap loosened"),
+    # ---- issue 26 part 1: the one heatmap type (goals/heatmap.py), its builder and its reader (dataset/)
+    M("goals/heatmap.py", "lo, hi = self.offsets[b], self.offsets[b + 1]",
+      "lo, hi = self.offsets[b], self.offsets[b + 1] - 1", HEATMAP, "the per-sample accessor drops a cell"),
+    M("goals/heatmap.py", "mask[row, slot] = True", "mask[row] = True", HEATMAP, "padding marked as real cells"),
+    M("dataset/stage1_heatmaps.py", "counts[b] = keep[lo:hi].sum()", "counts[b] = hi - lo", HEATMAP,
+      "offsets of every candidate, not of the stored cells"),
+    M("dataset/stage1_heatmaps.py", "kept_cells(p, cutoff, 1.0, keep_mass=STORED_MASS)", "kept_cells(p, cutoff, 1.0)",
+      HEATMAP, "the optimiser's keep mass (99%) stored instead of 99.9%"),
+    M("dataset/heatmap_stage.py", "if not np.array_equal(offsets, prob_offsets):", "if False:", HEATMAP,
+      "goals and probs of different lengths read"),
 )
 # fmt: on
 

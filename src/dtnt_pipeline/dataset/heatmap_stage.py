@@ -36,13 +36,15 @@ def open_heatmap_stage(heat_dir: Path, vectors_dir: Path | None = None, *, verif
 
 
 def read_heatmap_shard(path: Path) -> pa.Table:
-    """The heatmap columns (sample_id, goals, probs) of one shard of a stage opened by `open_heatmap_stage`."""
-    return read_shard(path, HEATMAP_COLUMNS, command=HEATMAPS.command)
+    """The heatmap columns (sample_id, goals, probs) of one shard of a stage opened by `open_heatmap_stage`;
+    StageError naming the shard when a row's goals and probs differ in length."""
+    table = read_shard(path, HEATMAP_COLUMNS, command=HEATMAPS.command)
+    _ragged_cells(table, path)
+    return table
 
 
-def heatmap_batch(table: pa.Table, labels: torch.Tensor | None = None, source: Path | None = None) -> HeatmapBatch:
-    """The HeatmapBatch of heatmap rows (sample_id, goals, probs columns), in row order; labels: the rows'
-    pseudo-labels (B, K, 2) or None. StageError (naming `source`) when a row's goals and probs differ in length."""
+def _ragged_cells(table: pa.Table, source: Path | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offsets (B + 1,), goals (G, 2), probs (G,)) of heatmap rows; StageError when a row's lengths differ."""
     offsets, goals = ragged(table.column(H.GOALS))
     prob_offsets, probs = ragged(table.column(H.PROBS))
     if not np.array_equal(offsets, prob_offsets):
@@ -50,6 +52,12 @@ def heatmap_batch(table: pa.Table, labels: torch.Tensor | None = None, source: P
         where = source if source is not None else "a heatmaps table"
         counts = f"{int(np.diff(offsets)[row])} goals but {int(np.diff(prob_offsets)[row])} probs"
         raise StageError(f"{where}: row {row} has {counts}: re-run `dtnt pseudo-label` with --overwrite")
+    return offsets, goals.reshape(-1, 2), probs
+
+
+def heatmap_batch(table: pa.Table, labels: torch.Tensor | None = None, source: Path | None = None) -> HeatmapBatch:
+    """The HeatmapBatch of heatmap rows (sample_id, goals, probs columns), in row order; labels: the rows'
+    pseudo-labels (B, K, 2) or None. StageError (naming `source`) when a row's goals and probs differ in length."""
+    offsets, goals, probs = _ragged_cells(table, source)
     ids = [str(s) for s in table.column(H.SAMPLE_ID).to_pylist()]
-    flat_goals = goals.astype(np.float32).reshape(-1, 2)
-    return HeatmapBatch(ids, offsets, flat_goals, probs.astype(np.float32), labels=labels)
+    return HeatmapBatch(ids, offsets, goals.astype(np.float32), probs.astype(np.float32), labels=labels)
