@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from dtnt_pipeline.dataset.heatmap_stage import HEATMAP_COLUMNS, heatmap_batch, open_heatmap_stage
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
-from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.predict.nms import nms_select
-from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.workdir import HEATMAPS, WorkDir
 
@@ -39,17 +38,15 @@ def mr_against_budget(
     from dtnt_pipeline.optimize import optimize_goal_set
     from dtnt_pipeline.optimize.settings import Budget, Objective
 
-    columns = [H.SAMPLE_ID, H.GOALS, H.PROBS]
-    heat = HEATMAPS.open(WorkDir(data_dir).heatmaps, columns).read_table(columns).slice(0, max_samples)
+    view = open_heatmap_stage(WorkDir(data_dir).heatmaps)
+    heat = heatmap_batch(view.read_table(HEATMAP_COLUMNS).slice(0, max_samples), source=view.stage_dir)
     gt = load_ground_truth(WorkDir(data_dir).vectors)
     row_of = {sid: i for i, sid in enumerate(gt.sample_ids)}
-    goal_off, goal_xy = ragged(heat.column(H.GOALS))
-    prob_off, prob = ragged(heat.column(H.PROBS))
     rows, ends = [], []
-    for i, sid in enumerate(heat.column(H.SAMPLE_ID).to_pylist()):
+    for i, sid in enumerate(heat.sample_ids):
         b = row_of[sid]
         valid = np.flatnonzero(gt.valid[b])
-        if len(valid) and goal_off[i + 1] > goal_off[i]:
+        if len(valid) and heat.offsets[i + 1] > heat.offsets[i]:
             rows.append(i)
             ends.append(gt.future_m[b, valid[-1]])
     objective = Objective(k=k, miss_threshold_m=miss_threshold_m, cell_size_m=lattice_spacing_m(data_dir, HEATMAPS))
@@ -58,15 +55,15 @@ def mr_against_budget(
         for budget in budgets_ms:
             misses = []
             for i, end in zip(rows, ends, strict=True):
-                goals = goal_xy[goal_off[i] : goal_off[i + 1]].astype(np.float64)
-                probs = prob[prob_off[i] : prob_off[i + 1]].astype(np.float64)
+                goals, probs = heat.heatmap(i)
                 result = optimize_goal_set(goals, probs, objective, Budget(time_ms=budget, seed=seed), method=method)
                 misses.append(np.linalg.norm(result.goals - end, axis=1).min() > miss_threshold_m)
             curves[name].append(float(np.mean(misses)) if misses else float("nan"))
     nms = []
     for i, end in zip(rows, ends, strict=True):
-        goals = goal_xy[goal_off[i] : goal_off[i + 1]]
-        chosen = nms_select(goals, prob[prob_off[i] : prob_off[i + 1]], k=k, threshold_m=nms_threshold_m)
+        cells = slice(heat.offsets[i], heat.offsets[i + 1])  # NMS on the stored float32 values, as before
+        goals = heat.flat_goals[cells]
+        chosen = nms_select(goals, heat.flat_probs[cells], k=k, threshold_m=nms_threshold_m)
         nms.append(np.linalg.norm(goals[chosen] - end, axis=1).min() > miss_threshold_m)
     curves["NMS"] = [float(np.mean(nms)) if nms else float("nan")]
     return curves
