@@ -128,7 +128,7 @@ def default_real_samples() -> Path:
 def oracle_goal_sets(draws: list[np.ndarray], time_ms: float, k: int = 6) -> np.ndarray:
     """(B, k, 2) the optimiser's goals on each sample's truth draws themselves (equal weights, no sub-goals):
     the best any k goals do on the true distribution, as quality.py and synth_oracle.py report it."""
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
 
     return np.stack([
         optimize_goal_set(d, np.full(len(d), 1.0 / len(d)), k=k, time_ms=time_ms, min_prob=0.0, subdivide=1).goals

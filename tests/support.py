@@ -23,7 +23,8 @@ from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash, read_manifes
 from dtnt_pipeline.io.naming import shard_record_path
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.shard_writer import ShardWriter
-from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
+from dtnt_pipeline.io.shards import ShardOutput, ShardTask
+from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord

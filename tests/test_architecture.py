@@ -208,3 +208,33 @@ def test_the_literal_check_finds_what_it_looks_for(tmp_path: Path) -> None:
     ]
     assert {"line 4: 'heatmaps'", "line 4: schema_version 2"} <= set(_stage_literals(sample, strict=True))
     assert "line 4: 'goals'" not in _stage_literals(sample, strict=True)  # a dict key
+
+
+def _lazy_mechanisms(tree: ast.AST) -> list[str]:
+    """A module's late-loading devices other than a function-level import: a module `__getattr__` (PEP 562) or
+    `importlib.import_module`."""
+    found = []
+    for node in getattr(tree, "body", []):
+        if isinstance(node, ast.FunctionDef) and node.name in ("__getattr__", "__dir__"):
+            found.append(f"line {node.lineno}: module {node.name}")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr == "import_module":
+            found.append(f"line {node.lineno}: import_module")
+        elif (
+            isinstance(node, ast.ImportFrom)
+            and node.module == "importlib"
+            and any(a.name == "import_module" for a in node.names)
+        ):
+            found.append(f"line {node.lineno}: from importlib import import_module")
+    return found
+
+
+def test_one_lazy_import_mechanism_the_function_level_import() -> None:
+    """Heavy dependencies load late only through an import inside a function (which the graph above follows),
+    never through a module `__getattr__` or `importlib.import_module` (which it cannot see)."""
+    found = {m: hits for m, p in MODULES.items() if (hits := _lazy_mechanisms(ast.parse(p.read_text())))}
+    assert found == {}
+    assert _lazy_mechanisms(ast.parse("import importlib\ndef __getattr__(n):\n    importlib.import_module(n)\n")) == [
+        "line 2: module __getattr__",
+        "line 3: import_module",
+    ]

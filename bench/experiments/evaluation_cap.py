@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import read_heatmaps, synthetic_heatmaps
-from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
+from dtnt_pipeline.optimize.api import optimize_goal_set, refine_goal_set
 
 
 def measure(heatmaps: list[tuple[str, np.ndarray, np.ndarray]], seed: int) -> list[dict[str, float | str]]:

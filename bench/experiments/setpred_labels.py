@@ -29,10 +29,11 @@ from dtnt_pipeline.dataset.heatmap_sets import open_heatmaps
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageRun, run_stage
+from dtnt_pipeline.io.shards import ShardOutput, ShardTask
+from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
-from dtnt_pipeline.optimize import expected_errors, prepare_heatmap
+from dtnt_pipeline.optimize.objective import expected_errors, prepare_heatmap
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.schemas import heatmaps as H

@@ -21,7 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import measured, read_heatmaps, synthetic_heatmaps
-from dtnt_pipeline.optimize import exact_miss_optimum, optimize_goal_set, prepare_heatmap
+from dtnt_pipeline.optimize.api import optimize_goal_set
+from dtnt_pipeline.optimize.exact import exact_miss_optimum
+from dtnt_pipeline.optimize.objective import prepare_heatmap
 
 PAPER_MS = 800.0  # 8 restarts x 100 ms
 

@@ -21,7 +21,7 @@ import torch
 from dtnt_pipeline.dataset.pairs import Stage1Stream, open_dataset, ordered_batches, read_pair
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.stage import ShardTask
+from dtnt_pipeline.io.shards import ShardTask
 from dtnt_pipeline.model import segments
 from dtnt_pipeline.model.batch import collate
 from dtnt_pipeline.model.loss import stage1_loss_terms

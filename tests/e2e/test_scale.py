@@ -23,7 +23,7 @@ from dtnt_pipeline.io.atomic import temp_path, write_json_atomic
 from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.manifest import read_manifest, read_partial_manifests
 from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage import ShardOutput, ShardTask, shard_path
+from dtnt_pipeline.io.shards import ShardOutput, ShardTask, shard_path
 from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.vectors import run as vectors_run
 from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard, run_preprocess

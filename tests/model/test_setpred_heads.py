@@ -9,7 +9,7 @@ import torch
 
 from dtnt_pipeline.model.setpred_heads import choose_heads, heatmap_miss
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPrediction, SetPredictorConfig
-from dtnt_pipeline.optimize import refine_goal_set
+from dtnt_pipeline.optimize.api import refine_goal_set
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.selectors import Heatmaps, Selector, select_setpred
 

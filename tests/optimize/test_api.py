@@ -7,16 +7,17 @@ import itertools
 import numpy as np
 import pytest
 
-from dtnt_pipeline.optimize import (
-    GoalSetResult,
-    exact_miss_optimum,
+from dtnt_pipeline.optimize.api import neighbourhood_search, optimize_goal_set
+from dtnt_pipeline.optimize.exact import exact_miss_optimum
+from dtnt_pipeline.optimize.objective import (
+    cross_lists,
     expected_cost,
     expected_errors,
-    neighbourhood_search,
-    optimize_goal_set,
     prepare_heatmap,
+    set_cost,
+    transpose_lists,
 )
-from dtnt_pipeline.optimize.objective import cross_lists, set_cost, transpose_lists
+from dtnt_pipeline.optimize.result import GoalSetResult
 
 EVALS = 200_000  # deterministic budget used throughout (time_ms=None)
 

@@ -6,8 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
-from dtnt_pipeline.optimize.api import REFINE_EVALS
+from dtnt_pipeline.optimize.api import REFINE_EVALS, optimize_goal_set, refine_goal_set
 from dtnt_pipeline.optimize.budget import Budget
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from tests.optimize.test_objective_reference import _brute_report

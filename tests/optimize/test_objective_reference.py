@@ -15,9 +15,15 @@ import math
 import numpy as np
 import pytest
 
-from dtnt_pipeline.optimize import expected_cost, expected_errors, optimize_goal_set, prepare_heatmap
-from dtnt_pipeline.optimize.api import neighbourhood_search
-from dtnt_pipeline.optimize.objective import prepare, set_cost, set_errors
+from dtnt_pipeline.optimize.api import neighbourhood_search, optimize_goal_set
+from dtnt_pipeline.optimize.objective import (
+    expected_cost,
+    expected_errors,
+    prepare,
+    prepare_heatmap,
+    set_cost,
+    set_errors,
+)
 from dtnt_pipeline.train import setpred_labels
 from dtnt_pipeline.train.setpred_labels import Objective, build_targets, head_costs
 from tests.support import blob_heatmap, heatmap_batch

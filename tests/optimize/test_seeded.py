@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dtnt_pipeline.optimize import optimize_goal_set, prepare_heatmap, refine_goal_set
-from dtnt_pipeline.optimize.objective import prepare, set_cost
+from dtnt_pipeline.optimize.api import optimize_goal_set, refine_goal_set
+from dtnt_pipeline.optimize.objective import prepare, prepare_heatmap, set_cost
 from dtnt_pipeline.optimize.seeded import snap
 from dtnt_pipeline.optimize.settings import DEFAULT_SETTINGS, OptimizerSettings
 

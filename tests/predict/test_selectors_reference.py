@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dtnt_pipeline.optimize import optimize_goal_set
+from dtnt_pipeline.optimize.api import optimize_goal_set
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.predict.selectors import (
     Heatmaps,

@@ -161,7 +161,7 @@ def test_intent_factors_have_the_rare_tail() -> None:
 def test_six_goals_cannot_cover_every_future(av1_set: Path) -> None:
     """The futures have a tail: the optimiser's six goals on the truth draws themselves (MR objective, 2 m) miss
     a few percent of them, as on real data, not ~0."""
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
     from dtnt_pipeline.optimize.settings import OptimizerSettings
 
     settings = OptimizerSettings(k=6, time_ms=None, max_evals=20_000)  # a true cap (issue 25); 400 was nominal

@@ -13,7 +13,7 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.errors_log import read_errors
 from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage import shard_path
+from dtnt_pipeline.io.shards import shard_path
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.support import invoke, same_table, stage_rows

@@ -15,7 +15,7 @@ from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.naming import ERRORS_FILE, MANIFEST_FILE
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.os_errors import os_error_message
-from dtnt_pipeline.io.stage import StageResult
+from dtnt_pipeline.io.shards import StageResult
 
 F = TypeVar("F", bound=Callable[..., Any])
 

@@ -29,14 +29,8 @@ from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
 from dtnt_pipeline.io.execution import execution_field
 from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.stage import (
-    SHARD_PATTERN,
-    ShardOutput,
-    ShardTask,
-    StageResult,
-    StageRun,
-    run_stage,
-)
+from dtnt_pipeline.io.shards import SHARD_PATTERN, ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.io.stage_reader import StageView, read_shard
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs

@@ -54,7 +54,6 @@ from dtnt_pipeline.io.shard_check import ResumeCheck, check_committed
 from dtnt_pipeline.io.shards import (
     SHARD_PATTERN,
     ShardOutput,
-    ShardSummary,
     ShardTask,
     StageResult,
     execute_shard,
@@ -220,20 +219,6 @@ def run_stage(run: StageRun, options: RunOptions = DEFAULTS) -> StageResult:
             write_json_atomic(run_manifest_path(run), _manifest(run, config_hash, False, {}))
         _run_tasks(run, executor, todo, (reused, len(all_tasks)), fail_fast, progress)
         return finalize_stage(run, all_tasks, config_hash, reused, time.perf_counter() - start)
-
-
-__all__ = [
-    "SHARD_PATTERN",
-    "ShardOutput",
-    "ShardSummary",
-    "ShardTask",
-    "StageResult",
-    "StageRun",
-    "plan_tasks",
-    "run_stage",
-    "shard_errors_path",
-    "shard_path",
-]
 
 
 def _run_tasks(

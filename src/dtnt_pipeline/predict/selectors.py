@@ -21,7 +21,7 @@ import torch
 
 from dtnt_pipeline.model.setpred_heads import choose_heads
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor
-from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
+from dtnt_pipeline.optimize.api import optimize_goal_set, refine_goal_set
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.nms import nms_select_batch
 from dtnt_pipeline.pseudolabel.goal_sets import sample_seed

@@ -21,7 +21,8 @@ from dtnt_pipeline.io.arrow import ragged, rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.schemas import heatmaps as H
@@ -51,7 +52,7 @@ def sample_seed(seed: int, sample_id: str) -> int:
 
 
 def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs: np.ndarray) -> dict[str, Any]:
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
 
     if config.cell_size_m is None:
         raise ValueError("cell_size_m is unresolved: run through run_pseudo_labels(), which reads the goals manifest")
@@ -78,7 +79,7 @@ def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs:
 @functools.lru_cache(maxsize=1)
 def warm_up(method: str) -> None:
     """Compile (or load from cache) the optimiser's numba kernels once per process, outside any time budget."""
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
 
     grid = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0)), axis=-1).reshape(-1, 2)
     for mr_weight in (1.0, 0.5, 0.0):

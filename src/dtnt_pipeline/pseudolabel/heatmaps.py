@@ -23,7 +23,8 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.execution import execution_field
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.runtime.device import torch_threads
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.workdir import WorkDir

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch
-from dtnt_pipeline.optimize import neighbourhood_search
+from dtnt_pipeline.optimize.api import neighbourhood_search
 from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
 from dtnt_pipeline.train import LABEL_SOURCES
 

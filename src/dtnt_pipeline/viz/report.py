@@ -36,7 +36,7 @@ def mr_against_budget(
     `max_samples` samples with a heatmap and a future (the goals' endpoint error, so no trajectory model is run).
     """
     from dtnt_pipeline.goals.spacing import goal_spacing_m
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
 
     columns = [H.SAMPLE_ID, H.GOALS, H.PROBS]
     heat = HEATMAPS.open(WorkDir(data_dir).heatmaps, columns).read_table(columns).slice(0, max_samples)
