@@ -165,11 +165,11 @@ def write_pseudo_labels(work: Path, *, k: int = 6, mr_weight: float = 1.0, max_e
 
 def stage1_heatmaps(work: Path, checkpoint: Path) -> Path:
     """WORK/heatmaps/ by the heatmaps stage of `dtnt pseudo-label` (stage 1 over WORK/vectors + goals)."""
-    from dtnt_pipeline.hashing import file_sha256
     from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
 
-    config = HeatmapConfig(checkpoint=str(checkpoint), checkpoint_sha256=file_sha256(Path(checkpoint)),
-                           data_dir=str(work), min_prob=MIN_PROB, batch_size=16, device="cpu")  # fmt: skip
+    config = HeatmapConfig(
+        checkpoint=str(checkpoint), data_dir=str(work), min_prob=MIN_PROB, batch_size=16, device="cpu"
+    )
     run_heatmaps(config, RunOptions(progress=False))
     return WorkDir(work).heatmaps
 

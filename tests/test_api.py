@@ -17,7 +17,7 @@ from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.stage1_trainer import train_stage1
 from dtnt_pipeline.vectors import to_world
-from dtnt_pipeline.workdir import WorkDir
+from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
 from tests.support import av1_work_dir
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -62,7 +62,7 @@ def test_predict_a_work_dir_equals_dtnt_predict(model_pt: tuple[Path, Path], tmp
         assert p.scenario_id == table.column(P.SCENARIO_ID)[row].as_py()
     written = tmp_path / "api.parquet"
     summary = model.predict_file(work, written, selector, batch_size=4)
-    assert summary["rows"] == len(got)
+    assert summary.rows == len(got) and summary.path == written
     assert pq.read_table(written).equals(table)
     schema = pq.read_schema(written)  # the field metadata reach the file `dtnt predict` writes
     assert schema.field(P.TRAJECTORIES).metadata[b"frame"] == b"world"
@@ -116,3 +116,42 @@ def test_read_stage_checks_the_manifest(model_pt: tuple[Path, Path], tmp_path: P
     (copy / "_manifest.json").write_text(manifest)
     with pytest.raises(api.StageError, match="incomplete"):
         api.read_stage(copy)
+
+
+def test_the_stages_run_from_python_as_the_commands_run_them(
+    generated_av1_dir: Path, tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
+) -> None:
+    """train-stage1 -> pseudo-label -> train-setpred -> predict through `dtnt_pipeline.api` only (issue 26: the
+    Python API covers every stage from training on), on generated data; `api.predict`'s file is the command's."""
+    import shutil
+
+    from tests.support import invoke
+
+    shared = av1_work_dir(tmp_path_factory.getbasetemp(), generated_av1_dir, "av1_api_stages", limit=8, shard_size=4)
+    work = tmp_path / "work"
+    for stage in (VECTORS, GOALS):
+        shutil.copytree(stage.dir(shared), stage.dir(work))
+    quiet = api.RunOptions(progress=False)
+    stage1 = api.train_stage1(work, tmp_path / "s1", api.Stage1TrainConfig(epochs=1, batch_size=4, device="cpu"),
+                              api.Stage1Config(hidden=16), progress=False)  # fmt: skip
+    assert isinstance(stage1, api.TrainResult) and stage1.epochs_run == 1 and stage1.last_record["epoch"] == 1
+    checkpoint = stage1.run_dir / "model.pt"
+    labels = api.run_pseudo_label(work, checkpoint, api.OptimizerSettings(time_ms=None, max_evals=100),
+                                  batch_size=4, device="cpu", options=quiet)  # fmt: skip
+    assert isinstance(labels, api.PseudoLabelResult)
+    assert labels.heatmaps.num_rows == labels.pseudo_labels.num_rows == 8 and labels.heatmaps.num_shards == 2
+    setpred = api.train_setpred(work, checkpoint, tmp_path / "s2",
+                                api.SetpredTrainConfig(epochs=1, batch_size=4, device="cpu", label_source="offline"),
+                                api.SetPredictorConfig(heads=2, k=6, hidden=16, max_goals=64),
+                                progress=False)  # fmt: skip
+    assert setpred.epochs_run == 1
+    model = setpred.run_dir / "model.pt"
+    config = api.PredictConfig(api.Selector("setpred"), batch_size=4, device="cpu")
+    result = api.predict(work, model, tmp_path / "p.parquet", config, quiet)
+    assert isinstance(result, api.PredictResult) and result.complete and result.path == tmp_path / "p.parquet"
+    assert (result.rows, result.samples, result.skipped, result.endpoint) == (8, 8, 0, "goal")
+    assert result.stage.num_shards == 2 and result.ms_per_sample == 1000.0 * result.elapsed_s / 8
+    code, output = invoke(["predict", "--data", str(work), "--checkpoint", str(model), "--out",
+                           str(tmp_path / "cli.parquet"), "--batch-size", "4", "--device", "cpu"])  # fmt: skip
+    assert code == 0 and "8 predictions (setpred) for 8 samples, 0 without goal candidates" in output, output
+    assert pq.read_table(tmp_path / "cli.parquet").equals(pq.read_table(result.path))

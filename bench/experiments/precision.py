@@ -23,6 +23,7 @@ import torch
 from bench.common import measured
 from bench.throughput.gpu_check import dtnt
 from dtnt_pipeline.io.naming import MANIFEST_FILE
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
@@ -70,8 +71,8 @@ def main() -> None:
         path = args.out / f"predictions-{precision}.parquet"
         fp32_model = args.out / f"stage1-{args.precisions[0]}" / "model.pt"
         start = time.perf_counter()
-        result = predict(val, fp32_model, path, PredictConfig(Selector("nms"), args.batch_size, args.device,
-                                                              precision=precision), progress=False)  # fmt: skip
+        config = PredictConfig(Selector("nms"), args.batch_size, args.device, precision=precision)
+        result = predict(val, fp32_model, path, config, RunOptions(progress=False))
         elapsed = time.perf_counter() - start
         table = pq.read_table(path).sort_by("sample_id")
         goals = np.asarray(table.column("goals").to_pylist(), dtype=float)
@@ -84,7 +85,7 @@ def main() -> None:
             "train_samples_per_s": [r["train"]["samples_per_s"] for r in records],
             "train_loss": [r["train"]["loss"] for r in records],
             "val": {k: records[-1]["val"][k] for k in ("loss", "goal_nll", "top1_fde_m", "lane_filter_recall")},
-            "predict_ms_per_sample": 1000.0 / measured(f"precision {precision}: predict", result["samples"], elapsed),
+            "predict_ms_per_sample": 1000.0 / measured(f"precision {precision}: predict", result.samples, elapsed),
             "predict_goal_max_diff_m": float(np.abs(goals - reference["goals"]).max()),
             "predict_goal_median_diff_m": float(np.median(np.linalg.norm(goals - reference["goals"], axis=-1))),
             "predict_path_max_diff_m": float(np.abs(paths - reference["paths"]).max()),

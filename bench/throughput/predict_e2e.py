@@ -21,17 +21,16 @@ import pyarrow.parquet as pq
 
 from bench.common import measured
 from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
-from dtnt_pipeline.runtime.device import threads_per_worker
 
 
 def timed_predict(data: Path, checkpoint: Path, out: Path, config: PredictConfig, workers: int) -> float:
     """Wall-clock seconds of one predict run with `workers` local processes (1: in this process)."""
-    threads = threads_per_worker(workers) if workers > 1 else 0
     start = time.perf_counter()
-    predict(data, checkpoint, out, config, executor=LocalExecutor(workers), threads_per_worker=threads,
-            progress=False)  # fmt: skip
+    options = RunOptions(executor=LocalExecutor(workers), workers=workers, overwrite=True, progress=False)
+    predict(data, checkpoint, out, config, options)  # overwrite: each repeat predicts, none resumes
     return time.perf_counter() - start
 
 

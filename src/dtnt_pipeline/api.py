@@ -14,6 +14,13 @@ A small, typed layer over `predict.run` (the code `dtnt predict` runs) and `io.m
 
 `read_stage(dir)` reads a stage folder after checking its manifest (the shards it lists are the valid ones);
 `stage_glob(dir)` is the glob other readers need (polars, DuckDB: docs/data_formats.md).
+
+The commands after sample-goals are typed functions too, the ones the command line calls::
+
+    train_stage1(work, run, Stage1TrainConfig(epochs=16), Stage1Config(hidden=128))      # -> TrainResult
+    run_pseudo_label(work, "runs/stage1/model.pt", OptimizerSettings(max_evals=20000, time_ms=None))
+    train_setpred(work, "runs/stage1/model.pt", run2, SetpredTrainConfig(), SetPredictorConfig())
+    predict(work, "runs/setpred/model.pt", "predictions.parquet", PredictConfig())          # -> PredictResult
 """
 
 from __future__ import annotations
@@ -31,12 +38,17 @@ from dtnt_pipeline.dataset.work_dataset import Sample, WorkDirDataset, collate_s
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.io.manifest import read_manifest
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.precision import parse_precision
+from dtnt_pipeline.model.setpred_net import SetPredictorConfig
+from dtnt_pipeline.model.stage1_net import Stage1Config
+from dtnt_pipeline.optimize.settings import OptimizerSettings
 from dtnt_pipeline.predict.run import (
     BatchPrediction,
     PredictConfig,
     Predictor,
+    PredictResult,
     check_selector,
     iter_batches,
     open_data,
@@ -44,27 +56,44 @@ from dtnt_pipeline.predict.run import (
     to_world_frame,
 )
 from dtnt_pipeline.predict.selectors import SELECTORS, Selector
+from dtnt_pipeline.pseudolabel.run import PseudoLabelResult, run_pseudo_label
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import vectors as vs
+from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
+from dtnt_pipeline.train.setpred_trainer import train_setpred
+from dtnt_pipeline.train.stage1_trainer import TrainResult, train_stage1
 from dtnt_pipeline.workdir import STAGES, WorkDir
 
 __all__ = [
     "SELECTORS",
     "BatchPrediction",
     "Model",
+    "OptimizerSettings",
     "PredictConfig",
+    "PredictResult",
     "Prediction",
+    "PseudoLabelResult",
+    "RunOptions",
     "Sample",
     "Selector",
+    "SetPredictorConfig",
+    "SetpredTrainConfig",
     "Stage1Batch",
+    "Stage1Config",
+    "Stage1TrainConfig",
     "StageError",
+    "TrainResult",
     "WorkDir",
     "WorkDirDataset",
     "frames",
     "load_model",
+    "predict",
     "read_stage",
+    "run_pseudo_label",
     "stage_glob",
     "to_world",
+    "train_setpred",
+    "train_stage1",
 ]
 
 Frames = Mapping[str, tuple[float, float, float]]  # sample_id -> (origin_x_m, origin_y_m, theta_rad), world
@@ -140,9 +169,9 @@ class Model:
 
     def predict_file(
         self, data_dir: Path | str, out: Path | str, selector: Selector | None = None, *, batch_size: int = 64
-    ) -> dict[str, Any]:
-        """Write predictions.parquet exactly as `dtnt predict` does (checked, fingerprinted, atomic); returns its
-        counts and timings."""
+    ) -> PredictResult:
+        """Write predictions.parquet exactly as `dtnt predict` does (checked, fingerprinted, atomic; its shards in
+        OUT.shards/); returns its counts and timings."""
         config = PredictConfig(selector=selector or self.selector(), batch_size=batch_size,
                                device=str(self.predictor.device), min_prob=self.predictor.min_prob,
                                precision=self.precision)  # fmt: skip

@@ -60,6 +60,7 @@ GOALS = Stage(gs.STAGE, gs.SCHEMA_VERSION, "dtnt sample-goals")
 HEATMAPS = Stage(hs.STAGE, hs.SCHEMA_VERSION, "dtnt pseudo-label")
 PSEUDO_LABELS = Stage(pls.STAGE, pls.SCHEMA_VERSION, "dtnt pseudo-label")
 PREDICTIONS = Stage(ps.STAGE, ps.SCHEMA_VERSION, "dtnt ablation")
+PREDICTION_SHARDS = Stage(ps.STAGE, ps.SCHEMA_VERSION, "dtnt predict")  # predictions.parquet.shards/ of predict
 STAGES = (VECTORS, GOALS, HEATMAPS, PSEUDO_LABELS, PREDICTIONS)
 
 

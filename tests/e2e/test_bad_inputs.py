@@ -330,7 +330,7 @@ def test_a_model_of_another_dataset_is_refused(av2_model: Path, av1_work: Path, 
     work = tmp_path / "work"
     for stage in ("vectors", "goals"):
         shutil.copytree(av1_work / stage, work / stage)
-    config = HeatmapConfig(checkpoint=str(model), checkpoint_sha256="x", data_dir=str(work), device="cpu")
+    config = HeatmapConfig(checkpoint=str(model), data_dir=str(work), device="cpu")
     with pytest.raises(StageError, match=r"argoverse1, 20 observed \+ 30 future"):
         run_heatmaps(config, QUIET)
 

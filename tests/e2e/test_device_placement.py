@@ -19,7 +19,6 @@ import pytest
 import torch
 
 from dtnt_pipeline.dataset.pairs import Stage1Stream, open_dataset, ordered_batches, read_pair
-from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.arrow import ragged
 from dtnt_pipeline.io.shards import ShardTask
 from dtnt_pipeline.model import segments
@@ -233,8 +232,7 @@ def test_heatmap_worker_on_the_device_writes_the_cpu_rows(
     name = open_dataset(work).pairs[0][0].name
 
     def shard(device: str) -> Any:
-        config = HeatmapConfig(checkpoint=str(cpu_runs["stage1"]), checkpoint_sha256=file_sha256(cpu_runs["stage1"]),
-                               data_dir=str(work), batch_size=8, device=device)  # fmt: skip
+        config = HeatmapConfig(checkpoint=str(cpu_runs["stage1"]), data_dir=str(work), batch_size=8, device=device)
         return process_shard(ShardTask(index=0, units=(name,), config=config, out_dir=work)).table
 
     reference = shard("cpu")
@@ -291,15 +289,16 @@ def test_predict_with_workers_on_the_device_runs_in_one_process(
 ) -> None:
     """Worker processes would each load the model on the GPU (here: they have no GPU and would fail)."""
     from dtnt_pipeline.io.executor import LocalExecutor
+    from dtnt_pipeline.io.options import RunOptions
     from dtnt_pipeline.predict.run import PredictConfig, predict
 
     config = PredictConfig(Selector("nms", k=6), batch_size=8, device="cpu")
-    predict(work, cpu_runs["setpred"], tmp_path / "cpu.parquet", config, progress=False)
+    predict(work, cpu_runs["setpred"], tmp_path / "cpu.parquet", config, RunOptions(progress=False))
     with fake_cuda_runtime(monkeypatch):
         gpu = dataclasses.replace(config, device="cuda")
-        done = predict(work, cpu_runs["setpred"], tmp_path / "gpu.parquet", gpu, executor=LocalExecutor(2),
-                       threads_per_worker=1, progress=False)  # fmt: skip
-    assert done["samples"] == 16
+        done = predict(work, cpu_runs["setpred"], tmp_path / "gpu.parquet", gpu,
+                       RunOptions(executor=LocalExecutor(2), workers=2, progress=False))  # fmt: skip
+    assert done.samples == 16
     a, b = (pq.read_table(tmp_path / f"{n}.parquet") for n in ("gpu", "cpu"))
     assert a.column("sample_id").equals(b.column("sample_id"))
     np.testing.assert_allclose(np.asarray(a.column("goals").to_pylist()), np.asarray(b.column("goals").to_pylist()),

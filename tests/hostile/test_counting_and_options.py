@@ -282,7 +282,7 @@ def _configs() -> list[tuple[str, object]]:
         RunOptions(), PreprocessConfig("argoverse1", ("x",)), GoalConfig(), Stage1TrainConfig(), SetpredTrainConfig(),
         OptimizerSettings(), Selector("nms"), PseudoLabelConfig("h", cell_size_m=1.0), AblationConfig(),
         SynthConfig("waymo", 10, "out"), ExportConfig(Path("v"), Path("p"), "waymo", Path("o")),
-        HeatmapConfig("c", "s", "d"), PredictConfig(), Stage1Config(), SetPredictorConfig(),
+        HeatmapConfig("c", "d"), PredictConfig(), Stage1Config(), SetPredictorConfig(),
     ]  # fmt: skip
     return [(type(c).__name__, c) for c in made]
 

@@ -70,7 +70,7 @@ def test_by_default_the_last_point_is_the_goal_in_world_coordinates(setup: tuple
     work, stage1 = setup
     out = tmp_path / "goal.parquet"
     result = predict(work, stage1, out, PredictConfig(NMS, batch_size=8, device="cpu"))
-    assert result["endpoint"] == "goal" and file_endpoint(out) == "goal"
+    assert result.endpoint == "goal" and file_endpoint(out) == "goal"
     ids, paths, goals, _ = _read(out)
     frames = _frames(work)
     cands = dict(zip(*read_table(WorkDir(work).goals, columns=["sample_id", "goals"]).to_pydict().values(),

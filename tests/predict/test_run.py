@@ -18,8 +18,11 @@ from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.evaluation.evaluate import evaluate, world_to_sample_frames
+from dtnt_pipeline.hashing import file_sha256
+from dtnt_pipeline.io.errors_log import ERRORS_FILE
 from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.fingerprint import data_fingerprint, file_fingerprint
+from dtnt_pipeline.io.fingerprint import FINGERPRINT_KEY, data_fingerprint, file_fingerprint
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.loss import completion_error
@@ -31,14 +34,14 @@ from dtnt_pipeline.predict.run import (
     BatchPrediction,
     PredictConfig,
     Predictor,
-    ShardPredictions,
     file_endpoint,
-    in_shard_order,
     iter_batches,
     predict,
+    shards_dir,
     to_world_frame,
 )
 from dtnt_pipeline.predict.selectors import Heatmaps, Selector, explained_mass, select_nms
+from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import pseudo_labels as PL
@@ -47,8 +50,8 @@ from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.stage1_trainer import train_stage1
-from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir
-from tests.support import av1_work_dir, invoke, stage1_heatmaps
+from dtnt_pipeline.workdir import GOALS, PREDICTION_SHARDS, VECTORS, WorkDir
+from tests.support import av1_work_dir, invoke, rewrite_shard, stage1_heatmaps
 
 CPU = torch.device("cpu")
 SETPRED = SetPredictorConfig(heads=4, k=6, hidden=16, max_goals=64)
@@ -93,7 +96,7 @@ def test_each_selector_writes_world_frame_predictions(
     out = tmp_path / "predictions.parquet"
     choice = Selector(selector, time_ms=None, max_evals=200)
     result = predict(work, runs["setpred"], out, PredictConfig(choice, batch_size=8, device="cpu"))
-    assert result["rows"] == result["samples"] == 16
+    assert result.rows == result.samples == 16 and result.skipped == 0 and result.path == out
     table = pq.read_table(out).sort_by(P.SAMPLE_ID)
     assert table.schema.names == P.ARROW_SCHEMA.names
     assert set(table.column(P.SELECTOR).to_pylist()) == {selector}
@@ -145,24 +148,77 @@ def test_worker_processes_and_dask_give_the_in_process_predictions(
     config = PredictConfig(Selector("nms"), batch_size=8, device="cpu")
     reference = tmp_path / "one.parquet"
     predict(work, runs["setpred"], reference, config)
-    two = predict(work, runs["setpred"], tmp_path / "two.parquet", config, executor=LocalExecutor(2),
-                  threads_per_worker=1)  # fmt: skip
-    assert two["rows"] == 16
+    two = predict(work, runs["setpred"], tmp_path / "two.parquet", config,
+                  RunOptions(executor=LocalExecutor(2), workers=2))  # fmt: skip
+    assert two.rows == 16
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://", host="127.0.0.1",
                            dashboard_address=None, local_directory=str(tmp_path / "dask-scratch"))  # fmt: skip
     with cluster:
         predict(work, runs["setpred"], tmp_path / "dask.parquet", config,
-                executor=DaskExecutor(cluster.scheduler_address))  # fmt: skip
+                RunOptions(executor=DaskExecutor(cluster.scheduler_address)))  # fmt: skip
     expected = pq.read_table(reference)
     assert pq.read_table(reference).num_rows == 16
     for other in ("two.parquet", "dask.parquet"):
         assert pq.read_table(tmp_path / other).equals(expected), other  # same rows, same (shard) order
 
 
-def test_shard_results_are_written_in_shard_order() -> None:
-    empty = P.ARROW_SCHEMA.empty_table()
-    results = [ShardPredictions(i, empty, i) for i in (2, 0, 3, 1)]
-    assert [r.index for r in in_shard_order(iter(results))] == [0, 1, 2, 3]
+def test_predict_runs_on_the_stage_runner(work: Path, runs: dict[str, Path], tmp_path: Path) -> None:
+    """One shard per vectors shard in OUT.shards/ (the common runner's manifest, error log and shard records),
+    the file assembled from them in the vectors' order; a second run reuses every shard and writes the same file;
+    other settings are refused until --overwrite replaces the shards (as every stage does)."""
+    out = tmp_path / "p.parquet"
+    config = PredictConfig(Selector("nms"), batch_size=8, device="cpu")
+    first = predict(work, runs["stage1"], out, config, RunOptions(progress=False))
+    vectors = VECTORS.open(WorkDir(work).vectors)
+    assert shards_dir(out) == tmp_path / "p.parquet.shards" and first.stage.out_dir == shards_dir(out)
+    assert first.stage.num_shards == len(vectors.shards) > 1 and first.stage.num_shards_reused == 0
+    manifest = PREDICTION_SHARDS.require(shards_dir(out))
+    assert manifest["counts"]["rows"] == first.rows == pq.read_metadata(out).num_rows == 16
+    assert manifest["config"]["checkpoint_sha256"] == file_sha256(runs["stage1"])
+    assert "device" not in manifest["config"]["predict"]  # execution-only: a run resumes on another device
+    order = vectors.read_table([vs.SAMPLE_ID]).column(vs.SAMPLE_ID).to_pylist()
+    assert pq.read_table(out).column(P.SAMPLE_ID).to_pylist() == order
+    written = pq.read_table(out)
+    out.unlink()  # the file is assembled again from the shards
+    again = predict(work, runs["stage1"], out, config, RunOptions(progress=False))
+    assert again.stage.num_shards_reused == first.stage.num_shards and pq.read_table(out).equals(written)
+    fingerprint = pq.read_schema(out).metadata[FINGERPRINT_KEY].decode()
+    assert file_endpoint(out) == "goal" and fingerprint == data_fingerprint(WorkDir(work).vectors)
+    other = PredictConfig(Selector("nms", k=3), batch_size=8, device="cpu")
+    with pytest.raises(StageError, match=r"different configuration.*pass --overwrite"):
+        predict(work, runs["stage1"], out, other, RunOptions(progress=False))
+    replaced = predict(work, runs["stage1"], out, other, RunOptions(overwrite=True, progress=False))
+    assert replaced.stage.num_shards_reused == 0
+    assert {len(g) for g in pq.read_table(out).column(P.GOALS).to_pylist()} == {3}
+
+
+def _without_candidates(table: pa.Table, row: int) -> pa.Table:
+    """The goals shard `table` with the goal candidates of row `row` removed (what a sample off every lane has)."""
+    rows = table.to_pylist()
+    rows[row].update({gs.NUM_GOALS: 0, gs.GOALS: [], gs.GOAL_LANE: [], gs.GOAL_COVER_COUNT: [],
+                      gs.GOAL_COVER_LANES: [], gs.GOAL_LABEL: -1, gs.GOAL_LABEL_DIST_M: float("nan")})  # fmt: skip
+    return pa.Table.from_pylist(rows, schema=table.schema)
+
+
+def test_samples_without_goal_candidates_are_warnings_in_the_error_log(
+    work: Path, runs: dict[str, Path], tmp_path: Path
+) -> None:
+    """A sample whose goals row holds no candidate is left out of the file and recorded (kind no_goals, a
+    warning: --max-error-rate counts skipped inputs only, so predict exits 0 as before)."""
+    data = tmp_path / "data"
+    for stage in (VECTORS.name, GOALS.name):
+        shutil.copytree(work / stage, data / stage)
+    goals_view = GOALS.open(WorkDir(data).goals)
+    shard = goals_view.shards[0].path
+    table = pq.read_table(shard)
+    victim = table.column(gs.SAMPLE_ID)[0].as_py()
+    rewrite_shard(shard, _without_candidates(table, 0))
+    result = predict(data, runs["stage1"], tmp_path / "p.parquet", PredictConfig(Selector("nms"), device="cpu"))
+    assert (result.samples, result.rows, result.skipped) == (16, 15, 1)
+    assert victim not in pq.read_table(tmp_path / "p.parquet").column(P.SAMPLE_ID).to_pylist()
+    errors = [json.loads(line) for line in (shards_dir(tmp_path / "p.parquet") / ERRORS_FILE).read_text().splitlines()]
+    assert [(e["kind"], e["sample_id"], e["skipped"]) for e in errors] == [("no_goals", victim, False)]
+    assert result.stage.num_warnings == 1 and result.stage.error_rate == 0.0
 
 
 def _overfit_completion(work: Path, like: Path, out: Path) -> Path:
@@ -340,7 +396,7 @@ def test_cli_end_to_end(work: Path, tmp_path: Path) -> None:
     for args, k in ((["--selector", "nms", "--k", "2", "--nms-threshold-m", "4"], 2),
                     (["--selector", "optimize", "--k", "3", "--mr-weight", "0", "--time-ms", "5"], 3)):  # fmt: skip
         code, output = invoke(["predict", "--data", str(data), "--checkpoint", stage1, "--out",
-                               str(tmp_path / "other.parquet"), "--device", "cpu", *args])  # fmt: skip
+                               str(tmp_path / "other.parquet"), "--device", "cpu", "--overwrite", *args])  # fmt: skip
         assert code == 0, output
         goals = P.padded_vectors(pq.read_table(tmp_path / "other.parquet").column(P.GOALS), 2)
         assert goals.shape[1:] == (k, 2) and np.isfinite(goals).all()

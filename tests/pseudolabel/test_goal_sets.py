@@ -137,3 +137,79 @@ def test_mr_against_budget_curve(trained: tuple[Path, Path], tmp_path: Path) -> 
         picked += rest[: 6 - len(picked)]
         misses.append(np.hypot(*(goals[picked] - gt.future_m[b, valid[-1]]).T).min() > 2.0)
     assert misses and curves["NMS"] == [pytest.approx(np.mean(misses))]
+
+
+def test_the_python_api_runs_what_the_command_runs(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    """`api.run_pseudo_label` (issue 26: the orchestration out of the CLI) writes the command's two stages, row for
+    row and with the same configs; the heatmaps' manifest records the checkpoint's hash, taken from the
+    file (the caller does not supply it), and the optimiser starts only after the heatmap half reported."""
+    from dtnt_pipeline.api import OptimizerSettings, RunOptions, run_pseudo_label
+    from dtnt_pipeline.hashing import file_sha256
+
+    work, checkpoint = trained
+    copy = tmp_path / "copy"
+    shutil.copytree(work, copy, ignore=shutil.ignore_patterns(HEATMAPS.name, PSEUDO_LABELS.name))
+    _pseudo_label(work, checkpoint)
+    seen: list[tuple[int, bool]] = []
+    result = run_pseudo_label(
+        copy, checkpoint, OptimizerSettings(time_ms=None, max_evals=400), device="cpu",
+        options=RunOptions(progress=False),
+        on_heatmaps=lambda heat: seen.append((heat.num_rows, WorkDir(copy).pseudo_labels.exists())),
+    )  # fmt: skip
+    assert seen == [(SAMPLES, False)]
+    assert (result.heatmaps.num_rows, result.pseudo_labels.num_rows) == (SAMPLES, SAMPLES)
+    assert result.pseudo_labels.out_dir == WorkDir(copy).pseudo_labels
+    for stage in (HEATMAPS.name, PSEUDO_LABELS.name):
+        a, b = stage_rows(work / stage), stage_rows(copy / stage)
+        if stage == PSEUDO_LABELS.name:
+            a, b = a.drop_columns(["time_ms"]), b.drop_columns(["time_ms"])
+        assert same_table(a, b), stage
+        made, ours = read_manifest(work / stage), read_manifest(copy / stage)
+        assert made is not None and ours is not None
+        where = {"data_dir", "heatmaps_dir"}  # the two work directories' paths differ, nothing else may
+        assert {k: v for k, v in made["config"].items() if k not in where} == {
+            k: v for k, v in ours["config"].items() if k not in where
+        }, stage
+        assert {k for k in made["config"] if made["config"][k] != ours["config"][k]} == where & set(made["config"])
+    heat_manifest = read_manifest(WorkDir(copy).heatmaps)
+    assert heat_manifest is not None and heat_manifest["config"]["checkpoint_sha256"] == file_sha256(checkpoint)
+
+
+def test_the_heatmap_half_never_fails_fast_and_runs_on_its_own_executor(trained: tuple[Path, Path]) -> None:
+    """On the CPU the heatmap half keeps the caller's executor and gives each worker its share of the cores; it
+    never takes --fail-fast (a skipped heatmap sample is recorded; the error rate is checked after it)."""
+    from dtnt_pipeline.io.executor import LocalExecutor
+    from dtnt_pipeline.pseudolabel.run import heatmap_run
+    from dtnt_pipeline.runtime.device import threads_per_worker
+
+    work, checkpoint = trained
+    pool = LocalExecutor(3)
+    config, options = heatmap_run(work, checkpoint, 8, "cpu", RunOptions(executor=pool, fail_fast=True, workers=3))
+    assert options.executor is pool and not options.fail_fast and options.workers == 3
+    assert config.threads_per_worker == threads_per_worker(3) and config.device == "cpu"
+    assert Path(config.checkpoint).is_absolute() and Path(config.data_dir) == work.absolute()
+    assert config.batch_size == 8 and config.checkpoint_sha256 is None  # resolved by run_heatmaps, from the file
+
+
+def test_too_many_skipped_heatmaps_stop_before_the_optimiser(
+    trained: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """More skipped heatmap samples than max_error_rate: StageError naming the share and the error log, and the
+    optimiser half does not run; no readable input at all is its own refusal."""
+    from dtnt_pipeline.errors import StageError
+    from dtnt_pipeline.io.shards import StageResult
+    from dtnt_pipeline.pseudolabel import run as pl_run
+
+    work, checkpoint = trained
+    out = WorkDir(tmp_path).heatmaps
+    skipped = StageResult(out, num_inputs=10, num_rows=9, num_skipped=1, num_warnings=0, num_shards=1,
+                          num_shards_reused=0, elapsed_s=0.0)  # fmt: skip
+    monkeypatch.setattr(pl_run, "run_heatmaps", lambda config, options: skipped)
+    monkeypatch.setattr(pl_run, "run_pseudo_labels", lambda *a, **k: pytest.fail("the optimiser half ran"))
+    with pytest.raises(StageError, match=r"10\.0% of inputs were skipped, above --max-error-rate 5\.0%.*_errors"):
+        pl_run.run_pseudo_label(work, checkpoint, device="cpu", options=RunOptions(max_error_rate=0.05))
+    pl_run.check_error_rate(skipped, 0.1)  # at the limit: allowed
+    nothing = StageResult(out, num_inputs=0, num_rows=0, num_skipped=2, num_warnings=0, num_shards=1,
+                          num_shards_reused=0, elapsed_s=0.0)  # fmt: skip
+    with pytest.raises(StageError, match="no input could be read"):
+        pl_run.check_error_rate(nothing, 1.0)

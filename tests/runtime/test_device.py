@@ -15,7 +15,6 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig
-from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.execution import hashed_config
 from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.stage_reader import read_table
@@ -132,11 +131,11 @@ def test_set_device_also_when_the_process_group_exists(monkeypatch: Any) -> None
 def test_no_stage_hashes_where_or_how_fast_it_runs(tmp_path: Path) -> None:
     execution = {"device", "threads_per_worker", "threads", "workers", "loader_workers"}
     configs = [PreprocessConfig(format="argoverse1", inputs=("a.csv",)), GoalConfig(),
-               HeatmapConfig(checkpoint="m.pt", checkpoint_sha256="0", data_dir=str(tmp_path)),
+               HeatmapConfig(checkpoint="m.pt", data_dir=str(tmp_path)),
                PseudoLabelConfig(heatmaps_dir=str(tmp_path))]  # fmt: skip
     for config in configs:
         assert not execution & set(hashed_config(config)), type(config).__name__
-    heat = HeatmapConfig(checkpoint="m.pt", checkpoint_sha256="0", data_dir=".", min_prob=1e-3)
+    heat = HeatmapConfig(checkpoint="m.pt", data_dir=".", min_prob=1e-3)
     other = dataclasses.replace(heat, device="cuda:3", threads_per_worker=8)
     assert hashed_config(heat) == hashed_config(other)
     assert hashed_config(heat) != hashed_config(dataclasses.replace(heat, min_prob=1e-4))  # a real setting
@@ -155,7 +154,7 @@ def stage1_work(tmp_path_factory: pytest.TempPathFactory, av1_dir: Path) -> tupl
 
 
 def _heat_config(work: Path, checkpoint: Path, **execution: Any) -> HeatmapConfig:
-    return HeatmapConfig(checkpoint=str(checkpoint), checkpoint_sha256=file_sha256(checkpoint), data_dir=str(work),
+    return HeatmapConfig(checkpoint=str(checkpoint), data_dir=str(work),
                          batch_size=8, **execution)  # fmt: skip
 
 

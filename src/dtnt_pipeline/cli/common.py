@@ -105,6 +105,11 @@ def report(result: StageResult, max_error_rate: float, noun: str = "samples") ->
     _report_job(result)
     if result.num_skipped:
         click.echo(f"see {result.out_dir / ERRORS_FILE} for the reasons", err=True)
+    check_error_rate(result, max_error_rate)
+
+
+def check_error_rate(result: StageResult, max_error_rate: float) -> None:
+    """Exit 1 (with the reason) when no input was read or the skipped share exceeds `max_error_rate`."""
     if result.num_inputs == 0 and (result.num_skipped or result.num_shards):
         click.echo(f"error: {result.out_dir}: no input could be read ({result.num_skipped} skipped)", err=True)
         raise SystemExit(1)

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import click
 
-from dtnt_pipeline.cli.common import stage_errors
+from dtnt_pipeline.cli.common import check_error_rate, run_options, stage_errors
 from dtnt_pipeline.cli.params import bounded, bounded_list
+from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model import HEAD_CHOICES
 from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS, OptimizerSettings
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
@@ -52,45 +53,46 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.option("--device", type=DEVICE, default="auto", show_default=True, help=DEVICE_HELP)
 @click.option("--precision", type=click.Choice(PRECISIONS), default="fp32", show_default=True,
               help="Stage 1 and the set predictor in fp32, or mixed bf16 / fp16 (opt-in).")  # fmt: skip
-@click.option("--workers", type=bounded("workers"), default=1, show_default=True,
-              help="Worker processes (joblib) for the local executor, one shard at a time each (CPU only: on a GPU "
-                   "every shard runs in one process).")  # fmt: skip
-@click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
-              help="Where shards run: local processes, or a dask.distributed cluster.")  # fmt: skip
-@click.option("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for --executor dask.")
+@run_options
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, selector: str, k: int | None, time_ms: float,
     max_evals: int | None, mr_weight: float, nms_threshold_m: float, head_choice: str, endpoint: str,
-    batch_size: int, seed: int, device: str, precision: str, workers: int, executor: str, scheduler: str | None,
+    batch_size: int, seed: int, device: str, precision: str, options: RunOptions,
 ) -> None:  # fmt: skip
     """Predict K trajectories per sample (world frame) with their probabilities: stage 1 -> goal set -> completion.
+
+    One shard per vectors shard goes to OUT.shards/ (manifest, error log: a run resumes from it, --overwrite
+    replaces it), then OUT is written from them; on a GPU every shard runs in one process.
 
     \b
     Example:
       dtnt predict --data work/val --checkpoint runs/setpred/model.pt --out predictions.parquet --workers 2
     """
-    from dtnt_pipeline.io.executor import make_executor
     from dtnt_pipeline.predict.run import PredictConfig, Predictor
     from dtnt_pipeline.predict.run import predict as run_predict
     from dtnt_pipeline.predict.selectors import Selector
-    from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
+    from dtnt_pipeline.runtime.device import resolve_device
 
     with stage_errors():
-        device = str(resolve_device(device))  # a clear error before any work when CUDA is asked for but absent
+        resolve_device(device)  # a clear error before any work when CUDA is asked for but absent
         if k is None:
             k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
         budget = {"time_ms": time_ms} if max_evals is None else {"time_ms": None, "max_evals": max_evals}
         choice = Selector(selector, k=k, mr_weight=mr_weight, seed=seed, nms_threshold_m=nms_threshold_m,
                           head_choice=head_choice, **budget)  # fmt: skip
-        pool = make_executor(executor, workers, scheduler)
-        threads = threads_per_worker(workers) if executor == "local" and workers > 1 else 0
         config = PredictConfig(choice, batch_size, device, precision=precision, endpoint=endpoint)
-        result = run_predict(data_dir, checkpoint, out_path, config, executor=pool, threads_per_worker=threads)
+        result = run_predict(data_dir, checkpoint, out_path, config, options)
+    if not result.complete:
+        click.echo(f"job {result.stage.manifest_path}: {result.rows} predictions written to {result.stage.out_dir}; "
+                   f"when every job has finished, run the same command without --shard-index / --num-shards to "
+                   f"write {out_path} (it reuses every shard)")  # fmt: skip
+        return
     click.echo(
-        f"{out_path}: {result['rows']} predictions ({choice.label}) for {result['samples']} samples, "
-        f"{result['skipped']} without goal candidates, {result['ms_per_sample']:.1f} ms/sample, "
+        f"{out_path}: {result.rows} predictions ({choice.label}) for {result.samples} samples, "
+        f"{result.skipped} without goal candidates, {result.ms_per_sample:.1f} ms/sample, "
         + ("trajectories end at their goals" if endpoint == "goal" else "raw completion endpoints")
     )
+    check_error_rate(result.stage, options.max_error_rate)
 
 
 @click.command()

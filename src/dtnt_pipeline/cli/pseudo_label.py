@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import os
-from dataclasses import replace
+import functools
 from pathlib import Path
 
 import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.cli.params import bounded
-from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS
+from dtnt_pipeline.optimize.settings import DEFAULT_TIME_MS, OptimizerSettings
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP
 from dtnt_pipeline.workdir import HEATMAPS
 
@@ -79,24 +77,13 @@ def pseudo_label(data_dir: Path, checkpoint: Path, time_ms: float | None, max_ev
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --time-ms 100 --workers 2
       dtnt pseudo-label --data work/ --checkpoint runs/stage1/model.pt --max-evals 20000 --seed 0
     """
-    from dtnt_pipeline.hashing import file_sha256
-    from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
-    from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
-    from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
+    from dtnt_pipeline.pseudolabel.run import run_pseudo_label
 
     budget = time_ms if time_ms is not None or max_evals is not None else DEFAULT_TIME_MS
+    settings = OptimizerSettings(k=k, miss_threshold_m=miss_threshold_m, mr_weight=mr_weight, time_ms=budget,
+                                 max_evals=max_evals, seed=seed, method=method)  # fmt: skip
     with stage_errors():
-        device = str(resolve_device(device))
-        on_gpu = device.startswith("cuda")
-        heat_cfg = HeatmapConfig(checkpoint=os.path.abspath(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
-                                 data_dir=os.path.abspath(data_dir), batch_size=batch_size, device=device,
-                                 threads_per_worker=0 if on_gpu else threads_per_worker(options.workers))  # fmt: skip
-        # one GPU process (the model is loaded once); the optimiser below uses the --workers CPU processes
-        heat_options = replace(options, executor=make_executor("local", 1)) if on_gpu else options
-        heat = run_heatmaps(heat_cfg, replace(heat_options, fail_fast=False))
-        report(heat, options.max_error_rate, noun=HEATMAPS.name)
-        label_cfg = PseudoLabelConfig(heatmaps_dir=str(heat.out_dir), k=k, miss_threshold_m=miss_threshold_m,
-                                      mr_weight=mr_weight, time_ms=budget, max_evals=max_evals, seed=seed,
-                                      method=method)  # fmt: skip
-        labels = run_pseudo_labels(label_cfg, data_dir, options)
-    report(labels, options.max_error_rate, noun="pseudo-labels")
+        show = functools.partial(report, max_error_rate=options.max_error_rate, noun=HEATMAPS.name)
+        result = run_pseudo_label(data_dir, checkpoint, settings, batch_size=batch_size, device=device,
+                                  options=options, on_heatmaps=show)  # fmt: skip
+    report(result.pseudo_labels, options.max_error_rate, noun="pseudo-labels")

@@ -29,6 +29,16 @@ def execution_names(config: Any) -> set[str]:
 
 
 def hashed_config(config: Any) -> dict[str, Any]:
-    """`config_dict(config)` without its execution-only fields: what decides a stage's output."""
+    """`config_dict(config)` without its execution-only fields, those of the dataclasses it holds included: what
+    decides a stage's output."""
+    return _without_execution(config, config_dict(config))
+
+
+def _without_execution(config: Any, data: dict[str, Any]) -> dict[str, Any]:
     skip = execution_names(config)
-    return {k: v for k, v in config_dict(config).items() if k not in skip}
+    kept = {k: v for k, v in data.items() if k not in skip}
+    for name, value in kept.items():
+        inner = getattr(config, name, None)
+        if isinstance(value, dict) and dataclasses.is_dataclass(inner):
+            kept[name] = _without_execution(inner, value)
+    return kept

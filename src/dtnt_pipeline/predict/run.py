@@ -33,9 +33,13 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import goal_spacing_m
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
-from dtnt_pipeline.io.executor import Executor, LocalExecutor
+from dtnt_pipeline.io.errors_log import ErrorRecord
+from dtnt_pipeline.io.execution import execution_field
+from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.fingerprint import with_fingerprint
-from dtnt_pipeline.io.progress import progress_bar
+from dtnt_pipeline.io.options import DEFAULTS, RunOptions
+from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
@@ -46,16 +50,17 @@ from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predict
 from dtnt_pipeline.optimize.settings import cell_cutoff
 from dtnt_pipeline.predict.check_predictions import check_values
 from dtnt_pipeline.predict.selectors import SELECTORS, Heatmaps, Selector, select_goals
-from dtnt_pipeline.runtime.device import resolve_device, torch_threads
+from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker, torch_threads
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.frame import to_world
-from dtnt_pipeline.workdir import VECTORS, check_output_path
+from dtnt_pipeline.workdir import PREDICTION_SHARDS, VECTORS, WorkDir, check_output_path
 
 META_COLUMNS = [vs.SAMPLE_ID, vs.SCENARIO_ID, vs.TARGET_TRACK_ID, vs.ORIGIN_X_M, vs.ORIGIN_Y_M, vs.THETA_RAD]
 MIN_PROB = 1e-5
 ENDPOINTS = ("goal", "raw")  # the trajectories' last point: the goal (the authors' decoder) or the completion's
 ENDPOINT_KEY = b"dtnt.trajectory_endpoint"  # the predictions file's metadata: which of ENDPOINTS wrote it
+SHARDS_SUFFIX = ".shards"  # predictions.parquet.shards/: the shard folder a run resumes from (`shards_dir`)
 STORED_MASS = 0.999  # the heatmap filter always keeps a sample's most probable goals until this share of its mass
 
 
@@ -75,7 +80,7 @@ class PredictConfig:
 
     selector: Selector = field(default_factory=lambda: Selector("setpred"))
     batch_size: int = 64
-    device: str = "auto"
+    device: str = execution_field("auto")  # not hashed into the shard folder's manifest: a run resumes anywhere
     min_prob: float = MIN_PROB  # per 1 m^2: the heatmap's cells below min_prob * spacing**2 are left out
     precision: str = "fp32"
     endpoint: str = "goal"
@@ -266,28 +271,46 @@ def check_selector(predictor: Predictor, selector: Selector) -> None:
 
 
 @dataclass(frozen=True)
-class PredictTask:
-    """One shard of `dtnt predict` for an executor: its position, shard pair, checkpoint and settings.
+class PredictStageConfig:
+    """What the shards of one `dtnt predict` run are made with (hashed into the shard folder's manifest: the
+    checkpoint by content hash; threads_per_worker, like `PredictConfig.device`, is execution-only)."""
 
-    threads: torch threads in the worker (0: leave the process's setting).
-    """
-
-    index: int
-    vectors_shard: str
-    goals_shard: str
+    data_dir: str
     checkpoint: str
     checkpoint_sha256: str
-    config: PredictConfig
-    threads: int = 0
+    predict: PredictConfig
+    threads_per_worker: int = execution_field(0)
 
 
 @dataclass(frozen=True)
-class ShardPredictions:
-    """A task's result: its index, its prediction rows (schemas.predictions) and how many samples it read."""
+class PredictResult:
+    """A finished `dtnt predict`: the predictions file (None while other jobs of a --num-shards split are still
+    running), its rows, the samples read, those without goal candidates (left out, each a warning in the shard
+    folder's error log), the trajectories' endpoint, the seconds spent and the shard folder's run (`stage`)."""
 
-    index: int
-    table: pa.Table
+    path: Path | None
+    rows: int
     samples: int
+    skipped: int
+    endpoint: str
+    elapsed_s: float
+    stage: StageResult
+
+    @property
+    def ms_per_sample(self) -> float:
+        """Milliseconds per sample read (the whole run: stage 1, selection, completion, writing)."""
+        return 1000.0 * self.elapsed_s / max(self.samples, 1)
+
+    @property
+    def complete(self) -> bool:
+        """Whether the predictions file is written (False for a job whose sibling jobs are not all done)."""
+        return self.path is not None
+
+
+def shards_dir(out_path: Path) -> Path:
+    """The stage folder of `out_path`'s shards (`predictions.parquet.shards/`: manifest, error log, one shard
+    per vectors shard), from which a run resumes and the predictions file is assembled."""
+    return Path(out_path).with_name(Path(out_path).name + SHARDS_SUFFIX)
 
 
 @functools.lru_cache(maxsize=2)
@@ -298,53 +321,75 @@ def _worker_predictor(checkpoint: str, sha256: str, device: str, min_prob: float
     return predictor
 
 
-def predict_shard(task: PredictTask) -> ShardPredictions:
-    """Predictions of one shard (a top-level function, so executors can ship it to worker processes)."""
-    with torch_threads(task.threads):
-        config = task.config
+def _no_goals(path: Path, sample_ids: list[str]) -> list[ErrorRecord]:
+    """A warning for each sample left out for want of goal candidates (`dtnt evaluate` counts it unpredicted)."""
+    return [ErrorRecord(stage=P.STAGE, path=str(path), kind="no_goals", sample_id=sid, skipped=False,
+                        reason=f"sample {sid} has no goal candidates: not predicted (dtnt evaluate counts it as "
+                        "unpredicted)") for sid in sample_ids]  # fmt: skip
+
+
+def predict_shard(task: ShardTask) -> ShardOutput:
+    """Predictions of one vectors shard (a top-level function, so executors can ship it to worker processes)."""
+    stage: PredictStageConfig = task.config
+    config = stage.predict
+    work = WorkDir(stage.data_dir)
+    with torch_threads(stage.threads_per_worker):
         cutoff = cell_cutoff(config.min_prob, config.selector.cell_size_m)
-        predictor = _worker_predictor(task.checkpoint, task.checkpoint_sha256, config.device, cutoff,
+        predictor = _worker_predictor(stage.checkpoint, stage.checkpoint_sha256, config.device, cutoff,
                                       config.precision)  # fmt: skip
         model_config = predictor.stage1.config
-        tables, samples = [], 0
-        pair = (Path(task.vectors_shard), Path(task.goals_shard))
-        for item in shard_batches(pair, config.batch_size, model_config.future_steps, model_config.layout):
-            pred = predictor.predict_batch(item.batch, [config.selector], config.endpoint)[config.selector]
-            tables.append(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
-            samples += item.batch.num_samples
+        tables, errors, samples = [], [], 0
+        for name in task.units:
+            pair = (work.vectors / name, work.goals / name)
+            for item in shard_batches(pair, config.batch_size, model_config.future_steps, model_config.layout):
+                pred = predictor.predict_batch(item.batch, [config.selector], config.endpoint)[config.selector]
+                tables.append(prediction_table(to_world_frame(pred, item.frames), item.ids, config.selector))
+                predicted = set(pred.sample_ids)
+                errors += _no_goals(pair[0], [s for s in item.batch.sample_ids if s not in predicted])
+                samples += item.batch.num_samples
     table = pa.concat_tables(tables) if tables else P.ARROW_SCHEMA.empty_table()
-    return ShardPredictions(task.index, table, samples)
+    if table.num_rows:
+        check_values(table, Path(task.out_dir))
+    return ShardOutput(table=table, errors=errors, num_inputs=samples)
 
 
-def in_shard_order(results: Iterator[ShardPredictions]) -> Iterator[ShardPredictions]:
-    """`results` (any order, indices 0 .. n-1) re-ordered by index; holds only the ones that came early."""
-    waiting: dict[int, ShardPredictions] = {}
-    expected = 0
-    for result in results:
-        waiting[result.index] = result
-        while expected in waiting:
-            yield waiting.pop(expected)
-            expected += 1
+def write_predictions(stage_dir: Path, out_path: Path, schema: pa.Schema) -> int:
+    """Assemble the complete shard folder `stage_dir` into the one predictions file `out_path` (atomic, in shard
+    order, one shard in memory); its row count."""
+    view = PREDICTION_SHARDS.open(stage_dir, P.ARROW_SCHEMA.names)
+    rows = 0
+    with open_atomic(Path(out_path), "wb") as sink, pq.ParquetWriter(sink, schema, compression="zstd") as writer:
+        for shard in view.shards:
+            table = shard.read(P.ARROW_SCHEMA.names).cast(P.ARROW_SCHEMA)
+            if table.num_rows:
+                writer.write_table(table)
+            rows += table.num_rows
+    return rows
+
+
+def _stage_options(options: RunOptions, on_gpu: bool) -> tuple[RunOptions, int]:
+    """(options, torch threads per worker): on a CUDA device every shard in this process, on its one loaded model
+    (one GPU process per GPU, as `dtnt pseudo-label` does); local CPU workers share the cores."""
+    if on_gpu:
+        return dataclasses.replace(options, executor=LocalExecutor(1)), 0
+    local = options.executor is None or isinstance(options.executor, LocalExecutor)
+    return options, threads_per_worker(options.workers) if local and options.workers > 1 else 0
 
 
 def predict(
-    data_dir: Path,
-    checkpoint: Path,
-    out_path: Path,
-    config: PredictConfig,
-    *,
-    executor: Executor | None = None,
-    threads_per_worker: int = 0,
-    progress: bool | None = None,
-) -> dict[str, Any]:
-    """Write predictions.parquet for every sample of DATA; returns counts and timings.
+    data_dir: Path, checkpoint: Path, out_path: Path, config: PredictConfig, options: RunOptions = DEFAULTS
+) -> PredictResult:
+    """Write predictions.parquet for every sample of DATA through the stage runner (io/stage.py): one shard per
+    vectors shard in `shards_dir(out_path)` (manifest, error log, resume, `options.overwrite`, workers,
+    progress, --shard-index / --num-shards jobs), then the one file assembled from them.
 
-    executor: where the shards run (default: in this process); threads_per_worker: torch threads in each
-    worker (0: unchanged). On a CUDA device every shard runs in this process, on its one loaded model (one GPU
-    process per GPU, as `dtnt pseudo-label` does), whatever `executor`. StageError on an unusable checkpoint, a
-    dataset it cannot read, a selector it cannot serve, an unknown endpoint or an unwritable output (or one inside
-    a stage folder).
+    `options.executor`: where the shards run (default: in this process), `options.workers` local processes each
+    with their share of torch threads; on a CUDA device every shard runs in this process. StageError on an
+    unusable checkpoint, a dataset it cannot read, a selector it cannot serve, an unknown endpoint, an existing
+    shard folder of other settings (without `options.overwrite`) or an unwritable output (or one inside a stage
+    folder).
     """
+    start = time.perf_counter()
     if config.endpoint not in ENDPOINTS:
         raise StageError(f"--endpoint must be one of {', '.join(ENDPOINTS)}, got {config.endpoint!r}")
     check_output_path(out_path)
@@ -352,35 +397,26 @@ def predict(
         sha256 = file_sha256(Path(checkpoint))
     except OSError as exc:
         raise StageError(f"--checkpoint {checkpoint}: {exc}") from exc
-    # the cached instance the in-process tasks use too: the checkpoint is loaded once
     source = str(Path(checkpoint).resolve())
     spacing = goal_spacing_m(Path(data_dir))  # the cell: the optimiser's sub-goals and the heatmap's cut-off
     config = dataclasses.replace(config, selector=dataclasses.replace(config.selector, cell_size_m=spacing))
-    cutoff = cell_cutoff(config.min_prob, spacing)
-    predictor = _worker_predictor(source, sha256, config.device, cutoff, config.precision)
+    # the cached instance the in-process tasks use too: the checkpoint is loaded once
+    predictor = _worker_predictor(source, sha256, config.device, cell_cutoff(config.min_prob, spacing),
+                                  config.precision)  # fmt: skip
     check_selector(predictor, config.selector)
     info = open_data(predictor, data_dir)
-    on_gpu = predictor.device.type == "cuda"
-    tasks = [PredictTask(i, str(v), str(g), source, sha256, config, 0 if on_gpu else threads_per_worker)
-             for i, (v, g) in enumerate(info.pairs)]  # fmt: skip
-    pool = LocalExecutor(1) if on_gpu or executor is None else executor
-    rows = samples = 0
-    start = time.perf_counter()
-    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-    with (
-        open_atomic(Path(out_path), "wb") as sink,
-        pq.ParquetWriter(
-            sink, predictions_schema(info.hashes[VECTORS.name], config.endpoint), compression="zstd"
-        ) as writer,
-        progress_bar(info.num_rows, "predict", "sample", progress, leave=False) as bar,
-    ):
-        for result in in_shard_order(pool.map(predict_shard, tasks)):
-            if result.table.num_rows:
-                check_values(result.table, Path(out_path))
-                writer.write_table(result.table)
-            rows, samples = rows + result.table.num_rows, samples + result.samples
-            bar.update(result.samples)
-    elapsed = time.perf_counter() - start
-    return {"path": str(out_path), "rows": rows, "samples": samples, "skipped": samples - rows,
-            "endpoint": config.endpoint, "elapsed_s": elapsed,
-            "ms_per_sample": 1000.0 * elapsed / max(samples, 1)}  # fmt: skip
+    options, threads = _stage_options(options, predictor.device.type == "cuda")
+    stage_config = PredictStageConfig(str(Path(data_dir).resolve()), source, sha256, config, threads)
+    run = StageRun(stage=P.STAGE, schema_version=P.SCHEMA_VERSION, out_dir=shards_dir(out_path),
+                   units=[vectors.name for vectors, _ in info.pairs], process=predict_shard, config=stage_config,
+                   schema=P.ARROW_SCHEMA, shard_size=1, input_fingerprint=f"{info.hashes}|{sha256}",
+                   upstream=dict(info.hashes), shard_index=options.shard_index,
+                   num_shards=options.num_shards)  # fmt: skip
+    stage = run_stage(run, options)
+    written: Path | None = None
+    if stage.complete:
+        Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+        write_predictions(run.out_dir, Path(out_path), predictions_schema(info.hashes[VECTORS.name], config.endpoint))
+        written = Path(out_path)
+    return PredictResult(written, stage.num_rows, stage.num_inputs, stage.num_inputs - stage.num_rows,
+                         config.endpoint, time.perf_counter() - start, stage)  # fmt: skip

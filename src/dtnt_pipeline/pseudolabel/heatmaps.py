@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,7 @@ import numpy as np
 
 from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import StageError
+from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.execution import execution_field
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
@@ -36,23 +37,27 @@ STORED_MASS = 0.999  # a heatmap always stores its most probable candidates unti
 @dataclass(frozen=True)
 class HeatmapConfig:
     """Settings of the heatmap stage (hashed into the manifest; the checkpoint by content hash; device and
-    threads_per_worker are execution-only: not hashed, so a run can resume on another device)."""
+    threads_per_worker are execution-only: not hashed, so a run can resume on another device).
+
+    checkpoint_sha256: the checkpoint's content hash, computed from the file by `run_heatmaps` (as `dtnt predict`
+    computes its own): the caller never supplies it, and a value given is replaced by the file's.
+    """
 
     checkpoint: str
-    checkpoint_sha256: str
     data_dir: str
     min_prob: float = 1e-5  # per 1 m^2 cell: scaled by the cell area (optimize.objective.kept_cells)
     batch_size: int = 64
     device: str = execution_field("cpu")
     threads_per_worker: int = execution_field(1)
     cell_size_m: float | None = None  # the lattice spacing; None: the goals manifest's (resolved by run_heatmaps)
+    checkpoint_sha256: str | None = field(default=None, kw_only=True)  # resolved by run_heatmaps, from the file
 
     def __post_init__(self) -> None:
         check_fields(self)
 
 
 @functools.lru_cache(maxsize=2)
-def _model(checkpoint: str, sha256: str, device: str) -> Any:
+def _model(checkpoint: str, sha256: str | None, device: str) -> Any:
     del sha256  # part of the cache key: a replaced checkpoint is loaded again
     from dtnt_pipeline.model.inference import load_stage1
 
@@ -114,7 +119,7 @@ def run_heatmaps(
     config: HeatmapConfig,
     options: RunOptions = DEFAULTS,
 ) -> StageResult:
-    """Run stage 1 over `config.data_dir` into `data_dir/heatmaps/`."""
+    """Run stage 1 over `config.data_dir` into `data_dir/heatmaps/` (the checkpoint's hash taken from its file)."""
     from dtnt_pipeline.dataset.pairs import check_dataset
     from dtnt_pipeline.model.inference import read_checkpoint
     from dtnt_pipeline.model.verify import verify_stage1_payload
@@ -125,6 +130,7 @@ def run_heatmaps(
 
         config = dataclasses.replace(config, cell_size_m=goal_spacing_m(data_dir))
     try:
+        config = dataclasses.replace(config, checkpoint_sha256=file_sha256(Path(config.checkpoint)))
         meta = read_checkpoint(config.checkpoint)
     except Exception as exc:  # torch raises several unpickling error types for a damaged file
         raise StageError(f"cannot use --checkpoint {config.checkpoint}: {exc}") from exc
