@@ -3,6 +3,7 @@ frame, probabilities, CLI (train-stage1, pseudo-label, train-setpred, predict, e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -180,7 +181,8 @@ def test_predict_runs_on_the_stage_runner(work: Path, runs: dict[str, Path], tmp
     assert pq.read_table(out).column(P.SAMPLE_ID).to_pylist() == order
     written = pq.read_table(out)
     out.unlink()  # the file is assembled again from the shards
-    again = predict(work, runs["stage1"], out, config, RunOptions(progress=False))
+    elsewhere = dataclasses.replace(config, device="auto")  # where it runs is not hashed: the shards are reused
+    again = predict(work, runs["stage1"], out, elsewhere, RunOptions(progress=False))
     assert again.stage.num_shards_reused == first.stage.num_shards and pq.read_table(out).equals(written)
     fingerprint = pq.read_schema(out).metadata[FINGERPRINT_KEY].decode()
     assert file_endpoint(out) == "goal" and fingerprint == data_fingerprint(WorkDir(work).vectors)
@@ -190,6 +192,23 @@ def test_predict_runs_on_the_stage_runner(work: Path, runs: dict[str, Path], tmp
     replaced = predict(work, runs["stage1"], out, other, RunOptions(overwrite=True, progress=False))
     assert replaced.stage.num_shards_reused == 0
     assert {len(g) for g in pq.read_table(out).column(P.GOALS).to_pylist()} == {3}
+
+
+def test_jobs_of_a_split_predict_write_their_shards_and_the_last_writes_the_file(
+    work: Path, runs: dict[str, Path], tmp_path: Path
+) -> None:
+    """--shard-index / --num-shards: a job that is not the last writes only its shards (no file, the command
+    says how to finish); the last job writes the file, equal to one run's."""
+    whole, split = tmp_path / "whole.parquet", tmp_path / "split.parquet"
+    config = PredictConfig(Selector("nms"), batch_size=8, device="cpu")
+    predict(work, runs["stage1"], whole, config, RunOptions(progress=False))
+    code, output = invoke(["predict", "--data", str(work), "--checkpoint", str(runs["stage1"]), "--out", str(split),
+                           "--selector", "nms", "--batch-size", "8", "--device", "cpu", "--shard-index", "0",
+                           "--num-shards", "2"])  # fmt: skip
+    assert code == 0 and "without --shard-index / --num-shards" in output and not split.exists(), output
+    last = predict(work, runs["stage1"], split, config, RunOptions(shard_index=1, num_shards=2, progress=False))
+    assert last.complete and last.path == split and last.stage.complete and last.rows == last.samples == 16
+    assert pq.read_table(split).equals(pq.read_table(whole))
 
 
 def _without_candidates(table: pa.Table, row: int) -> pa.Table:

@@ -286,7 +286,8 @@ class PredictStageConfig:
 class PredictResult:
     """A finished `dtnt predict`: the predictions file (None while other jobs of a --num-shards split are still
     running), its rows, the samples read, those without goal candidates (left out, each a warning in the shard
-    folder's error log), the trajectories' endpoint, the seconds spent and the shard folder's run (`stage`)."""
+    folder's error log), the trajectories' endpoint, the seconds spent and the shard folder's run (`stage`).
+    The counts are the file's (every job's); for a job whose siblings are still running, that job's own."""
 
     path: Path | None
     rows: int
@@ -413,10 +414,12 @@ def predict(
                    upstream=dict(info.hashes), shard_index=options.shard_index,
                    num_shards=options.num_shards)  # fmt: skip
     stage = run_stage(run, options)
-    written: Path | None = None
-    if stage.complete:
-        Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-        write_predictions(run.out_dir, Path(out_path), predictions_schema(info.hashes[VECTORS.name], config.endpoint))
-        written = Path(out_path)
-    return PredictResult(written, stage.num_rows, stage.num_inputs, stage.num_inputs - stage.num_rows,
-                         config.endpoint, time.perf_counter() - start, stage)  # fmt: skip
+    if not stage.complete:  # this job's counts; the last job of the split writes the file
+        return PredictResult(None, stage.num_rows, stage.num_inputs, stage.num_inputs - stage.num_rows,
+                             config.endpoint, time.perf_counter() - start, stage)  # fmt: skip
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    schema = predictions_schema(info.hashes[VECTORS.name], config.endpoint)
+    rows = write_predictions(run.out_dir, Path(out_path), schema)
+    samples = int(PREDICTION_SHARDS.require(run.out_dir)["counts"]["inputs"])  # every job's, for a split run
+    return PredictResult(Path(out_path), rows, samples, samples - rows, config.endpoint,
+                         time.perf_counter() - start, stage)  # fmt: skip
