@@ -68,15 +68,14 @@ def predict(
     Example:
       dtnt predict --data work/val --checkpoint runs/setpred/model.pt --out predictions.parquet --workers 2
     """
-    from dtnt_pipeline.predict.run import PredictConfig, Predictor
+    from dtnt_pipeline.predict.run import PredictConfig, checkpoint_k
     from dtnt_pipeline.predict.run import predict as run_predict
     from dtnt_pipeline.predict.selectors import Selector
     from dtnt_pipeline.runtime.device import resolve_device
 
     with stage_errors():
         resolve_device(device)  # a clear error before any work when CUDA is asked for but absent
-        if k is None:
-            k = Predictor.load(checkpoint, resolve_device("cpu")).default_k()
+        k = checkpoint_k(checkpoint) if k is None else k
         budget = {"time_ms": time_ms} if max_evals is None else {"time_ms": None, "max_evals": max_evals}
         choice = Selector(selector, k=k, mr_weight=mr_weight, seed=seed, nms_threshold_m=nms_threshold_m,
                           head_choice=head_choice, **budget)  # fmt: skip

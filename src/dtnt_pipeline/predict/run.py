@@ -253,6 +253,12 @@ def prediction_table(pred: BatchPrediction, ids: dict[str, tuple[str, str]], sel
     )  # fmt: skip
 
 
+def checkpoint_k(checkpoint: Path) -> int:
+    """The K a checkpoint predicts by default (the set predictor's, else 6: `dtnt predict`'s --k default), read on
+    the CPU; StageError when the file is not a model.pt."""
+    return Predictor.load(Path(checkpoint), resolve_device("cpu")).default_k()
+
+
 def open_data(predictor: Predictor, data_dir: Path) -> DatasetInfo:
     """The work directory's stage-1 inputs, checked against the stage-1 checkpoint (StageError)."""
     return check_dataset(predictor.loaded.stage1_meta, data_dir)
