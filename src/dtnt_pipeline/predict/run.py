@@ -305,7 +305,7 @@ class PredictResult:
 
     @property
     def ms_per_sample(self) -> float:
-        """Milliseconds per sample read (the whole run: stage 1, selection, completion, writing)."""
+        """Milliseconds per sample read (stage 1, selection, completion and writing; not loading the model)."""
         return 1000.0 * self.elapsed_s / max(self.samples, 1)
 
     @property
@@ -396,7 +396,6 @@ def predict(
     shard folder of other settings (without `options.overwrite`) or an unwritable output (or one inside a stage
     folder).
     """
-    start = time.perf_counter()
     if config.endpoint not in ENDPOINTS:
         raise StageError(f"--endpoint must be one of {', '.join(ENDPOINTS)}, got {config.endpoint!r}")
     check_output_path(out_path)
@@ -419,6 +418,7 @@ def predict(
                    schema=P.ARROW_SCHEMA, shard_size=1, input_fingerprint=f"{info.hashes}|{sha256}",
                    upstream=dict(info.hashes), shard_index=options.shard_index,
                    num_shards=options.num_shards)  # fmt: skip
+    start = time.perf_counter()  # as before the runner: the shards and the file, not the checks and the loading
     stage = run_stage(run, options)
     if not stage.complete:  # this job's counts; the last job of the split writes the file
         return PredictResult(None, stage.num_rows, stage.num_inputs, stage.num_inputs - stage.num_rows,
