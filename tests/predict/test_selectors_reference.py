@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from dtnt_pipeline.goals.heatmap import HeatmapBatch
-from dtnt_pipeline.optimize import optimize_goal_set
+from dtnt_pipeline.optimize.api import optimize_goal_set
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.predict.selectors import (
     Selector,
