@@ -48,18 +48,38 @@ def rows_to_table(rows: Sequence[dict[str, Any]], schema: pa.Schema) -> pa.Table
 
 
 def ragged(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
-    """(offsets (R + 1,), values) of a list column; values are (n, w) for (fixed-size) list children."""
-    array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
-    offsets = array.offsets.to_numpy().astype(np.int64)
+    """(offsets (R + 1,), values) of a list column; values are (n, w) for (fixed-size) list children.
+
+    A column of one chunk is read in place (combine_chunks would copy every buffer); numeric values then view
+    Arrow's read-only memory, as they did in the combined copy.
+    """
+    if isinstance(column, pa.ChunkedArray):
+        array = column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
+    else:
+        array = column
+    raw = array.offsets.to_numpy()
+    offsets = raw.astype(np.int64)
     offsets -= offsets[0]
-    flat = array.flatten()
+    flat = _child(array, int(raw[0]), int(raw[-1]))
     if pa.types.is_fixed_size_list(flat.type):
         width = flat.type.list_size
-        return offsets, flat.flatten().to_numpy(zero_copy_only=False).reshape(-1, width)
+        return offsets, _fixed_child(flat).to_numpy(zero_copy_only=False).reshape(-1, width)
     if pa.types.is_list(flat.type) or pa.types.is_large_list(flat.type):  # list<list<T>> of uniform width
         inner = flat.flatten().to_numpy(zero_copy_only=False)
         return offsets, inner.reshape(len(flat), -1) if len(flat) else inner.reshape(0, 0)
     return offsets, flat.to_numpy(zero_copy_only=False)
+
+
+def _child(array: pa.Array, first: int, last: int) -> pa.Array:
+    """The values of list `array`'s rows (offsets first..last): a slice of its child when no row is null (no
+    compute call), else flatten(), which skips the null rows' values."""
+    return array.values.slice(first, last - first) if array.null_count == 0 else array.flatten()
+
+
+def _fixed_child(flat: pa.FixedSizeListArray) -> pa.Array:
+    """The values of fixed-size-list `flat`: a slice of its child when none is null, else flatten()."""
+    width = flat.type.list_size
+    return flat.values.slice(flat.offset * width, len(flat) * width) if flat.null_count == 0 else flat.flatten()
 
 
 def row_array(column: pa.ChunkedArray | pa.Array, row: int) -> np.ndarray:

@@ -27,7 +27,13 @@ import pyarrow as pa
 import torch
 
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.model.features import FeatureLayout, agent_features, map_features
+from dtnt_pipeline.model.features import (
+    FeatureLayout,
+    agent_polyline_features,
+    map_polyline_features,
+    write_agent_geometry,
+    write_map_geometry,
+)
 from dtnt_pipeline.model.goal_layout import GoalLayout, goal_layout
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
@@ -131,38 +137,45 @@ def _vectors(
     agent_off: np.ndarray,
     map_off: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(V, F) features and (V,) flat polyline index, sorted by polyline."""
+    """(V, F) features and (V,) flat polyline index, sorted by polyline.
+
+    The blocks constant along a polyline are built once per polyline and gathered to its vectors (a row-wise
+    take), the per-vector blocks (geometry) written over the agents' rows and the map's, then the rows are taken
+    once into polyline order: the values of features.agent_features / map_features, vector by vector, without
+    per-vector one-hots or fancy-indexed writes.
+    """
     av_off, av = _column(vectors, vs.AGENT_VECTORS)
-    a_local = _values(vectors, vs.AGENT_VECTOR_POLYLINE).astype(np.int64)
-    a_row = _owner(av_off)
-    a_attr = agent_off[a_row] + a_local  # index into the per-agent-polyline columns
-    a_feat = agent_features(
-        layout, av, _values(vectors, vs.AGENT_TYPE)[a_attr], _values(vectors, vs.AGENT_IS_TARGET)[a_attr]
-    )
     mv_off, mv = _column(vectors, vs.MAP_VECTORS)
-    m_local = _values(vectors, vs.MAP_VECTOR_POLYLINE).astype(np.int64)
-    m_row = _owner(mv_off)
-    m_attr = map_off[m_row] + m_local
-    m_feat = map_features(
-        layout,
-        mv,
-        _values(vectors, vs.MAP_POLYLINE_KIND)[m_attr],
-        _values(vectors, vs.MAP_TURN_DIRECTION)[m_attr],
-        _values(vectors, vs.MAP_IS_INTERSECTION)[m_attr],
-        _values(vectors, vs.MAP_HAS_TRAFFIC_CONTROL)[m_attr],
-        _values(vectors, vs.MAP_LANE_TYPE)[m_attr],
-    )
-    a_poly = poly_off[a_row] + a_local
-    m_poly = poly_off[m_row] + num_agents[m_row] + m_local
-    poly = np.concatenate([a_poly, m_poly])
+    a_count, m_count = np.diff(av_off), np.diff(mv_off)
+    a_local = _values(vectors, vs.AGENT_VECTOR_POLYLINE)
+    m_local = _values(vectors, vs.MAP_VECTOR_POLYLINE)
+    split = len(a_local)
+    # each vector's flat polyline (its sample's first + local index) and its row in the per-polyline attributes
+    poly = np.concatenate([np.repeat(poly_off[:-1], a_count), np.repeat(poly_off[:-1] + num_agents, m_count)])
+    attr = np.concatenate([np.repeat(agent_off[:-1], a_count), np.repeat(map_off[:-1] + agent_off[-1], m_count)])
+    for index in (poly, attr):
+        index[:split] += a_local
+        index[split:] += m_local
+    unsorted = np.take(_polyline_attributes(vectors, layout), attr, axis=0)
+    write_agent_geometry(layout, unsorted[:split], av)
+    write_map_geometry(layout, unsorted[split:], mv)
     order = np.argsort(poly, kind="stable")
-    # each block written once at its sorted rows (no concatenated copy, no gather of it)
-    dest = np.empty_like(order)
-    dest[order] = np.arange(len(order))
-    features = np.empty((len(poly), layout.width), dtype=np.float32)
-    features[dest[: len(a_poly)]] = a_feat
-    features[dest[len(a_poly) :]] = m_feat
-    return features, poly[order]
+    return np.take(unsorted, order, axis=0), poly[order]
+
+
+def _polyline_attributes(vectors: pa.Table, layout: FeatureLayout) -> np.ndarray:
+    """(agent polylines + map polylines, F) float32: the blocks constant along each polyline, every agent
+    polyline of the batch first (in the agent columns' order), then every map polyline; per-vector blocks zero."""
+    agents = agent_polyline_features(layout, _values(vectors, vs.AGENT_TYPE), _values(vectors, vs.AGENT_IS_TARGET))
+    lanes = map_polyline_features(
+        layout,
+        _values(vectors, vs.MAP_POLYLINE_KIND),
+        _values(vectors, vs.MAP_TURN_DIRECTION),
+        _values(vectors, vs.MAP_IS_INTERSECTION),
+        _values(vectors, vs.MAP_HAS_TRAFFIC_CONTROL),
+        _values(vectors, vs.MAP_LANE_TYPE),
+    )
+    return np.concatenate([agents, lanes])
 
 
 def _future(vectors: pa.Table, future_steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -232,14 +245,26 @@ def _cover_pairs(goals: pa.Table, goal_off: np.ndarray, num_agents: np.ndarray) 
     """
     count_off, counts = _column(goals, gs.GOAL_COVER_COUNT)
     lane_off, lanes = _column(goals, gs.GOAL_COVER_LANES)
-    ends = np.cumsum(counts)  # (G,) int64: pairs up to and including each goal
-    if not np.array_equal(count_off, goal_off) or not np.array_equal(np.concatenate([[0], ends])[goal_off], lane_off):
+    ends = np.zeros(len(counts) + 1, dtype=np.int64)  # ends[g + 1]: pairs up to and including goal g
+    np.cumsum(counts, out=ends[1:])
+    if not np.array_equal(count_off, goal_off) or not np.array_equal(ends[goal_off], lane_off):
         raise ValueError(
             "goal_cover_count / goal_cover_lanes do not match the goals of some sample: regenerate the goals stage"
         )
-    # goal index of each pair = how many goals end at or before it (np.repeat(arange(G), counts), 2x faster)
-    cover_goal = np.bincount(ends[:-1], minlength=len(lanes))[: len(lanes)].cumsum()
-    return cover_goal, np.repeat(num_agents, np.diff(lane_off)) + lanes
+    # goal index of each pair = how many goals end at or before it (np.repeat(arange(G), counts), 2x faster);
+    # the last goal's end (C) is no pair's, and the cumulative sum is taken in place
+    cover_goal = np.bincount(ends[1:-1], minlength=len(lanes))
+    np.cumsum(cover_goal, out=cover_goal)
+    cover_slot = np.repeat(num_agents, np.diff(lane_off))
+    cover_slot += lanes
+    return cover_goal[: len(lanes)], cover_slot
+
+
+def _lane_slots(first: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """Padded-grid slots first + lane (in place in `first`, int64), -1 where lane is -1 (no lane)."""
+    first += lane
+    first[lane < 0] = -1
+    return first
 
 
 def _goals(goals: pa.Table, num_agents: np.ndarray) -> dict[str, np.ndarray]:
@@ -257,7 +282,7 @@ def _goals(goals: pa.Table, num_agents: np.ndarray) -> dict[str, np.ndarray]:
         "goals": goal_xy.astype(np.float32, copy=False).reshape(-1, 2),
         "goal_sample": goal_sample,
         "goal_offsets": goal_off,
-        "goal_lane_slot": np.where(goal_lane >= 0, np.repeat(num_agents, goal_counts) + goal_lane, -1),
+        "goal_lane_slot": _lane_slots(np.repeat(num_agents, goal_counts), goal_lane),
         "goal_cover_goal": cover_goal,
         "goal_cover_slot": cover_slot,
         "goal_label": goals.column(gs.GOAL_LABEL).to_numpy().astype(np.int64),

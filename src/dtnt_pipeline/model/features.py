@@ -117,3 +117,53 @@ def map_features(
     out[:, layout.columns("traffic_control")] = traffic_control[:, None]
     _one_hot(out, layout.columns("lane_type"), lane_type)
     return out
+
+
+def agent_polyline_features(layout: FeatureLayout, agent_type: np.ndarray, is_target: np.ndarray) -> np.ndarray:
+    """(P, layout.width) float32: the blocks of agent polylines that are constant along one (agent_type, is_target);
+    the per-vector blocks are zero (`write_agent_geometry` fills them). Rows as in `agent_features`."""
+    out = np.zeros((len(agent_type), layout.width), dtype=np.float32)
+    _one_hot(out, layout.columns("agent_type"), agent_type)
+    out[:, layout.columns("is_target")] = is_target[:, None]
+    return out
+
+
+def map_polyline_features(
+    layout: FeatureLayout,
+    kind: np.ndarray,
+    turn: np.ndarray,
+    intersection: np.ndarray,
+    traffic_control: np.ndarray,
+    lane_type: np.ndarray,
+) -> np.ndarray:
+    """(P, layout.width) float32: the blocks of map polylines that are constant along one (kind, turn, flags,
+    lane type); the per-vector blocks are zero (`write_map_geometry` fills them). Rows as in `map_features`."""
+    out = np.zeros((len(kind), layout.width), dtype=np.float32)
+    _one_hot(out, layout.columns("kind"), kind)
+    _one_hot(out, layout.columns("turn"), turn)
+    out[:, layout.columns("intersection")] = intersection[:, None]
+    out[:, layout.columns("traffic_control")] = traffic_control[:, None]
+    _one_hot(out, layout.columns("lane_type"), lane_type)
+    return out
+
+
+def write_agent_geometry(layout: FeatureLayout, out: np.ndarray, vectors: np.ndarray) -> None:
+    """The per-vector blocks (start, end, delta, time) of agent `vectors` (V, 6) into `out` (V, layout.width),
+    the values of `agent_features`; one column at a time (a 2-wide block costs numpy a loop per row)."""
+    start, end, delta, time = (layout.columns(name).start for name in ("start", "end", "delta", "time"))
+    for j in range(2):
+        np.divide(vectors[:, j], layout.coord_scale_m, out=out[:, start + j])
+        np.divide(vectors[:, 2 + j], layout.coord_scale_m, out=out[:, end + j])
+        np.subtract(vectors[:, 2 + j], vectors[:, j], out=out[:, delta + j])
+        out[:, time + j] = vectors[:, 4 + j]
+
+
+def write_map_geometry(layout: FeatureLayout, out: np.ndarray, vectors: np.ndarray) -> None:
+    """The per-vector blocks (start, end, delta, index) of map `vectors` (V, 5) into `out` (V, layout.width),
+    the values of `map_features`; one column at a time."""
+    start, end, delta = (layout.columns(name).start for name in ("start", "end", "delta"))
+    for j in range(2):
+        np.divide(vectors[:, j], layout.coord_scale_m, out=out[:, start + j])
+        np.divide(vectors[:, 2 + j], layout.coord_scale_m, out=out[:, end + j])
+        np.subtract(vectors[:, 2 + j], vectors[:, j], out=out[:, delta + j])
+    np.divide(vectors[:, 4], layout.index_scale, out=out[:, layout.columns("index").start])
