@@ -272,7 +272,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "too few observed steps accepted (current_time_index 0)"),
     M("raw/time_base.py", "outside = (steps < low * spec.dt_s) | (steps > high * spec.dt_s)",
       "outside = steps < low * spec.dt_s", TIME_BASE, "a gap in the time base accepted"),
-    M("raw/argoverse1_grid.py", 'times = _grid_times(cols, is_target | (cols["OBJECT_TYPE"] == "AV"))',
+    M("raw/argoverse1_grid.py", 'times = _grid_times(cols, is_target | (cols["OBJECT_TYPE"] == "AV"), distinct)',
       'times = np.unique(cols["TIMESTAMP"][is_target])', TIME_BASE, "the AGENT's own rows as the grid"),
     M("dataset/time_base.py", "        bases.update(shard_bases)\n", "        bases.update(shard_bases if not bases else {})\n",
       TIME_BASE, "the time base of the first shard only"),

@@ -8,6 +8,7 @@ is the file stem. The time grid is the sequence's timestamps, checked against th
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -16,10 +17,17 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from dtnt_pipeline.errors import InputError
-from dtnt_pipeline.raw.argoverse1_grid import check_agent_steps, check_encoding, check_file_size, sequence_time_base
-from dtnt_pipeline.raw.argoverse1_map import load_city_map
+from dtnt_pipeline.raw.argoverse1_grid import (
+    check_agent_steps,
+    check_encoding,
+    check_file_size,
+    check_grid_size,
+    sequence_time_base,
+)
+from dtnt_pipeline.raw.argoverse1_map import CityMap, load_city_map
 from dtnt_pipeline.raw.scenario import AgentType, Scenario, Tracks
 from dtnt_pipeline.raw.time_base import FORMAT_TIME_BASES
+from dtnt_pipeline.raw.validate import CHECKED_MAP
 
 COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
 NUM_OBSERVED_STEPS = FORMAT_TIME_BASES["argoverse1"].num_observed  # 20
@@ -60,7 +68,7 @@ def read_argoverse1(path: str, city_maps: dict[str, str]) -> Iterator[Scenario]:
 
 
 def _read_csv(path: str, scenario_id: str) -> dict[str, np.ndarray]:
-    if Path(path).stat().st_size == 0:
+    if os.stat(path).st_size == 0:
         raise InputError("empty_file", f"{path} is empty (0 bytes)", scenario_id=scenario_id)
     try:
         table = pacsv.read_csv(path, convert_options=_CONVERT)
@@ -163,10 +171,14 @@ def _dedupe(
 def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps: dict[str, str]) -> Scenario:
     warnings: list[tuple[str, str]] = []
     target_id = _target_track(cols, path, sid)
-    cols = _check_finite(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
-    cols, times = sequence_time_base(cols, cols["TRACK_ID"] == target_id, path, sid, warnings)
+    is_target = cols["TRACK_ID"] == target_id
+    finite = _check_finite(cols, is_target, path, sid, warnings)
+    if finite is not cols:  # rows were dropped
+        cols, is_target = finite, finite["TRACK_ID"] == target_id
+    cols, times = sequence_time_base(cols, is_target, path, sid, warnings)
     step = np.searchsorted(times, cols["TIMESTAMP"])
     unique_ids, first_row, track_index = np.unique(cols["TRACK_ID"], return_index=True, return_inverse=True)
+    check_grid_size(len(unique_ids), len(times), path, sid)
     order = np.argsort(first_row, kind="stable")  # tracks in order of first appearance
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
@@ -195,9 +207,18 @@ def _build_scenario(cols: dict[str, np.ndarray], path: str, sid: str, city_maps:
         target_indices=np.array([target], dtype=np.int64),
         num_observed_steps=NUM_OBSERVED_STEPS,
         source_path=path,
-        extra={"warnings": warnings},  # the city map's own warnings: CityMap.warnings, recorded once per map
+        extra=_extra(warnings, city_map),
         map_index=city_map.index,
     )
+
+
+def _extra(warnings: list[tuple[str, str]], city_map: CityMap) -> dict[str, object]:
+    """Scenario.extra: the file's warnings (the city map's own are CityMap.warnings, recorded once per map) and,
+    for a city map found clean when loaded, its bounds (raw.validate.CHECKED_MAP: not checked per scenario)."""
+    extra: dict[str, object] = {"warnings": warnings}
+    if city_map.clean_bounds is not None:
+        extra[CHECKED_MAP] = (city_map.polylines, city_map.clean_bounds)
+    return extra
 
 
 def _tracks(
@@ -216,7 +237,11 @@ def _tracks(
     positions[rows, cols_t, 1] = cols["Y"][keep]
     valid[rows, cols_t] = True
     types = np.zeros(num_tracks, dtype=np.int8)
-    types[track_index[keep]] = [_TYPES.get(t, AgentType.OTHER) for t in cols["OBJECT_TYPE"][keep]]
+    # each track's type is its last kept row's (as a per-row assignment would leave it): one lookup per track
+    last_row = np.full(num_tracks, -1)
+    np.maximum.at(last_row, rows, np.flatnonzero(keep))
+    seen = np.flatnonzero(last_row >= 0)
+    types[seen] = [_TYPES.get(t, AgentType.OTHER) for t in cols["OBJECT_TYPE"][last_row[seen]]]
     return Tracks(
         track_ids=track_ids.astype(object),
         object_types=types,
@@ -229,7 +254,8 @@ def _tracks(
 
 
 def _city(cols: dict[str, np.ndarray], path: str, sid: str) -> str:
-    cities = np.unique(cols["CITY_NAME"])
+    names = cols["CITY_NAME"]
+    cities = names[:1] if len(names) and (names == names[0]).all() else np.unique(names)
     if len(cities) != 1:
         raise InputError(
             "bad_value",

@@ -11,7 +11,8 @@ MAX_GRID_CELLS track-steps is skipped ("too_large") before any (tracks x steps) 
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
+import stat
 
 import numpy as np
 
@@ -29,8 +30,9 @@ MAX_GRID_CELLS = 2_000_000  # tracks x steps (a real one: a few thousand)
 
 def check_file_size(path: str, sid: str) -> None:
     """InputError("too_large") for a file past MAX_FILE_BYTES (nothing is read)."""
-    size = Path(path).stat().st_size
-    if Path(path).is_dir():
+    status = os.stat(path)
+    size = status.st_size
+    if stat.S_ISDIR(status.st_mode):
         raise InputError("not_a_file", f"{path} is a directory, not a CSV file", scenario_id=sid)
     if size > MAX_FILE_BYTES:
         raise InputError(
@@ -41,10 +43,9 @@ def check_file_size(path: str, sid: str) -> None:
         )
 
 
-def _grid_times(cols: dict[str, np.ndarray], is_anchor: np.ndarray) -> np.ndarray:
-    """The sequence's distinct timestamps; when their number is not a format's (50, or 20 in the test split),
-    those of the AGENT and AV rows (every step of a sequence is one sweep, which both are seen in)."""
-    times = np.unique(cols["TIMESTAMP"])
+def _grid_times(cols: dict[str, np.ndarray], is_anchor: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """The sequence's distinct timestamps (`times`); when their number is not a format's (50, or 20 in the test
+    split), those of the AGENT and AV rows (every step of a sequence is one sweep, which both are seen in)."""
     if len(times) in _GRID_LENGTHS:
         return times
     anchored = np.unique(cols["TIMESTAMP"][is_anchor])
@@ -58,7 +59,8 @@ def sequence_time_base(
     sid: str,
     warnings: list[tuple[str, str]],
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """(rows on the sequence's grid, (T,) its sorted timestamps), the grid checked against the format's.
+    """(rows on the sequence's grid, (T,) its sorted timestamps), the grid checked against the format's (its
+    size against MAX_GRID_CELLS is `check_grid_size`'s, once the reader has counted the tracks).
 
     Rows of other tracks off the grid are dropped with an "off_grid" warning; a grid that is not Argoverse 1's
     (see `raw.time_base`) raises InputError("bad_time_base").
@@ -70,7 +72,7 @@ def sequence_time_base(
             f"{path}: the sequence has {len(distinct)} distinct timestamps, more than {MAX_TIMESTAMPS}; skipped",
             scenario_id=sid,
         )
-    times = _grid_times(cols, is_target | (cols["OBJECT_TYPE"] == "AV"))
+    times = _grid_times(cols, is_target | (cols["OBJECT_TYPE"] == "AV"), distinct)
     where = np.clip(np.searchsorted(times, cols["TIMESTAMP"]), 0, len(times) - 1)
     on_grid = times[where] == cols["TIMESTAMP"]
     if len(times) < NUM_OBSERVED_STEPS:
@@ -90,14 +92,18 @@ def sequence_time_base(
             )
         )
         cols = {k: v[on_grid] for k, v in cols.items()}
-    num_tracks = len(np.unique(cols["TRACK_ID"]))
-    if num_tracks * len(times) > MAX_GRID_CELLS:
+    return cols, times
+
+
+def check_grid_size(num_tracks: int, num_steps: int, path: str, sid: str) -> None:
+    """InputError("too_large") for more than MAX_GRID_CELLS track-steps: call it before any (tracks x steps)
+    array is allocated (the reader counts the tracks of the rows `sequence_time_base` kept)."""
+    if num_tracks * num_steps > MAX_GRID_CELLS:
         raise InputError(
             "too_large",
-            f"{path}: {num_tracks} tracks x {len(times)} timestamps is more than {MAX_GRID_CELLS} track-steps; skipped",
+            f"{path}: {num_tracks} tracks x {num_steps} timestamps is more than {MAX_GRID_CELLS} track-steps; skipped",
             scenario_id=sid,
         )
-    return cols, times
 
 
 def check_agent_steps(valid: np.ndarray, times: np.ndarray, path: str, sid: str) -> None:

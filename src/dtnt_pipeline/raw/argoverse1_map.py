@@ -19,6 +19,7 @@ import numpy as np
 from dtnt_pipeline.errors import InputError
 from dtnt_pipeline.raw.map_index import MapIndex
 from dtnt_pipeline.raw.scenario import MapPolylines, PolylineKind, TurnDirection
+from dtnt_pipeline.raw.validate import clean_map_bounds
 
 MAP_FILE_PATTERN = re.compile(r"^pruned_argoverse_(?P<city>.+)_(?P<number>\d+)_vector_map\.xml$")
 _TURN = {"NONE": TurnDirection.NONE, "LEFT": TurnDirection.LEFT, "RIGHT": TurnDirection.RIGHT}
@@ -35,6 +36,7 @@ class CityMap:
     successors: dict[str, tuple[str, ...]] = field(default_factory=dict)
     predecessors: dict[str, tuple[str, ...]] = field(default_factory=dict)
     warnings: tuple[tuple[str, str], ...] = ()
+    clean_bounds: tuple[np.ndarray, np.ndarray] | None = None  # raw.validate.clean_map_bounds of the polylines
 
 
 def find_city_maps(map_dir: Path) -> dict[str, str]:
@@ -81,6 +83,7 @@ def parse_city_map(path: str) -> CityMap:
         successors={lane.lane_id: lane.successors for lane in lanes},
         predecessors={lane.lane_id: lane.predecessors for lane in lanes},
         warnings=tuple(warnings),
+        clean_bounds=clean_map_bounds(polylines),
     )
 
 

@@ -25,6 +25,9 @@ MAP_MARGIN_M = 200_000.0  # a whole scenario far off its map is "no_lanes", not 
 MAX_SPEED_MPS = 200.0  # the real samples' fastest (tracking noise of an Argoverse 1 OTHERS track): 93 m/s
 MAX_ABS_HEADING_RAD = 4 * np.pi
 OUT_OF_BOUNDS = "out_of_bounds"
+# Scenario.extra key: (MapPolylines, bounds) of a map shared by many scenarios (an Argoverse 1 city) that
+# `clean_map_bounds` found clean once, when it was loaded; check_scenario then skips re-checking its points
+CHECKED_MAP = "checked_map"
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,15 @@ def map_bounds(polylines: MapPolylines) -> tuple[np.ndarray, np.ndarray] | None:
     lo = np.array([np.where(ok, x, np.inf).min(), np.where(ok, y, np.inf).min()])
     hi = np.array([np.where(ok, x, -np.inf).max(), np.where(ok, y, -np.inf).max()])
     return lo - MAP_MARGIN_M, hi + MAP_MARGIN_M
+
+
+def clean_map_bounds(polylines: MapPolylines) -> tuple[np.ndarray, np.ndarray] | None:
+    """`map_bounds` of a map whose every point is in bounds (finite, within MAX_ABS_COORD_M), else None (also
+    for a map without polylines): what check_scenario finds for it, computed once for a map many scenarios
+    share, whose ~10^5 points each scenario would otherwise check again."""
+    if polylines.num_polylines == 0 or not point_ok(polylines.points_m, None).all():
+        return None
+    return map_bounds(polylines)
 
 
 def point_ok(points: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
@@ -143,9 +155,13 @@ def _check_map(scenario: Scenario, warnings: list[tuple[str, str]]) -> Scenario:
 def check_scenario(scenario: Scenario) -> Checked:
     """Drop the out-of-bounds parts of `scenario` (warnings appended to extra["warnings"]); see the module doc."""
     warnings: list[tuple[str, str]] = list(scenario.extra.get("warnings", []))  # type: ignore[call-overload]
-    scenario = _check_map(scenario, warnings)
+    checked = scenario.extra.get(CHECKED_MAP)
+    if isinstance(checked, tuple) and checked[0] is scenario.map_polylines:
+        bounds: tuple[np.ndarray, np.ndarray] | None = checked[1]  # the map was clean when loaded
+    else:
+        scenario = _check_map(scenario, warnings)
+        bounds = map_bounds(scenario.map_polylines)
     tracks = scenario.tracks
-    bounds = map_bounds(scenario.map_polylines)
     bad_state = tracks.valid & ~point_ok(tracks.positions_m, bounds)
     has_headings = bool(np.isfinite(tracks.headings_rad[tracks.valid]).any())
     fastest = step_speeds(

@@ -30,8 +30,15 @@ MASKED_COLUMNS = ((S.TARGET_HISTORY, None), (S.TARGET_FUTURE, S.TARGET_FUTURE_VA
 NAN_UNKNOWN_COLUMNS = (S.TARGET_FUTURE_HEADING_RAD, S.TARGET_FUTURE_SPEED_MPS)
 
 
+def _floats(value: Any) -> np.ndarray:
+    """`value` as a float array: a float array as it is (finiteness does not depend on the float width, and a
+    float32 row is not copied to float64 per column), anything else as float64."""
+    array = np.asarray(value)
+    return array if array.dtype.kind == "f" else array.astype(np.float64)
+
+
 def _history_valid(row: dict[str, Any]) -> np.ndarray:
-    history = np.asarray(row[S.TARGET_HISTORY], dtype=np.float64).reshape(-1, 2)
+    history = _floats(row[S.TARGET_HISTORY]).reshape(-1, 2)
     return np.any(~np.isnan(history), axis=1)
 
 
@@ -39,14 +46,14 @@ def check_row(row: dict[str, Any]) -> None:
     """InputError("non_finite") naming the column when a value of `row` is not finite where it must be."""
     sid = str(row.get(S.SAMPLE_ID))
     for column in FINITE_COLUMNS:
-        values = np.asarray(row[column], dtype=np.float64)
+        values = _floats(row[column])
         if not np.all(np.isfinite(values)):
             raise InputError("non_finite", f"sample {sid}: column {column} would hold a non-finite value")
     for column, mask_column in MASKED_COLUMNS:
-        values = np.asarray(row[column], dtype=np.float64).reshape(-1, 2)
+        values = _floats(row[column]).reshape(-1, 2)
         valid = _history_valid(row) if mask_column is None else np.asarray(row[mask_column], dtype=bool)
         if not np.all(np.isfinite(values[valid])) or np.any(np.isinf(values)):
             raise InputError("non_finite", f"sample {sid}: column {column} would hold a non-finite value")
     for column in NAN_UNKNOWN_COLUMNS:
-        if np.any(np.isinf(np.asarray(row.get(column, ()), dtype=np.float64))):
+        if np.any(np.isinf(_floats(row.get(column, ())))):
             raise InputError("non_finite", f"sample {sid}: column {column} would hold inf")

@@ -169,8 +169,14 @@ def _read_run(config: PreprocessConfig, run: Run, city_maps: dict[str, str]) -> 
     return read_unit(config.format, run.path, city_maps)
 
 
+STREAM_ROWS = 64  # samples per streamed table: one Arrow conversion per column per 64 rows, not per scenario
+
+
 def _stream_rows(task: ShardTask, output: ShardOutput, copies: dict[str, str]) -> Iterator[pa.Table]:
-    """One table per scenario (its samples), in unit order; records and input counts go to `output`.
+    """Tables of the shard's samples in unit order, one per STREAM_ROWS rows (at most, plus one scenario's):
+    converting each scenario's row alone cost a fifth of the stage (33 columns' Arrow overhead per row); the
+    writer groups rows into its own row groups whatever the tables' sizes. Records and input counts go to
+    `output`.
 
     copies: input file -> the earlier identical file (`duplicates.identical_inputs`); such a file is only
     recorded, by the shard that holds its first scenario.
@@ -188,6 +194,7 @@ def _stream_rows(task: ShardTask, output: ShardOutput, copies: dict[str, str]) -
     if task.index == 0:  # one deterministic writer of the map warnings, across processes and jobs
         for error in map_warning_records(city_maps):
             record(error)
+    pending: list[dict[str, Any]] = []
     for run in runs(task.units):
         if run.path in copies:
             if run.start[0] == 0:
@@ -203,11 +210,15 @@ def _stream_rows(task: ShardTask, output: ShardOutput, copies: dict[str, str]) -
                 rows, errors = _scenario_rows(item, vcfg)
                 for error in errors:
                     record(error)
-                if rows:
-                    yield rows_to_table(rows, S.ARROW_SCHEMA)
+                pending.extend(rows)
+                if len(pending) >= STREAM_ROWS:
+                    yield rows_to_table(pending, S.ARROW_SCHEMA)
+                    pending = []
         except Exception as exc:  # one bad input must never stop the others
             record(record_from_exception(STAGE_DIR, run.path, exc, scenario_id=Path(run.path).stem))
         output.num_inputs += max(attempted, run.count, 1)
+    if pending:
+        yield rows_to_table(pending, S.ARROW_SCHEMA)
 
 
 def process_shard(task: ShardTask, copies: dict[str, str] | None = None) -> ShardOutput:
