@@ -5,7 +5,9 @@ Usage: python -m bench.throughput.train --data WORK_DIR [--threads 1 2] [--batch
 WORK_DIR needs vectors/ and goals/ (dtnt preprocess + dtnt sample-goals). Batches are the real samples
 repeated to batch size. Reports, per thread count: collate (Arrow -> tensors), a training step (forward,
 backward, Adam) and inference (predict_heatmaps: encoder, lane filtering, goal scoring of the kept goals),
-each as samples/s (median of --steps timed repeats after one warm-up), plus the goals per sample scored.
+each as samples/s (median of --steps timed repeats after one warm-up), plus the goals per sample scored and
+the trainers' finite-value check of one step (train/finite.check_step: the loss and every gradient's norm, one
+host sync) in CPU ms per step and as a share of the training step.
 A data folder without samples, or a timing of no work, exits non-zero.
 """
 
@@ -30,6 +32,7 @@ from dtnt_pipeline.model.inference import heatmap_tensors, predict_heatmaps
 from dtnt_pipeline.model.loss import stage1_loss
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.train.configs import Stage1TrainConfig
+from dtnt_pipeline.train.finite import check_step
 from dtnt_pipeline.train.stage1_trainer import train_stage1
 
 
@@ -82,6 +85,12 @@ def bench(
         ),
         "train": _median_rate("step", train_step, batch_size, steps),
     }
+    parts = stage1_loss(model(batch), batch)  # gradients in place, as when the trainer checks a step
+    optimizer.zero_grad(set_to_none=True)
+    parts.total.backward()
+    result["finite_check"] = _median_rate(
+        "finite check", lambda: check_step(parts.total, model, batch.sample_ids, 0), batch_size, steps
+    )
     model.eval()
     result["inference"] = _median_rate("inference", lambda: predict_heatmaps(model, batch), batch_size, steps)
     kept = heatmap_tensors(model, batch).kept
@@ -117,6 +126,8 @@ def main() -> None:
         load = os.getloadavg()[0]
         r = bench(args.data, threads, args.batch_size, args.hidden, args.steps, args.chunk)
         parts = [f"{k} {r[k][0]:.0f} samples/s ({r[k][1]:.1f} CPU ms/sample)" for k in ("train", "inference")]
+        check_ms = r["finite_check"][1] * args.batch_size
+        parts.append(f"finite check {check_ms:.2f} CPU ms/step ({r['finite_check'][1] / r['train'][1]:.1%} of a step)")
         print(
             f"threads {threads}: {', '.join(parts)}, collate {r['collate'][0]:.0f} samples/s; "
             f"{r['goals'][0]:.0f} goals/sample, {r['goals'][1]:.0f} kept by lane filtering after 20 training "

@@ -180,6 +180,7 @@ def test_train_bench(work: Path) -> None:
     out = ok(bench("throughput.train", *args, "--e2e-copies", "1"))
     assert min(figures(r"(?:train|inference) " + NUMBER + " samples/s", out)) > 0
     assert min(figures(r"epoch end to end " + NUMBER + " samples/s", out)) > 0
+    assert min(figures(r"finite check " + NUMBER + " CPU ms/step", out)) > 0
     refused(bench("throughput.train", *args[:-2], "--batch-size", "0"), "bench: train")
 
 
@@ -189,6 +190,30 @@ def test_memory_bench(empty: Path) -> None:
     rows = [line for line in out.splitlines() if re.match(r"\| (preprocess|sample-goals) \| 3 \|", line)]
     assert len(rows) == 4 and all(int(row.split("|")[4]) > 0 for row in rows)  # each printed twice; MiB > 0
     refused(bench("throughput.memory", "--real-samples", str(SAMPLES), "--sizes", "0"), "bench: memory")
+
+
+def test_predict_online_bench(empty: Path, tmp_path: Path) -> None:
+    """Batch-1 CPU and wall percentiles of the default set predictor, every figure non-zero; no samples refused."""
+    args = ["--real-samples", str(SAMPLES), "--repeat", "1", "--train-epochs", "1", "--hidden", "16", "--limit", "3"]
+    out = ok(bench("throughput.predict_online", *args))
+    assert "3 samples x 1" in out
+    cpu = figures(r"CPU p50 " + NUMBER, out) + figures(r"CPU p50 [0-9.]+, p90 " + NUMBER, out)
+    wall = figures(r"\(wall\) p50 " + NUMBER, out) + figures(r"\(wall\) p50 [0-9.]+, p90 " + NUMBER, out)
+    assert len(cpu) == 2 and min(cpu) > 0 and cpu[0] <= cpu[1] and len(wall) == 2 and min(wall) > 0
+    assert len(figures(r"(?:collate|stage1|select|complete) " + NUMBER, out)) == 4
+    assert re.search(r"target p90 CPU < 15 ms: (met|NOT met)", out)
+    refused(bench("throughput.predict_online", "--real-samples", str(empty)), "bench: predict")
+
+
+def test_predict_online_summary_and_untrained_model(tmp_path: Path) -> None:
+    from bench.throughput.predict_online import STEPS, stage1_model, summary
+
+    runs = [{**dict.fromkeys(STEPS, k / 1000), "cpu": k / 1000, "wall": 2 * k / 1000} for k in range(1, 11)]
+    s = summary(runs)  # 1..10 ms: numpy's linear percentiles, hand-worked
+    assert s["cpu_p50"] == pytest.approx(5.5) and s["cpu_p90"] == pytest.approx(9.1) and s["cpu_max"] == 10
+    assert s["wall_p90"] == pytest.approx(18.2) and s["select"] == pytest.approx(5.5)
+    model = stage1_model(tmp_path, tmp_path, 0, 16)  # untrained: no training run, the asked width
+    assert model.config.hidden == 16 and not (tmp_path / "stage1").exists()
 
 
 @pytest.mark.slow
