@@ -37,18 +37,18 @@ class Captured(Exception):  # noqa: N818 - not an error: the budget a command bu
 def _stop_before_work(command: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Replace the command's work by raising Captured(its budget)."""
     if command == "pseudo-label":
-        from dtnt_pipeline.pseudolabel import goal_sets
+        from dtnt_pipeline.pseudolabel import run as pl_run
 
-        real = goal_sets.PseudoLabelConfig
+        real = pl_run.PseudoLabelConfig
 
-        def config(**kw: Any) -> None:
-            raise Captured(real(**kw).budget)
+        def config(*args: Any, **kw: Any) -> None:  # run_pseudo_label builds it before stage 1 runs
+            raise Captured(real(*args, **kw).budget)
 
-        monkeypatch.setattr(goal_sets, "PseudoLabelConfig", config)
+        monkeypatch.setattr(pl_run, "PseudoLabelConfig", config)
     elif command == "predict":
         from dtnt_pipeline.predict import run
 
-        def predict(data: Path, checkpoint: Path, out: Path, config: Any, **kw: Any) -> None:
+        def predict(data: Path, checkpoint: Path, out: Path, config: Any, *args: Any, **kw: Any) -> None:
             raise Captured(config.selector.budget)
 
         monkeypatch.setattr(run, "predict", predict)

@@ -282,7 +282,7 @@ def _configs() -> list[tuple[str, object]]:
         RunOptions(), PreprocessConfig("argoverse1", ("x",)), GoalConfig(), Stage1TrainConfig(), SetpredTrainConfig(),
         Objective(), Budget(), Selector("nms"), PseudoLabelConfig("h"), AblationConfig(),
         SynthConfig("waymo", 10, "out"), ExportConfig(Path("v"), Path("p"), "waymo", Path("o")),
-        HeatmapConfig("c", "s", "d"), PredictConfig(), Stage1Config(), SetPredictorConfig(),
+        HeatmapConfig("c", "d"), PredictConfig(), Stage1Config(), SetPredictorConfig(),
     ]  # fmt: skip
     return [(type(c).__name__, c) for c in made]
 

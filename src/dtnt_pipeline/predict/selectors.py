@@ -25,7 +25,7 @@ from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.model.setpred_heads import choose_heads
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor
-from dtnt_pipeline.optimize import optimize_goal_set, refine_goal_set
+from dtnt_pipeline.optimize.api import optimize_goal_set, refine_goal_set
 from dtnt_pipeline.optimize.settings import (
     DEFAULT_BUDGET,
     DEFAULT_OBJECTIVE,

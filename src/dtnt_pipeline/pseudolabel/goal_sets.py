@@ -22,7 +22,8 @@ from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.errors_log import ErrorRecord
 from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.stage import ShardOutput, ShardTask, StageResult, StageRun, run_stage
+from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.optimize.settings import (
     DEFAULT_BUDGET,
     DEFAULT_METHOD,
@@ -64,7 +65,7 @@ def sample_seed(seed: int, sample_id: str) -> int:
 
 
 def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs: np.ndarray) -> dict[str, Any]:
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
 
     seed = sample_seed(config.budget.seed, sid)
     result = optimize_goal_set(goals.astype(np.float64), probs.astype(np.float64), config.objective,
@@ -90,7 +91,7 @@ def _optimise_row(config: PseudoLabelConfig, sid: str, goals: np.ndarray, probs:
 @functools.lru_cache(maxsize=1)
 def warm_up(method: str) -> None:
     """Compile (or load from cache) the optimiser's numba kernels once per process, outside any time budget."""
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
 
     grid = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0)), axis=-1).reshape(-1, 2)
     for mr_weight in (1.0, 0.5, 0.0):

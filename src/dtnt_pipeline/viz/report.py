@@ -35,7 +35,7 @@ def mr_against_budget(
     `max_samples` samples with a heatmap and a future (the goals' endpoint error, so no trajectory model is run).
     """
     from dtnt_pipeline.goals.spacing import lattice_spacing_m
-    from dtnt_pipeline.optimize import optimize_goal_set
+    from dtnt_pipeline.optimize.api import optimize_goal_set
     from dtnt_pipeline.optimize.settings import Budget, Objective
 
     view = open_heatmap_stage(WorkDir(data_dir).heatmaps)
