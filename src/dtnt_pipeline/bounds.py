@@ -124,6 +124,11 @@ BOUNDS: dict[str, Bound] = {
     "heads": _int(1, 1024),
     "num_perturbations": _int(0, 100_000),
     "max_goals": _int(1, 1_000_000),
+    "coord_scale_m": _real(0.0, 1_000.0, low_open=True),  # the set predictor's input / output scales
+    "log_prob_scale": _real(0.0, 1_000.0, low_open=True),
+    "set_loss_weight": _real(0.0, 1_000.0, low_open=True),
+    "label_step_m": _real(0.0, 100.0, low_open=True),
+    "label_step_decay": _real(0.0, 1.0, low_open=True),
     "shuffle_buffer": _int(1, 100_000_000),
     # the optimiser, the selectors, the metrics
     "k": _int(1, 64),  # each evaluation costs k x sub-goals

@@ -12,7 +12,7 @@ from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.cli.train_stage1 import write_loss_curves
 from dtnt_pipeline.model import DECODERS
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
-from dtnt_pipeline.train import LABEL_SOURCES
+from dtnt_pipeline.train import LABEL_SEARCHES, LABEL_SOURCES
 
 _DIR = click.Path(file_okay=False, path_type=Path)
 
@@ -51,8 +51,23 @@ def describe(record: dict[str, Any]) -> str:
     type=click.Choice(LABEL_SOURCES),
     default="neighbourhood",
     show_default=True,
-    help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/.",
+    help="neighbourhood: L random perturbations of the best head's set (the paper); offline: pseudo_labels/; "
+    "best: per sample the better of the two.",
 )
+@click.option(
+    "--label-search",
+    type=click.Choice(LABEL_SEARCHES),
+    default="chain",
+    show_default=True,
+    help="The neighbourhood label: chain, Algorithm 1's steps from the head's set; independent, L independent "
+    "perturbations of the head's set (the authors' code).",
+)
+@click.option("--label-step-m", type=bounded("label_step_m"), default=1.0, show_default=True,
+              help="Perturbation step of the label search, metres (a coordinate moves by U(-step, step)).")  # fmt: skip
+@click.option("--label-step-decay", type=bounded("label_step_decay"), default=1.0, show_default=True,
+              help="Factor on the label search's step after every epoch (the authors' code: 0.9).")  # fmt: skip
+@click.option("--set-loss-weight", type=bounded("set_loss_weight"), default=1.0, show_default=True,
+              help="Weight of L_set (summed L1 metres of K goals) against L_head (the authors': 1/K).")  # fmt: skip
 @click.option("--heads", type=bounded("heads"), default=12, show_default=True,
               help='Prediction heads (each proposes a goal set with a confidence).')  # fmt: skip
 @click.option("--k", type=bounded("k"), default=6, show_default=True, help="Goals per set.")
@@ -76,12 +91,18 @@ def describe(record: dict[str, Any]) -> str:
               help='Hidden width of the set predictor.')  # fmt: skip
 @click.option("--max-goals", type=bounded("max_goals"), default=512, show_default=True,
               help="The most probable heatmap goals the encoder sees.")  # fmt: skip
+@click.option("--coord-scale-m", type=bounded("coord_scale_m"), default=10.0, show_default=True,
+              help="Metres per unit of the encoder's and the regressed offsets (the authors': 1).")  # fmt: skip
+@click.option("--log-prob-scale", type=bounded("log_prob_scale"), default=10.0, show_default=True,
+              help="Divisor of the encoder's log-probabilities (the authors': 1).")  # fmt: skip
 @click.option("--batch-size", type=bounded("batch_size"), default=64, show_default=True,
               help='Samples per optimisation step.')  # fmt: skip
 @click.option("--lr", type=bounded("lr"), default=1e-3, show_default=True,
               help='Initial Adam learning rate.')  # fmt: skip
 @click.option("--lr-decay", type=bounded("lr_decay"), default=0.3, show_default=True,
-              help="Learning-rate factor applied after every epoch.")  # fmt: skip
+              help="Learning-rate factor applied after every --lr-step epochs.")  # fmt: skip
+@click.option("--lr-step", type=bounded("lr_step"), default=1, show_default=True,
+              help="Epochs between learning-rate decays (the paper: 1; the authors' code: 2 passes).")  # fmt: skip
 @click.option(
     "--seed", type=bounded("seed"), default=0, show_default=True, help="Seed of initialisation and shuffling."
 )
@@ -91,9 +112,11 @@ def describe(record: dict[str, Any]) -> str:
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 def train_setpred_command(
-    data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str, heads: int,
-    k: int, decoder: str, mr_weight: float, perturbations: int, hidden: int, max_goals: int, batch_size: int, lr: float,
-    lr_decay: float, seed: int, device: str, precision: str, resume: bool, overwrite: bool,
+    data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str,
+    label_search: str, label_step_m: float, label_step_decay: float, set_loss_weight: float, heads: int,
+    k: int, decoder: str, mr_weight: float, perturbations: int, hidden: int, max_goals: int, coord_scale_m: float,
+    log_prob_scale: float, batch_size: int, lr: float, lr_decay: float, lr_step: int, seed: int, device: str,
+    precision: str, resume: bool, overwrite: bool,
 ) -> None:  # fmt: skip
     """Train the goal set predictor (stage 2) on DATA/heatmaps; stage 1 stays frozen.
 
@@ -110,10 +133,13 @@ def train_setpred_command(
     from dtnt_pipeline.train.setpred_trainer import train_setpred
 
     config = SetpredTrainConfig(
-        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, seed=seed, device=device, precision=precision,
-        label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
+        epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, lr_step=lr_step, seed=seed, device=device,
+        precision=precision, label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
+        set_loss_weight=set_loss_weight, label_search=label_search, label_step_m=label_step_m,
+        label_step_decay=label_step_decay,
     )  # fmt: skip
-    model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals, decoder=decoder)
+    model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals, decoder=decoder,
+                                      coord_scale_m=coord_scale_m, log_prob_scale=log_prob_scale)  # fmt: skip
     with stage_errors():
         dist = from_environment()
         result = train_setpred(data_dir, stage1, run_dir, config, model_config, val_dir=val_dir, resume=resume,

@@ -1,7 +1,8 @@
 """Offline goal-set optimisation: expected-error objectives over a goal heatmap and their optimisers.
 
 `optimize_goal_set` (method "default" or the paper's "hill-climb"), `refine_goal_set` (a given set improved by
-the default optimiser's local moves), `neighbourhood_search` (stage-2 pseudo-labels), `expected_cost` (many sets
+the default optimiser's local moves), `neighbourhood_search` and
+`perturbation_search` (stage-2 pseudo-labels), `expected_cost` (many sets
 at once, numpy), `prepare_heatmap`, and the exact miss-rate reference `exact_miss_optimum` (MILP). Knows
 heatmaps, nothing about models.
 """
@@ -12,7 +13,13 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from dtnt_pipeline.optimize.api import METHODS, neighbourhood_search, optimize_goal_set, refine_goal_set
+    from dtnt_pipeline.optimize.api import (
+        METHODS,
+        neighbourhood_search,
+        optimize_goal_set,
+        perturbation_search,
+        refine_goal_set,
+    )
     from dtnt_pipeline.optimize.exact import ExactResult, exact_miss_optimum
     from dtnt_pipeline.optimize.objective import expected_cost, expected_errors, prepare_heatmap
     from dtnt_pipeline.optimize.result import GoalSetResult
@@ -22,6 +29,7 @@ _HOMES = {
     "METHODS": "api",
     "neighbourhood_search": "api",
     "optimize_goal_set": "api",
+    "perturbation_search": "api",
     "refine_goal_set": "api",
     "ExactResult": "exact",
     "exact_miss_optimum": "exact",
@@ -47,6 +55,7 @@ __all__ = [
     "expected_errors",
     "neighbourhood_search",
     "optimize_goal_set",
+    "perturbation_search",
     "prepare_heatmap",
     "refine_goal_set",
 ]

@@ -1,4 +1,5 @@
-"""Public entry points: optimise a goal set for a heatmap, and the stage-2 neighbourhood search."""
+"""Public entry points: optimise a goal set for a heatmap, and the stage-2 label searches (neighbourhood: a chain
+of Algorithm 1's steps; perturbation: the authors' independent perturbations of the start)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from dtnt_pipeline.optimize.objective import (
     PreparedHeatmap,
     cell_centres,
     prepare,
+    set_cost,
     validate_objective,
 )
 from dtnt_pipeline.optimize.result import GoalSetResult
@@ -172,3 +174,56 @@ def neighbourhood_search(
         t2=t2, mr=mr, move_prob=move_prob, step_m=step_m, accept_prob=accept_prob,
     )  # fmt: skip
     return _result(best, heatmap, threshold_m=miss_threshold_m, mr=mr, budget=budget, method="neighbourhood")
+
+
+def _perturbations(start: np.ndarray, count: int, move_prob: float, step_m: float,
+                   rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+    """(count, k, 2): start with each goal moved with probability move_prob by U(-step_m, step_m) m in x and y,
+    at least one goal moved in every set (rows where none was drawn are drawn again, as the authors' loop)."""
+    k = start.shape[0]
+    moved = rng.random((count, k)) < move_prob
+    still = ~moved.any(axis=1)
+    while still.any():
+        moved[still] = rng.random((int(still.sum()), k)) < move_prob
+        still = ~moved.any(axis=1)
+    delta = rng.uniform(-step_m, step_m, size=(count, k, 2))
+    return start[None] + delta * moved[..., None]
+
+
+def perturbation_search(
+    initial_goals: np.ndarray,
+    goals: np.ndarray,
+    probs: np.ndarray,
+    *,
+    num_perturbations: int = 100,
+    rng: np.random.Generator,
+    miss_threshold_m: float = 2.0,
+    mr_weight: float = 1.0,
+    min_prob: float = 1e-3,
+    subdivide: int = 3,
+    cell_size_m: float = 1.0,
+    move_prob: float = 0.5,
+    step_m: float = 1.0,
+) -> GoalSetResult:
+    """Stage-2 pseudo-label as the authors' code searches it (`set_predict_next_step`): num_perturbations
+    independent perturbations of initial_goals (k, 2) metres (each goal moved with probability move_prob by
+    U(-step_m, step_m) m in x and y, at least one goal per set), no chain and no acceptance rule; the best of the
+    start and the perturbed sets by the expected cost on the prepared heatmap (the start on ties). goals (N, 2)
+    metres / probs (N,): the heatmap, prepared as in `optimize_goal_set`. evaluations = num_perturbations + 1.
+    """
+    start = np.asarray(initial_goals, dtype=np.float64)
+    if start.ndim != 2 or start.shape[1] != 2 or start.shape[0] < 1 or not np.all(np.isfinite(start)):
+        raise ValueError(f"initial_goals must be a finite (k, 2) array, got shape {start.shape}")
+    if int(num_perturbations) != num_perturbations or num_perturbations < 0:
+        raise ValueError(f"num_perturbations must be a non-negative integer, got {num_perturbations!r}")
+    if not (0.0 < move_prob <= 1.0) or not (np.isfinite(step_m) and step_m >= 0.0):
+        raise ValueError(f"move_prob must be in (0, 1] and step_m >= 0, got {move_prob!r}, {step_m!r}")
+    validate_objective(start.shape[0], miss_threshold_m, mr_weight)
+    budget = Budget(None, int(num_perturbations) + 1)
+    heatmap = prepare(goals, probs, min_prob=min_prob, subdivide=subdivide, cell_size_m=cell_size_m)
+    sets = np.concatenate([start[None], _perturbations(start, int(num_perturbations), move_prob, step_m, rng)])
+    t2, mr = float(miss_threshold_m) ** 2, float(mr_weight)
+    costs = [set_cost(np.ascontiguousarray(s), heatmap.points, heatmap.weights, t2, mr) for s in sets]
+    budget.spend(len(sets))
+    best = sets[int(np.argmin(costs))]
+    return _result(best, heatmap, threshold_m=miss_threshold_m, mr=mr, budget=budget, method="perturbation")

@@ -19,7 +19,8 @@ class GoalSetResult:
     evaluations: goal sets whose expected cost the search computed (fully or by an exact incremental update;
         a soft-coverage step counts one), never more than the budget's max_evals.
     elapsed_ms: wall-clock time of the optimisation, heatmap preparation included.
-    method: the method that produced the set ("default", "hill-climb", "neighbourhood", "seeded").
+    method: the method that produced the set ("default", "hill-climb", "neighbourhood", "perturbation",
+    "seeded").
     kept_mass: the share of the heatmap's probability in the cells the optimiser searched over, in (0, 1].
     """
 

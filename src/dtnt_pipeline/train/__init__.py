@@ -4,4 +4,10 @@ Constants the command line needs live here, so that it can name them without imp
 """
 
 # Where the set predictor's training labels come from (train/setpred_labels.py; `--label-source`).
-LABEL_SOURCES = ("neighbourhood", "offline")
+# best: per sample the better (lower expected cost) of the neighbourhood label and the offline one.
+LABEL_SOURCES = ("neighbourhood", "offline", "best")
+
+# How the neighbourhood label is searched (train/setpred_labels.py; `--label-search`): chain, Algorithm 1's steps
+# and acceptance (this project's reading of the paper); independent, the authors' code (independent perturbations
+# of the head's own set, the best kept).
+LABEL_SEARCHES = ("chain", "independent")

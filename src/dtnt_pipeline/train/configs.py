@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from dtnt_pipeline.bounds import check_fields
+from dtnt_pipeline.train import LABEL_SEARCHES
 from dtnt_pipeline.train.setpred_labels import Objective
 
 
@@ -36,7 +37,13 @@ class Stage1TrainConfig(TrainConfig):
 
 @dataclass(frozen=True)
 class SetpredTrainConfig(TrainConfig):
-    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations)."""
+    """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations).
+
+    The levers of issue 25 part 2 (defaults: the paper's design as before; docs/setpred_vs_authors.md):
+    set_loss_weight multiplies L_set against L_head (the authors' code: 1 / K); label_search "chain"
+    (Algorithm 1's steps) or "independent" (the authors' independent perturbations of the head's set),
+    label_step_m x label_step_decay^epoch the perturbation step (the authors': 1 m x 0.9^epoch, independent).
+    """
 
     epochs: int = 6
     lr_step: int = 1
@@ -45,10 +52,25 @@ class SetpredTrainConfig(TrainConfig):
     miss_threshold_m: float = 2.0
     num_perturbations: int = 100
     cell_size_m: float | None = None  # sub-goal cell size; None: the goals manifest's spacing_m (train_setpred)
+    set_loss_weight: float = 1.0
+    label_search: str = "chain"
+    label_step_m: float = 1.0
+    label_step_decay: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.label_search not in LABEL_SEARCHES:
+            raise ValueError(f"label_search must be one of {LABEL_SEARCHES}, got {self.label_search!r}")
 
     @property
     def objective(self) -> Objective:
         """The expected-error objective of the labels and of the best-head choice."""
         cell = 1.0 if self.cell_size_m is None else self.cell_size_m
         return Objective(mr_weight=self.mr_weight, miss_threshold_m=self.miss_threshold_m,
-                         num_perturbations=self.num_perturbations, cell_size_m=cell)  # fmt: skip
+                         num_perturbations=self.num_perturbations, cell_size_m=cell, search=self.label_search,
+                         step_m=self.label_step_m, step_decay=self.label_step_decay)  # fmt: skip
+
+    @property
+    def uses_offline(self) -> bool:
+        """Whether the labels need WORK/pseudo_labels (label sources offline and best)."""
+        return self.label_source in ("offline", "best")

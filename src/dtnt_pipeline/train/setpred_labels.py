@@ -4,7 +4,10 @@ The expected error is the offline optimiser's objective (optimize.objective): mr
 (1 - mr_weight) * E[minFDE] over the heatmap (cells with h >= 1e-3, each split into 3 x 3 sub-goals; the cell
 is Objective.cell_size_m, the goals' lattice spacing), so the online model is trained towards what the
 optimiser minimises. Per sample: numpy over all heads at once, then
-the numba neighbourhood search (optimize.neighbourhood_search) for the best head only.
+the neighbourhood search for the best head only: a chain of Algorithm 1's steps (optimize.neighbourhood_search,
+`search` "chain") or the authors' independent perturbations of the head's set (optimize.perturbation_search,
+"independent"), with a step of step_m * step_decay^epoch metres. Label sources: the neighbourhood label, the
+offline optimum (WORK/pseudo_labels), or per sample the better of the two ("best").
 """
 
 from __future__ import annotations
@@ -16,14 +19,18 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch
-from dtnt_pipeline.optimize import neighbourhood_search
+from dtnt_pipeline.optimize import neighbourhood_search, perturbation_search
 from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
-from dtnt_pipeline.train import LABEL_SOURCES
+from dtnt_pipeline.train import LABEL_SEARCHES, LABEL_SOURCES
+
+# the share of goals each perturbation moves: Algorithm 1's (the chain) and the authors' label search's
+MOVE_PROB = {"chain": 0.3, "independent": 0.5}
 
 
 @dataclass(frozen=True)
 class Objective:
-    """The expected-error objective (defaults: the optimiser's) and the neighbourhood search's length L.
+    """The expected-error objective (defaults: the optimiser's) and the neighbourhood search: its length L, its
+    kind (`search`: LABEL_SEARCHES) and its step, step_m * step_decay^epoch metres.
 
     cell_size_m: the heatmap cell size of the sub-goal split, the goals' lattice spacing.
     """
@@ -34,6 +41,17 @@ class Objective:
     subdivide: int = 3
     num_perturbations: int = 100
     cell_size_m: float = 1.0
+    search: str = "chain"
+    step_m: float = 1.0
+    step_decay: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.search not in LABEL_SEARCHES:
+            raise ValueError(f"label search must be one of {LABEL_SEARCHES}, got {self.search!r}")
+
+    def step_at(self, epoch: int) -> float:
+        """The perturbation step (metres) in epoch `epoch` (0-based)."""
+        return self.step_m * self.step_decay ** max(int(epoch), 0)
 
 
 @dataclass
@@ -80,29 +98,53 @@ def sample_rng(seed: int, epoch: int, sample_id: str) -> np.random.Generator:
 
 
 def neighbourhood_labels(
-    starts: np.ndarray, batch: HeatmapBatch, objective: Objective, *, seed: int, epoch: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Pseudo-labels (B, K, 2) float32 metres and their costs (B,): the best of L random perturbations
-    (Algorithm 1 from each start set (B, K, 2) metres; never worse than the start)."""
+    starts: np.ndarray, batch: HeatmapBatch, objective: Objective, *, seed: int, epoch: int,
+    step_epoch: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Pseudo-labels (B, K, 2) float32 metres and their costs (B,): the best of L random perturbations of each
+    start set (B, K, 2) metres (never worse than the start): a chain of Algorithm 1's steps or independent
+    perturbations (`objective.search`), of step `objective.step_at(step_epoch)` metres (step_epoch: `epoch` when
+    None; `epoch` also seeds the generator)."""
+    search = perturbation_search if objective.search == "independent" else neighbourhood_search
+    step_m = objective.step_at(epoch if step_epoch is None else step_epoch)
     labels = np.empty(starts.shape, dtype=np.float32)
     costs = np.empty(len(starts))
     for b, sid in enumerate(batch.sample_ids):
-        result = neighbourhood_search(
+        result = search(
             starts[b], *batch.heatmap(b), num_perturbations=objective.num_perturbations,
             rng=sample_rng(seed, epoch, sid), miss_threshold_m=objective.miss_threshold_m,
             mr_weight=objective.mr_weight, min_prob=objective.min_prob, subdivide=objective.subdivide,
-            cell_size_m=objective.cell_size_m,
+            cell_size_m=objective.cell_size_m, move_prob=MOVE_PROB[objective.search], step_m=step_m,
         )  # fmt: skip
         labels[b], costs[b] = result.goals, result.expected_cost
     return labels, costs
 
 
-def build_targets(
-    goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective, source: str, *, seed: int, epoch: int
-) -> Targets:
-    """Best head by expected cost and its label: neighbourhood search from its set, or the offline label.
+def _offline_labels(batch: HeatmapBatch) -> np.ndarray:
+    if batch.labels is None:
+        raise ValueError("offline labels were asked for but the batch carries none")
+    return batch.labels.cpu().numpy().astype(np.float32)
 
-    goal_sets: (B, Hh, K, 2) metres, the predictions (detached).
+
+def _better_of(labels: np.ndarray, costs: np.ndarray, batch: HeatmapBatch, objective: Objective) -> None:
+    """In place: each sample's label (B, K, 2) replaced by its offline label where that costs less (over the
+    whole heatmap, as `head_costs`); samples without a finite offline label keep theirs."""
+    offline = _offline_labels(batch)
+    miss, fde = set_errors(offline.astype(np.float64), batch, objective)
+    offline_cost = objective.mr_weight * miss + (1.0 - objective.mr_weight) * fde
+    better = np.isfinite(offline_cost) & (offline_cost < costs)
+    labels[better], costs[better] = offline[better], offline_cost[better]
+
+
+def build_targets(
+    goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective, source: str, *, seed: int, epoch: int,
+    step_epoch: int | None = None,
+) -> Targets:  # fmt: skip
+    """Best head by expected cost and its label: neighbourhood search from its set, the offline label, or per
+    sample the better of the two (`source` "best"; ties keep the neighbourhood label).
+
+    goal_sets: (B, Hh, K, 2) metres, the predictions (detached). step_epoch: the epoch whose search step is
+    used (`epoch` when None).
     """
     if source not in LABEL_SOURCES:
         raise ValueError(f"label source must be one of {LABEL_SOURCES}, got {source!r}")
@@ -110,16 +152,16 @@ def build_targets(
     best = np.argmin(costs, axis=1)
     head_cost = costs[np.arange(len(best)), best]
     if source == "offline":
-        if batch.labels is None:
-            raise ValueError("offline labels were asked for but the batch carries none")
-        labels = batch.labels.cpu().numpy().astype(np.float32)
-        return Targets(best, labels, head_cost, np.full(len(best), np.nan))
+        return Targets(best, _offline_labels(batch), head_cost, np.full(len(best), np.nan))
     start = goal_sets[np.arange(len(best)), best]
-    labels, label_cost = neighbourhood_labels(start, batch, objective, seed=seed, epoch=epoch)
+    labels, label_cost = neighbourhood_labels(start, batch, objective, seed=seed, epoch=epoch,
+                                              step_epoch=step_epoch)  # fmt: skip
     # the search compares sets on the kept mass, the costs are over the whole heatmap: with mr_weight < 1 the
     # dropped cells' minFDE can make its best set worse than the start there; the label is never worse
     worse = label_cost > head_cost
     labels[worse], label_cost[worse] = start[worse].astype(np.float32), head_cost[worse]
+    if source == "best":
+        _better_of(labels, label_cost, batch, objective)
     return Targets(best, labels, head_cost, label_cost)
 
 

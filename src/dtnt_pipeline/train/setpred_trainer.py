@@ -64,7 +64,7 @@ from dtnt_pipeline.workdir import WorkDir, check_output_path
 def _check_config(config: SetpredTrainConfig, model_config: SetPredictorConfig, data: HeatmapDataset) -> None:
     if config.label_source not in LABEL_SOURCES:
         raise StageError(f"--label-source must be one of {LABEL_SOURCES}, got {config.label_source!r}")
-    if config.label_source != "offline" or data.labels is None:
+    if not config.uses_offline or data.labels is None:
         return
     stored = (read_manifest(WorkDir(data.data_dir).pseudo_labels) or {}).get("config", {})
     if stored.get("k", model_config.k) != model_config.k:
@@ -133,7 +133,8 @@ def train_step(
     ctx: DistContext = SINGLE,
     scaler: torch.amp.GradScaler | None = None,
 ) -> dict[str, float]:
-    """One Adam step on one batch (L_set + L_head, means over the global batch of every rank of `ctx`).
+    """One Adam step on one batch (set_loss_weight x L_set + L_head, means over the global batch of every rank
+    of `ctx`).
 
     Returns this rank's sums over the batch: loss parts, best-head cost, label cost (and how many are known),
     samples, and the label search time in seconds. scaler: fp16's loss scaler (made here when None).
@@ -152,7 +153,7 @@ def train_step(
     l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).sum()
     l_head = head_loss(prediction, best).sum()
     rows = global_sum(ctx, torch.tensor(float(batch.num_samples), device=l_set.device))
-    loss = l_set + l_head
+    loss = config.set_loss_weight * l_set + l_head
     backward_step(loss * (ctx.world_size / rows), state.optimizer, scaler,
                   functools.partial(check_step, loss, state.model, batch.sample_ids, epoch))  # fmt: skip
     parts = torch.stack([loss, l_set, l_head]).detach().cpu().tolist()
@@ -207,7 +208,7 @@ def _run_epoch(
 ) -> dict[str, Any]:
     """Train epoch `epoch` (shuffled with (seed, epoch)) and validate; the record's train and val parts."""
     rng = np.random.default_rng((config.seed, epoch))
-    offline = config.label_source == "offline"
+    offline = config.uses_offline
     batches = heatmap_batches(data, config.batch_size, need_labels=offline, rng=rng,
                               buffer_rows=config.shuffle_buffer, dist=ctx)  # fmt: skip
     with epoch_bar(data.num_rows, epoch + 1, config.epochs, progress) as bar:
@@ -251,7 +252,7 @@ def train_setpred(
     ctx = dist or SINGLE
     parse_precision(config.precision)
     device = resolve_device(config.device, ctx)
-    data = open_heatmaps(data_dir, need_labels=config.label_source == "offline")
+    data = open_heatmaps(data_dir, need_labels=config.uses_offline)
     val = open_heatmaps(val_dir) if val_dir is not None else None
     if config.cell_size_m is None:
         spacing = same_spacing_m([Path(data_dir)] + ([Path(val_dir)] if val_dir is not None else []))

@@ -26,7 +26,8 @@ def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTra
     encoded = (inputs.log_probs.exp() * inputs.mask).sum(1) / batch.probs.sum(1).clamp_min(1e-30)
     objective = config.objective
     source = config.label_source if batch.labels is not None else "neighbourhood"
-    targets = build_targets(sets, batch, objective, source, seed=config.seed, epoch=VAL_EPOCH)
+    targets = build_targets(sets, batch, objective, source, seed=config.seed, epoch=VAL_EPOCH,
+                            step_epoch=config.epochs - 1)  # fmt: skip
     usable = np.isfinite(targets.labels).all(axis=(1, 2))
     best = torch.from_numpy(targets.best_head).to(batch.goals.device)
     rows = np.arange(len(best))
@@ -81,7 +82,7 @@ def evaluate_setpred(
         "head": totals.get("head", 0.0) / n,
         **{k: totals.get(k, 0.0) / n for k in ("expected_MR", "expected_minFDE", "head_accuracy", "encoded_mass")},
     }
-    record["loss"] = record["set"] + record["head"]
+    record["loss"] = config.set_loss_weight * record["set"] + record["head"]
     if totals.get("offline", 0.0) > 0:
         count = max(totals["offline"], 1.0)
         record.update({k: totals[k] / count for k in ("offline_expected_MR", "offline_expected_minFDE",
