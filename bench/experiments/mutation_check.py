@@ -71,6 +71,8 @@ FRAMING = ("tests/raw/test_tfrecord.py",)
 ENDPOINT = ("tests/predict/test_endpoint.py",)
 ABLATION_RUN = ("tests/predict/test_run.py::test_ablation_writes_the_table",)
 CAP = ("tests/optimize/test_budget_cap.py",)
+PERTURB = ("tests/optimize/test_perturbation_search.py",)
+LEVERS = ("tests/train/test_setpred_levers.py",)
 DECODERS = ("tests/model/test_setpred_decoders.py",)
 BOUNDS = ("tests/goals/test_bounds.py",)
 LANE_BOUND = ("tests/goals/test_bounds.py", "tests/hostile/test_tracebacks_and_bounds.py::"
@@ -160,6 +162,20 @@ MUTANTS: tuple[Mutant, ...] = (
     M("train/setpred_labels.py", "start = goal_sets[np.arange(len(best)), best]", "start = goal_sets[:, 0]", TARGETS,
       "search starts from head 0"),
     M("train/setpred_labels.py", "order[b, rows] = cols", "order[b, cols] = rows", TARGETS, "inverse matching"),
+    # ---- the set predictor's levers (issue 25 part 2)
+    M("optimize/api.py", "        still = ~moved.any(axis=1)\n    delta", "        still = moved.all(axis=1)\n    delta",
+      PERTURB, "sets without a moved goal kept"),
+    M("optimize/api.py", "return start[None] + delta * moved[..., None]", "return start[None] + delta", PERTURB,
+      "every goal moved"),
+    M("optimize/api.py", "best = sets[int(np.argmin(costs))]", "best = sets[-1]", PERTURB, "last perturbation kept"),
+    M("train/setpred_labels.py", "return self.step_m * self.step_decay ** max(int(epoch), 0)", "return self.step_m",
+      LEVERS, "label step never decays"),
+    M("train/setpred_labels.py", 'search = perturbation_search if objective.search == "independent" else',
+      'search = neighbourhood_search if objective.search == "independent" else', LEVERS, "independent search is the chain"),
+    M("train/setpred_labels.py", "better = np.isfinite(offline_cost) & (offline_cost < costs)",
+      "better = np.isfinite(offline_cost)", LEVERS, "best labels always offline"),
+    M("train/setpred_trainer.py", "loss = config.set_loss_weight * l_set + l_head", "loss = l_set + l_head", LEVERS,
+      "set-loss weight ignored"),
     # ---- metrics (metrics/displacement.py, metrics/candidates.py, metrics/expected.py)
     M("metrics/displacement.py", "last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)",
       "last = np.argmax(valid[:, ::-1], axis=1)", METRICS, "FDE at the wrong step"),
