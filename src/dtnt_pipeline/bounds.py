@@ -129,6 +129,7 @@ BOUNDS: dict[str, Bound] = {
     "set_loss_weight": _real(0.0, 1_000.0, low_open=True),
     "label_step_m": _real(0.0, 100.0, low_open=True),
     "label_step_decay": _real(0.0, 1.0, low_open=True),
+    "head_temperature": _real(0.0, 100.0),  # 0: the paper's one-hot head target
     "shuffle_buffer": _int(1, 100_000_000),
     # the optimiser, the selectors, the metrics
     "k": _int(1, 64),  # each evaluation costs k x sub-goals

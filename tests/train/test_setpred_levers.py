@@ -18,7 +18,13 @@ import torch
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, heatmap_batches, open_heatmaps
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.model.setpred_checkpoint import read_setpred_checkpoint
-from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs
+from dtnt_pipeline.model.setpred_net import (
+    GoalSetPredictor,
+    SetPrediction,
+    SetPredictorConfig,
+    encoder_inputs,
+    head_loss,
+)
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize.objective import prepare
 from dtnt_pipeline.train import setpred_trainer
@@ -26,7 +32,7 @@ from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.loop import new_state
 from dtnt_pipeline.train.metrics_log import read_metrics
-from dtnt_pipeline.train.setpred_labels import Objective, build_targets
+from dtnt_pipeline.train.setpred_labels import Objective, build_targets, head_costs
 from tests.support import invoke, synthetic_work, write_pseudo_labels
 
 SMALL = SetPredictorConfig(heads=4, k=3, hidden=32, max_goals=128)
@@ -184,12 +190,14 @@ def test_train_setpred_passes_every_lever_to_the_run(work: Path, stage1_checkpoi
         "--batch-size", "16", "--device", "cpu", "--lr", "0.002", "--lr-decay", "0.5", "--lr-step", "2",
         "--label-source", "best", "--label-search", "independent", "--label-step-m", "0.8",
         "--label-step-decay", "0.9", "--set-loss-weight", "0.2", "--coord-scale-m", "1", "--log-prob-scale", "2",
+        "--head-temperature", "0.05",
     ])  # fmt: skip
     assert code == 0, output
     payload = read_setpred_checkpoint(out / "model.pt")
     train = payload["train_config"]
     assert (train["label_source"], train["label_search"], train["label_step_m"], train["label_step_decay"],
-            train["set_loss_weight"], train["lr_step"]) == ("best", "independent", 0.8, 0.9, 0.2, 2)  # fmt: skip
+            train["set_loss_weight"], train["lr_step"], train["head_temperature"]) == (
+                "best", "independent", 0.8, 0.9, 0.2, 2, 0.05)  # fmt: skip
     model = payload["model_config"]
     assert (model["coord_scale_m"], model["log_prob_scale"], model["heads"]) == (1.0, 2.0, 2)
     lrs = [r["lr"] for r in read_metrics(out)]
@@ -198,8 +206,8 @@ def test_train_setpred_passes_every_lever_to_the_run(work: Path, stage1_checkpoi
 
 @pytest.mark.parametrize(
     ("option", "value"),
-    [("--label-search", "sideways"), ("--label-step-decay", "1.5"), ("--set-loss-weight", "0"),
-     ("--coord-scale-m", "-1"), ("--label-source", "oracle")],
+    [("--label-search", "sideways"), ("--head-temperature", "-0.1"), ("--label-step-decay", "1.5"),
+     ("--set-loss-weight", "0"), ("--coord-scale-m", "-1"), ("--label-source", "oracle")],
 )  # fmt: skip
 def test_bad_lever_values_are_usage_errors(work: Path, stage1_checkpoint: Path, tmp_path: Path, option: str,
                                            value: str) -> None:  # fmt: skip
@@ -214,3 +222,34 @@ def test_config_refuses_an_unknown_label_search() -> None:
         SetpredTrainConfig(label_search="sideways")
     with pytest.raises(ValueError, match="label search"):
         Objective(search="sideways")
+
+
+def test_the_soft_head_target_by_hand() -> None:
+    logits = torch.tensor([[2.0, 0.0, -1.0], [0.5, 0.5, 0.5]])
+    costs = torch.tensor([[0.30, 0.31, 0.60], [0.2, 0.1, 0.4]])
+    pred = SetPrediction(goals=torch.zeros(2, 3, 1, 2), logits=logits)
+    best = costs.argmin(dim=1)
+    for t in (0.01, 0.1, 1.0):
+        got = head_loss(pred, best, costs, t)
+        for b in range(2):
+            w = np.exp(-costs[b].numpy() / t)
+            w /= w.sum()
+            logp = logits[b].numpy() - np.log(np.exp(logits[b].numpy()).sum())
+            assert float(got[b]) == pytest.approx(-(w * logp).sum(), rel=1e-5)
+    one_hot = torch.nn.functional.cross_entropy(logits, best, reduction="none")
+    torch.testing.assert_close(head_loss(pred, best, costs, 0.0), one_hot)  # 0: the paper's target
+    torch.testing.assert_close(head_loss(pred, best, costs, 1e-4), one_hot)  # a clear best head: the same
+
+
+def test_training_uses_every_heads_cost_with_a_temperature(work: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    batch = _batch(work)
+    config = dataclasses.replace(FAST, head_temperature=0.05)
+    model = _model()
+    with torch.no_grad():
+        pred = copy.deepcopy(model)(encoder_inputs(batch.goals, batch.probs, batch.mask, SMALL))
+    costs = torch.from_numpy(head_costs(pred.goals.numpy(), batch, config.objective))
+    expected = float(head_loss(pred, costs.argmin(dim=1), costs, 0.05).sum())
+    parts = setpred_trainer.train_step(new_state(model, config.lr, config.lr_step, config.lr_decay), batch, config, 0)
+    assert parts["head"] == pytest.approx(expected, rel=1e-5)
+    one_hot = float(head_loss(pred, costs.argmin(dim=1)).sum())
+    assert abs(expected - one_hot) > 1e-3  # the temperature changed the loss

@@ -68,6 +68,8 @@ def describe(record: dict[str, Any]) -> str:
               help="Factor on the label search's step after every epoch (the authors' code: 0.9).")  # fmt: skip
 @click.option("--set-loss-weight", type=bounded("set_loss_weight"), default=1.0, show_default=True,
               help="Weight of L_set (summed L1 metres of K goals) against L_head (the authors': 1/K).")  # fmt: skip
+@click.option("--head-temperature", type=bounded("head_temperature"), default=0.0, show_default=True,
+              help="0: L_head's target is the best head (the paper); > 0: softmax(-cost / T), all heads.")  # fmt: skip
 @click.option("--heads", type=bounded("heads"), default=12, show_default=True,
               help='Prediction heads (each proposes a goal set with a confidence).')  # fmt: skip
 @click.option("--k", type=bounded("k"), default=6, show_default=True, help="Goals per set.")
@@ -113,7 +115,8 @@ def describe(record: dict[str, Any]) -> str:
 @click.option("--overwrite", is_flag=True, help="Replace an existing run in --out.")
 def train_setpred_command(
     data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str,
-    label_search: str, label_step_m: float, label_step_decay: float, set_loss_weight: float, heads: int,
+    label_search: str, label_step_m: float, label_step_decay: float, set_loss_weight: float,
+    head_temperature: float, heads: int,
     k: int, decoder: str, mr_weight: float, perturbations: int, hidden: int, max_goals: int, coord_scale_m: float,
     log_prob_scale: float, batch_size: int, lr: float, lr_decay: float, lr_step: int, seed: int, device: str,
     precision: str, resume: bool, overwrite: bool,
@@ -136,7 +139,7 @@ def train_setpred_command(
         epochs=epochs, batch_size=batch_size, lr=lr, lr_decay=lr_decay, lr_step=lr_step, seed=seed, device=device,
         precision=precision, label_source=label_source, mr_weight=mr_weight, num_perturbations=perturbations,
         set_loss_weight=set_loss_weight, label_search=label_search, label_step_m=label_step_m,
-        label_step_decay=label_step_decay,
+        label_step_decay=label_step_decay, head_temperature=head_temperature,
     )  # fmt: skip
     model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals, decoder=decoder,
                                       coord_scale_m=coord_scale_m, log_prob_scale=log_prob_scale)  # fmt: skip

@@ -183,6 +183,13 @@ def set_loss(prediction: SetPrediction, best_head: torch.Tensor, labels: torch.T
     return nats.sum(dim=1) + (placed - labels).abs().sum(dim=(1, 2))
 
 
-def head_loss(prediction: SetPrediction, best_head: torch.Tensor) -> torch.Tensor:
-    """(B,) L_head: cross-entropy (nats) of the softmax over the heads with the best head (B,) as target."""
-    return fn.cross_entropy(prediction.logits, best_head, reduction="none")
+def head_loss(
+    prediction: SetPrediction, best_head: torch.Tensor, costs: torch.Tensor | None = None, temperature: float = 0.0
+) -> torch.Tensor:
+    """(B,) L_head: cross-entropy (nats) of the softmax over the heads with the best head (B,) as target (the
+    paper's), or, with temperature > 0 and every head's expected cost (B, Hh), with the soft target
+    softmax(-cost / temperature) over the heads (heads almost as good as the best are not pushed down)."""
+    if temperature <= 0.0 or costs is None:
+        return fn.cross_entropy(prediction.logits, best_head, reduction="none")
+    target = torch.softmax(-costs.to(prediction.logits.dtype) / temperature, dim=1)
+    return -(target * torch.log_softmax(prediction.logits, dim=1)).sum(dim=1)

@@ -42,7 +42,9 @@ class SetpredTrainConfig(TrainConfig):
     The levers of issue 25 part 2 (defaults: the paper's design as before; docs/setpred_vs_authors.md):
     set_loss_weight multiplies L_set against L_head (the authors' code: 1 / K); label_search "chain"
     (Algorithm 1's steps) or "independent" (the authors' independent perturbations of the head's set),
-    label_step_m x label_step_decay^epoch the perturbation step (the authors': 1 m x 0.9^epoch, independent).
+    label_step_m x label_step_decay^epoch the perturbation step (the authors': 1 m x 0.9^epoch, independent);
+    head_temperature > 0 trains the confidences towards softmax(-cost / temperature) over the heads instead of
+    the best head alone (0: the paper's one-hot target).
     """
 
     epochs: int = 6
@@ -56,6 +58,7 @@ class SetpredTrainConfig(TrainConfig):
     label_search: str = "chain"
     label_step_m: float = 1.0
     label_step_decay: float = 1.0
+    head_temperature: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()

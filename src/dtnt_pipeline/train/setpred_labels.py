@@ -57,12 +57,13 @@ class Objective:
 @dataclass
 class Targets:
     """Per sample: best head (B,) int64, label sets (B, K, 2) float32 metres, costs (B,) of the best head's
-    set and of the label (the label's is NaN for offline labels until evaluated)."""
+    set and of the label (the label's is NaN for offline labels until evaluated); every head's cost (B, Hh)."""
 
     best_head: np.ndarray
     labels: np.ndarray
     head_cost: np.ndarray
     label_cost: np.ndarray
+    costs: np.ndarray | None = None
 
 
 def _prepared(batch: HeatmapBatch, b: int, objective: Objective) -> PreparedHeatmap:
@@ -152,7 +153,7 @@ def build_targets(
     best = np.argmin(costs, axis=1)
     head_cost = costs[np.arange(len(best)), best]
     if source == "offline":
-        return Targets(best, _offline_labels(batch), head_cost, np.full(len(best), np.nan))
+        return Targets(best, _offline_labels(batch), head_cost, np.full(len(best), np.nan), costs)
     start = goal_sets[np.arange(len(best)), best]
     labels, label_cost = neighbourhood_labels(start, batch, objective, seed=seed, epoch=epoch,
                                               step_epoch=step_epoch)  # fmt: skip
@@ -162,7 +163,7 @@ def build_targets(
     labels[worse], label_cost[worse] = start[worse].astype(np.float32), head_cost[worse]
     if source == "best":
         _better_of(labels, label_cost, batch, objective)
-    return Targets(best, labels, head_cost, label_cost)
+    return Targets(best, labels, head_cost, label_cost, costs)
 
 
 def match_labels(pred: np.ndarray, labels: np.ndarray) -> np.ndarray:

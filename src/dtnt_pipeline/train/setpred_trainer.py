@@ -151,7 +151,8 @@ def train_step(
     best = torch.from_numpy(targets.best_head).to(batch.goals.device)
     matched = match_labels(sets[np.arange(len(best)), targets.best_head], targets.labels)
     l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).sum()
-    l_head = head_loss(prediction, best).sum()
+    costs = torch.from_numpy(targets.costs).to(batch.goals.device) if targets.costs is not None else None
+    l_head = head_loss(prediction, best, costs, config.head_temperature).sum()
     rows = global_sum(ctx, torch.tensor(float(batch.num_samples), device=l_set.device))
     loss = config.set_loss_weight * l_set + l_head
     backward_step(loss * (ctx.world_size / rows), state.optimizer, scaler,

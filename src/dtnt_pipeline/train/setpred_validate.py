@@ -33,7 +33,8 @@ def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTra
     rows = np.arange(len(best))
     matched = match_labels(sets[rows, targets.best_head], np.nan_to_num(targets.labels))
     l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).cpu().numpy()
-    l_head = head_loss(prediction, best).cpu().numpy()
+    costs = torch.from_numpy(targets.costs).to(batch.goals.device) if targets.costs is not None else None
+    l_head = head_loss(prediction, best, costs, config.head_temperature).cpu().numpy()
     chosen = prediction.selected().cpu().numpy()
     miss, fde = set_errors(chosen, batch, objective)
     sums = {"set": float(l_set[usable].sum()), "head": float(l_head.sum()), "labelled": float(usable.sum()),
