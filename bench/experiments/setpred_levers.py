@@ -36,6 +36,8 @@ LEVERS: dict[str, list[str]] = {
     "heads6": ["--heads", "6"],
     "soft_heads": ["--head-temperature", "0.02"],
     "soft_heads_weight": ["--head-temperature", "0.02", "--set-loss-weight", "0.1667"],
+    "combined": ["--label-source", "best", "--lr-step", "2", "--set-loss-weight", "0.1667", "--head-temperature",
+                 "0.02"],
     "authors": ["--heads", "6", "--coord-scale-m", "1", "--log-prob-scale", "1", "--label-search", "independent",
                 "--label-step-decay", "0.9", "--set-loss-weight", "0.1667", "--lr-step", "2"],
     "best_schedule": ["--label-source", "best", "--lr-step", "2"],
