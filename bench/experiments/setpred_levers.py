@@ -82,6 +82,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     if args.baselines:
         source = Path(args.baselines)
+        if not source.is_file():  # never run the ablation into another run's folder
+            raise SystemExit(f"setpred_levers: --baselines {source} does not exist (leave it out to run the ablation)")
         base = baselines(Path(args.val), Path(args.stage1), Path(args.truth), source.parent, args.device, 100.0)
     else:
         base = baselines(Path(args.val), Path(args.stage1), Path(args.truth), out / "baselines", args.device, 100.0)
