@@ -24,6 +24,7 @@ from dtnt_pipeline.model.setpred_net import (
     SetPredictorConfig,
     encoder_inputs,
     head_loss,
+    soft_coverage,
 )
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize.objective import prepare
@@ -190,7 +191,7 @@ def test_train_setpred_passes_every_lever_to_the_run(work: Path, stage1_checkpoi
         "--batch-size", "16", "--device", "cpu", "--lr", "0.002", "--lr-decay", "0.5", "--lr-step", "2",
         "--label-source", "best", "--label-search", "independent", "--label-step-m", "0.8",
         "--label-step-decay", "0.9", "--set-loss-weight", "0.2", "--coord-scale-m", "1", "--log-prob-scale", "2",
-        "--head-temperature", "0.05",
+        "--head-temperature", "0.05", "--confidence", "coverage",
     ])  # fmt: skip
     assert code == 0, output
     payload = read_setpred_checkpoint(out / "model.pt")
@@ -199,7 +200,8 @@ def test_train_setpred_passes_every_lever_to_the_run(work: Path, stage1_checkpoi
             train["set_loss_weight"], train["lr_step"], train["head_temperature"]) == (
                 "best", "independent", 0.8, 0.9, 0.2, 2, 0.05)  # fmt: skip
     model = payload["model_config"]
-    assert (model["coord_scale_m"], model["log_prob_scale"], model["heads"]) == (1.0, 2.0, 2)
+    assert (model["coord_scale_m"], model["log_prob_scale"], model["heads"], model["confidence"]) == (
+        1.0, 2.0, 2, "coverage")  # fmt: skip
     lrs = [r["lr"] for r in read_metrics(out)]
     assert lrs == pytest.approx([0.002, 0.002, 0.001])  # the lr of each epoch: decayed after epoch 2 only
 
@@ -253,3 +255,33 @@ def test_training_uses_every_heads_cost_with_a_temperature(work: Path, monkeypat
     assert parts["head"] == pytest.approx(expected, rel=1e-5)
     one_hot = float(head_loss(pred, costs.argmin(dim=1)).sum())
     assert abs(expected - one_hot) > 1e-3  # the temperature changed the loss
+
+
+def test_the_soft_coverage_by_brute_force() -> None:
+    goals = torch.tensor([[[0.0, 0.0], [10.0, 0.0], [0.0, 30.0], [0.0, 0.0]]])
+    probs = torch.tensor([[0.5, 0.3, 0.2, 0.0]])
+    mask = torch.tensor([[True, True, True, False]])
+    config = dataclasses.replace(SMALL, heads=2, k=2, confidence="coverage")
+    inputs = encoder_inputs(goals, probs, mask, config)
+    sets = torch.tensor([[[[0.5, 0.0], [9.0, 1.0]], [[0.0, 29.0], [50.0, 50.0]]]])
+    got = soft_coverage(sets, inputs)
+    for h in range(2):
+        want = 0.0
+        for g, p in zip(goals[0][:3].tolist(), probs[0][:3].tolist(), strict=True):
+            d = min(float(np.hypot(g[0] - s[0], g[1] - s[1])) for s in sets[0, h].tolist())
+            want += p * 1.0 / (1.0 + np.exp(-(2.0 - d) / 0.5))
+        assert float(got[0, h]) == pytest.approx(want, rel=1e-5)
+
+
+def test_coverage_confidences_add_the_covered_mass_and_logit_ones_do_not(work: Path) -> None:
+    batch = _batch(work, 4)
+    plain = _model()
+    covered = _model(dataclasses.replace(SMALL, confidence="coverage"))
+    covered.load_state_dict({**plain.state_dict(), "coverage_scale": torch.tensor(3.0)})
+    inputs = encoder_inputs(batch.goals, batch.probs, batch.mask, SMALL)
+    with torch.no_grad():
+        a, b = plain(inputs), covered(inputs)
+    torch.testing.assert_close(b.goals, a.goals)
+    torch.testing.assert_close(b.logits, a.logits + 3.0 * soft_coverage(a.goals, inputs))
+    with pytest.raises(ValueError, match="confidence"):
+        SetPredictorConfig(confidence="vibes")

@@ -10,7 +10,7 @@ import click
 from dtnt_pipeline.cli.common import plural, stage_errors
 from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.cli.train_stage1 import write_loss_curves
-from dtnt_pipeline.model import DECODERS
+from dtnt_pipeline.model import CONFIDENCES, DECODERS
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 from dtnt_pipeline.train import LABEL_SEARCHES, LABEL_SOURCES
 
@@ -68,6 +68,14 @@ def describe(record: dict[str, Any]) -> str:
               help="Factor on the label search's step after every epoch (the authors' code: 0.9).")  # fmt: skip
 @click.option("--set-loss-weight", type=bounded("set_loss_weight"), default=1.0, show_default=True,
               help="Weight of L_set (summed L1 metres of K goals) against L_head (the authors': 1/K).")  # fmt: skip
+@click.option(
+    "--confidence",
+    type=click.Choice(CONFIDENCES),
+    default="logit",
+    show_default=True,
+    help="logit: each head's decoder gives its confidence (the paper); coverage: plus a learned multiple of the "
+    "heatmap mass the head's own set covers (no search).",
+)
 @click.option("--head-temperature", type=bounded("head_temperature"), default=0.0, show_default=True,
               help="0: L_head's target is the best head (the paper); > 0: softmax(-cost / T), all heads.")  # fmt: skip
 @click.option("--heads", type=bounded("heads"), default=12, show_default=True,
@@ -116,7 +124,7 @@ def describe(record: dict[str, Any]) -> str:
 def train_setpred_command(
     data_dir: Path, stage1: Path, run_dir: Path, val_dir: Path | None, epochs: int, label_source: str,
     label_search: str, label_step_m: float, label_step_decay: float, set_loss_weight: float,
-    head_temperature: float, heads: int,
+    confidence: str, head_temperature: float, heads: int,
     k: int, decoder: str, mr_weight: float, perturbations: int, hidden: int, max_goals: int, coord_scale_m: float,
     log_prob_scale: float, batch_size: int, lr: float, lr_decay: float, lr_step: int, seed: int, device: str,
     precision: str, resume: bool, overwrite: bool,
@@ -142,7 +150,8 @@ def train_setpred_command(
         label_step_decay=label_step_decay, head_temperature=head_temperature,
     )  # fmt: skip
     model_config = SetPredictorConfig(heads=heads, k=k, hidden=hidden, max_goals=max_goals, decoder=decoder,
-                                      coord_scale_m=coord_scale_m, log_prob_scale=log_prob_scale)  # fmt: skip
+                                      coord_scale_m=coord_scale_m, log_prob_scale=log_prob_scale,
+                                      confidence=confidence)  # fmt: skip
     with stage_errors():
         dist = from_environment()
         result = train_setpred(data_dir, stage1, run_dir, config, model_config, val_dir=val_dir, resume=resume,

@@ -25,7 +25,11 @@ from torch import nn
 from torch.nn import functional as fn
 
 from dtnt_pipeline.bounds import check_fields
+from dtnt_pipeline.model import CONFIDENCES
 from dtnt_pipeline.model.setpred_decoders import DECODERS, CandidateChoice, CandidateDecoder, HeadDecoders
+
+COVERAGE_RADIUS_M = 2.0  # the miss threshold: the soft coverage counts the mass within it
+COVERAGE_SOFTNESS_M = 0.5  # width of the sigmoid edge at the radius
 
 
 @dataclass(frozen=True)
@@ -36,6 +40,8 @@ class SetPredictorConfig:
     self-attention costs max_goals^2 per sample; see docs/bench/predict.md for the probability mass dropped).
     decoder: "regress" (the paper's) or "candidates" (model/setpred_decoders.py: each goal chooses one of the
     heatmap's `candidates` peaks, NMS at `candidate_radius_m`, and an offset from it).
+    confidence: "logit" (the paper's) or "coverage" (`soft_coverage`: each head's logit plus a learned multiple
+    of the encoded heatmap mass its own set covers; issue 25 part 2).
     """
 
     heads: int = 12
@@ -48,11 +54,14 @@ class SetPredictorConfig:
     decoder: str = "regress"
     candidates: int = 32
     candidate_radius_m: float = 1.5
+    confidence: str = "logit"
 
     def __post_init__(self) -> None:
         check_fields(self)
         if self.decoder not in DECODERS:
             raise ValueError(f"decoder must be one of {DECODERS}, got {self.decoder!r}")
+        if self.confidence not in CONFIDENCES:
+            raise ValueError(f"confidence must be one of {CONFIDENCES}, got {self.confidence!r}")
 
 
 @dataclass
@@ -93,6 +102,19 @@ class SetPrediction:
         return torch.softmax(self.logits, dim=1)
 
 
+def soft_coverage(goal_sets: torch.Tensor, inputs: EncoderInputs) -> torch.Tensor:
+    """(B, Hh) encoded heatmap mass each set (B, Hh, K, 2) metres covers: sum over the encoded goals of their
+    probability (renormalised over the encoded ones) times sigmoid((2 m - distance to the nearest goal of the
+    set) / 0.5 m); padded goals count nothing."""
+    positions = inputs.anchor[:, None, :] + inputs.offsets  # (B, E, 2)
+    b, hh, k, _ = goal_sets.shape
+    dist = torch.cdist(goal_sets.reshape(b, hh * k, 2), positions).reshape(b, hh, k, -1).amin(dim=2)
+    weight = torch.where(inputs.mask, inputs.log_probs.exp(), torch.zeros_like(inputs.log_probs))
+    weight = weight / weight.sum(dim=1, keepdim=True).clamp_min(1e-30)
+    near = torch.sigmoid((COVERAGE_RADIUS_M - dist) / COVERAGE_SOFTNESS_M)
+    return (near * weight[:, None, :]).sum(dim=2)
+
+
 def encoder_inputs(
     goals: torch.Tensor, probs: torch.Tensor, mask: torch.Tensor, config: SetPredictorConfig
 ) -> EncoderInputs:
@@ -128,6 +150,8 @@ class GoalSetPredictor(nn.Module):
                                                config.candidate_radius_m)  # fmt: skip
         else:
             self.decoders = HeadDecoders(config.heads, h, 2 * config.k + 1)
+        if config.confidence == "coverage":
+            self.coverage_scale = nn.Parameter(torch.tensor(10.0))  # logit units per unit of covered mass
 
     def encode_goals(self, inputs: EncoderInputs) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-goal features (B, E, H) after the self-attention and their max-pool (B, H); padded goals take
@@ -151,10 +175,20 @@ class GoalSetPredictor(nn.Module):
             features, pooled = self.encode_goals(inputs)
             positions = inputs.anchor[:, None, :] + inputs.offsets
             choice, logits = self.candidates(features, pooled, positions, inputs.mask, inputs.log_probs)
-            return SetPrediction(goals=choice.goals(), logits=logits, choice=choice)
+            return self._confident(SetPrediction(goals=choice.goals(), logits=logits, choice=choice), inputs)
         raw = self.decoders(self.encode(inputs))
         offsets = raw[..., : 2 * c.k].reshape(raw.shape[0], c.heads, c.k, 2) * c.coord_scale_m
-        return SetPrediction(goals=inputs.anchor[:, None, None, :] + offsets, logits=raw[..., 2 * c.k])
+        prediction = SetPrediction(goals=inputs.anchor[:, None, None, :] + offsets, logits=raw[..., 2 * c.k])
+        return self._confident(prediction, inputs)
+
+    def _confident(self, prediction: SetPrediction, inputs: EncoderInputs) -> SetPrediction:
+        """The prediction with its confidence logits (config.confidence): as decoded, or plus the learned
+        multiple of each head's soft coverage (its goals detached: L_head trains the confidence only)."""
+        if self.config.confidence != "coverage":
+            return prediction
+        cover = soft_coverage(prediction.goals.detach(), inputs)
+        logits = prediction.logits + self.coverage_scale * cover.to(prediction.logits.dtype)
+        return SetPrediction(prediction.goals, logits, prediction.choice)
 
     def predict(self, goals: torch.Tensor, probs: torch.Tensor, mask: torch.Tensor) -> SetPrediction:
         """`forward(encoder_inputs(...))` from padded heatmaps: goals (B, N, 2) m, probs (B, N), mask (B, N)."""
