@@ -176,6 +176,13 @@ MUTANTS: tuple[Mutant, ...] = (
       "better = np.isfinite(offline_cost)", LEVERS, "best labels always offline"),
     M("train/setpred_trainer.py", "loss = config.set_loss_weight * l_set + l_head", "loss = l_set + l_head", LEVERS,
       "set-loss weight ignored"),
+    M("model/setpred_net.py", "target = torch.softmax(-costs.to(prediction.logits.dtype) / temperature, dim=1)",
+      "target = torch.softmax(costs.to(prediction.logits.dtype) / temperature, dim=1)", LEVERS,
+      "soft head target favours the worst head"),
+    M("model/setpred_net.py", "near = torch.sigmoid((COVERAGE_RADIUS_M - dist) / COVERAGE_SOFTNESS_M)",
+      "near = torch.sigmoid((dist - COVERAGE_RADIUS_M) / COVERAGE_SOFTNESS_M)", LEVERS, "coverage counts the far mass"),
+    M("model/setpred_net.py", "logits = prediction.logits + self.coverage_scale * cover.to(prediction.logits.dtype)",
+      "logits = prediction.logits + cover.to(prediction.logits.dtype)", LEVERS, "coverage scale ignored"),
     # ---- metrics (metrics/displacement.py, metrics/candidates.py, metrics/expected.py)
     M("metrics/displacement.py", "last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)",
       "last = np.argmax(valid[:, ::-1], axis=1)", METRICS, "FDE at the wrong step"),
