@@ -1,7 +1,8 @@
 """Offline goal-set optimisation: expected-error objectives over a goal heatmap and their optimisers.
 
 `optimize.api`: `optimize_goal_set` (method "default" or the paper's "hill-climb"), `refine_goal_set` (a given set
-improved by the default optimiser's local moves), `neighbourhood_search` (stage-2 pseudo-labels), METHODS;
+improved by the default optimiser's local moves), `neighbourhood_search` and `perturbation_search` (stage-2
+pseudo-labels), METHODS;
 `optimize.objective`: `expected_cost` (many sets at once, numpy), `expected_errors`, `prepare_heatmap`;
 `optimize.exact`: the exact miss-rate reference `exact_miss_optimum` (MILP); `optimize.result`: GoalSetResult;
 `optimize.settings`: OptimizerSettings (no numba). Knows heatmaps, nothing about models.
