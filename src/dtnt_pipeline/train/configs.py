@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Objective
-from dtnt_pipeline.train import DEFAULT_PERTURBATIONS
+from dtnt_pipeline.train import DEFAULT_PERTURBATIONS, LABEL_SEARCHES
 
 
 @dataclass(frozen=True)
@@ -40,8 +40,17 @@ class SetpredTrainConfig(TrainConfig):
     """Stage-2 settings (paper: batch 64, 6 epochs, lr 1e-3 x0.3 every epoch, L = 100 perturbations).
 
     objective: the expected-error objective of the labels and of the best-head choice (its k is not used: the
-    sets have the model's K; its cell_size_m is set by `train_setpred` to the heatmaps' lattice spacing);
-    num_perturbations: L, the neighbourhood search's steps per label.
+    sets have the model's K; its cell_size_m is set by `train_setpred` to the heatmaps' lattice spacing).
+
+    The label search's own settings (not the objective's): num_perturbations, L, its steps per label;
+    label_search "chain" (Algorithm 1's steps) or "independent" (the authors' independent perturbations of the
+    head's set); its step `label_step_at(epoch)` = label_step_m x label_step_decay^epoch metres (the authors':
+    1 m x 0.9^epoch, independent).
+
+    The other levers of issue 25 part 2 (defaults: the paper's design; docs/setpred_vs_authors.md):
+    set_loss_weight multiplies L_set against L_head (the authors' code: 1 / K); head_temperature > 0 trains the
+    confidences towards softmax(-cost / temperature) over the heads instead of the best head alone (0: the
+    paper's one-hot target).
     """
 
     epochs: int = 6
@@ -49,3 +58,22 @@ class SetpredTrainConfig(TrainConfig):
     label_source: str = "neighbourhood"
     objective: Objective = DEFAULT_OBJECTIVE
     num_perturbations: int = DEFAULT_PERTURBATIONS
+    set_loss_weight: float = 1.0
+    label_search: str = "chain"
+    label_step_m: float = 1.0
+    label_step_decay: float = 1.0
+    head_temperature: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.label_search not in LABEL_SEARCHES:
+            raise ValueError(f"label_search must be one of {LABEL_SEARCHES}, got {self.label_search!r}")
+
+    def label_step_at(self, epoch: int) -> float:
+        """The label search's perturbation step (metres) in epoch `epoch` (0-based)."""
+        return self.label_step_m * self.label_step_decay ** max(int(epoch), 0)
+
+    @property
+    def uses_offline(self) -> bool:
+        """Whether the labels need WORK/pseudo_labels (label sources offline and best)."""
+        return self.label_source in ("offline", "best")

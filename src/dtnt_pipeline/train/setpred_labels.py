@@ -4,7 +4,10 @@ The expected error is the offline optimiser's objective (optimize.objective): mr
 (1 - mr_weight) * E[minFDE] over the heatmap (cells with h >= 1e-3, each split into 3 x 3 sub-goals; the cell
 is the objective's cell_size_m, the goals' lattice spacing), so the online model is trained towards what the
 optimiser minimises. Per sample: numpy over all heads at once, then
-the numba neighbourhood search (optimize.neighbourhood_search) for the best head only.
+the neighbourhood search for the best head only: a chain of Algorithm 1's steps (optimize.neighbourhood_search,
+`search` "chain") or the authors' independent perturbations of the head's set (optimize.perturbation_search,
+"independent"), with a step of step_m * step_decay^epoch metres. Label sources: the neighbourhood label, the
+offline optimum (WORK/pseudo_labels), or per sample the better of the two ("best").
 """
 
 from __future__ import annotations
@@ -16,21 +19,25 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch
-from dtnt_pipeline.optimize.api import neighbourhood_search
+from dtnt_pipeline.optimize.api import neighbourhood_search, perturbation_search
 from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare_for
 from dtnt_pipeline.optimize.settings import Objective
-from dtnt_pipeline.train import LABEL_SOURCES
+from dtnt_pipeline.train import LABEL_SEARCHES, LABEL_SOURCES
+
+# the share of goals each perturbation moves: Algorithm 1's (the chain) and the authors' label search's
+MOVE_PROB = {"chain": 0.3, "independent": 0.5}
 
 
 @dataclass
 class Targets:
     """Per sample: best head (B,) int64, label sets (B, K, 2) float32 metres, costs (B,) of the best head's
-    set and of the label (the label's is NaN for offline labels until evaluated)."""
+    set and of the label (the label's is NaN for offline labels until evaluated); every head's cost (B, Hh)."""
 
     best_head: np.ndarray
     labels: np.ndarray
     head_cost: np.ndarray
     label_cost: np.ndarray
+    costs: np.ndarray | None = None
 
 
 def _prepared(batch: HeatmapBatch, b: int, objective: Objective) -> PreparedHeatmap:
@@ -65,25 +72,48 @@ def sample_rng(seed: int, epoch: int, sample_id: str) -> np.random.Generator:
 
 
 def neighbourhood_labels(
-    starts: np.ndarray, batch: HeatmapBatch, objective: Objective, *, perturbations: int, seed: int, epoch: int
-) -> tuple[np.ndarray, np.ndarray]:
+    starts: np.ndarray, batch: HeatmapBatch, objective: Objective, *, perturbations: int, search: str = "chain",
+    step_m: float = 1.0, seed: int, epoch: int,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Pseudo-labels (B, K, 2) float32 metres and their costs (B,): the best of L = `perturbations` random
-    perturbations (Algorithm 1 from each start set (B, K, 2) metres; never worse than the start)."""
+    perturbations of each start set (B, K, 2) metres (never worse than the start): a chain of Algorithm 1's steps
+    or independent perturbations (`search`: LABEL_SEARCHES), of step `step_m` metres (`epoch` seeds the
+    generator)."""
+    if search not in LABEL_SEARCHES:
+        raise ValueError(f"label search must be one of {LABEL_SEARCHES}, got {search!r}")
+    find = perturbation_search if search == "independent" else neighbourhood_search
     labels = np.empty(starts.shape, dtype=np.float32)
     costs = np.empty(len(starts))
     for b, sid in enumerate(batch.sample_ids):
-        result = neighbourhood_search(starts[b], *batch.heatmap(b), objective, num_perturbations=perturbations,
-                                      rng=sample_rng(seed, epoch, sid))  # fmt: skip
+        result = find(starts[b], *batch.heatmap(b), objective, num_perturbations=perturbations,
+                      rng=sample_rng(seed, epoch, sid), move_prob=MOVE_PROB[search], step_m=step_m)  # fmt: skip
         labels[b], costs[b] = result.goals, result.expected_cost
     return labels, costs
 
 
+def _offline_labels(batch: HeatmapBatch) -> np.ndarray:
+    if batch.labels is None:
+        raise ValueError("offline labels were asked for but the batch carries none")
+    return batch.labels.cpu().numpy().astype(np.float32)
+
+
+def _better_of(labels: np.ndarray, costs: np.ndarray, batch: HeatmapBatch, objective: Objective) -> None:
+    """In place: each sample's label (B, K, 2) replaced by its offline label where that costs less (over the
+    whole heatmap, as `head_costs`); samples without a finite offline label keep theirs."""
+    offline = _offline_labels(batch)
+    miss, fde = set_errors(offline.astype(np.float64), batch, objective)
+    offline_cost = objective.mr_weight * miss + (1.0 - objective.mr_weight) * fde
+    better = np.isfinite(offline_cost) & (offline_cost < costs)
+    labels[better], costs[better] = offline[better], offline_cost[better]
+
+
 def build_targets(
     goal_sets: np.ndarray, batch: HeatmapBatch, objective: Objective, source: str, *, perturbations: int,
-    seed: int, epoch: int,
+    search: str = "chain", step_m: float = 1.0, seed: int, epoch: int,
 ) -> Targets:  # fmt: skip
-    """Best head by expected cost and its label: neighbourhood search (L = `perturbations` steps) from its
-    set, or the offline label.
+    """Best head by expected cost and its label: neighbourhood search from its set (L = `perturbations`, kind
+    `search`, step `step_m` metres: `neighbourhood_labels`), the offline label, or per sample the better of the
+    two (`source` "best"; ties keep the neighbourhood label).
 
     goal_sets: (B, Hh, K, 2) metres, the predictions (detached).
     """
@@ -93,18 +123,17 @@ def build_targets(
     best = np.argmin(costs, axis=1)
     head_cost = costs[np.arange(len(best)), best]
     if source == "offline":
-        if batch.labels is None:
-            raise ValueError("offline labels were asked for but the batch carries none")
-        labels = batch.labels.cpu().numpy().astype(np.float32)
-        return Targets(best, labels, head_cost, np.full(len(best), np.nan))
+        return Targets(best, _offline_labels(batch), head_cost, np.full(len(best), np.nan), costs)
     start = goal_sets[np.arange(len(best)), best]
-    labels, label_cost = neighbourhood_labels(start, batch, objective, perturbations=perturbations, seed=seed,
-                                              epoch=epoch)  # fmt: skip
+    labels, label_cost = neighbourhood_labels(start, batch, objective, perturbations=perturbations, search=search,
+                                              step_m=step_m, seed=seed, epoch=epoch)  # fmt: skip
     # the search compares sets on the kept mass, the costs are over the whole heatmap: with mr_weight < 1 the
     # dropped cells' minFDE can make its best set worse than the start there; the label is never worse
     worse = label_cost > head_cost
     labels[worse], label_cost[worse] = start[worse].astype(np.float32), head_cost[worse]
-    return Targets(best, labels, head_cost, label_cost)
+    if source == "best":
+        _better_of(labels, label_cost, batch, objective)
+    return Targets(best, labels, head_cost, label_cost, costs)
 
 
 def match_labels(pred: np.ndarray, labels: np.ndarray) -> np.ndarray:

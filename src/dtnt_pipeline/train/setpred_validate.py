@@ -27,13 +27,15 @@ def _batch_sums(model: GoalSetPredictor, batch: HeatmapBatch, config: SetpredTra
     objective = config.objective
     source = config.label_source if batch.labels is not None else "neighbourhood"
     targets = build_targets(sets, batch, objective, source, perturbations=config.num_perturbations,
+                            search=config.label_search, step_m=config.label_step_at(config.epochs - 1),
                             seed=config.seed, epoch=VAL_EPOCH)  # fmt: skip
     usable = np.isfinite(targets.labels).all(axis=(1, 2))
     best = torch.from_numpy(targets.best_head).to(batch.goals.device)
     rows = np.arange(len(best))
     matched = match_labels(sets[rows, targets.best_head], np.nan_to_num(targets.labels))
     l_set = set_loss(prediction, best, torch.from_numpy(matched).to(batch.goals.device)).cpu().numpy()
-    l_head = head_loss(prediction, best).cpu().numpy()
+    costs = torch.from_numpy(targets.costs).to(batch.goals.device) if targets.costs is not None else None
+    l_head = head_loss(prediction, best, costs, config.head_temperature).cpu().numpy()
     chosen = prediction.selected().cpu().numpy()
     miss, fde = set_errors(chosen, batch, objective)
     sums = {"set": float(l_set[usable].sum()), "head": float(l_head.sum()), "labelled": float(usable.sum()),
@@ -82,7 +84,7 @@ def evaluate_setpred(
         "head": totals.get("head", 0.0) / n,
         **{k: totals.get(k, 0.0) / n for k in ("expected_MR", "expected_minFDE", "head_accuracy", "encoded_mass")},
     }
-    record["loss"] = record["set"] + record["head"]
+    record["loss"] = config.set_loss_weight * record["set"] + record["head"]
     if totals.get("offline", 0.0) > 0:
         count = max(totals["offline"], 1.0)
         record.update({k: totals[k] / count for k in ("offline_expected_MR", "offline_expected_minFDE",
