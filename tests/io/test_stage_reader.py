@@ -245,9 +245,9 @@ def test_a_split_run_keeps_each_shards_record_through_the_merge(tmp_path: Path) 
     units = sorted(str(p) for p in (tmp_path / "ref" / "heatmap-rows").glob("*.parquet"))
     out = HEATMAPS.dir(tmp_path / "split")
     for job in (0, 1):
-        run = StageRun(H.STAGE, H.SCHEMA_VERSION, out, units, _process, {"helper": "tests.setpred_helper"},
-                       H.ARROW_SCHEMA, shard_size=1, input_fingerprint="test-40", shard_index=job,
-                       num_shards=2)  # fmt: skip
+        config = {"helper": "tests.setpred_helper", "cell_size_m": 1.0}  # synthetic_work's (its shards' run stamp)
+        run = StageRun(H.STAGE, H.SCHEMA_VERSION, out, units, _process, config, H.ARROW_SCHEMA, shard_size=1,
+                       input_fingerprint="test-40", shard_index=job, num_shards=2)  # fmt: skip
         run_stage(run, RunOptions(progress=False))
     manifest = json.loads((out / "_manifest.json").read_text())
     assert [e["name"] for e in manifest["shards"]] == [f"part-0000{i}.parquet" for i in range(3)]
