@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dtnt_pipeline.io.manifest import manifest_hash
 from dtnt_pipeline.io.naming import MANIFEST_FILE
+from dtnt_pipeline.runner.manifest import manifest_hash
 from dtnt_pipeline.workdir import GOALS, VECTORS
 
 REPO = Path(__file__).resolve().parents[1]  # the repository root

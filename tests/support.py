@@ -18,17 +18,17 @@ from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.arrow import rows_to_table
 from dtnt_pipeline.io.atomic import write_json_atomic
 from dtnt_pipeline.io.integrity import RUN_STAMP_KEYS, ShardRecord, file_content_hash, schema_fingerprint
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash, read_manifest
 from dtnt_pipeline.io.naming import shard_record_path
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.shard_writer import ShardWriter
-from dtnt_pipeline.io.shards import ShardOutput, ShardTask
-from dtnt_pipeline.io.stage import StageRun, run_stage
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE, manifest_hash, read_manifest
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.shards import ShardOutput, ShardTask
+from dtnt_pipeline.runner.stage import StageRun, run_stage
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import vectors as VS
 from dtnt_pipeline.schemas.predictions import predictions_table

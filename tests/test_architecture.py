@@ -23,7 +23,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("dtnt_pipeline", "errors", "hashing"),  # the version, error types, config/file hashes
     ("bounds",),  # the bounds of every numeric setting (the CLI's option types and the configs' checks)
     ("schemas",),  # every stage's columns, Arrow schema, stage name, schema version
-    ("io",),  # atomic writes, manifests, executors, shards, the stage runner, RunOptions
+    ("io",),  # file I/O: atomic writes, file names, the shard writer and its record, Arrow helpers
+    ("runner",),  # the stage framework: runner, shards, manifests, error records, executors, RunOptions
     ("workdir",),  # WorkDir / Stage: the work-directory layout
     ("runtime",),  # torch device, threads, data-parallel context
     ("raw",),  # dataset readers -> Scenario
@@ -54,7 +55,7 @@ MODULES = {_module_name(p): p for p in sorted(SRC.rglob("*.py"))}
 
 
 def _unit(module: str) -> str:
-    """The package (or top-level module) a module belongs to: dtnt_pipeline.io.stage -> io."""
+    """The package (or top-level module) a module belongs to: dtnt_pipeline.runner.stage -> runner."""
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else ROOT
 
@@ -103,7 +104,7 @@ def _cycle(graph: dict[str, list[str]]) -> list[str] | None:
 
 def test_the_graph_sees_lazy_and_relative_imports() -> None:
     """The parser itself: a function-level import and an import of a submodule through its package count."""
-    assert "dtnt_pipeline.io.dask_executor" in GRAPH["dtnt_pipeline.io.executor"]  # inside make_executor
+    assert "dtnt_pipeline.runner.dask_executor" in GRAPH["dtnt_pipeline.runner.executor"]  # inside make_executor
     assert "dtnt_pipeline.raw.waymo_proto" in GRAPH["dtnt_pipeline.raw.waymo"]  # from dtnt_pipeline.raw import ..
     assert _cycle({"a": ["b"], "b": ["c"], "c": ["a"]}) == ["a", "b", "c", "a"]
     assert _cycle({"a": ["b"], "b": [], "c": ["a"]}) is None

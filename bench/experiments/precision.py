@@ -23,10 +23,10 @@ import torch
 from bench.common import measured
 from bench.throughput.gpu_check import dtnt
 from dtnt_pipeline.io.naming import MANIFEST_FILE
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.train.configs import Stage1TrainConfig as TrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics
 from dtnt_pipeline.train.stage1_trainer import train_stage1

@@ -21,8 +21,8 @@ import pyarrow.parquet as pq
 from bench.common import oracle_goal_sets
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth, world_to_sample_frames
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.metrics.expected import expected_goal_metrics
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.workdir import WorkDir
 
 

@@ -28,15 +28,15 @@ from bench.common import synthetic_heatmaps
 from dtnt_pipeline.dataset.heatmap_sets import open_heatmaps
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.shards import ShardOutput, ShardTask
-from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize.objective import expected_errors, prepare_heatmap
 from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.predict.nms import nms_select
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.shards import ShardOutput, ShardTask
+from dtnt_pipeline.runner.stage import StageRun, run_stage
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig

@@ -229,7 +229,7 @@ def main() -> None:
         parser.error("--official-python is required")
 
     from dtnt_pipeline.evaluation.evaluate import evaluate
-    from dtnt_pipeline.io.options import RunOptions
+    from dtnt_pipeline.runner.options import RunOptions
     from dtnt_pipeline.synth.run import SynthConfig, run_synth
     from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
     from dtnt_pipeline.workdir import WorkDir

@@ -31,8 +31,8 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, vector_polyline_points
 from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, goals_table, iter_samples, sample_goals
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.integrity import file_content_hash
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import GOALS, VECTORS, WorkDir

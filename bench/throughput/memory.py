@@ -28,7 +28,7 @@ import psutil
 import pyarrow.parquet as pq
 
 from bench.common import REPO
-from dtnt_pipeline.io.manifest import read_manifest
+from dtnt_pipeline.runner.manifest import read_manifest
 from dtnt_pipeline.workdir import WorkDir
 
 MIB = 1024 * 1024

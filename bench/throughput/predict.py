@@ -36,7 +36,6 @@ from bench.common import REPO, measured
 from dtnt_pipeline.dataset.pairs import open_dataset, read_pair
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, stage1_from_payload
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig
@@ -44,6 +43,7 @@ from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize.settings import Budget
 from dtnt_pipeline.predict.run import BatchPrediction, Predictor, to_world_frame
 from dtnt_pipeline.predict.selectors import Selector, select_goals
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.stage1_trainer import train_stage1

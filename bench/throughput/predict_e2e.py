@@ -20,10 +20,10 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from bench.common import measured
-from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
+from dtnt_pipeline.runner.executor import LocalExecutor
+from dtnt_pipeline.runner.options import RunOptions
 
 
 def timed_predict(data: Path, checkpoint: Path, out: Path, config: PredictConfig, workers: int) -> float:

@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 from bench.common import REPO, consume_rows, measured
-from dtnt_pipeline.io.shards import ShardTask
 from dtnt_pipeline.raw.argoverse1_map import find_city_maps, parse_city_map
+from dtnt_pipeline.runner.shards import ShardTask
 from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard
 
 

@@ -1,6 +1,6 @@
 """The public Python API for inference and reading stage folders (docs/python_api.md).
 
-A small, typed layer over `predict.run` (the code `dtnt predict` runs) and `io.manifest`::
+A small, typed layer over `predict.run` (the code `dtnt predict` runs) and `runner.manifest`::
 
     from dtnt_pipeline.api import load_model, read_stage
 
@@ -37,8 +37,6 @@ import pyarrow as pa
 from dtnt_pipeline.dataset.work_dataset import Sample, WorkDirDataset, collate_samples
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import lattice_spacing_m
-from dtnt_pipeline.io.manifest import read_manifest
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.precision import parse_precision
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
@@ -57,6 +55,8 @@ from dtnt_pipeline.predict.run import (
 )
 from dtnt_pipeline.predict.selectors import SELECTORS, Selector, make_selector
 from dtnt_pipeline.pseudolabel.run import PseudoLabelResult, run_pseudo_label
+from dtnt_pipeline.runner.manifest import read_manifest
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
@@ -210,7 +210,7 @@ def to_world(pred: BatchPrediction, sample_frames: Frames) -> BatchPrediction:
 
 def read_stage(stage_dir: Path | str, columns: list[str] | None = None) -> pa.Table:
     """Every row of a stage folder (vectors/, goals/, heatmaps/, pseudo_labels/) as one Arrow table, read only
-    from the shards its manifest lists, each verified (io/stage_reader.open_stage: complete manifest of this
+    from the shards its manifest lists, each verified (runner/stage_reader.open_stage: complete manifest of this
     version, size, schema, columns, content hash; StageError naming the file and the fix otherwise)."""
     stage_dir = Path(stage_dir)
     manifest = read_manifest(stage_dir)

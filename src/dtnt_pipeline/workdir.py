@@ -11,7 +11,7 @@ Each `Stage` takes its name (folder and manifest "stage") and schema version fro
 elsewhere names a stage directory through `WorkDir(path).vectors` (etc.) or `VECTORS.dir(path)` and checks
 its manifest with `VECTORS.require(stage_dir)`; `check_output_path` refuses an output path inside a stage
 folder; every consumer reads a stage through `VECTORS.open(stage_dir,
-columns)` (the shards its manifest vouches for, verified: io/stage_reader.py).
+columns)` (the shards its manifest vouches for, verified: runner/stage_reader.py).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, require_stage
 from dtnt_pipeline.io.naming import PARTIAL_MANIFEST_GLOB
-from dtnt_pipeline.io.stage_reader import StageView, open_stage
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE, require_stage
+from dtnt_pipeline.runner.stage_reader import StageView, open_stage
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import heatmaps as hs
 from dtnt_pipeline.schemas import predictions as ps
@@ -50,7 +50,7 @@ class Stage:
         return require_stage(stage_dir, self.name, self.schema_version, self.command)
 
     def open(self, stage_dir: Path, columns: Sequence[str] = (), *, verify_hash: bool = True) -> StageView:
-        """The verified shards of `stage_dir` (io/stage_reader.open_stage), checked to hold `columns`."""
+        """The verified shards of `stage_dir` (runner/stage_reader.open_stage), checked to hold `columns`."""
         return open_stage(stage_dir, self.name, self.schema_version, self.command, columns=columns,
                           verify_hash=verify_hash)  # fmt: skip
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from dtnt_pipeline.cli.common import report
-from dtnt_pipeline.io.shards import StageResult
+from dtnt_pipeline.runner.shards import StageResult
 
 
 def _result(inputs: int, skipped: int, shards: int = 1) -> StageResult:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.manifest import read_manifest
+from dtnt_pipeline.runner.manifest import read_manifest
 from dtnt_pipeline.schemas import goals as G
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.workdir import WorkDir

@@ -12,9 +12,9 @@ import pytest
 from dtnt_pipeline.dataset.heatmap_sets import heatmap_batches, open_heatmaps
 from dtnt_pipeline.dataset.heatmap_stage import heatmap_batch, open_heatmap_stage, read_heatmap_shard
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.workdir import WorkDir
 from tests.support import synthetic_work, write_heatmaps
 

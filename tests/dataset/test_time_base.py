@@ -74,7 +74,7 @@ def test_a_mixture_is_refused_wherever_it_lies(tmp_path: Path, late: Row, words:
 
 
 def test_an_empty_stage_is_refused(tmp_path: Path) -> None:
-    """Refused when the stage is opened (io/stage_reader: a stage with no rows), before any time base is read."""
+    """Refused when the stage is opened (runner/stage_reader: a stage with no rows), before any time base is read."""
     with pytest.raises(StageError, match="holds no rows"):
         data_time_base(_stage(tmp_path, []))
 

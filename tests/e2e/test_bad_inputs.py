@@ -24,11 +24,6 @@ from dtnt_pipeline.evaluation.evaluate import evaluate
 from dtnt_pipeline.export import format_spec
 from dtnt_pipeline.export.checks import load_submission
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.io.errors_log import ERRORS_FILE, read_errors
-from dtnt_pipeline.io.fingerprint import FINGERPRINT_KEY, data_fingerprint
-from dtnt_pipeline.io.lock import exclusive
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.predict.run import PredictConfig, predict
@@ -36,6 +31,11 @@ from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
 from dtnt_pipeline.raw import argoverse1_grid, waymo
 from dtnt_pipeline.raw.validate import MAX_SPEED_MPS
+from dtnt_pipeline.runner.errors_log import ERRORS_FILE, read_errors
+from dtnt_pipeline.runner.fingerprint import FINGERPRINT_KEY, data_fingerprint
+from dtnt_pipeline.runner.lock import exclusive
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.synth.run import SynthConfig, run_synth

@@ -21,7 +21,6 @@ import torch
 from dtnt_pipeline.dataset.pairs import Stage1Stream, open_dataset, ordered_batches, read_pair
 from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.shards import ShardTask
 from dtnt_pipeline.model import segments
 from dtnt_pipeline.model.batch import collate
 from dtnt_pipeline.model.loss import stage1_loss_terms
@@ -30,6 +29,7 @@ from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.predict.run import Predictor
 from dtnt_pipeline.predict.selectors import Selector, make_selector
 from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, process_shard
+from dtnt_pipeline.runner.shards import ShardTask
 from dtnt_pipeline.runtime.device import torch_threads
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.configs import Stage1TrainConfig as TrainConfig
@@ -290,9 +290,9 @@ def test_predict_with_workers_on_the_device_runs_in_one_process(
     work: Path, cpu_runs: dict[str, Path], tmp_path: Path, monkeypatch: Any
 ) -> None:
     """Worker processes would each load the model on the GPU (here: they have no GPU and would fail)."""
-    from dtnt_pipeline.io.executor import LocalExecutor
-    from dtnt_pipeline.io.options import RunOptions
     from dtnt_pipeline.predict.run import PredictConfig, predict
+    from dtnt_pipeline.runner.executor import LocalExecutor
+    from dtnt_pipeline.runner.options import RunOptions
 
     config = PredictConfig(make_selector("nms", k=6), batch_size=8, device="cpu")
     predict(work, cpu_runs["setpred"], tmp_path / "cpu.parquet", config, RunOptions(progress=False))

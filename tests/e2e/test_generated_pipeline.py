@@ -16,12 +16,12 @@ import pytest
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.manifest import read_manifest
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo import read_waymo
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
+from dtnt_pipeline.runner.executor import LocalExecutor
+from dtnt_pipeline.runner.manifest import read_manifest
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import GOALS, HEATMAPS, PSEUDO_LABELS, VECTORS, Stage, WorkDir
@@ -123,13 +123,13 @@ def test_rows_stream_in_row_groups(work: Path) -> None:
     ]
     assert same_table(file.read().replace_schema_metadata(None), table.replace_schema_metadata(None))
     assert file.metadata.metadata[b"k"] == b"v"
-    assert [p.name for p in work.glob(".*") if not p.name.endswith(".lock")] == []  # locks: io/lock.py
+    assert [p.name for p in work.glob(".*") if not p.name.endswith(".lock")] == []  # locks: runner/lock.py
 
 
 def test_workers_dask_and_split_jobs_write_the_same_shards(raw: Path, work: Path, tmp_path: Path) -> None:
     from distributed import LocalCluster
 
-    from dtnt_pipeline.io.dask_executor import DaskExecutor
+    from dtnt_pipeline.runner.dask_executor import DaskExecutor
 
     reference = [pq.read_table(p) for p in shard_files(WorkDir(work).vectors)]
     run_preprocess(_config(raw), tmp_path / "w2", RunOptions(executor=LocalExecutor(2), progress=False))

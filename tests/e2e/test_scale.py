@@ -20,10 +20,10 @@ import pytest
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io import shard_writer
 from dtnt_pipeline.io.atomic import temp_path, write_json_atomic
-from dtnt_pipeline.io.executor import make_executor
-from dtnt_pipeline.io.manifest import read_manifest, read_partial_manifests
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.shards import ShardOutput, ShardTask, shard_path
+from dtnt_pipeline.runner.executor import make_executor
+from dtnt_pipeline.runner.manifest import read_manifest, read_partial_manifests
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.shards import ShardOutput, ShardTask, shard_path
 from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.vectors import run as vectors_run
 from dtnt_pipeline.vectors.run import PreprocessConfig, process_shard, run_preprocess
@@ -83,7 +83,7 @@ def test_dask_local_cluster_gives_the_same_shards(
 ) -> None:
     from distributed import LocalCluster
 
-    from dtnt_pipeline.io.dask_executor import DaskExecutor
+    from dtnt_pipeline.runner.dask_executor import DaskExecutor
 
     cluster = LocalCluster(  # threads, but over TCP on loopback: tasks and results are still serialised
         n_workers=2,
@@ -118,7 +118,7 @@ def test_dask_unreachable_missing_or_uninstalled_is_a_clear_error(
 ) -> None:
     import dask
 
-    from dtnt_pipeline.io.dask_executor import DaskExecutor
+    from dtnt_pipeline.runner.dask_executor import DaskExecutor
 
     address = f"tcp://127.0.0.1:{_free_port()}"
     with pytest.raises(StageError, match=rf"cannot reach the dask scheduler at {address}.*dask worker"):

@@ -25,9 +25,9 @@ from dtnt_pipeline.evaluation.ablation import (
     summary_rows,
 )
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import Budget, Objective
 from dtnt_pipeline.predict.selectors import Selector
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess

@@ -11,7 +11,7 @@ import pytest
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
@@ -112,7 +112,7 @@ def _raw_truth(work: Path, path: Path, shift_m: float = 0.0, with_now: bool = Tr
     import pandas as pd
     import pyarrow as pa
 
-    from dtnt_pipeline.io.stage_reader import read_table
+    from dtnt_pipeline.runner.stage_reader import read_table
     from dtnt_pipeline.schemas import vectors as S
 
     table = read_table(WorkDir(work).vectors, columns=[S.SCENARIO_ID, S.SOURCE_PATH]).to_pydict()

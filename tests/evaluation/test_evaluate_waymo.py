@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess

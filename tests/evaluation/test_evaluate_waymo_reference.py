@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dtnt_pipeline.evaluation.evaluate import evaluate
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.support import designed_waymo_predictions

@@ -25,11 +25,11 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.export import ExportConfig, export
 from dtnt_pipeline.export.waymo import WaymoHeader
-from dtnt_pipeline.io.fingerprint import data_fingerprint, with_fingerprint
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.raw import waymo_proto as raw_proto
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
+from dtnt_pipeline.runner.fingerprint import data_fingerprint, with_fingerprint
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors import to_world

@@ -20,11 +20,11 @@ from dtnt_pipeline.goals.lane_cover import covering_lanes
 from dtnt_pipeline.goals.lane_geometry import lanes_from_polylines
 from dtnt_pipeline.goals.lattice import Candidates, goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, iter_samples, run_sample_goals
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.batch import collate
 from dtnt_pipeline.model.features import FeatureLayout
 from dtnt_pipeline.model.inference import goal_keep_mask
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir

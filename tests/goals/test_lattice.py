@@ -25,9 +25,9 @@ from dtnt_pipeline.goals.lane_geometry import lanes_from_map_vectors, lanes_from
 from dtnt_pipeline.goals.lattice import goal_candidates
 from dtnt_pipeline.goals.run import GoalConfig, SampleInput, iter_samples, run_sample_goals, sample_goals
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.manifest import manifest_hash, read_manifest
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
+from dtnt_pipeline.runner.manifest import manifest_hash, read_manifest
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess

@@ -21,7 +21,6 @@ from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.hashing import config_dict
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model.setpred_net import SetPredictorConfig
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.optimize.objective import PreparedHeatmap, prepare
@@ -29,6 +28,7 @@ from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Budget
 from dtnt_pipeline.predict.run import PredictConfig, predict
 from dtnt_pipeline.predict.selectors import Selector
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels, warm_up
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.train.configs import SetpredTrainConfig, Stage1TrainConfig
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.train.stage1_trainer import train_stage1

@@ -15,9 +15,9 @@ import pytest
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig
 from dtnt_pipeline.goals.spacing import DEFAULT_SPACING_M, lattice_spacing_m, same_spacing_m
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, Budget
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.setpred_trainer import train_setpred
 from dtnt_pipeline.workdir import GOALS, HEATMAPS, VECTORS, Stage, WorkDir

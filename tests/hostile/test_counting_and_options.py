@@ -27,8 +27,8 @@ from dtnt_pipeline.cli import main
 from dtnt_pipeline.cli.params import BoundedFloat, BoundedInt, BoundedList
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
-from dtnt_pipeline.io.errors_log import read_errors
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.errors_log import read_errors
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess

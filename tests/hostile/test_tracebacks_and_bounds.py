@@ -31,12 +31,12 @@ from dtnt_pipeline.goals.run import (
     run_sample_goals,
     sample_lanes,
 )
-from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.naming import INCOMPLETE_SUFFIX
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord, write_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario, encode_scenario
+from dtnt_pipeline.runner.executor import make_executor
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors import to_world

@@ -14,7 +14,7 @@ import pytest
 from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, open_atomic, write_bytes_atomic, write_parquet_atomic
 from dtnt_pipeline.io.os_errors import os_error_message, os_error_parts, os_reason
 from dtnt_pipeline.io.shard_writer import ShardWriter
-from dtnt_pipeline.io.shards import os_reason as shards_os_reason
+from dtnt_pipeline.runner.shards import os_reason as shards_os_reason
 
 LIMIT = 4096
 

@@ -20,10 +20,10 @@ import torch
 from dtnt_pipeline.dataset.pairs import open_dataset
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.predict.run import PredictConfig, Predictor, file_endpoint, iter_batches, predict
 from dtnt_pipeline.predict.selectors import Selector, select_goals
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.train.configs import Stage1TrainConfig

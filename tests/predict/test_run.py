@@ -22,11 +22,6 @@ from dtnt_pipeline.evaluation.ablation import AblationConfig, run_ablation
 from dtnt_pipeline.evaluation.evaluate import evaluate, world_to_sample_frames
 from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.hashing import file_sha256
-from dtnt_pipeline.io.errors_log import ERRORS_FILE
-from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.fingerprint import FINGERPRINT_KEY, data_fingerprint, file_fingerprint
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.loss import completion_error
 from dtnt_pipeline.model.setpred_checkpoint import read_setpred_checkpoint
@@ -44,6 +39,11 @@ from dtnt_pipeline.predict.run import (
     to_world_frame,
 )
 from dtnt_pipeline.predict.selectors import Selector, explained_mass, make_selector, select_nms
+from dtnt_pipeline.runner.errors_log import ERRORS_FILE
+from dtnt_pipeline.runner.executor import LocalExecutor
+from dtnt_pipeline.runner.fingerprint import FINGERPRINT_KEY, data_fingerprint, file_fingerprint
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import predictions as P
@@ -146,7 +146,7 @@ def test_worker_processes_and_dask_give_the_in_process_predictions(
 ) -> None:
     from distributed import LocalCluster
 
-    from dtnt_pipeline.io.dask_executor import DaskExecutor
+    from dtnt_pipeline.runner.dask_executor import DaskExecutor
 
     config = PredictConfig(Selector("nms"), batch_size=8, device="cpu")
     reference = tmp_path / "one.parquet"

@@ -11,9 +11,9 @@ import pytest
 
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.manifest import read_manifest
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.objective import prepare
+from dtnt_pipeline.runner.manifest import read_manifest
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import HEATMAPS, PSEUDO_LABELS, WorkDir
 from tests.support import invoke, same_table, stage_rows
@@ -117,7 +117,7 @@ def test_mr_against_budget_curve(trained: tuple[Path, Path], tmp_path: Path) -> 
     assert all(0.0 <= v <= 1.0 for values in curves.values() for v in values)
     # the NMS value by hand: greedy picks (strictly closer than 2 m suppressed), then the most probable left
     from dtnt_pipeline.evaluation.evaluate import load_ground_truth
-    from dtnt_pipeline.io.stage_reader import read_table
+    from dtnt_pipeline.runner.stage_reader import read_table
 
     rows = read_table(WorkDir(work).heatmaps).slice(0, 6).to_pylist()
     gt = load_ground_truth(WorkDir(work).vectors)
@@ -178,8 +178,8 @@ def test_the_python_api_runs_what_the_command_runs(trained: tuple[Path, Path], t
 def test_the_heatmap_half_never_fails_fast_and_runs_on_its_own_executor(trained: tuple[Path, Path]) -> None:
     """On the CPU the heatmap half keeps the caller's executor and gives each worker its share of the cores; it
     never takes --fail-fast (a skipped heatmap sample is recorded; the error rate is checked after it)."""
-    from dtnt_pipeline.io.executor import LocalExecutor
     from dtnt_pipeline.pseudolabel.run import heatmap_run
+    from dtnt_pipeline.runner.executor import LocalExecutor
     from dtnt_pipeline.runtime.device import threads_per_worker
 
     work, checkpoint = trained
@@ -197,8 +197,8 @@ def test_too_many_skipped_heatmaps_stop_before_the_optimiser(
     """More skipped heatmap samples than max_error_rate: StageError naming the share and the error log, and the
     optimiser half does not run; no readable input at all is its own refusal."""
     from dtnt_pipeline.errors import StageError
-    from dtnt_pipeline.io.shards import StageResult
     from dtnt_pipeline.pseudolabel import run as pl_run
+    from dtnt_pipeline.runner.shards import StageResult
 
     work, checkpoint = trained
     out = WorkDir(tmp_path).heatmaps

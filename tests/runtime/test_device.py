@@ -1,5 +1,5 @@
 """Devices: one parser and resolver for every command, torchrun rank mapping, execution-only stage settings, the
-resume payload on the CPU (runtime/device_option.py, runtime/device.py, runtime/distributed.py, io/execution.py,
+resume payload on the CPU (runtime/device_option.py, runtime/device.py, runtime/distributed.py, runner/execution.py,
 train/loop.py)."""
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ import torch
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.run import GoalConfig
-from dtnt_pipeline.io.execution import hashed_config
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.stage1_net import Stage1Config
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig
 from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
+from dtnt_pipeline.runner.execution import hashed_config
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.runtime import distributed
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.runtime.device_option import parse_device

@@ -16,7 +16,7 @@ import pytest
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors import to_world

@@ -15,11 +15,11 @@ import pytest
 from scipy import stats as scipy_stats
 
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.argoverse1_map import find_city_maps
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.synth.agents import spawn_core, spawn_rest
 from dtnt_pipeline.synth.layouts import LAYOUTS, STOP_PROB

@@ -13,12 +13,12 @@ import torch
 from dtnt_pipeline.dataset.heatmap_sets import heatmap_batches, open_heatmaps
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import config_dict
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.model.setpred_checkpoint import load_predictor, read_setpred_checkpoint
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize.objective import prepare
 from dtnt_pipeline.optimize.settings import Objective
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics

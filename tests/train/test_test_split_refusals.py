@@ -12,7 +12,7 @@ import pytest
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas.predictions import predictions_table
 from dtnt_pipeline.train.configs import Stage1TrainConfig
 from dtnt_pipeline.train.stage1_trainer import train_stage1

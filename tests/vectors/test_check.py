@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dtnt_pipeline.errors import InputError
-from dtnt_pipeline.io.stage_reader import read_table
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.check import check_row
 from dtnt_pipeline.workdir import WorkDir

@@ -18,9 +18,9 @@ import pyarrow as pa
 import pytest
 
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw.tfrecord import iter_tfrecord
 from dtnt_pipeline.raw.waymo_proto import decode_scenario
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.frame import estimate_heading, to_normalised

@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from dtnt_pipeline.vectors.duplicates import refuse_id_clashes
 from dtnt_pipeline.vectors.run import PreprocessConfig, map_warning_records, run_preprocess

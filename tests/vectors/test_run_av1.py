@@ -11,8 +11,8 @@ import pytest
 import shapely
 
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.errors_log import read_errors
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.errors_log import read_errors
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors import to_world
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess

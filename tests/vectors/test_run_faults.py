@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.errors_log import read_errors
-from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.shards import shard_path
+from dtnt_pipeline.runner.errors_log import read_errors
+from dtnt_pipeline.runner.executor import LocalExecutor
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.shards import shard_path
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.support import invoke, same_table, stage_rows

@@ -9,10 +9,10 @@ from typing import Any
 import pandas as pd
 import pytest
 
-from dtnt_pipeline.io.errors_log import read_errors
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw.tfrecord import HEADER_BYTES
 from dtnt_pipeline.raw.tfrecord_index import record_offsets
+from dtnt_pipeline.runner.errors_log import read_errors
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 from dtnt_pipeline.workdir import WorkDir
 from tests.e2e import make_corpus as corpus

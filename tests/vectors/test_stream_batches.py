@@ -8,7 +8,7 @@ from pathlib import Path
 import pyarrow as pa
 import pytest
 
-from dtnt_pipeline.io.stage import ShardTask
+from dtnt_pipeline.runner.stage import ShardTask
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors import run as vrun
 from tests.support import same_table

@@ -15,10 +15,10 @@ import pytest
 import shapely
 
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
 from dtnt_pipeline.raw import read_unit
 from dtnt_pipeline.raw.scenario import PolylineKind, Scenario
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess

@@ -13,8 +13,8 @@ import pytest
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage_reader import read_table
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage_reader import read_table
 from dtnt_pipeline.schemas import goals as G
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas.predictions import predictions_table

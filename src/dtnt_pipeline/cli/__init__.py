@@ -27,7 +27,7 @@ def main(quiet: bool, verbose: int, progress_interval: float) -> None:
     Options before the command apply to every command, e.g. `dtnt -q preprocess ...` or
     `dtnt --progress-interval 60 train-stage1 ...`.
     """
-    from dtnt_pipeline.io.progress_log import configure_logging
+    from dtnt_pipeline.runner.progress_log import configure_logging
 
     configure_logging(verbose=verbose, quiet=quiet, interval_s=progress_interval)
 

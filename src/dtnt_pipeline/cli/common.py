@@ -11,11 +11,11 @@ import click
 
 from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.errors import InputError, StageError
-from dtnt_pipeline.io.executor import make_executor
 from dtnt_pipeline.io.naming import ERRORS_FILE, MANIFEST_FILE
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.io.os_errors import os_error_message
-from dtnt_pipeline.io.shards import StageResult
+from dtnt_pipeline.runner.executor import make_executor
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.shards import StageResult
 
 F = TypeVar("F", bound=Callable[..., Any])
 

@@ -12,7 +12,7 @@ from dtnt_pipeline.cli.params import bounded
 from dtnt_pipeline.goals.lattice import REGIONS
 from dtnt_pipeline.goals.run import GoalConfig, run_sample_goals
 from dtnt_pipeline.goals.spacing import DEFAULT_SPACING_M
-from dtnt_pipeline.io.options import RunOptions
+from dtnt_pipeline.runner.options import RunOptions
 
 
 @click.command("sample-goals")

@@ -8,7 +8,7 @@ import click
 
 from dtnt_pipeline.cli.common import stage_errors
 from dtnt_pipeline.cli.params import bounded
-from dtnt_pipeline.io.merge import merge_stage
+from dtnt_pipeline.runner.merge import merge_stage
 
 
 @click.command("merge-manifests")

@@ -10,9 +10,9 @@ import click
 from dtnt_pipeline.cli.common import check_error_rate, run_options, stage_errors
 from dtnt_pipeline.cli.optimizer_options import budget_options
 from dtnt_pipeline.cli.params import bounded, bounded_list
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.model import HEAD_CHOICES
 from dtnt_pipeline.optimize.settings import DEFAULT_OBJECTIVE, DEFAULT_SEED, Budget, Objective
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP, PRECISIONS
 
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)

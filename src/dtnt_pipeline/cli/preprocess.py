@@ -9,8 +9,8 @@ import click
 
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.cli.params import bounded
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.raw import FORMATS
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.vectors.plan import DEFAULT_SHARD_ROWS
 from dtnt_pipeline.vectors.run import PreprocessConfig, run_preprocess
 

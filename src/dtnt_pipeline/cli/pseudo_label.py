@@ -10,8 +10,8 @@ import click
 from dtnt_pipeline.cli.common import report, run_options, stage_errors
 from dtnt_pipeline.cli.optimizer_options import budget_options
 from dtnt_pipeline.cli.params import bounded
-from dtnt_pipeline.io.options import RunOptions
 from dtnt_pipeline.optimize.settings import DEFAULT_METHOD, DEFAULT_OBJECTIVE, DEFAULT_SEED, METHODS
+from dtnt_pipeline.runner.options import RunOptions
 from dtnt_pipeline.runtime.device_option import DEVICE, DEVICE_HELP
 from dtnt_pipeline.workdir import HEATMAPS
 

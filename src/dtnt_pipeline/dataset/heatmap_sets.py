@@ -20,8 +20,8 @@ from dtnt_pipeline.dataset.pairs import buffered_batches
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.heatmap import HeatmapBatch, pad_ragged
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, manifest_hash
-from dtnt_pipeline.io.stage_reader import read_shard as read_stage_shard
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE, manifest_hash
+from dtnt_pipeline.runner.stage_reader import read_shard as read_stage_shard
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL

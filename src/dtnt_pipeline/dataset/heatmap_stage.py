@@ -16,7 +16,7 @@ import pyarrow as pa
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.stage_reader import StageView, check_made_from, read_shard
+from dtnt_pipeline.runner.stage_reader import StageView, check_made_from, read_shard
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.workdir import HEATMAPS
 

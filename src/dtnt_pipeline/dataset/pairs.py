@@ -20,10 +20,10 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from dtnt_pipeline.dataset.time_base import check_time_base, data_time_base
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import manifest_hash
-from dtnt_pipeline.io.stage_reader import StageView, read_shard
 from dtnt_pipeline.model.batch import GOAL_COLUMNS, VECTOR_COLUMNS, Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
+from dtnt_pipeline.runner.manifest import manifest_hash
+from dtnt_pipeline.runner.stage_reader import StageView, read_shard
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, rank_slices
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs

@@ -18,9 +18,9 @@ from typing import Any
 import pyarrow.compute as pc
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import MANIFEST_FILE
-from dtnt_pipeline.io.stage_reader import Shard
 from dtnt_pipeline.raw.time_base import FORMAT_TIME_BASES, dt_compatible
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE
+from dtnt_pipeline.runner.stage_reader import Shard
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.workdir import VECTORS
 

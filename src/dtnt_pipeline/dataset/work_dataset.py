@@ -21,9 +21,9 @@ import pyarrow.compute as pc
 from torch.utils.data import Dataset
 
 from dtnt_pipeline.dataset.pairs import open_dataset
-from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.features import FeatureLayout
+from dtnt_pipeline.runner.stage_reader import read_shard
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.workdir import GOALS, VECTORS

@@ -29,7 +29,6 @@ from dtnt_pipeline.evaluation.evaluate import evaluate, load_ground_truth, read_
 from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.io.atomic import open_atomic, write_json_atomic
-from dtnt_pipeline.io.errors_log import skipped_targets
 from dtnt_pipeline.optimize.settings import DEFAULT_BUDGET, DEFAULT_OBJECTIVE, Budget, Objective, cell_cutoff
 from dtnt_pipeline.predict.run import (
     MIN_PROB,
@@ -42,6 +41,7 @@ from dtnt_pipeline.predict.run import (
     to_world_frame,
 )
 from dtnt_pipeline.predict.selectors import Selector
+from dtnt_pipeline.runner.errors_log import skipped_targets
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.workdir import VECTORS, WorkDir, check_output_path
 

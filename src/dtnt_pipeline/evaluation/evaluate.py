@@ -17,8 +17,6 @@ from dtnt_pipeline.bounds import check_value
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.argoverse1_section import DacInputs, argoverse1_columns, dac_inputs
 from dtnt_pipeline.io.arrow import ragged
-from dtnt_pipeline.io.errors_log import SkippedTargets, skipped_targets
-from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.metrics import (
     RaggedPoints,
     displacement_metrics,
@@ -28,6 +26,8 @@ from dtnt_pipeline.metrics import (
 from dtnt_pipeline.metrics.coverage import all_samples_miss_rate, coverage, require_complete
 from dtnt_pipeline.metrics.waymo_section import waymo_section
 from dtnt_pipeline.predict.check_predictions import json_safe, read_predictions_table, read_truth_table
+from dtnt_pipeline.runner.errors_log import SkippedTargets, skipped_targets
+from dtnt_pipeline.runner.fingerprint import check_fingerprint
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.workdir import VECTORS

@@ -18,7 +18,7 @@ with a `StageError` naming the first offenders, an export the leaderboard would 
 `Submission.checks` names every check passed, with its value (``dtnt export`` prints them in its summary line).
 A warning (not a refusal) names the inputs `dtnt preprocess` skipped (``vectors/_errors.jsonl`` records with
 ``"skipped": true``; its warnings are not counted).
-Predictions made from other data than the vectors stage are refused (`io.fingerprint.check_fingerprint`; a
+Predictions made from other data than the vectors stage are refused (`runner.fingerprint.check_fingerprint`; a
 file without a fingerprint gets a warning on stderr, as in `dtnt evaluate`), and so is, in one line, a
 predictions path that is missing, a directory or not Parquet.
 """
@@ -34,8 +34,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.errors_log import ERRORS_FILE, skipped_targets
-from dtnt_pipeline.io.fingerprint import check_fingerprint, file_fingerprint
+from dtnt_pipeline.runner.errors_log import ERRORS_FILE, skipped_targets
+from dtnt_pipeline.runner.fingerprint import check_fingerprint, file_fingerprint
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.workdir import VECTORS

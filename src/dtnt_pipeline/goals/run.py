@@ -26,13 +26,13 @@ from dtnt_pipeline.goals.lattice import REGIONS, Candidates, goal_candidates
 from dtnt_pipeline.goals.spacing import DEFAULT_SPACING_M
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import ragged, rows_to_table
-from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
-from dtnt_pipeline.io.execution import execution_field
-from dtnt_pipeline.io.manifest import manifest_hash
-from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.shards import SHARD_PATTERN, ShardOutput, ShardTask, StageResult
-from dtnt_pipeline.io.stage import StageRun, run_stage
-from dtnt_pipeline.io.stage_reader import StageView, read_shard
+from dtnt_pipeline.runner.errors_log import ErrorRecord, record_from_exception
+from dtnt_pipeline.runner.execution import execution_field
+from dtnt_pipeline.runner.manifest import manifest_hash
+from dtnt_pipeline.runner.options import DEFAULTS, RunOptions
+from dtnt_pipeline.runner.shards import SHARD_PATTERN, ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.runner.stage import StageRun, run_stage
+from dtnt_pipeline.runner.stage_reader import StageView, read_shard
 from dtnt_pipeline.schemas import goals as gs
 from dtnt_pipeline.schemas import vectors as vs
 from dtnt_pipeline.vectors.window import WINDOW_MIN_M, half_width_m

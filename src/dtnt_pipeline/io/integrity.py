@@ -3,7 +3,7 @@
 The writer (io/shard_writer.py) feeds every chunk Parquet writes through `HashingSink`, so the SHA-256 of the
 file's bytes is known when the file closes, without reading it back. The result, a `ShardRecord`, is written to
 `_shards/part-NNNNN.json` before the shard is renamed into place (like its `_errors/part-NNNNN.jsonl`), so it
-survives a job split (`_manifest.shard-I-of-N.json`, io/merge.py) and a resume; the complete `_manifest.json`
+survives a job split (`_manifest.shard-I-of-N.json`, runner/merge.py) and a resume; the complete `_manifest.json`
 lists every shard's record. Each shard's Parquet key-value metadata also carries the run's config hash, input
 fingerprint and a hash of its own input units (`stamp`), so a resumed run recognises a shard from another run.
 """

@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.fingerprint import open_parquet
+from dtnt_pipeline.runner.fingerprint import open_parquet
 from dtnt_pipeline.schemas import predictions as P
 
 FIX = "write predictions with `dtnt predict` (or in the columns README.md documents)"

@@ -6,7 +6,7 @@ each trajectory's last point is then set to its goal, as the authors' decoder do
 `"raw"` keeps the completion's own last point; the file's metadata records which, ENDPOINT_KEY); the
 trajectories and goals go to the world frame (vectors.frame.to_world, each sample's origin and theta).
 Samples without any goal candidate are left out (`dtnt evaluate` counts them as unpredicted). Each vectors
-shard is one task on an executor (io/executor.py: local processes or a dask cluster; every worker loads the
+shard is one task on an executor (runner/executor.py: local processes or a dask cluster; every worker loads the
 checkpoint once); the results are written in shard order, atomically, so the output does not depend on the
 executor or the number of workers.
 """
@@ -35,14 +35,6 @@ from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.atomic import open_atomic
-from dtnt_pipeline.io.errors_log import ErrorRecord
-from dtnt_pipeline.io.execution import execution_field
-from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.fingerprint import with_fingerprint
-from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
-from dtnt_pipeline.io.stage import StageRun, run_stage
-from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.model.batch import Stage1Batch, collate
 from dtnt_pipeline.model.context import Context
 from dtnt_pipeline.model.inference import heatmap_tensors
@@ -51,6 +43,14 @@ from dtnt_pipeline.model.setpred_checkpoint import LoadedPredictor, load_predict
 from dtnt_pipeline.optimize.settings import cell_cutoff
 from dtnt_pipeline.predict.check_predictions import check_values
 from dtnt_pipeline.predict.selectors import SELECTORS, Selector, select_goals
+from dtnt_pipeline.runner.errors_log import ErrorRecord
+from dtnt_pipeline.runner.execution import execution_field
+from dtnt_pipeline.runner.executor import LocalExecutor
+from dtnt_pipeline.runner.fingerprint import with_fingerprint
+from dtnt_pipeline.runner.options import DEFAULTS, RunOptions
+from dtnt_pipeline.runner.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.runner.stage import StageRun, run_stage
+from dtnt_pipeline.runner.stage_reader import read_shard
 from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker, torch_threads
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as vs
@@ -369,7 +369,7 @@ def _stage_options(options: RunOptions, on_gpu: bool) -> tuple[RunOptions, int]:
 def predict(
     data_dir: Path, checkpoint: Path, out_path: Path, config: PredictConfig, options: RunOptions = DEFAULTS
 ) -> PredictResult:
-    """Write predictions.parquet for every sample of DATA through the stage runner (io/stage.py): one shard per
+    """Write predictions.parquet for every sample of DATA through the stage runner (runner/stage.py): one shard per
     vectors shard in `shards_dir(out_path)` (manifest, error log, resume, `options.overwrite`, workers,
     progress, --shard-index / --num-shards jobs), then the one file assembled from them.
 

@@ -19,11 +19,6 @@ from dtnt_pipeline.dataset.heatmap_stage import heatmap_batch, open_heatmap_stag
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import lattice_spacing_m
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.errors_log import ErrorRecord
-from dtnt_pipeline.io.manifest import manifest_hash
-from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
-from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.optimize.settings import (
     DEFAULT_BUDGET,
     DEFAULT_METHOD,
@@ -32,6 +27,11 @@ from dtnt_pipeline.optimize.settings import (
     Budget,
     Objective,
 )
+from dtnt_pipeline.runner.errors_log import ErrorRecord
+from dtnt_pipeline.runner.manifest import manifest_hash
+from dtnt_pipeline.runner.options import DEFAULTS, RunOptions
+from dtnt_pipeline.runner.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.runner.stage import StageRun, run_stage
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.schemas import pseudo_labels as PL
 from dtnt_pipeline.workdir import GOALS, HEATMAPS, VECTORS, WorkDir

@@ -23,11 +23,11 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.heatmap import HeatmapBatch
 from dtnt_pipeline.hashing import file_sha256
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.execution import execution_field
-from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
-from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.optimize.settings import cell_cutoff
+from dtnt_pipeline.runner.execution import execution_field
+from dtnt_pipeline.runner.options import DEFAULTS, RunOptions
+from dtnt_pipeline.runner.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.runner.stage import StageRun, run_stage
 from dtnt_pipeline.runtime.device import torch_threads
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.workdir import WorkDir

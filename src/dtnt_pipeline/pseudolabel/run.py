@@ -17,13 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.executor import LocalExecutor
 from dtnt_pipeline.io.naming import ERRORS_FILE
-from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.shards import StageResult
 from dtnt_pipeline.optimize.settings import DEFAULT_BUDGET, DEFAULT_METHOD, DEFAULT_OBJECTIVE, Budget, Objective
 from dtnt_pipeline.pseudolabel.goal_sets import PseudoLabelConfig, run_pseudo_labels
 from dtnt_pipeline.pseudolabel.heatmaps import HeatmapConfig, run_heatmaps
+from dtnt_pipeline.runner.executor import LocalExecutor
+from dtnt_pipeline.runner.options import DEFAULTS, RunOptions
+from dtnt_pipeline.runner.shards import StageResult
 from dtnt_pipeline.runtime.device import resolve_device, threads_per_worker
 from dtnt_pipeline.workdir import WorkDir
 

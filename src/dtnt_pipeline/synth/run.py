@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.bounds import MAX_TRUTH_DRAWS, check_fields
 from dtnt_pipeline.errors import InputError, StageError
-from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.runner.executor import LocalExecutor
 from dtnt_pipeline.synth import naming
 from dtnt_pipeline.synth.scenario import Truth, generate
 from dtnt_pipeline.synth.sites import NUM_CITIES, make_site, num_sites

@@ -19,8 +19,8 @@ from typing import Any, Generic, TypeVar
 import torch
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.progress import progress_bar
 from dtnt_pipeline.model.inference import checkpoint_problem
+from dtnt_pipeline.runner.progress import progress_bar
 from dtnt_pipeline.runtime.device import payload_to_cpu
 from dtnt_pipeline.runtime.distributed import SINGLE, DistContext, barrier, broadcast, on_main, wrap
 from dtnt_pipeline.train.checkpoint import (
@@ -39,7 +39,7 @@ RESUME_CHECKS = (("training settings", "train_config"), ("model settings", "mode
 # number of loader workers, so the workers must stay; another device or precision changes only float rounding.
 RESUMABLE_SETTINGS = ("epochs", "device", "precision")
 METRICS_RECORD = "metrics_record"  # the epoch's metrics.jsonl record, kept in its checkpoint
-LOG = logging.getLogger("dtnt.train")  # under the CLI's "dtnt" logger (io/progress_log.configure_logging)
+LOG = logging.getLogger("dtnt.train")  # under the CLI's "dtnt" logger (runner/progress_log.configure_logging)
 
 
 ModelT = TypeVar("ModelT", bound=torch.nn.Module)

@@ -25,8 +25,6 @@ from dtnt_pipeline.dataset.time_base import KEY, time_base_or_none
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.spacing import same_spacing_m
 from dtnt_pipeline.hashing import config_dict, file_sha256
-from dtnt_pipeline.io.lock import exclusive_if
-from dtnt_pipeline.io.manifest import read_manifest
 from dtnt_pipeline.model.inference import read_checkpoint
 from dtnt_pipeline.model.precision import at_least_fp32, autocast, backward_step, grad_scaler, parse_precision
 from dtnt_pipeline.model.setpred_checkpoint import (
@@ -43,6 +41,8 @@ from dtnt_pipeline.model.setpred_net import (
     head_loss,
     set_loss,
 )
+from dtnt_pipeline.runner.lock import exclusive_if
+from dtnt_pipeline.runner.manifest import read_manifest
 from dtnt_pipeline.runtime.device import resolve_device
 from dtnt_pipeline.runtime.distributed import (
     SINGLE,

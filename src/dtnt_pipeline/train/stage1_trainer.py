@@ -17,11 +17,11 @@ from dtnt_pipeline.dataset import time_base
 from dtnt_pipeline.dataset.pairs import DatasetInfo, Stage1Stream, make_loader, open_dataset, ordered_batches
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import config_dict
-from dtnt_pipeline.io.lock import exclusive_if
 from dtnt_pipeline.model.batch import Stage1Batch
 from dtnt_pipeline.model.loss import LOSS_PARTS, stage1_loss_terms
 from dtnt_pipeline.model.precision import autocast, backward_step, grad_scaler, parse_precision
 from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
+from dtnt_pipeline.runner.lock import exclusive_if
 from dtnt_pipeline.runtime.device import pin_batches, resolve_device
 from dtnt_pipeline.runtime.distributed import (
     SINGLE,

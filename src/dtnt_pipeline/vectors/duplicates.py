@@ -16,10 +16,10 @@ from pathlib import Path
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.atomic import write_json_atomic
-from dtnt_pipeline.io.errors_log import ErrorRecord
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest
-from dtnt_pipeline.io.stage_reader import read_shard
 from dtnt_pipeline.raw.scenario import Scenario
+from dtnt_pipeline.runner.errors_log import ErrorRecord
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE, read_manifest
+from dtnt_pipeline.runner.stage_reader import read_shard
 from dtnt_pipeline.schemas import vectors as S
 
 DUPLICATE = "duplicate"
@@ -120,7 +120,7 @@ def find_id_clashes(vectors_dir: Path, limit: int = 10) -> list[tuple[str, str, 
 
 def refuse_id_clashes(vectors_dir: Path) -> None:
     """StageError naming both paths when two different scenarios gave one sample id; the manifest is then
-    marked with the error, so that the later stages refuse the output too (`io.manifest.require_stage`)."""
+    marked with the error, so that the later stages refuse the output too (`runner.manifest.require_stage`)."""
     clashes = find_id_clashes(vectors_dir)
     if not clashes:
         return

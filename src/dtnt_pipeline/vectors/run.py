@@ -16,13 +16,13 @@ from dtnt_pipeline.bounds import check_fields
 from dtnt_pipeline.errors import InputError, StageError
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io.arrow import rows_to_table
-from dtnt_pipeline.io.errors_log import ErrorRecord, record_from_exception
-from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.shards import ShardOutput, ShardTask, StageResult
-from dtnt_pipeline.io.stage import StageRun, run_stage
 from dtnt_pipeline.raw import find_inputs, read_unit
 from dtnt_pipeline.raw.scenario import Scenario
 from dtnt_pipeline.raw.validate import check_scenario
+from dtnt_pipeline.runner.errors_log import ErrorRecord, record_from_exception
+from dtnt_pipeline.runner.options import DEFAULTS, RunOptions
+from dtnt_pipeline.runner.shards import ShardOutput, ShardTask, StageResult
+from dtnt_pipeline.runner.stage import StageRun, run_stage
 from dtnt_pipeline.schemas import vectors as S
 from dtnt_pipeline.vectors.build import VectorConfig, sample_id, vectorise_sample
 from dtnt_pipeline.vectors.check import check_row

@@ -25,9 +25,9 @@ from matplotlib.lines import Line2D
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth, world_to_sample_frames
 from dtnt_pipeline.io.atomic import write_bytes_atomic
-from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.metrics.displacement import MISS_THRESHOLD_M, displacement_metrics
 from dtnt_pipeline.predict.check_predictions import read_predictions_table
+from dtnt_pipeline.runner.fingerprint import check_fingerprint
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.viz.load import Scene, Selection, load_scenes, load_selections
 from dtnt_pipeline.viz.scene import (

@@ -20,10 +20,10 @@ from dtnt_pipeline.dataset.heatmap_stage import HEATMAP_COLUMNS, heatmap_batch, 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.goals.heatmap import Heatmap
 from dtnt_pipeline.io.arrow import row_array
-from dtnt_pipeline.io.fingerprint import check_fingerprint
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, read_manifest
-from dtnt_pipeline.io.stage_reader import StageView, check_made_from
 from dtnt_pipeline.predict.check_predictions import check_values, read_predictions_table
+from dtnt_pipeline.runner.fingerprint import check_fingerprint
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE, read_manifest
+from dtnt_pipeline.runner.stage_reader import StageView, check_made_from
 from dtnt_pipeline.schemas import goals as G
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.schemas import vectors as S
@@ -197,7 +197,7 @@ def heatmaps_present(data_dir: Path) -> bool:
 def load_heatmaps(data_dir: Path, sample_ids: Sequence[str]) -> dict[str, Heatmap]:
     """Heatmaps of the given samples from WORK/heatmaps (StageError when there is none).
 
-    Only the shards its manifest vouches for are read (io/stage_reader.py), and only when the stage was made
+    Only the shards its manifest vouches for are read (runner/stage_reader.py), and only when the stage was made
     from this work directory's vectors.
     """
     heat_dir = WorkDir(data_dir).heatmaps
@@ -277,7 +277,7 @@ def load_selections(
 
     Each file's ``selector`` column names the panel; panels keep file order. Two files (or rows) giving the
     same selector for one sample raise StageError. A sample absent from every file gets an empty dict.
-    With `vectors_dir`, a file made from other data is refused (io.fingerprint.check_fingerprint).
+    With `vectors_dir`, a file made from other data is refused (runner.fingerprint.check_fingerprint).
     """
     ids = [s.sample_id for s in scenes]
     out: list[dict[str, Selection]] = [{} for _ in scenes]

@@ -11,9 +11,9 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.dataset.heatmap_stage import HEATMAP_COLUMNS, heatmap_batch, open_heatmap_stage
 from dtnt_pipeline.evaluation.evaluate import load_ground_truth
-from dtnt_pipeline.io.fingerprint import check_fingerprint
 from dtnt_pipeline.io.naming import MANIFEST_FILE
 from dtnt_pipeline.predict.nms import nms_select
+from dtnt_pipeline.runner.fingerprint import check_fingerprint
 from dtnt_pipeline.schemas import predictions as P
 from dtnt_pipeline.workdir import HEATMAPS, WorkDir
 

@@ -1,7 +1,7 @@
 """How a stage runs, apart from what it computes: one frozen `RunOptions`, built once by the CLI.
 
 Every stage entry point (`run_preprocess`, `run_sample_goals`, `run_heatmaps`, `run_pseudo_labels`) and the
-generic runner `io.stage.run_stage` take it; `max_error_rate` is read by the CLI's report.
+generic runner `runner.stage.run_stage` take it; `max_error_rate` is read by the CLI's report.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dtnt_pipeline.bounds import check_fields
 
 @dataclass(frozen=True)
 class RunOptions:
-    """executor: an `io.executor.Executor` (None: one local process); overwrite: replace an existing output
+    """executor: an `runner.executor.Executor` (None: one local process); overwrite: replace an existing output
     instead of resuming it; fail_fast: stop at the first skipped input; progress: None shows a bar only on a
     terminal; shard_index/num_shards: run only the shards with index % num_shards == shard_index (one job of
     several); workers: the executor's worker processes (for per-worker torch threads); max_error_rate: the

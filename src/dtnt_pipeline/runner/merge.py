@@ -14,8 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, PARTIAL_MANIFEST_PATTERN, read_partial_manifests
-from dtnt_pipeline.io.shards import SHARD_PATTERN, StageResult, shard_indices_present, write_complete_manifest, writing
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE, PARTIAL_MANIFEST_PATTERN, read_partial_manifests
+from dtnt_pipeline.runner.shards import (
+    SHARD_PATTERN,
+    StageResult,
+    shard_indices_present,
+    write_complete_manifest,
+    writing,
+)
 
 # Keys every job must agree on, and the keys the merged manifest takes from them.
 _SAME_KEYS: tuple[str, ...] = ("stage", "schema_version", "code_version", "config_hash", "input_fingerprint")

@@ -1,4 +1,4 @@
-"""Stage-directory pieces shared by the stage runner (io/stage.py) and the manifest merge (io/merge.py).
+"""Stage-directory pieces shared by the stage runner (runner/stage.py) and the manifest merge (runner/merge.py).
 
 Shard naming (`part-00000.parquet` + its `_errors/part-00000.jsonl` error file; the metadata names are owned by
 io/naming.py), committing one shard (its rows streamed into io/shard_writer.py), the per-shard summaries, the run
@@ -20,10 +20,10 @@ import pyarrow as pa
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io import naming, os_errors
 from dtnt_pipeline.io.atomic import INCOMPLETE_SUFFIX, open_atomic, write_json_atomic, write_jsonl_atomic
-from dtnt_pipeline.io.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
 from dtnt_pipeline.io.integrity import ShardRecord, read_record, stamp
-from dtnt_pipeline.io.manifest import MANIFEST_FILE
 from dtnt_pipeline.io.shard_writer import ShardWriter
+from dtnt_pipeline.runner.errors_log import ERRORS_FILE, ErrorRecord, iter_errors
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE
 
 SHARD_PATTERN = "part-{index:05d}.parquet"
 NUM_INPUTS_KEY = b"dtnt.num_inputs"  # Parquet metadata: inputs the shard consumed (samples, records, files)

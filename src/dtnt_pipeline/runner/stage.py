@@ -19,7 +19,7 @@ streamed into the Parquet file one row group at a time (io/shard_writer.py).
 
 A stage split into N independent jobs (`shard_index`/`num_shards`) runs the shards whose index % N equals its
 shard index. Each job writes only its shards and its own `_manifest.shard-I-of-N.json`, never `_manifest.json`,
-so jobs on a shared filesystem never clobber each other. `io.merge.merge_stage` (`dtnt merge-manifests`)
+so jobs on a shared filesystem never clobber each other. `runner.merge.merge_stage` (`dtnt merge-manifests`)
 checks that every planned shard is there and writes `_manifest.json` + `_errors.jsonl`; the job that finishes
 last does the same (an idempotent, atomic write: two jobs merging at once write identical files).
 """
@@ -42,16 +42,16 @@ from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.hashing import stable_hash
 from dtnt_pipeline.io import naming
 from dtnt_pipeline.io.atomic import write_json_atomic
-from dtnt_pipeline.io.errors_log import ERRORS_FILE
-from dtnt_pipeline.io.execution import hashed_config
-from dtnt_pipeline.io.executor import LocalExecutor
-from dtnt_pipeline.io.lock import exclusive
-from dtnt_pipeline.io.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
-from dtnt_pipeline.io.merge import merge_when_complete
-from dtnt_pipeline.io.options import DEFAULTS, RunOptions
-from dtnt_pipeline.io.progress import progress_bar
-from dtnt_pipeline.io.shard_check import ResumeCheck, check_committed
-from dtnt_pipeline.io.shards import (
+from dtnt_pipeline.runner.errors_log import ERRORS_FILE
+from dtnt_pipeline.runner.execution import hashed_config
+from dtnt_pipeline.runner.executor import LocalExecutor
+from dtnt_pipeline.runner.lock import exclusive
+from dtnt_pipeline.runner.manifest import MANIFEST_FILE, partial_manifest_path, read_manifest, read_partial_manifests
+from dtnt_pipeline.runner.merge import merge_when_complete
+from dtnt_pipeline.runner.options import DEFAULTS, RunOptions
+from dtnt_pipeline.runner.progress import progress_bar
+from dtnt_pipeline.runner.shard_check import ResumeCheck, check_committed
+from dtnt_pipeline.runner.shards import (
     SHARD_PATTERN,
     ShardOutput,
     ShardTask,

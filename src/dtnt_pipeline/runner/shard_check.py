@@ -21,7 +21,7 @@ from dtnt_pipeline.io.integrity import (
     schema_fingerprint,
     units_hash,
 )
-from dtnt_pipeline.io.shards import ShardTask, first_line, shard_path, shard_record_path
+from dtnt_pipeline.runner.shards import ShardTask, first_line, shard_path, shard_record_path
 
 
 @dataclass(frozen=True)

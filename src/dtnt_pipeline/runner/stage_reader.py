@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.integrity import ShardRecord, file_content_hash, schema_fingerprint
-from dtnt_pipeline.io.manifest import manifest_hash, read_manifest, require_stage
+from dtnt_pipeline.runner.manifest import manifest_hash, read_manifest, require_stage
 
 _LOG = logging.getLogger("dtnt.stage")
 _SHARD_NAME = re.compile(r"^part-\d+\.parquet$")

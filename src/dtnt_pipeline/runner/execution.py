@@ -1,7 +1,7 @@
 """Execution-only settings: fields of a stage config that decide where and how fast a stage runs, not what it
 writes (device, threads per worker, worker counts).
 
-They are left out of the stage's config hash (io/stage.py), so a stage begun on the CPU can be resumed on a GPU
+They are left out of the stage's config hash (runner/stage.py), so a stage begun on the CPU can be resumed on a GPU
 or with other --workers, and array jobs on nodes of different kinds agree on one configuration. Mark such a
 field with `execution_field(default)`.
 """

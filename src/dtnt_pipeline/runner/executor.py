@@ -1,7 +1,7 @@
 """Executors: one interface to map a top-level function over tasks, results streamed back.
 
 `LocalExecutor` runs in-process for one worker and on joblib (loky) processes for more; `DaskExecutor`
-(io/dask_executor.py) on a dask.distributed cluster. Results come back as they finish (unordered); callers must
+(runner/dask_executor.py) on a dask.distributed cluster. Results come back as they finish (unordered); callers must
 not depend on their order. Errors are per task: a task that raises stops the map and its own exception is
 re-raised by the iterator (results already yielded stay valid); a worker process that dies (SIGKILL, out of
 memory) is a StageError saying so. Tasks must be pure (same task, same result), so re-running one is safe.
@@ -60,7 +60,7 @@ def make_executor(kind: str = "local", workers: int = 1, scheduler: str | None =
     if kind == "local":
         return LocalExecutor(workers)
     if kind == "dask":
-        from dtnt_pipeline.io.dask_executor import DaskExecutor
+        from dtnt_pipeline.runner.dask_executor import DaskExecutor
 
         return DaskExecutor(scheduler)
     raise ValueError(f"unknown executor {kind!r}; choose 'local' or 'dask'")

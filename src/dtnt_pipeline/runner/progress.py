@@ -1,4 +1,4 @@
-"""The progress of every command: a tqdm bar on a terminal, log lines (io/progress_log.py) otherwise."""
+"""The progress of every command: a tqdm bar on a terminal, log lines (runner/progress_log.py) otherwise."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import logging
 import sys
 from typing import Any
 
-from dtnt_pipeline.io.progress_log import PROGRESS_LOGGER, ProgressLog
+from dtnt_pipeline.runner.progress_log import PROGRESS_LOGGER, ProgressLog
 
 
 def progress_bar(total: int, desc: str, unit: str, enabled: bool | None, *, initial: int = 0,

@@ -1,5 +1,5 @@
 """`open_stage` reads only what a manifest vouches for: every refusal branch, the stray note, the readers'
-error wrapping; the resume check (io/shard_check.py) of each way a committed shard can be foreign."""
+error wrapping; the resume check (runner/shard_check.py) of each way a committed shard can be foreign."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import pytest
 
 from dtnt_pipeline.errors import StageError
 from dtnt_pipeline.io.integrity import RUN_STAMP_KEYS, file_content_hash
-from dtnt_pipeline.io.options import RunOptions
-from dtnt_pipeline.io.stage import StageRun, run_stage
-from dtnt_pipeline.io.stage_reader import open_stage, read_shard, read_table
+from dtnt_pipeline.runner.options import RunOptions
+from dtnt_pipeline.runner.stage import StageRun, run_stage
+from dtnt_pipeline.runner.stage_reader import open_stage, read_shard, read_table
 from dtnt_pipeline.schemas import heatmaps as H
 from dtnt_pipeline.workdir import HEATMAPS, WorkDir
 from tests.support import _process, rewrite_shard, synthetic_work
@@ -260,7 +260,7 @@ def test_a_split_run_keeps_each_shards_record_through_the_merge(tmp_path: Path) 
 
 def test_the_manifest_summary_refuses_a_shard_its_record_does_not_describe(copy: Path) -> None:
     """What `dtnt merge-manifests` and a finished run do before listing a shard: its record must describe it."""
-    from dtnt_pipeline.io.shards import summarise_shards
+    from dtnt_pipeline.runner.shards import summarise_shards
 
     shards = [(0, 1), (1, 1), (2, 1)]
     entries, counts = summarise_shards(copy, shards)

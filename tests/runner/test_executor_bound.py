@@ -1,4 +1,4 @@
-"""io/executor.LocalExecutor never starts more worker processes than it has tasks."""
+"""runner/executor.LocalExecutor never starts more worker processes than it has tasks."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 import joblib
 import pytest
 
-from dtnt_pipeline.io.executor import LocalExecutor
+from dtnt_pipeline.runner.executor import LocalExecutor
 
 
 def test_pool_size_is_bounded_by_the_tasks(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -1,6 +1,6 @@
 """Which data a predictions file was made from: the data fingerprint in its Parquet file metadata.
 
-The fingerprint is the hash of the work directory's `vectors/_manifest.json` (`io.manifest.manifest_hash`,
+The fingerprint is the hash of the work directory's `vectors/_manifest.json` (`runner.manifest.manifest_hash`,
 the same value checkpoints record as data_hashes["vectors"]). `dtnt predict` writes it; `dtnt evaluate`,
 `dtnt plot` and `dtnt export` call `check_fingerprint`, which refuses a file made from other data and warns
 once for a file without one (a user's own predictions in the documented columns).
@@ -16,8 +16,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.io.manifest import manifest_hash, read_manifest
 from dtnt_pipeline.io.naming import MANIFEST_FILE
+from dtnt_pipeline.runner.manifest import manifest_hash, read_manifest
 
 FINGERPRINT_KEY = b"dtnt.data_fingerprint"
 

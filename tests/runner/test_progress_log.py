@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from dtnt_pipeline.io.progress_log import IntervalFilter, ProgressLog, configure_logging, log_level
+from dtnt_pipeline.runner.progress_log import IntervalFilter, ProgressLog, configure_logging, log_level
 from dtnt_pipeline.synth.run import SynthConfig, run_synth
 from tests.support import invoke
 

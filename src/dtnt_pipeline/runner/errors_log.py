@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from dtnt_pipeline.errors import InputError
-from dtnt_pipeline.io.error_kinds import error_kind, error_reason
 from dtnt_pipeline.io.naming import ERRORS_FILE
+from dtnt_pipeline.runner.error_kinds import error_kind, error_reason
 
 __all__ = [
     "ERRORS_FILE", "ErrorRecord", "SkippedTargets", "iter_errors", "read_errors", "record_from_exception",
