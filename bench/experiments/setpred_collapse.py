@@ -40,11 +40,6 @@ from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.setpred_labels import build_targets, head_costs, set_errors
 
 
-def ragged_batch(heat: HeatmapBatch) -> HeatmapBatch:
-    """A batch's heatmaps without labels, for the numpy objective (the one heatmap type holds both views)."""
-    return HeatmapBatch(list(heat.sample_ids), heat.offsets, heat.flat_goals, heat.flat_probs, device=heat.device)
-
-
 def min_dist(sets: np.ndarray, point: np.ndarray) -> np.ndarray:
     """(B,) distance in metres from each point (B, 2) to the nearest goal of its set (B, K, 2)."""
     return np.linalg.norm(sets - point[:, None], axis=-1).min(axis=-1)
@@ -81,11 +76,10 @@ def batch_rows(predictor: Predictor, heat: HeatmapBatch, end: np.ndarray, config
     conf = pred.confidences().numpy()
     selected = pred.best_head().numpy()
     rows = np.arange(len(selected))
-    batch = ragged_batch(heat)
     objective = config.objective
-    costs = head_costs(sets, batch, objective)
+    costs = head_costs(sets, heat, objective)
     winner = costs.argmin(axis=1)
-    targets = build_targets(sets, batch, objective, "neighbourhood", perturbations=config.num_perturbations,
+    targets = build_targets(sets, heat, objective, "neighbourhood", perturbations=config.num_perturbations,
                             search=config.label_search, step_m=config.label_step_at(config.epochs - 1),
                             seed=config.seed, epoch=config.epochs - 1)  # fmt: skip
     opt, _ = select_optimize(heat, optimizer)
@@ -107,10 +101,10 @@ def batch_rows(predictor: Predictor, heat: HeatmapBatch, end: np.ndarray, config
         1.0 - encoded, "truth_cut_off": near.any(axis=1) & ~near_enc.any(axis=1),
         "winner_is_selected": winner == selected, "confidence_selected": conf[rows, selected],
         "confidence_winner": conf[rows, winner], "any_head_hits": (all_heads <= 2.0).any(axis=1),
-        "emr_selected": set_errors(sel, batch, objective)[0],
-        "emr_winner": set_errors(sets[rows, winner], batch, objective)[0],
-        "emr_optimiser": set_errors(opt_np, batch, objective)[0],
-        "emr_label": set_errors(targets.labels.astype(np.float64), batch, objective)[0],
+        "emr_selected": set_errors(sel, heat, objective)[0],
+        "emr_winner": set_errors(sets[rows, winner], heat, objective)[0],
+        "emr_optimiser": set_errors(opt_np, heat, objective)[0],
+        "emr_label": set_errors(targets.labels.astype(np.float64), heat, objective)[0],
         "label_hits": min_dist(targets.labels.astype(np.float64), end) <= 2.0, "label_move_m": label_move,
         "span_selected_m": span(sel), "span_optimiser_m": span(opt_np),
         "truth_from_anchor_m": np.linalg.norm(end - inputs.anchor.numpy(), axis=-1),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from bench.experiments import setpred_levers
-from bench.experiments.setpred_collapse import min_dist, ragged_batch, span
+from bench.experiments.setpred_collapse import min_dist, span
 
 from dtnt_pipeline.goals.heatmap import HeatmapBatch
 
@@ -15,7 +15,7 @@ def test_the_ragged_copy_holds_each_samples_masked_goals_in_order() -> None:
     goals = torch.arange(24, dtype=torch.float32).reshape(3, 4, 2)
     probs = torch.tensor([[0.5, 0.2, 0.0, 0.0], [0.1, 0.0, 0.3, 0.6], [0.0, 0.0, 0.0, 0.0]])
     mask = probs > 0
-    batch = ragged_batch(HeatmapBatch.from_padded(["a", "b", "c"], goals, probs, mask))
+    batch = HeatmapBatch.from_padded(["a", "b", "c"], goals, probs, mask)  # what the collapse script reads
     assert batch.sample_ids == ["a", "b", "c"] and batch.labels is None
     for b in range(3):
         g, p = batch.heatmap(b)

@@ -16,7 +16,6 @@ import pytest
 import torch
 
 from dtnt_pipeline.dataset.heatmap_sets import HeatmapBatch, heatmap_batches, open_heatmaps
-from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.model.setpred_checkpoint import read_setpred_checkpoint
 from dtnt_pipeline.model.setpred_net import (
     GoalSetPredictor,
@@ -26,11 +25,9 @@ from dtnt_pipeline.model.setpred_net import (
     head_loss,
     soft_coverage,
 )
-from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
 from dtnt_pipeline.optimize.objective import prepare
 from dtnt_pipeline.optimize.settings import Objective
 from dtnt_pipeline.train import setpred_trainer
-from dtnt_pipeline.train.checkpoint import save_checkpoint
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.loop import new_state
 from dtnt_pipeline.train.metrics_log import read_metrics
@@ -48,15 +45,6 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """32 synthetic heatmaps with offline pseudo-labels for K = 3."""
     path = synthetic_work(tmp_path_factory.mktemp("levers") / "work", 32, seed=3)
     write_pseudo_labels(path, k=3, max_evals=2000)
-    return path
-
-
-@pytest.fixture(scope="module")
-def stage1_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny (untrained) stage-1 checkpoint: train-setpred only records and embeds it."""
-    path = tmp_path_factory.mktemp("stage1") / "model.pt"
-    config = Stage1Config(hidden=8)
-    save_checkpoint(path, {"model_config": config_dict(config), "state_dict": Stage1Model(config).state_dict()})
     return path
 
 

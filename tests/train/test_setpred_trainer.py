@@ -12,14 +12,13 @@ import torch
 
 from dtnt_pipeline.dataset.heatmap_sets import heatmap_batches, open_heatmaps
 from dtnt_pipeline.errors import StageError
-from dtnt_pipeline.hashing import config_dict
 from dtnt_pipeline.model.setpred_checkpoint import load_predictor, read_setpred_checkpoint
 from dtnt_pipeline.model.setpred_net import GoalSetPredictor, SetPredictorConfig, encoder_inputs
-from dtnt_pipeline.model.stage1_net import Stage1Config, Stage1Model
+from dtnt_pipeline.model.stage1_net import Stage1Model
 from dtnt_pipeline.optimize.objective import prepare
 from dtnt_pipeline.optimize.settings import Objective
 from dtnt_pipeline.runner.stage_reader import read_table
-from dtnt_pipeline.train.checkpoint import checkpoint_path, save_checkpoint
+from dtnt_pipeline.train.checkpoint import checkpoint_path
 from dtnt_pipeline.train.configs import SetpredTrainConfig
 from dtnt_pipeline.train.metrics_log import read_metrics
 from dtnt_pipeline.train.setpred_labels import build_targets, match_labels
@@ -49,15 +48,6 @@ def forked(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """32 fork-shaped heatmaps (three modes in a fixed pattern, jittered) with offline pseudo-labels, K = 3."""
     path = synthetic_work(tmp_path_factory.mktemp("forked") / "work", 32, seed=0, forked=True)
     write_pseudo_labels(path, k=3, max_evals=3000)
-    return path
-
-
-@pytest.fixture(scope="module")
-def stage1_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny (untrained) stage-1 checkpoint: train-setpred only records and embeds it."""
-    path = tmp_path_factory.mktemp("stage1") / "model.pt"
-    config = Stage1Config(hidden=8)
-    save_checkpoint(path, {"model_config": config_dict(config), "state_dict": Stage1Model(config).state_dict()})
     return path
 
 
